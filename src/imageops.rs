@@ -1,0 +1,137 @@
+//! Image resampling with PyTorch's arithmetic, and PNG output.
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Source taps of PyTorch's bilinear resize (`align_corners = False`, no antialiasing) along one axis:
+/// for each output index, `(i0, i1, w0, w1)`.
+fn bilinear_taps(in_len: usize, out_len: usize) -> Vec<(usize, usize, f32, f32)> {
+    let scale = in_len as f32 / out_len as f32;
+    (0..out_len)
+        .map(|o| {
+            let src = ((o as f32 + 0.5) * scale - 0.5).max(0.0);
+            let i0 = (src.floor() as usize).min(in_len - 1);
+            let i1 = (i0 + 1).min(in_len - 1);
+            let w1 = src - i0 as f32;
+            (i0, i1, 1.0 - w1, w1)
+        })
+        .collect()
+}
+
+/// Bilinear resize of a `[C, H, W]` f32 image to `[C, out_h, out_w]`, exactly as
+/// `torch.nn.functional.interpolate(mode="bilinear", align_corners=False, antialias=False)`
+/// (torchvision's tensor `resize` without antialiasing, which RNR-Map uses).
+pub fn resize_bilinear(
+    data: &[f32],
+    channels: usize,
+    height: usize,
+    width: usize,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
+    if out_h == height && out_w == width {
+        return data.to_vec();
+    }
+    let ty = bilinear_taps(height, out_h);
+    let tx = bilinear_taps(width, out_w);
+    let mut out = vec![0f32; channels * out_h * out_w];
+    for c in 0..channels {
+        let plane = &data[c * height * width..(c + 1) * height * width];
+        for (oy, &(y0, y1, h0, h1)) in ty.iter().enumerate() {
+            for (ox, &(x0, x1, w0, w1)) in tx.iter().enumerate() {
+                let v = h0 * (w0 * plane[y0 * width + x0] + w1 * plane[y0 * width + x1])
+                    + h1 * (w0 * plane[y1 * width + x0] + w1 * plane[y1 * width + x1]);
+                out[c * out_h * out_w + oy * out_w + ox] = v;
+            }
+        }
+    }
+    out
+}
+
+/// Bilinear resize of a depth image `[H, W]` (metres, 0 = no reading) like [`resize_bilinear`], except that an
+/// output pixel is 0 (no reading) when any source pixel with non-zero weight has no reading: missing depth is
+/// never blended into valid depth.
+pub fn resize_depth(depth_m: &[f32], height: usize, width: usize, out_h: usize, out_w: usize) -> Vec<f32> {
+    let ty = bilinear_taps(height, out_h);
+    let tx = bilinear_taps(width, out_w);
+    let mut out = vec![0f32; out_h * out_w];
+    for (oy, &(y0, y1, h0, h1)) in ty.iter().enumerate() {
+        for (ox, &(x0, x1, w0, w1)) in tx.iter().enumerate() {
+            let taps = [
+                (depth_m[y0 * width + x0], h0 * w0),
+                (depth_m[y0 * width + x1], h0 * w1),
+                (depth_m[y1 * width + x0], h1 * w0),
+                (depth_m[y1 * width + x1], h1 * w1),
+            ];
+            if taps.iter().any(|&(d, w)| w > 0.0 && d <= 0.0) {
+                continue;
+            }
+            out[oy * out_w + ox] = h0 * (w0 * taps[0].0 + w1 * taps[1].0) + h1 * (w0 * taps[2].0 + w1 * taps[3].0);
+        }
+    }
+    out
+}
+
+/// An 8-bit RGB image from a `[3, H, W]` f32 image in [0, 1] (clamped, rounded).
+pub fn rgb_to_image(data: &[f32], height: usize, width: usize) -> image::RgbImage {
+    let plane = height * width;
+    image::RgbImage::from_fn(width as u32, height as u32, |x, y| {
+        let i = y as usize * width + x as usize;
+        let px = |c: usize| (data[c * plane + i].clamp(0.0, 1.0) * 255.0).round() as u8;
+        image::Rgb([px(0), px(1), px(2)])
+    })
+}
+
+/// Saves a `[3, H, W]` f32 image in [0, 1] as an 8-bit PNG.
+pub fn save_rgb_png(path: &Path, data: &[f32], height: usize, width: usize) -> Result<()> {
+    rgb_to_image(data, height, width)
+        .save(path)
+        .map_err(|e| image_error(path, e))
+}
+
+/// Saves a depth image `[H, W]` in metres as a 16-bit PNG with `depth_scale` units per metre (0 = no reading).
+pub fn save_depth_png(path: &Path, depth_m: &[f32], height: usize, width: usize, depth_scale: f64) -> Result<()> {
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(width as u32, height as u32, |x, y| {
+        let d = depth_m[y as usize * width + x as usize] as f64 * depth_scale;
+        image::Luma([d.round().clamp(0.0, u16::MAX as f64) as u16])
+    });
+    img.save(path).map_err(|e| image_error(path, e))
+}
+
+/// Saves depth in metres as an 8-bit colour-mapped PNG for people (near = bright yellow, far = dark blue,
+/// `max_depth_m` and beyond = darkest).
+pub fn save_depth_preview_png(path: &Path, depth_m: &[f32], height: usize, width: usize, max_depth_m: f32) -> Result<()> {
+    let img = image::RgbImage::from_fn(width as u32, height as u32, |x, y| {
+        let t = (depth_m[y as usize * width + x as usize] / max_depth_m).clamp(0.0, 1.0);
+        image::Rgb(crate::viz::colormap(1.0 - t))
+    });
+    img.save(path).map_err(|e| image_error(path, e))
+}
+
+pub(crate) fn image_error(path: &Path, e: image::ImageError) -> Error {
+    match e {
+        image::ImageError::IoError(source) => Error::io(path, source),
+        other => Error::InvalidArgument(format!("{}: {other}", path.display())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn halving_is_a_2x2_mean() {
+        let data: Vec<f32> = (0..16).map(|v| v as f32).collect();
+        let out = resize_bilinear(&data, 1, 4, 4, 2, 2);
+        assert_eq!(out, vec![2.5, 4.5, 10.5, 12.5]);
+    }
+
+    #[test]
+    fn depth_holes_are_not_blended() {
+        let mut d = vec![2.0f32; 16];
+        d[0] = 0.0;
+        let out = resize_depth(&d, 4, 4, 2, 2);
+        assert_eq!(out, vec![0.0, 2.0, 2.0, 2.0]);
+    }
+}

@@ -1,0 +1,183 @@
+//! The map file: safetensors with documented tensors and JSON metadata.
+//!
+//! Tensors (S = grid size, C = latent size, N = fused frames):
+//! * `rnr` f32 `[C, S, S]`, index `[c, r, q]` (row ↔ x, column ↔ z): mean unit-norm RNR latent per cell;
+//! * `rnr_count` u32 `[S, S]`: pixel latents fused per cell (0 = never observed);
+//! * `nav_point_count`, `nav_floor_count`, `nav_obstacle_count` u32 `[S, S]`: full-resolution depth points per
+//!   cell, of them at floor level, of them between floor and robot height;
+//! * `nav_height_min`, `nav_height_max` f32 `[S, S]`: lowest / highest point height (map-frame y, metres;
+//!   0 where `nav_point_count` is 0);
+//! * `frame_poses` f64 `[N, 4, 4]`: `camera_to_map` of every fused frame.
+//!
+//! Metadata key `lernr` holds JSON: `format` (`lernr-map/1`), `grid`, `latent_dim`, `map_to_world` (16
+//! row-major numbers), `nav` (height bands), `rnr_weights` (path, sha256, variant), `fusion` (`mean` or
+//! `rnr-compat`), `frames`, `created_by`.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+
+use super::fusion::{FusionMode, LatentMap, NavConfig, NavStats};
+use crate::error::{Error, Result};
+use crate::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
+use crate::geometry::GridSpec;
+use crate::models::WeightsInfo;
+
+/// The format tag of map files.
+pub const MAP_FORMAT: &str = "lernr-map/1";
+const META_KEY: &str = "lernr";
+
+#[derive(Debug, Serialize, Deserialize)]
+struct MapMeta {
+    format: String,
+    grid: GridSpec,
+    latent_dim: usize,
+    map_to_world: Vec<f64>,
+    nav: NavConfig,
+    rnr_weights: Option<WeightsInfo>,
+    fusion: FusionMode,
+    frames: usize,
+    created_by: String,
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn u32_bytes(v: &[u32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Writes a map atomically.
+pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
+    let path = path.as_ref();
+    let s = map.grid.size_cells;
+    let meta = MapMeta {
+        format: MAP_FORMAT.into(),
+        grid: map.grid,
+        latent_dim: map.latent_dim,
+        map_to_world: pose_to_row_major(&map.map_to_world).to_vec(),
+        nav: map.nav_config,
+        rnr_weights: map.rnr_weights.clone(),
+        fusion: map.fusion,
+        frames: map.frame_poses.len(),
+        created_by: format!("lernr {}", env!("CARGO_PKG_VERSION")),
+    };
+    let poses: Vec<u8> = map
+        .frame_poses
+        .iter()
+        .flat_map(|p| pose_to_row_major(p).into_iter().flat_map(|v| v.to_le_bytes()))
+        .collect();
+    let buffers: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+        ("rnr", Dtype::F32, vec![map.latent_dim, s, s], f32_bytes(&map.rnr)),
+        ("rnr_count", Dtype::U32, vec![s, s], u32_bytes(&map.rnr_count)),
+        ("nav_point_count", Dtype::U32, vec![s, s], u32_bytes(&map.nav.point_count)),
+        ("nav_floor_count", Dtype::U32, vec![s, s], u32_bytes(&map.nav.floor_count)),
+        ("nav_obstacle_count", Dtype::U32, vec![s, s], u32_bytes(&map.nav.obstacle_count)),
+        ("nav_height_min", Dtype::F32, vec![s, s], f32_bytes(&map.nav.height_min_m)),
+        ("nav_height_max", Dtype::F32, vec![s, s], f32_bytes(&map.nav.height_max_m)),
+        ("frame_poses", Dtype::F64, vec![map.frame_poses.len(), 4, 4], poses),
+    ];
+    let bad = |msg: String| Error::MapFile {
+        path: path.into(),
+        msg,
+    };
+    let views = buffers
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            TensorView::new(*dtype, shape.clone(), bytes)
+                .map(|v| (name.to_string(), v))
+                .map_err(|e| bad(format!("tensor {name}: {e}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut md = HashMap::new();
+    md.insert(
+        META_KEY.to_string(),
+        serde_json::to_string(&meta).map_err(|e| bad(e.to_string()))?,
+    );
+    let bytes = safetensors::serialize(views, Some(md)).map_err(|e| bad(e.to_string()))?;
+    crate::fsutil::write_atomic(path, &bytes)
+}
+
+fn read_tensor<'a>(st: &'a SafeTensors, path: &Path, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&'a [u8]> {
+    let bad = |msg: String| Error::MapFile {
+        path: path.into(),
+        msg,
+    };
+    let t = st
+        .tensor(name)
+        .map_err(|_| bad(format!("tensor '{name}' is missing")))?;
+    if t.dtype() != dtype {
+        return Err(bad(format!("tensor '{name}' is {:?}, expected {dtype:?}", t.dtype())));
+    }
+    if t.shape() != shape {
+        return Err(bad(format!("tensor '{name}' has shape {:?}, expected {shape:?}", t.shape())));
+    }
+    Ok(t.data())
+}
+
+fn to_f32(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+fn to_u32(b: &[u8]) -> Vec<u32> {
+    b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
+/// Loads and validates a map file: format version, metadata, every tensor's dtype and shape.
+pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
+    let path = path.as_ref();
+    let bad = |msg: String| Error::MapFile {
+        path: path.into(),
+        msg,
+    };
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| bad(format!("not a readable safetensors file (truncated?): {e}")))?;
+    let meta_text = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(META_KEY))
+        .ok_or_else(|| bad("no lernr metadata: not a lernr map".into()))?;
+    let meta: MapMeta = serde_json::from_str(meta_text).map_err(|e| bad(format!("metadata: {e}")))?;
+    if meta.format != MAP_FORMAT {
+        return Err(bad(format!("format is '{}', this lernr reads '{MAP_FORMAT}'", meta.format)));
+    }
+    meta.grid.validate().map_err(|e| bad(e.to_string()))?;
+    let map_to_world: Pose = pose_from_row_major(&meta.map_to_world).map_err(|e| bad(format!("map_to_world: {e}")))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("cannot read tensors (truncated?): {e}")))?;
+    let s = meta.grid.size_cells;
+    let ss = [s, s];
+    let rnr = to_f32(read_tensor(&st, path, "rnr", Dtype::F32, &[meta.latent_dim, s, s])?);
+    let rnr_count = to_u32(read_tensor(&st, path, "rnr_count", Dtype::U32, &ss)?);
+    let nav = NavStats {
+        point_count: to_u32(read_tensor(&st, path, "nav_point_count", Dtype::U32, &ss)?),
+        floor_count: to_u32(read_tensor(&st, path, "nav_floor_count", Dtype::U32, &ss)?),
+        obstacle_count: to_u32(read_tensor(&st, path, "nav_obstacle_count", Dtype::U32, &ss)?),
+        height_min_m: to_f32(read_tensor(&st, path, "nav_height_min", Dtype::F32, &ss)?),
+        height_max_m: to_f32(read_tensor(&st, path, "nav_height_max", Dtype::F32, &ss)?),
+    };
+    let pose_bytes = read_tensor(&st, path, "frame_poses", Dtype::F64, &[meta.frames, 4, 4])?;
+    let values: Vec<f64> = pose_bytes
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")))
+        .collect();
+    let frame_poses = values
+        .chunks_exact(16)
+        .enumerate()
+        .map(|(i, v)| pose_from_row_major(v).map_err(|e| bad(format!("frame_poses[{i}]: {e}"))))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(LatentMap {
+        grid: meta.grid,
+        latent_dim: meta.latent_dim,
+        rnr,
+        rnr_count,
+        nav,
+        nav_config: meta.nav,
+        map_to_world,
+        frame_poses,
+        rnr_weights: meta.rnr_weights,
+        fusion: meta.fusion,
+    })
+}

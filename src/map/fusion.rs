@@ -1,0 +1,347 @@
+//! Fusion of RGB-D frames into the latent grid (RNR-Map's `calculate_mask_func` + `embed_obs`).
+//!
+//! Each frame is encoded to `L × L` unit-norm pixel latents (L = 64 for the large model); every latent pixel
+//! is back-projected with the frame's depth (resized to `L × L` as RNR-Map does) and pose, and lands in the
+//! cell under it. A cell holds the mean of every pixel latent that ever fell into it: per frame the cell mean,
+//! merged with the count-weighted running mean `w ← (w_frame·n + w·N)/(N + n)`, exactly as `embed_obs` one
+//! frame at a time. Unlike the original, pixels without a depth reading and points outside the grid are
+//! skipped (the original piles them onto the camera cell and the border).
+//!
+//! Navigation statistics come from the full-resolution depth: per cell the number of points, the number at
+//! floor level, the number between floor and robot height (obstacles), and min/max height.
+
+use candle_core::{Device, Tensor};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::geometry::pose::{map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose};
+use crate::geometry::{GridSpec, Intrinsics};
+use crate::imageops::{resize_bilinear, resize_depth};
+use crate::models::{RnrModel, WeightsInfo};
+use crate::trajectory::RgbdFrame;
+
+/// How frames are merged into the grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FusionMode {
+    /// Each cell is the exact mean of every pixel latent that fell into it; `rnr_count` counts them
+    /// (0 = never observed).
+    #[default]
+    Mean,
+    /// RNR-Map's `embed_obs` arithmetic to the bit, including its quirk: whenever a frame is merged with a
+    /// previous map, never-observed cells get a pseudo-count of 1 (`N[N == 0] = 1`), so a cell first seen
+    /// later is damped by `n / (n + 1)`. For reproducing the original's maps.
+    RnrCompat,
+}
+
+/// Height bands used for the navigation statistics, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NavConfig {
+    /// Camera height above the floor (Habitat's agent: 1.25 m). The floor is at `y = -camera_height_m` in the
+    /// map frame.
+    pub camera_height_m: f64,
+    /// Points within this distance of the floor count as floor.
+    pub floor_tolerance_m: f64,
+    /// Points between floor + tolerance and this height above the floor count as obstacles.
+    pub robot_height_m: f64,
+}
+
+impl Default for NavConfig {
+    fn default() -> Self {
+        NavConfig {
+            camera_height_m: 1.25,
+            floor_tolerance_m: 0.1,
+            robot_height_m: 1.5,
+        }
+    }
+}
+
+/// Per-cell navigation statistics, each `[S, S]` row-major (index `r·S + q`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NavStats {
+    /// Depth points (full resolution) that fell into the cell.
+    pub point_count: Vec<u32>,
+    /// Of those, points at floor level.
+    pub floor_count: Vec<u32>,
+    /// Of those, points between floor level and robot height.
+    pub obstacle_count: Vec<u32>,
+    /// Lowest / highest point height `y` in the map frame, metres (0 where `point_count` is 0).
+    pub height_min_m: Vec<f32>,
+    pub height_max_m: Vec<f32>,
+}
+
+impl NavStats {
+    fn new(cells: usize) -> Self {
+        NavStats {
+            point_count: vec![0; cells],
+            floor_count: vec![0; cells],
+            obstacle_count: vec![0; cells],
+            height_min_m: vec![0.0; cells],
+            height_max_m: vec![0.0; cells],
+        }
+    }
+}
+
+/// A latent map: RNR-Map codes per cell plus what navigation needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LatentMap {
+    pub grid: GridSpec,
+    /// Latent code size (32 for RNR-Map).
+    pub latent_dim: usize,
+    /// `[C, S, S]`, index `[c, r, q]`: mean unit-norm pixel latent per cell (0 where never observed).
+    pub rnr: Vec<f32>,
+    /// `[S, S]`: pixel latents fused into each cell.
+    pub rnr_count: Vec<u32>,
+    pub nav: NavStats,
+    pub nav_config: NavConfig,
+    /// The map frame in world coordinates (first camera, yaw only).
+    pub map_to_world: Pose,
+    /// `camera_to_map` of every fused frame, in order.
+    pub frame_poses: Vec<Pose>,
+    /// The encoder weights that built the codes.
+    pub rnr_weights: Option<WeightsInfo>,
+    /// How frames were merged.
+    pub fusion: FusionMode,
+}
+
+impl LatentMap {
+    /// An empty map.
+    pub fn new(grid: GridSpec, latent_dim: usize, map_to_world: Pose, nav_config: NavConfig) -> Result<Self> {
+        grid.validate()?;
+        validate_rigid(&map_to_world)?;
+        let cells = grid.num_cells();
+        Ok(LatentMap {
+            grid,
+            latent_dim,
+            rnr: vec![0.0; latent_dim * cells],
+            rnr_count: vec![0; cells],
+            nav: NavStats::new(cells),
+            nav_config,
+            map_to_world,
+            frame_poses: Vec::new(),
+            rnr_weights: None,
+            fusion: FusionMode::Mean,
+        })
+    }
+
+    /// Number of cells that received at least one latent.
+    pub fn observed_cells(&self) -> usize {
+        self.rnr_count.iter().filter(|&&c| c > 0).count()
+    }
+
+    /// The codes laid out cell-major, `[S, S, C]`, for lookups.
+    pub fn rnr_cell_major(&self) -> Vec<f32> {
+        let cells = self.grid.num_cells();
+        let c = self.latent_dim;
+        let mut out = vec![0f32; cells * c];
+        for ch in 0..c {
+            for (cell, v) in self.rnr[ch * cells..(ch + 1) * cells].iter().enumerate() {
+                out[cell * c + ch] = *v;
+            }
+        }
+        out
+    }
+
+    /// Splats one frame's latents: `latents` `[C, L·L]` (unit norm per pixel), `depth_m` `[L·L]` planar depth at
+    /// the latent resolution (0 = no reading), `intrinsics` of the camera at that resolution. Records the pose
+    /// in `frame_poses`.
+    pub fn splat_latents(&mut self, latents: &[f32], depth_m: &[f32], intrinsics: &Intrinsics, camera_to_map: &Pose) -> Result<()> {
+        let (lw, lh) = (intrinsics.width as usize, intrinsics.height as usize);
+        let n = lw * lh;
+        let c = self.latent_dim;
+        if latents.len() != c * n || depth_m.len() != n {
+            return Err(Error::InvalidArgument(format!(
+                "splat needs {c}x{n} latents and {n} depths, got {} and {}",
+                latents.len(),
+                depth_m.len()
+            )));
+        }
+        let points = back_project(intrinsics, camera_to_map, depth_m);
+        let mut hits: Vec<(usize, usize)> = points
+            .iter()
+            .enumerate()
+            .filter_map(|(p, pt)| {
+                let pt = pt.as_ref()?;
+                let (r, q) = self.grid.cell_of(pt[0], pt[2])?;
+                Some((r * self.grid.size_cells + q, p))
+            })
+            .collect();
+        hits.sort_unstable();
+        let cells = self.grid.num_cells();
+        let mut mean = vec![0f32; c];
+        let mut start = 0;
+        while start < hits.len() {
+            let cell = hits[start].0;
+            let mut end = start;
+            mean.iter_mut().for_each(|v| *v = 0.0);
+            while end < hits.len() && hits[end].0 == cell {
+                let p = hits[end].1;
+                for (ch, m) in mean.iter_mut().enumerate() {
+                    *m += latents[ch * n + p];
+                }
+                end += 1;
+            }
+            let count = (end - start) as u32;
+            let nf = count as f32;
+            let old = self.rnr_count[cell];
+            let total = old + count;
+            let (of, tf) = (old as f32, total as f32);
+            for (ch, m) in mean.iter().enumerate() {
+                let frame_mean = m / nf;
+                let w = &mut self.rnr[ch * cells + cell];
+                *w = (frame_mean * nf + *w * of) / tf;
+            }
+            self.rnr_count[cell] = total;
+            start = end;
+        }
+        if self.fusion == FusionMode::RnrCompat && !self.frame_poses.is_empty() {
+            self.rnr_count.iter_mut().filter(|c| **c == 0).for_each(|c| *c = 1);
+        }
+        self.frame_poses.push(*camera_to_map);
+        Ok(())
+    }
+
+    /// Adds one frame's full-resolution depth to the navigation statistics.
+    pub fn accumulate_nav(&mut self, depth_m: &[f32], intrinsics: &Intrinsics, camera_to_map: &Pose) {
+        let floor = -self.nav_config.camera_height_m as f32;
+        let tol = self.nav_config.floor_tolerance_m as f32;
+        let top = floor + self.nav_config.robot_height_m as f32;
+        for pt in back_project(intrinsics, camera_to_map, depth_m).into_iter().flatten() {
+            let Some((r, q)) = self.grid.cell_of(pt[0], pt[2]) else {
+                continue;
+            };
+            let cell = r * self.grid.size_cells + q;
+            let y = pt[1];
+            let nav = &mut self.nav;
+            if nav.point_count[cell] == 0 {
+                nav.height_min_m[cell] = y;
+                nav.height_max_m[cell] = y;
+            } else {
+                nav.height_min_m[cell] = nav.height_min_m[cell].min(y);
+                nav.height_max_m[cell] = nav.height_max_m[cell].max(y);
+            }
+            nav.point_count[cell] += 1;
+            if (y - floor).abs() <= tol {
+                nav.floor_count[cell] += 1;
+            } else if y > floor + tol && y < top {
+                nav.obstacle_count[cell] += 1;
+            }
+        }
+    }
+}
+
+/// Map-frame points of every pixel with a depth reading (RNR-Map's `o + d·depth` in f32, `d = R·d_cam`
+/// summed in order), `None` where depth is 0.
+fn back_project(intrinsics: &Intrinsics, camera_to_map: &Pose, depth_m: &[f32]) -> Vec<Option<[f32; 3]>> {
+    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| camera_to_map[(i, j)] as f32));
+    let o: [f32; 3] = std::array::from_fn(|i| camera_to_map[(i, 3)] as f32);
+    intrinsics
+        .camera_rays()
+        .iter()
+        .zip(depth_m)
+        .map(|(d, &depth)| {
+            if depth <= 0.0 || !depth.is_finite() {
+                return None;
+            }
+            let dw: [f32; 3] = std::array::from_fn(|i| d[0] * r[i][0] + d[1] * r[i][1] + d[2] * r[i][2]);
+            Some(std::array::from_fn(|i| o[i] + dw[i] * depth))
+        })
+        .collect()
+}
+
+/// Input of the encoder for one frame: `[4, R, R]` = RGB in [0, 1] and depth / `depth_max_m` clamped to
+/// [0, 1] (Habitat's normalised depth), resized bilinearly (PyTorch arithmetic) to the encoder resolution.
+pub fn encoder_input(frame: &RgbdFrame, img_res: usize, depth_max_m: f64) -> Vec<f32> {
+    let (h, w) = (frame.height, frame.width);
+    let mut out = resize_bilinear(&frame.rgb, 3, h, w, img_res, img_res);
+    let depth = if (h, w) == (img_res, img_res) {
+        frame.depth_m.clone()
+    } else {
+        resize_depth(&frame.depth_m, h, w, img_res, img_res)
+    };
+    let dmax = depth_max_m as f32;
+    out.extend(depth.iter().map(|d| (d / dmax).clamp(0.0, 1.0)));
+    out
+}
+
+/// Builds a [`LatentMap`] from frames with an RNR-Map model, one frame at a time (a robot) or in batches.
+pub struct MapBuilder<'m> {
+    model: &'m RnrModel,
+    intrinsics: Intrinsics,
+    map: LatentMap,
+}
+
+impl<'m> MapBuilder<'m> {
+    /// Starts a map whose frame is the first camera's pose (yaw only).
+    pub fn new(model: &'m RnrModel, intrinsics: Intrinsics, first_camera_to_world: &Pose, grid: GridSpec, nav_config: NavConfig, fusion: FusionMode) -> Result<Self> {
+        intrinsics.validate()?;
+        validate_rigid(first_camera_to_world)?;
+        let map_to_world = map_frame_from_first_camera(first_camera_to_world);
+        let mut map = LatentMap::new(grid, model.config.latent_dim, map_to_world, nav_config)?;
+        map.rnr_weights = Some(model.weights.clone());
+        map.fusion = fusion;
+        if (grid.cell_size_m - model.config.trained_cell_size_m).abs() > 1e-9 {
+            tracing::warn!(
+                "grid cells of {} m differ from the {} m the RNR decoder was trained with: renders will be wrong",
+                grid.cell_size_m,
+                model.config.trained_cell_size_m
+            );
+        }
+        Ok(MapBuilder { model, intrinsics, map })
+    }
+
+    /// The map built so far.
+    pub fn map(&self) -> &LatentMap {
+        &self.map
+    }
+
+    /// Encodes `frames` (one batch through the encoder) and fuses them in order.
+    pub fn add_frames(&mut self, frames: &[(RgbdFrame, Pose)]) -> Result<()> {
+        if frames.is_empty() {
+            return Ok(());
+        }
+        let cfg = &self.model.config;
+        let res = cfg.img_res;
+        for (i, (f, pose)) in frames.iter().enumerate() {
+            f.validate().map_err(|e| Error::InvalidArgument(format!("frame {} of the batch: {e}", i)))?;
+            validate_rigid(pose)?;
+            if (f.width, f.height) != (self.intrinsics.width as usize, self.intrinsics.height as usize) {
+                return Err(Error::InvalidArgument(format!(
+                    "frame {i} of the batch is {}x{}, the intrinsics say {}x{}",
+                    f.width, f.height, self.intrinsics.width, self.intrinsics.height
+                )));
+            }
+        }
+        let inputs: Vec<f32> = frames
+            .par_iter()
+            .map(|(f, _)| encoder_input(f, res, cfg.depth_max_m))
+            .flatten_iter()
+            .collect();
+        let x = Tensor::from_vec(inputs, (frames.len(), 4, res, res), &Device::Cpu)?;
+        let latents = self.model.encoder.encode(&x)?;
+        let lr = cfg.latent_res();
+        let latents = latents.flatten_all()?.to_vec1::<f32>()?;
+        let per_frame = cfg.latent_dim * lr * lr;
+        let latent_intrinsics = self.intrinsics.scaled_to(lr as u32, lr as u32);
+        let world_to_map = rigid_inverse(&self.map.map_to_world);
+        let (h, w) = (self.intrinsics.height as usize, self.intrinsics.width as usize);
+        for (i, (f, camera_to_world)) in frames.iter().enumerate() {
+            let camera_to_map = world_to_map * camera_to_world;
+            let depth_latent = resize_depth(&f.depth_m, h, w, lr, lr);
+            self.map.splat_latents(&latents[i * per_frame..(i + 1) * per_frame], &depth_latent, &latent_intrinsics, &camera_to_map)?;
+            self.map.accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
+        }
+        Ok(())
+    }
+
+    /// Encodes and fuses one frame.
+    pub fn add_frame(&mut self, frame: RgbdFrame, camera_to_world: Pose) -> Result<()> {
+        self.add_frames(&[(frame, camera_to_world)])
+    }
+
+    /// The finished map.
+    pub fn finish(self) -> LatentMap {
+        self.map
+    }
+}

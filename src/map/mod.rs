@@ -1,0 +1,7 @@
+//! The map: fusion of frames into the latent grid, and its file format.
+
+pub mod file;
+pub mod fusion;
+
+pub use file::{load_map, save_map, MAP_FORMAT};
+pub use fusion::{FusionMode, LatentMap, MapBuilder, NavConfig, NavStats};

@@ -1,0 +1,103 @@
+//! Reading weights: PyTorch zip checkpoints (through candle's pickle reader) and safetensors (mmap), and
+//! converting the former to the latter.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::rnr::RnrVariant;
+use crate::error::{Error, Result};
+
+/// Where a model's weights came from, recorded in map metadata.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WeightsInfo {
+    /// The file the weights were read from, as given.
+    pub path: PathBuf,
+    /// SHA-256 of that file.
+    pub sha256: String,
+    /// The RNR-Map variant, when known.
+    pub variant: Option<RnrVariant>,
+}
+
+/// Loads every tensor of a weights file, by name. `.safetensors` files are memory-mapped; anything else is
+/// read as a PyTorch checkpoint, taking its `state_dict` entry when it has one (the large RNR-Map
+/// checkpoint) or the top-level dict otherwise (the small one).
+pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo)> {
+    if !path.is_file() {
+        return Err(Error::Weights {
+            path: path.into(),
+            msg: "file not found (see the README for where the RNR-Map checkpoints come from)".into(),
+        });
+    }
+    let wrap = |msg: String| Error::Weights {
+        path: path.into(),
+        msg,
+    };
+    let tensors: HashMap<String, Tensor> = if path.extension().is_some_and(|e| e == "safetensors") {
+        candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| wrap(format!("cannot read safetensors: {e}")))?
+    } else {
+        let with_key = candle_core::pickle::read_all_with_key(path, Some("state_dict"));
+        let list = match with_key {
+            Ok(list) if !list.is_empty() => list,
+            _ => candle_core::pickle::read_all_with_key(path, None).map_err(|e| {
+                wrap(format!("cannot read as a PyTorch checkpoint (truncated or not a zip checkpoint?): {e}"))
+            })?,
+        };
+        list.into_iter().collect()
+    };
+    if tensors.is_empty() {
+        return Err(wrap("holds no tensors".into()));
+    }
+    let sha256 = crate::fsutil::sha256_file(path)?;
+    Ok((
+        tensors,
+        WeightsInfo {
+            path: path.into(),
+            sha256,
+            variant: None,
+        },
+    ))
+}
+
+/// Converts a PyTorch checkpoint to safetensors (same tensor names, f32), atomically. Returns the number of
+/// tensors written.
+pub fn convert_to_safetensors(input: &Path, output: &Path) -> Result<usize> {
+    let (tensors, _) = load_tensors(input)?;
+    let mut names: Vec<_> = tensors.keys().cloned().collect();
+    names.sort();
+    let mut buffers = Vec::with_capacity(names.len());
+    for name in &names {
+        let t = tensors[name]
+            .to_dtype(candle_core::DType::F32)?
+            .contiguous()?;
+        let bytes: Vec<u8> = t
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        buffers.push((name.clone(), t.dims().to_vec(), bytes));
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView)> = buffers
+        .iter()
+        .map(|(n, shape, bytes)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| Error::Weights {
+                    path: input.into(),
+                    msg: e.to_string(),
+                })
+        })
+        .collect::<Result<_>>()?;
+    let mut meta = HashMap::new();
+    meta.insert("converted_from".to_string(), input.display().to_string());
+    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| Error::Weights {
+        path: output.into(),
+        msg: e.to_string(),
+    })?;
+    crate::fsutil::write_atomic(output, &bytes)?;
+    Ok(names.len())
+}

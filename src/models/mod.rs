@@ -1,0 +1,11 @@
+//! Networks, reimplemented in candle (and fused by hand where it pays), loaded by name from safetensors or
+//! from the authors' PyTorch checkpoints.
+
+pub mod checkpoint;
+pub mod layers;
+pub mod rnr;
+pub mod rnr_decoder;
+pub mod rnr_encoder;
+
+pub use checkpoint::WeightsInfo;
+pub use rnr::{RnrConfig, RnrModel, RnrVariant};

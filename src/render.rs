@@ -1,0 +1,94 @@
+//! Rendering views from a latent map with the RNR-Map decoder.
+
+use candle_core::{Device, Tensor};
+
+use crate::error::{Error, Result};
+use crate::geometry::pose::{validate_rigid, Pose};
+use crate::geometry::Intrinsics;
+use crate::map::LatentMap;
+use crate::models::rnr_decoder::{march_rays, CellLatents, Ray};
+use crate::models::RnrModel;
+
+/// A rendered view.
+#[derive(Debug, Clone)]
+pub struct RenderedView {
+    /// `[3, rgb_res, rgb_res]` in [0, 1].
+    pub rgb: Vec<f32>,
+    pub rgb_res: usize,
+    /// `[rays_res, rays_res]` expected planar depth, metres.
+    pub depth_m: Vec<f32>,
+    /// `[rays_res, rays_res]` accumulated opacity.
+    pub opacity: Vec<f32>,
+    pub rays_res: usize,
+}
+
+/// Rays of a square 90°-HFOV camera (the camera RNR-Map renders with) at `camera_to_map`.
+pub fn camera_rays(camera_to_map: &Pose, rays_res: usize) -> Vec<Ray> {
+    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| camera_to_map[(i, j)] as f32));
+    let origin: [f32; 3] = std::array::from_fn(|i| camera_to_map[(i, 3)] as f32);
+    Intrinsics::square_90deg(rays_res as u32)
+        .camera_rays()
+        .into_iter()
+        .map(|d| Ray {
+            origin,
+            direction: std::array::from_fn(|i| d[0] * r[i][0] + d[1] * r[i][1] + d[2] * r[i][2]),
+        })
+        .collect()
+}
+
+/// Renders the view of a square 90°-HFOV camera at `camera_to_map` with `rays_res × rays_res` rays (RGB at
+/// `rays_res` for the large model, `2·rays_res` for the small one). Checks that the map was built with the
+/// same weights.
+pub fn render_view(model: &RnrModel, map: &LatentMap, camera_to_map: &Pose, rays_res: usize) -> Result<RenderedView> {
+    validate_rigid(camera_to_map)?;
+    if rays_res == 0 || rays_res > 1024 {
+        return Err(Error::InvalidArgument(format!("render resolution must be in 1..=1024, got {rays_res}")));
+    }
+    if let Some(w) = &map.rnr_weights {
+        if w.sha256 != model.weights.sha256 {
+            return Err(Error::InvalidArgument(format!(
+                "the map was built with RNR weights {} (sha256 {}), but the decoder loaded {} (sha256 {}): \
+                 render with the weights that built the map",
+                w.path.display(),
+                &w.sha256[..12.min(w.sha256.len())],
+                model.weights.path.display(),
+                &model.weights.sha256[..12.min(model.weights.sha256.len())]
+            )));
+        }
+    }
+    if map.latent_dim != model.config.latent_dim {
+        return Err(Error::InvalidArgument(format!(
+            "map has {}-d codes, the decoder expects {}",
+            map.latent_dim, model.config.latent_dim
+        )));
+    }
+    let cells = map.rnr_cell_major();
+    let grid = CellLatents {
+        size_cells: map.grid.size_cells,
+        channels: map.latent_dim,
+        data: &cells,
+        half_extent_m: map.grid.half_extent_m() as f32,
+    };
+    Ok(render_rays_grid(model, &grid, camera_to_map, rays_res)?)
+}
+
+/// Renders from a cell-major latent grid (see [`render_view`]).
+pub fn render_rays_grid(model: &RnrModel, grid: &CellLatents, camera_to_map: &Pose, rays_res: usize) -> Result<RenderedView> {
+    let rays = camera_rays(camera_to_map, rays_res);
+    let out = march_rays(&model.mlp, &model.config, grid, &rays);
+    let ch = model.mlp.feature_dim();
+    // [R·R, C] → [C, R, R]
+    let feats = Tensor::from_vec(out.features, (rays_res * rays_res, ch), &Device::Cpu)?
+        .t()?
+        .reshape((ch, rays_res, rays_res))?
+        .contiguous()?;
+    let rgb = model.head.forward(&feats)?;
+    let rgb_res = rgb.dim(1)?;
+    Ok(RenderedView {
+        rgb: rgb.flatten_all()?.to_vec1::<f32>()?,
+        rgb_res,
+        depth_m: out.depth_m,
+        opacity: out.opacity,
+        rays_res,
+    })
+}

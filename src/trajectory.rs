@@ -1,0 +1,319 @@
+//! The `lernr-trajectory/1` format: RGB-D frames with camera poses.
+//!
+//! A folder holding `trajectory.json`:
+//! ```json
+//! { "format": "lernr-trajectory/1",
+//!   "intrinsics": { "width": 128, "height": 128, "fx": 64.0, "fy": 64.0, "cx": 64.0, "cy": 64.0 },
+//!   "depth_scale": 1000.0,
+//!   "frames": [ { "rgb": "rgb/000000.png", "depth": "depth/000000.png",
+//!                 "camera_to_world": [16 numbers, row-major 4x4] } ] }
+//! ```
+//! RGB: 8-bit PNG or JPEG. Depth: 16-bit PNG, `depth_scale` units per metre, 0 = no reading, planar (along -z).
+//! Camera axes x right, y up, looking along -z; world y is up. Paths are relative to the folder.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
+use crate::geometry::Intrinsics;
+
+/// The format tag of `trajectory.json`.
+pub const TRAJECTORY_FORMAT: &str = "lernr-trajectory/1";
+/// The file name inside a trajectory folder.
+pub const TRAJECTORY_FILE: &str = "trajectory.json";
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct TrajectoryJson {
+    format: String,
+    intrinsics: Intrinsics,
+    depth_scale: f64,
+    frames: Vec<FrameJson>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct FrameJson {
+    rgb: String,
+    depth: String,
+    camera_to_world: Vec<f64>,
+}
+
+/// One RGB-D observation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RgbdFrame {
+    pub width: usize,
+    pub height: usize,
+    /// `[3, H, W]` colour in [0, 1].
+    pub rgb: Vec<f32>,
+    /// `[H, W]` planar depth in metres; 0 = no reading.
+    pub depth_m: Vec<f32>,
+}
+
+impl RgbdFrame {
+    /// Checks buffer sizes and that depth is finite and non-negative.
+    pub fn validate(&self) -> Result<()> {
+        let n = self.width * self.height;
+        if n == 0 || self.rgb.len() != 3 * n || self.depth_m.len() != n {
+            return Err(Error::InvalidArgument(format!(
+                "frame of {}x{} needs {} RGB and {} depth values, got {} and {}",
+                self.width,
+                self.height,
+                3 * n,
+                n,
+                self.rgb.len(),
+                self.depth_m.len()
+            )));
+        }
+        if self.depth_m.iter().any(|d| !d.is_finite() || *d < 0.0) {
+            return Err(Error::InvalidArgument(
+                "depth must be finite and >= 0 metres (0 = no reading)".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Where one frame's files are and its pose.
+#[derive(Debug, Clone)]
+pub struct FrameRecord {
+    pub rgb_path: PathBuf,
+    pub depth_path: PathBuf,
+    pub camera_to_world: Pose,
+}
+
+/// An opened, validated trajectory folder. Frames are loaded on demand with [`Trajectory::load_frame`].
+#[derive(Debug, Clone)]
+pub struct Trajectory {
+    pub root: PathBuf,
+    pub intrinsics: Intrinsics,
+    /// Depth PNG units per metre.
+    pub depth_scale: f64,
+    pub frames: Vec<FrameRecord>,
+}
+
+impl Trajectory {
+    /// Opens `dir/trajectory.json` and validates it: format tag, intrinsics, depth scale, at least one
+    /// frame, every pose a finite rigid transform, every referenced file present.
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
+        let root = dir.as_ref().to_path_buf();
+        let json_path = root.join(TRAJECTORY_FILE);
+        let bad = |msg: String| Error::Trajectory {
+            path: json_path.clone(),
+            msg,
+        };
+        let text = std::fs::read_to_string(&json_path).map_err(|e| Error::io(&json_path, e))?;
+        let parsed: TrajectoryJson =
+            serde_json::from_str(&text).map_err(|e| bad(format!("invalid JSON: {e}")))?;
+        if parsed.format != TRAJECTORY_FORMAT {
+            return Err(bad(format!(
+                "format is '{}', expected '{TRAJECTORY_FORMAT}'",
+                parsed.format
+            )));
+        }
+        parsed
+            .intrinsics
+            .validate()
+            .map_err(|e| bad(e.to_string()))?;
+        if !(parsed.depth_scale.is_finite() && parsed.depth_scale > 0.0) {
+            return Err(bad(format!(
+                "depth_scale must be a positive number of units per metre, got {}",
+                parsed.depth_scale
+            )));
+        }
+        if parsed.frames.is_empty() {
+            return Err(bad("the trajectory has no frames".into()));
+        }
+        let mut frames = Vec::with_capacity(parsed.frames.len());
+        for (index, f) in parsed.frames.iter().enumerate() {
+            let camera_to_world = pose_from_row_major(&f.camera_to_world).map_err(|e| Error::Frame {
+                index,
+                path: json_path.clone(),
+                msg: format!("camera_to_world: {e}"),
+            })?;
+            let rgb_path = root.join(&f.rgb);
+            let depth_path = root.join(&f.depth);
+            for p in [&rgb_path, &depth_path] {
+                if !p.is_file() {
+                    return Err(Error::Frame {
+                        index,
+                        path: p.clone(),
+                        msg: "file is missing".into(),
+                    });
+                }
+            }
+            frames.push(FrameRecord {
+                rgb_path,
+                depth_path,
+                camera_to_world,
+            });
+        }
+        Ok(Trajectory {
+            root,
+            intrinsics: parsed.intrinsics,
+            depth_scale: parsed.depth_scale,
+            frames,
+        })
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Always false for an opened trajectory (empty ones are rejected).
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Loads frame `index`: RGB to [0, 1], depth to metres. Checks both images have the intrinsics' size and
+    /// that depth is a 16-bit single-channel PNG.
+    pub fn load_frame(&self, index: usize) -> Result<RgbdFrame> {
+        let rec = self.frames.get(index).ok_or_else(|| {
+            Error::InvalidArgument(format!("frame {index} out of range (trajectory has {})", self.len()))
+        })?;
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let frame_err = |path: &Path, msg: String| Error::Frame {
+            index,
+            path: path.to_path_buf(),
+            msg,
+        };
+        let rgb_img = image::open(&rec.rgb_path)
+            .map_err(|e| frame_err(&rec.rgb_path, format!("cannot decode RGB image: {e}")))?;
+        let rgb_img = match rgb_img {
+            image::DynamicImage::ImageRgb8(i) => i,
+            image::DynamicImage::ImageRgba8(i) => image::DynamicImage::ImageRgba8(i).to_rgb8(),
+            other => {
+                return Err(frame_err(
+                    &rec.rgb_path,
+                    format!("expected an 8-bit RGB image, got {:?}", other.color()),
+                ))
+            }
+        };
+        if rgb_img.dimensions() != (w, h) {
+            return Err(frame_err(
+                &rec.rgb_path,
+                format!(
+                    "RGB is {}x{}, the intrinsics say {w}x{h}",
+                    rgb_img.width(),
+                    rgb_img.height()
+                ),
+            ));
+        }
+        let depth_img = image::open(&rec.depth_path)
+            .map_err(|e| frame_err(&rec.depth_path, format!("cannot decode depth image: {e}")))?;
+        let depth_img = match depth_img {
+            image::DynamicImage::ImageLuma16(i) => i,
+            other => {
+                return Err(frame_err(
+                    &rec.depth_path,
+                    format!(
+                        "depth must be a 16-bit single-channel PNG, got {:?}",
+                        other.color()
+                    ),
+                ))
+            }
+        };
+        if depth_img.dimensions() != (w, h) {
+            return Err(frame_err(
+                &rec.depth_path,
+                format!(
+                    "depth is {}x{}, the intrinsics say {w}x{h}",
+                    depth_img.width(),
+                    depth_img.height()
+                ),
+            ));
+        }
+        let (w, h) = (w as usize, h as usize);
+        let n = w * h;
+        let mut rgb = vec![0f32; 3 * n];
+        for (i, px) in rgb_img.pixels().enumerate() {
+            for c in 0..3 {
+                rgb[c * n + i] = px[c] as f32 / 255.0;
+            }
+        }
+        let scale = self.depth_scale as f32;
+        let depth_m = depth_img.pixels().map(|p| p[0] as f32 / scale).collect();
+        Ok(RgbdFrame {
+            width: w,
+            height: h,
+            rgb,
+            depth_m,
+        })
+    }
+}
+
+/// Writes a `lernr-trajectory/1` folder frame by frame; `finish` writes `trajectory.json` atomically.
+pub struct TrajectoryWriter {
+    root: PathBuf,
+    intrinsics: Intrinsics,
+    depth_scale: f64,
+    frames: Vec<FrameJson>,
+}
+
+impl TrajectoryWriter {
+    /// Creates `dir/rgb` and `dir/depth`.
+    pub fn create(dir: impl AsRef<Path>, intrinsics: Intrinsics, depth_scale: f64) -> Result<Self> {
+        intrinsics.validate()?;
+        if !(depth_scale.is_finite() && depth_scale > 0.0) {
+            return Err(Error::InvalidArgument(format!("depth_scale must be > 0, got {depth_scale}")));
+        }
+        let root = dir.as_ref().to_path_buf();
+        for sub in ["rgb", "depth"] {
+            let p = root.join(sub);
+            std::fs::create_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+        }
+        Ok(TrajectoryWriter {
+            root,
+            intrinsics,
+            depth_scale,
+            frames: Vec::new(),
+        })
+    }
+
+    /// Writes one frame's PNGs (RGB 8-bit, depth 16-bit in `depth_scale` units) and records its pose.
+    pub fn push(&mut self, frame: &RgbdFrame, camera_to_world: &Pose) -> Result<()> {
+        frame.validate()?;
+        crate::geometry::pose::validate_rigid(camera_to_world)?;
+        if (frame.width, frame.height) != (self.intrinsics.width as usize, self.intrinsics.height as usize) {
+            return Err(Error::InvalidArgument(format!(
+                "frame is {}x{}, the trajectory's intrinsics are {}x{}",
+                frame.width, frame.height, self.intrinsics.width, self.intrinsics.height
+            )));
+        }
+        let i = self.frames.len();
+        let rgb = format!("rgb/{i:06}.png");
+        let depth = format!("depth/{i:06}.png");
+        crate::imageops::save_rgb_png(&self.root.join(&rgb), &frame.rgb, frame.height, frame.width)?;
+        crate::imageops::save_depth_png(
+            &self.root.join(&depth),
+            &frame.depth_m,
+            frame.height,
+            frame.width,
+            self.depth_scale,
+        )?;
+        self.frames.push(FrameJson {
+            rgb,
+            depth,
+            camera_to_world: pose_to_row_major(camera_to_world).to_vec(),
+        });
+        Ok(())
+    }
+
+    /// Writes `trajectory.json`; returns its path.
+    pub fn finish(self) -> Result<PathBuf> {
+        let json = TrajectoryJson {
+            format: TRAJECTORY_FORMAT.into(),
+            intrinsics: self.intrinsics,
+            depth_scale: self.depth_scale,
+            frames: self.frames,
+        };
+        let path = self.root.join(TRAJECTORY_FILE);
+        let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Trajectory {
+            path: path.clone(),
+            msg: e.to_string(),
+        })?;
+        crate::fsutil::write_atomic(&path, text.as_bytes())?;
+        Ok(path)
+    }
+}

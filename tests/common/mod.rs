@@ -1,0 +1,72 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use lernr::geometry::pose::Pose;
+
+/// `../shared` beside the checkout (or `$LERNR_SHARED`). Returns `None` (the caller skips) when it is
+/// missing outside CI; under CI (`CI=true`) a missing folder fails the test.
+pub fn shared_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("LERNR_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+    if dir.join("README.md").is_file() {
+        return Some(dir);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!("{} is missing: CI must have ../shared beside the checkout", dir.display());
+    }
+    eprintln!("skipping: {} not found (set LERNR_SHARED)", dir.display());
+    None
+}
+
+/// A fixture's tensors as f32 vectors with shapes.
+pub struct Fixture {
+    pub tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+impl Fixture {
+    pub fn load(path: &std::path::Path) -> Fixture {
+        let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let st = safetensors::SafeTensors::deserialize(&bytes).expect("fixture is safetensors");
+        let mut tensors = HashMap::new();
+        for (name, view) in st.tensors() {
+            let data: Vec<f32> = match view.dtype() {
+                safetensors::Dtype::F32 => view
+                    .data()
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                safetensors::Dtype::I32 => view
+                    .data()
+                    .chunks_exact(4)
+                    .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
+                    .collect(),
+                other => panic!("unexpected dtype {other:?} for {name}"),
+            };
+            tensors.insert(name, (view.shape().to_vec(), data));
+        }
+        Fixture { tensors }
+    }
+
+    pub fn get(&self, name: &str) -> &[f32] {
+        &self.tensors.get(name).unwrap_or_else(|| panic!("fixture lacks {name}")).1
+    }
+
+    pub fn shape(&self, name: &str) -> &[usize] {
+        &self.tensors[name].0
+    }
+
+    /// The i-th 4x4 matrix of a [N,4,4] (or [4,4]) tensor.
+    pub fn matrix(&self, name: &str, i: usize) -> Pose {
+        let v = &self.get(name)[i * 16..(i + 1) * 16];
+        Pose::from_fn(|r, c| v[r * 4 + c] as f64)
+    }
+}
+
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "length mismatch");
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
