@@ -10,7 +10,6 @@
 //! Navigation statistics come from the full-resolution depth: per cell the number of points, the number at
 //! floor level, the number between floor and robot height (obstacles), and min/max height.
 
-use candle_core::{Device, Tensor};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -318,10 +317,7 @@ impl<'m> MapBuilder<'m> {
             .map(|(f, _)| encoder_input(f, res, cfg.depth_max_m))
             .flatten_iter()
             .collect();
-        let x = Tensor::from_vec(inputs, (frames.len(), 4, res, res), &Device::Cpu)?;
-        let latents = self.model.encoder.encode(&x)?;
-        let lr = cfg.latent_res();
-        let latents = latents.flatten_all()?.to_vec1::<f32>()?;
+        let (latents, lr, _) = self.model.encoder.encode_planar(&inputs, frames.len(), res, res);
         let per_frame = cfg.latent_dim * lr * lr;
         let latent_intrinsics = self.intrinsics.scaled_to(lr as u32, lr as u32);
         let world_to_map = rigid_inverse(&self.map.map_to_world);

@@ -2,6 +2,7 @@
 //! from the authors' PyTorch checkpoints.
 
 pub mod checkpoint;
+pub mod kernels;
 pub mod layers;
 pub mod rnr;
 pub mod rnr_decoder;

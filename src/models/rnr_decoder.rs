@@ -21,37 +21,10 @@ const MOD_EPS: f32 = 1e-8;
 /// Samples per work unit of the fused MLP (a multiple of the samples per ray keeps rays whole).
 const RAYS_PER_CHUNK: usize = 8;
 
-/// Row-major `c[m×n] (+)= a[m×k] · b`, where `b` is given by its strides (`b_rs` between rows of k,
-/// `b_cs` between columns of n). Single-threaded: callers parallelise across chunks.
+/// Row-major `c (+)= a · B` for the decoder's single-threaded chunks (`a` rows contiguous).
 #[allow(clippy::too_many_arguments)]
 fn sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_rs: usize, b_cs: usize, c: &mut [f32], accumulate: bool) {
-    debug_assert!(a.len() >= m * k && c.len() >= m * n);
-    debug_assert!(b.len() > (k - 1) * b_rs + (n - 1) * b_cs);
-    // SAFETY: the slices cover every element addressed by the given shapes and strides (checked above in
-    // debug builds; all call sites pass buffers sized from the same m, n, k).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            1,
-            k as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        )
-    }
+    super::kernels::sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, 1)
 }
 
 /// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.

@@ -1,76 +1,68 @@
 //! The RNR-Map encoder: RGB-D frame → grid of 32-d pixel latents at half resolution.
 //!
 //! `conv_in (3×3, 4→64) → ConvResBlock2d(64→128, downsample) → conv_out (1×1, 128→32)`, StyleGAN2 layers
-//! with equalized learning rate (RNR-Map `gsn/common/encoder.py`). [`RnrEncoder::forward`] returns the raw
-//! output; [`RnrEncoder::encode`] L2-normalises every pixel latent over channels as `embed_obs` does.
+//! with equalized learning rate (RNR-Map `gsn/common/encoder.py`):
+//! ```text
+//! h    = lrelu(conv3x3(x) + b)                                   conv_in
+//! main = lrelu(conv3x3_s2(blur_p2(lrelu(conv3x3(h) + b1))) + b2)  ConvResBlock2d.conv1, conv2
+//! skip = conv1x1_s2(blur_p1(h))                                   ConvResBlock2d.skip
+//! out  = conv1x1((main + skip) / √2) + b                          conv_out
+//! ```
+//! with `lrelu(x) = leaky_relu(x, 0.2)·√2` and `blur` the `[1,3,3,1]⊗[1,3,3,1]/64` FIR. The convolutions run as
+//! SIMD GEMMs on planar buffers ([`super::kernels`]); frames of a batch run in parallel.
+//! [`RnrEncoder::forward`] returns the raw output; [`RnrEncoder::encode`] L2-normalises every pixel latent over
+//! channels as `embed_obs` does.
 
-use candle_core::{Module, Tensor, D};
+use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
 
-use super::layers::{Blur, EqualConv2d, FusedLeakyRelu};
+use super::kernels::{bias_leaky_relu, blur_separable, separable_factor, ConvKernel, WinogradKernel};
 use super::rnr::RnrConfig;
 
-/// `EqualConv2d (+ blur before a stride-2 conv) + FusedLeakyReLU`: GSN's `ConvLayer2d`.
+/// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
 #[derive(Debug, Clone)]
-struct ConvLayer {
-    blur: Option<Blur>,
-    conv: EqualConv2d,
-    act: Option<FusedLeakyRelu>,
+struct EqConv {
+    kernel: ConvKernel,
+    bias: Option<Vec<f32>>,
 }
 
-impl ConvLayer {
-    /// Same-resolution conv: `vb.0` conv, `vb.1` activation (when `activate`).
-    fn plain(vb: VarBuilder, in_ch: usize, out_ch: usize, k: usize, activate: bool) -> candle_core::Result<Self> {
-        let conv = EqualConv2d::new(vb.pp("0"), in_ch, out_ch, k, 1, k / 2, !activate)?;
-        let act = if activate {
-            Some(FusedLeakyRelu::new(vb.pp("1"), out_ch)?)
-        } else {
-            None
+impl EqConv {
+    fn load(vb_weight: VarBuilder, vb_bias: Option<(VarBuilder, &str)>, in_ch: usize, out_ch: usize, k: usize) -> candle_core::Result<Self> {
+        let scale = 1.0 / ((in_ch * k * k) as f64).sqrt();
+        let w = (vb_weight.get((out_ch, in_ch, k, k), "weight")? * scale)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let bias = match vb_bias {
+            Some((vb, name)) => Some(vb.get(out_ch, name)?.to_vec1::<f32>()?),
+            None => None,
         };
-        Ok(ConvLayer { blur: None, conv, act })
-    }
-
-    /// Blur then stride-2 conv: `vb.0` blur, `vb.1` conv, `vb.2` activation (when `activate`).
-    /// Blur padding `p = (4 - 2) + (k - 1)` split evenly, as GSN.
-    fn downsample(vb: VarBuilder, in_ch: usize, out_ch: usize, k: usize, activate: bool) -> candle_core::Result<Self> {
-        let pad = (2 + (k - 1)) / 2;
-        let blur = Blur::new(vb.pp("0"), 4, pad)?;
-        let conv = EqualConv2d::new(vb.pp("1"), in_ch, out_ch, k, 2, 0, false)?;
-        let act = if activate {
-            Some(FusedLeakyRelu::new(vb.pp("2"), out_ch)?)
-        } else {
-            None
-        };
-        Ok(ConvLayer {
-            blur: Some(blur),
-            conv,
-            act,
+        Ok(EqConv {
+            kernel: ConvKernel::new(&w, out_ch, in_ch, k),
+            bias,
         })
     }
 }
 
-impl Module for ConvLayer {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let x = match &self.blur {
-            Some(b) => b.forward(x)?,
-            None => x.clone(),
-        };
-        let x = self.conv.forward(&x)?;
-        match &self.act {
-            Some(a) => a.forward(&x),
-            None => Ok(x),
-        }
-    }
+fn load_blur(vb: VarBuilder) -> candle_core::Result<Vec<f32>> {
+    let k = vb.get((4, 4), "kernel")?.flatten_all()?.to_vec1::<f32>()?;
+    separable_factor(&k, 4).ok_or_else(|| candle_core::Error::Msg(format!("{}: blur kernel is not separable", vb.prefix())))
 }
 
 /// The RNR-Map encoder (`encoder.*` in the checkpoints).
 #[derive(Debug, Clone)]
 pub struct RnrEncoder {
-    conv_in: ConvLayer,
-    res_conv1: ConvLayer,
-    res_conv2: ConvLayer,
-    res_skip: ConvLayer,
-    conv_out: ConvLayer,
+    conv_in: EqConv,
+    conv1: EqConv,
+    /// `conv1` (3 × 3, 64 → 64, the encoder's heaviest layer) by Winograd F(2×2, 3×3).
+    conv1_winograd: WinogradKernel,
+    conv2_blur: Vec<f32>,
+    conv2: EqConv,
+    skip_blur: Vec<f32>,
+    skip: EqConv,
+    conv_out: EqConv,
+    in_channels: usize,
+    out_channels: usize,
     in_res: usize,
 }
 
@@ -84,40 +76,113 @@ impl RnrEncoder {
             cfg.latent_dim,
         );
         let block = vb.pp("layers.0");
+        let conv1_scaled = (block.pp("conv1.0").get((c_mid, c_mid, 3, 3), "weight")? * (1.0 / ((c_mid * 9) as f64).sqrt()))?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         Ok(RnrEncoder {
-            conv_in: ConvLayer::plain(vb.pp("conv_in"), c_in, c_mid, 3, true)?,
-            res_conv1: ConvLayer::plain(block.pp("conv1"), c_mid, c_mid, 3, true)?,
-            res_conv2: ConvLayer::downsample(block.pp("conv2"), c_mid, c_max, 3, true)?,
-            res_skip: ConvLayer::downsample(block.pp("skip"), c_mid, c_max, 1, false)?,
-            conv_out: ConvLayer::plain(vb.pp("conv_out"), c_max, c_out, 1, false)?,
+            conv1_winograd: WinogradKernel::new(&conv1_scaled, c_mid, c_mid),
+            conv_in: EqConv::load(vb.pp("conv_in.0"), Some((vb.pp("conv_in.1"), "bias")), c_in, c_mid, 3)?,
+            conv1: EqConv::load(block.pp("conv1.0"), Some((block.pp("conv1.1"), "bias")), c_mid, c_mid, 3)?,
+            conv2_blur: load_blur(block.pp("conv2.0"))?,
+            conv2: EqConv::load(block.pp("conv2.1"), Some((block.pp("conv2.2"), "bias")), c_mid, c_max, 3)?,
+            skip_blur: load_blur(block.pp("skip.0"))?,
+            skip: EqConv::load(block.pp("skip.1"), None, c_mid, c_max, 1)?,
+            conv_out: EqConv::load(vb.pp("conv_out.0"), Some((vb.pp("conv_out.0"), "bias")), c_max, c_out, 1)?,
+            in_channels: c_in,
+            out_channels: c_out,
             in_res: cfg.img_res,
         })
     }
 
-    /// Input resolution (pixels per side) the encoder expects.
+    /// Input resolution (pixels per side) the encoder was trained at.
     pub fn input_resolution(&self) -> usize {
         self.in_res
     }
 
+    /// Raw output `[32, H/2, W/2]` of one planar frame `[4, H, W]`; `threads` for the GEMMs.
+    pub fn forward_frame(&self, x: &[f32], h: usize, w: usize, threads: usize) -> (Vec<f32>, usize, usize) {
+        let (mut h0, hh, hw) = self.conv_in.kernel.forward(x, h, w, 1, 1, threads);
+        bias_leaky_relu(&mut h0, self.conv_in.bias.as_deref().unwrap_or_default(), hh * hw);
+        let c_mid = self.conv1.kernel.in_ch;
+        // main path
+        let mut a = if hh % 2 == 0 && hw % 2 == 0 {
+            self.conv1_winograd.forward(&h0, hh, hw, threads)
+        } else {
+            self.conv1.kernel.forward(&h0, hh, hw, 1, 1, threads).0
+        };
+        bias_leaky_relu(&mut a, self.conv1.bias.as_deref().unwrap_or_default(), hh * hw);
+        let (ab, bh, bw) = blur_separable(&a, c_mid, hh, hw, &self.conv2_blur, 2, 1);
+        let (mut main, oh, ow) = self.conv2.kernel.forward(&ab, bh, bw, 2, 0, threads);
+        bias_leaky_relu(&mut main, self.conv2.bias.as_deref().unwrap_or_default(), oh * ow);
+        // skip path: blur then every other pixel, then 1×1
+        let (sb, sh, sw) = blur_separable(&h0, c_mid, hh, hw, &self.skip_blur, 1, 2);
+        debug_assert_eq!((sh, sw), (oh, ow));
+        let (skip, _, _) = self.skip.kernel.forward(&sb, sh, sw, 1, 0, threads);
+        let inv_sqrt2 = std::f32::consts::FRAC_1_SQRT_2;
+        main.par_iter_mut().zip(skip.par_iter()).for_each(|(m, s)| *m = (*m + s) * inv_sqrt2);
+        let (mut out, _, _) = self.conv_out.kernel.forward(&main, oh, ow, 1, 0, threads);
+        if let Some(b) = &self.conv_out.bias {
+            out.par_chunks_mut(oh * ow).zip(b.par_iter()).for_each(|(p, b)| p.iter_mut().for_each(|v| *v += b));
+        }
+        (out, oh, ow)
+    }
+
+    /// Raw outputs of `b` planar frames `[b, 4, h, w]` (flattened): frames run in parallel, or one frame with
+    /// parallel GEMMs. Returns `([b, 32, h/2, w/2], h/2, w/2)`.
+    pub fn forward_planar(&self, data: &[f32], b: usize, h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+        let per = self.in_channels * h * w;
+        assert_eq!(data.len(), b * per, "encoder input size");
+        let outputs: Vec<(Vec<f32>, usize, usize)> = if b == 1 {
+            vec![self.forward_frame(data, h, w, rayon::current_num_threads())]
+        } else {
+            data.par_chunks(per).map(|f| self.forward_frame(f, h, w, 1)).collect()
+        };
+        let (oh, ow) = (outputs[0].1, outputs[0].2);
+        (outputs.into_iter().flat_map(|o| o.0).collect(), oh, ow)
+    }
+
+    /// Unit-norm pixel latents of `b` planar frames (`F.normalize` over channels, eps 1e-12), laid out
+    /// `[b, 32, h/2, w/2]`.
+    pub fn encode_planar(&self, data: &[f32], b: usize, h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+        let (mut out, oh, ow) = self.forward_planar(data, b, h, w);
+        let (c, n) = (self.out_channels, oh * ow);
+        out.par_chunks_mut(c * n).for_each(|frame| {
+            let mut norm = vec![0f32; n];
+            for plane in frame.chunks_exact(n) {
+                for (acc, v) in norm.iter_mut().zip(plane) {
+                    *acc += v * v;
+                }
+            }
+            norm.iter_mut().for_each(|v| *v = 1.0 / v.sqrt().max(1e-12));
+            for plane in frame.chunks_exact_mut(n) {
+                for (v, inv) in plane.iter_mut().zip(&norm) {
+                    *v *= inv;
+                }
+            }
+        });
+        (out, oh, ow)
+    }
+
+    fn check_input(&self, x: &Tensor) -> candle_core::Result<(usize, usize, usize, Vec<f32>)> {
+        let (b, c, h, w) = x.dims4()?;
+        if c != self.in_channels {
+            candle_core::bail!("encoder expects {} input channels, got {c}", self.in_channels);
+        }
+        let data = x.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+        Ok((b, h, w, data))
+    }
+
     /// Raw encoder output `[B, 32, H/2, W/2]` of `[B, 4, H, W]` input (`R, G, B` in [0, 1], depth / 10 m).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.conv_in.forward(x)?;
-        let main = self.res_conv2.forward(&self.res_conv1.forward(&h)?)?;
-        let skip = self.res_skip.forward(&h)?;
-        let h = ((main + skip)? * std::f64::consts::FRAC_1_SQRT_2)?;
-        self.conv_out.forward(&h)
+        let (b, h, w, data) = self.check_input(x)?;
+        let (out, oh, ow) = self.forward_planar(&data, b, h, w);
+        Tensor::from_vec(out, (b, self.out_channels, oh, ow), &Device::Cpu)
     }
 
-    /// Unit-norm pixel latents `[B, 32, H/2, W/2]` (`F.normalize` over channels, eps 1e-12).
+    /// Unit-norm pixel latents `[B, 32, H/2, W/2]` (see [`RnrEncoder::encode_planar`]).
     pub fn encode(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let raw = self.forward(x)?;
-        let norm = raw.sqr()?.sum_keepdim(1)?.sqrt()?.maximum(1e-12)?;
-        raw.broadcast_div(&norm)
+        let (b, h, w, data) = self.check_input(x)?;
+        let (out, oh, ow) = self.encode_planar(&data, b, h, w);
+        Tensor::from_vec(out, (b, self.out_channels, oh, ow), &Device::Cpu)
     }
-}
-
-/// L2-normalises `[.., C]` rows (used where latents are laid out channel-last).
-pub fn l2_normalize_last(x: &Tensor) -> candle_core::Result<Tensor> {
-    let norm = x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-12)?;
-    x.broadcast_div(&norm)
 }
