@@ -53,7 +53,15 @@ fn benches(c: &mut Criterion) {
     let frames = fixture_frames();
     let intr = Intrinsics::square_90deg(128);
     let new_builder = || {
-        MapBuilder::new(&model, intr, &frames[0].1, GridSpec::default(), NavConfig::default(), FusionMode::Mean).unwrap()
+        MapBuilder::new(
+            &model,
+            intr,
+            &frames[0].1,
+            GridSpec::default(),
+            NavConfig::default(),
+            FusionMode::Mean,
+        )
+        .unwrap()
     };
     let mut builder = new_builder();
     c.bench_function("encode_splat_128", |b| {

@@ -52,7 +52,13 @@ pub fn resize_bilinear(
 /// Bilinear resize of a depth image `[H, W]` (metres, 0 = no reading) like [`resize_bilinear`], except that an
 /// output pixel is 0 (no reading) when any source pixel with non-zero weight has no reading: missing depth is
 /// never blended into valid depth.
-pub fn resize_depth(depth_m: &[f32], height: usize, width: usize, out_h: usize, out_w: usize) -> Vec<f32> {
+pub fn resize_depth(
+    depth_m: &[f32],
+    height: usize,
+    width: usize,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
     let ty = bilinear_taps(height, out_h);
     let tx = bilinear_taps(width, out_w);
     let mut out = vec![0f32; out_h * out_w];
@@ -67,7 +73,8 @@ pub fn resize_depth(depth_m: &[f32], height: usize, width: usize, out_h: usize, 
             if taps.iter().any(|&(d, w)| w > 0.0 && d <= 0.0) {
                 continue;
             }
-            out[oy * out_w + ox] = h0 * (w0 * taps[0].0 + w1 * taps[1].0) + h1 * (w0 * taps[2].0 + w1 * taps[3].0);
+            out[oy * out_w + ox] =
+                h0 * (w0 * taps[0].0 + w1 * taps[1].0) + h1 * (w0 * taps[2].0 + w1 * taps[3].0);
         }
     }
     out
@@ -91,17 +98,33 @@ pub fn save_rgb_png(path: &Path, data: &[f32], height: usize, width: usize) -> R
 }
 
 /// Saves a depth image `[H, W]` in metres as a 16-bit PNG with `depth_scale` units per metre (0 = no reading).
-pub fn save_depth_png(path: &Path, depth_m: &[f32], height: usize, width: usize, depth_scale: f64) -> Result<()> {
-    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(width as u32, height as u32, |x, y| {
-        let d = depth_m[y as usize * width + x as usize] as f64 * depth_scale;
-        image::Luma([d.round().clamp(0.0, u16::MAX as f64) as u16])
-    });
+pub fn save_depth_png(
+    path: &Path,
+    depth_m: &[f32],
+    height: usize,
+    width: usize,
+    depth_scale: f64,
+) -> Result<()> {
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(
+        width as u32,
+        height as u32,
+        |x, y| {
+            let d = depth_m[y as usize * width + x as usize] as f64 * depth_scale;
+            image::Luma([d.round().clamp(0.0, u16::MAX as f64) as u16])
+        },
+    );
     img.save(path).map_err(|e| image_error(path, e))
 }
 
 /// Saves depth in metres as an 8-bit colour-mapped PNG for people (near = bright yellow, far = dark blue,
 /// `max_depth_m` and beyond = darkest).
-pub fn save_depth_preview_png(path: &Path, depth_m: &[f32], height: usize, width: usize, max_depth_m: f32) -> Result<()> {
+pub fn save_depth_preview_png(
+    path: &Path,
+    depth_m: &[f32],
+    height: usize,
+    width: usize,
+    max_depth_m: f32,
+) -> Result<()> {
     let img = image::RgbImage::from_fn(width as u32, height as u32, |x, y| {
         let t = (depth_m[y as usize * width + x as usize] / max_depth_m).clamp(0.0, 1.0);
         image::Rgb(crate::viz::colormap(1.0 - t))

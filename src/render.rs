@@ -24,7 +24,8 @@ pub struct RenderedView {
 
 /// Rays of a square 90°-HFOV camera (the camera RNR-Map renders with) at `camera_to_map`.
 pub fn camera_rays(camera_to_map: &Pose, rays_res: usize) -> Vec<Ray> {
-    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| camera_to_map[(i, j)] as f32));
+    let r: [[f32; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|j| camera_to_map[(i, j)] as f32));
     let origin: [f32; 3] = std::array::from_fn(|i| camera_to_map[(i, 3)] as f32);
     Intrinsics::square_90deg(rays_res as u32)
         .camera_rays()
@@ -39,10 +40,17 @@ pub fn camera_rays(camera_to_map: &Pose, rays_res: usize) -> Vec<Ray> {
 /// Renders the view of a square 90°-HFOV camera at `camera_to_map` with `rays_res × rays_res` rays (RGB at
 /// `rays_res` for the large model, `2·rays_res` for the small one). Checks that the map was built with the
 /// same weights.
-pub fn render_view(model: &RnrModel, map: &LatentMap, camera_to_map: &Pose, rays_res: usize) -> Result<RenderedView> {
+pub fn render_view(
+    model: &RnrModel,
+    map: &LatentMap,
+    camera_to_map: &Pose,
+    rays_res: usize,
+) -> Result<RenderedView> {
     validate_rigid(camera_to_map)?;
     if rays_res == 0 || rays_res > 1024 {
-        return Err(Error::InvalidArgument(format!("render resolution must be in 1..=1024, got {rays_res}")));
+        return Err(Error::InvalidArgument(format!(
+            "render resolution must be in 1..=1024, got {rays_res}"
+        )));
     }
     if let Some(w) = &map.rnr_weights {
         if w.sha256 != model.weights.sha256 {
@@ -73,7 +81,12 @@ pub fn render_view(model: &RnrModel, map: &LatentMap, camera_to_map: &Pose, rays
 }
 
 /// Renders from a cell-major latent grid (see [`render_view`]).
-pub fn render_rays_grid(model: &RnrModel, grid: &CellLatents, camera_to_map: &Pose, rays_res: usize) -> Result<RenderedView> {
+pub fn render_rays_grid(
+    model: &RnrModel,
+    grid: &CellLatents,
+    camera_to_map: &Pose,
+    rays_res: usize,
+) -> Result<RenderedView> {
     let rays = camera_rays(camera_to_map, rays_res);
     let out = march_rays(&model.mlp, &model.config, grid, &rays);
     let ch = model.mlp.feature_dim();

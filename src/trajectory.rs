@@ -126,11 +126,12 @@ impl Trajectory {
         }
         let mut frames = Vec::with_capacity(parsed.frames.len());
         for (index, f) in parsed.frames.iter().enumerate() {
-            let camera_to_world = pose_from_row_major(&f.camera_to_world).map_err(|e| Error::Frame {
-                index,
-                path: json_path.clone(),
-                msg: format!("camera_to_world: {e}"),
-            })?;
+            let camera_to_world =
+                pose_from_row_major(&f.camera_to_world).map_err(|e| Error::Frame {
+                    index,
+                    path: json_path.clone(),
+                    msg: format!("camera_to_world: {e}"),
+                })?;
             let rgb_path = root.join(&f.rgb);
             let depth_path = root.join(&f.depth);
             for p in [&rgb_path, &depth_path] {
@@ -170,7 +171,10 @@ impl Trajectory {
     /// that depth is a 16-bit single-channel PNG.
     pub fn load_frame(&self, index: usize) -> Result<RgbdFrame> {
         let rec = self.frames.get(index).ok_or_else(|| {
-            Error::InvalidArgument(format!("frame {index} out of range (trajectory has {})", self.len()))
+            Error::InvalidArgument(format!(
+                "frame {index} out of range (trajectory has {})",
+                self.len()
+            ))
         })?;
         let (w, h) = (self.intrinsics.width, self.intrinsics.height);
         let frame_err = |path: &Path, msg: String| Error::Frame {
@@ -256,7 +260,9 @@ impl TrajectoryWriter {
     pub fn create(dir: impl AsRef<Path>, intrinsics: Intrinsics, depth_scale: f64) -> Result<Self> {
         intrinsics.validate()?;
         if !(depth_scale.is_finite() && depth_scale > 0.0) {
-            return Err(Error::InvalidArgument(format!("depth_scale must be > 0, got {depth_scale}")));
+            return Err(Error::InvalidArgument(format!(
+                "depth_scale must be > 0, got {depth_scale}"
+            )));
         }
         let root = dir.as_ref().to_path_buf();
         for sub in ["rgb", "depth"] {
@@ -275,7 +281,12 @@ impl TrajectoryWriter {
     pub fn push(&mut self, frame: &RgbdFrame, camera_to_world: &Pose) -> Result<()> {
         frame.validate()?;
         crate::geometry::pose::validate_rigid(camera_to_world)?;
-        if (frame.width, frame.height) != (self.intrinsics.width as usize, self.intrinsics.height as usize) {
+        if (frame.width, frame.height)
+            != (
+                self.intrinsics.width as usize,
+                self.intrinsics.height as usize,
+            )
+        {
             return Err(Error::InvalidArgument(format!(
                 "frame is {}x{}, the trajectory's intrinsics are {}x{}",
                 frame.width, frame.height, self.intrinsics.width, self.intrinsics.height
@@ -284,7 +295,12 @@ impl TrajectoryWriter {
         let i = self.frames.len();
         let rgb = format!("rgb/{i:06}.png");
         let depth = format!("depth/{i:06}.png");
-        crate::imageops::save_rgb_png(&self.root.join(&rgb), &frame.rgb, frame.height, frame.width)?;
+        crate::imageops::save_rgb_png(
+            &self.root.join(&rgb),
+            &frame.rgb,
+            frame.height,
+            frame.width,
+        )?;
         crate::imageops::save_depth_png(
             &self.root.join(&depth),
             &frame.depth_m,

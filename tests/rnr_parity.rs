@@ -19,7 +19,8 @@ struct Case {
 
 fn case(name: &str) -> Option<Case> {
     let shared = shared_dir()?;
-    let model = RnrModel::load(shared.join(format!("models/rnr/autoenc_{name}.ckpt"))).expect("load checkpoint");
+    let model = RnrModel::load(shared.join(format!("models/rnr/autoenc_{name}.ckpt")))
+        .expect("load checkpoint");
     let fx = Fixture::load(&shared.join(format!("fixtures/rnr/{name}.safetensors")));
     Some(Case { model, fx })
 }
@@ -33,12 +34,28 @@ fn encoder_input(fx: &Fixture) -> Tensor {
 
 fn check_encoder(c: &Case) {
     let x = encoder_input(&c.fx);
-    let raw = c.model.encoder.forward(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let raw = c
+        .model
+        .encoder
+        .forward(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     let want_raw = c.fx.get("encoder_raw");
     // The raw output reaches |x| ~ 460: compare it relative to its scale (f32 sums of 576 products).
     let scale = want_raw.iter().fold(0f32, |m, v| m.max(v.abs()));
     let d_raw = max_abs_diff(&raw, want_raw) / scale;
-    let lat = c.model.encoder.encode(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let lat = c
+        .model
+        .encoder
+        .encode(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     let d_lat = max_abs_diff(&lat, c.fx.get("latents"));
     eprintln!("encoder_raw max|diff|/max|raw| = {d_raw:.3e}, latents max|diff| = {d_lat:.3e}");
     assert!(d_raw <= 1e-4 && d_lat <= 1e-4);
@@ -51,14 +68,29 @@ fn fuse_fixture(c: &Case, fusion: FusionMode, mut after_frame: impl FnMut(usize,
     let latents = c.fx.get("latents");
     let depth = c.fx.get("depth");
     let per = cfg.latent_dim * lr * lr;
-    let mut map = LatentMap::new(GridSpec::default(), cfg.latent_dim, Pose::identity(), NavConfig::default()).unwrap();
+    let mut map = LatentMap::new(
+        GridSpec::default(),
+        cfg.latent_dim,
+        Pose::identity(),
+        NavConfig::default(),
+    )
+    .unwrap();
     map.fusion = fusion;
     let intr = Intrinsics::square_90deg(img as u32).scaled_to(lr as u32, lr as u32);
     for t in 0..3 {
         let camera_to_map = rigid_inverse(&c.fx.matrix("Rt", t));
-        let depth_m: Vec<f32> = depth[t * img * img..(t + 1) * img * img].iter().map(|d| d * 10.0).collect();
+        let depth_m: Vec<f32> = depth[t * img * img..(t + 1) * img * img]
+            .iter()
+            .map(|d| d * 10.0)
+            .collect();
         let d_lat = resize_depth(&depth_m, img, img, lr, lr);
-        map.splat_latents(&latents[t * per..(t + 1) * per], &d_lat, &intr, &camera_to_map).unwrap();
+        map.splat_latents(
+            &latents[t * per..(t + 1) * per],
+            &d_lat,
+            &intr,
+            &camera_to_map,
+        )
+        .unwrap();
         after_frame(t, &map);
     }
 }
@@ -70,7 +102,9 @@ fn check_fusion(c: &Case) {
         let count: Vec<f32> = map.rnr_count.iter().map(|&v| v as f32).collect();
         let mismatched = count.iter().zip(want_count).filter(|(a, b)| a != b).count();
         let d_map = max_abs_diff(&map.rnr, c.fx.get(&format!("map_after_{t}")));
-        eprintln!("after frame {t}: map max|diff| = {d_map:.3e}, count cells differing = {mismatched}");
+        eprintln!(
+            "after frame {t}: map max|diff| = {d_map:.3e}, count cells differing = {mismatched}"
+        );
         assert_eq!(mismatched, 0, "count map after frame {t} differs");
         assert!(d_map <= 1e-4, "map after frame {t} differs by {d_map}");
     });
@@ -88,7 +122,10 @@ fn check_mean_fusion(c: &Case) {
             let n = map.rnr_count[cell] as f32;
             let rnr_n = want_count[cell];
             let factor = if n == 0.0 {
-                assert!(rnr_n == 1.0 || t == 0 && rnr_n == 0.0, "cell {cell}: unobserved here, count {rnr_n} there");
+                assert!(
+                    rnr_n == 1.0 || t == 0 && rnr_n == 0.0,
+                    "cell {cell}: unobserved here, count {rnr_n} there"
+                );
                 continue;
             } else if rnr_n == n {
                 exact += 1;
@@ -100,7 +137,10 @@ fn check_mean_fusion(c: &Case) {
             };
             for ch in 0..32 {
                 let (ours, theirs) = (map.rnr[ch * cells + cell], want[ch * cells + cell]);
-                assert!((ours * factor - theirs).abs() <= 1e-4, "cell {cell} channel {ch}: {ours} vs {theirs}");
+                assert!(
+                    (ours * factor - theirs).abs() <= 1e-4,
+                    "cell {cell} channel {ch}: {ours} vs {theirs}"
+                );
             }
         }
         eprintln!("mean fusion after frame {t}: {exact} cells equal to RNR, {damped} cells damped there by n/(n+1)");
@@ -109,8 +149,16 @@ fn check_mean_fusion(c: &Case) {
 
 fn check_mlp_probe(c: &Case) {
     let z = c.fx.get("mlp_z");
-    let coords: Vec<[f32; 3]> = c.fx.get("mlp_coords").chunks(3).map(|v| [v[0], v[1], v[2]]).collect();
-    let dirs: Vec<[f32; 3]> = c.fx.get("mlp_dirs").chunks(3).map(|v| [v[0], v[1], v[2]]).collect();
+    let coords: Vec<[f32; 3]> =
+        c.fx.get("mlp_coords")
+            .chunks(3)
+            .map(|v| [v[0], v[1], v[2]])
+            .collect();
+    let dirs: Vec<[f32; 3]> =
+        c.fx.get("mlp_dirs")
+            .chunks(3)
+            .map(|v| [v[0], v[1], v[2]])
+            .collect();
     let (feat, alpha) = c.model.mlp.forward(z, &coords, &dirs);
     let d_feat = max_abs_diff(&feat, c.fx.get("mlp_feat"));
     let d_alpha = max_abs_diff(&alpha, c.fx.get("mlp_alpha"));
@@ -120,7 +168,13 @@ fn check_mlp_probe(c: &Case) {
 
 fn check_render(c: &Case) {
     let cfg = &c.model.config;
-    let mut map = LatentMap::new(GridSpec::default(), cfg.latent_dim, Pose::identity(), NavConfig::default()).unwrap();
+    let mut map = LatentMap::new(
+        GridSpec::default(),
+        cfg.latent_dim,
+        Pose::identity(),
+        NavConfig::default(),
+    )
+    .unwrap();
     map.rnr = c.fx.get("map_after_2").to_vec();
     for which in ["seen", "novel"] {
         let camera_to_map = rigid_inverse(&c.fx.matrix(&format!("render_pose_{which}"), 0));

@@ -122,7 +122,9 @@ impl PoseArg {
             .map(|s| s.parse::<f64>())
             .collect();
         let numbers = numbers.map_err(|e| {
-            Error::Pose(format!("cannot parse '{text}' as numbers ({e}); expected 'x,z,yaw_deg' or 16 numbers"))
+            Error::Pose(format!(
+                "cannot parse '{text}' as numbers ({e}); expected 'x,z,yaw_deg' or 16 numbers"
+            ))
         })?;
         match numbers.len() {
             3 => {

@@ -68,17 +68,61 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
     let poses: Vec<u8> = map
         .frame_poses
         .iter()
-        .flat_map(|p| pose_to_row_major(p).into_iter().flat_map(|v| v.to_le_bytes()))
+        .flat_map(|p| {
+            pose_to_row_major(p)
+                .into_iter()
+                .flat_map(|v| v.to_le_bytes())
+        })
         .collect();
     let buffers: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-        ("rnr", Dtype::F32, vec![map.latent_dim, s, s], f32_bytes(&map.rnr)),
-        ("rnr_count", Dtype::U32, vec![s, s], u32_bytes(&map.rnr_count)),
-        ("nav_point_count", Dtype::U32, vec![s, s], u32_bytes(&map.nav.point_count)),
-        ("nav_floor_count", Dtype::U32, vec![s, s], u32_bytes(&map.nav.floor_count)),
-        ("nav_obstacle_count", Dtype::U32, vec![s, s], u32_bytes(&map.nav.obstacle_count)),
-        ("nav_height_min", Dtype::F32, vec![s, s], f32_bytes(&map.nav.height_min_m)),
-        ("nav_height_max", Dtype::F32, vec![s, s], f32_bytes(&map.nav.height_max_m)),
-        ("frame_poses", Dtype::F64, vec![map.frame_poses.len(), 4, 4], poses),
+        (
+            "rnr",
+            Dtype::F32,
+            vec![map.latent_dim, s, s],
+            f32_bytes(&map.rnr),
+        ),
+        (
+            "rnr_count",
+            Dtype::U32,
+            vec![s, s],
+            u32_bytes(&map.rnr_count),
+        ),
+        (
+            "nav_point_count",
+            Dtype::U32,
+            vec![s, s],
+            u32_bytes(&map.nav.point_count),
+        ),
+        (
+            "nav_floor_count",
+            Dtype::U32,
+            vec![s, s],
+            u32_bytes(&map.nav.floor_count),
+        ),
+        (
+            "nav_obstacle_count",
+            Dtype::U32,
+            vec![s, s],
+            u32_bytes(&map.nav.obstacle_count),
+        ),
+        (
+            "nav_height_min",
+            Dtype::F32,
+            vec![s, s],
+            f32_bytes(&map.nav.height_min_m),
+        ),
+        (
+            "nav_height_max",
+            Dtype::F32,
+            vec![s, s],
+            f32_bytes(&map.nav.height_max_m),
+        ),
+        (
+            "frame_poses",
+            Dtype::F64,
+            vec![map.frame_poses.len(), 4, 4],
+            poses,
+        ),
     ];
     let bad = |msg: String| Error::MapFile {
         path: path.into(),
@@ -101,7 +145,13 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
     crate::fsutil::write_atomic(path, &bytes)
 }
 
-fn read_tensor<'a>(st: &'a SafeTensors, path: &Path, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&'a [u8]> {
+fn read_tensor<'a>(
+    st: &'a SafeTensors,
+    path: &Path,
+    name: &str,
+    dtype: Dtype,
+    shape: &[usize],
+) -> Result<&'a [u8]> {
     let bad = |msg: String| Error::MapFile {
         path: path.into(),
         msg,
@@ -110,19 +160,29 @@ fn read_tensor<'a>(st: &'a SafeTensors, path: &Path, name: &str, dtype: Dtype, s
         .tensor(name)
         .map_err(|_| bad(format!("tensor '{name}' is missing")))?;
     if t.dtype() != dtype {
-        return Err(bad(format!("tensor '{name}' is {:?}, expected {dtype:?}", t.dtype())));
+        return Err(bad(format!(
+            "tensor '{name}' is {:?}, expected {dtype:?}",
+            t.dtype()
+        )));
     }
     if t.shape() != shape {
-        return Err(bad(format!("tensor '{name}' has shape {:?}, expected {shape:?}", t.shape())));
+        return Err(bad(format!(
+            "tensor '{name}' has shape {:?}, expected {shape:?}",
+            t.shape()
+        )));
     }
     Ok(t.data())
 }
 
 fn to_f32(b: &[u8]) -> Vec<f32> {
-    b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
 }
 fn to_u32(b: &[u8]) -> Vec<u32> {
-    b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
 }
 
 /// Loads and validates a map file: format version, metadata, every tensor's dtype and shape.
@@ -140,21 +200,39 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
         .as_ref()
         .and_then(|m| m.get(META_KEY))
         .ok_or_else(|| bad("no lernr metadata: not a lernr map".into()))?;
-    let meta: MapMeta = serde_json::from_str(meta_text).map_err(|e| bad(format!("metadata: {e}")))?;
+    let meta: MapMeta =
+        serde_json::from_str(meta_text).map_err(|e| bad(format!("metadata: {e}")))?;
     if meta.format != MAP_FORMAT {
-        return Err(bad(format!("format is '{}', this lernr reads '{MAP_FORMAT}'", meta.format)));
+        return Err(bad(format!(
+            "format is '{}', this lernr reads '{MAP_FORMAT}'",
+            meta.format
+        )));
     }
     meta.grid.validate().map_err(|e| bad(e.to_string()))?;
-    let map_to_world: Pose = pose_from_row_major(&meta.map_to_world).map_err(|e| bad(format!("map_to_world: {e}")))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("cannot read tensors (truncated?): {e}")))?;
+    let map_to_world: Pose =
+        pose_from_row_major(&meta.map_to_world).map_err(|e| bad(format!("map_to_world: {e}")))?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(format!("cannot read tensors (truncated?): {e}")))?;
     let s = meta.grid.size_cells;
     let ss = [s, s];
-    let rnr = to_f32(read_tensor(&st, path, "rnr", Dtype::F32, &[meta.latent_dim, s, s])?);
+    let rnr = to_f32(read_tensor(
+        &st,
+        path,
+        "rnr",
+        Dtype::F32,
+        &[meta.latent_dim, s, s],
+    )?);
     let rnr_count = to_u32(read_tensor(&st, path, "rnr_count", Dtype::U32, &ss)?);
     let nav = NavStats {
         point_count: to_u32(read_tensor(&st, path, "nav_point_count", Dtype::U32, &ss)?),
         floor_count: to_u32(read_tensor(&st, path, "nav_floor_count", Dtype::U32, &ss)?),
-        obstacle_count: to_u32(read_tensor(&st, path, "nav_obstacle_count", Dtype::U32, &ss)?),
+        obstacle_count: to_u32(read_tensor(
+            &st,
+            path,
+            "nav_obstacle_count",
+            Dtype::U32,
+            &ss,
+        )?),
         height_min_m: to_f32(read_tensor(&st, path, "nav_height_min", Dtype::F32, &ss)?),
         height_max_m: to_f32(read_tensor(&st, path, "nav_height_max", Dtype::F32, &ss)?),
     };

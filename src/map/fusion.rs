@@ -106,7 +106,12 @@ pub struct LatentMap {
 
 impl LatentMap {
     /// An empty map.
-    pub fn new(grid: GridSpec, latent_dim: usize, map_to_world: Pose, nav_config: NavConfig) -> Result<Self> {
+    pub fn new(
+        grid: GridSpec,
+        latent_dim: usize,
+        map_to_world: Pose,
+        nav_config: NavConfig,
+    ) -> Result<Self> {
         grid.validate()?;
         validate_rigid(&map_to_world)?;
         let cells = grid.num_cells();
@@ -145,7 +150,13 @@ impl LatentMap {
     /// Splats one frame's latents: `latents` `[C, L·L]` (unit norm per pixel), `depth_m` `[L·L]` planar depth at
     /// the latent resolution (0 = no reading), `intrinsics` of the camera at that resolution. Records the pose
     /// in `frame_poses`.
-    pub fn splat_latents(&mut self, latents: &[f32], depth_m: &[f32], intrinsics: &Intrinsics, camera_to_map: &Pose) -> Result<()> {
+    pub fn splat_latents(
+        &mut self,
+        latents: &[f32],
+        depth_m: &[f32],
+        intrinsics: &Intrinsics,
+        camera_to_map: &Pose,
+    ) -> Result<()> {
         let (lw, lh) = (intrinsics.width as usize, intrinsics.height as usize);
         let n = lw * lh;
         let c = self.latent_dim;
@@ -195,18 +206,29 @@ impl LatentMap {
             start = end;
         }
         if self.fusion == FusionMode::RnrCompat && !self.frame_poses.is_empty() {
-            self.rnr_count.iter_mut().filter(|c| **c == 0).for_each(|c| *c = 1);
+            self.rnr_count
+                .iter_mut()
+                .filter(|c| **c == 0)
+                .for_each(|c| *c = 1);
         }
         self.frame_poses.push(*camera_to_map);
         Ok(())
     }
 
     /// Adds one frame's full-resolution depth to the navigation statistics.
-    pub fn accumulate_nav(&mut self, depth_m: &[f32], intrinsics: &Intrinsics, camera_to_map: &Pose) {
+    pub fn accumulate_nav(
+        &mut self,
+        depth_m: &[f32],
+        intrinsics: &Intrinsics,
+        camera_to_map: &Pose,
+    ) {
         let floor = -self.nav_config.camera_height_m as f32;
         let tol = self.nav_config.floor_tolerance_m as f32;
         let top = floor + self.nav_config.robot_height_m as f32;
-        for pt in back_project(intrinsics, camera_to_map, depth_m).into_iter().flatten() {
+        for pt in back_project(intrinsics, camera_to_map, depth_m)
+            .into_iter()
+            .flatten()
+        {
             let Some((r, q)) = self.grid.cell_of(pt[0], pt[2]) else {
                 continue;
             };
@@ -232,8 +254,13 @@ impl LatentMap {
 
 /// Map-frame points of every pixel with a depth reading (RNR-Map's `o + d·depth` in f32, `d = R·d_cam`
 /// summed in order), `None` where depth is 0.
-fn back_project(intrinsics: &Intrinsics, camera_to_map: &Pose, depth_m: &[f32]) -> Vec<Option<[f32; 3]>> {
-    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| camera_to_map[(i, j)] as f32));
+fn back_project(
+    intrinsics: &Intrinsics,
+    camera_to_map: &Pose,
+    depth_m: &[f32],
+) -> Vec<Option<[f32; 3]>> {
+    let r: [[f32; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|j| camera_to_map[(i, j)] as f32));
     let o: [f32; 3] = std::array::from_fn(|i| camera_to_map[(i, 3)] as f32);
     intrinsics
         .camera_rays()
@@ -243,7 +270,8 @@ fn back_project(intrinsics: &Intrinsics, camera_to_map: &Pose, depth_m: &[f32]) 
             if depth <= 0.0 || !depth.is_finite() {
                 return None;
             }
-            let dw: [f32; 3] = std::array::from_fn(|i| d[0] * r[i][0] + d[1] * r[i][1] + d[2] * r[i][2]);
+            let dw: [f32; 3] =
+                std::array::from_fn(|i| d[0] * r[i][0] + d[1] * r[i][1] + d[2] * r[i][2]);
             Some(std::array::from_fn(|i| o[i] + dw[i] * depth))
         })
         .collect()
@@ -273,7 +301,14 @@ pub struct MapBuilder<'m> {
 
 impl<'m> MapBuilder<'m> {
     /// Starts a map whose frame is the first camera's pose (yaw only).
-    pub fn new(model: &'m RnrModel, intrinsics: Intrinsics, first_camera_to_world: &Pose, grid: GridSpec, nav_config: NavConfig, fusion: FusionMode) -> Result<Self> {
+    pub fn new(
+        model: &'m RnrModel,
+        intrinsics: Intrinsics,
+        first_camera_to_world: &Pose,
+        grid: GridSpec,
+        nav_config: NavConfig,
+        fusion: FusionMode,
+    ) -> Result<Self> {
         intrinsics.validate()?;
         validate_rigid(first_camera_to_world)?;
         let map_to_world = map_frame_from_first_camera(first_camera_to_world);
@@ -287,7 +322,11 @@ impl<'m> MapBuilder<'m> {
                 model.config.trained_cell_size_m
             );
         }
-        Ok(MapBuilder { model, intrinsics, map })
+        Ok(MapBuilder {
+            model,
+            intrinsics,
+            map,
+        })
     }
 
     /// The map built so far.
@@ -303,9 +342,15 @@ impl<'m> MapBuilder<'m> {
         let cfg = &self.model.config;
         let res = cfg.img_res;
         for (i, (f, pose)) in frames.iter().enumerate() {
-            f.validate().map_err(|e| Error::InvalidArgument(format!("frame {} of the batch: {e}", i)))?;
+            f.validate()
+                .map_err(|e| Error::InvalidArgument(format!("frame {} of the batch: {e}", i)))?;
             validate_rigid(pose)?;
-            if (f.width, f.height) != (self.intrinsics.width as usize, self.intrinsics.height as usize) {
+            if (f.width, f.height)
+                != (
+                    self.intrinsics.width as usize,
+                    self.intrinsics.height as usize,
+                )
+            {
                 return Err(Error::InvalidArgument(format!(
                     "frame {i} of the batch is {}x{}, the intrinsics say {}x{}",
                     f.width, f.height, self.intrinsics.width, self.intrinsics.height
@@ -317,16 +362,28 @@ impl<'m> MapBuilder<'m> {
             .map(|(f, _)| encoder_input(f, res, cfg.depth_max_m))
             .flatten_iter()
             .collect();
-        let (latents, lr, _) = self.model.encoder.encode_planar(&inputs, frames.len(), res, res);
+        let (latents, lr, _) = self
+            .model
+            .encoder
+            .encode_planar(&inputs, frames.len(), res, res);
         let per_frame = cfg.latent_dim * lr * lr;
         let latent_intrinsics = self.intrinsics.scaled_to(lr as u32, lr as u32);
         let world_to_map = rigid_inverse(&self.map.map_to_world);
-        let (h, w) = (self.intrinsics.height as usize, self.intrinsics.width as usize);
+        let (h, w) = (
+            self.intrinsics.height as usize,
+            self.intrinsics.width as usize,
+        );
         for (i, (f, camera_to_world)) in frames.iter().enumerate() {
             let camera_to_map = world_to_map * camera_to_world;
             let depth_latent = resize_depth(&f.depth_m, h, w, lr, lr);
-            self.map.splat_latents(&latents[i * per_frame..(i + 1) * per_frame], &depth_latent, &latent_intrinsics, &camera_to_map)?;
-            self.map.accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
+            self.map.splat_latents(
+                &latents[i * per_frame..(i + 1) * per_frame],
+                &depth_latent,
+                &latent_intrinsics,
+                &camera_to_map,
+            )?;
+            self.map
+                .accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
         }
         Ok(())
     }

@@ -28,7 +28,8 @@ pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo
     if !path.is_file() {
         return Err(Error::Weights {
             path: path.into(),
-            msg: "file not found (see the README for where the RNR-Map checkpoints come from)".into(),
+            msg: "file not found (see the README for where the RNR-Map checkpoints come from)"
+                .into(),
         });
     }
     let wrap = |msg: String| Error::Weights {
@@ -43,7 +44,9 @@ pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo
         let list = match with_key {
             Ok(list) if !list.is_empty() => list,
             _ => candle_core::pickle::read_all_with_key(path, None).map_err(|e| {
-                wrap(format!("cannot read as a PyTorch checkpoint (truncated or not a zip checkpoint?): {e}"))
+                wrap(format!(
+                    "cannot read as a PyTorch checkpoint (truncated or not a zip checkpoint?): {e}"
+                ))
             })?,
         };
         list.into_iter().collect()

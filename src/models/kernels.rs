@@ -22,7 +22,10 @@ pub fn sgemm(
         return;
     }
     assert!(a.len() > (m - 1) * a_rs + (k - 1), "sgemm: lhs too short");
-    assert!(b.len() > (k - 1) * b_rs + (n - 1) * b_cs, "sgemm: rhs too short");
+    assert!(
+        b.len() > (k - 1) * b_rs + (n - 1) * b_cs,
+        "sgemm: rhs too short"
+    );
     assert!(c.len() >= m * n, "sgemm: dst too short");
     let parallelism = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
@@ -57,7 +60,15 @@ pub fn sgemm(
 
 /// Zero-pads a planar image `[C, H, W]` by `pad` on every side into `[C, H + 2p, Wp]` with `Wp ≥ W + 2p`
 /// (extra columns zero), plus `slack` trailing zeros so shifted views may run past the last plane.
-pub fn pad_planar(x: &[f32], c: usize, h: usize, w: usize, pad: usize, wp: usize, slack: usize) -> Vec<f32> {
+pub fn pad_planar(
+    x: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    pad: usize,
+    wp: usize,
+    slack: usize,
+) -> Vec<f32> {
     let hp = h + 2 * pad;
     let mut out = vec![0f32; c * hp * wp + slack];
     for ch in 0..c {
@@ -112,7 +123,15 @@ impl ConvKernel {
     /// through one accumulated GEMM per tap over a shifted, strided view of the padded input (no copies;
     /// stride 2 via the four polyphase components), computing a "wide" output with a few spare columns.
     #[allow(clippy::too_many_arguments)]
-    pub fn forward(&self, x: &[f32], h: usize, w: usize, stride: usize, pad: usize, threads: usize) -> (Vec<f32>, usize, usize) {
+    pub fn forward(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        stride: usize,
+        pad: usize,
+        threads: usize,
+    ) -> (Vec<f32>, usize, usize) {
         assert!(stride == 1 || stride == 2, "stride must be 1 or 2");
         assert_eq!(x.len(), self.in_ch * h * w);
         let k = self.k;
@@ -138,7 +157,19 @@ impl ConvKernel {
                 }
             }
             let mut out = vec![0f32; self.out_ch * n];
-            sgemm(self.out_ch, n, depth, &self.im2col, depth, &col, n, 1, &mut out, false, threads);
+            sgemm(
+                self.out_ch,
+                n,
+                depth,
+                &self.im2col,
+                depth,
+                &col,
+                n,
+                1,
+                &mut out,
+                false,
+                threads,
+            );
             return (out, oh, ow);
         }
         // Phase images: stride 1 → the padded input itself; stride 2 → xp[c, 2i + a, 2j + b] for a, b ∈ {0, 1}.
@@ -182,10 +213,26 @@ impl ConvKernel {
             let rows = block.len() / n;
             for t in 0..kk {
                 let (ky, kx) = (t / k, t % k);
-                let phase = &phases[if stride == 1 { 0 } else { (ky % 2) * 2 + kx % 2 }];
+                let phase = &phases[if stride == 1 {
+                    0
+                } else {
+                    (ky % 2) * 2 + kx % 2
+                }];
                 let offset = (ky / stride) * qw + kx / stride;
                 let lhs = &self.taps[t * wsz + o0 * ic..t * wsz + (o0 + rows) * ic];
-                sgemm(rows, n, ic, lhs, ic, &phase[offset..], plane, 1, block, t > 0, 1);
+                sgemm(
+                    rows,
+                    n,
+                    ic,
+                    lhs,
+                    ic,
+                    &phase[offset..],
+                    plane,
+                    1,
+                    block,
+                    t > 0,
+                    1,
+                );
             }
         };
         if threads > 1 {
@@ -220,7 +267,12 @@ impl WinogradKernel {
     /// From PyTorch-layout `[out, in, 3, 3]` weights (already scaled).
     pub fn new(weight: &[f32], out_ch: usize, in_ch: usize) -> Self {
         assert_eq!(weight.len(), out_ch * in_ch * 9);
-        let g = [[1.0f32, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+        let g = [
+            [1.0f32, 0.0, 0.0],
+            [0.5, 0.5, 0.5],
+            [0.5, -0.5, 0.5],
+            [0.0, 0.0, 1.0],
+        ];
         let mut u = vec![0f32; 16 * out_ch * in_ch];
         for o in 0..out_ch {
             for i in 0..in_ch {
@@ -246,7 +298,10 @@ impl WinogradKernel {
     /// Convolves planar `[in, h, w]` (h, w even) with zero padding 1; returns `[out, h, w]`.
     pub fn forward(&self, x: &[f32], h: usize, w: usize, threads: usize) -> Vec<f32> {
         use rayon::prelude::*;
-        assert!(h % 2 == 0 && w % 2 == 0, "Winograd F(2x2,3x3) needs even sizes");
+        assert!(
+            h % 2 == 0 && w % 2 == 0,
+            "Winograd F(2x2,3x3) needs even sizes"
+        );
         let (ci, co) = (self.in_ch, self.out_ch);
         let (hp, wp) = (h + 2, w + 2);
         let xp = pad_planar(x, ci, h, w, 1, wp, 0);
@@ -266,7 +321,9 @@ impl WinogradKernel {
                         let x0 = 2 * tx;
                         let mut d = [[0f32; 4]; 4];
                         for (i, drow) in d.iter_mut().enumerate() {
-                            drow.copy_from_slice(&plane[(y0 + i) * wp + x0..(y0 + i) * wp + x0 + 4]);
+                            drow.copy_from_slice(
+                                &plane[(y0 + i) * wp + x0..(y0 + i) * wp + x0 + 4],
+                            );
                         }
                         // Bᵀ d (rows)
                         let mut t = [[0f32; 4]; 4];
@@ -278,7 +335,12 @@ impl WinogradKernel {
                         }
                         let tile = r * tw + tx;
                         for (i, trow) in t.iter().enumerate() {
-                            let vals = [trow[0] - trow[2], trow[1] + trow[2], trow[2] - trow[1], trow[1] - trow[3]];
+                            let vals = [
+                                trow[0] - trow[2],
+                                trow[1] + trow[2],
+                                trow[2] - trow[1],
+                                trow[1] - trow[3],
+                            ];
                             for (j, val) in vals.iter().enumerate() {
                                 v[((i * 4 + j) * ci + c) * nt + tile] = *val;
                             }
@@ -289,7 +351,19 @@ impl WinogradKernel {
             // M[ξ] = U[ξ] · V[ξ]
             let mut m = vec![0f32; 16 * co * nt];
             for xi in 0..16 {
-                sgemm(co, nt, ci, &self.u[xi * co * ci..(xi + 1) * co * ci], ci, &v[xi * ci * nt..(xi + 1) * ci * nt], nt, 1, &mut m[xi * co * nt..(xi + 1) * co * nt], false, 1);
+                sgemm(
+                    co,
+                    nt,
+                    ci,
+                    &self.u[xi * co * ci..(xi + 1) * co * ci],
+                    ci,
+                    &v[xi * ci * nt..(xi + 1) * ci * nt],
+                    nt,
+                    1,
+                    &mut m[xi * co * nt..(xi + 1) * co * nt],
+                    false,
+                    1,
+                );
             }
             // Output transform Aᵀ M A → [co, 2·rows, w]
             let mut out = vec![0f32; co * 2 * rows * w];
@@ -323,7 +397,8 @@ impl WinogradKernel {
             let rows2 = part.len() / (co * w);
             for o in 0..co {
                 let dst = (o * h + 2 * ty0) * w;
-                out[dst..dst + rows2 * w].copy_from_slice(&part[o * rows2 * w..(o + 1) * rows2 * w]);
+                out[dst..dst + rows2 * w]
+                    .copy_from_slice(&part[o * rows2 * w..(o + 1) * rows2 * w]);
             }
         }
         out
@@ -333,7 +408,15 @@ impl WinogradKernel {
 /// Separable FIR blur of every plane of `[C, H, W]` with zero padding `pad`: `out = conv(x, outer(k, k))`,
 /// output `[C, H + 2p - len + 1, W + 2p - len + 1]`. `row_stride` > 1 computes only every `row_stride`-th
 /// output row and column (blur followed by subsampling). Planes run in parallel.
-pub fn blur_separable(x: &[f32], c: usize, h: usize, w: usize, k1: &[f32], pad: usize, step: usize) -> (Vec<f32>, usize, usize) {
+pub fn blur_separable(
+    x: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    k1: &[f32],
+    pad: usize,
+    step: usize,
+) -> (Vec<f32>, usize, usize) {
     use rayon::prelude::*;
     let len = k1.len();
     let full_h = h + 2 * pad + 1 - len;
@@ -341,40 +424,42 @@ pub fn blur_separable(x: &[f32], c: usize, h: usize, w: usize, k1: &[f32], pad: 
     let oh = full_h.div_ceil(step);
     let ow = full_w.div_ceil(step);
     let mut out = vec![0f32; c * oh * ow];
-    out.par_chunks_mut(oh * ow).enumerate().for_each(|(ch, dst)| {
-        let src = &x[ch * h * w..(ch + 1) * h * w];
-        // horizontal pass on every input row → [h, ow]
-        let mut tmp = vec![0f32; h * ow];
-        for y in 0..h {
-            let row = &src[y * w..(y + 1) * w];
-            for ox in 0..ow {
-                let x0 = ox * step;
-                let mut acc = 0f32;
+    out.par_chunks_mut(oh * ow)
+        .enumerate()
+        .for_each(|(ch, dst)| {
+            let src = &x[ch * h * w..(ch + 1) * h * w];
+            // horizontal pass on every input row → [h, ow]
+            let mut tmp = vec![0f32; h * ow];
+            for y in 0..h {
+                let row = &src[y * w..(y + 1) * w];
+                for ox in 0..ow {
+                    let x0 = ox * step;
+                    let mut acc = 0f32;
+                    for (t, kv) in k1.iter().enumerate() {
+                        let ix = x0 + t;
+                        if ix >= pad && ix < w + pad {
+                            acc += kv * row[ix - pad];
+                        }
+                    }
+                    tmp[y * ow + ox] = acc;
+                }
+            }
+            // vertical pass
+            for oy in 0..oh {
+                let y0 = oy * step;
+                let drow = &mut dst[oy * ow..(oy + 1) * ow];
                 for (t, kv) in k1.iter().enumerate() {
-                    let ix = x0 + t;
-                    if ix >= pad && ix < w + pad {
-                        acc += kv * row[ix - pad];
+                    let iy = y0 + t;
+                    if iy < pad || iy >= h + pad {
+                        continue;
+                    }
+                    let srow = &tmp[(iy - pad) * ow..(iy - pad + 1) * ow];
+                    for (d, s) in drow.iter_mut().zip(srow) {
+                        *d += kv * s;
                     }
                 }
-                tmp[y * ow + ox] = acc;
             }
-        }
-        // vertical pass
-        for oy in 0..oh {
-            let y0 = oy * step;
-            let drow = &mut dst[oy * ow..(oy + 1) * ow];
-            for (t, kv) in k1.iter().enumerate() {
-                let iy = y0 + t;
-                if iy < pad || iy >= h + pad {
-                    continue;
-                }
-                let srow = &tmp[(iy - pad) * ow..(iy - pad + 1) * ow];
-                for (d, s) in drow.iter_mut().zip(srow) {
-                    *d += kv * s;
-                }
-            }
-        }
-    });
+        });
     (out, oh, ow)
 }
 
@@ -397,12 +482,14 @@ pub fn separable_factor(kernel: &[f32], len: usize) -> Option<Vec<f32>> {
 pub fn bias_leaky_relu(x: &mut [f32], bias: &[f32], n: usize) {
     use rayon::prelude::*;
     let gain = std::f32::consts::SQRT_2;
-    x.par_chunks_mut(n).zip(bias.par_iter()).for_each(|(plane, b)| {
-        for v in plane.iter_mut() {
-            let y = *v + b;
-            *v = if y >= 0.0 { y * gain } else { y * 0.2 * gain };
-        }
-    });
+    x.par_chunks_mut(n)
+        .zip(bias.par_iter())
+        .for_each(|(plane, b)| {
+            for v in plane.iter_mut() {
+                let y = *v + b;
+                *v = if y >= 0.0 { y * gain } else { y * 0.2 * gain };
+            }
+        });
 }
 
 #[cfg(test)]
@@ -410,7 +497,17 @@ mod tests {
     use super::*;
 
     /// Naive PyTorch-style conv2d for reference.
-    fn conv_ref(x: &[f32], c: usize, h: usize, w: usize, wt: &[f32], o: usize, k: usize, stride: usize, pad: usize) -> (Vec<f32>, usize, usize) {
+    fn conv_ref(
+        x: &[f32],
+        c: usize,
+        h: usize,
+        w: usize,
+        wt: &[f32],
+        o: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+    ) -> (Vec<f32>, usize, usize) {
         let oh = (h + 2 * pad - k) / stride + 1;
         let ow = (w + 2 * pad - k) / stride + 1;
         let mut out = vec![0f32; o * oh * ow];
@@ -424,7 +521,8 @@ mod tests {
                                 let iy = (y * stride + ky) as isize - pad as isize;
                                 let ix = (xx * stride + kx) as isize - pad as isize;
                                 if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
-                                    acc += x[(ic * h + iy as usize) * w + ix as usize] * wt[((oc * c + ic) * k + ky) * k + kx];
+                                    acc += x[(ic * h + iy as usize) * w + ix as usize]
+                                        * wt[((oc * c + ic) * k + ky) * k + kx];
                                 }
                             }
                         }
@@ -438,9 +536,20 @@ mod tests {
 
     #[test]
     fn shifted_gemm_conv_matches_reference() {
-        for (c, o, k, stride, pad, h, w) in [(3, 5, 3, 1, 1, 7, 6), (70, 4, 3, 1, 1, 5, 5), (70, 3, 3, 2, 0, 9, 9), (70, 3, 3, 2, 0, 8, 7), (2, 3, 3, 2, 0, 8, 8), (70, 6, 1, 1, 0, 4, 3)] {
-            let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5).collect();
-            let wt: Vec<f32> = (0..o * c * k * k).map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5).collect();
+        for (c, o, k, stride, pad, h, w) in [
+            (3, 5, 3, 1, 1, 7, 6),
+            (70, 4, 3, 1, 1, 5, 5),
+            (70, 3, 3, 2, 0, 9, 9),
+            (70, 3, 3, 2, 0, 8, 7),
+            (2, 3, 3, 2, 0, 8, 8),
+            (70, 6, 1, 1, 0, 4, 3),
+        ] {
+            let x: Vec<f32> = (0..c * h * w)
+                .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+                .collect();
+            let wt: Vec<f32> = (0..o * c * k * k)
+                .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+                .collect();
             let (want, oh, ow) = conv_ref(&x, c, h, w, &wt, o, k, stride, pad);
             let (got, gh, gw) = ConvKernel::new(&wt, o, c, k).forward(&x, h, w, stride, pad, 1);
             assert_eq!((gh, gw), (oh, ow));
@@ -453,8 +562,12 @@ mod tests {
     #[test]
     fn winograd_matches_reference() {
         let (c, o, h, w) = (20, 7, 10, 6);
-        let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5).collect();
-        let wt: Vec<f32> = (0..o * c * 9).map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5).collect();
+        let x: Vec<f32> = (0..c * h * w)
+            .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+            .collect();
+        let wt: Vec<f32> = (0..o * c * 9)
+            .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+            .collect();
         let (want, _, _) = conv_ref(&x, c, h, w, &wt, o, 3, 1, 1);
         for threads in [1, 2] {
             let got = WinogradKernel::new(&wt, o, c).forward(&x, h, w, threads);

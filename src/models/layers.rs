@@ -87,7 +87,13 @@ pub struct EqualConvTranspose2d {
 
 impl EqualConvTranspose2d {
     /// Loads `weight` (no bias, as GSN's render blocks).
-    pub fn new(vb: VarBuilder, in_ch: usize, out_ch: usize, kernel: usize, stride: usize) -> candle_core::Result<Self> {
+    pub fn new(
+        vb: VarBuilder,
+        in_ch: usize,
+        out_ch: usize,
+        kernel: usize,
+        stride: usize,
+    ) -> candle_core::Result<Self> {
         let scale = 1.0 / ((in_ch * kernel * kernel) as f64).sqrt();
         Ok(EqualConvTranspose2d {
             weight: (vb.get((in_ch, out_ch, kernel, kernel), "weight")? * scale)?,
@@ -115,7 +121,10 @@ pub struct Blur {
 impl Blur {
     /// Loads `kernel` `[k, k]`.
     pub fn new(vb: VarBuilder, size: usize, pad: usize) -> candle_core::Result<Self> {
-        let k = vb.get((size, size), "kernel")?.flatten_all()?.to_vec1::<f32>()?;
+        let k = vb
+            .get((size, size), "kernel")?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         let taps = (0..size * size).map(|i| k[size * size - 1 - i]).collect();
         Ok(Blur { taps, size, pad })
     }

@@ -129,7 +129,8 @@ impl RnrModel {
             });
         };
         let config = RnrConfig::for_variant(variant);
-        let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, &candle_core::Device::Cpu);
+        let vb =
+            VarBuilder::from_tensors(tensors, candle_core::DType::F32, &candle_core::Device::Cpu);
         let wrap = |e: candle_core::Error| Error::Weights {
             path: PathBuf::from(path),
             msg: e.to_string(),
@@ -142,7 +143,10 @@ impl RnrModel {
             encoder,
             mlp,
             head,
-            weights: WeightsInfo { variant: Some(variant), ..weights },
+            weights: WeightsInfo {
+                variant: Some(variant),
+                ..weights
+            },
         })
     }
 }

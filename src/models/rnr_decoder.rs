@@ -13,7 +13,9 @@ use candle_core::{Module, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use super::layers::{Blur, EqualConv2d, EqualConvTranspose2d, FusedLeakyRelu, LRELU_GAIN, LRELU_SLOPE};
+use super::layers::{
+    Blur, EqualConv2d, EqualConvTranspose2d, FusedLeakyRelu, LRELU_GAIN, LRELU_SLOPE,
+};
 use super::rnr::{RnrConfig, RnrVariant};
 
 /// Demodulation / input-normalisation epsilon of `ModulationLinear`.
@@ -23,7 +25,17 @@ const RAYS_PER_CHUNK: usize = 8;
 
 /// Row-major `c (+)= a · B` for the decoder's single-threaded chunks (`a` rows contiguous).
 #[allow(clippy::too_many_arguments)]
-fn sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_rs: usize, b_cs: usize, c: &mut [f32], accumulate: bool) {
+fn sgemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    b_rs: usize,
+    b_cs: usize,
+    c: &mut [f32],
+    accumulate: bool,
+) {
     super::kernels::sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, 1)
 }
 
@@ -44,9 +56,18 @@ struct ModLinear {
 }
 
 impl ModLinear {
-    fn new(vb: VarBuilder, in_ch: usize, out_ch: usize, z_dim: usize, demodulate: bool, activate: bool) -> candle_core::Result<Self> {
+    fn new(
+        vb: VarBuilder,
+        in_ch: usize,
+        out_ch: usize,
+        z_dim: usize,
+        demodulate: bool,
+        activate: bool,
+    ) -> candle_core::Result<Self> {
         let scale = 1.0 / (in_ch as f64).sqrt();
-        let mut weight = (vb.get((out_ch, in_ch), "weight")? * scale)?.flatten_all()?.to_vec1::<f32>()?;
+        let mut weight = (vb.get((out_ch, in_ch), "weight")? * scale)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         if demodulate {
             for row in weight.chunks_mut(in_ch) {
                 let d = 1.0 / (row.iter().map(|v| v * v).sum::<f32>() + MOD_EPS).sqrt();
@@ -61,7 +82,9 @@ impl ModLinear {
         let bias = if activate {
             vb.pp("activate").get(out_ch, "bias")?.to_vec1::<f32>()?
         } else {
-            vb.get((1, out_ch), "bias")?.flatten_all()?.to_vec1::<f32>()?
+            vb.get((1, out_ch), "bias")?
+                .flatten_all()?
+                .to_vec1::<f32>()?
         };
         Ok(ModLinear {
             in_ch,
@@ -76,7 +99,15 @@ impl ModLinear {
     }
 
     /// `out[n×out] = layer(input[n×in], z[n×z_dim])`; `gamma` is scratch of `n×in`.
-    fn forward(&self, n: usize, z: &[f32], z_dim: usize, input: &mut [f32], gamma: &mut [f32], out: &mut [f32]) {
+    fn forward(
+        &self,
+        n: usize,
+        z: &[f32],
+        z_dim: usize,
+        input: &mut [f32],
+        gamma: &mut [f32],
+        out: &mut [f32],
+    ) {
         let (ic, oc) = (self.in_ch, self.out_ch);
         let gamma = &mut gamma[..n * ic];
         for row in gamma.chunks_exact_mut(ic) {
@@ -168,10 +199,23 @@ impl NerfMlp {
             } else {
                 ch
             };
-            layers.push(ModLinear::new(vb.pp(format!("layers.{i}")), in_ch, ch, z, true, true)?);
+            layers.push(ModLinear::new(
+                vb.pp(format!("layers.{i}")),
+                in_ch,
+                ch,
+                z,
+                true,
+                true,
+            )?);
         }
-        let coord_freqs = vb.pp("from_coords").get(cfg.omega_coord, "freqs")?.to_vec1::<f32>()?;
-        let dir_freqs = vb.pp("from_dirs").get(cfg.omega_dir, "freqs")?.to_vec1::<f32>()?;
+        let coord_freqs = vb
+            .pp("from_coords")
+            .get(cfg.omega_coord, "freqs")?
+            .to_vec1::<f32>()?;
+        let dir_freqs = vb
+            .pp("from_dirs")
+            .get(cfg.omega_dir, "freqs")?
+            .to_vec1::<f32>()?;
         Ok(NerfMlp {
             layers,
             fc_alpha: ModLinear::new(vb.pp("fc_alpha"), ch, 1, z, false, false)?,
@@ -206,12 +250,29 @@ impl NerfMlp {
 
     /// Runs `n` samples: latents `z [n×32]`, MLP-space coordinates `[n×3]` (local x, global y, local z) and
     /// unit view directions `[n×3]`; writes features `[n×128]` and raw density logits `[n]`.
-    fn forward_into(&self, n: usize, z: &[f32], coords: &[[f32; 3]], dirs: &[[f32; 3]], s: &mut MlpScratch, feat: &mut [f32], alpha: &mut [f32]) {
+    fn forward_into(
+        &self,
+        n: usize,
+        z: &[f32],
+        coords: &[[f32; 3]],
+        dirs: &[[f32; 3]],
+        s: &mut MlpScratch,
+        feat: &mut [f32],
+        alpha: &mut [f32],
+    ) {
         let pe_c = 3 + 6 * self.coord_freqs.len();
         let pe_d = 3 + 6 * self.dir_freqs.len();
         for i in 0..n {
-            positional_encoding(&coords[i], &self.coord_freqs, &mut s.pe_coord[i * pe_c..(i + 1) * pe_c]);
-            positional_encoding(&dirs[i], &self.dir_freqs, &mut s.pe_dir[i * pe_d..(i + 1) * pe_d]);
+            positional_encoding(
+                &coords[i],
+                &self.coord_freqs,
+                &mut s.pe_coord[i * pe_c..(i + 1) * pe_c],
+            );
+            positional_encoding(
+                &dirs[i],
+                &self.dir_freqs,
+                &mut s.pe_dir[i * pe_d..(i + 1) * pe_d],
+            );
         }
         let ch = self.channels;
         let zd = self.z_dim;
@@ -225,7 +286,8 @@ impl NerfMlp {
                     s.a.copy_within(i * ch..(i + 1) * ch, i * w);
                 }
                 for i in 0..n {
-                    s.a[i * w + ch..(i + 1) * w].copy_from_slice(&s.pe_coord[i * pe_c..(i + 1) * pe_c]);
+                    s.a[i * w + ch..(i + 1) * w]
+                        .copy_from_slice(&s.pe_coord[i * pe_c..(i + 1) * pe_c]);
                 }
             }
             layer.forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
@@ -234,22 +296,30 @@ impl NerfMlp {
         // Density head reads h without changing it: copy h into b as its (modulated) input.
         s.b[..n * ch].copy_from_slice(&s.a[..n * ch]);
         let mut alpha_buf = vec![0f32; n];
-        self.fc_alpha.forward(n, z, zd, &mut s.b, &mut s.gamma, &mut alpha_buf);
+        self.fc_alpha
+            .forward(n, z, zd, &mut s.b, &mut s.gamma, &mut alpha_buf);
         alpha[..n].copy_from_slice(&alpha_buf);
-        self.fc_feat.forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+        self.fc_feat
+            .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
         // input = cat[h, PE(dirs)]
         let w = ch + pe_d;
         for i in 0..n {
             s.a[i * w..i * w + ch].copy_from_slice(&s.b[i * ch..(i + 1) * ch]);
             s.a[i * w + ch..(i + 1) * w].copy_from_slice(&s.pe_dir[i * pe_d..(i + 1) * pe_d]);
         }
-        self.fc_viewdir.forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+        self.fc_viewdir
+            .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
         self.fc_out.forward(n, z, zd, &mut s.b, &mut s.gamma, feat);
     }
 
     /// Runs the MLP on arbitrary samples (a direct probe, parallel over chunks). Returns features `[n×128]`
     /// and raw density logits `[n]` (before softplus).
-    pub fn forward(&self, z: &[f32], coords: &[[f32; 3]], dirs: &[[f32; 3]]) -> (Vec<f32>, Vec<f32>) {
+    pub fn forward(
+        &self,
+        z: &[f32],
+        coords: &[[f32; 3]],
+        dirs: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<f32>) {
         let n = coords.len();
         let ch = self.channels;
         let chunk = 512;
@@ -262,7 +332,15 @@ impl NerfMlp {
                 let m = a.len();
                 let start = ci * chunk;
                 let mut s = self.scratch(m);
-                self.forward_into(m, &z[start * self.z_dim..(start + m) * self.z_dim], &coords[start..start + m], &dirs[start..start + m], &mut s, f, a);
+                self.forward_into(
+                    m,
+                    &z[start * self.z_dim..(start + m) * self.z_dim],
+                    &coords[start..start + m],
+                    &dirs[start..start + m],
+                    &mut s,
+                    f,
+                    a,
+                );
             });
         (feat, alpha)
     }
@@ -351,7 +429,11 @@ pub fn march_rays(mlp: &NerfMlp, cfg: &RnrConfig, grid: &CellLatents, rays: &[Ra
     let t_vals: Vec<f32> = (0..spr)
         .map(|i| {
             let step = 1.0 / (spr - 1) as f32;
-            let t = if i < spr / 2 { i as f32 * step } else { 1.0 - (spr - 1 - i) as f32 * step };
+            let t = if i < spr / 2 {
+                i as f32 * step
+            } else {
+                1.0 - (spr - 1 - i) as f32 * step
+            };
             near * (1.0 - t) + far * t
         })
         .collect();
@@ -367,7 +449,13 @@ pub fn march_rays(mlp: &NerfMlp, cfg: &RnrConfig, grid: &CellLatents, rays: &[Ra
         .zip(opacity.par_chunks_mut(RAYS_PER_CHUNK))
         .enumerate()
         .for_each_init(
-            || (mlp.scratch(RAYS_PER_CHUNK * spr), vec![0f32; RAYS_PER_CHUNK * spr * zd], vec![0f32; RAYS_PER_CHUNK * spr * ch]),
+            || {
+                (
+                    mlp.scratch(RAYS_PER_CHUNK * spr),
+                    vec![0f32; RAYS_PER_CHUNK * spr * zd],
+                    vec![0f32; RAYS_PER_CHUNK * spr * ch],
+                )
+            },
             |(scratch, z, feat), (ci, ((f_out, d_out), o_out))| {
                 let chunk_rays = &rays[ci * RAYS_PER_CHUNK..ci * RAYS_PER_CHUNK + d_out.len()];
                 let n = chunk_rays.len() * spr;
@@ -378,17 +466,33 @@ pub fn march_rays(mlp: &NerfMlp, cfg: &RnrConfig, grid: &CellLatents, rays: &[Ra
                     let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
                     let view = [d[0] / norm, d[1] / norm, d[2] / norm];
                     for (si, &t) in t_vals.iter().enumerate() {
-                        let p = [ray.origin[0] + d[0] * t, ray.origin[1] + d[1] * t, ray.origin[2] + d[2] * t];
+                        let p = [
+                            ray.origin[0] + d[0] * t,
+                            ray.origin[1] + d[1] * t,
+                            ray.origin[2] + d[2] * t,
+                        ];
                         let xn = p[0] / grid.half_extent_m;
                         let zn = p[2] / grid.half_extent_m;
                         let k = ri * spr + si;
                         sample_latent(grid, xn, zn, &mut z[k * zd..(k + 1) * zd]);
-                        coords.push([local_coordinate(xn, cells), p[1] / y_scale, local_coordinate(zn, cells)]);
+                        coords.push([
+                            local_coordinate(xn, cells),
+                            p[1] / y_scale,
+                            local_coordinate(zn, cells),
+                        ]);
                         dirs.push(view);
                     }
                 }
                 let mut alpha = vec![0f32; n];
-                mlp.forward_into(n, &z[..n * zd], &coords, &dirs, scratch, &mut feat[..n * ch], &mut alpha);
+                mlp.forward_into(
+                    n,
+                    &z[..n * zd],
+                    &coords,
+                    &dirs,
+                    scratch,
+                    &mut feat[..n * ch],
+                    &mut alpha,
+                );
                 for (ri, ray) in chunk_rays.iter().enumerate() {
                     let d = ray.direction;
                     let dnorm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -397,7 +501,11 @@ pub fn march_rays(mlp: &NerfMlp, cfg: &RnrConfig, grid: &CellLatents, rays: &[Ra
                     let f_ray = &mut f_out[ri * ch..(ri + 1) * ch];
                     f_ray.iter_mut().for_each(|v| *v = 0.0);
                     for si in 0..spr {
-                        let dist = if si + 1 < spr { t_vals[si + 1] - t_vals[si] } else { 1e10 } * dnorm;
+                        let dist = if si + 1 < spr {
+                            t_vals[si + 1] - t_vals[si]
+                        } else {
+                            1e10
+                        } * dnorm;
                         let sigma = softplus(alpha[ri * spr + si]);
                         let a = 1.0 - (-sigma * dist).exp();
                         let w = a * transmittance;
@@ -511,7 +619,12 @@ mod tests {
         assert!((local_coordinate(0.5 / 64.0, 128.0)).abs() < 1e-6);
         assert!((local_coordinate(0.25 / 64.0, 128.0) + 0.5).abs() < 1e-6);
         let data: Vec<f32> = (0..4 * 4).map(|v| v as f32).collect();
-        let grid = CellLatents { size_cells: 4, channels: 1, data: &data, half_extent_m: 1.0 };
+        let grid = CellLatents {
+            size_cells: 4,
+            channels: 1,
+            data: &data,
+            half_extent_m: 1.0,
+        };
         let mut out = [0f32];
         // centre of cell (row 1, col 2): normalised row = (1.5/4)*2-1, col = (2.5/4)*2-1
         sample_latent(&grid, -0.25, 0.25, &mut out);

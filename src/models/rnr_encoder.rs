@@ -17,7 +17,9 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use super::kernels::{bias_leaky_relu, blur_separable, separable_factor, ConvKernel, WinogradKernel};
+use super::kernels::{
+    bias_leaky_relu, blur_separable, separable_factor, ConvKernel, WinogradKernel,
+};
 use super::rnr::RnrConfig;
 
 /// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
@@ -28,7 +30,13 @@ struct EqConv {
 }
 
 impl EqConv {
-    fn load(vb_weight: VarBuilder, vb_bias: Option<(VarBuilder, &str)>, in_ch: usize, out_ch: usize, k: usize) -> candle_core::Result<Self> {
+    fn load(
+        vb_weight: VarBuilder,
+        vb_bias: Option<(VarBuilder, &str)>,
+        in_ch: usize,
+        out_ch: usize,
+        k: usize,
+    ) -> candle_core::Result<Self> {
         let scale = 1.0 / ((in_ch * k * k) as f64).sqrt();
         let w = (vb_weight.get((out_ch, in_ch, k, k), "weight")? * scale)?
             .flatten_all()?
@@ -46,7 +54,9 @@ impl EqConv {
 
 fn load_blur(vb: VarBuilder) -> candle_core::Result<Vec<f32>> {
     let k = vb.get((4, 4), "kernel")?.flatten_all()?.to_vec1::<f32>()?;
-    separable_factor(&k, 4).ok_or_else(|| candle_core::Error::Msg(format!("{}: blur kernel is not separable", vb.prefix())))
+    separable_factor(&k, 4).ok_or_else(|| {
+        candle_core::Error::Msg(format!("{}: blur kernel is not separable", vb.prefix()))
+    })
 }
 
 /// The RNR-Map encoder (`encoder.*` in the checkpoints).
@@ -76,18 +86,43 @@ impl RnrEncoder {
             cfg.latent_dim,
         );
         let block = vb.pp("layers.0");
-        let conv1_scaled = (block.pp("conv1.0").get((c_mid, c_mid, 3, 3), "weight")? * (1.0 / ((c_mid * 9) as f64).sqrt()))?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
+        let conv1_scaled = (block.pp("conv1.0").get((c_mid, c_mid, 3, 3), "weight")?
+            * (1.0 / ((c_mid * 9) as f64).sqrt()))?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
         Ok(RnrEncoder {
             conv1_winograd: WinogradKernel::new(&conv1_scaled, c_mid, c_mid),
-            conv_in: EqConv::load(vb.pp("conv_in.0"), Some((vb.pp("conv_in.1"), "bias")), c_in, c_mid, 3)?,
-            conv1: EqConv::load(block.pp("conv1.0"), Some((block.pp("conv1.1"), "bias")), c_mid, c_mid, 3)?,
+            conv_in: EqConv::load(
+                vb.pp("conv_in.0"),
+                Some((vb.pp("conv_in.1"), "bias")),
+                c_in,
+                c_mid,
+                3,
+            )?,
+            conv1: EqConv::load(
+                block.pp("conv1.0"),
+                Some((block.pp("conv1.1"), "bias")),
+                c_mid,
+                c_mid,
+                3,
+            )?,
             conv2_blur: load_blur(block.pp("conv2.0"))?,
-            conv2: EqConv::load(block.pp("conv2.1"), Some((block.pp("conv2.2"), "bias")), c_mid, c_max, 3)?,
+            conv2: EqConv::load(
+                block.pp("conv2.1"),
+                Some((block.pp("conv2.2"), "bias")),
+                c_mid,
+                c_max,
+                3,
+            )?,
             skip_blur: load_blur(block.pp("skip.0"))?,
             skip: EqConv::load(block.pp("skip.1"), None, c_mid, c_max, 1)?,
-            conv_out: EqConv::load(vb.pp("conv_out.0"), Some((vb.pp("conv_out.0"), "bias")), c_max, c_out, 1)?,
+            conv_out: EqConv::load(
+                vb.pp("conv_out.0"),
+                Some((vb.pp("conv_out.0"), "bias")),
+                c_max,
+                c_out,
+                1,
+            )?,
             in_channels: c_in,
             out_channels: c_out,
             in_res: cfg.img_res,
@@ -100,9 +135,19 @@ impl RnrEncoder {
     }
 
     /// Raw output `[32, H/2, W/2]` of one planar frame `[4, H, W]`; `threads` for the GEMMs.
-    pub fn forward_frame(&self, x: &[f32], h: usize, w: usize, threads: usize) -> (Vec<f32>, usize, usize) {
+    pub fn forward_frame(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        threads: usize,
+    ) -> (Vec<f32>, usize, usize) {
         let (mut h0, hh, hw) = self.conv_in.kernel.forward(x, h, w, 1, 1, threads);
-        bias_leaky_relu(&mut h0, self.conv_in.bias.as_deref().unwrap_or_default(), hh * hw);
+        bias_leaky_relu(
+            &mut h0,
+            self.conv_in.bias.as_deref().unwrap_or_default(),
+            hh * hw,
+        );
         let c_mid = self.conv1.kernel.in_ch;
         // main path
         let mut a = if hh % 2 == 0 && hw % 2 == 0 {
@@ -110,32 +155,52 @@ impl RnrEncoder {
         } else {
             self.conv1.kernel.forward(&h0, hh, hw, 1, 1, threads).0
         };
-        bias_leaky_relu(&mut a, self.conv1.bias.as_deref().unwrap_or_default(), hh * hw);
+        bias_leaky_relu(
+            &mut a,
+            self.conv1.bias.as_deref().unwrap_or_default(),
+            hh * hw,
+        );
         let (ab, bh, bw) = blur_separable(&a, c_mid, hh, hw, &self.conv2_blur, 2, 1);
         let (mut main, oh, ow) = self.conv2.kernel.forward(&ab, bh, bw, 2, 0, threads);
-        bias_leaky_relu(&mut main, self.conv2.bias.as_deref().unwrap_or_default(), oh * ow);
+        bias_leaky_relu(
+            &mut main,
+            self.conv2.bias.as_deref().unwrap_or_default(),
+            oh * ow,
+        );
         // skip path: blur then every other pixel, then 1×1
         let (sb, sh, sw) = blur_separable(&h0, c_mid, hh, hw, &self.skip_blur, 1, 2);
         debug_assert_eq!((sh, sw), (oh, ow));
         let (skip, _, _) = self.skip.kernel.forward(&sb, sh, sw, 1, 0, threads);
         let inv_sqrt2 = std::f32::consts::FRAC_1_SQRT_2;
-        main.par_iter_mut().zip(skip.par_iter()).for_each(|(m, s)| *m = (*m + s) * inv_sqrt2);
+        main.par_iter_mut()
+            .zip(skip.par_iter())
+            .for_each(|(m, s)| *m = (*m + s) * inv_sqrt2);
         let (mut out, _, _) = self.conv_out.kernel.forward(&main, oh, ow, 1, 0, threads);
         if let Some(b) = &self.conv_out.bias {
-            out.par_chunks_mut(oh * ow).zip(b.par_iter()).for_each(|(p, b)| p.iter_mut().for_each(|v| *v += b));
+            out.par_chunks_mut(oh * ow)
+                .zip(b.par_iter())
+                .for_each(|(p, b)| p.iter_mut().for_each(|v| *v += b));
         }
         (out, oh, ow)
     }
 
     /// Raw outputs of `b` planar frames `[b, 4, h, w]` (flattened): frames run in parallel, or one frame with
     /// parallel GEMMs. Returns `([b, 32, h/2, w/2], h/2, w/2)`.
-    pub fn forward_planar(&self, data: &[f32], b: usize, h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+    pub fn forward_planar(
+        &self,
+        data: &[f32],
+        b: usize,
+        h: usize,
+        w: usize,
+    ) -> (Vec<f32>, usize, usize) {
         let per = self.in_channels * h * w;
         assert_eq!(data.len(), b * per, "encoder input size");
         let outputs: Vec<(Vec<f32>, usize, usize)> = if b == 1 {
             vec![self.forward_frame(data, h, w, rayon::current_num_threads())]
         } else {
-            data.par_chunks(per).map(|f| self.forward_frame(f, h, w, 1)).collect()
+            data.par_chunks(per)
+                .map(|f| self.forward_frame(f, h, w, 1))
+                .collect()
         };
         let (oh, ow) = (outputs[0].1, outputs[0].2);
         (outputs.into_iter().flat_map(|o| o.0).collect(), oh, ow)
@@ -143,7 +208,13 @@ impl RnrEncoder {
 
     /// Unit-norm pixel latents of `b` planar frames (`F.normalize` over channels, eps 1e-12), laid out
     /// `[b, 32, h/2, w/2]`.
-    pub fn encode_planar(&self, data: &[f32], b: usize, h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+    pub fn encode_planar(
+        &self,
+        data: &[f32],
+        b: usize,
+        h: usize,
+        w: usize,
+    ) -> (Vec<f32>, usize, usize) {
         let (mut out, oh, ow) = self.forward_planar(data, b, h, w);
         let (c, n) = (self.out_channels, oh * ow);
         out.par_chunks_mut(c * n).for_each(|frame| {
@@ -166,9 +237,15 @@ impl RnrEncoder {
     fn check_input(&self, x: &Tensor) -> candle_core::Result<(usize, usize, usize, Vec<f32>)> {
         let (b, c, h, w) = x.dims4()?;
         if c != self.in_channels {
-            candle_core::bail!("encoder expects {} input channels, got {c}", self.in_channels);
+            candle_core::bail!(
+                "encoder expects {} input channels, got {c}",
+                self.in_channels
+            );
         }
-        let data = x.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+        let data = x
+            .to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         Ok((b, h, w, data))
     }
 

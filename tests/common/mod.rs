@@ -16,7 +16,10 @@ pub fn shared_dir() -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("{} is missing: CI must have ../shared beside the checkout", dir.display());
+        panic!(
+            "{} is missing: CI must have ../shared beside the checkout",
+            dir.display()
+        );
     }
     eprintln!("skipping: {} not found (set LERNR_SHARED)", dir.display());
     None
@@ -52,7 +55,11 @@ impl Fixture {
     }
 
     pub fn get(&self, name: &str) -> &[f32] {
-        &self.tensors.get(name).unwrap_or_else(|| panic!("fixture lacks {name}")).1
+        &self
+            .tensors
+            .get(name)
+            .unwrap_or_else(|| panic!("fixture lacks {name}"))
+            .1
     }
 
     pub fn shape(&self, name: &str) -> &[usize] {
@@ -68,5 +75,8 @@ impl Fixture {
 
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len(), "length mismatch");
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }

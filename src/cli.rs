@@ -1,0 +1,479 @@
+//! Command-line interface: `lernr build | render | info | convert`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use lernr::geometry::pose::{yaw_of, PoseArg};
+use lernr::geometry::GridSpec;
+use lernr::map::{load_map, save_map, FusionMode, LatentMap, MapBuilder, NavConfig};
+use lernr::models::RnrModel;
+use lernr::render::render_view;
+use lernr::trajectory::Trajectory;
+use rayon::prelude::*;
+
+/// Environment variable naming the default RNR-Map weights file.
+const WEIGHTS_ENV: &str = "LERNR_RNR_WEIGHTS";
+
+#[derive(Parser)]
+#[command(
+    name = "lernr",
+    version,
+    about = "Le-RNR-Map in pure Rust: renderable neural radiance maps from RGB-D trajectories"
+)]
+struct Cli {
+    /// More log output (-v info, -vv debug).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Worker threads (default: all cores, or RAYON_NUM_THREADS).
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FusionArg {
+    /// Exact per-cell mean of all pixel latents (default).
+    Mean,
+    /// RNR-Map's embed_obs arithmetic, pseudo-count quirk included.
+    RnrCompat,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Build a latent map from a lernr-trajectory/1 folder.
+    Build {
+        /// Trajectory folder (holding trajectory.json).
+        trajectory: PathBuf,
+        /// Output map file (safetensors).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// RNR-Map weights (.ckpt or .safetensors); default: $LERNR_RNR_WEIGHTS, then models/rnr/autoenc_large.*
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Grid cells per side.
+        #[arg(long, default_value_t = 128)]
+        grid_size: usize,
+        /// Cell size in metres (the decoder was trained with 0.25).
+        #[arg(long, default_value_t = 0.25)]
+        cell_size: f64,
+        /// Frames encoded per batch.
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        /// How frames are merged into cells.
+        #[arg(long, value_enum, default_value_t = FusionArg::Mean)]
+        fusion: FusionArg,
+        /// Camera height above the floor, metres (navigation statistics).
+        #[arg(long, default_value_t = 1.25)]
+        camera_height: f64,
+        /// Robot height, metres: points between floor and this height are obstacles.
+        #[arg(long, default_value_t = 1.5)]
+        robot_height: f64,
+    },
+    /// Render RGB (and depth) of a pose from a map.
+    Render {
+        /// Map file.
+        map: PathBuf,
+        /// Camera pose: 'x,z,yaw_deg' in the map frame, or 16 numbers (row-major camera_to_world in the
+        /// trajectory's world frame).
+        #[arg(long, allow_hyphen_values = true)]
+        pose: String,
+        /// Output RGB PNG.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Also write depth as a 16-bit PNG in millimetres.
+        #[arg(long)]
+        depth: Option<PathBuf>,
+        /// Also write depth as a colour-mapped PNG for viewing.
+        #[arg(long)]
+        depth_preview: Option<PathBuf>,
+        /// Also write rgb, depth and opacity as safetensors.
+        #[arg(long)]
+        raw: Option<PathBuf>,
+        /// Rays per side (64 is RNR-Map's render resolution for the large model).
+        #[arg(long, default_value_t = 64)]
+        res: usize,
+        /// RNR-Map weights; default: those recorded in the map, then the default search.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+    },
+    /// Describe a map file.
+    Info {
+        map: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Convert a PyTorch RNR-Map checkpoint to safetensors.
+    Convert {
+        checkpoint: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+/// Entry point: runs the command and reports errors with their causes.
+pub fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let level = match cli.verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| level.into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Some(n) = cli.threads {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+        {
+            eprintln!("error: cannot set {n} threads: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    }
+    match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Build {
+            trajectory,
+            output,
+            weights,
+            grid_size,
+            cell_size,
+            batch,
+            fusion,
+            camera_height,
+            robot_height,
+        } => {
+            let grid = GridSpec::new(grid_size, cell_size)?;
+            let nav = NavConfig {
+                camera_height_m: camera_height,
+                robot_height_m: robot_height,
+                ..NavConfig::default()
+            };
+            let fusion = match fusion {
+                FusionArg::Mean => FusionMode::Mean,
+                FusionArg::RnrCompat => FusionMode::RnrCompat,
+            };
+            build(&trajectory, &output, weights, grid, nav, fusion, batch)
+        }
+        Command::Render {
+            map,
+            pose,
+            output,
+            depth,
+            depth_preview,
+            raw,
+            res,
+            weights,
+        } => render(
+            &map,
+            &pose,
+            &output,
+            depth.as_deref(),
+            depth_preview.as_deref(),
+            raw.as_deref(),
+            res,
+            weights,
+        ),
+        Command::Info { map, json } => info(&map, json),
+        Command::Convert { checkpoint, output } => {
+            let n = lernr::models::checkpoint::convert_to_safetensors(&checkpoint, &output)?;
+            println!("wrote {n} tensors to {}", output.display());
+            Ok(())
+        }
+    }
+}
+
+/// The weights to use: the flag, then $LERNR_RNR_WEIGHTS, then models/rnr/autoenc_large.{safetensors,ckpt}.
+fn resolve_weights(flag: Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = flag {
+        return Ok(p);
+    }
+    if let Some(p) = std::env::var_os(WEIGHTS_ENV) {
+        return Ok(PathBuf::from(p));
+    }
+    for candidate in [
+        "models/rnr/autoenc_large.safetensors",
+        "models/rnr/autoenc_large.ckpt",
+    ] {
+        if Path::new(candidate).is_file() {
+            return Ok(PathBuf::from(candidate));
+        }
+    }
+    bail!(
+        "no RNR-Map weights found: pass --weights, set {WEIGHTS_ENV}, or run scripts/setup.sh to place \
+         autoenc_large.ckpt in models/rnr/ (download it from the pretrained/ folder of github.com/rllab-snu/RNR-Map)"
+    )
+}
+
+fn progress(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn build(
+    trajectory: &Path,
+    output: &Path,
+    weights: Option<PathBuf>,
+    grid: GridSpec,
+    nav: NavConfig,
+    fusion: FusionMode,
+    batch: usize,
+) -> Result<()> {
+    if batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let traj = Trajectory::open(trajectory)?;
+    let weights = resolve_weights(weights)?;
+    let model = RnrModel::load(&weights)?;
+    tracing::info!(
+        "{} frames, {:?} model from {}",
+        traj.len(),
+        model.config.variant,
+        weights.display()
+    );
+    let started = Instant::now();
+    let mut builder = MapBuilder::new(
+        &model,
+        traj.intrinsics,
+        &traj.frames[0].camera_to_world,
+        grid,
+        nav,
+        fusion,
+    )?;
+    let bar = progress(traj.len() as u64, "building");
+    let indices: Vec<usize> = (0..traj.len()).collect();
+    for chunk in indices.chunks(batch) {
+        let frames = chunk
+            .par_iter()
+            .map(|&i| Ok((traj.load_frame(i)?, traj.frames[i].camera_to_world)))
+            .collect::<lernr::Result<Vec<_>>>()?;
+        builder.add_frames(&frames)?;
+        bar.inc(chunk.len() as u64);
+    }
+    bar.finish_and_clear();
+    let map = builder.finish();
+    save_map(&map, output).with_context(|| format!("writing {}", output.display()))?;
+    let secs = started.elapsed().as_secs_f64();
+    println!(
+        "built {} from {} frames in {secs:.1} s ({:.1} ms/frame): {} of {} cells observed",
+        output.display(),
+        traj.len(),
+        1000.0 * secs / traj.len() as f64,
+        map.observed_cells(),
+        map.grid.num_cells()
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render(
+    map_path: &Path,
+    pose: &str,
+    output: &Path,
+    depth: Option<&Path>,
+    preview: Option<&Path>,
+    raw: Option<&Path>,
+    res: usize,
+    weights: Option<PathBuf>,
+) -> Result<()> {
+    let map = load_map(map_path)?;
+    let weights = match weights {
+        Some(w) => w,
+        None => match &map.rnr_weights {
+            Some(w) if w.path.is_file() => w.path.clone(),
+            _ => resolve_weights(None)?,
+        },
+    };
+    let model = RnrModel::load(&weights)?;
+    let camera_to_map = PoseArg::parse(pose)?.camera_to_map(&map.map_to_world);
+    let started = Instant::now();
+    let view = render_view(&model, &map, &camera_to_map, res)?;
+    tracing::info!(
+        "rendered {res}x{res} rays in {:.2} s",
+        started.elapsed().as_secs_f64()
+    );
+    lernr::imageops::save_rgb_png(output, &view.rgb, view.rgb_res, view.rgb_res)?;
+    println!(
+        "wrote {} ({}x{} RGB)",
+        output.display(),
+        view.rgb_res,
+        view.rgb_res
+    );
+    if let Some(p) = depth {
+        lernr::imageops::save_depth_png(p, &view.depth_m, view.rays_res, view.rays_res, 1000.0)?;
+        println!("wrote {} (16-bit depth, millimetres)", p.display());
+    }
+    if let Some(p) = preview {
+        lernr::imageops::save_depth_preview_png(
+            p,
+            &view.depth_m,
+            view.rays_res,
+            view.rays_res,
+            model.config.far_m as f32,
+        )?;
+        println!(
+            "wrote {} (depth preview, 0-{} m)",
+            p.display(),
+            model.config.far_m
+        );
+    }
+    if let Some(p) = raw {
+        write_raw(p, &view, &camera_to_map)?;
+        println!("wrote {} (rgb, depth, opacity, camera_to_map)", p.display());
+    }
+    Ok(())
+}
+
+fn write_raw(
+    path: &Path,
+    view: &lernr::render::RenderedView,
+    camera_to_map: &lernr::geometry::Pose,
+) -> Result<()> {
+    use safetensors::tensor::TensorView;
+    use safetensors::Dtype;
+    let f32b = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+    let pose: Vec<f32> = lernr::geometry::pose::pose_to_row_major(camera_to_map)
+        .iter()
+        .map(|v| *v as f32)
+        .collect();
+    let (r, q) = (view.rgb_res, view.rays_res);
+    let items = [
+        ("rgb", vec![3, r, r], f32b(&view.rgb)),
+        ("depth", vec![q, q], f32b(&view.depth_m)),
+        ("opacity", vec![q, q], f32b(&view.opacity)),
+        ("camera_to_map", vec![4, 4], f32b(&pose)),
+    ];
+    let views = items
+        .iter()
+        .map(|(n, s, b)| Ok((n.to_string(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let bytes = safetensors::serialize(views, None)?;
+    lernr::fsutil::write_atomic(path, &bytes)?;
+    Ok(())
+}
+
+fn info(path: &Path, json: bool) -> Result<()> {
+    let map = load_map(path)?;
+    let summary = MapSummary::of(&map);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+        return Ok(());
+    }
+    println!("{}: {}", path.display(), lernr::map::MAP_FORMAT);
+    println!(
+        "  grid         {} x {} cells of {} m ({} m across)",
+        map.grid.size_cells,
+        map.grid.size_cells,
+        map.grid.cell_size_m,
+        2.0 * map.grid.half_extent_m()
+    );
+    println!("  frames       {}", map.frame_poses.len());
+    println!(
+        "  observed     {} cells ({:.1} m²)",
+        summary.observed_cells, summary.observed_area_m2
+    );
+    if let Some([xmin, xmax, zmin, zmax]) = summary.observed_extent_m {
+        println!(
+            "  extent       x {xmin:.2} .. {xmax:.2} m, z {zmin:.2} .. {zmax:.2} m (map frame)"
+        );
+    }
+    println!("  fusion       {:?}", map.fusion);
+    match &map.rnr_weights {
+        Some(w) => println!(
+            "  rnr weights  {} ({:?}, sha256 {})",
+            w.path.display(),
+            w.variant,
+            w.sha256
+        ),
+        None => println!("  rnr weights  unknown"),
+    }
+    println!(
+        "  obstacles    {} cells with points between floor and robot height",
+        summary.obstacle_cells
+    );
+    if let Some(last) = &summary.last_pose_x_z_yaw_deg {
+        println!(
+            "  last pose    {:.3},{:.3},{:.1}  (x,z,yaw_deg in the map frame)",
+            last[0], last[1], last[2]
+        );
+    }
+    Ok(())
+}
+
+#[derive(serde::Serialize)]
+struct MapSummary {
+    format: &'static str,
+    grid: GridSpec,
+    frames: usize,
+    observed_cells: usize,
+    observed_area_m2: f64,
+    /// [x_min, x_max, z_min, z_max] of observed cells, metres, map frame.
+    observed_extent_m: Option<[f64; 4]>,
+    obstacle_cells: usize,
+    fusion: FusionMode,
+    rnr_weights: Option<lernr::models::WeightsInfo>,
+    map_to_world: [f64; 16],
+    last_pose_x_z_yaw_deg: Option<[f64; 3]>,
+}
+
+impl MapSummary {
+    fn of(map: &LatentMap) -> Self {
+        let s = map.grid.size_cells;
+        let mut extent: Option<[f64; 4]> = None;
+        for (cell, &n) in map.rnr_count.iter().enumerate() {
+            if n == 0 {
+                continue;
+            }
+            let (x0, z0) = map.grid.cell_corner_m(cell / s, cell % s);
+            let (x1, z1) = (x0 + map.grid.cell_size_m, z0 + map.grid.cell_size_m);
+            extent = Some(match extent {
+                None => [x0, x1, z0, z1],
+                Some([a, b, c, d]) => [a.min(x0), b.max(x1), c.min(z0), d.max(z1)],
+            });
+        }
+        let observed = map.observed_cells();
+        let last = map
+            .frame_poses
+            .last()
+            .map(|p| [p[(0, 3)], p[(2, 3)], yaw_of(p).to_degrees()]);
+        MapSummary {
+            format: lernr::map::MAP_FORMAT,
+            grid: map.grid,
+            frames: map.frame_poses.len(),
+            observed_cells: observed,
+            observed_area_m2: observed as f64 * map.grid.cell_size_m * map.grid.cell_size_m,
+            observed_extent_m: extent,
+            obstacle_cells: map.nav.obstacle_count.iter().filter(|&&c| c > 0).count(),
+            fusion: map.fusion,
+            rnr_weights: map.rnr_weights.clone(),
+            map_to_world: lernr::geometry::pose::pose_to_row_major(&map.map_to_world),
+            last_pose_x_z_yaw_deg: last,
+        }
+    }
+}

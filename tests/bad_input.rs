@@ -1,0 +1,299 @@
+//! Bad input is rejected with an error that names the file, frame or tensor and what was expected.
+
+mod common;
+
+use std::path::Path;
+
+use lernr::geometry::pose::Pose;
+use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::map::{load_map, save_map, LatentMap, NavConfig};
+use lernr::models::RnrModel;
+use lernr::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
+use lernr::Error;
+
+fn small_frame(w: usize, h: usize) -> RgbdFrame {
+    RgbdFrame {
+        width: w,
+        height: h,
+        rgb: vec![0.5; 3 * w * h],
+        depth_m: vec![2.0; w * h],
+    }
+}
+
+/// A valid 2-frame trajectory of 8 × 8 frames.
+fn valid_trajectory(dir: &Path) {
+    let mut w = TrajectoryWriter::create(dir, Intrinsics::square_90deg(8), 1000.0).unwrap();
+    w.push(&small_frame(8, 8), &Pose::identity()).unwrap();
+    w.push(&small_frame(8, 8), &Pose::identity()).unwrap();
+    w.finish().unwrap();
+}
+
+fn edit_json(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+    let p = dir.join("trajectory.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+}
+
+fn open_err(dir: &Path) -> String {
+    match Trajectory::open(dir) {
+        Ok(_) => panic!("expected {} to be rejected", dir.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn valid_trajectory_round_trips() {
+    let tmp = tempfile::tempdir().unwrap();
+    valid_trajectory(tmp.path());
+    let t = Trajectory::open(tmp.path()).unwrap();
+    assert_eq!(t.len(), 2);
+    let f = t.load_frame(1).unwrap();
+    assert_eq!((f.width, f.height), (8, 8));
+    assert!(f.depth_m.iter().all(|d| (*d - 2.0).abs() < 1e-6));
+    assert!(f.rgb.iter().all(|v| (*v - 128.0 / 255.0).abs() < 1e-6));
+}
+
+#[test]
+fn missing_json_and_wrong_format() {
+    let tmp = tempfile::tempdir().unwrap();
+    assert!(open_err(tmp.path()).contains("trajectory.json"));
+    valid_trajectory(tmp.path());
+    edit_json(tmp.path(), |v| v["format"] = "lernr-trajectory/9".into());
+    assert!(open_err(tmp.path()).contains("expected 'lernr-trajectory/1'"));
+}
+
+#[test]
+fn empty_trajectory() {
+    let tmp = tempfile::tempdir().unwrap();
+    valid_trajectory(tmp.path());
+    edit_json(tmp.path(), |v| v["frames"] = serde_json::json!([]));
+    assert!(open_err(tmp.path()).contains("no frames"));
+}
+
+#[test]
+fn missing_frame_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    valid_trajectory(tmp.path());
+    std::fs::remove_file(tmp.path().join("depth/000001.png")).unwrap();
+    let e = open_err(tmp.path());
+    assert!(
+        e.contains("frame 1") && e.contains("000001.png") && e.contains("missing"),
+        "{e}"
+    );
+}
+
+#[test]
+fn bad_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    valid_trajectory(tmp.path());
+    edit_json(tmp.path(), |v| {
+        v["frames"][1]["camera_to_world"][0] = 2.0.into()
+    });
+    let e = open_err(tmp.path());
+    assert!(e.contains("frame 1") && e.contains("orthonormal"), "{e}");
+    edit_json(tmp.path(), |v| {
+        v["frames"][1]["camera_to_world"] =
+            serde_json::json!([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0])
+    });
+    assert!(open_err(tmp.path()).contains("expected 16 numbers"));
+    edit_json(tmp.path(), |v| {
+        v["frames"][0]["camera_to_world"][3] = "NaN".into()
+    });
+    assert!(open_err(tmp.path()).contains("invalid JSON"));
+    let mut nan = Pose::identity();
+    nan[(0, 3)] = f64::NAN;
+    assert!(
+        matches!(lernr::geometry::pose::validate_rigid(&nan), Err(Error::Pose(m)) if m.contains("non-finite"))
+    );
+}
+
+#[test]
+fn size_mismatch_and_8bit_depth() {
+    let tmp = tempfile::tempdir().unwrap();
+    valid_trajectory(tmp.path());
+    image::RgbImage::new(9, 8)
+        .save(tmp.path().join("rgb/000000.png"))
+        .unwrap();
+    let t = Trajectory::open(tmp.path()).unwrap();
+    let e = t.load_frame(0).unwrap_err().to_string();
+    assert!(
+        e.contains("frame 0") && e.contains("9x8") && e.contains("8x8"),
+        "{e}"
+    );
+    image::GrayImage::new(8, 8)
+        .save(tmp.path().join("depth/000001.png"))
+        .unwrap();
+    let e = t.load_frame(1).unwrap_err().to_string();
+    assert!(e.contains("frame 1") && e.contains("16-bit"), "{e}");
+}
+
+#[test]
+fn bad_intrinsics_and_depth_scale() {
+    let tmp = tempfile::tempdir().unwrap();
+    valid_trajectory(tmp.path());
+    edit_json(tmp.path(), |v| v["depth_scale"] = 0.0.into());
+    assert!(open_err(tmp.path()).contains("depth_scale"));
+    edit_json(tmp.path(), |v| {
+        v["depth_scale"] = 1000.0.into();
+        v["intrinsics"]["fx"] = (-1.0).into();
+    });
+    assert!(open_err(tmp.path()).contains("intrinsics"));
+}
+
+#[test]
+fn truncated_and_wrong_shape_checkpoints() {
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = std::fs::read(shared.join("models/rnr/autoenc_large.ckpt")).unwrap();
+    let truncated = tmp.path().join("truncated.ckpt");
+    std::fs::write(&truncated, &ckpt[..ckpt.len() / 2]).unwrap();
+    let e = RnrModel::load(&truncated)
+        .err()
+        .expect("truncated checkpoint must fail");
+    assert!(
+        matches!(e, Error::Weights { .. }) && e.to_string().contains("truncated.ckpt"),
+        "{e}"
+    );
+
+    // A converted checkpoint with one tensor of the wrong shape.
+    let good = tmp.path().join("good.safetensors");
+    lernr::models::checkpoint::convert_to_safetensors(
+        &shared.join("models/rnr/autoenc_large.ckpt"),
+        &good,
+    )
+    .unwrap();
+    assert!(RnrModel::load(&good).is_ok(), "converted weights load");
+    let bytes = std::fs::read(&good).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.shape().to_vec(), v.data().to_vec()))
+        .collect();
+    for (n, shape, data) in owned.iter_mut() {
+        if n == "encoder.conv_in.0.weight" {
+            *shape = vec![64, 3, 3, 3];
+            data.truncate(64 * 3 * 9 * 4);
+        }
+    }
+    let views: Vec<_> = owned
+        .iter()
+        .map(|(n, s, d)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d)
+                    .unwrap(),
+            )
+        })
+        .collect();
+    let bad = tmp.path().join("bad.safetensors");
+    std::fs::write(&bad, safetensors::serialize(views, None).unwrap()).unwrap();
+    let e = RnrModel::load(&bad)
+        .err()
+        .expect("wrong shape must fail")
+        .to_string();
+    assert!(
+        e.contains("bad.safetensors") && e.contains("conv_in"),
+        "{e}"
+    );
+
+    let e = RnrModel::load(tmp.path().join("absent.ckpt"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("absent.ckpt") && e.contains("not found"), "{e}");
+}
+
+fn tiny_map() -> LatentMap {
+    let mut m = LatentMap::new(
+        GridSpec::new(8, 0.25).unwrap(),
+        32,
+        Pose::identity(),
+        NavConfig::default(),
+    )
+    .unwrap();
+    m.rnr[5] = 0.5;
+    m.rnr_count[5] = 3;
+    m.frame_poses.push(Pose::identity());
+    m
+}
+
+#[test]
+fn map_file_round_trip() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("m.safetensors");
+    let m = tiny_map();
+    save_map(&m, &p).unwrap();
+    assert_eq!(load_map(&p).unwrap(), m);
+}
+
+#[test]
+fn truncated_wrong_shape_and_wrong_version_maps() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("m.safetensors");
+    save_map(&tiny_map(), &p).unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+
+    let truncated = tmp.path().join("truncated.safetensors");
+    std::fs::write(&truncated, &bytes[..bytes.len() - 100]).unwrap();
+    let e = load_map(&truncated).unwrap_err();
+    assert!(
+        matches!(e, Error::MapFile { .. }) && e.to_string().contains("truncated"),
+        "{e}"
+    );
+
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = header.metadata().clone().unwrap();
+    let rewrite =
+        |name: &str, shape: Option<Vec<usize>>, meta: std::collections::HashMap<String, String>| {
+            let owned: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = st
+                .tensors()
+                .into_iter()
+                .map(|(n, v)| {
+                    let mut s = v.shape().to_vec();
+                    let mut d = v.data().to_vec();
+                    if let (true, Some(ns)) = (n == "rnr", shape.clone()) {
+                        d.truncate(ns.iter().product::<usize>() * 4);
+                        s = ns;
+                    }
+                    (n, v.dtype(), s, d)
+                })
+                .collect();
+            let views: Vec<_> = owned
+                .iter()
+                .map(|(n, t, s, d)| {
+                    (
+                        n.clone(),
+                        safetensors::tensor::TensorView::new(*t, s.clone(), d).unwrap(),
+                    )
+                })
+                .collect();
+            let out = tmp.path().join(name);
+            std::fs::write(&out, safetensors::serialize(views, Some(meta)).unwrap()).unwrap();
+            out
+        };
+    let wrong_shape = rewrite("shape.safetensors", Some(vec![16, 8, 8]), meta.clone());
+    let e = load_map(&wrong_shape).unwrap_err().to_string();
+    assert!(e.contains("'rnr'") && e.contains("[32, 8, 8]"), "{e}");
+
+    let mut old = meta.clone();
+    let text = old["lernr"].replace("lernr-map/1", "lernr-map/0");
+    old.insert("lernr".into(), text);
+    let wrong_version = rewrite("version.safetensors", None, old);
+    let e = load_map(&wrong_version).unwrap_err().to_string();
+    assert!(
+        e.contains("lernr-map/0") && e.contains("lernr-map/1"),
+        "{e}"
+    );
+
+    let no_meta = rewrite("nometa.safetensors", None, Default::default());
+    assert!(load_map(&no_meta)
+        .unwrap_err()
+        .to_string()
+        .contains("not a lernr map"));
+}

@@ -1,0 +1,154 @@
+//! The command-line path: fixture frames written as a `lernr-trajectory/1` folder, `lernr build`, and the map
+//! file compared with what the library builds from the same (quantized) frames; then `render` and `info`.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use common::{shared_dir, Fixture};
+use lernr::geometry::pose::rigid_inverse;
+use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::map::{load_map, FusionMode, MapBuilder, NavConfig};
+use lernr::models::RnrModel;
+use lernr::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
+
+/// Writes the large fixture's four frames (PNG RGB, 16-bit millimetre depth) as a trajectory folder.
+fn write_fixture_trajectory(fx: &Fixture, dir: &Path) {
+    let n = 128 * 128;
+    let (rgb, depth) = (fx.get("rgb"), fx.get("depth"));
+    let mut w = TrajectoryWriter::create(dir, Intrinsics::square_90deg(128), 1000.0).unwrap();
+    for t in 0..4 {
+        let frame = RgbdFrame {
+            width: 128,
+            height: 128,
+            rgb: rgb[t * 3 * n..(t + 1) * 3 * n].to_vec(),
+            depth_m: depth[t * n..(t + 1) * n].iter().map(|d| d * 10.0).collect(),
+        };
+        w.push(&frame, &rigid_inverse(&fx.matrix("Rt", t))).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+fn lernr(args: &[&str]) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(args)
+        .output()
+        .expect("run lernr");
+    assert!(
+        out.status.success(),
+        "lernr {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+#[test]
+fn build_render_info_through_the_cli() {
+    let Some(shared) = shared_dir() else { return };
+    let fx = Fixture::load(&shared.join("fixtures/rnr/large.safetensors"));
+    let weights = shared.join("models/rnr/autoenc_large.ckpt");
+    let tmp = tempfile::tempdir().unwrap();
+    let traj_dir = tmp.path().join("traj");
+    write_fixture_trajectory(&fx, &traj_dir);
+    let map_path = tmp.path().join("map.safetensors");
+    lernr(&[
+        "build",
+        traj_dir.to_str().unwrap(),
+        "-o",
+        map_path.to_str().unwrap(),
+        "--weights",
+        weights.to_str().unwrap(),
+    ]);
+
+    // The library on the same quantized frames.
+    let traj = Trajectory::open(&traj_dir).unwrap();
+    let model = RnrModel::load(&weights).unwrap();
+    let frames: Vec<_> = (0..traj.len())
+        .map(|i| (traj.load_frame(i).unwrap(), traj.frames[i].camera_to_world))
+        .collect();
+    let mut builder = MapBuilder::new(
+        &model,
+        traj.intrinsics,
+        &frames[0].1,
+        GridSpec::default(),
+        NavConfig::default(),
+        FusionMode::Mean,
+    )
+    .unwrap();
+    builder.add_frames(&frames).unwrap();
+    let want = builder.finish();
+    let got = load_map(&map_path).unwrap();
+    assert_eq!(got.rnr_count, want.rnr_count, "rnr_count differs");
+    assert_eq!(got.rnr, want.rnr, "rnr differs");
+    assert_eq!(got.nav, want.nav);
+    assert_eq!(got.frame_poses.len(), 4);
+    assert!(got.observed_cells() > 200);
+    // render: PNG of the right size, depth PNG, raw tensors
+    let png = tmp.path().join("view.png");
+    let depth = tmp.path().join("depth.png");
+    let raw = tmp.path().join("view.safetensors");
+    lernr(&[
+        "render",
+        map_path.to_str().unwrap(),
+        "--pose",
+        "0,0,0",
+        "-o",
+        png.to_str().unwrap(),
+        "--depth",
+        depth.to_str().unwrap(),
+        "--raw",
+        raw.to_str().unwrap(),
+        "--res",
+        "32",
+        "--weights",
+        weights.to_str().unwrap(),
+    ]);
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (32, 32));
+    assert!(matches!(
+        image::open(&depth).unwrap(),
+        image::DynamicImage::ImageLuma16(_)
+    ));
+    let raw_bytes = std::fs::read(&raw).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&raw_bytes).unwrap();
+    assert_eq!(st.tensor("rgb").unwrap().shape(), &[3, 32, 32]);
+
+    // info --json
+    let out = lernr(&["info", map_path.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["frames"], 4);
+    assert_eq!(
+        v["observed_cells"].as_u64().unwrap() as usize,
+        got.observed_cells()
+    );
+}
+
+#[test]
+fn cli_reports_bad_input_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args([
+            "build",
+            tmp.path().to_str().unwrap(),
+            "-o",
+            "x.safetensors",
+            "--weights",
+            "nope.ckpt",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("trajectory.json"), "stderr: {err}");
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args([
+            "info",
+            tmp.path().join("missing.safetensors").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.safetensors"));
+}
