@@ -53,14 +53,14 @@ pub fn render_view(
         )));
     }
     if let Some(w) = &map.rnr_weights {
-        if w.sha256 != model.weights.sha256 {
+        if w.tensors_sha256 != model.weights.tensors_sha256 {
             return Err(Error::InvalidArgument(format!(
-                "the map was built with RNR weights {} (sha256 {}), but the decoder loaded {} (sha256 {}): \
-                 render with the weights that built the map",
+                "the map was built with RNR weights {} (tensors sha256 {}), but the decoder loaded {} \
+                 (tensors sha256 {}): render with the weights that built the map",
                 w.path.display(),
-                &w.sha256[..12.min(w.sha256.len())],
+                &w.tensors_sha256[..12.min(w.tensors_sha256.len())],
                 model.weights.path.display(),
-                &model.weights.sha256[..12.min(model.weights.sha256.len())]
+                &model.weights.tensors_sha256[..12.min(model.weights.tensors_sha256.len())]
             )));
         }
     }

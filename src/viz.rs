@@ -18,3 +18,20 @@ pub fn colormap(t: f32) -> [u8; 3] {
     }
     out
 }
+
+/// Tiles images into a grid (row-major, `cols` per row), each scaled by nearest neighbour to `cell × cell`
+/// pixels, with a `gap`-pixel white border.
+pub fn contact_sheet(images: &[image::RgbImage], cols: usize, cell: u32, gap: u32) -> image::RgbImage {
+    let cols = cols.max(1);
+    let rows = images.len().div_ceil(cols);
+    let w = cols as u32 * (cell + gap) + gap;
+    let h = rows as u32 * (cell + gap) + gap;
+    let mut sheet = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    for (i, img) in images.iter().enumerate() {
+        let scaled = image::imageops::resize(img, cell, cell, image::imageops::FilterType::Nearest);
+        let x = gap + (i % cols) as u32 * (cell + gap);
+        let y = gap + (i / cols) as u32 * (cell + gap);
+        image::imageops::overlay(&mut sheet, &scaled, x as i64, y as i64);
+    }
+    sheet
+}

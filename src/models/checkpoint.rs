@@ -17,6 +17,9 @@ pub struct WeightsInfo {
     pub path: PathBuf,
     /// SHA-256 of that file.
     pub sha256: String,
+    /// SHA-256 of the tensors themselves (sorted names, shapes and f32 little-endian values): the same for a
+    /// checkpoint and its `lernr convert`ed safetensors. Maps are matched to decoders by this.
+    pub tensors_sha256: String,
     /// The RNR-Map variant, when known.
     pub variant: Option<RnrVariant>,
 }
@@ -55,14 +58,35 @@ pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo
         return Err(wrap("holds no tensors".into()));
     }
     let sha256 = crate::fsutil::sha256_file(path)?;
+    let tensors_sha256 = tensors_fingerprint(&tensors).map_err(|e| wrap(e.to_string()))?;
     Ok((
         tensors,
         WeightsInfo {
             path: path.into(),
             sha256,
+            tensors_sha256,
             variant: None,
         },
     ))
+}
+
+/// SHA-256 over the sorted tensor names, shapes and f32 values.
+fn tensors_fingerprint(tensors: &HashMap<String, Tensor>) -> candle_core::Result<String> {
+    use sha2::{Digest, Sha256};
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    let mut h = Sha256::new();
+    for name in names {
+        let t = &tensors[name];
+        h.update(name.as_bytes());
+        for d in t.dims() {
+            h.update((*d as u64).to_le_bytes());
+        }
+        for v in t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()? {
+            h.update(v.to_le_bytes());
+        }
+    }
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
 /// Converts a PyTorch checkpoint to safetensors (same tensor names, f32), atomically. Returns the number of

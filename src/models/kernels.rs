@@ -408,58 +408,38 @@ impl WinogradKernel {
 /// Separable FIR blur of every plane of `[C, H, W]` with zero padding `pad`: `out = conv(x, outer(k, k))`,
 /// output `[C, H + 2p - len + 1, W + 2p - len + 1]`. `row_stride` > 1 computes only every `row_stride`-th
 /// output row and column (blur followed by subsampling). Planes run in parallel.
-pub fn blur_separable(
-    x: &[f32],
-    c: usize,
-    h: usize,
-    w: usize,
-    k1: &[f32],
-    pad: usize,
-    step: usize,
-) -> (Vec<f32>, usize, usize) {
+pub fn blur_separable(x: &[f32], c: usize, h: usize, w: usize, k1: &[f32], pad: usize, step: usize) -> (Vec<f32>, usize, usize) {
     use rayon::prelude::*;
     let len = k1.len();
-    let full_h = h + 2 * pad + 1 - len;
-    let full_w = w + 2 * pad + 1 - len;
+    let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+    let (full_h, full_w) = (hp + 1 - len, wp + 1 - len);
     let oh = full_h.div_ceil(step);
     let ow = full_w.div_ceil(step);
     let mut out = vec![0f32; c * oh * ow];
-    out.par_chunks_mut(oh * ow)
-        .enumerate()
-        .for_each(|(ch, dst)| {
-            let src = &x[ch * h * w..(ch + 1) * h * w];
-            // horizontal pass on every input row → [h, ow]
-            let mut tmp = vec![0f32; h * ow];
-            for y in 0..h {
-                let row = &src[y * w..(y + 1) * w];
-                for ox in 0..ow {
-                    let x0 = ox * step;
-                    let mut acc = 0f32;
-                    for (t, kv) in k1.iter().enumerate() {
-                        let ix = x0 + t;
-                        if ix >= pad && ix < w + pad {
-                            acc += kv * row[ix - pad];
-                        }
-                    }
-                    tmp[y * ow + ox] = acc;
+    out.par_chunks_mut(oh * ow).enumerate().for_each(|(ch, dst)| {
+        let src = &x[ch * h * w..(ch + 1) * h * w];
+        // horizontal pass over zero-padded rows → tmp [hp, ow] (padding rows stay zero)
+        let mut row = vec![0f32; wp];
+        let mut tmp = vec![0f32; hp * ow];
+        for y in 0..h {
+            row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
+            let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
+            for (ox, t) in trow.iter_mut().enumerate() {
+                let win = &row[ox * step..ox * step + len];
+                *t = win.iter().zip(k1).map(|(a, b)| a * b).sum();
+            }
+        }
+        // vertical pass
+        for oy in 0..oh {
+            let drow = &mut dst[oy * ow..(oy + 1) * ow];
+            for (t, kv) in k1.iter().enumerate() {
+                let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
+                for (d, s) in drow.iter_mut().zip(srow) {
+                    *d += kv * s;
                 }
             }
-            // vertical pass
-            for oy in 0..oh {
-                let y0 = oy * step;
-                let drow = &mut dst[oy * ow..(oy + 1) * ow];
-                for (t, kv) in k1.iter().enumerate() {
-                    let iy = y0 + t;
-                    if iy < pad || iy >= h + pad {
-                        continue;
-                    }
-                    let srow = &tmp[(iy - pad) * ow..(iy - pad + 1) * ow];
-                    for (d, s) in drow.iter_mut().zip(srow) {
-                        *d += kv * s;
-                    }
-                }
-            }
-        });
+        }
+    });
     (out, oh, ow)
 }
 

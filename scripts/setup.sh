@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Sets lernr up on a fresh machine and runs the main job once:
+#   1. builds the release binary;
+#   2. places the RNR-Map pretrained autoencoders in models/rnr/ (from $LERNR_SHARED/models/rnr, i.e. ../shared
+#      beside the checkout, or from $RNR_CKPT_DIR; outside this workplace download them from the pretrained/
+#      folder of github.com/rllab-snu/RNR-Map);
+#   3. writes the reference box-room frames as a trajectory, builds a map and renders views from it into demo/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+shared=${LERNR_SHARED:-$root/../shared}
+ckpt_dir=${RNR_CKPT_DIR:-$shared/models/rnr}
+
+if ! command -v cargo >/dev/null; then
+  echo "cargo not found: install the Rust toolchain (https://rustup.rs)" >&2
+  exit 1
+fi
+
+echo "==> building lernr (release)"
+cargo build --release --bin lernr --example fixture_trajectory
+
+echo "==> RNR-Map weights"
+mkdir -p models/rnr
+for name in autoenc_large autoenc_small; do
+  if [ ! -f "models/rnr/$name.ckpt" ]; then
+    if [ -f "$ckpt_dir/$name.ckpt" ]; then
+      cp "$ckpt_dir/$name.ckpt" "models/rnr/$name.ckpt"
+    else
+      echo "missing $ckpt_dir/$name.ckpt: download pretrained/$name.ckpt from github.com/rllab-snu/RNR-Map" >&2
+      echo "into models/rnr/ (or set RNR_CKPT_DIR) and run this script again" >&2
+      exit 1
+    fi
+  fi
+done
+./target/release/lernr convert models/rnr/autoenc_large.ckpt -o models/rnr/autoenc_large.safetensors
+
+echo "==> demo: box room -> map -> renders (demo/)"
+fixture=$shared/fixtures/rnr/large.safetensors
+if [ ! -f "$fixture" ]; then
+  echo "no $fixture: skipping the demo" >&2
+  exit 0
+fi
+rm -rf demo && mkdir -p demo
+cargo run --release --quiet --example fixture_trajectory -- "$fixture" demo/trajectory
+./target/release/lernr build demo/trajectory -o demo/map.safetensors
+./target/release/lernr info demo/map.safetensors
+for yaw in 0 90 180 270; do
+  ./target/release/lernr render demo/map.safetensors --pose "0,0,$yaw" -o "demo/view_yaw$yaw.png" \
+    --depth-preview "demo/depth_yaw$yaw.png"
+done
+echo "==> done: see demo/"
