@@ -18,7 +18,11 @@ fn main() -> anyhow::Result<()> {
     let st = safetensors::SafeTensors::deserialize(&bytes)?;
     let f32s = |name: &str| -> anyhow::Result<(Vec<usize>, Vec<f32>)> {
         let t = st.tensor(name)?;
-        let v = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let v = t
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         Ok((t.shape().to_vec(), v))
     };
     let (shape, rgb) = f32s("rgb")?;

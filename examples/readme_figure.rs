@@ -21,7 +21,14 @@ fn main() -> anyhow::Result<()> {
     let frames: Vec<_> = (0..traj.len())
         .map(|i| Ok((traj.load_frame(i)?, traj.frames[i].camera_to_world)))
         .collect::<lernr::Result<_>>()?;
-    let mut builder = MapBuilder::new(&model, traj.intrinsics, &frames[0].1, GridSpec::default(), NavConfig::default(), FusionMode::Mean)?;
+    let mut builder = MapBuilder::new(
+        &model,
+        traj.intrinsics,
+        &frames[0].1,
+        GridSpec::default(),
+        NavConfig::default(),
+        FusionMode::Mean,
+    )?;
     builder.add_frames(&frames)?;
     let map = builder.finish();
     let mut poses: Vec<_> = map.frame_poses.clone();

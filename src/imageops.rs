@@ -132,6 +132,118 @@ pub fn save_depth_preview_png(
     img.save(path).map_err(|e| image_error(path, e))
 }
 
+/// PyTorch's `interpolate(mode="bicubic", align_corners=False)` of a planar `[C, H, W]` image (A = −0.75,
+/// border-clamped taps), as used to resize CLIP's positional embeddings.
+pub fn resize_bicubic_torch(
+    data: &[f32],
+    channels: usize,
+    h: usize,
+    w: usize,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
+    const A: f32 = -0.75;
+    let cc1 = |x: f32| ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0;
+    let cc2 = |x: f32| ((A * x - 5.0 * A) * x + 8.0 * A) * x - 4.0 * A;
+    let taps = |inp: usize, out: usize| -> Vec<(isize, [f32; 4])> {
+        let scale = inp as f32 / out as f32;
+        (0..out)
+            .map(|o| {
+                let real = (o as f32 + 0.5) * scale - 0.5;
+                let i0 = real.floor();
+                let t = real - i0;
+                (
+                    i0 as isize,
+                    [cc2(t + 1.0), cc1(t), cc1(1.0 - t), cc2(2.0 - t)],
+                )
+            })
+            .collect()
+    };
+    let (ty, tx) = (taps(h, out_h), taps(w, out_w));
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let mut out = vec![0f32; channels * out_h * out_w];
+    for c in 0..channels {
+        let plane = &data[c * h * w..(c + 1) * h * w];
+        for (oy, (y0, wy)) in ty.iter().enumerate() {
+            for (ox, (x0, wx)) in tx.iter().enumerate() {
+                let mut rows = [0f32; 4];
+                for (k, r) in rows.iter_mut().enumerate() {
+                    let y = clamp(y0 - 1 + k as isize, h);
+                    let row = &plane[y * w..(y + 1) * w];
+                    *r = (0..4)
+                        .map(|j| row[clamp(x0 - 1 + j as isize, w)] * wx[j])
+                        .sum();
+                }
+                out[(c * out_h + oy) * out_w + ox] = (0..4).map(|k| rows[k] * wy[k]).sum();
+            }
+        }
+    }
+    out
+}
+
+/// Pillow's `Image.resize(..., BICUBIC)` of an 8-bit RGB image: separable bicubic (a = −0.5) with the support
+/// widened by the downscaling factor (antialiasing), horizontal pass then vertical, rounded to 8 bits after each
+/// pass as Pillow does. Returns the resized image.
+pub fn resize_bicubic_pil(img: &image::RgbImage, out_w: u32, out_h: u32) -> image::RgbImage {
+    fn kernel(x: f64) -> f64 {
+        const A: f64 = -0.5;
+        let x = x.abs();
+        if x < 1.0 {
+            ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0
+        } else if x < 2.0 {
+            (((x - 5.0) * x + 8.0) * x - 4.0) * A
+        } else {
+            0.0
+        }
+    }
+    fn coeffs(inp: u32, out: u32) -> Vec<(usize, Vec<f64>)> {
+        let scale = inp as f64 / out as f64;
+        let filterscale = scale.max(1.0);
+        let support = 2.0 * filterscale;
+        (0..out)
+            .map(|i| {
+                let center = (i as f64 + 0.5) * scale;
+                let xmin = ((center - support + 0.5).floor().max(0.0)) as usize;
+                let xmax = ((center + support + 0.5).floor() as usize).min(inp as usize);
+                let mut ws: Vec<f64> = (xmin..xmax)
+                    .map(|j| kernel((j as f64 - center + 0.5) / filterscale))
+                    .collect();
+                let total: f64 = ws.iter().sum();
+                if total != 0.0 {
+                    ws.iter_mut().for_each(|v| *v /= total);
+                }
+                (xmin, ws)
+            })
+            .collect()
+    }
+    let (w, h) = img.dimensions();
+    let ch = coeffs(w, out_w);
+    let cv = coeffs(h, out_h);
+    let round8 = |v: f64| v.round().clamp(0.0, 255.0) as u8;
+    let horiz = image::RgbImage::from_fn(out_w, h, |x, y| {
+        let (x0, ws) = &ch[x as usize];
+        let mut acc = [0f64; 3];
+        for (k, wv) in ws.iter().enumerate() {
+            let p = img.get_pixel((x0 + k) as u32, y);
+            for c in 0..3 {
+                acc[c] += wv * p[c] as f64;
+            }
+        }
+        image::Rgb([round8(acc[0]), round8(acc[1]), round8(acc[2])])
+    });
+    image::RgbImage::from_fn(out_w, out_h, |x, y| {
+        let (y0, ws) = &cv[y as usize];
+        let mut acc = [0f64; 3];
+        for (k, wv) in ws.iter().enumerate() {
+            let p = horiz.get_pixel(x, (y0 + k) as u32);
+            for c in 0..3 {
+                acc[c] += wv * p[c] as f64;
+            }
+        }
+        image::Rgb([round8(acc[0]), round8(acc[1]), round8(acc[2])])
+    })
+}
+
 pub(crate) fn image_error(path: &Path, e: image::ImageError) -> Error {
     match e {
         image::ImageError::IoError(source) => Error::io(path, source),

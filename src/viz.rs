@@ -21,7 +21,12 @@ pub fn colormap(t: f32) -> [u8; 3] {
 
 /// Tiles images into a grid (row-major, `cols` per row), each scaled by nearest neighbour to `cell × cell`
 /// pixels, with a `gap`-pixel white border.
-pub fn contact_sheet(images: &[image::RgbImage], cols: usize, cell: u32, gap: u32) -> image::RgbImage {
+pub fn contact_sheet(
+    images: &[image::RgbImage],
+    cols: usize,
+    cell: u32,
+    gap: u32,
+) -> image::RgbImage {
     let cols = cols.max(1);
     let rows = images.len().div_ceil(cols);
     let w = cols as u32 * (cell + gap) + gap;

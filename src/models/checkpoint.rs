@@ -82,7 +82,11 @@ fn tensors_fingerprint(tensors: &HashMap<String, Tensor>) -> candle_core::Result
         for d in t.dims() {
             h.update((*d as u64).to_le_bytes());
         }
-        for v in t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1::<f32>()? {
+        for v in t
+            .to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?
+        {
             h.update(v.to_le_bytes());
         }
     }

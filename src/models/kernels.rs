@@ -408,7 +408,15 @@ impl WinogradKernel {
 /// Separable FIR blur of every plane of `[C, H, W]` with zero padding `pad`: `out = conv(x, outer(k, k))`,
 /// output `[C, H + 2p - len + 1, W + 2p - len + 1]`. `row_stride` > 1 computes only every `row_stride`-th
 /// output row and column (blur followed by subsampling). Planes run in parallel.
-pub fn blur_separable(x: &[f32], c: usize, h: usize, w: usize, k1: &[f32], pad: usize, step: usize) -> (Vec<f32>, usize, usize) {
+pub fn blur_separable(
+    x: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    k1: &[f32],
+    pad: usize,
+    step: usize,
+) -> (Vec<f32>, usize, usize) {
     use rayon::prelude::*;
     let len = k1.len();
     let (hp, wp) = (h + 2 * pad, w + 2 * pad);
@@ -416,30 +424,32 @@ pub fn blur_separable(x: &[f32], c: usize, h: usize, w: usize, k1: &[f32], pad: 
     let oh = full_h.div_ceil(step);
     let ow = full_w.div_ceil(step);
     let mut out = vec![0f32; c * oh * ow];
-    out.par_chunks_mut(oh * ow).enumerate().for_each(|(ch, dst)| {
-        let src = &x[ch * h * w..(ch + 1) * h * w];
-        // horizontal pass over zero-padded rows → tmp [hp, ow] (padding rows stay zero)
-        let mut row = vec![0f32; wp];
-        let mut tmp = vec![0f32; hp * ow];
-        for y in 0..h {
-            row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
-            let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
-            for (ox, t) in trow.iter_mut().enumerate() {
-                let win = &row[ox * step..ox * step + len];
-                *t = win.iter().zip(k1).map(|(a, b)| a * b).sum();
-            }
-        }
-        // vertical pass
-        for oy in 0..oh {
-            let drow = &mut dst[oy * ow..(oy + 1) * ow];
-            for (t, kv) in k1.iter().enumerate() {
-                let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
-                for (d, s) in drow.iter_mut().zip(srow) {
-                    *d += kv * s;
+    out.par_chunks_mut(oh * ow)
+        .enumerate()
+        .for_each(|(ch, dst)| {
+            let src = &x[ch * h * w..(ch + 1) * h * w];
+            // horizontal pass over zero-padded rows → tmp [hp, ow] (padding rows stay zero)
+            let mut row = vec![0f32; wp];
+            let mut tmp = vec![0f32; hp * ow];
+            for y in 0..h {
+                row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
+                let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
+                for (ox, t) in trow.iter_mut().enumerate() {
+                    let win = &row[ox * step..ox * step + len];
+                    *t = win.iter().zip(k1).map(|(a, b)| a * b).sum();
                 }
             }
-        }
-    });
+            // vertical pass
+            for oy in 0..oh {
+                let drow = &mut dst[oy * ow..(oy + 1) * ow];
+                for (t, kv) in k1.iter().enumerate() {
+                    let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
+                    for (d, s) in drow.iter_mut().zip(srow) {
+                        *d += kv * s;
+                    }
+                }
+            }
+        });
     (out, oh, ow)
 }
 

@@ -2,6 +2,8 @@
 //! from the authors' PyTorch checkpoints.
 
 pub mod checkpoint;
+pub mod clip;
+pub mod clip_io;
 pub mod kernels;
 pub mod layers;
 pub mod rnr;

@@ -1,0 +1,534 @@
+//! CLIP (ViT image tower and causal text transformer), reimplemented in candle, loading Hugging Face
+//! `CLIPModel` safetensors (`vision_model.*`, `text_model.*`, `visual_projection`, `text_projection`): the
+//! naming of the real `openai/clip-vit-base-patch32` / `-patch16` files.
+//!
+//! Besides the pooled embeddings, [`ClipModel::dense_image_features`] computes MaskCLIP dense features (the
+//! official variant): blocks `0..L-1` as usual; in the last block the value path replaces attention
+//! (`out_proj(v_proj(ln_1(x)))`), then `+ x`, then `+ mlp(ln_2(·))`; then `post_layernorm` on every token and the
+//! visual projection; patch tokens only. Inputs of any size work: the positional embeddings are resized
+//! bicubically (`align_corners = False`) to the patch grid, the class position unchanged.
+//!
+//! The text tower is causal and is read at the end token, so tokens after it cannot change the output:
+//! [`ClipModel::embed_token_ids`] only computes up to each batch's last end token.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Module, Tensor, D};
+use candle_nn::{layer_norm, linear, linear_no_bias, LayerNorm, Linear, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Activation of the MLPs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClipActivation {
+    /// `x · σ(1.702 x)` (OpenAI CLIP).
+    QuickGelu,
+    /// Exact GELU.
+    Gelu,
+}
+
+/// One transformer tower.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClipTowerConfig {
+    pub hidden_size: usize,
+    pub intermediate_size: usize,
+    pub num_hidden_layers: usize,
+    pub num_attention_heads: usize,
+}
+
+/// CLIP configuration (Hugging Face `CLIPConfig` fields).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClipConfig {
+    /// Joint embedding size (`projection_dim`).
+    pub projection_dim: usize,
+    pub vision: ClipTowerConfig,
+    pub text: ClipTowerConfig,
+    /// Training image side, pixels.
+    pub image_size: usize,
+    pub patch_size: usize,
+    /// Text context length (77).
+    pub max_position_embeddings: usize,
+    pub vocab_size: usize,
+    pub activation: ClipActivation,
+    pub layer_norm_eps: f64,
+}
+
+impl ClipConfig {
+    /// OpenAI ViT-B/32.
+    pub fn vit_b32() -> Self {
+        ClipConfig {
+            projection_dim: 512,
+            vision: ClipTowerConfig {
+                hidden_size: 768,
+                intermediate_size: 3072,
+                num_hidden_layers: 12,
+                num_attention_heads: 12,
+            },
+            text: ClipTowerConfig {
+                hidden_size: 512,
+                intermediate_size: 2048,
+                num_hidden_layers: 12,
+                num_attention_heads: 8,
+            },
+            image_size: 224,
+            patch_size: 32,
+            max_position_embeddings: 77,
+            vocab_size: 49408,
+            activation: ClipActivation::QuickGelu,
+            layer_norm_eps: 1e-5,
+        }
+    }
+
+    /// OpenAI ViT-B/16.
+    pub fn vit_b16() -> Self {
+        ClipConfig {
+            patch_size: 16,
+            ..Self::vit_b32()
+        }
+    }
+
+    /// Reads a Hugging Face `config.json` (`projection_dim`, `text_config`, `vision_config`); also accepts a
+    /// file whose `hf_config` entry holds those fields (lernr's fixture layout). Missing fields default to
+    /// ViT-B/32's, as in Hugging Face.
+    pub fn from_json_file(path: &Path) -> Result<Self> {
+        let bad = |msg: String| Error::Weights {
+            path: path.into(),
+            msg,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(format!("invalid JSON: {e}")))?;
+        if let Some(inner) = v.get("hf_config") {
+            v = inner.clone();
+        }
+        let base = Self::vit_b32();
+        let get = |obj: &serde_json::Value, key: &str, default: usize| -> usize {
+            obj.get(key)
+                .and_then(|x| x.as_u64())
+                .map(|x| x as usize)
+                .unwrap_or(default)
+        };
+        let tower = |obj: Option<&serde_json::Value>, d: &ClipTowerConfig| -> ClipTowerConfig {
+            let empty = serde_json::Value::Null;
+            let o = obj.unwrap_or(&empty);
+            ClipTowerConfig {
+                hidden_size: get(o, "hidden_size", d.hidden_size),
+                intermediate_size: get(o, "intermediate_size", d.intermediate_size),
+                num_hidden_layers: get(o, "num_hidden_layers", d.num_hidden_layers),
+                num_attention_heads: get(o, "num_attention_heads", d.num_attention_heads),
+            }
+        };
+        let vc = v.get("vision_config");
+        let tc = v.get("text_config");
+        let act = tc
+            .and_then(|t| t.get("hidden_act"))
+            .and_then(|a| a.as_str())
+            .unwrap_or("quick_gelu");
+        let activation = match act {
+            "quick_gelu" => ClipActivation::QuickGelu,
+            "gelu" => ClipActivation::Gelu,
+            other => {
+                return Err(bad(format!(
+                    "unsupported hidden_act '{other}' (expected quick_gelu or gelu)"
+                )))
+            }
+        };
+        let empty = serde_json::Value::Null;
+        let cfg = ClipConfig {
+            projection_dim: get(&v, "projection_dim", base.projection_dim),
+            vision: tower(vc, &base.vision),
+            text: tower(tc, &base.text),
+            image_size: get(vc.unwrap_or(&empty), "image_size", base.image_size),
+            patch_size: get(vc.unwrap_or(&empty), "patch_size", base.patch_size),
+            max_position_embeddings: get(
+                tc.unwrap_or(&empty),
+                "max_position_embeddings",
+                base.max_position_embeddings,
+            ),
+            vocab_size: get(tc.unwrap_or(&empty), "vocab_size", base.vocab_size),
+            activation,
+            layer_norm_eps: tc
+                .and_then(|t| t.get("layer_norm_eps"))
+                .and_then(|x| x.as_f64())
+                .unwrap_or(1e-5),
+        };
+        for (name, t) in [("vision", &cfg.vision), ("text", &cfg.text)] {
+            if t.num_attention_heads == 0 || t.hidden_size % t.num_attention_heads != 0 {
+                return Err(bad(format!(
+                    "{name} hidden_size {} is not divisible by {} heads",
+                    t.hidden_size, t.num_attention_heads
+                )));
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Patch grid side at the training resolution.
+    pub fn grid_size(&self) -> usize {
+        self.image_size / self.patch_size
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Attention {
+    q: Linear,
+    k: Linear,
+    v: Linear,
+    out: Linear,
+    heads: usize,
+    head_dim: usize,
+}
+
+impl Attention {
+    fn new(vb: VarBuilder, c: &ClipTowerConfig) -> candle_core::Result<Self> {
+        let h = c.hidden_size;
+        Ok(Attention {
+            q: linear(h, h, vb.pp("q_proj"))?,
+            k: linear(h, h, vb.pp("k_proj"))?,
+            v: linear(h, h, vb.pp("v_proj"))?,
+            out: linear(h, h, vb.pp("out_proj"))?,
+            heads: c.num_attention_heads,
+            head_dim: h / c.num_attention_heads,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, causal_mask: Option<&Tensor>) -> candle_core::Result<Tensor> {
+        let (b, n, h) = x.dims3()?;
+        let split = |t: Tensor| -> candle_core::Result<Tensor> {
+            t.reshape((b, n, self.heads, self.head_dim))?
+                .transpose(1, 2)?
+                .contiguous()
+        };
+        let scale = 1.0 / (self.head_dim as f64).sqrt();
+        let q = split((self.q.forward(x)? * scale)?)?;
+        let k = split(self.k.forward(x)?)?;
+        let v = split(self.v.forward(x)?)?;
+        let mut att = q.matmul(&k.t()?)?;
+        if let Some(m) = causal_mask {
+            att = att.broadcast_add(m)?;
+        }
+        let att = candle_nn::ops::softmax_last_dim(&att)?;
+        let y = att.matmul(&v)?.transpose(1, 2)?.reshape((b, n, h))?;
+        self.out.forward(&y)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Mlp {
+    fc1: Linear,
+    fc2: Linear,
+    act: ClipActivation,
+}
+
+impl Mlp {
+    fn new(vb: VarBuilder, c: &ClipTowerConfig, act: ClipActivation) -> candle_core::Result<Self> {
+        Ok(Mlp {
+            fc1: linear(c.hidden_size, c.intermediate_size, vb.pp("fc1"))?,
+            fc2: linear(c.intermediate_size, c.hidden_size, vb.pp("fc2"))?,
+            act,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let h = self.fc1.forward(x)?;
+        let h = match self.act {
+            ClipActivation::QuickGelu => (&h * candle_nn::ops::sigmoid(&(&h * 1.702)?)?)?,
+            ClipActivation::Gelu => h.gelu_erf()?,
+        };
+        self.fc2.forward(&h)
+    }
+}
+
+#[derive(Debug, Clone)]
+struct EncoderLayer {
+    ln1: LayerNorm,
+    attn: Attention,
+    ln2: LayerNorm,
+    mlp: Mlp,
+}
+
+impl EncoderLayer {
+    fn new(vb: VarBuilder, c: &ClipTowerConfig, cfg: &ClipConfig) -> candle_core::Result<Self> {
+        let h = c.hidden_size;
+        Ok(EncoderLayer {
+            ln1: layer_norm(h, cfg.layer_norm_eps, vb.pp("layer_norm1"))?,
+            attn: Attention::new(vb.pp("self_attn"), c)?,
+            ln2: layer_norm(h, cfg.layer_norm_eps, vb.pp("layer_norm2"))?,
+            mlp: Mlp::new(vb.pp("mlp"), c, cfg.activation)?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, mask: Option<&Tensor>) -> candle_core::Result<Tensor> {
+        let x = (x + self.attn.forward(&self.ln1.forward(x)?, mask)?)?;
+        &x + self.mlp.forward(&self.ln2.forward(&x)?)?
+    }
+
+    /// MaskCLIP's last block: the value path instead of attention, residual and MLP kept.
+    fn forward_value_path(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let v = self
+            .attn
+            .out
+            .forward(&self.attn.v.forward(&self.ln1.forward(x)?)?)?;
+        let v = (v + x)?;
+        &v + self.mlp.forward(&self.ln2.forward(&v)?)?
+    }
+}
+
+/// The ViT image tower.
+#[derive(Debug, Clone)]
+struct VisionTower {
+    patch_weight: Tensor,
+    class_embedding: Tensor,
+    /// `[grid², width]` patch position embeddings and `[width]` the class one.
+    patch_positions: Tensor,
+    class_position: Tensor,
+    pre_ln: LayerNorm,
+    layers: Vec<EncoderLayer>,
+    post_ln: LayerNorm,
+    patch: usize,
+    grid: usize,
+    width: usize,
+}
+
+impl VisionTower {
+    fn new(vb: VarBuilder, cfg: &ClipConfig) -> candle_core::Result<Self> {
+        let c = &cfg.vision;
+        let w = c.hidden_size;
+        let grid = cfg.grid_size();
+        let emb = vb.pp("embeddings");
+        let pos = emb.get((grid * grid + 1, w), "position_embedding.weight")?;
+        Ok(VisionTower {
+            patch_weight: emb.get(
+                (w, 3, cfg.patch_size, cfg.patch_size),
+                "patch_embedding.weight",
+            )?,
+            class_embedding: emb.get(w, "class_embedding")?,
+            class_position: pos.get(0)?,
+            patch_positions: pos.narrow(0, 1, grid * grid)?,
+            pre_ln: layer_norm(w, cfg.layer_norm_eps, vb.pp("pre_layrnorm"))?,
+            layers: (0..c.num_hidden_layers)
+                .map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), c, cfg))
+                .collect::<candle_core::Result<_>>()?,
+            post_ln: layer_norm(w, cfg.layer_norm_eps, vb.pp("post_layernorm"))?,
+            patch: cfg.patch_size,
+            grid,
+            width: w,
+        })
+    }
+
+    /// Token embeddings `[B, 1 + gh·gw, width]` after `pre_layrnorm`, for pixel values `[B, 3, H, W]`.
+    fn embed(&self, pixels: &Tensor) -> candle_core::Result<(Tensor, usize, usize)> {
+        let (b, _, h, w) = pixels.dims4()?;
+        let (gh, gw) = (h / self.patch, w / self.patch);
+        let patches = pixels.conv2d(&self.patch_weight, 0, self.patch, 1, 1)?; // [B, width, gh, gw]
+        let patches = patches.flatten_from(2)?.transpose(1, 2)?; // [B, gh·gw, width]
+        let pos = if (gh, gw) == (self.grid, self.grid) {
+            self.patch_positions.clone()
+        } else {
+            let data = self
+                .patch_positions
+                .t()?
+                .contiguous()?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            let resized = crate::imageops::resize_bicubic_torch(
+                &data, self.width, self.grid, self.grid, gh, gw,
+            );
+            Tensor::from_vec(resized, (self.width, gh * gw), pixels.device())?.t()?
+        };
+        let patches = patches.broadcast_add(&pos)?;
+        let cls = (&self.class_embedding + &self.class_position)?
+            .reshape((1, 1, self.width))?
+            .broadcast_as((b, 1, self.width))?;
+        let x = Tensor::cat(&[&cls, &patches], 1)?;
+        Ok((self.pre_ln.forward(&x)?, gh, gw))
+    }
+}
+
+/// The causal text tower.
+#[derive(Debug, Clone)]
+struct TextTower {
+    token_embedding: candle_nn::Embedding,
+    position_embedding: Tensor,
+    layers: Vec<EncoderLayer>,
+    final_ln: LayerNorm,
+}
+
+impl TextTower {
+    fn new(vb: VarBuilder, cfg: &ClipConfig) -> candle_core::Result<Self> {
+        let c = &cfg.text;
+        let emb = vb.pp("embeddings");
+        Ok(TextTower {
+            token_embedding: candle_nn::embedding(
+                cfg.vocab_size,
+                c.hidden_size,
+                emb.pp("token_embedding"),
+            )?,
+            position_embedding: emb.get(
+                (cfg.max_position_embeddings, c.hidden_size),
+                "position_embedding.weight",
+            )?,
+            layers: (0..c.num_hidden_layers)
+                .map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), c, cfg))
+                .collect::<candle_core::Result<_>>()?,
+            final_ln: layer_norm(c.hidden_size, cfg.layer_norm_eps, vb.pp("final_layer_norm"))?,
+        })
+    }
+}
+
+/// A loaded CLIP model.
+#[derive(Debug, Clone)]
+pub struct ClipModel {
+    pub config: ClipConfig,
+    vision: VisionTower,
+    text: TextTower,
+    visual_projection: Linear,
+    text_projection: Linear,
+    /// The trained logit scale, `exp(logit_scale)`.
+    pub logit_scale: f32,
+    device: Device,
+}
+
+/// End-of-text token id of the CLIP vocabulary.
+pub const CLIP_EOT: u32 = 49407;
+/// Start-of-text token id.
+pub const CLIP_SOT: u32 = 49406;
+
+impl ClipModel {
+    /// Builds the model from a VarBuilder over Hugging Face `CLIPModel` tensors.
+    pub fn new(vb: VarBuilder, config: &ClipConfig) -> candle_core::Result<Self> {
+        let p = config.projection_dim;
+        let logit_scale = vb
+            .get((), "logit_scale")?
+            .to_dtype(DType::F32)?
+            .to_scalar::<f32>()?
+            .exp();
+        Ok(ClipModel {
+            vision: VisionTower::new(vb.pp("vision_model"), config)?,
+            text: TextTower::new(vb.pp("text_model"), config)?,
+            visual_projection: linear_no_bias(
+                config.vision.hidden_size,
+                p,
+                vb.pp("visual_projection"),
+            )?,
+            text_projection: linear_no_bias(config.text.hidden_size, p, vb.pp("text_projection"))?,
+            logit_scale,
+            config: config.clone(),
+            device: vb.device().clone(),
+        })
+    }
+
+    /// Loads `model.safetensors` (f32 or f16 on disk; computed in f32), memory-mapped.
+    pub fn load(weights: &Path, config: &ClipConfig) -> Result<Self> {
+        if !weights.is_file() {
+            return Err(Error::Weights {
+                path: weights.into(),
+                msg: "file not found".into(),
+            });
+        }
+        // SAFETY: the file is memory-mapped read-only; lernr never writes weights files while reading them.
+        let vb =
+            unsafe { VarBuilder::from_mmaped_safetensors(&[weights], DType::F32, &Device::Cpu) }
+                .map_err(|e| Error::Weights {
+                    path: weights.into(),
+                    msg: format!("cannot read safetensors: {e}"),
+                })?;
+        Self::new(vb, config).map_err(|e| Error::Weights {
+            path: weights.into(),
+            msg: format!("not a CLIP model of this configuration: {e}"),
+        })
+    }
+
+    /// Projected (not normalised) image embeddings `[B, projection_dim]` of pixel values `[B, 3, H, W]`.
+    pub fn embed_pixels(&self, pixels: &Tensor) -> candle_core::Result<Tensor> {
+        let (mut x, _, _) = self.vision.embed(pixels)?;
+        for layer in &self.vision.layers {
+            x = layer.forward(&x, None)?;
+        }
+        let cls = self
+            .vision
+            .post_ln
+            .forward(&x.narrow(1, 0, 1)?.squeeze(1)?)?;
+        self.visual_projection.forward(&cls)
+    }
+
+    /// MaskCLIP dense features `[B, gh, gw, projection_dim]` (projected, not normalised) of pixel values
+    /// `[B, 3, H, W]` with H, W multiples of the patch size.
+    pub fn dense_image_features(&self, pixels: &Tensor) -> candle_core::Result<Tensor> {
+        let (mut x, gh, gw) = self.vision.embed(pixels)?;
+        let (last, rest) = self.vision.layers.split_last().expect("at least one layer");
+        for layer in rest {
+            x = layer.forward(&x, None)?;
+        }
+        let v = last.forward_value_path(&x)?;
+        let v = self.vision.post_ln.forward(&v)?;
+        let patches = v.narrow(1, 1, gh * gw)?;
+        let feats = self.visual_projection.forward(&patches)?;
+        let b = pixels.dim(0)?;
+        feats.reshape((b, gh, gw, self.config.projection_dim))
+    }
+
+    /// Projected (not normalised) text embeddings `[B, projection_dim]` of token ids (each row: start token,
+    /// text, end token, then anything). Only positions up to the batch's last end token are computed.
+    pub fn embed_token_ids(&self, ids: &[Vec<u32>]) -> Result<Tensor> {
+        if ids.is_empty() {
+            return Err(Error::InvalidArgument("no texts to embed".into()));
+        }
+        let ctx = self.config.max_position_embeddings;
+        let eot: Vec<usize> = ids
+            .iter()
+            .enumerate()
+            .map(|(i, row)| {
+                // Hugging Face pools at argmax(ids): the first occurrence of the largest id (the end token).
+                let max = *row.iter().max().unwrap_or(&0);
+                row.iter()
+                    .position(|&t| t == max)
+                    .filter(|_| !row.is_empty())
+                    .ok_or_else(|| Error::InvalidArgument(format!("text {i} has no tokens")))
+            })
+            .collect::<Result<_>>()?;
+        let len = eot.iter().max().copied().unwrap_or(0) + 1;
+        if len > ctx {
+            return Err(Error::InvalidArgument(format!(
+                "token sequence of {len} exceeds the context of {ctx}"
+            )));
+        }
+        let b = ids.len();
+        let mut flat = Vec::with_capacity(b * len);
+        for row in ids {
+            flat.extend((0..len).map(|j| row.get(j).copied().unwrap_or(0)));
+        }
+        let t = Tensor::from_vec(flat, (b, len), &self.device)?;
+        let mut x = self.text.token_embedding.forward(&t)?;
+        x = x.broadcast_add(&self.text.position_embedding.narrow(0, 0, len)?)?;
+        let mask: Vec<f32> = (0..len)
+            .flat_map(|i| (0..len).map(move |j| if j > i { f32::NEG_INFINITY } else { 0.0 }))
+            .collect();
+        let mask = Tensor::from_vec(mask, (1, 1, len, len), &self.device)?;
+        for layer in &self.text.layers {
+            x = layer.forward(&x, Some(&mask))?;
+        }
+        let x = self.text.final_ln.forward(&x)?;
+        let idx = Tensor::from_vec(
+            eot.iter().map(|&e| e as u32).collect::<Vec<_>>(),
+            b,
+            &self.device,
+        )?;
+        let pooled = x
+            .gather(
+                &idx.reshape((b, 1, 1))?
+                    .broadcast_as((b, 1, x.dim(2)?))?
+                    .contiguous()?,
+                1,
+            )?
+            .squeeze(1)?;
+        Ok(self.text_projection.forward(&pooled)?)
+    }
+}
+
+/// L2-normalises the rows of `[N, D]`.
+pub fn normalize_rows(x: &Tensor) -> candle_core::Result<Tensor> {
+    x.broadcast_div(&x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-12)?)
+}
