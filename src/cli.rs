@@ -8,8 +8,10 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use lernr::geometry::pose::{yaw_of, PoseArg};
 use lernr::geometry::GridSpec;
-use lernr::map::{load_map, save_map, FusionMode, LatentMap, MapBuilder, NavConfig};
+use lernr::map::{load_map, save_map, FusionMode, LatentMap, MapBuilder, NavConfig, VlMode};
+use lernr::models::vl::{ClipVl, VisionLanguage};
 use lernr::models::RnrModel;
+use lernr::query::{QueryConfig, QueryResult, ScoreMode, Searcher};
 use lernr::render::render_view;
 use lernr::trajectory::Trajectory;
 use rayon::prelude::*;
@@ -42,6 +44,62 @@ enum FusionArg {
     RnrCompat,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum VlModeArg {
+    /// One embedding per frame into every cell it sees (Le-RNR-Map).
+    Global,
+    /// Per-pixel dense (MaskCLIP) features.
+    Dense,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ScoreArg {
+    Joint,
+    Pairwise,
+}
+
+#[derive(clap::Args, Clone)]
+struct ClipArgs {
+    /// CLIP model folder (model.safetensors, config.json, tokenizer.json) — Hugging Face CLIPModel layout.
+    #[arg(long = "clip")]
+    clip_dir: Option<PathBuf>,
+    /// CLIP tokenizer.json, when the model folder has none.
+    #[arg(long)]
+    tokenizer: Option<PathBuf>,
+    /// Input side for dense features (a multiple of the patch size; default the model's image size).
+    #[arg(long)]
+    dense_size: Option<usize>,
+}
+
+#[derive(Subcommand)]
+enum ClipCommand {
+    /// Text embeddings: cosine similarities printed, or `text_embeds` written with -o.
+    Text {
+        #[command(flatten)]
+        clip: ClipArgs,
+        texts: Vec<String>,
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+    /// Image embeddings (`image_embeds`) or dense features (`dense` [N, H, W, D]) of pictures; with --text,
+    /// cosine similarities to those texts.
+    Image {
+        #[command(flatten)]
+        clip: ClipArgs,
+        images: Vec<PathBuf>,
+        #[arg(long)]
+        dense: bool,
+        /// Input side for --dense (default the model's image size).
+        #[arg(long)]
+        size: Option<usize>,
+        /// Texts to compare with.
+        #[arg(long)]
+        text: Vec<String>,
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Build a latent map from a lernr-trajectory/1 folder.
@@ -72,7 +130,47 @@ enum Command {
         /// Robot height, metres: points between floor and this height are obstacles.
         #[arg(long, default_value_t = 1.5)]
         robot_height: f64,
+        #[command(flatten)]
+        clip: ClipArgs,
+        /// How vision-language codes enter the map (with --clip).
+        #[arg(long, value_enum, default_value_t = VlModeArg::Global)]
+        vl_mode: VlModeArg,
     },
+    /// Find things on a map by words ("couch"; "chair, couch" searches in order) or by a picture.
+    Query {
+        map: PathBuf,
+        /// What to look for; commas separate items searched one after another.
+        query: Option<String>,
+        /// A picture as the query instead of words.
+        #[arg(long)]
+        image: Option<PathBuf>,
+        #[command(flatten)]
+        clip: ClipArgs,
+        /// Negative prompts, comma-separated.
+        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        negatives: String,
+        /// Score: Le-RNR-Map's joint softmax or LERF's pairwise form.
+        #[arg(long, value_enum, default_value_t = ScoreArg::Joint)]
+        score: ScoreArg,
+        /// Report up to this many candidates (ambiguous queries), best first.
+        #[arg(long, default_value_t = 1)]
+        candidates: usize,
+        /// Further candidates need a score above this.
+        #[arg(long, default_value_t = lernr::query::DEFAULT_THRESHOLD)]
+        threshold: f32,
+        /// Cells within this radius of a candidate are suppressed before the next, metres.
+        #[arg(long, default_value_t = lernr::query::DEFAULT_SUPPRESS_RADIUS_M)]
+        radius: f64,
+        /// Heatmap PNG (one per item: NAME.png, NAME-2.png, …).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Embed texts or images with CLIP, to debug prompts.
+    #[command(subcommand)]
+    Clip(ClipCommand),
     /// Render RGB (and depth) of a pose from a map.
     Render {
         /// Map file.
@@ -162,6 +260,8 @@ fn run(command: Command) -> Result<()> {
             fusion,
             camera_height,
             robot_height,
+            clip,
+            vl_mode,
         } => {
             let grid = GridSpec::new(grid_size, cell_size)?;
             let nav = NavConfig {
@@ -173,8 +273,59 @@ fn run(command: Command) -> Result<()> {
                 FusionArg::Mean => FusionMode::Mean,
                 FusionArg::RnrCompat => FusionMode::RnrCompat,
             };
-            build(&trajectory, &output, weights, grid, nav, fusion, batch)
+            let vl = match &clip.clip_dir {
+                Some(dir) => Some(load_clip(dir, &clip)?),
+                None => None,
+            };
+            let mode = match vl_mode {
+                VlModeArg::Global => VlMode::Global,
+                VlModeArg::Dense => VlMode::Dense,
+            };
+            build(
+                &trajectory,
+                &output,
+                weights,
+                grid,
+                nav,
+                fusion,
+                batch,
+                vl.as_ref().map(|v| (v as &dyn VisionLanguage, mode)),
+            )
         }
+        Command::Query {
+            map,
+            query,
+            image,
+            clip,
+            negatives,
+            score,
+            candidates,
+            threshold,
+            radius,
+            output,
+            json,
+        } => {
+            let cfg = QueryConfig {
+                negatives: lernr::query::split_list(&negatives),
+                mode: match score {
+                    ScoreArg::Joint => ScoreMode::Joint,
+                    ScoreArg::Pairwise => ScoreMode::Pairwise,
+                },
+                suppress_radius_m: radius,
+                threshold,
+                max_candidates: candidates.max(1),
+            };
+            run_query(
+                &map,
+                query.as_deref(),
+                image.as_deref(),
+                &clip,
+                cfg,
+                output.as_deref(),
+                json,
+            )
+        }
+        Command::Clip(cmd) => run_clip(cmd),
         Command::Render {
             map,
             pose,
@@ -236,6 +387,7 @@ fn progress(len: u64, what: &str) -> ProgressBar {
     bar
 }
 
+#[allow(clippy::too_many_arguments)]
 fn build(
     trajectory: &Path,
     output: &Path,
@@ -244,6 +396,7 @@ fn build(
     nav: NavConfig,
     fusion: FusionMode,
     batch: usize,
+    vl: Option<(&dyn VisionLanguage, VlMode)>,
 ) -> Result<()> {
     if batch == 0 {
         bail!("--batch must be at least 1");
@@ -266,6 +419,9 @@ fn build(
         nav,
         fusion,
     )?;
+    if let Some((vl, mode)) = vl {
+        builder = builder.with_vision_language(vl, mode)?;
+    }
     let bar = progress(traj.len() as u64, "building");
     let indices: Vec<usize> = (0..traj.len()).collect();
     for chunk in indices.chunks(batch) {
@@ -474,6 +630,274 @@ impl MapSummary {
             rnr_weights: map.rnr_weights.clone(),
             map_to_world: lernr::geometry::pose::pose_to_row_major(&map.map_to_world),
             last_pose_x_z_yaw_deg: last,
+        }
+    }
+}
+
+/// The tokenizer to use: the flag, the model folder's tokenizer.json, then models/clip/tokenizer.json.
+fn load_clip(dir: &Path, args: &ClipArgs) -> Result<ClipVl> {
+    let tokenizer = match &args.tokenizer {
+        Some(t) => Some(t.clone()),
+        None if dir.join("tokenizer.json").is_file() => None,
+        None if Path::new("models/clip/tokenizer.json").is_file() => {
+            Some(PathBuf::from("models/clip/tokenizer.json"))
+        }
+        None => None,
+    };
+    Ok(ClipVl::load(dir, tokenizer.as_deref(), args.dense_size)?)
+}
+
+/// The CLIP folder: the flag, else the folder recorded in the map.
+fn clip_for_map(map: &LatentMap, args: &ClipArgs) -> Result<ClipVl> {
+    let dir = match (&args.clip_dir, &map.vl) {
+        (Some(d), _) => d.clone(),
+        (None, Some(v)) => v
+            .identity
+            .weights
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default(),
+        (None, None) => bail!("the map has no vision-language channels: build it with --clip DIR"),
+    };
+    load_clip(&dir, args)
+        .with_context(|| format!("loading CLIP from {} (pass --clip DIR)", dir.display()))
+}
+
+fn run_query(
+    map_path: &Path,
+    query: Option<&str>,
+    image: Option<&Path>,
+    clip: &ClipArgs,
+    cfg: QueryConfig,
+    output: Option<&Path>,
+    json: bool,
+) -> Result<()> {
+    let map = load_map(map_path)?;
+    let vl = clip_for_map(&map, clip)?;
+    let searcher = Searcher::new(&vl, cfg)?;
+    let start = map
+        .frame_poses
+        .last()
+        .map(|p| (p[(0, 3)], p[(2, 3)]))
+        .unwrap_or((0.0, 0.0));
+    let results: Vec<QueryResult> = match (image, query) {
+        (Some(img_path), label) => {
+            let img = image::open(img_path)
+                .with_context(|| format!("reading {}", img_path.display()))?
+                .to_rgb8();
+            let label = label
+                .map(str::to_string)
+                .unwrap_or_else(|| img_path.display().to_string());
+            vec![searcher.search_image(&map, &label, &img, start)?]
+        }
+        (None, Some(q)) => searcher.search_sequence(&map, q, start)?,
+        (None, None) => bail!("give a query (words) or --image PICTURE"),
+    };
+    if let Some(out) = output {
+        let observed = &map.vl.as_ref().expect("checked by the searcher").count;
+        for (i, r) in results.iter().enumerate() {
+            let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
+            let img = lernr::viz::score_heatmap(
+                &map,
+                &r.scores,
+                observed,
+                &stars,
+                &format!("\"{}\"", r.query),
+            );
+            let path = if i == 0 {
+                out.to_path_buf()
+            } else {
+                numbered(out, i + 1)
+            };
+            img.save(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            if !json {
+                println!("wrote {}", path.display());
+            }
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        for r in &results {
+            println!(
+                "\"{}\" (from x={:.2}, z={:.2} m):",
+                r.query, r.from_m.0, r.from_m.1
+            );
+            for (i, g) in r.candidates.iter().enumerate() {
+                println!(
+                    "  #{} cell ({}, {})  x={:.2} z={:.2} m (map frame)  score {:.3}",
+                    i + 1,
+                    g.cell.0,
+                    g.cell.1,
+                    g.position_m.0,
+                    g.position_m.1,
+                    g.score
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+fn numbered(path: &Path, n: usize) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_string())
+        .unwrap_or_else(|| "png".into());
+    path.with_file_name(format!("{stem}-{n}.{ext}"))
+}
+
+fn write_f32_tensors(path: &Path, items: &[(&str, Vec<usize>, Vec<f32>)]) -> Result<()> {
+    use safetensors::tensor::TensorView;
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = items
+        .iter()
+        .map(|(n, s, v)| {
+            (
+                n.to_string(),
+                s.clone(),
+                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            )
+        })
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(n, s, b)| {
+            Ok((
+                n.clone(),
+                TensorView::new(safetensors::Dtype::F32, s.clone(), b)?,
+            ))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    lernr::fsutil::write_atomic(path, &safetensors::serialize(views, None)?)?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn print_similarities(rows: &[String], cols: &[String], a: &[Vec<f32>], b: &[Vec<f32>]) {
+    let width = rows.iter().map(|r| r.len()).max().unwrap_or(0).min(40);
+    for (i, r) in rows.iter().enumerate() {
+        let label: String = r.chars().take(40).collect();
+        print!("{label:<width$}");
+        for (j, _) in cols.iter().enumerate() {
+            let c: f32 = a[i].iter().zip(&b[j]).map(|(x, y)| x * y).sum();
+            print!("  {c:+.4}");
+        }
+        println!();
+    }
+    println!("(cosine similarities; columns: {})", cols.join(" | "));
+}
+
+fn run_clip(cmd: ClipCommand) -> Result<()> {
+    match cmd {
+        ClipCommand::Text {
+            clip,
+            texts,
+            output,
+        } => {
+            let dir = clip.clip_dir.clone().context("--clip DIR is required")?;
+            let vl = load_clip(&dir, &clip)?;
+            if texts.is_empty() {
+                bail!("give at least one text");
+            }
+            let refs: Vec<&str> = texts.iter().map(String::as_str).collect();
+            let e = vl.embed_texts(&refs)?;
+            match output {
+                Some(p) => {
+                    write_f32_tensors(&p, &[("text_embeds", vec![e.len(), vl.dim()], e.concat())])
+                }
+                None => {
+                    print_similarities(&texts, &texts, &e, &e);
+                    Ok(())
+                }
+            }
+        }
+        ClipCommand::Image {
+            clip,
+            images,
+            dense,
+            size,
+            text,
+            output,
+        } => {
+            let dir = clip.clip_dir.clone().context("--clip DIR is required")?;
+            let args = ClipArgs {
+                dense_size: size.or(clip.dense_size),
+                ..clip
+            };
+            let vl = load_clip(&dir, &args)?;
+            if images.is_empty() {
+                bail!("give at least one image");
+            }
+            let imgs = images
+                .iter()
+                .map(|p| {
+                    Ok(image::open(p)
+                        .with_context(|| format!("reading {}", p.display()))?
+                        .to_rgb8())
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let names: Vec<String> = images.iter().map(|p| p.display().to_string()).collect();
+            if dense {
+                let s = vl.dense_size;
+                let frames: Vec<Vec<f32>> = imgs
+                    .iter()
+                    .map(|im| {
+                        let small = image::imageops::resize(
+                            im,
+                            s as u32,
+                            s as u32,
+                            image::imageops::FilterType::Triangle,
+                        );
+                        let n = s * s;
+                        let mut v = vec![0f32; 3 * n];
+                        for (i, p) in small.pixels().enumerate() {
+                            for c in 0..3 {
+                                v[c * n + i] = p[c] as f32 / 255.0;
+                            }
+                        }
+                        v
+                    })
+                    .collect();
+                let refs: Vec<&[f32]> = frames.iter().map(|f| f.as_slice()).collect();
+                let d = vl.dense_frames(&refs, s, s)?;
+                let (gh, gw, dim) = (d[0].grid_h, d[0].grid_w, d[0].dim);
+                let flat: Vec<f32> = d.iter().flat_map(|f| f.data.iter().copied()).collect();
+                match output {
+                    Some(p) => {
+                        write_f32_tensors(&p, &[("dense", vec![d.len(), gh, gw, dim], flat)])
+                    }
+                    None => {
+                        println!("dense features: {} images x {gh} x {gw} patches x {dim} (use -o to save)", d.len());
+                        Ok(())
+                    }
+                }
+            } else {
+                let e = imgs
+                    .iter()
+                    .map(|im| vl.embed_image(im))
+                    .collect::<lernr::Result<Vec<_>>>()?;
+                if !text.is_empty() {
+                    let refs: Vec<&str> = text.iter().map(String::as_str).collect();
+                    let t = vl.embed_texts(&refs)?;
+                    print_similarities(&names, &text, &e, &t);
+                }
+                match output {
+                    Some(p) => write_f32_tensors(
+                        &p,
+                        &[("image_embeds", vec![e.len(), vl.dim()], e.concat())],
+                    ),
+                    None if text.is_empty() => {
+                        print_similarities(&names, &names, &e, &e);
+                        Ok(())
+                    }
+                    None => Ok(()),
+                }
+            }
         }
     }
 }

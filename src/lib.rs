@@ -13,6 +13,7 @@ pub mod geometry;
 pub mod imageops;
 pub mod map;
 pub mod models;
+pub mod query;
 pub mod render;
 pub mod trajectory;
 pub mod viz;

@@ -40,3 +40,251 @@ pub fn contact_sheet(
     }
     sheet
 }
+
+/// 5 × 7 bitmap glyphs (rows top to bottom, bit 4 = leftmost column) for labels on pictures.
+fn glyph(c: char) -> [u8; 7] {
+    match c.to_ascii_uppercase() {
+        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
+        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
+        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
+        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
+        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
+        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
+        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
+        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
+        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
+        'A' => [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],
+        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E],
+        'D' => [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C],
+        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F],
+        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10],
+        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F],
+        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C],
+        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11],
+        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F],
+        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11],
+        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11],
+        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10],
+        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D],
+        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11],
+        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E],
+        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04],
+        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04],
+        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A],
+        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11],
+        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04],
+        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F],
+        '.' => [0, 0, 0, 0, 0, 0x0C, 0x0C],
+        ',' => [0, 0, 0, 0, 0x0C, 0x04, 0x08],
+        ':' => [0, 0x0C, 0x0C, 0, 0x0C, 0x0C, 0],
+        '-' => [0, 0, 0, 0x1F, 0, 0, 0],
+        '+' => [0, 0x04, 0x04, 0x1F, 0x04, 0x04, 0],
+        '=' => [0, 0, 0x1F, 0, 0x1F, 0, 0],
+        '/' => [0x01, 0x01, 0x02, 0x04, 0x08, 0x10, 0x10],
+        '(' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02],
+        ')' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08],
+        '"' | '\'' => [0x0A, 0x0A, 0, 0, 0, 0, 0],
+        '?' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0, 0x04],
+        '!' => [0x04, 0x04, 0x04, 0x04, 0x04, 0, 0x04],
+        '#' => [0x0A, 0x0A, 0x1F, 0x0A, 0x1F, 0x0A, 0x0A],
+        '%' => [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03],
+        _ => [0; 7],
+    }
+}
+
+/// Draws `text` with its top-left corner at `(x, y)`, each font pixel `scale × scale`.
+pub fn draw_text(
+    img: &mut image::RgbImage,
+    x: i64,
+    y: i64,
+    text: &str,
+    scale: u32,
+    color: [u8; 3],
+) {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    for (i, c) in text.chars().enumerate() {
+        let g = glyph(c);
+        let gx = x + i as i64 * 6 * scale as i64;
+        for (row, bits) in g.iter().enumerate() {
+            for col in 0..5 {
+                if bits & (0x10 >> col) == 0 {
+                    continue;
+                }
+                for dy in 0..scale as i64 {
+                    for dx in 0..scale as i64 {
+                        let px = gx + col as i64 * scale as i64 + dx;
+                        let py = y + row as i64 * scale as i64 + dy;
+                        if px >= 0 && py >= 0 && px < w && py < h {
+                            img.put_pixel(px as u32, py as u32, image::Rgb(color));
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Width in pixels of `text` drawn by [`draw_text`].
+pub fn text_width(text: &str, scale: u32) -> u32 {
+    (text.chars().count() as u32 * 6).saturating_sub(1) * scale
+}
+
+/// A filled five-pointed star of outer radius `r` at `(cx, cy)` with a dark outline.
+pub fn draw_star(img: &mut image::RgbImage, cx: f32, cy: f32, r: f32, color: [u8; 3]) {
+    let pts: Vec<(f32, f32)> = (0..10)
+        .map(|i| {
+            let a = std::f32::consts::PI * (i as f32) / 5.0 - std::f32::consts::FRAC_PI_2;
+            let rad = if i % 2 == 0 { r } else { r * 0.45 };
+            (cx + rad * a.cos(), cy + rad * a.sin())
+        })
+        .collect();
+    let inside = |x: f32, y: f32, pts: &[(f32, f32)]| {
+        let mut c = false;
+        let mut j = pts.len() - 1;
+        for i in 0..pts.len() {
+            let (xi, yi) = pts[i];
+            let (xj, yj) = pts[j];
+            if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+                c = !c;
+            }
+            j = i;
+        }
+        c
+    };
+    let outer: Vec<(f32, f32)> = pts
+        .iter()
+        .map(|(x, y)| (cx + (x - cx) * 1.35, cy + (y - cy) * 1.35))
+        .collect();
+    let (x0, x1) = (
+        (cx - 1.4 * r).floor().max(0.0) as u32,
+        ((cx + 1.4 * r).ceil() as u32).min(img.width()),
+    );
+    let (y0, y1) = (
+        (cy - 1.4 * r).floor().max(0.0) as u32,
+        ((cy + 1.4 * r).ceil() as u32).min(img.height()),
+    );
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let (fx, fy) = (x as f32 + 0.5, y as f32 + 0.5);
+            if inside(fx, fy, &pts) {
+                img.put_pixel(x, y, image::Rgb(color));
+            } else if inside(fx, fy, &outer) {
+                img.put_pixel(x, y, image::Rgb([0, 0, 0]));
+            }
+        }
+    }
+}
+
+/// A top-down heatmap of per-cell scores (`[S·S]`, row-major `r·S + q`) over the observed area of a map:
+/// image x ↔ map x (row index), image y ↔ map z (column index); unobserved cells dark grey; numbered stars on
+/// `stars` (cells); a title and a colour bar with its range.
+pub fn score_heatmap(
+    map: &crate::map::LatentMap,
+    scores: &[f32],
+    observed: &[u32],
+    stars: &[(usize, usize)],
+    title: &str,
+) -> image::RgbImage {
+    let s = map.grid.size_cells;
+    let (mut r0, mut r1, mut q0, mut q1) = (s, 0, s, 0);
+    for (cell, &n) in observed.iter().enumerate() {
+        if n > 0 {
+            let (r, q) = (cell / s, cell % s);
+            r0 = r0.min(r);
+            r1 = r1.max(r);
+            q0 = q0.min(q);
+            q1 = q1.max(q);
+        }
+    }
+    if r0 > r1 {
+        (r0, r1, q0, q1) = (0, s - 1, 0, s - 1);
+    }
+    let margin = 2;
+    let (r0, q0) = (r0.saturating_sub(margin), q0.saturating_sub(margin));
+    let (r1, q1) = ((r1 + margin).min(s - 1), (q1 + margin).min(s - 1));
+    let (nw, nh) = ((r1 - r0 + 1) as u32, (q1 - q0 + 1) as u32);
+    let px = (480 / nw.max(nh)).clamp(2, 16);
+    let (mw, mh) = (nw * px, nh * px);
+    let header = 24;
+    let footer = 40;
+    let width = mw.max(260) + 16;
+    let mut img =
+        image::RgbImage::from_pixel(width, header + mh + footer, image::Rgb([255, 255, 255]));
+    let ox = (width - mw) / 2;
+    let max = scores.iter().cloned().fold(0f32, f32::max).max(1e-6);
+    for q in q0..=q1 {
+        for r in r0..=r1 {
+            let cell = r * s + q;
+            let color = if observed[cell] == 0 {
+                [45, 45, 45]
+            } else {
+                colormap(scores[cell] / max)
+            };
+            for dy in 0..px {
+                for dx in 0..px {
+                    img.put_pixel(
+                        ox + (r - r0) as u32 * px + dx,
+                        header + (q - q0) as u32 * px + dy,
+                        image::Rgb(color),
+                    );
+                }
+            }
+        }
+    }
+    for (i, &(r, q)) in stars.iter().enumerate() {
+        if r < r0 || r > r1 || q < q0 || q > q1 {
+            continue;
+        }
+        let cx = ox as f32 + ((r - r0) as f32 + 0.5) * px as f32;
+        let cy = header as f32 + ((q - q0) as f32 + 0.5) * px as f32;
+        let rad = (px as f32 * 1.5).max(7.0);
+        draw_star(
+            &mut img,
+            cx,
+            cy,
+            rad,
+            if i == 0 {
+                [255, 60, 60]
+            } else {
+                [255, 255, 255]
+            },
+        );
+        draw_text(
+            &mut img,
+            (cx + rad) as i64 + 1,
+            (cy - rad) as i64,
+            &format!("{}", i + 1),
+            1,
+            [255, 255, 255],
+        );
+    }
+    let title: String = title.chars().take(((width - 8) / 6) as usize).collect();
+    draw_text(&mut img, 4, 8, &title, 1, [0, 0, 0]);
+    // colour bar
+    let bar_y = header + mh + 8;
+    let bar_w = width - 80;
+    for x in 0..bar_w {
+        let c = colormap(x as f32 / (bar_w - 1) as f32);
+        for y in 0..10 {
+            img.put_pixel(40 + x, bar_y + y, image::Rgb(c));
+        }
+    }
+    draw_text(&mut img, 40, (bar_y + 14) as i64, "0", 1, [0, 0, 0]);
+    let hi = format!("{max:.2}");
+    draw_text(
+        &mut img,
+        (40 + bar_w - text_width(&hi, 1)) as i64,
+        (bar_y + 14) as i64,
+        &hi,
+        1,
+        [0, 0, 0],
+    );
+    draw_text(&mut img, 4, bar_y as i64 + 2, "SCORE", 1, [0, 0, 0]);
+    img
+}

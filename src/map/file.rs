@@ -7,11 +7,13 @@
 //!   cell, of them at floor level, of them between floor and robot height;
 //! * `nav_height_min`, `nav_height_max` f32 `[S, S]`: lowest / highest point height (map-frame y, metres;
 //!   0 where `nav_point_count` is 0);
-//! * `frame_poses` f64 `[N, 4, 4]`: `camera_to_map` of every fused frame.
+//! * `frame_poses` f64 `[N, 4, 4]`: `camera_to_map` of every fused frame;
+//! * `vl` f32 `[D, S, S]` and `vl_count` u32 `[S, S]` (maps built with a vision-language model): mean unit-norm
+//!   vision-language embedding per cell and the samples fused into it.
 //!
 //! Metadata key `lernr` holds JSON: `format` (`lernr-map/1`), `grid`, `latent_dim`, `map_to_world` (16
 //! row-major numbers), `nav` (height bands), `rnr_weights` (path, sha256, variant), `fusion` (`mean` or
-//! `rnr-compat`), `frames`, `created_by`.
+//! `rnr-compat`), `vl` (`mode` global/dense and the model's `identity`), `frames`, `created_by`.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -20,10 +22,11 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
-use super::fusion::{FusionMode, LatentMap, NavConfig, NavStats};
+use super::fusion::{FusionMode, LatentMap, NavConfig, NavStats, VlChannels, VlMode};
 use crate::error::{Error, Result};
 use crate::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
 use crate::geometry::GridSpec;
+use crate::models::vl::VlIdentity;
 use crate::models::WeightsInfo;
 
 /// The format tag of map files.
@@ -39,8 +42,16 @@ struct MapMeta {
     nav: NavConfig,
     rnr_weights: Option<WeightsInfo>,
     fusion: FusionMode,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    vl: Option<VlMeta>,
     frames: usize,
     created_by: String,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct VlMeta {
+    mode: VlMode,
+    identity: VlIdentity,
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
@@ -62,6 +73,10 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
         nav: map.nav_config,
         rnr_weights: map.rnr_weights.clone(),
         fusion: map.fusion,
+        vl: map.vl.as_ref().map(|v| VlMeta {
+            mode: v.mode,
+            identity: v.identity.clone(),
+        }),
         frames: map.frame_poses.len(),
         created_by: format!("lernr {}", env!("CARGO_PKG_VERSION")),
     };
@@ -74,7 +89,7 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
                 .flat_map(|v| v.to_le_bytes())
         })
         .collect();
-    let buffers: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+    let mut buffers: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
         (
             "rnr",
             Dtype::F32,
@@ -124,6 +139,10 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
             poses,
         ),
     ];
+    if let Some(vl) = &map.vl {
+        buffers.push(("vl", Dtype::F32, vec![vl.dim(), s, s], f32_bytes(&vl.data)));
+        buffers.push(("vl_count", Dtype::U32, vec![s, s], u32_bytes(&vl.count)));
+    }
     let bad = |msg: String| Error::MapFile {
         path: path.into(),
         msg,
@@ -246,7 +265,23 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
         .enumerate()
         .map(|(i, v)| pose_from_row_major(v).map_err(|e| bad(format!("frame_poses[{i}]: {e}"))))
         .collect::<Result<Vec<_>>>()?;
+    let vl = match meta.vl {
+        Some(v) => Some(VlChannels {
+            data: to_f32(read_tensor(
+                &st,
+                path,
+                "vl",
+                Dtype::F32,
+                &[v.identity.dim, s, s],
+            )?),
+            count: to_u32(read_tensor(&st, path, "vl_count", Dtype::U32, &ss)?),
+            mode: v.mode,
+            identity: v.identity,
+        }),
+        None => None,
+    };
     Ok(LatentMap {
+        vl,
         grid: meta.grid,
         latent_dim: meta.latent_dim,
         rnr,

@@ -17,6 +17,7 @@ use crate::error::{Error, Result};
 use crate::geometry::pose::{map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose};
 use crate::geometry::{GridSpec, Intrinsics};
 use crate::imageops::{resize_bilinear, resize_depth};
+use crate::models::vl::{VisionLanguage, VlIdentity};
 use crate::models::{RnrModel, WeightsInfo};
 use crate::trajectory::RgbdFrame;
 
@@ -32,6 +33,36 @@ pub enum FusionMode {
     /// previous map, never-observed cells get a pseudo-count of 1 (`N[N == 0] = 1`), so a cell first seen
     /// later is damped by `n / (n + 1)`. For reproducing the original's maps.
     RnrCompat,
+}
+
+/// How vision-language codes enter the map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VlMode {
+    /// Le-RNR-Map's method: one embedding per frame, splatted into every cell the frame's depth points hit,
+    /// weighted by the number of points.
+    Global,
+    /// Each latent pixel's dense (patch) feature, bilinearly upsampled from the patch grid and re-normalised,
+    /// splatted like the RNR latents: a cell holds what was seen there.
+    Dense,
+}
+
+/// Vision-language channels of a map, with their own counts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VlChannels {
+    pub mode: VlMode,
+    pub identity: VlIdentity,
+    /// `[D, S, S]`: mean of the unit-norm embeddings fused into each cell (not re-normalised; 0 = unobserved).
+    pub data: Vec<f32>,
+    /// `[S, S]`: embedding samples (depth points) fused into each cell.
+    pub count: Vec<u32>,
+}
+
+impl VlChannels {
+    /// Embedding size.
+    pub fn dim(&self) -> usize {
+        self.identity.dim
+    }
 }
 
 /// Height bands used for the navigation statistics, metres.
@@ -102,6 +133,8 @@ pub struct LatentMap {
     pub rnr_weights: Option<WeightsInfo>,
     /// How frames were merged.
     pub fusion: FusionMode,
+    /// Vision-language channels, when the map was built with a vision-language model.
+    pub vl: Option<VlChannels>,
 }
 
 impl LatentMap {
@@ -126,6 +159,7 @@ impl LatentMap {
             frame_poses: Vec::new(),
             rnr_weights: None,
             fusion: FusionMode::Mean,
+            vl: None,
         })
     }
 
@@ -147,6 +181,27 @@ impl LatentMap {
         out
     }
 
+    /// The cells hit by the latent pixels of a frame: `(cell, pixel)` sorted by cell, skipping pixels without
+    /// depth and points outside the grid.
+    pub fn frame_hits(
+        &self,
+        depth_m: &[f32],
+        intrinsics: &Intrinsics,
+        camera_to_map: &Pose,
+    ) -> Vec<(usize, usize)> {
+        let mut hits: Vec<(usize, usize)> = back_project(intrinsics, camera_to_map, depth_m)
+            .iter()
+            .enumerate()
+            .filter_map(|(p, pt)| {
+                let pt = pt.as_ref()?;
+                let (r, q) = self.grid.cell_of(pt[0], pt[2])?;
+                Some((r * self.grid.size_cells + q, p))
+            })
+            .collect();
+        hits.sort_unstable();
+        hits
+    }
+
     /// Splats one frame's latents: `latents` `[C, L·L]` (unit norm per pixel), `depth_m` `[L·L]` planar depth at
     /// the latent resolution (0 = no reading), `intrinsics` of the camera at that resolution. Records the pose
     /// in `frame_poses`.
@@ -157,8 +212,7 @@ impl LatentMap {
         intrinsics: &Intrinsics,
         camera_to_map: &Pose,
     ) -> Result<()> {
-        let (lw, lh) = (intrinsics.width as usize, intrinsics.height as usize);
-        let n = lw * lh;
+        let n = (intrinsics.width * intrinsics.height) as usize;
         let c = self.latent_dim;
         if latents.len() != c * n || depth_m.len() != n {
             return Err(Error::InvalidArgument(format!(
@@ -167,44 +221,14 @@ impl LatentMap {
                 depth_m.len()
             )));
         }
-        let points = back_project(intrinsics, camera_to_map, depth_m);
-        let mut hits: Vec<(usize, usize)> = points
-            .iter()
-            .enumerate()
-            .filter_map(|(p, pt)| {
-                let pt = pt.as_ref()?;
-                let (r, q) = self.grid.cell_of(pt[0], pt[2])?;
-                Some((r * self.grid.size_cells + q, p))
-            })
-            .collect();
-        hits.sort_unstable();
-        let cells = self.grid.num_cells();
-        let mut mean = vec![0f32; c];
-        let mut start = 0;
-        while start < hits.len() {
-            let cell = hits[start].0;
-            let mut end = start;
-            mean.iter_mut().for_each(|v| *v = 0.0);
-            while end < hits.len() && hits[end].0 == cell {
-                let p = hits[end].1;
-                for (ch, m) in mean.iter_mut().enumerate() {
-                    *m += latents[ch * n + p];
-                }
-                end += 1;
-            }
-            let count = (end - start) as u32;
-            let nf = count as f32;
-            let old = self.rnr_count[cell];
-            let total = old + count;
-            let (of, tf) = (old as f32, total as f32);
-            for (ch, m) in mean.iter().enumerate() {
-                let frame_mean = m / nf;
-                let w = &mut self.rnr[ch * cells + cell];
-                *w = (frame_mean * nf + *w * of) / tf;
-            }
-            self.rnr_count[cell] = total;
-            start = end;
-        }
+        let hits = self.frame_hits(depth_m, intrinsics, camera_to_map);
+        merge_frame(
+            &hits,
+            c,
+            |p, ch| latents[ch * n + p],
+            &mut self.rnr,
+            &mut self.rnr_count,
+        );
         if self.fusion == FusionMode::RnrCompat && !self.frame_poses.is_empty() {
             self.rnr_count
                 .iter_mut()
@@ -252,6 +276,42 @@ impl LatentMap {
     }
 }
 
+/// Merges one frame into `[C, cells]` codes with their counts: per hit cell the frame mean of `value(pixel,
+/// channel)` over its pixels, then the count-weighted running mean `w ← (w_frame·n + w·N)/(N + n)`.
+fn merge_frame(
+    hits: &[(usize, usize)],
+    channels: usize,
+    value: impl Fn(usize, usize) -> f32,
+    codes: &mut [f32],
+    counts: &mut [u32],
+) {
+    let cells = counts.len();
+    let mut sum = vec![0f32; channels];
+    let mut start = 0;
+    while start < hits.len() {
+        let cell = hits[start].0;
+        let mut end = start;
+        sum.iter_mut().for_each(|v| *v = 0.0);
+        while end < hits.len() && hits[end].0 == cell {
+            let p = hits[end].1;
+            for (ch, m) in sum.iter_mut().enumerate() {
+                *m += value(p, ch);
+            }
+            end += 1;
+        }
+        let nf = (end - start) as f32;
+        let old = counts[cell];
+        let (of, tf) = (old as f32, old as f32 + nf);
+        for (ch, m) in sum.iter().enumerate() {
+            let frame_mean = m / nf;
+            let w = &mut codes[ch * cells + cell];
+            *w = (frame_mean * nf + *w * of) / tf;
+        }
+        counts[cell] = old + (end - start) as u32;
+        start = end;
+    }
+}
+
 /// Map-frame points of every pixel with a depth reading (RNR-Map's `o + d·depth` in f32, `d = R·d_cam`
 /// summed in order), `None` where depth is 0.
 fn back_project(
@@ -277,6 +337,37 @@ fn back_project(
         .collect()
 }
 
+/// Dense features `[gh, gw, D]` bilinearly upsampled (`align_corners = False`) to `[D, out_h·out_w]` and
+/// re-normalised per pixel.
+pub fn upsample_dense(
+    dense: &crate::models::vl::DenseFeatures,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
+    let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
+    let mut planar = vec![0f32; d * gh * gw];
+    for p in 0..gh * gw {
+        for ch in 0..d {
+            planar[ch * gh * gw + p] = dense.data[p * d + ch];
+        }
+    }
+    let mut up = resize_bilinear(&planar, d, gh, gw, out_h, out_w);
+    let n = out_h * out_w;
+    let mut norm = vec![0f32; n];
+    for plane in up.chunks_exact(n) {
+        for (acc, v) in norm.iter_mut().zip(plane) {
+            *acc += v * v;
+        }
+    }
+    norm.iter_mut().for_each(|v| *v = 1.0 / v.sqrt().max(1e-12));
+    for plane in up.chunks_exact_mut(n) {
+        for (v, s) in plane.iter_mut().zip(&norm) {
+            *v *= s;
+        }
+    }
+    up
+}
+
 /// Input of the encoder for one frame: `[4, R, R]` = RGB in [0, 1] and depth / `depth_max_m` clamped to
 /// [0, 1] (Habitat's normalised depth), resized bilinearly (PyTorch arithmetic) to the encoder resolution.
 pub fn encoder_input(frame: &RgbdFrame, img_res: usize, depth_max_m: f64) -> Vec<f32> {
@@ -297,6 +388,7 @@ pub struct MapBuilder<'m> {
     model: &'m RnrModel,
     intrinsics: Intrinsics,
     map: LatentMap,
+    vl: Option<&'m dyn VisionLanguage>,
 }
 
 impl<'m> MapBuilder<'m> {
@@ -326,7 +418,30 @@ impl<'m> MapBuilder<'m> {
             model,
             intrinsics,
             map,
+            vl: None,
         })
+    }
+
+    /// Also fuses vision-language codes from `vl` (before any frame is added).
+    pub fn with_vision_language(
+        mut self,
+        vl: &'m dyn VisionLanguage,
+        mode: VlMode,
+    ) -> Result<Self> {
+        if !self.map.frame_poses.is_empty() {
+            return Err(Error::InvalidArgument(
+                "add the vision-language model before the first frame".into(),
+            ));
+        }
+        let cells = self.map.grid.num_cells();
+        self.map.vl = Some(VlChannels {
+            mode,
+            identity: vl.identity().clone(),
+            data: vec![0.0; vl.dim() * cells],
+            count: vec![0; cells],
+        });
+        self.vl = Some(vl);
+        Ok(self)
     }
 
     /// The map built so far.
@@ -373,6 +488,12 @@ impl<'m> MapBuilder<'m> {
             self.intrinsics.height as usize,
             self.intrinsics.width as usize,
         );
+        let rgbs: Vec<&[f32]> = frames.iter().map(|(f, _)| f.rgb.as_slice()).collect();
+        let (globals, dense) = match (self.vl, self.map.vl.as_ref().map(|v| v.mode)) {
+            (Some(vl), Some(VlMode::Global)) => (Some(vl.embed_frames(&rgbs, h, w)?), None),
+            (Some(vl), Some(VlMode::Dense)) => (None, Some(vl.dense_frames(&rgbs, h, w)?)),
+            _ => (None, None),
+        };
         for (i, (f, camera_to_world)) in frames.iter().enumerate() {
             let camera_to_map = world_to_map * camera_to_world;
             let depth_latent = resize_depth(&f.depth_m, h, w, lr, lr);
@@ -384,6 +505,27 @@ impl<'m> MapBuilder<'m> {
             )?;
             self.map
                 .accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
+            if self.map.vl.is_some() {
+                let hits = self
+                    .map
+                    .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
+                let vlc = self.map.vl.as_mut().expect("checked above");
+                let d = vlc.dim();
+                if let Some(g) = &globals {
+                    let e = &g[i];
+                    merge_frame(&hits, d, |_, ch| e[ch], &mut vlc.data, &mut vlc.count);
+                } else if let Some(dn) = &dense {
+                    let up = upsample_dense(&dn[i], lr, lr);
+                    let n = lr * lr;
+                    merge_frame(
+                        &hits,
+                        d,
+                        |p, ch| up[ch * n + p],
+                        &mut vlc.data,
+                        &mut vlc.count,
+                    );
+                }
+            }
         }
         Ok(())
     }

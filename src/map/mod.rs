@@ -4,4 +4,4 @@ pub mod file;
 pub mod fusion;
 
 pub use file::{load_map, save_map, MAP_FORMAT};
-pub use fusion::{FusionMode, LatentMap, MapBuilder, NavConfig, NavStats};
+pub use fusion::{FusionMode, LatentMap, MapBuilder, NavConfig, NavStats, VlChannels, VlMode};

@@ -9,6 +9,7 @@ pub mod layers;
 pub mod rnr;
 pub mod rnr_decoder;
 pub mod rnr_encoder;
+pub mod vl;
 
 pub use checkpoint::WeightsInfo;
 pub use rnr::{RnrConfig, RnrModel, RnrVariant};

@@ -1,0 +1,385 @@
+//! Language and image queries over a map's vision-language channels: per-cell scores, goals, candidates for
+//! ambiguous queries, and multi-object search.
+//!
+//! Scores (cells never observed score 0):
+//! * [`ScoreMode::Joint`] (Le-RNR-Map): `softmax(100 · [⟨m, t_q⟩, ⟨m, t_1⟩, …, ⟨m, t_K⟩])₀` over the query and the
+//!   negative prompts, with the cell code `m` as stored (not re-normalised), as the official code;
+//! * [`ScoreMode::Pairwise`] (LERF): `min_j softmax(10 · [cos(m, t_q), cos(m, t_j)])₀`;
+//! * [`ScoreMode::Cosine`]: `cos(m, q)`, for picture queries. The negatives are text prompts, and CLIP-like
+//!   models put image–image similarities far above image–text ones (the modality gap), so a picture saturates
+//!   both softmax forms at 1 everywhere it resembles anything; pictures are therefore ranked by cosine.
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::geometry::pose::{pose_to_row_major, Pose};
+use crate::map::{LatentMap, VlChannels};
+use crate::models::vl::VisionLanguage;
+
+/// Le-RNR-Map's default negative prompts.
+pub const DEFAULT_NEGATIVES: &str = "stuff, things, objects, textures";
+/// Inverse temperature of the joint softmax (Le-RNR-Map).
+pub const JOINT_SCALE: f32 = 100.0;
+/// Inverse temperature of the pairwise softmax (LERF).
+pub const PAIRWISE_SCALE: f32 = 10.0;
+/// Le-RNR-Map's suppression radius around a found candidate: its 500 nearest cells ≈ 3.15 m.
+pub const DEFAULT_SUPPRESS_RADIUS_M: f64 = 3.15;
+/// Le-RNR-Map's stopping score for further candidates.
+pub const DEFAULT_THRESHOLD: f32 = 0.6;
+
+/// How cell scores are computed from similarities.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScoreMode {
+    Joint,
+    Pairwise,
+    Cosine,
+}
+
+/// Query settings.
+#[derive(Debug, Clone)]
+pub struct QueryConfig {
+    pub negatives: Vec<String>,
+    pub mode: ScoreMode,
+    /// Cells within this distance of a candidate are suppressed before the next one, metres.
+    pub suppress_radius_m: f64,
+    /// Further candidates are reported while their score exceeds this.
+    pub threshold: f32,
+    /// At most this many candidates per query (the first is always reported).
+    pub max_candidates: usize,
+}
+
+impl Default for QueryConfig {
+    fn default() -> Self {
+        QueryConfig {
+            negatives: split_list(DEFAULT_NEGATIVES),
+            mode: ScoreMode::Joint,
+            suppress_radius_m: DEFAULT_SUPPRESS_RADIUS_M,
+            threshold: DEFAULT_THRESHOLD,
+            max_candidates: 10,
+        }
+    }
+}
+
+/// Splits a comma-separated list, trimming items and dropping empty ones.
+pub fn split_list(text: &str) -> Vec<String> {
+    text.split(',')
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect()
+}
+
+/// Joint score from similarities `[s_query, s_neg_1, …]`.
+pub fn joint_score(sims: &[f32]) -> f32 {
+    let max = sims
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &s| m.max(JOINT_SCALE * s));
+    let denom: f32 = sims.iter().map(|&s| (JOINT_SCALE * s - max).exp()).sum();
+    (JOINT_SCALE * sims[0] - max).exp() / denom
+}
+
+/// Pairwise (LERF) score from cosines `[c_query, c_neg_1, …]`: `min_j σ(10 (c_q − c_j))`.
+pub fn pairwise_score(cosines: &[f32]) -> f32 {
+    cosines[1..]
+        .iter()
+        .map(|&cn| 1.0 / (1.0 + (-PAIRWISE_SCALE * (cosines[0] - cn)).exp()))
+        .fold(1.0, f32::min)
+}
+
+/// Scores every cell (`[S·S]`, row-major `r·S + q`) for a unit-norm query embedding against unit-norm
+/// negatives (at least one).
+pub fn score_cells(
+    vl: &VlChannels,
+    query: &[f32],
+    negatives: &[Vec<f32>],
+    mode: ScoreMode,
+) -> Result<Vec<f32>> {
+    let d = vl.dim();
+    if negatives.is_empty() && mode != ScoreMode::Cosine {
+        return Err(Error::InvalidArgument(
+            "at least one negative prompt is needed (scores are relative to them)".into(),
+        ));
+    }
+    if query.len() != d || negatives.iter().any(|n| n.len() != d) {
+        return Err(Error::InvalidArgument(format!(
+            "query and negatives must be {d}-d embeddings"
+        )));
+    }
+    let cells = vl.count.len();
+    let k = 1 + negatives.len();
+    let mut prompts = Vec::with_capacity(k * d);
+    prompts.extend_from_slice(query);
+    for n in negatives {
+        prompts.extend_from_slice(n);
+    }
+    // sims[k, cell] = Σ_c prompts[k, c] · vl[c, cell]
+    let mut sims = vec![0f32; k * cells];
+    crate::models::kernels::sgemm(
+        k,
+        cells,
+        d,
+        &prompts,
+        d,
+        &vl.data,
+        cells,
+        1,
+        &mut sims,
+        false,
+        rayon::current_num_threads(),
+    );
+    let norms: Vec<f32> = if mode != ScoreMode::Joint {
+        let mut n = vec![0f32; cells];
+        for plane in vl.data.chunks_exact(cells) {
+            for (acc, v) in n.iter_mut().zip(plane) {
+                *acc += v * v;
+            }
+        }
+        n.into_iter().map(|v| v.sqrt().max(1e-12)).collect()
+    } else {
+        Vec::new()
+    };
+    let mut col = vec![0f32; k];
+    Ok((0..cells)
+        .map(|cell| {
+            if vl.count[cell] == 0 {
+                return 0.0;
+            }
+            for (j, c) in col.iter_mut().enumerate() {
+                *c = sims[j * cells + cell];
+            }
+            match mode {
+                ScoreMode::Joint => joint_score(&col),
+                ScoreMode::Pairwise => {
+                    col.iter_mut().for_each(|c| *c /= norms[cell]);
+                    pairwise_score(&col)
+                }
+                ScoreMode::Cosine => col[0] / norms[cell],
+            }
+        })
+        .collect())
+}
+
+/// A goal on the map.
+#[derive(Debug, Clone, Serialize)]
+pub struct Goal {
+    /// Cell `(row, column)`.
+    pub cell: (usize, usize),
+    /// Cell centre in the map frame, metres `(x, z)`.
+    pub position_m: (f64, f64),
+    /// 3-D goal pose (`camera_to_world`, row-major), facing from where the search started.
+    pub goal_pose_world: [f64; 16],
+    pub score: f32,
+}
+
+fn goal_at(map: &LatentMap, cell: usize, score: f32, from_m: (f64, f64)) -> Goal {
+    let s = map.grid.size_cells;
+    let (r, q) = (cell / s, cell % s);
+    let (x, z) = map.grid.cell_center_m(r, q);
+    let (dx, dz) = (x - from_m.0, z - from_m.1);
+    let yaw = if dx.abs() + dz.abs() > 1e-9 {
+        (-dx).atan2(-dz)
+    } else {
+        0.0
+    };
+    let pose: Pose = map.grid.goal_pose(r, q, yaw, &map.map_to_world);
+    Goal {
+        cell: (r, q),
+        position_m: (x, z),
+        goal_pose_world: pose_to_row_major(&pose),
+        score,
+    }
+}
+
+/// Candidates in order: the best cell, then — after suppressing the cells within `suppress_radius_m` of each
+/// found one — the next best while its score exceeds `threshold`, up to `max_candidates`.
+pub fn candidates(
+    map: &LatentMap,
+    scores: &[f32],
+    cfg: &QueryConfig,
+    from_m: (f64, f64),
+) -> Vec<Goal> {
+    let s = map.grid.size_cells;
+    let mut remaining = scores.to_vec();
+    let mut out = Vec::new();
+    while out.len() < cfg.max_candidates.max(1) {
+        let Some((best, &score)) = remaining
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+        else {
+            break;
+        };
+        if score <= 0.0 || (!out.is_empty() && score <= cfg.threshold) {
+            break;
+        }
+        out.push(goal_at(map, best, score, from_m));
+        let (br, bq) = (best / s, best % s);
+        let radius_cells = cfg.suppress_radius_m / map.grid.cell_size_m;
+        for (cell, v) in remaining.iter_mut().enumerate() {
+            let (dr, dq) = ((cell / s) as f64 - br as f64, (cell % s) as f64 - bq as f64);
+            if (dr * dr + dq * dq).sqrt() <= radius_cells {
+                *v = 0.0;
+            }
+        }
+    }
+    out
+}
+
+/// One answered query.
+#[derive(Debug, Clone, Serialize)]
+pub struct QueryResult {
+    pub query: String,
+    /// Where the search for this item started (map frame, metres).
+    pub from_m: (f64, f64),
+    pub candidates: Vec<Goal>,
+    #[serde(skip)]
+    pub scores: Vec<f32>,
+}
+
+impl QueryResult {
+    /// The best goal, if any cell was observed.
+    pub fn goal(&self) -> Option<&Goal> {
+        self.candidates.first()
+    }
+}
+
+/// Answers queries on maps built with one vision-language model; the negatives are embedded once.
+pub struct Searcher<'a> {
+    vl: &'a dyn VisionLanguage,
+    cfg: QueryConfig,
+    negatives: Vec<Vec<f32>>,
+}
+
+impl<'a> Searcher<'a> {
+    /// Embeds the negative prompts once.
+    pub fn new(vl: &'a dyn VisionLanguage, cfg: QueryConfig) -> Result<Self> {
+        if cfg.negatives.is_empty() {
+            return Err(Error::InvalidArgument(
+                "at least one negative prompt is needed".into(),
+            ));
+        }
+        let refs: Vec<&str> = cfg.negatives.iter().map(|s| s.as_str()).collect();
+        let negatives = vl.embed_texts(&refs)?;
+        Ok(Searcher { vl, cfg, negatives })
+    }
+
+    fn channels<'m>(&self, map: &'m LatentMap) -> Result<&'m VlChannels> {
+        let vlc = map.vl.as_ref().ok_or_else(|| {
+            Error::InvalidArgument("the map has no vision-language channels: build it with a vision-language model (lernr build --clip DIR)".into())
+        })?;
+        let (have, want) = (&vlc.identity, self.vl.identity());
+        if have.backend != want.backend || have.sha256 != want.sha256 {
+            return Err(Error::InvalidArgument(format!(
+                "the map's vision-language codes come from {} {} (sha256 {}), the query model is {} {} (sha256 {}): query with the model that built the map",
+                have.backend,
+                have.weights.display(),
+                &have.sha256[..12.min(have.sha256.len())],
+                want.backend,
+                want.weights.display(),
+                &want.sha256[..12.min(want.sha256.len())]
+            )));
+        }
+        Ok(vlc)
+    }
+
+    /// Scores and candidates for one query embedding, scored with `mode`.
+    pub fn search_embedding(
+        &self,
+        map: &LatentMap,
+        label: &str,
+        embedding: &[f32],
+        mode: ScoreMode,
+        from_m: (f64, f64),
+    ) -> Result<QueryResult> {
+        let vlc = self.channels(map)?;
+        let scores = score_cells(vlc, embedding, &self.negatives, mode)?;
+        let candidates = candidates(map, &scores, &self.cfg, from_m);
+        Ok(QueryResult {
+            query: label.to_string(),
+            from_m,
+            candidates,
+            scores,
+        })
+    }
+
+    /// One text query.
+    pub fn search_text(
+        &self,
+        map: &LatentMap,
+        text: &str,
+        from_m: (f64, f64),
+    ) -> Result<QueryResult> {
+        if text.trim().is_empty() {
+            return Err(Error::InvalidArgument("the query is empty".into()));
+        }
+        self.channels(map)?;
+        let e = self.vl.embed_texts(&[text.trim()])?.remove(0);
+        self.search_embedding(map, text.trim(), &e, self.cfg.mode, from_m)
+    }
+
+    /// A picture as the query, ranked by cosine similarity (see [`ScoreMode::Cosine`]).
+    pub fn search_image(
+        &self,
+        map: &LatentMap,
+        label: &str,
+        image: &image::RgbImage,
+        from_m: (f64, f64),
+    ) -> Result<QueryResult> {
+        self.channels(map)?;
+        let e = self.vl.embed_image(image)?;
+        self.search_embedding(map, label, &e, ScoreMode::Cosine, from_m)
+    }
+
+    /// Multi-object search: `"chair, couch, cabinet"` split on commas and searched in order, each from the
+    /// previous goal (the first from `start_m`).
+    pub fn search_sequence(
+        &self,
+        map: &LatentMap,
+        text: &str,
+        start_m: (f64, f64),
+    ) -> Result<Vec<QueryResult>> {
+        let items = split_list(text);
+        if items.is_empty() {
+            return Err(Error::InvalidArgument("the query is empty".into()));
+        }
+        let mut from = start_m;
+        let mut out = Vec::with_capacity(items.len());
+        for item in items {
+            let r = self.search_text(map, &item, from)?;
+            if let Some(g) = r.goal() {
+                from = g.position_m;
+            }
+            out.push(r);
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_softmax_by_hand() {
+        // exp(100·0.3) / (exp(100·0.3) + exp(100·0.29) + exp(100·0.2)) = 1 / (1 + e^-1 + e^-10)
+        let want = 1.0 / (1.0 + (-1.0f32).exp() + (-10.0f32).exp());
+        assert!((joint_score(&[0.3, 0.29, 0.2]) - want).abs() < 1e-6);
+        assert!((joint_score(&[0.25, 0.25]) - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn pairwise_min_by_hand() {
+        // min(σ(10·0.1), σ(10·(−0.05))) = σ(−0.5)
+        let want = 1.0 / (1.0 + 0.5f32.exp());
+        assert!((pairwise_score(&[0.3, 0.2, 0.35]) - want).abs() < 1e-6);
+    }
+
+    #[test]
+    fn lists_split_and_trim() {
+        assert_eq!(
+            split_list(" chair, couch ,, cabinet "),
+            vec!["chair", "couch", "cabinet"]
+        );
+        assert!(split_list(" , ").is_empty());
+    }
+}

@@ -1,0 +1,328 @@
+//! Queries: formulas against hand-computed values, and a synthetic trajectory whose frames show distinct
+//! pictures in distinct directions: querying each picture must return a place in its direction.
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::shared_dir;
+use lernr::geometry::pose::{yaw_pose, Pose};
+use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlChannels, VlMode};
+use lernr::models::vl::{ClipVl, VlIdentity};
+use lernr::models::RnrModel;
+use lernr::query::{candidates, score_cells, QueryConfig, ScoreMode, Searcher};
+use lernr::trajectory::RgbdFrame;
+
+fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> LatentMap {
+    let mut m = LatentMap::new(
+        GridSpec::new(size, 0.25).unwrap(),
+        32,
+        Pose::identity(),
+        NavConfig::default(),
+    )
+    .unwrap();
+    m.vl = Some(VlChannels {
+        mode: VlMode::Global,
+        identity: VlIdentity {
+            backend: "test".into(),
+            weights: PathBuf::from("none"),
+            sha256: "0".into(),
+            dim,
+        },
+        data,
+        count,
+    });
+    m
+}
+
+#[test]
+fn cell_scores_by_hand() {
+    // 2 x 2 grid, D = 2, channel-major [D, S, S]; cell 3 unobserved.
+    let cells = [[1.0f32, 0.0], [0.0, 1.0], [0.6, 0.8], [0.0, 0.0]];
+    let mut data = vec![0f32; 2 * 4];
+    for (c, v) in cells.iter().enumerate() {
+        data[c] = v[0];
+        data[4 + c] = v[1];
+    }
+    let map = tiny_vl_map(data, vec![1, 1, 1, 0], 2, 2);
+    let vl = map.vl.as_ref().unwrap();
+    let q = vec![1.0, 0.0];
+    let negs = vec![vec![0.0, 1.0]];
+    let joint = score_cells(vl, &q, &negs, ScoreMode::Joint).unwrap();
+    // cell 0: sims (1, 0) → 1/(1+e^-100); cell 1: (0, 1) → e^-100/(1+e^-100); cell 2: (0.6, 0.8) → 1/(1+e^20)
+    assert!((joint[0] - 1.0).abs() < 1e-6);
+    assert!(joint[1] < 1e-30);
+    assert!((joint[2] - 1.0 / (1.0 + 20f32.exp())).abs() < 1e-9);
+    assert_eq!(joint[3], 0.0);
+    let pair = score_cells(vl, &q, &negs, ScoreMode::Pairwise).unwrap();
+    // cell 2: σ(10·(0.6 − 0.8)) = σ(−2)
+    assert!((pair[2] - 1.0 / (1.0 + 2f32.exp())).abs() < 1e-6);
+    assert!((pair[0] - 1.0 / (1.0 + (-10f32).exp())).abs() < 1e-6);
+    assert!(
+        score_cells(vl, &q, &[], ScoreMode::Joint).is_err(),
+        "negatives are required"
+    );
+}
+
+#[test]
+fn candidates_suppress_a_radius_and_stop_at_the_threshold() {
+    let s = 16;
+    let map = tiny_vl_map(vec![0.0; s * s], vec![1; s * s], 1, s);
+    let mut scores = vec![0.1f32; s * s];
+    scores[2 * s + 2] = 0.9; // best
+    scores[2 * s + 3] = 0.85; // within 1 m of the best: suppressed
+    scores[12 * s + 12] = 0.7; // far: second candidate
+    scores[12 * s + 2] = 0.5; // below the threshold
+    let cfg = QueryConfig {
+        suppress_radius_m: 1.0,
+        threshold: 0.6,
+        max_candidates: 5,
+        ..QueryConfig::default()
+    };
+    let c = candidates(&map, &scores, &cfg, (0.0, 0.0));
+    let cells: Vec<_> = c.iter().map(|g| g.cell).collect();
+    assert_eq!(cells, vec![(2, 2), (12, 12)]);
+    // cell (2, 2) of 16 at 0.25 m: centre ((2.5 - 8) · 0.25, …) = (-1.375, -1.375)
+    assert_eq!(c[0].position_m, (-1.375, -1.375));
+}
+
+/// Four frames from the origin facing yaw 0°, 90°, 180°, 270°, each showing one photograph on a wall 3 m away.
+fn synthetic_frames(shared: &std::path::Path) -> Vec<(RgbdFrame, Pose, PathBuf)> {
+    let names = ["coffee.png", "chelsea.png", "astronaut.png", "rocket.jpg"];
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let path = shared.join("fixtures/images").join(name);
+            let img = image::open(&path).unwrap().to_rgb8();
+            let img =
+                image::imageops::resize(&img, 128, 128, image::imageops::FilterType::Triangle);
+            let n = 128 * 128;
+            let mut rgb = vec![0f32; 3 * n];
+            for (p, px) in img.pixels().enumerate() {
+                for c in 0..3 {
+                    rgb[c * n + p] = px[c] as f32 / 255.0;
+                }
+            }
+            let frame = RgbdFrame {
+                width: 128,
+                height: 128,
+                rgb,
+                depth_m: vec![3.0; n],
+            };
+            (
+                frame,
+                yaw_pose(0.0, 0.0, 0.0, (i as f64) * std::f64::consts::FRAC_PI_2),
+                path,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn pictures_are_found_where_they_were_seen() {
+    let Some(shared) = shared_dir() else { return };
+    let rnr = RnrModel::load(shared.join("models/rnr/autoenc_large.ckpt")).unwrap();
+    let clip = ClipVl::load(
+        &shared.join("fixtures/clip-tiny"),
+        Some(&shared.join("models/clip/tokenizer.json")),
+        None,
+    )
+    .unwrap();
+    let frames = synthetic_frames(&shared);
+    {
+        let mode = VlMode::Global;
+        let mut b = MapBuilder::new(
+            &rnr,
+            Intrinsics::square_90deg(128),
+            &frames[0].1,
+            GridSpec::default(),
+            NavConfig::default(),
+            FusionMode::Mean,
+        )
+        .unwrap()
+        .with_vision_language(&clip, mode)
+        .unwrap();
+        let batch: Vec<_> = frames.iter().map(|(f, p, _)| (f.clone(), *p)).collect();
+        b.add_frames(&batch).unwrap();
+        let map = b.finish();
+        {
+            let score = ScoreMode::Cosine;
+            let searcher = Searcher::new(&clip, QueryConfig::default()).unwrap();
+            for (i, (_, _, path)) in frames.iter().enumerate() {
+                let img = image::open(path).unwrap().to_rgb8();
+                let r = searcher
+                    .search_image(&map, "picture", &img, (0.0, 0.0))
+                    .unwrap();
+                let g = r.goal().unwrap();
+                let (x, z) = g.position_m;
+                // yaw θ looks along (-sin θ, -cos θ)
+                let yaw = (i as f64) * std::f64::consts::FRAC_PI_2;
+                let along = -x * yaw.sin() - z * yaw.cos();
+                let dist = (x * x + z * z).sqrt();
+                eprintln!("{mode:?}/{score:?}: {} found at ({x:.2}, {z:.2}) m, along its view {along:.2} m", path.display());
+                assert!(
+                    along > 0.7 * dist && (2.0..4.8).contains(&dist),
+                    "{mode:?}/{score:?}: {} at ({x}, {z})",
+                    path.display()
+                );
+            }
+        }
+        // errors: empty query, map without VL channels, a different model
+        let searcher = Searcher::new(&clip, QueryConfig::default()).unwrap();
+        assert!(searcher.search_text(&map, "  ", (0.0, 0.0)).is_err());
+        let mut plain = map.clone();
+        plain.vl = None;
+        let e = searcher
+            .search_text(&plain, "couch", (0.0, 0.0))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no vision-language channels"), "{e}");
+        let mut other = map.clone();
+        other.vl.as_mut().unwrap().identity.sha256 = "feedbeef".into();
+        let e = searcher
+            .search_text(&other, "couch", (0.0, 0.0))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("query with the model that built the map"), "{e}");
+        // the text path and multi-object search run end to end
+        let seq = searcher
+            .search_sequence(&map, "chair, couch", (0.0, 0.0))
+            .unwrap();
+        assert_eq!(seq.len(), 2);
+        assert_eq!(seq[1].from_m, seq[0].goal().unwrap().position_m);
+    }
+}
+
+/// A deterministic stand-in model for the dense path: embeddings are (r, g, b, 0.2) of the mean colour of the
+/// image / of each 16 × 16 patch, normalised. It lets the test check the dense splatting geometry exactly.
+struct ColourVl {
+    identity: VlIdentity,
+}
+
+fn colour_embedding(r: f32, g: f32, b: f32) -> Vec<f32> {
+    let v = [r, g, b, 0.2];
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    v.iter().map(|x| x / n).collect()
+}
+
+impl lernr::models::vl::VisionLanguage for ColourVl {
+    fn dim(&self) -> usize {
+        4
+    }
+    fn identity(&self) -> &VlIdentity {
+        &self.identity
+    }
+    fn embed_frames(&self, frames: &[&[f32]], h: usize, w: usize) -> lernr::Result<Vec<Vec<f32>>> {
+        let n = h * w;
+        Ok(frames
+            .iter()
+            .map(|f| {
+                let m = |c: usize| f[c * n..(c + 1) * n].iter().sum::<f32>() / n as f32;
+                colour_embedding(m(0), m(1), m(2))
+            })
+            .collect())
+    }
+    fn embed_image(&self, image: &image::RgbImage) -> lernr::Result<Vec<f32>> {
+        let n = (image.width() * image.height()) as f32;
+        let m = |c: usize| image.pixels().map(|p| p[c] as f32 / 255.0).sum::<f32>() / n;
+        Ok(colour_embedding(m(0), m(1), m(2)))
+    }
+    fn embed_texts(&self, texts: &[&str]) -> lernr::Result<Vec<Vec<f32>>> {
+        Ok(texts
+            .iter()
+            .map(|_| colour_embedding(0.3, 0.3, 0.3))
+            .collect())
+    }
+    fn dense_frames(
+        &self,
+        frames: &[&[f32]],
+        h: usize,
+        w: usize,
+    ) -> lernr::Result<Vec<lernr::models::vl::DenseFeatures>> {
+        let (gh, gw) = (h / 16, w / 16);
+        Ok(frames
+            .iter()
+            .map(|f| {
+                let mut data = Vec::with_capacity(gh * gw * 4);
+                for py in 0..gh {
+                    for px in 0..gw {
+                        let mut m = [0f32; 3];
+                        for y in py * 16..(py + 1) * 16 {
+                            for x in px * 16..(px + 1) * 16 {
+                                for (c, mc) in m.iter_mut().enumerate() {
+                                    *mc += f[c * h * w + y * w + x] / 256.0;
+                                }
+                            }
+                        }
+                        data.extend(colour_embedding(m[0], m[1], m[2]));
+                    }
+                }
+                lernr::models::vl::DenseFeatures {
+                    grid_h: gh,
+                    grid_w: gw,
+                    dim: 4,
+                    data,
+                }
+            })
+            .collect())
+    }
+}
+
+#[test]
+fn dense_features_land_where_they_were_seen() {
+    let Some(shared) = shared_dir() else { return };
+    let rnr = RnrModel::load(shared.join("models/rnr/autoenc_large.ckpt")).unwrap();
+    let vl = ColourVl {
+        identity: VlIdentity {
+            backend: "colour".into(),
+            weights: PathBuf::from("none"),
+            sha256: "c".into(),
+            dim: 4,
+        },
+    };
+    // One frame facing -z whose left half is red and right half blue, a wall 3 m away.
+    let n = 128 * 128;
+    let mut rgb = vec![0f32; 3 * n];
+    for y in 0..128 {
+        for x in 0..128 {
+            let c = if x < 64 { 0 } else { 2 };
+            rgb[c * n + y * 128 + x] = 1.0;
+        }
+    }
+    let frame = RgbdFrame {
+        width: 128,
+        height: 128,
+        rgb,
+        depth_m: vec![3.0; n],
+    };
+    let mut b = MapBuilder::new(
+        &rnr,
+        Intrinsics::square_90deg(128),
+        &Pose::identity(),
+        GridSpec::default(),
+        NavConfig::default(),
+        FusionMode::Mean,
+    )
+    .unwrap()
+    .with_vision_language(&vl, VlMode::Dense)
+    .unwrap();
+    b.add_frame(frame, Pose::identity()).unwrap();
+    let map = b.finish();
+    let searcher = Searcher::new(&vl, QueryConfig::default()).unwrap();
+    for (colour, want_left) in [([255u8, 0, 0], true), ([0, 0, 255], false)] {
+        let img = image::RgbImage::from_pixel(8, 8, image::Rgb(colour));
+        let g = searcher
+            .search_image(&map, "colour", &img, (0.0, 0.0))
+            .unwrap()
+            .goal()
+            .unwrap()
+            .clone();
+        let (x, z) = g.position_m;
+        eprintln!("{colour:?} found at ({x:.2}, {z:.2}) m");
+        assert!((-3.3..-2.6).contains(&z), "on the wall: z = {z}");
+        assert_eq!(x < 0.0, want_left, "{colour:?} at x = {x}");
+        assert!(g.score > 0.95);
+    }
+}
