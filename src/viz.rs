@@ -286,5 +286,14 @@ pub fn score_heatmap(
         [0, 0, 0],
     );
     draw_text(&mut img, 4, bar_y as i64 + 2, "SCORE", 1, [0, 0, 0]);
+    let axes = "X RIGHT, Z DOWN (MAP FRAME)";
+    draw_text(
+        &mut img,
+        ((width - text_width(axes, 1)) / 2) as i64,
+        (bar_y + 14) as i64,
+        axes,
+        1,
+        [90, 90, 90],
+    );
     img
 }

@@ -152,3 +152,153 @@ fn cli_reports_bad_input_clearly() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.safetensors"));
 }
+
+#[test]
+fn query_and_clip_commands() {
+    let Some(shared) = shared_dir() else { return };
+    let fx = Fixture::load(&shared.join("fixtures/rnr/large.safetensors"));
+    let weights = shared.join("models/rnr/autoenc_large.ckpt");
+    let clip = shared.join("fixtures/clip-tiny");
+    let tok = shared.join("models/clip/tokenizer.json");
+    let tmp = tempfile::tempdir().unwrap();
+    let traj_dir = tmp.path().join("traj");
+    write_fixture_trajectory(&fx, &traj_dir);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    for mode in ["global", "dense"] {
+        let map = tmp.path().join(format!("map-{mode}.safetensors"));
+        lernr(&[
+            "build",
+            &s(&traj_dir),
+            "-o",
+            &s(&map),
+            "--weights",
+            &s(&weights),
+            "--clip",
+            &s(&clip),
+            "--tokenizer",
+            &s(&tok),
+            "--vl-mode",
+            mode,
+        ]);
+        let m = load_map(&map).unwrap();
+        let vl = m.vl.as_ref().expect("vl channels");
+        assert_eq!(vl.data.len(), 64 * 128 * 128);
+        assert_eq!(
+            vl.count.iter().filter(|&&c| c > 0).count(),
+            m.observed_cells(),
+            "VL and RNR see the same cells"
+        );
+        let heat = tmp.path().join("heat.png");
+        let out = lernr(&[
+            "query",
+            &s(&map),
+            "couch, a red box",
+            "--tokenizer",
+            &s(&tok),
+            "--candidates",
+            "3",
+            "-o",
+            &s(&heat),
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v.as_array().unwrap().len(), 2);
+        assert_eq!(
+            v[1]["from_m"], v[0]["candidates"][0]["position_m"],
+            "the second item starts at the first goal"
+        );
+        assert!(image::open(&heat).is_ok() && image::open(tmp.path().join("heat-2.png")).is_ok());
+        let img = shared.join("fixtures/images/coffee.png");
+        lernr(&[
+            "query",
+            &s(&map),
+            "--image",
+            &s(&img),
+            "--tokenizer",
+            &s(&tok),
+        ]);
+        // a map without VL channels cannot be queried
+        let plain = tmp.path().join("plain.safetensors");
+        lernr(&[
+            "build",
+            &s(&traj_dir),
+            "-o",
+            &s(&plain),
+            "--weights",
+            &s(&weights),
+        ]);
+        let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+            .args(["query", &s(&plain), "couch"])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        assert!(String::from_utf8_lossy(&out.stderr).contains("no vision-language channels"));
+    }
+    // clip text / image
+    let emb = tmp.path().join("t.safetensors");
+    lernr(&[
+        "clip",
+        "text",
+        "--clip",
+        &s(&clip),
+        "--tokenizer",
+        &s(&tok),
+        "a couch",
+        "a chair",
+        "-o",
+        &s(&emb),
+    ]);
+    let bytes = std::fs::read(&emb).unwrap();
+    assert_eq!(
+        safetensors::SafeTensors::deserialize(&bytes)
+            .unwrap()
+            .tensor("text_embeds")
+            .unwrap()
+            .shape(),
+        &[2, 64]
+    );
+    let dense = tmp.path().join("d.safetensors");
+    let img = shared.join("fixtures/images/chelsea.png");
+    lernr(&[
+        "clip",
+        "image",
+        "--clip",
+        &s(&clip),
+        "--tokenizer",
+        &s(&tok),
+        &s(&img),
+        "--dense",
+        "--size",
+        "448",
+        "-o",
+        &s(&dense),
+    ]);
+    let bytes = std::fs::read(&dense).unwrap();
+    assert_eq!(
+        safetensors::SafeTensors::deserialize(&bytes)
+            .unwrap()
+            .tensor("dense")
+            .unwrap()
+            .shape(),
+        &[1, 14, 14, 64]
+    );
+    let out = lernr(&[
+        "clip",
+        "image",
+        "--clip",
+        &s(&clip),
+        "--tokenizer",
+        &s(&tok),
+        &s(&img),
+        "--text",
+        "a cat",
+        "--text",
+        "a rocket",
+    ]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("cosine"));
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(["query", "nothing.safetensors", ""])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+}

@@ -14,7 +14,7 @@
 use std::path::Path;
 
 use candle_core::{DType, Device, Module, Tensor, D};
-use candle_nn::{layer_norm, linear, linear_no_bias, LayerNorm, Linear, VarBuilder};
+use candle_nn::{layer_norm, LayerNorm, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -171,12 +171,114 @@ impl ClipConfig {
     }
 }
 
+/// Rows up to which [`ClipLinear`] streams the weights with dot products instead of a GEMM: a GEMM packs the
+/// whole weight matrix per call, which dominates for a few text tokens.
+const DOT_PATH_MAX_ROWS: usize = 8;
+
+/// A linear layer `y = x Wᵀ + b` on the project's SIMD GEMM, over all leading dimensions at once (one large
+/// product instead of one per batch element), with a weight-streaming path for a few rows.
+#[derive(Debug, Clone)]
+struct ClipLinear {
+    /// `[out, in]` row-major.
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    in_dim: usize,
+    out_dim: usize,
+}
+
+impl ClipLinear {
+    fn new(vb: VarBuilder, in_dim: usize, out_dim: usize, bias: bool) -> candle_core::Result<Self> {
+        let weight = vb
+            .get((out_dim, in_dim), "weight")?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let bias = if bias {
+            Some(vb.get(out_dim, "bias")?.to_vec1::<f32>()?)
+        } else {
+            None
+        };
+        Ok(ClipLinear {
+            weight,
+            bias,
+            in_dim,
+            out_dim,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        use rayon::prelude::*;
+        let dims = x.dims().to_vec();
+        let (k, n) = (self.in_dim, self.out_dim);
+        if dims.last() != Some(&k) {
+            candle_core::bail!("linear layer expects {k} input features, got shape {dims:?}");
+        }
+        let xs = x.flatten_all()?.to_vec1::<f32>()?;
+        let m = xs.len() / k;
+        let mut out = vec![0f32; m * n];
+        if m <= DOT_PATH_MAX_ROWS {
+            // out[i, o] = x[i] · W[o]: read each weight row once, all rows of x at a time.
+            let mut out_t = vec![0f32; n * m];
+            out_t
+                .par_chunks_mut(m * 64)
+                .enumerate()
+                .for_each(|(ci, block)| {
+                    for (j, dst) in block.chunks_mut(m).enumerate() {
+                        let o = ci * 64 + j;
+                        let w = &self.weight[o * k..(o + 1) * k];
+                        for (i, d) in dst.iter_mut().enumerate() {
+                            *d = dot(&xs[i * k..(i + 1) * k], w);
+                        }
+                    }
+                });
+            for i in 0..m {
+                for o in 0..n {
+                    out[i * n + o] = out_t[o * m + i];
+                }
+            }
+        } else {
+            super::kernels::sgemm(
+                m,
+                n,
+                k,
+                &xs,
+                k,
+                &self.weight,
+                1,
+                k,
+                &mut out,
+                false,
+                rayon::current_num_threads(),
+            );
+        }
+        if let Some(b) = &self.bias {
+            out.par_chunks_mut(n)
+                .for_each(|row| row.iter_mut().zip(b).for_each(|(v, bv)| *v += bv));
+        }
+        let mut shape = dims;
+        *shape.last_mut().expect("non-empty shape") = n;
+        Tensor::from_vec(out, shape, x.device())
+    }
+}
+
+/// Dot product with 16 independent accumulators (vectorises).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
+}
+
 #[derive(Debug, Clone)]
 struct Attention {
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    out: Linear,
+    q: ClipLinear,
+    k: ClipLinear,
+    v: ClipLinear,
+    out: ClipLinear,
     heads: usize,
     head_dim: usize,
 }
@@ -185,10 +287,10 @@ impl Attention {
     fn new(vb: VarBuilder, c: &ClipTowerConfig) -> candle_core::Result<Self> {
         let h = c.hidden_size;
         Ok(Attention {
-            q: linear(h, h, vb.pp("q_proj"))?,
-            k: linear(h, h, vb.pp("k_proj"))?,
-            v: linear(h, h, vb.pp("v_proj"))?,
-            out: linear(h, h, vb.pp("out_proj"))?,
+            q: ClipLinear::new(vb.pp("q_proj"), h, h, true)?,
+            k: ClipLinear::new(vb.pp("k_proj"), h, h, true)?,
+            v: ClipLinear::new(vb.pp("v_proj"), h, h, true)?,
+            out: ClipLinear::new(vb.pp("out_proj"), h, h, true)?,
             heads: c.num_attention_heads,
             head_dim: h / c.num_attention_heads,
         })
@@ -217,16 +319,16 @@ impl Attention {
 
 #[derive(Debug, Clone)]
 struct Mlp {
-    fc1: Linear,
-    fc2: Linear,
+    fc1: ClipLinear,
+    fc2: ClipLinear,
     act: ClipActivation,
 }
 
 impl Mlp {
     fn new(vb: VarBuilder, c: &ClipTowerConfig, act: ClipActivation) -> candle_core::Result<Self> {
         Ok(Mlp {
-            fc1: linear(c.hidden_size, c.intermediate_size, vb.pp("fc1"))?,
-            fc2: linear(c.intermediate_size, c.hidden_size, vb.pp("fc2"))?,
+            fc1: ClipLinear::new(vb.pp("fc1"), c.hidden_size, c.intermediate_size, true)?,
+            fc2: ClipLinear::new(vb.pp("fc2"), c.intermediate_size, c.hidden_size, true)?,
             act,
         })
     }
@@ -384,8 +486,8 @@ pub struct ClipModel {
     pub config: ClipConfig,
     vision: VisionTower,
     text: TextTower,
-    visual_projection: Linear,
-    text_projection: Linear,
+    visual_projection: ClipLinear,
+    text_projection: ClipLinear,
     /// The trained logit scale, `exp(logit_scale)`.
     pub logit_scale: f32,
     device: Device,
@@ -408,12 +510,18 @@ impl ClipModel {
         Ok(ClipModel {
             vision: VisionTower::new(vb.pp("vision_model"), config)?,
             text: TextTower::new(vb.pp("text_model"), config)?,
-            visual_projection: linear_no_bias(
+            visual_projection: ClipLinear::new(
+                vb.pp("visual_projection"),
                 config.vision.hidden_size,
                 p,
-                vb.pp("visual_projection"),
+                false,
             )?,
-            text_projection: linear_no_bias(config.text.hidden_size, p, vb.pp("text_projection"))?,
+            text_projection: ClipLinear::new(
+                vb.pp("text_projection"),
+                config.text.hidden_size,
+                p,
+                false,
+            )?,
             logit_scale,
             config: config.clone(),
             device: vb.device().clone(),
