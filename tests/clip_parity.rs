@@ -233,3 +233,27 @@ fn bad_clip_inputs_are_rejected() {
         ClipModel::load(&shared.join("fixtures/clip-tiny/model.safetensors"), &cfg).unwrap();
     assert!(model.embed_token_ids(&[]).is_err());
 }
+
+#[test]
+fn f16_weights_load() {
+    let Some(shared) = shared_dir() else { return };
+    let dir = shared.join("fixtures/clip-tiny");
+    let tensors =
+        candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu).unwrap();
+    let half: std::collections::HashMap<String, Tensor> = tensors
+        .into_iter()
+        .map(|(n, t)| (n, t.to_dtype(candle_core::DType::F16).unwrap()))
+        .collect();
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("model.safetensors");
+    candle_core::safetensors::save(&half, &path).unwrap();
+    let config = ClipConfig::from_json_file(&dir.join("config.json")).unwrap();
+    let model = ClipModel::load(&path, &config).unwrap();
+    let fx = Fixture::load(&dir.join("reference.safetensors"));
+    let emb = flat(&model.embed_pixels(&tensor(&fx, "pixel_values")).unwrap());
+    let want = fx.get("image_embeds");
+    for i in 0..3 {
+        let cos = cosine(&emb[i * 64..(i + 1) * 64], &want[i * 64..(i + 1) * 64]);
+        assert!(cos > 0.999, "f16 weights: cosine {cos}");
+    }
+}
