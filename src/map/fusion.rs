@@ -352,19 +352,7 @@ pub fn upsample_dense(
         }
     }
     let mut up = resize_bilinear(&planar, d, gh, gw, out_h, out_w);
-    let n = out_h * out_w;
-    let mut norm = vec![0f32; n];
-    for plane in up.chunks_exact(n) {
-        for (acc, v) in norm.iter_mut().zip(plane) {
-            *acc += v * v;
-        }
-    }
-    norm.iter_mut().for_each(|v| *v = 1.0 / v.sqrt().max(1e-12));
-    for plane in up.chunks_exact_mut(n) {
-        for (v, s) in plane.iter_mut().zip(&norm) {
-            *v *= s;
-        }
-    }
+    crate::models::kernels::normalize_pixels(&mut up, out_h * out_w);
     up
 }
 

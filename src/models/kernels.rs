@@ -468,6 +468,23 @@ pub fn separable_factor(kernel: &[f32], len: usize) -> Option<Vec<f32>> {
     ok.then_some(f)
 }
 
+/// L2-normalises every pixel of a planar `[C, N]` buffer over its C channels, in place (eps 1e-12, as
+/// `F.normalize`).
+pub fn normalize_pixels(planar: &mut [f32], n: usize) {
+    let mut norm = vec![0f32; n];
+    for plane in planar.chunks_exact(n) {
+        for (acc, v) in norm.iter_mut().zip(plane) {
+            *acc += v * v;
+        }
+    }
+    norm.iter_mut().for_each(|v| *v = 1.0 / v.sqrt().max(1e-12));
+    for plane in planar.chunks_exact_mut(n) {
+        for (v, inv) in plane.iter_mut().zip(&norm) {
+            *v *= inv;
+        }
+    }
+}
+
 /// `leaky_relu(x + bias[c], 0.2) · √2` on planar `[C, N]`, in place.
 pub fn bias_leaky_relu(x: &mut [f32], bias: &[f32], n: usize) {
     use rayon::prelude::*;

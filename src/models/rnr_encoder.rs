@@ -18,7 +18,7 @@ use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
 use super::kernels::{
-    bias_leaky_relu, blur_separable, separable_factor, ConvKernel, WinogradKernel,
+    bias_leaky_relu, blur_separable, normalize_pixels, separable_factor, ConvKernel, WinogradKernel,
 };
 use super::rnr::RnrConfig;
 
@@ -217,20 +217,8 @@ impl RnrEncoder {
     ) -> (Vec<f32>, usize, usize) {
         let (mut out, oh, ow) = self.forward_planar(data, b, h, w);
         let (c, n) = (self.out_channels, oh * ow);
-        out.par_chunks_mut(c * n).for_each(|frame| {
-            let mut norm = vec![0f32; n];
-            for plane in frame.chunks_exact(n) {
-                for (acc, v) in norm.iter_mut().zip(plane) {
-                    *acc += v * v;
-                }
-            }
-            norm.iter_mut().for_each(|v| *v = 1.0 / v.sqrt().max(1e-12));
-            for plane in frame.chunks_exact_mut(n) {
-                for (v, inv) in plane.iter_mut().zip(&norm) {
-                    *v *= inv;
-                }
-            }
-        });
+        out.par_chunks_mut(c * n)
+            .for_each(|frame| normalize_pixels(frame, n));
         (out, oh, ow)
     }
 
