@@ -34,6 +34,12 @@ for name in autoenc_large autoenc_small; do
 done
 ./target/release/lernr convert models/rnr/autoenc_large.ckpt -o models/rnr/autoenc_large.safetensors
 
+echo "==> CLIP tokenizer (real CLIP weights: download openai/clip-vit-base-patch32 from Hugging Face, pass --clip DIR)"
+mkdir -p models/clip
+if [ ! -f models/clip/tokenizer.json ] && [ -f "$shared/models/clip/tokenizer.json" ]; then
+  cp "$shared/models/clip/tokenizer.json" models/clip/tokenizer.json
+fi
+
 echo "==> demo: box room -> map -> renders (demo/)"
 fixture=$shared/fixtures/rnr/large.safetensors
 if [ ! -f "$fixture" ]; then

@@ -569,6 +569,17 @@ fn info(path: &Path, json: bool) -> Result<()> {
         ),
         None => println!("  rnr weights  unknown"),
     }
+    match &map.vl {
+        Some(v) => println!(
+            "  language     {:?} {}-d codes from {} {} in {} cells",
+            v.mode,
+            v.dim(),
+            v.identity.backend,
+            v.identity.weights.display(),
+            v.count.iter().filter(|&&c| c > 0).count()
+        ),
+        None => println!("  language     none (build with --clip DIR to search by words)"),
+    }
     println!(
         "  obstacles    {} cells with points between floor and robot height",
         summary.obstacle_cells
@@ -583,6 +594,13 @@ fn info(path: &Path, json: bool) -> Result<()> {
 }
 
 #[derive(serde::Serialize)]
+struct VlSummary {
+    mode: VlMode,
+    identity: lernr::models::vl::VlIdentity,
+    observed_cells: usize,
+}
+
+#[derive(serde::Serialize)]
 struct MapSummary {
     format: &'static str,
     grid: GridSpec,
@@ -594,6 +612,7 @@ struct MapSummary {
     obstacle_cells: usize,
     fusion: FusionMode,
     rnr_weights: Option<lernr::models::WeightsInfo>,
+    vl: Option<VlSummary>,
     map_to_world: [f64; 16],
     last_pose_x_z_yaw_deg: Option<[f64; 3]>,
 }
@@ -628,6 +647,11 @@ impl MapSummary {
             obstacle_cells: map.nav.obstacle_count.iter().filter(|&&c| c > 0).count(),
             fusion: map.fusion,
             rnr_weights: map.rnr_weights.clone(),
+            vl: map.vl.as_ref().map(|v| VlSummary {
+                mode: v.mode,
+                identity: v.identity.clone(),
+                observed_cells: v.count.iter().filter(|&&c| c > 0).count(),
+            }),
             map_to_world: lernr::geometry::pose::pose_to_row_major(&map.map_to_world),
             last_pose_x_z_yaw_deg: last,
         }
