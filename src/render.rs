@@ -77,7 +77,7 @@ pub fn render_view(
         data: &cells,
         half_extent_m: map.grid.half_extent_m() as f32,
     };
-    Ok(render_rays_grid(model, &grid, camera_to_map, rays_res)?)
+    render_rays_grid(model, &grid, camera_to_map, rays_res)
 }
 
 /// Renders from a cell-major latent grid (see [`render_view`]).

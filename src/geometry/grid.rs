@@ -40,7 +40,7 @@ impl GridSpec {
 
     /// Checks the size is even and positive and the cell size positive and finite.
     pub fn validate(&self) -> Result<()> {
-        if self.size_cells == 0 || self.size_cells % 2 != 0 || self.size_cells > 16384 {
+        if self.size_cells == 0 || !self.size_cells.is_multiple_of(2) || self.size_cells > 16384 {
             return Err(Error::InvalidArgument(format!(
                 "grid size must be an even number of cells in 2..=16384, got {}",
                 self.size_cells

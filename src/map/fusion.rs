@@ -493,11 +493,11 @@ impl<'m> MapBuilder<'m> {
             )?;
             self.map
                 .accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
-            if self.map.vl.is_some() {
-                let hits = self
-                    .map
-                    .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
-                let vlc = self.map.vl.as_mut().expect("checked above");
+            let hits = self.map.vl.is_some().then(|| {
+                self.map
+                    .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map)
+            });
+            if let (Some(hits), Some(vlc)) = (hits, self.map.vl.as_mut()) {
                 let d = vlc.dim();
                 if let Some(g) = &globals {
                     let e = &g[i];

@@ -299,7 +299,7 @@ impl WinogradKernel {
     pub fn forward(&self, x: &[f32], h: usize, w: usize, threads: usize) -> Vec<f32> {
         use rayon::prelude::*;
         assert!(
-            h % 2 == 0 && w % 2 == 0,
+            h.is_multiple_of(2) && w.is_multiple_of(2),
             "Winograd F(2x2,3x3) needs even sizes"
         );
         let (ci, co) = (self.in_ch, self.out_ch);
@@ -373,6 +373,7 @@ impl WinogradKernel {
                         let tile = r * tw + tx;
                         let mv = |xi: usize| m[(xi * co + o) * nt + tile];
                         let mut t = [[0f32; 4]; 2];
+                        #[allow(clippy::needless_range_loop)]
                         for j in 0..4 {
                             t[0][j] = mv(j) + mv(4 + j) + mv(8 + j);
                             t[1][j] = mv(4 + j) - mv(8 + j) - mv(12 + j);
@@ -504,6 +505,7 @@ mod tests {
     use super::*;
 
     /// Naive PyTorch-style conv2d for reference.
+    #[allow(clippy::too_many_arguments)]
     fn conv_ref(
         x: &[f32],
         c: usize,

@@ -248,6 +248,7 @@ impl NerfMlp {
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     /// Runs `n` samples: latents `z [n×32]`, MLP-space coordinates `[n×3]` (local x, global y, local z) and
     /// unit view directions `[n×3]`; writes features `[n×128]` and raw density logits `[n]`.
     fn forward_into(

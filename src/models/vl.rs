@@ -83,7 +83,7 @@ impl ClipVl {
             .unwrap_or_else(|| dir.join("tokenizer.json"));
         let tokenizer = ClipTokenizer::from_file(&tok_path, config.max_position_embeddings)?;
         let dense_size = dense_size.unwrap_or(config.image_size);
-        if dense_size == 0 || dense_size % config.patch_size != 0 {
+        if dense_size == 0 || !dense_size.is_multiple_of(config.patch_size) {
             return Err(Error::InvalidArgument(format!(
                 "dense input size {dense_size} must be a positive multiple of the patch size {}",
                 config.patch_size
