@@ -206,6 +206,11 @@ impl ClipLinear {
     }
 
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        self.forward_act(x, None)
+    }
+
+    /// `act(x Wᵀ + b)`, the activation fused into the bias pass.
+    fn forward_act(&self, x: &Tensor, act: Option<ClipActivation>) -> candle_core::Result<Tensor> {
         use rayon::prelude::*;
         let dims = x.dims().to_vec();
         let (k, n) = (self.in_dim, self.out_dim);
@@ -250,13 +255,46 @@ impl ClipLinear {
                 rayon::current_num_threads(),
             );
         }
-        if let Some(b) = &self.bias {
-            out.par_chunks_mut(n)
-                .for_each(|row| row.iter_mut().zip(b).for_each(|(v, bv)| *v += bv));
-        }
+        let zero = vec![0f32; n];
+        let b = self.bias.as_deref().unwrap_or(&zero);
+        out.par_chunks_mut(n).for_each(|row| {
+            for (v, bv) in row.iter_mut().zip(b) {
+                let y = *v + bv;
+                *v = match act {
+                    None => y,
+                    Some(ClipActivation::QuickGelu) => y / (1.0 + (-1.702 * y).exp()),
+                    Some(ClipActivation::Gelu) => {
+                        0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2))
+                    }
+                };
+            }
+        });
         let mut shape = dims;
         *shape.last_mut().expect("non-empty shape") = n;
         Tensor::from_vec(out, shape, x.device())
+    }
+}
+
+/// The error function, |error| < 1.2e-7 (Numerical Recipes' Chebyshev fit of erfc), for exact-GELU models.
+fn erf(x: f32) -> f32 {
+    let z = x.abs() as f64;
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let r = t
+        * (-z * z - 1.265_512_23
+            + t * (1.000_023_68
+                + t * (0.374_091_96
+                    + t * (0.096_784_18
+                        + t * (-0.186_288_06
+                            + t * (0.278_868_07
+                                + t * (-1.135_203_98
+                                    + t * (1.488_515_87
+                                        + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
+            .exp();
+    let v = (1.0 - r) as f32;
+    if x >= 0.0 {
+        v
+    } else {
+        -v
     }
 }
 
@@ -334,11 +372,7 @@ impl Mlp {
     }
 
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let h = self.fc1.forward(x)?;
-        let h = match self.act {
-            ClipActivation::QuickGelu => (&h * candle_nn::ops::sigmoid(&(&h * 1.702)?)?)?,
-            ClipActivation::Gelu => h.gelu_erf()?,
-        };
+        let h = self.fc1.forward_act(x, Some(self.act))?;
         self.fc2.forward(&h)
     }
 }
@@ -639,4 +673,14 @@ impl ClipModel {
 /// L2-normalises the rows of `[N, D]`.
 pub fn normalize_rows(x: &Tensor) -> candle_core::Result<Tensor> {
     x.broadcast_div(&x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-12)?)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn erf_matches_known_values() {
+        for (x, want) in [(0.0f32, 0.0f32), (0.5, 0.520_499_9), (1.0, 0.842_700_8), (-2.0, -0.995_322_3), (3.0, 0.999_977_9)] {
+            assert!((super::erf(x) - want).abs() < 1e-6, "erf({x}) = {}", super::erf(x));
+        }
+    }
 }
