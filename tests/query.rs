@@ -224,10 +224,15 @@ impl lernr::models::vl::VisionLanguage for ColourVl {
             })
             .collect())
     }
-    fn embed_image(&self, image: &image::RgbImage) -> lernr::Result<Vec<f32>> {
-        let n = (image.width() * image.height()) as f32;
-        let m = |c: usize| image.pixels().map(|p| p[c] as f32 / 255.0).sum::<f32>() / n;
-        Ok(colour_embedding(m(0), m(1), m(2)))
+    fn embed_images(&self, images: &[image::RgbImage]) -> lernr::Result<Vec<Vec<f32>>> {
+        Ok(images
+            .iter()
+            .map(|image| {
+                let n = (image.width() * image.height()) as f32;
+                let m = |c: usize| image.pixels().map(|p| p[c] as f32 / 255.0).sum::<f32>() / n;
+                colour_embedding(m(0), m(1), m(2))
+            })
+            .collect())
     }
     fn embed_texts(&self, texts: &[&str]) -> lernr::Result<Vec<Vec<f32>>> {
         Ok(texts

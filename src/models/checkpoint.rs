@@ -1,4 +1,4 @@
-//! Reading weights: PyTorch zip checkpoints (through candle's pickle reader) and safetensors (mmap), and
+//! Reading weights: PyTorch zip checkpoints (through candle's pickle reader) and safetensors, and
 //! converting the former to the latter.
 
 use std::collections::HashMap;
@@ -24,7 +24,7 @@ pub struct WeightsInfo {
     pub variant: Option<RnrVariant>,
 }
 
-/// Loads every tensor of a weights file, by name. `.safetensors` files are memory-mapped; anything else is
+/// Loads every tensor of a weights file, by name. `.safetensors` files are read as such; anything else is
 /// read as a PyTorch checkpoint, taking its `state_dict` entry when it has one (the large RNR-Map
 /// checkpoint) or the top-level dict otherwise (the small one).
 pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo)> {

@@ -41,7 +41,11 @@ pub trait VisionLanguage: Send + Sync {
     fn embed_frames(&self, frames: &[&[f32]], height: usize, width: usize)
         -> Result<Vec<Vec<f32>>>;
     /// Global embedding of a picture (a query image).
-    fn embed_image(&self, image: &image::RgbImage) -> Result<Vec<f32>>;
+    fn embed_image(&self, image: &image::RgbImage) -> Result<Vec<f32>> {
+        Ok(self.embed_images(std::slice::from_ref(image))?.remove(0))
+    }
+    /// Global embeddings of pictures, batched where the model can.
+    fn embed_images(&self, images: &[image::RgbImage]) -> Result<Vec<Vec<f32>>>;
     /// Text embeddings, one per text.
     fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>>;
     /// Dense per-patch features of each frame.
@@ -142,10 +146,13 @@ impl VisionLanguage for ClipVl {
         self.embed_pixel_batches(pixels, size)
     }
 
-    fn embed_image(&self, image: &image::RgbImage) -> Result<Vec<f32>> {
+    fn embed_images(&self, images: &[image::RgbImage]) -> Result<Vec<Vec<f32>>> {
         let size = self.model.config.image_size;
-        let mut v = self.embed_pixel_batches(vec![preprocess_image(image, size as u32)], size)?;
-        Ok(v.remove(0))
+        let pixels = images
+            .iter()
+            .map(|im| preprocess_image(im, size as u32))
+            .collect();
+        self.embed_pixel_batches(pixels, size)
     }
 
     fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {
