@@ -501,7 +501,6 @@ fn render(
     }
     if let Some(p) = raw {
         write_raw(p, &view, &camera_to_map)?;
-        println!("wrote {} (rgb, depth, opacity, camera_to_map)", p.display());
     }
     Ok(())
 }
@@ -511,27 +510,20 @@ fn write_raw(
     view: &lernr::render::RenderedView,
     camera_to_map: &lernr::geometry::Pose,
 ) -> Result<()> {
-    use safetensors::tensor::TensorView;
-    use safetensors::Dtype;
-    let f32b = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
     let pose: Vec<f32> = lernr::geometry::pose::pose_to_row_major(camera_to_map)
         .iter()
         .map(|v| *v as f32)
         .collect();
     let (r, q) = (view.rgb_res, view.rays_res);
-    let items = [
-        ("rgb", vec![3, r, r], f32b(&view.rgb)),
-        ("depth", vec![q, q], f32b(&view.depth_m)),
-        ("opacity", vec![q, q], f32b(&view.opacity)),
-        ("camera_to_map", vec![4, 4], f32b(&pose)),
-    ];
-    let views = items
-        .iter()
-        .map(|(n, s, b)| Ok((n.to_string(), TensorView::new(Dtype::F32, s.clone(), b)?)))
-        .collect::<Result<Vec<_>>>()?;
-    let bytes = safetensors::serialize(views, None)?;
-    lernr::fsutil::write_atomic(path, &bytes)?;
-    Ok(())
+    write_f32_tensors(
+        path,
+        &[
+            ("rgb", vec![3, r, r], view.rgb.clone()),
+            ("depth", vec![q, q], view.depth_m.clone()),
+            ("opacity", vec![q, q], view.opacity.clone()),
+            ("camera_to_map", vec![4, 4], pose),
+        ],
+    )
 }
 
 fn info(path: &Path, json: bool) -> Result<()> {

@@ -222,9 +222,22 @@ impl LatentMap {
             )));
         }
         let hits = self.frame_hits(depth_m, intrinsics, camera_to_map);
+        self.splat_latent_hits(latents, &hits, camera_to_map);
+        Ok(())
+    }
+
+    /// [`LatentMap::splat_latents`] with the cells already assigned by [`LatentMap::frame_hits`]
+    /// (`latents` `[C, n]` for the frame's `n` latent pixels).
+    fn splat_latent_hits(
+        &mut self,
+        latents: &[f32],
+        hits: &[(usize, usize)],
+        camera_to_map: &Pose,
+    ) {
+        let n = latents.len() / self.latent_dim;
         merge_frame(
-            &hits,
-            c,
+            hits,
+            self.latent_dim,
             |p, ch| latents[ch * n + p],
             &mut self.rnr,
             &mut self.rnr_count,
@@ -236,7 +249,6 @@ impl LatentMap {
                 .for_each(|c| *c = 1);
         }
         self.frame_poses.push(*camera_to_map);
-        Ok(())
     }
 
     /// Adds one frame's full-resolution depth to the navigation statistics.
@@ -485,19 +497,17 @@ impl<'m> MapBuilder<'m> {
         for (i, (f, camera_to_world)) in frames.iter().enumerate() {
             let camera_to_map = world_to_map * camera_to_world;
             let depth_latent = resize_depth(&f.depth_m, h, w, lr, lr);
-            self.map.splat_latents(
+            let hits = self
+                .map
+                .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
+            self.map.splat_latent_hits(
                 &latents[i * per_frame..(i + 1) * per_frame],
-                &depth_latent,
-                &latent_intrinsics,
+                &hits,
                 &camera_to_map,
-            )?;
+            );
             self.map
                 .accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
-            let hits = self.map.vl.is_some().then(|| {
-                self.map
-                    .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map)
-            });
-            if let (Some(hits), Some(vlc)) = (hits, self.map.vl.as_mut()) {
+            if let Some(vlc) = self.map.vl.as_mut() {
                 let d = vlc.dim();
                 if let Some(g) = &globals {
                     let e = &g[i];

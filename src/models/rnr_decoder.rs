@@ -296,10 +296,8 @@ impl NerfMlp {
         }
         // Density head reads h without changing it: copy h into b as its (modulated) input.
         s.b[..n * ch].copy_from_slice(&s.a[..n * ch]);
-        let mut alpha_buf = vec![0f32; n];
         self.fc_alpha
-            .forward(n, z, zd, &mut s.b, &mut s.gamma, &mut alpha_buf);
-        alpha[..n].copy_from_slice(&alpha_buf);
+            .forward(n, z, zd, &mut s.b, &mut s.gamma, &mut alpha[..n]);
         self.fc_feat
             .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
         // input = cat[h, PE(dirs)]
