@@ -211,6 +211,34 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Simulate a furnished apartment and an exploration walk through it: writes a lernr-trajectory/1
+    /// folder (RGB, depth, instance ids), scene.json (ground truth) and scene.png (top-down picture).
+    Sim {
+        /// Layout and walk seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Furniture models to use: train, or the held-out eval models.
+        #[arg(long, default_value = "train")]
+        split: lernr::sim::classes::Split,
+        /// Output folder.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Number of frames of the walk.
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+        /// Image side in pixels (90° field of view).
+        #[arg(long, default_value_t = 128)]
+        size: u32,
+        /// Asset folder from scripts/fetch-assets.sh; default: $LERNR_ASSETS, then ~/.cache/lernr/sweethome3d.
+        #[arg(long)]
+        assets: Option<PathBuf>,
+    },
+    /// List the simulator's object classes and how many catalogue models each has per split.
+    Classes {
+        /// Asset folder (as for `sim`).
+        #[arg(long)]
+        assets: Option<PathBuf>,
+    },
 }
 
 /// Entry point: runs the command and reports errors with their causes.
@@ -346,12 +374,81 @@ fn run(command: Command) -> Result<()> {
             weights,
         ),
         Command::Info { map, json } => info(&map, json),
+        Command::Sim {
+            seed,
+            split,
+            output,
+            frames,
+            size,
+            assets,
+        } => simulate(seed, split, &output, frames, size, assets),
+        Command::Classes { assets } => {
+            let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+            let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+            let vocab = lernr::sim::classes::Vocabulary::new(&library.furniture);
+            println!(
+                "{} catalogue models in {}",
+                library.furniture.len(),
+                dir.display()
+            );
+            println!("{:<16} {:>5} {:>5}", "class", "train", "eval");
+            for (class, train, eval) in vocab.counts() {
+                println!("{:<16} {train:>5} {eval:>5}", class.name());
+            }
+            Ok(())
+        }
         Command::Convert { checkpoint, output } => {
             let n = lernr::models::checkpoint::convert_to_safetensors(&checkpoint, &output)?;
             println!("wrote {n} tensors to {}", output.display());
             Ok(())
         }
     }
+}
+
+fn simulate(
+    seed: u64,
+    split: lernr::sim::classes::Split,
+    output: &Path,
+    frames: usize,
+    size: u32,
+    assets: Option<PathBuf>,
+) -> Result<()> {
+    use lernr::sim::scene::{prepare, write_simulation, SimConfig};
+    let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+    let mut config = SimConfig {
+        seed,
+        split,
+        size_px: size,
+        ..SimConfig::default()
+    };
+    config.walk.frames = frames;
+    let t0 = std::time::Instant::now();
+    let sim = prepare(&library, &config)?;
+    tracing::info!(
+        "seed {seed}: {:.1} x {:.1} m, {} rooms, {} objects, {} triangles, prepared in {:.2} s",
+        sim.layout.size_m[0],
+        sim.layout.size_m[1],
+        sim.layout.rooms.len(),
+        sim.layout.objects.len(),
+        sim.world.triangle_count(),
+        t0.elapsed().as_secs_f64()
+    );
+    let bar = progress(sim.states.len() as u64, "rendering");
+    let report = write_simulation(&sim, output, &|done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    println!(
+        "wrote {} frames ({}x{}) of a {:.1} x {:.1} m apartment with {} objects to {} ({:.0} frames/s rendering)",
+        report.frames,
+        size,
+        size,
+        sim.layout.size_m[0],
+        sim.layout.size_m[1],
+        sim.layout.objects.len(),
+        output.display(),
+        report.frames_per_second
+    );
+    Ok(())
 }
 
 /// The weights to use: the flag, then $LERNR_RNR_WEIGHTS, then models/rnr/autoenc_large.{safetensors,ckpt}.

@@ -28,6 +28,9 @@ pub enum Error {
     /// A map file is malformed, truncated or of an unknown version.
     #[error("map file {}: {msg}", path.display())]
     MapFile { path: PathBuf, msg: String },
+    /// A simulator asset (catalogue, OBJ model, texture) is missing or malformed.
+    #[error("assets {}: {msg}", path.display())]
+    Assets { path: PathBuf, msg: String },
     /// A pose is not a finite rigid transform, or a pose argument could not be parsed.
     #[error("invalid pose: {0}")]
     Pose(String),

@@ -15,6 +15,7 @@ pub mod map;
 pub mod models;
 pub mod query;
 pub mod render;
+pub mod sim;
 pub mod trajectory;
 pub mod viz;
 

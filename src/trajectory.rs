@@ -8,6 +8,8 @@
 //!   "frames": [ { "rgb": "rgb/000000.png", "depth": "depth/000000.png",
 //!                 "camera_to_world": [16 numbers, row-major 4x4] } ] }
 //! ```
+//! A frame may also name `"instance"`: a 16-bit PNG of object instance ids (simulated trajectories; see
+//! `sim::raster` for the ids).
 //! RGB: 8-bit PNG or JPEG. Depth: 16-bit PNG, `depth_scale` units per metre, 0 = no reading, planar (along -z).
 //! Camera axes x right, y up, looking along -z; world y is up. Paths are relative to the folder.
 
@@ -37,6 +39,8 @@ struct FrameJson {
     rgb: String,
     depth: String,
     camera_to_world: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    instance: Option<String>,
 }
 
 /// One RGB-D observation.
@@ -80,6 +84,8 @@ pub struct FrameRecord {
     pub rgb_path: PathBuf,
     pub depth_path: PathBuf,
     pub camera_to_world: Pose,
+    /// 16-bit instance-id PNG, for simulated trajectories.
+    pub instance_path: Option<PathBuf>,
 }
 
 /// An opened, validated trajectory folder. Frames are loaded on demand with [`Trajectory::load_frame`].
@@ -134,7 +140,11 @@ impl Trajectory {
                 })?;
             let rgb_path = root.join(&f.rgb);
             let depth_path = root.join(&f.depth);
-            for p in [&rgb_path, &depth_path] {
+            let instance_path = f.instance.as_ref().map(|p| root.join(p));
+            for p in [&rgb_path, &depth_path]
+                .into_iter()
+                .chain(instance_path.as_ref())
+            {
                 if !p.is_file() {
                     return Err(Error::Frame {
                         index,
@@ -147,6 +157,7 @@ impl Trajectory {
                 rgb_path,
                 depth_path,
                 camera_to_world,
+                instance_path,
             });
         }
         Ok(Trajectory {
@@ -247,6 +258,18 @@ impl Trajectory {
     }
 }
 
+/// Loads a 16-bit instance-id PNG as row-major ids.
+pub fn load_instance_png(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
+    let img = image::open(path).map_err(|e| Error::Frame {
+        index: 0,
+        path: path.to_path_buf(),
+        msg: format!("cannot read instance PNG: {e}"),
+    })?;
+    let img = img.into_luma16();
+    let (w, h) = img.dimensions();
+    Ok((w as usize, h as usize, img.into_raw()))
+}
+
 /// Writes a `lernr-trajectory/1` folder frame by frame; `finish` writes `trajectory.json` atomically.
 pub struct TrajectoryWriter {
     root: PathBuf,
@@ -279,6 +302,16 @@ impl TrajectoryWriter {
 
     /// Writes one frame's PNGs (RGB 8-bit, depth 16-bit in `depth_scale` units) and records its pose.
     pub fn push(&mut self, frame: &RgbdFrame, camera_to_world: &Pose) -> Result<()> {
+        self.push_with_instance(frame, camera_to_world, None)
+    }
+
+    /// [`TrajectoryWriter::push`] plus a row-major instance-id image (written as `instance/NNNNNN.png`).
+    pub fn push_with_instance(
+        &mut self,
+        frame: &RgbdFrame,
+        camera_to_world: &Pose,
+        instance: Option<&[u16]>,
+    ) -> Result<()> {
         frame.validate()?;
         crate::geometry::pose::validate_rigid(camera_to_world)?;
         if (frame.width, frame.height)
@@ -308,10 +341,39 @@ impl TrajectoryWriter {
             frame.width,
             self.depth_scale,
         )?;
+        let instance = match instance {
+            None => None,
+            Some(ids) => {
+                if ids.len() != frame.width * frame.height {
+                    return Err(Error::InvalidArgument(format!(
+                        "instance image has {} ids, the frame {} pixels",
+                        ids.len(),
+                        frame.width * frame.height
+                    )));
+                }
+                let dir = self.root.join("instance");
+                std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+                let name = format!("instance/{i:06}.png");
+                let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+                    frame.width as u32,
+                    frame.height as u32,
+                    ids.to_vec(),
+                )
+                .expect("size checked above");
+                let path = self.root.join(&name);
+                img.save(&path).map_err(|e| Error::Frame {
+                    index: i,
+                    path: path.clone(),
+                    msg: format!("cannot write instance PNG: {e}"),
+                })?;
+                Some(name)
+            }
+        };
         self.frames.push(FrameJson {
             rgb,
             depth,
             camera_to_world: pose_to_row_major(camera_to_world).to_vec(),
+            instance,
         });
         Ok(())
     }

@@ -1,0 +1,375 @@
+//! Object classes of the simulator and how catalogue entries map to them, with the deterministic
+//! `train` / `eval` split of each class's models.
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use super::catalog::FurnitureEntry;
+
+/// Object classes placed in simulated apartments. The first six are the Gibson ObjectNav classes of
+/// Le-RNR-Map's Table 1; the others are household goals and the furniture that makes rooms look real.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectClass {
+    Chair,
+    Couch,
+    PottedPlant,
+    Bed,
+    Toilet,
+    Tv,
+    Sink,
+    Refrigerator,
+    Oven,
+    DiningTable,
+    Bathtub,
+    Bookshelf,
+    Cup,
+    Lamp,
+    // Supporting furniture (not query goals of the paper, but in the ground truth).
+    Wardrobe,
+    Nightstand,
+    CoffeeTable,
+    TvStand,
+    KitchenCabinet,
+    Desk,
+}
+
+impl ObjectClass {
+    /// Every class, in a fixed order.
+    pub const ALL: [ObjectClass; 20] = [
+        ObjectClass::Chair,
+        ObjectClass::Couch,
+        ObjectClass::PottedPlant,
+        ObjectClass::Bed,
+        ObjectClass::Toilet,
+        ObjectClass::Tv,
+        ObjectClass::Sink,
+        ObjectClass::Refrigerator,
+        ObjectClass::Oven,
+        ObjectClass::DiningTable,
+        ObjectClass::Bathtub,
+        ObjectClass::Bookshelf,
+        ObjectClass::Cup,
+        ObjectClass::Lamp,
+        ObjectClass::Wardrobe,
+        ObjectClass::Nightstand,
+        ObjectClass::CoffeeTable,
+        ObjectClass::TvStand,
+        ObjectClass::KitchenCabinet,
+        ObjectClass::Desk,
+    ];
+    /// The six Gibson ObjectNav classes queried in the paper's Table 1.
+    pub const OBJECTNAV: [ObjectClass; 6] = [
+        ObjectClass::Chair,
+        ObjectClass::Couch,
+        ObjectClass::PottedPlant,
+        ObjectClass::Bed,
+        ObjectClass::Toilet,
+        ObjectClass::Tv,
+    ];
+
+    /// Snake-case name, as in `scene.json` (`potted_plant`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectClass::Chair => "chair",
+            ObjectClass::Couch => "couch",
+            ObjectClass::PottedPlant => "potted_plant",
+            ObjectClass::Bed => "bed",
+            ObjectClass::Toilet => "toilet",
+            ObjectClass::Tv => "tv",
+            ObjectClass::Sink => "sink",
+            ObjectClass::Refrigerator => "refrigerator",
+            ObjectClass::Oven => "oven",
+            ObjectClass::DiningTable => "dining_table",
+            ObjectClass::Bathtub => "bathtub",
+            ObjectClass::Bookshelf => "bookshelf",
+            ObjectClass::Cup => "cup",
+            ObjectClass::Lamp => "lamp",
+            ObjectClass::Wardrobe => "wardrobe",
+            ObjectClass::Nightstand => "nightstand",
+            ObjectClass::CoffeeTable => "coffee_table",
+            ObjectClass::TvStand => "tv_stand",
+            ObjectClass::KitchenCabinet => "kitchen_cabinet",
+            ObjectClass::Desk => "desk",
+        }
+    }
+
+    /// A natural-language name for prompts ("potted plant").
+    pub fn phrase(self) -> String {
+        self.name().replace('_', " ")
+    }
+
+    /// Parses a snake-case class name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// Which models a scene may use: `train` models for training data, held-out `eval` models for evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    Train,
+    Eval,
+}
+
+impl Split {
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Eval => "eval",
+        }
+    }
+}
+
+impl std::str::FromStr for Split {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "train" => Ok(Split::Train),
+            "eval" => Ok(Split::Eval),
+            other => Err(format!("unknown split {other:?} (expected train or eval)")),
+        }
+    }
+}
+
+fn has_word(text: &str, word: &str) -> bool {
+    text.split(|c: char| !c.is_alphanumeric())
+        .any(|w| w == word)
+}
+
+/// Maps a catalogue entry to a class by its name (and, for ambiguous names, its category), or `None` for
+/// furniture the simulator does not place (doors, windows, people, vehicles, outdoor things, small items).
+pub fn classify(entry: &FurnitureEntry) -> Option<ObjectClass> {
+    use ObjectClass::*;
+    if entry.door_or_window {
+        return None;
+    }
+    let name = entry.name.to_lowercase();
+    let category = entry.category.to_lowercase();
+    let outdoor = matches!(
+        category.as_str(),
+        "exterior" | "vehicles" | "characters" | "staircases"
+    );
+    let any = |words: &[&str]| words.iter().any(|w| has_word(&name, w));
+    let exact = |names: &[&str]| names.iter().any(|n| name == *n);
+    if outdoor {
+        return None;
+    }
+    // Order matters: "coffee table" before "table", "tv stand" before "tv".
+    if exact(&["coffee table", "glass table", "coffee table with drawer"]) {
+        return Some(CoffeeTable);
+    }
+    if exact(&[
+        "bedside table",
+        "nightstand",
+        "chest",
+        "dresser",
+        "dresser with drawers",
+    ]) {
+        return Some(Nightstand);
+    }
+    if exact(&["tv stand", "tv unit", "television cabinet"]) {
+        return Some(TvStand);
+    }
+    if exact(&["tv", "tv 16:9", "flat tv", "wall flat tv"]) {
+        return Some(Tv);
+    }
+    if exact(&["coffee cup", "cup", "coffee mug", "plastic cup"]) {
+        return Some(Cup);
+    }
+    if any(&["sofa", "couch"]) {
+        return Some(Couch);
+    }
+    if exact(&["toilets unit", "toilet unit"]) {
+        return Some(Toilet);
+    }
+    if exact(&["bath", "fitted bath", "corner bathtub", "bathtub"]) {
+        return Some(Bathtub);
+    }
+    if exact(&[
+        "washbasin",
+        "washbasin with cabinet",
+        "vanity",
+        "double vanity",
+        "sink",
+        "sink cabinet",
+    ]) {
+        return Some(Sink);
+    }
+    if exact(&["refrigerator", "fridge", "large fridge", "fridge & freezer"]) {
+        return Some(Refrigerator);
+    }
+    if exact(&["oven", "double oven", "cooker", "stove", "large stove"]) {
+        return Some(Oven);
+    }
+    if exact(&["bookcase", "full bookcase", "filled bookcase"]) {
+        return Some(Bookshelf);
+    }
+    if exact(&["wardrobe", "cupboard"]) {
+        return Some(Wardrobe);
+    }
+    if exact(&[
+        "lower cabinet",
+        "kitchen cabinet",
+        "drawers cabinet",
+        "small lower cabinet",
+    ]) {
+        return Some(KitchenCabinet);
+    }
+    if exact(&["desk", "wooden desk", "desk table"]) {
+        return Some(Desk);
+    }
+    if exact(&[
+        "lamp",
+        "desk lamp",
+        "little lamp",
+        "floor uplight",
+        "work lamp",
+        "pedestal vase lamp",
+    ]) {
+        return Some(Lamp);
+    }
+    if any(&[
+        "plant",
+        "ficus",
+        "yucca",
+        "cactus",
+        "bamboo",
+        "orchids",
+        "spathiphyllum",
+        "bonsai",
+    ]) {
+        return Some(PottedPlant);
+    }
+    if (has_word(&name, "bed") || name == "iron bed")
+        && !any(&["baby", "hospital", "bunk", "loft", "sofa"])
+        && !name.contains("mattress")
+    {
+        return Some(Bed);
+    }
+    if any(&["chair", "armchair"])
+        && !any(&[
+            "baby",
+            "high",
+            "wheelchair",
+            "deck",
+            "beach",
+            "relax",
+            "child",
+            "class",
+            "folding",
+            "bar",
+        ])
+    {
+        return Some(Chair);
+    }
+    if any(&["table"])
+        && !any(&[
+            "technical",
+            "pool",
+            "tennis",
+            "fan",
+            "football",
+            "changing",
+            "cafe",
+            "folding",
+            "bar",
+            "bedside",
+            "coffee",
+        ])
+        && !name.contains("tablecloth")
+    {
+        return Some(DiningTable);
+    }
+    None
+}
+
+/// The split a model belongs to: models of one class sorted by the SHA-256 of their catalogue id; every third
+/// (positions 1, 4, 7, …) is held out for `eval`, so each class with two or more models has both splits and
+/// the split never changes when other classes gain models.
+pub fn split_of(class_models: &[&FurnitureEntry], id: &str) -> Option<Split> {
+    let mut keyed: Vec<(String, &str)> = class_models
+        .iter()
+        .map(|e| (hex_sha256(&e.id), e.id.as_str()))
+        .collect();
+    keyed.sort();
+    let position = keyed.iter().position(|(_, i)| *i == id)?;
+    if keyed.len() >= 2 && position % 3 == 1 {
+        Some(Split::Eval)
+    } else {
+        Some(Split::Train)
+    }
+}
+
+fn hex_sha256(text: &str) -> String {
+    Sha256::digest(text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// One model usable in scenes.
+#[derive(Debug, Clone)]
+pub struct ClassModel {
+    pub class: ObjectClass,
+    pub split: Split,
+    pub entry: FurnitureEntry,
+}
+
+/// Models per class and split, in catalogue order.
+#[derive(Debug, Clone, Default)]
+pub struct Vocabulary {
+    pub models: Vec<ClassModel>,
+}
+
+impl Vocabulary {
+    /// Classifies every entry and splits each class.
+    pub fn new(furniture: &[FurnitureEntry]) -> Self {
+        let classified: Vec<(ObjectClass, &FurnitureEntry)> = furniture
+            .iter()
+            .filter_map(|e| classify(e).map(|c| (c, e)))
+            .collect();
+        let mut models = Vec::new();
+        for class in ObjectClass::ALL {
+            let members: Vec<&FurnitureEntry> = classified
+                .iter()
+                .filter(|(c, _)| *c == class)
+                .map(|(_, e)| *e)
+                .collect();
+            for entry in &members {
+                if let Some(split) = split_of(&members, &entry.id) {
+                    models.push(ClassModel {
+                        class,
+                        split,
+                        entry: (*entry).clone(),
+                    });
+                }
+            }
+        }
+        Self { models }
+    }
+
+    /// The models of a class in a split (empty when the class has no model there: scenes then leave it out,
+    /// never borrowing a model from the other split).
+    pub fn models_of(&self, class: ObjectClass, split: Split) -> Vec<&ClassModel> {
+        self.models
+            .iter()
+            .filter(|m| m.class == class && m.split == split)
+            .collect()
+    }
+
+    /// Counts per class: `(class, train, eval)`.
+    pub fn counts(&self) -> Vec<(ObjectClass, usize, usize)> {
+        ObjectClass::ALL
+            .into_iter()
+            .map(|c| {
+                (
+                    c,
+                    self.models_of(c, Split::Train).len(),
+                    self.models_of(c, Split::Eval).len(),
+                )
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,17 @@
+//! A house simulator: seeded apartments furnished with Sweet Home 3D's artist-made furniture, a CPU
+//! rasterizer for RGB / planar depth / instance ids, exploration walks written as `lernr-trajectory/1`, and
+//! ground truth (`scene.json`) of every object.
+//!
+//! Flow: [`catalog`] (asset folder) → [`classes`] (vocabulary, splits) → [`layout`] (rooms + furniture) →
+//! [`world`] (meshes) → [`walk`] (poses) → [`raster`] (frames) → [`scene`] (files).
+
+pub mod catalog;
+pub mod classes;
+pub mod layout;
+pub mod mesh;
+pub mod nav;
+pub mod raster;
+pub mod rng;
+pub mod scene;
+pub mod walk;
+pub mod world;
