@@ -559,13 +559,31 @@ impl Placer<'_> {
             .inflate(-(WALL_HALF_THICKNESS_M + 0.02))
     }
 
-    fn candidates(&self, class: ObjectClass) -> Vec<(usize, &ClassModel)> {
-        self.vocab
+    /// Models of a class in the scene's split. Sinks are matched to the room: kitchen sinks in kitchens,
+    /// washbasins and vanities in bathrooms (by catalogue category), when the split has such models.
+    fn candidates(&self, room: usize, class: ObjectClass) -> Vec<(usize, &ClassModel)> {
+        let all: Vec<(usize, &ClassModel)> = self
+            .vocab
             .models
             .iter()
             .enumerate()
             .filter(|(_, m)| m.class == class && m.split == self.split)
-            .collect()
+            .collect();
+        let wanted = match (class, self.layout.rooms[room].kind) {
+            (ObjectClass::Sink, RoomKind::Kitchen) => "kitchen",
+            (ObjectClass::Sink, RoomKind::Bathroom) => "bathroom",
+            _ => return all,
+        };
+        let matching: Vec<(usize, &ClassModel)> = all
+            .iter()
+            .copied()
+            .filter(|(_, m)| m.entry.category.to_lowercase() == wanted)
+            .collect();
+        if matching.is_empty() {
+            all
+        } else {
+            matching
+        }
     }
 
     /// Footprint size (x, z) of a model at a yaw.
@@ -609,7 +627,7 @@ impl Placer<'_> {
     /// Tries to place one piece of `class`; returns its index in `layout.objects`.
     fn place(&mut self, room: usize, class: ObjectClass, spot: Spot) -> Option<usize> {
         let mut pool: Vec<(usize, [f64; 3], f64)> = self
-            .candidates(class)
+            .candidates(room, class)
             .into_iter()
             .map(|(i, m)| {
                 let e = &m.entry;

@@ -169,64 +169,88 @@ impl Target<'_> {
         }
     }
 
+    /// Fills one screen triangle. Vertices are snapped to 1/256 pixel and edge functions evaluated exactly in
+    /// integers with a tie rule, so triangles sharing an edge leave no cracks and never both cover a pixel.
     #[inline]
     fn triangle(
         &mut self,
-        s: [ScreenVertex; 3],
+        mut s: [ScreenVertex; 3],
         id: u16,
         shade: f32,
         material: &super::mesh::Material,
     ) {
-        let area = (s[1].x - s[0].x) * (s[2].y - s[0].y) - (s[1].y - s[0].y) * (s[2].x - s[0].x);
-        if !area.is_finite() || area.abs() < 1e-12 {
+        const SUB: f32 = 256.0;
+        let limit = 1.0e7f32;
+        if s.iter().any(|v| !(v.x.abs() < limit && v.y.abs() < limit)) {
             return;
         }
-        let min_x = s[0].x.min(s[1].x).min(s[2].x).ceil().max(0.0);
-        let max_x = s[0]
-            .x
-            .max(s[1].x)
-            .max(s[2].x)
+        let fixed = |v: &ScreenVertex| ((v.x * SUB).round() as i64, (v.y * SUB).round() as i64);
+        let mut p = [fixed(&s[0]), fixed(&s[1]), fixed(&s[2])];
+        let orient = |a: (i64, i64), b: (i64, i64), c: (i64, i64)| {
+            (b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0)
+        };
+        let mut area = orient(p[0], p[1], p[2]);
+        if area == 0 {
+            return;
+        }
+        if area < 0 {
+            p.swap(1, 2);
+            s.swap(1, 2);
+            area = -area;
+        }
+        let min_x = (p[0].0.min(p[1].0).min(p[2].0) as f32 / SUB)
+            .ceil()
+            .max(0.0);
+        let max_x = (p[0].0.max(p[1].0).max(p[2].0) as f32 / SUB)
             .floor()
             .min(self.width as f32 - 1.0);
-        let min_y = s[0].y.min(s[1].y).min(s[2].y).ceil().max(0.0);
-        let max_y = s[0]
-            .y
-            .max(s[1].y)
-            .max(s[2].y)
+        let min_y = (p[0].1.min(p[1].1).min(p[2].1) as f32 / SUB)
+            .ceil()
+            .max(0.0);
+        let max_y = (p[0].1.max(p[1].1).max(p[2].1) as f32 / SUB)
             .floor()
             .min(self.height as f32 - 1.0);
         if min_x > max_x || min_y > max_y {
             return;
         }
-        let inv_area = 1.0 / area;
-        // Barycentric weight of vertex k at (x, y): edge function of the opposite edge / area.
-        let edge = |a: &ScreenVertex, b: &ScreenVertex| {
-            // w(x, y) = ((b.x - a.x) * (y - a.y) - (b.y - a.y) * (x - a.x)) * inv_area = A x + B y + C
-            let ax = -(b.y - a.y) * inv_area;
-            let by = (b.x - a.x) * inv_area;
-            let c = -(ax * a.x + by * a.y);
-            (ax, by, c)
-        };
-        let e0 = edge(&s[1], &s[2]);
-        let e1 = edge(&s[2], &s[0]);
-        let e2 = edge(&s[0], &s[1]);
         let (x0, x1, y0, y1) = (
             min_x as usize,
             max_x as usize,
             min_y as usize,
             max_y as usize,
         );
+        // Edge (a -> b): value at q, its steps per pixel in x and y, and the tie bias (a pixel exactly on an
+        // edge belongs to the triangle that owns the edge's direction).
+        let sub = SUB as i64;
+        let edge = |a: (i64, i64), b: (i64, i64)| {
+            let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+            let at = |qx: i64, qy: i64| dx * (qy - a.1) - dy * (qx - a.0);
+            let owner = dy < 0 || (dy == 0 && dx > 0);
+            (
+                at(x0 as i64 * sub, y0 as i64 * sub),
+                -dy * sub,
+                dx * sub,
+                if owner { 0 } else { -1 },
+            )
+        };
+        let e0 = edge(p[1], p[2]);
+        let e1 = edge(p[2], p[0]);
+        let e2 = edge(p[0], p[1]);
+        let inv_area = 1.0 / area as f32;
         let diffuse = material.diffuse;
         let texture = material.texture.as_deref();
+        let (mut r0, mut r1, mut r2) = (e0.0, e1.0, e2.0);
         for py in y0..=y1 {
-            let yf = py as f32;
             let row = py * self.width;
-            let mut w0 = e0.0 * x0 as f32 + e0.1 * yf + e0.2;
-            let mut w1 = e1.0 * x0 as f32 + e1.1 * yf + e1.2;
-            let mut w2 = e2.0 * x0 as f32 + e2.1 * yf + e2.2;
+            let (mut w0, mut w1, mut w2) = (r0, r1, r2);
             for px in x0..=x1 {
-                if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
-                    let inv_d = w0 * s[0].inv_d + w1 * s[1].inv_d + w2 * s[2].inv_d;
+                if w0 + e0.3 >= 0 && w1 + e1.3 >= 0 && w2 + e2.3 >= 0 {
+                    let (l0, l1, l2) = (
+                        w0 as f32 * inv_area,
+                        w1 as f32 * inv_area,
+                        w2 as f32 * inv_area,
+                    );
+                    let inv_d = l0 * s[0].inv_d + l1 * s[1].inv_d + l2 * s[2].inv_d;
                     let d = 1.0 / inv_d;
                     let i = row + px;
                     if d < self.depth[i] && d > 0.0 {
@@ -235,10 +259,10 @@ impl Target<'_> {
                         let colour = match texture {
                             Some(t) => {
                                 let u =
-                                    (w0 * s[0].u_over_d + w1 * s[1].u_over_d + w2 * s[2].u_over_d)
+                                    (l0 * s[0].u_over_d + l1 * s[1].u_over_d + l2 * s[2].u_over_d)
                                         * d;
                                 let v =
-                                    (w0 * s[0].v_over_d + w1 * s[1].v_over_d + w2 * s[2].v_over_d)
+                                    (l0 * s[0].v_over_d + l1 * s[1].v_over_d + l2 * s[2].v_over_d)
                                         * d;
                                 t.sample(u, v)
                             }
@@ -247,10 +271,13 @@ impl Target<'_> {
                         self.rgb[i] = [colour[0] * shade, colour[1] * shade, colour[2] * shade];
                     }
                 }
-                w0 += e0.0;
-                w1 += e1.0;
-                w2 += e2.0;
+                w0 += e0.1;
+                w1 += e1.1;
+                w2 += e2.1;
             }
+            r0 += e0.2;
+            r1 += e1.2;
+            r2 += e2.2;
         }
     }
 }

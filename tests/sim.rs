@@ -1,0 +1,440 @@
+//! Simulator: catalogue reading, model loading rules, splits, layouts, renderer geometry, ground-truth
+//! consistency and determinism, on a tiny asset folder the tests write themselves.
+
+mod common;
+
+use std::path::Path;
+
+use lernr::geometry::pose::yaw_pose;
+use lernr::geometry::Intrinsics;
+use lernr::sim::catalog::AssetLibrary;
+use lernr::sim::classes::{classify, ObjectClass, Split, Vocabulary};
+use lernr::sim::layout::{RoomKind, FURNITURE_GAP_M};
+use lernr::sim::mesh::{load_furniture_mesh, Material, Mesh, TextureCache};
+use lernr::sim::nav::NavGrid;
+use lernr::sim::raster::{render, Instance, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
+use lernr::sim::scene::{prepare, write_simulation, SimConfig};
+use lernr::trajectory::{load_instance_png, Trajectory};
+
+fn tiny_library() -> (tempfile::TempDir, AssetLibrary) {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(dir.path());
+    let library = AssetLibrary::open(dir.path()).unwrap();
+    (dir, library)
+}
+
+fn config(seed: u64, split: Split, frames: usize) -> SimConfig {
+    let mut c = SimConfig {
+        seed,
+        split,
+        ..SimConfig::default()
+    };
+    c.walk.frames = frames;
+    c
+}
+
+#[test]
+fn catalogue_entries_classes_and_splits() {
+    let (_dir, library) = tiny_library();
+    assert_eq!(library.furniture.len(), 47);
+    assert_eq!(library.textures.len(), 3);
+    let first = &library.furniture[0];
+    assert_eq!(first.id, "Tiny#m1");
+    assert_eq!(
+        first.tags,
+        vec!["Caf\u{e9}".to_string(), "Seat".to_string()],
+        "ISO-8859-1 decoding"
+    );
+    assert_eq!(
+        first.license, "CC0 test models",
+        "library licence is inherited"
+    );
+    assert_eq!(first.creator, "Tester 1");
+    assert!(
+        library
+            .furniture
+            .iter()
+            .filter(|e| e.model_rotation.is_some())
+            .count()
+            >= 5
+    );
+    // Outdoor, vehicle and door entries are not placed.
+    let unplaced: Vec<&str> = library
+        .furniture
+        .iter()
+        .filter(|e| classify(e).is_none())
+        .map(|e| e.name.as_str())
+        .collect();
+    assert_eq!(unplaced, vec!["Chair", "Car", "Door"]);
+    let vocab = Vocabulary::new(&library.furniture);
+    for (class, train, eval) in vocab.counts() {
+        assert!(
+            train >= 1 && eval >= 1,
+            "{class:?} has {train} train / {eval} eval models"
+        );
+    }
+    // The split is a pure function of the ids: the same on a second read.
+    let again = Vocabulary::new(&library.furniture);
+    let ids = |v: &Vocabulary| {
+        v.models
+            .iter()
+            .map(|m| (m.entry.id.clone(), m.split))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(ids(&vocab), ids(&again));
+    assert_eq!(vocab.models_of(ObjectClass::Chair, Split::Eval).len(), 1);
+    assert_eq!(vocab.models_of(ObjectClass::Chair, Split::Train).len(), 2);
+}
+
+#[test]
+fn models_are_rotated_then_scaled_to_catalogue_size() {
+    let (_dir, library) = tiny_library();
+    let mut cache = TextureCache::default();
+    for entry in library.furniture.iter().take(12) {
+        let mesh = load_furniture_mesh(entry, &mut cache).unwrap();
+        let (lo, hi) = mesh.bounds();
+        let size = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+        let want = [
+            entry.width_cm / 100.0,
+            entry.height_cm / 100.0,
+            entry.depth_cm / 100.0,
+        ];
+        for k in 0..3 {
+            assert!(
+                (size[k] as f64 - want[k]).abs() < 1e-4,
+                "{}: size {size:?} want {want:?}",
+                entry.id
+            );
+        }
+        assert!(lo[1].abs() < 1e-5, "bottom at y = 0");
+        assert!(
+            (lo[0] + hi[0]).abs() < 1e-4 && (lo[2] + hi[2]).abs() < 1e-4,
+            "centred on x and z"
+        );
+        assert_eq!(mesh.triangles.len(), 12);
+    }
+    // Even-numbered models name `wood.png<TAB>`: the texture must still be found.
+    let textured = load_furniture_mesh(&library.furniture[1], &mut cache).unwrap();
+    assert!(textured.materials[0].texture.is_some());
+}
+
+#[test]
+fn missing_assets_are_reported_with_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = AssetLibrary::open(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("fetch-assets.sh"), "{err}");
+    // A model whose OBJ is gone.
+    let (_d, library) = tiny_library();
+    let mut entry = library.furniture[0].clone();
+    entry.model_path = entry.model_path.with_file_name("gone.obj");
+    let err = load_furniture_mesh(&entry, &mut TextureCache::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("gone.obj") && err.contains("Tiny#m1"), "{err}");
+}
+
+#[test]
+fn layouts_are_plausible_for_many_seeds() {
+    let (_dir, library) = tiny_library();
+    for seed in 0..12 {
+        for split in [Split::Train, Split::Eval] {
+            let sim = prepare(&library, &config(seed, split, 1)).unwrap();
+            let layout = &sim.layout;
+            assert!(
+                layout.size_m.iter().all(|s| (6.0..=15.0).contains(s)),
+                "size {:?}",
+                layout.size_m
+            );
+            let kinds: Vec<RoomKind> = layout.rooms.iter().map(|r| r.kind).collect();
+            for k in [
+                RoomKind::Kitchen,
+                RoomKind::LivingRoom,
+                RoomKind::Bedroom,
+                RoomKind::Bathroom,
+                RoomKind::Hallway,
+            ] {
+                assert!(kinds.contains(&k), "seed {seed}: no {k:?}");
+            }
+            for class in [
+                ObjectClass::Couch,
+                ObjectClass::Bed,
+                ObjectClass::Toilet,
+                ObjectClass::Refrigerator,
+            ] {
+                assert!(
+                    layout.objects.iter().any(|o| o.class == class),
+                    "seed {seed} {split:?}: no {class:?}"
+                );
+            }
+            for (i, a) in layout.objects.iter().enumerate() {
+                // The split's models only.
+                assert_eq!(sim.vocabulary.models[a.model].split, split);
+                let fa = a.footprint();
+                assert!(
+                    layout.rooms[a.room].rect.contains_rect(&fa),
+                    "seed {seed}: {:?} outside its room",
+                    a.class
+                );
+                match a.on {
+                    None => {
+                        assert!(
+                            (a.elevation_m
+                                - sim.vocabulary.models[a.model].entry.elevation_cm / 100.0)
+                                .abs()
+                                < 1e-9
+                        );
+                        for d in &layout.doors {
+                            assert!(
+                                !d.clearance().intersects(&fa),
+                                "seed {seed}: {:?} blocks a door",
+                                a.class
+                            );
+                        }
+                    }
+                    Some(p) => {
+                        let parent = &layout.objects[p];
+                        assert!(
+                            (a.elevation_m - parent.top_m()).abs() < 1e-9,
+                            "stands on its support"
+                        );
+                        assert!(parent.footprint().inflate(1e-6).contains_rect(&fa));
+                    }
+                }
+                for b in layout.objects.iter().skip(i + 1) {
+                    if a.on == b.on && a.room == b.room {
+                        assert!(
+                            !fa.inflate(FURNITURE_GAP_M - 1e-6)
+                                .intersects(&b.footprint()),
+                            "seed {seed}: {:?} overlaps {:?}",
+                            a.class,
+                            b.class
+                        );
+                    }
+                }
+            }
+            let grid = NavGrid::from_layout(layout);
+            assert!(
+                grid.all_rooms_reachable(layout),
+                "seed {seed}: a room is cut off"
+            );
+        }
+    }
+}
+
+/// A wall 3 m in front of the camera, seen straight on and at 30°: depth is planar and matches the pinhole
+/// model lernr's map builder uses.
+#[test]
+fn depth_matches_the_camera_model_on_a_known_wall() {
+    let mut mesh = Mesh::default();
+    mesh.materials.push(Material::colour([0.5, 0.5, 0.5]));
+    // Wall: the plane z = -3 (facing +z), wide and tall.
+    mesh.push_box([-50.0, -50.0, -3.2], [50.0, 50.0, -3.0], [1.0, 1.0], 0);
+    let world = World {
+        instances: vec![Instance::new(
+            ID_WALL,
+            std::sync::Arc::new(mesh),
+            0.0,
+            [0.0; 3],
+        )],
+    };
+    let intr = Intrinsics::square_90deg(64);
+    let straight = render(&world, &yaw_pose(0.0, 0.0, 0.0, 0.0), &intr, 10.0);
+    assert!(
+        straight.depth_m.iter().all(|d| (d - 3.0).abs() < 1e-4),
+        "planar depth of a fronto-parallel wall"
+    );
+    assert!(straight.instance.iter().all(|&i| i == ID_WALL));
+    let yaw = 30f64.to_radians();
+    let (cx, cz) = (0.4, 1.0);
+    let pose = yaw_pose(cx, 0.3, cz, yaw);
+    let tilted = render(&world, &pose, &intr, 100.0);
+    let rays = intr.camera_rays();
+    for (i, ray) in rays.iter().enumerate() {
+        let d = tilted.depth_m[i] as f64;
+        assert!(d > 0.0);
+        let p = pose
+            * nalgebra::Vector4::new(ray[0] as f64 * d, ray[1] as f64 * d, ray[2] as f64 * d, 1.0);
+        assert!(
+            (p.z + 3.0).abs() < 2e-3,
+            "pixel {i}: back-projected z = {} (want -3)",
+            p.z
+        );
+    }
+    // Beyond the depth range: no reading.
+    let far = render(&world, &yaw_pose(0.0, 0.0, 9.0, 0.0), &intr, 10.0);
+    assert!(far.depth_m.iter().all(|&d| d == 0.0) && far.instance.iter().all(|&i| i == ID_NONE));
+}
+
+fn back_project(
+    intr: &Intrinsics,
+    pose: &nalgebra::Matrix4<f64>,
+    u: usize,
+    v: usize,
+    d: f64,
+) -> [f64; 3] {
+    let x = (u as f64 - intr.cx) / intr.fx * d;
+    let y = -(v as f64 - intr.cy) / intr.fy * d;
+    let p = pose * nalgebra::Vector4::new(x, y, -d, 1.0);
+    [p.x, p.y, p.z]
+}
+
+#[test]
+fn instance_pixels_back_project_into_their_objects() {
+    let (_dir, library) = tiny_library();
+    let sim = prepare(&library, &config(3, Split::Eval, 120)).unwrap();
+    let intr = sim.config.intrinsics();
+    let tol = 0.01;
+    let mut object_pixels = 0usize;
+    for i in (0..sim.states.len()).step_by(3) {
+        let frame = sim.render_frame(i);
+        let pose = sim.states[i].camera_to_world(sim.config.walk.camera_height_m);
+        for v in 0..frame.height {
+            for u in 0..frame.width {
+                let k = v * frame.width + u;
+                let (id, d) = (frame.instance[k], frame.depth_m[k] as f64);
+                if id == ID_NONE {
+                    continue;
+                }
+                let p = back_project(&intr, &pose, u, v, d);
+                match id {
+                    ID_FLOOR => assert!(p[1].abs() < tol, "floor point at y = {}", p[1]),
+                    ID_CEILING => assert!((p[1] - sim.layout.wall_height_m).abs() < tol),
+                    ID_WALL => assert!(sim
+                        .layout
+                        .walls
+                        .iter()
+                        .any(|w| (0..3).all(|a| p[a] >= w.min[a] - tol && p[a] <= w.max[a] + tol))),
+                    _ => {
+                        let o = &sim.layout.objects[id as usize - 1];
+                        assert_eq!(o.instance_id, id);
+                        let (lo, hi) = o.world_box();
+                        assert!(
+                            (0..3).all(|a| p[a] >= lo[a] - tol && p[a] <= hi[a] + tol),
+                            "frame {i} pixel ({u},{v}): {:?} point {p:?} outside its box {lo:?}..{hi:?}",
+                            o.class
+                        );
+                        object_pixels += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        object_pixels > 1000,
+        "the walk sees furniture ({object_pixels} pixels)"
+    );
+}
+
+fn files_under(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(files_under(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_seed_gives_byte_identical_outputs() {
+    let (_dir, library) = tiny_library();
+    let out = tempfile::tempdir().unwrap();
+    let (a, b) = (out.path().join("a"), out.path().join("b"));
+    for dir in [&a, &b] {
+        let sim = prepare(&library, &config(7, Split::Train, 40)).unwrap();
+        write_simulation(&sim, dir, &|_| {}).unwrap();
+    }
+    let (fa, fb) = (files_under(&a), files_under(&b));
+    assert_eq!(fa.len(), fb.len());
+    assert!(fa.len() > 3 * 40, "rgb, depth and instance per frame");
+    for (x, y) in fa.iter().zip(&fb) {
+        assert_eq!(x.strip_prefix(&a).unwrap(), y.strip_prefix(&b).unwrap());
+        assert!(
+            std::fs::read(x).unwrap() == std::fs::read(y).unwrap(),
+            "{} differs",
+            x.display()
+        );
+    }
+    // Another seed gives another apartment.
+    let other = prepare(&library, &config(8, Split::Train, 1)).unwrap();
+    let first = prepare(&library, &config(7, Split::Train, 1)).unwrap();
+    assert_ne!(other.layout.size_m, first.layout.size_m);
+
+    // The written trajectory opens, its instance images match the renderer, scene.json has the ground truth.
+    let traj = Trajectory::open(&a).unwrap();
+    assert_eq!(traj.len(), 40);
+    let frame0 = first_frame_instances(&traj);
+    let sim = prepare(&library, &config(7, Split::Train, 40)).unwrap();
+    assert_eq!(frame0, sim.render_frame(0).instance);
+    let scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("scene.json")).unwrap()).unwrap();
+    assert_eq!(scene["format"], "lernr-scene/1");
+    assert_eq!(
+        scene["objects"].as_array().unwrap().len(),
+        sim.layout.objects.len()
+    );
+    let obj = &scene["objects"][0];
+    for key in [
+        "class",
+        "catalog_id",
+        "name",
+        "creator",
+        "license",
+        "box_min_m",
+        "box_max_m",
+        "footprint_m",
+    ] {
+        assert!(!obj[key].is_null(), "object field {key}");
+    }
+    assert!(!scene["attributions"].as_array().unwrap().is_empty());
+    assert_eq!(
+        scene["navigable_grid"]["cells"].as_array().unwrap().len(),
+        sim.grid.rows
+    );
+    assert!(a.join("scene.png").is_file() && a.join("frames.png").is_file());
+}
+
+fn first_frame_instances(traj: &Trajectory) -> Vec<u16> {
+    let path = traj.frames[0]
+        .instance_path
+        .as_ref()
+        .expect("instance image recorded");
+    load_instance_png(path).unwrap().2
+}
+
+#[test]
+fn walk_moves_in_small_steps_and_turns_on_free_cells() {
+    let (_dir, library) = tiny_library();
+    let sim = prepare(&library, &config(2, Split::Train, 400)).unwrap();
+    assert_eq!(sim.states.len(), 400);
+    for pair in sim.states.windows(2) {
+        let step = ((pair[1].x - pair[0].x).powi(2) + (pair[1].z - pair[0].z).powi(2)).sqrt();
+        let turn = (pair[1].yaw_rad - pair[0].yaw_rad).abs();
+        let turn = turn.min(std::f64::consts::TAU - turn);
+        assert!(
+            step <= 0.25 + 1e-9 && turn <= 10f64.to_radians() + 1e-9,
+            "step {step} m, turn {turn} rad"
+        );
+        assert!(step < 1e-9 || turn < 1e-9, "one action at a time");
+        let (r, c) = sim.grid.cell_of(pair[1].x, pair[1].z).unwrap();
+        assert!(sim.grid.is_free(r, c), "walks on navigable cells");
+    }
+    let rooms_visited: std::collections::BTreeSet<usize> = sim
+        .states
+        .iter()
+        .filter_map(|s| {
+            sim.layout
+                .rooms
+                .iter()
+                .position(|r| r.rect.contains(s.x, s.z))
+        })
+        .collect();
+    assert!(
+        rooms_visited.len() >= 3,
+        "explores several rooms ({rooms_visited:?})"
+    );
+}
