@@ -4,7 +4,9 @@
 #   2. places the RNR-Map pretrained autoencoders in models/rnr/ (from $LERNR_SHARED/models/rnr, i.e. ../shared
 #      beside the checkout, or from $RNR_CKPT_DIR; outside this workplace download them from the pretrained/
 #      folder of github.com/rllab-snu/RNR-Map);
-#   3. writes the reference box-room frames as a trajectory, builds a map and renders views from it into demo/.
+#   3. fetches the simulator's furniture (scripts/fetch-assets.sh), simulates an apartment walk and builds a map of
+#      it (demo/sim0*);
+#   4. writes the reference box-room frames as a trajectory, builds a map and renders views from it into demo/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
@@ -41,12 +43,22 @@ if [ ! -f models/clip/tokenizer.json ] && [ -f "$shared/models/clip/tokenizer.js
 fi
 
 echo "==> demo: box room -> map -> renders (demo/)"
+rm -rf demo && mkdir -p demo
+
+echo "==> simulator: furniture libraries (scripts/fetch-assets.sh) and a simulated apartment walk -> map -> query-ready"
+if scripts/fetch-assets.sh; then
+  ./target/release/lernr sim --seed 0 --split train -o demo/sim0 --frames 400
+  ./target/release/lernr build demo/sim0 -o demo/sim0.safetensors
+  ./target/release/lernr render demo/sim0.safetensors --pose "0,0,90" -o demo/sim0_view.png --depth-preview demo/sim0_depth.png
+else
+  echo "could not fetch the Sweet Home 3D libraries (needs apt-get): skipping the simulator demo" >&2
+fi
+
 fixture=$shared/fixtures/rnr/large.safetensors
 if [ ! -f "$fixture" ]; then
-  echo "no $fixture: skipping the demo" >&2
+  echo "no $fixture: skipping the box-room demo" >&2
   exit 0
 fi
-rm -rf demo && mkdir -p demo
 cargo run --release --quiet --example fixture_trajectory -- "$fixture" demo/trajectory
 ./target/release/lernr build demo/trajectory -o demo/map.safetensors
 ./target/release/lernr info demo/map.safetensors

@@ -302,3 +302,86 @@ fn query_and_clip_commands() {
         .unwrap();
     assert!(!out.status.success());
 }
+
+/// `lernr sim` → `lernr build` on the tiny generated asset set; `lernr classes`; bad simulator input.
+#[test]
+fn sim_then_build_through_the_cli() {
+    let assets = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(assets.path());
+    let out_dir = tempfile::tempdir().unwrap();
+    let sim_dir = out_dir.path().join("sim");
+    let a = assets.path().to_str().unwrap();
+    let s = sim_dir.to_str().unwrap();
+    let out = lernr(&[
+        "sim", "--seed", "4", "--split", "eval", "-o", s, "--frames", "24", "--size", "64",
+        "--assets", a,
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("wrote 24 frames (64x64)"), "{stdout}");
+    for f in [
+        "trajectory.json",
+        "scene.json",
+        "scene.png",
+        "frames.png",
+        "instance/000023.png",
+    ] {
+        assert!(sim_dir.join(f).is_file(), "{f} missing");
+    }
+    let traj = Trajectory::open(&sim_dir).unwrap();
+    assert_eq!((traj.len(), traj.intrinsics.width), (24, 64));
+
+    let out = lernr(&["classes", "--assets", a]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("potted_plant") && text.contains("47 catalogue models"),
+        "{text}"
+    );
+
+    if let Some(shared) = shared_dir() {
+        let weights = shared.join("models/rnr/autoenc_large.ckpt");
+        let map = out_dir.path().join("sim.safetensors");
+        lernr(&[
+            "build",
+            s,
+            "-o",
+            map.to_str().unwrap(),
+            "--weights",
+            weights.to_str().unwrap(),
+        ]);
+        let map = load_map(&map).unwrap();
+        assert_eq!(map.frame_poses.len(), 24);
+        assert!(
+            map.rnr_count.iter().filter(|&&c| c > 0).count() > 50,
+            "the walk covers map cells"
+        );
+    }
+
+    // Bad input: no assets, an unknown split.
+    let empty = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(["sim", "-o", s, "--assets", empty.path().to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("fetch-assets.sh"),
+        "{err}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(["sim", "-o", s, "--split", "test", "--assets", a])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("unknown split"),
+        "{err}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(["sim", "-o", s, "--frames", "0", "--assets", a])
+        .output()
+        .unwrap();
+    assert!(
+        !out.status.success()
+            && String::from_utf8_lossy(&out.stderr).contains("at least one frame")
+    );
+}

@@ -281,7 +281,27 @@ fn back_project(
 #[test]
 fn instance_pixels_back_project_into_their_objects() {
     let (_dir, library) = tiny_library();
-    let sim = prepare(&library, &config(3, Split::Eval, 120)).unwrap();
+    check_instances_in_boxes(&library, 3, Split::Eval);
+}
+
+/// The same check on the real Sweet Home 3D furniture, when fetched (scripts/fetch-assets.sh); skipped otherwise.
+#[test]
+fn real_furniture_back_projects_into_its_boxes() {
+    let dir = lernr::sim::catalog::default_assets_dir();
+    let Ok(library) = AssetLibrary::open(&dir) else {
+        eprintln!(
+            "skipping: no assets in {} (run scripts/fetch-assets.sh)",
+            dir.display()
+        );
+        return;
+    };
+    for (seed, split) in [(0, Split::Train), (1, Split::Eval)] {
+        check_instances_in_boxes(&library, seed, split);
+    }
+}
+
+fn check_instances_in_boxes(library: &AssetLibrary, seed: u64, split: Split) {
+    let sim = prepare(library, &config(seed, split, 120)).unwrap();
     let intr = sim.config.intrinsics();
     let tol = 0.01;
     let mut object_pixels = 0usize;
