@@ -72,7 +72,7 @@ fn main() -> anyhow::Result<()> {
             p[0],
             config.walk.camera_height_m,
             p[1],
-            rng.range(-3.14159, 3.14159),
+            rng.range(-std::f64::consts::PI, std::f64::consts::PI),
         ));
     }
     let (mut top, mut mid, mut bottom) = (vec![], vec![], vec![]);
