@@ -138,6 +138,87 @@ fn has_word(text: &str, word: &str) -> bool {
         .any(|w| w == word)
 }
 
+/// Catalogue names (lower case) that name a class exactly ("coffee table" is not a dining table, "tv stand"
+/// not a TV).
+const EXACT_NAMES: &[(ObjectClass, &[&str])] = &[
+    (
+        ObjectClass::CoffeeTable,
+        &["coffee table", "glass table", "coffee table with drawer"],
+    ),
+    (
+        ObjectClass::Nightstand,
+        &[
+            "bedside table",
+            "nightstand",
+            "chest",
+            "dresser",
+            "dresser with drawers",
+        ],
+    ),
+    (
+        ObjectClass::TvStand,
+        &["tv stand", "tv unit", "television cabinet"],
+    ),
+    (
+        ObjectClass::Tv,
+        &["tv", "tv 16:9", "flat tv", "wall flat tv"],
+    ),
+    (
+        ObjectClass::Cup,
+        &["coffee cup", "cup", "coffee mug", "plastic cup"],
+    ),
+    (ObjectClass::Toilet, &["toilets unit", "toilet unit"]),
+    (
+        ObjectClass::Bathtub,
+        &["bath", "fitted bath", "corner bathtub", "bathtub"],
+    ),
+    (
+        ObjectClass::Sink,
+        &[
+            "washbasin",
+            "washbasin with cabinet",
+            "vanity",
+            "double vanity",
+            "sink",
+            "sink cabinet",
+        ],
+    ),
+    (
+        ObjectClass::Refrigerator,
+        &["refrigerator", "fridge", "large fridge", "fridge & freezer"],
+    ),
+    (
+        ObjectClass::Oven,
+        &["oven", "double oven", "cooker", "stove", "large stove"],
+    ),
+    (
+        ObjectClass::Bookshelf,
+        &["bookcase", "full bookcase", "filled bookcase"],
+    ),
+    (ObjectClass::Wardrobe, &["wardrobe", "cupboard"]),
+    (
+        ObjectClass::KitchenCabinet,
+        &[
+            "lower cabinet",
+            "kitchen cabinet",
+            "drawers cabinet",
+            "small lower cabinet",
+        ],
+    ),
+    (ObjectClass::Desk, &["desk", "wooden desk", "desk table"]),
+    (
+        ObjectClass::Lamp,
+        &[
+            "lamp",
+            "desk lamp",
+            "little lamp",
+            "floor uplight",
+            "work lamp",
+            "pedestal vase lamp",
+        ],
+    ),
+];
+
 /// Maps a catalogue entry to a class by its name (and, for ambiguous names, its category), or `None` for
 /// furniture the simulator does not place (doors, windows, people, vehicles, outdoor things, small items).
 pub fn classify(entry: &FurnitureEntry) -> Option<ObjectClass> {
@@ -152,83 +233,17 @@ pub fn classify(entry: &FurnitureEntry) -> Option<ObjectClass> {
         "exterior" | "vehicles" | "characters" | "staircases"
     );
     let any = |words: &[&str]| words.iter().any(|w| has_word(&name, w));
-    let exact = |names: &[&str]| names.iter().any(|n| name == *n);
     if outdoor {
         return None;
     }
-    // Order matters: "coffee table" before "table", "tv stand" before "tv".
-    if exact(&["coffee table", "glass table", "coffee table with drawer"]) {
-        return Some(CoffeeTable);
-    }
-    if exact(&[
-        "bedside table",
-        "nightstand",
-        "chest",
-        "dresser",
-        "dresser with drawers",
-    ]) {
-        return Some(Nightstand);
-    }
-    if exact(&["tv stand", "tv unit", "television cabinet"]) {
-        return Some(TvStand);
-    }
-    if exact(&["tv", "tv 16:9", "flat tv", "wall flat tv"]) {
-        return Some(Tv);
-    }
-    if exact(&["coffee cup", "cup", "coffee mug", "plastic cup"]) {
-        return Some(Cup);
+    if let Some((class, _)) = EXACT_NAMES
+        .iter()
+        .find(|(_, names)| names.contains(&name.as_str()))
+    {
+        return Some(*class);
     }
     if any(&["sofa", "couch"]) {
         return Some(Couch);
-    }
-    if exact(&["toilets unit", "toilet unit"]) {
-        return Some(Toilet);
-    }
-    if exact(&["bath", "fitted bath", "corner bathtub", "bathtub"]) {
-        return Some(Bathtub);
-    }
-    if exact(&[
-        "washbasin",
-        "washbasin with cabinet",
-        "vanity",
-        "double vanity",
-        "sink",
-        "sink cabinet",
-    ]) {
-        return Some(Sink);
-    }
-    if exact(&["refrigerator", "fridge", "large fridge", "fridge & freezer"]) {
-        return Some(Refrigerator);
-    }
-    if exact(&["oven", "double oven", "cooker", "stove", "large stove"]) {
-        return Some(Oven);
-    }
-    if exact(&["bookcase", "full bookcase", "filled bookcase"]) {
-        return Some(Bookshelf);
-    }
-    if exact(&["wardrobe", "cupboard"]) {
-        return Some(Wardrobe);
-    }
-    if exact(&[
-        "lower cabinet",
-        "kitchen cabinet",
-        "drawers cabinet",
-        "small lower cabinet",
-    ]) {
-        return Some(KitchenCabinet);
-    }
-    if exact(&["desk", "wooden desk", "desk table"]) {
-        return Some(Desk);
-    }
-    if exact(&[
-        "lamp",
-        "desk lamp",
-        "little lamp",
-        "floor uplight",
-        "work lamp",
-        "pedestal vase lamp",
-    ]) {
-        return Some(Lamp);
     }
     if any(&[
         "plant",

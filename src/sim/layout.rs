@@ -259,6 +259,23 @@ const PAINTS: [[f32; 3]; 6] = [
 ];
 const FLOOR_COLOURS: [[f32; 3]; 3] = [[0.60, 0.45, 0.30], [0.70, 0.68, 0.64], [0.52, 0.38, 0.26]];
 
+/// A random texture among `options`, or the plain `colour` when there is none.
+fn style_from(rng: &mut SimRng, options: &[(String, [f64; 2])], colour: [f32; 3]) -> SurfaceStyle {
+    if options.is_empty() {
+        return SurfaceStyle {
+            texture_id: None,
+            repeat_m: [1.0, 1.0],
+            colour,
+        };
+    }
+    let (id, repeat_m) = rng.pick(options).clone();
+    SurfaceStyle {
+        texture_id: Some(id),
+        repeat_m,
+        colour,
+    }
+}
+
 fn pick_floor(rng: &mut SimRng, palette: &TexturePalette, kind: RoomKind) -> SurfaceStyle {
     let words: &[&str] = match kind {
         RoomKind::Kitchen | RoomKind::Bathroom => &["tile"],
@@ -267,19 +284,7 @@ fn pick_floor(rng: &mut SimRng, palette: &TexturePalette, kind: RoomKind) -> Sur
     };
     let options = palette.matching("Floor", words);
     let colour = *rng.pick(&FLOOR_COLOURS);
-    if options.is_empty() {
-        return SurfaceStyle {
-            texture_id: None,
-            repeat_m: [1.0, 1.0],
-            colour,
-        };
-    }
-    let (id, rep) = rng.pick(&options).clone();
-    SurfaceStyle {
-        texture_id: Some(id),
-        repeat_m: rep,
-        colour,
-    }
+    style_from(rng, &options, colour)
 }
 
 fn pick_walls(rng: &mut SimRng, palette: &TexturePalette, kind: RoomKind) -> SurfaceStyle {
@@ -293,19 +298,7 @@ fn pick_walls(rng: &mut SimRng, palette: &TexturePalette, kind: RoomKind) -> Sur
     } else {
         Vec::new()
     };
-    if options.is_empty() {
-        return SurfaceStyle {
-            texture_id: None,
-            repeat_m: [1.0, 1.0],
-            colour,
-        };
-    }
-    let (id, rep) = rng.pick(&options).clone();
-    SurfaceStyle {
-        texture_id: Some(id),
-        repeat_m: rep,
-        colour,
-    }
+    style_from(rng, &options, colour)
 }
 
 /// Generates the rooms, doors and walls of an apartment (no furniture yet).
