@@ -16,6 +16,10 @@ use crate::error::{Error, Result};
 
 /// The furniture catalogue file name inside a library folder.
 pub const FURNITURE_CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
+/// Where the default furniture catalogue (models in the jar) lies under `ROOT/sweethome3d`.
+pub const DEFAULT_FURNITURE_CATALOG_PATH: &str = "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
+/// The library name given to the jar's default furniture.
+pub const DEFAULT_LIBRARY: &str = "SweetHome3D-default";
 /// Where the default texture catalogue lies under `ROOT/sweethome3d`.
 pub const TEXTURES_CATALOG_PATH: &str =
     "com/eteks/sweethome3d/io/DefaultTexturesCatalog.properties";
@@ -202,14 +206,21 @@ fn catalogue_path(dir: &Path, value: &str) -> PathBuf {
     dir.join(value.trim().trim_start_matches('/'))
 }
 
-/// Reads one furniture library folder.
+/// Reads one furniture library folder (its `PluginFurnitureCatalog.properties`).
 pub fn read_furniture_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
-    let path = dir.join(FURNITURE_CATALOG_FILE);
-    let props = read_properties(&path)?;
     let library = dir
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
+    read_furniture_catalog(&dir.join(FURNITURE_CATALOG_FILE), dir, &library)
+}
+
+/// Reads a furniture catalogue file whose model paths are relative to `model_root`.
+pub fn read_furniture_catalog(path: &Path, model_root: &Path, library: &str) -> Result<Vec<FurnitureEntry>> {
+    let dir = model_root;
+    let props = read_properties(path)?;
+    let path = path.to_path_buf();
+    let library = library.to_string();
     let library_license = props.get("license").cloned().unwrap_or_default();
     let mut out = Vec::new();
     for (n, fields) in numbered(&props) {
@@ -331,7 +342,12 @@ impl AssetLibrary {
         for dir in &dirs {
             furniture.extend(read_furniture_library(dir)?);
         }
-        let textures = read_texture_catalog(&root.join("sweethome3d"))?;
+        let jar_root = root.join("sweethome3d");
+        let default_catalog = jar_root.join(DEFAULT_FURNITURE_CATALOG_PATH);
+        if default_catalog.is_file() {
+            furniture.extend(read_furniture_catalog(&default_catalog, &jar_root, DEFAULT_LIBRARY)?);
+        }
+        let textures = read_texture_catalog(&jar_root)?;
         Ok(Self {
             root,
             furniture,

@@ -235,20 +235,22 @@ impl TextureCache {
 }
 
 /// Resolves an MTL texture name next to the OBJ: trims stray whitespace (some Sweet Home 3D MTL lines end in
-/// tabs), keeps the last word (after `-s u v`-style options) and falls back to a case-insensitive match.
+/// tabs), keeps the last word (after `-s u v`-style options) and falls back to a case-insensitive match of the
+/// file name in the OBJ's folder (some name absolute paths of their author's machine).
 fn resolve_texture(obj_dir: &Path, name: &str) -> Option<PathBuf> {
     let name = name.trim();
     let candidates = [name, name.split_whitespace().last().unwrap_or(name)];
     for candidate in candidates {
-        let path = obj_dir.join(candidate.replace('\\', "/"));
+        let candidate = candidate.replace('\\', "/");
+        let path = obj_dir.join(&candidate);
         if path.is_file() {
             return Some(path);
         }
-        let file = Path::new(candidate)
+        let file = Path::new(&candidate)
             .file_name()?
             .to_string_lossy()
             .to_lowercase();
-        let parent = path.parent()?;
+        let parent = obj_dir;
         if let Ok(entries) = std::fs::read_dir(parent) {
             let mut matches: Vec<PathBuf> = entries
                 .filter_map(|e| e.ok().map(|e| e.path()))
@@ -266,6 +268,75 @@ fn resolve_texture(obj_dir: &Path, name: &str) -> Option<PathBuf> {
     None
 }
 
+/// Name standing for the built-in materials in models without an MTL file.
+const BUILTIN_MTL: &str = "<java3d-default-materials>";
+
+/// Colours for the material names of Java 3D's built-in palette that Sweet Home 3D's default models use
+/// (`usemtl white`, `flltgrey`, …, with no MTL file). Approximations by name (`fl` = flat-shaded variant,
+/// `dk`/`lt` darker/lighter), not Java 3D's exact values.
+const BUILTIN_COLOURS: &[(&str, [f32; 3])] = &[
+    ("white", [0.95, 0.95, 0.95]),
+    ("flwhite", [0.95, 0.95, 0.95]),
+    ("flwhite1", [0.93, 0.93, 0.93]),
+    ("white.001", [0.95, 0.95, 0.95]),
+    ("archwhite", [0.93, 0.92, 0.88]),
+    ("archwhite2", [0.90, 0.90, 0.85]),
+    ("offwhite.warm", [0.95, 0.92, 0.85]),
+    ("teeth", [0.95, 0.95, 0.90]),
+    ("silver", [0.75, 0.75, 0.78]),
+    ("ship2", [0.60, 0.60, 0.65]),
+    ("grey", [0.50, 0.50, 0.50]),
+    ("flgrey", [0.50, 0.50, 0.50]),
+    ("ltgrey", [0.70, 0.70, 0.70]),
+    ("flltgrey", [0.70, 0.70, 0.70]),
+    ("dkgrey", [0.30, 0.30, 0.30]),
+    ("fldkgrey", [0.30, 0.30, 0.30]),
+    ("dkdkgrey", [0.15, 0.15, 0.15]),
+    ("fldkdkgrey", [0.15, 0.15, 0.15]),
+    ("black", [0.05, 0.05, 0.05]),
+    ("flblack", [0.05, 0.05, 0.05]),
+    ("flblonde", [0.85, 0.72, 0.45]),
+    ("flyellow", [0.90, 0.85, 0.30]),
+    ("yellow", [0.95, 0.90, 0.20]),
+    ("yellowbrt", [1.00, 0.95, 0.30]),
+    ("yellow_green", [0.60, 0.80, 0.20]),
+    ("amber", [0.80, 0.55, 0.10]),
+    ("bone", [0.90, 0.87, 0.75]),
+    ("bone2", [0.85, 0.80, 0.70]),
+    ("iris", [0.35, 0.30, 0.60]),
+    ("brown", [0.45, 0.28, 0.12]),
+    ("flbrown", [0.45, 0.28, 0.12]),
+    ("flltbrown", [0.60, 0.45, 0.30]),
+    ("redwood", [0.55, 0.20, 0.12]),
+    ("tan", [0.75, 0.60, 0.42]),
+    ("fltan", [0.75, 0.60, 0.42]),
+    ("lighttan", [0.85, 0.75, 0.60]),
+    ("lighttan2", [0.85, 0.75, 0.60]),
+    ("lighttannew", [0.85, 0.75, 0.60]),
+    ("sand_stone", [0.80, 0.72, 0.55]),
+    ("dkblue", [0.10, 0.15, 0.45]),
+    ("bluteal", [0.15, 0.45, 0.50]),
+    ("bluegrey", [0.45, 0.50, 0.60]),
+    ("sky_blue", [0.50, 0.70, 0.95]),
+    ("lavendar", [0.70, 0.60, 0.85]),
+    ("red", [0.80, 0.10, 0.10]),
+    ("dkred", [0.50, 0.05, 0.05]),
+    ("ruby", [0.60, 0.05, 0.15]),
+    ("florange", [0.95, 0.50, 0.10]),
+    ("jetflame", [1.00, 0.60, 0.20]),
+    ("flesh", [0.85, 0.65, 0.50]),
+    ("brzskin", [0.70, 0.50, 0.35]),
+    ("brownlips", [0.50, 0.30, 0.25]),
+];
+
+fn builtin_mtl() -> Vec<u8> {
+    let mut text = String::new();
+    for (name, c) in BUILTIN_COLOURS {
+        text += &format!("newmtl {name}\nKd {} {} {}\n", c[0], c[1], c[2]);
+    }
+    text.into_bytes()
+}
+
 /// Grey used where a model names no material.
 pub const DEFAULT_DIFFUSE: [f32; 3] = [0.75, 0.75, 0.75];
 
@@ -281,11 +352,27 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
         ignore_points: true,
         ignore_lines: true,
     };
-    let (models, materials) = tobj::load_obj(path, &options).map_err(|e| Error::Assets {
-        path: path.clone(),
-        msg: format!("cannot load OBJ of {} ({}): {e}", entry.id, entry.name),
-    })?;
     let obj_dir = path.parent().unwrap_or(Path::new("."));
+    let cannot = |msg: String| Error::Assets {
+        path: path.clone(),
+        msg: format!("cannot load OBJ of {} ({}): {msg}", entry.id, entry.name),
+    };
+    let mut text = std::fs::read(path).map_err(|e| cannot(e.to_string()))?;
+    // Sweet Home 3D's own models name Java 3D's built-in materials without an MTL file.
+    let has_mtllib = text.split(|&b| b == b'\n').any(|l| l.trim_ascii_start().starts_with(b"mtllib"));
+    if !has_mtllib {
+        let mut with = format!("mtllib {BUILTIN_MTL}\n").into_bytes();
+        with.extend_from_slice(&text);
+        text = with;
+    }
+    let (models, materials) = tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
+        if mtl == Path::new(BUILTIN_MTL) {
+            return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
+        }
+        let file = std::fs::File::open(obj_dir.join(mtl)).map_err(|_| tobj::LoadError::OpenFileFailed)?;
+        tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
+    })
+    .map_err(|e| cannot(e.to_string()))?;
     let tobj_materials = match materials {
         Ok(m) => m,
         Err(e) => {
@@ -313,7 +400,9 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
                     }
                 },
                 None => {
-                    tracing::warn!(
+                    // Some catalogue models name textures they do not ship (or absolute paths of their
+                    // author's machine): their material colour stands in.
+                    tracing::debug!(
                         "{}: texture {name:?} not found; using the material colour",
                         path.display()
                     );

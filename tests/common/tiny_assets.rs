@@ -42,15 +42,19 @@ fn checker(path: &Path, a: [u8; 3], b: [u8; 3]) {
 }
 
 /// A box OBJ spanning `lo..hi` (arbitrary units: the loader rescales), with UVs and one material.
-fn box_obj(lo: [f64; 3], hi: [f64; 3]) -> String {
-    let mut s = String::from("mtllib model.mtl\n");
+fn box_obj(lo: [f64; 3], hi: [f64; 3], builtin_material: Option<&str>) -> String {
+    let mut s = match builtin_material {
+        None => String::from("mtllib model.mtl\n"),
+        Some(_) => String::new(),
+    };
     for k in 0..8 {
         let x = if k & 1 == 0 { lo[0] } else { hi[0] };
         let y = if k & 2 == 0 { lo[1] } else { hi[1] };
         let z = if k & 4 == 0 { lo[2] } else { hi[2] };
         s += &format!("v {x} {y} {z}\n");
     }
-    s += "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl surface\n";
+    s += "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n";
+    s += &format!("usemtl {}\n", builtin_material.unwrap_or("surface"));
     // Faces as quads (1-based), each with the four UVs.
     for f in [
         [1, 2, 4, 3],
@@ -88,7 +92,9 @@ pub fn write_tiny_assets(root: &Path) {
                 5.0 + h / 100.0 * scale,
                 -1.0 + oz / 100.0 * scale,
             ];
-            std::fs::write(dir.join("model.obj"), box_obj(lo, hi)).unwrap();
+            // Model 3 has no MTL file and names a Java 3D built-in material, as Sweet Home 3D's own models do.
+            let builtin = (n == 3).then_some("red");
+            std::fs::write(dir.join("model.obj"), box_obj(lo, hi, builtin)).unwrap();
             let mtl = if n % 2 == 0 {
                 checker(&dir.join("wood.png"), [150, 100, 60], [120, 80, 40]);
                 "newmtl surface\nKd 0.8 0.8 0.8\nmap_Kd wood.png\t\n".to_string()
