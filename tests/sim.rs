@@ -116,7 +116,10 @@ fn models_are_rotated_then_scaled_to_catalogue_size() {
     // Model 3 has no MTL file: `usemtl red` takes Java 3D's built-in colour.
     let builtin = load_furniture_mesh(&library.furniture[2], &mut cache).unwrap();
     let d = builtin.materials[builtin.triangle_material[0] as usize].diffuse;
-    assert!(d[0] > 0.7 && d[1] < 0.2 && d[2] < 0.2, "built-in red, got {d:?}");
+    assert!(
+        d[0] > 0.7 && d[1] < 0.2 && d[2] < 0.2,
+        "built-in red, got {d:?}"
+    );
     // Even-numbered models name `wood.png<TAB>`: the texture must still be found.
     let textured = load_furniture_mesh(&library.furniture[1], &mut cache).unwrap();
     assert!(textured.materials[0].texture.is_some());

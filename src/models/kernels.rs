@@ -608,3 +608,89 @@ mod tests {
         }
     }
 }
+
+/// Which SIMD the small hand-written kernels below use, detected once at run time (the binary itself targets
+/// the x86-64 baseline).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Simd {
+    Avx512,
+    Avx2Fma,
+    Baseline,
+}
+
+fn simd() -> Simd {
+    use std::sync::OnceLock;
+    static LEVEL: OnceLock<Simd> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Simd::Avx2Fma;
+            }
+        }
+        Simd::Baseline
+    })
+}
+
+/// `out[i] = x_i · w` for the `m` rows `x_i` of `xs` (`[m, k]` row-major): one pass over `w`, which is read
+/// once whatever `m` (for small `m`, where a GEMM's packing costs more than it saves). `out.len() == m`.
+pub fn dot_rows(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
+    debug_assert_eq!(w.len(), k);
+    debug_assert_eq!(xs.len(), k * out.len());
+    match simd() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU supports the features, checked by `simd()`.
+        Simd::Avx512 => unsafe { dot_rows_avx512(xs, k, w, out) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Simd::Avx2Fma => unsafe { dot_rows_avx2(xs, k, w, out) },
+        _ => dot_rows_generic(xs, k, w, out),
+    }
+}
+
+/// The body shared by every SIMD level: 16 independent fused multiply-add lanes per row (the compiler
+/// vectorises it for the features of the function it is inlined into).
+#[inline(always)]
+fn dot_rows_body(xs: &[f32], k: usize, w: &[f32], out: &mut [f32], fused: bool) {
+    let full = k / 16 * 16;
+    for (i, o) in out.iter_mut().enumerate() {
+        let x = &xs[i * k..(i + 1) * k];
+        let mut acc = [0f32; 16];
+        for c in (0..full).step_by(16) {
+            let (xc, wc) = (&x[c..c + 16], &w[c..c + 16]);
+            for l in 0..16 {
+                acc[l] = if fused {
+                    xc[l].mul_add(wc[l], acc[l])
+                } else {
+                    acc[l] + xc[l] * wc[l]
+                };
+            }
+        }
+        let mut s: f32 = acc.iter().sum();
+        for c in full..k {
+            s += x[c] * w[c];
+        }
+        *o = s;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn dot_rows_avx512(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
+    dot_rows_body(xs, k, w, out, true)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_rows_avx2(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
+    dot_rows_body(xs, k, w, out, true)
+}
+
+fn dot_rows_generic(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
+    dot_rows_body(xs, k, w, out, false)
+}

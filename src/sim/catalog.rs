@@ -17,7 +17,8 @@ use crate::error::{Error, Result};
 /// The furniture catalogue file name inside a library folder.
 pub const FURNITURE_CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
 /// Where the default furniture catalogue (models in the jar) lies under `ROOT/sweethome3d`.
-pub const DEFAULT_FURNITURE_CATALOG_PATH: &str = "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
+pub const DEFAULT_FURNITURE_CATALOG_PATH: &str =
+    "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
 /// The library name given to the jar's default furniture.
 pub const DEFAULT_LIBRARY: &str = "SweetHome3D-default";
 /// Where the default texture catalogue lies under `ROOT/sweethome3d`.
@@ -216,7 +217,11 @@ pub fn read_furniture_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
 }
 
 /// Reads a furniture catalogue file whose model paths are relative to `model_root`.
-pub fn read_furniture_catalog(path: &Path, model_root: &Path, library: &str) -> Result<Vec<FurnitureEntry>> {
+pub fn read_furniture_catalog(
+    path: &Path,
+    model_root: &Path,
+    library: &str,
+) -> Result<Vec<FurnitureEntry>> {
     let dir = model_root;
     let props = read_properties(path)?;
     let path = path.to_path_buf();
@@ -345,7 +350,11 @@ impl AssetLibrary {
         let jar_root = root.join("sweethome3d");
         let default_catalog = jar_root.join(DEFAULT_FURNITURE_CATALOG_PATH);
         if default_catalog.is_file() {
-            furniture.extend(read_furniture_catalog(&default_catalog, &jar_root, DEFAULT_LIBRARY)?);
+            furniture.extend(read_furniture_catalog(
+                &default_catalog,
+                &jar_root,
+                DEFAULT_LIBRARY,
+            )?);
         }
         let textures = read_texture_catalog(&jar_root)?;
         Ok(Self {

@@ -359,20 +359,24 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
     };
     let mut text = std::fs::read(path).map_err(|e| cannot(e.to_string()))?;
     // Sweet Home 3D's own models name Java 3D's built-in materials without an MTL file.
-    let has_mtllib = text.split(|&b| b == b'\n').any(|l| l.trim_ascii_start().starts_with(b"mtllib"));
+    let has_mtllib = text
+        .split(|&b| b == b'\n')
+        .any(|l| l.trim_ascii_start().starts_with(b"mtllib"));
     if !has_mtllib {
         let mut with = format!("mtllib {BUILTIN_MTL}\n").into_bytes();
         with.extend_from_slice(&text);
         text = with;
     }
-    let (models, materials) = tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
-        if mtl == Path::new(BUILTIN_MTL) {
-            return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
-        }
-        let file = std::fs::File::open(obj_dir.join(mtl)).map_err(|_| tobj::LoadError::OpenFileFailed)?;
-        tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
-    })
-    .map_err(|e| cannot(e.to_string()))?;
+    let (models, materials) =
+        tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
+            if mtl == Path::new(BUILTIN_MTL) {
+                return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
+            }
+            let file = std::fs::File::open(obj_dir.join(mtl))
+                .map_err(|_| tobj::LoadError::OpenFileFailed)?;
+            tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
+        })
+        .map_err(|e| cannot(e.to_string()))?;
     let tobj_materials = match materials {
         Ok(m) => m,
         Err(e) => {
