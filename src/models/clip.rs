@@ -19,6 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+use super::linear::FastLinear;
+
 /// Activation of the MLPs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -171,145 +173,12 @@ impl ClipConfig {
     }
 }
 
-/// Rows up to which [`ClipLinear`] streams the weights with dot products instead of a GEMM: a GEMM packs the
-/// whole weight matrix per call, which dominates for a few text tokens.
-const DOT_PATH_MAX_ROWS: usize = 8;
-
-/// A linear layer `y = x Wᵀ + b` on the project's SIMD GEMM, over all leading dimensions at once (one large
-/// product instead of one per batch element), with a weight-streaming path for a few rows.
-#[derive(Debug, Clone)]
-struct ClipLinear {
-    /// `[out, in]` row-major (as stored), or `[in, out]` when `in_major`.
-    weight: Vec<f32>,
-    /// Weights kept `[in, out]`: the GEMM then reads the rhs row by row, which packs faster (measured: ViT-B/32
-    /// batch 8, 66 → 53 ms per image). The text tower keeps `[out, in]` for its one-pass dot path.
-    in_major: bool,
-    bias: Option<Vec<f32>>,
-    in_dim: usize,
-    out_dim: usize,
-}
-
-impl ClipLinear {
-    fn new(
-        vb: VarBuilder,
-        in_dim: usize,
-        out_dim: usize,
-        bias: bool,
-        in_major: bool,
-    ) -> candle_core::Result<Self> {
-        let w = vb.get((out_dim, in_dim), "weight")?;
-        let w = if in_major { w.t()?.contiguous()? } else { w };
-        let weight = w.flatten_all()?.to_vec1::<f32>()?;
-        let bias = if bias {
-            Some(vb.get(out_dim, "bias")?.to_vec1::<f32>()?)
-        } else {
-            None
-        };
-        Ok(ClipLinear {
-            weight,
-            in_major,
-            bias,
-            in_dim,
-            out_dim,
-        })
-    }
-
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        self.forward_act(x, None)
-    }
-
-    /// `act(x Wᵀ + b)`, the activation fused into the bias pass.
-    fn forward_act(&self, x: &Tensor, act: Option<ClipActivation>) -> candle_core::Result<Tensor> {
-        use rayon::prelude::*;
-        let dims = x.dims().to_vec();
-        let (k, n) = (self.in_dim, self.out_dim);
-        if dims.last() != Some(&k) {
-            candle_core::bail!("linear layer expects {k} input features, got shape {dims:?}");
-        }
-        let xs = x.flatten_all()?.to_vec1::<f32>()?;
-        let m = xs.len() / k;
-        let mut out = vec![0f32; m * n];
-        if m <= DOT_PATH_MAX_ROWS && !self.in_major {
-            // out[i, o] = x[i] · W[o]: read each weight row once, all rows of x at a time.
-            let mut out_t = vec![0f32; n * m];
-            out_t
-                .par_chunks_mut(m * 64)
-                .enumerate()
-                .for_each(|(ci, block)| {
-                    for (j, dst) in block.chunks_mut(m).enumerate() {
-                        let o = ci * 64 + j;
-                        super::kernels::dot_rows(&xs, k, &self.weight[o * k..(o + 1) * k], dst);
-                    }
-                });
-            for i in 0..m {
-                for o in 0..n {
-                    out[i * n + o] = out_t[o * m + i];
-                }
-            }
-        } else {
-            super::kernels::sgemm(
-                m,
-                n,
-                k,
-                &xs,
-                k,
-                &self.weight,
-                if self.in_major { n } else { 1 },
-                if self.in_major { 1 } else { k },
-                &mut out,
-                false,
-                rayon::current_num_threads(),
-            );
-        }
-        let zero = vec![0f32; n];
-        let b = self.bias.as_deref().unwrap_or(&zero);
-        out.par_chunks_mut(n).for_each(|row| {
-            for (v, bv) in row.iter_mut().zip(b) {
-                let y = *v + bv;
-                *v = match act {
-                    None => y,
-                    Some(ClipActivation::QuickGelu) => y / (1.0 + (-1.702 * y).exp()),
-                    Some(ClipActivation::Gelu) => {
-                        0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2))
-                    }
-                };
-            }
-        });
-        let mut shape = dims;
-        *shape.last_mut().expect("non-empty shape") = n;
-        Tensor::from_vec(out, shape, x.device())
-    }
-}
-
-/// The error function, |error| < 1.2e-7 (Numerical Recipes' Chebyshev fit of erfc), for exact-GELU models.
-fn erf(x: f32) -> f32 {
-    let z = x.abs() as f64;
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let r = t
-        * (-z * z - 1.265_512_23
-            + t * (1.000_023_68
-                + t * (0.374_091_96
-                    + t * (0.096_784_18
-                        + t * (-0.186_288_06
-                            + t * (0.278_868_07
-                                + t * (-1.135_203_98
-                                    + t * (1.488_515_87
-                                        + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
-            .exp();
-    let v = (1.0 - r) as f32;
-    if x >= 0.0 {
-        v
-    } else {
-        -v
-    }
-}
-
 #[derive(Debug, Clone)]
 struct Attention {
-    q: ClipLinear,
-    k: ClipLinear,
-    v: ClipLinear,
-    out: ClipLinear,
+    q: FastLinear,
+    k: FastLinear,
+    v: FastLinear,
+    out: FastLinear,
     heads: usize,
     head_dim: usize,
 }
@@ -318,10 +187,10 @@ impl Attention {
     fn new(vb: VarBuilder, c: &ClipTowerConfig, in_major: bool) -> candle_core::Result<Self> {
         let h = c.hidden_size;
         Ok(Attention {
-            q: ClipLinear::new(vb.pp("q_proj"), h, h, true, in_major)?,
-            k: ClipLinear::new(vb.pp("k_proj"), h, h, true, in_major)?,
-            v: ClipLinear::new(vb.pp("v_proj"), h, h, true, in_major)?,
-            out: ClipLinear::new(vb.pp("out_proj"), h, h, true, in_major)?,
+            q: FastLinear::new(vb.pp("q_proj"), h, h, true, in_major)?,
+            k: FastLinear::new(vb.pp("k_proj"), h, h, true, in_major)?,
+            v: FastLinear::new(vb.pp("v_proj"), h, h, true, in_major)?,
+            out: FastLinear::new(vb.pp("out_proj"), h, h, true, in_major)?,
             heads: c.num_attention_heads,
             head_dim: h / c.num_attention_heads,
         })
@@ -350,8 +219,8 @@ impl Attention {
 
 #[derive(Debug, Clone)]
 struct Mlp {
-    fc1: ClipLinear,
-    fc2: ClipLinear,
+    fc1: FastLinear,
+    fc2: FastLinear,
     act: ClipActivation,
 }
 
@@ -364,8 +233,8 @@ impl Mlp {
     ) -> candle_core::Result<Self> {
         let (h, i) = (c.hidden_size, c.intermediate_size);
         Ok(Mlp {
-            fc1: ClipLinear::new(vb.pp("fc1"), h, i, true, in_major)?,
-            fc2: ClipLinear::new(vb.pp("fc2"), i, h, true, in_major)?,
+            fc1: FastLinear::new(vb.pp("fc1"), h, i, true, in_major)?,
+            fc2: FastLinear::new(vb.pp("fc2"), i, h, true, in_major)?,
             act,
         })
     }
@@ -525,8 +394,8 @@ pub struct ClipModel {
     pub config: ClipConfig,
     vision: VisionTower,
     text: TextTower,
-    visual_projection: ClipLinear,
-    text_projection: ClipLinear,
+    visual_projection: FastLinear,
+    text_projection: FastLinear,
     /// The trained logit scale, `exp(logit_scale)`.
     pub logit_scale: f32,
     device: Device,
@@ -549,14 +418,14 @@ impl ClipModel {
         Ok(ClipModel {
             vision: VisionTower::new(vb.pp("vision_model"), config)?,
             text: TextTower::new(vb.pp("text_model"), config)?,
-            visual_projection: ClipLinear::new(
+            visual_projection: FastLinear::new(
                 vb.pp("visual_projection"),
                 config.vision.hidden_size,
                 p,
                 false,
                 true,
             )?,
-            text_projection: ClipLinear::new(
+            text_projection: FastLinear::new(
                 vb.pp("text_projection"),
                 config.text.hidden_size,
                 p,

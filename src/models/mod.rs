@@ -6,6 +6,8 @@ pub mod clip;
 pub mod clip_io;
 pub mod kernels;
 pub mod layers;
+pub mod linear;
+pub mod minilm;
 pub mod rnr;
 pub mod rnr_decoder;
 pub mod rnr_encoder;

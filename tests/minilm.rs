@@ -1,0 +1,138 @@
+//! all-MiniLM-L6-v2 text tower: parity with candle-transformers' independent BERT on the same weights, and the
+//! sentence-embedding behaviour the household model relies on.
+
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use lernr::models::minilm::MiniLmTextTower;
+
+/// `$LERNR_MINILM`, else `models/minilm` (scripts/fetch-minilm.sh). Skips outside CI when missing; fails under CI.
+fn minilm_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("LERNR_MINILM")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/minilm"));
+    if dir.join("model.safetensors").is_file() {
+        return Some(dir);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!(
+            "{} is missing: .ci/run must fetch it (scripts/fetch-minilm.sh)",
+            dir.display()
+        );
+    }
+    eprintln!(
+        "skipping: no MiniLM in {} (run scripts/fetch-minilm.sh)",
+        dir.display()
+    );
+    None
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[test]
+fn matches_candle_transformers_bert_with_mean_pooling() {
+    let Some(dir) = minilm_dir() else { return };
+    let tower = MiniLmTextTower::load(&dir).unwrap();
+    let texts = [
+        "a couch",
+        "where can I wash my hands?",
+        "a cup of coffee on the dining table",
+    ];
+    let ours = tower.embed_texts(&texts).unwrap();
+
+    let config: candle_transformers::models::bert::Config =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    // SAFETY: read-only memory map of a file nobody writes during the test.
+    let vb = unsafe {
+        VarBuilder::from_mmaped_safetensors(
+            &[dir.join("model.safetensors")],
+            DType::F32,
+            &Device::Cpu,
+        )
+    }
+    .unwrap();
+    let bert = candle_transformers::models::bert::BertModel::load(vb, &config).unwrap();
+    let mut max_diff = 0f32;
+    for (text, mine) in texts.iter().zip(&ours) {
+        let ids = tower.tokenizer.encode(text).unwrap();
+        let n = ids.len();
+        let input = Tensor::new(ids.as_slice(), &Device::Cpu)
+            .unwrap()
+            .unsqueeze(0)
+            .unwrap();
+        let types = input.zeros_like().unwrap();
+        let hidden = bert
+            .forward(&input, &types, None)
+            .unwrap()
+            .squeeze(0)
+            .unwrap(); // [T, 384]
+        let mean = (hidden.sum(0).unwrap() / n as f64).unwrap();
+        let norm = mean
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .sqrt()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let reference: Vec<f32> = mean
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v / norm)
+            .collect();
+        assert_eq!(reference.len(), 384);
+        for (a, b) in mine.iter().zip(&reference) {
+            max_diff = max_diff.max((a - b).abs());
+        }
+    }
+    eprintln!("max |ours - candle-transformers| = {max_diff:e}");
+    assert!(max_diff < 1e-5, "max diff {max_diff}");
+}
+
+#[test]
+fn padding_in_a_batch_changes_nothing_and_synonyms_are_close() {
+    let Some(dir) = minilm_dir() else { return };
+    let tower = MiniLmTextTower::load(&dir).unwrap();
+    let batch = tower
+        .embed_texts(&["a sofa", "a television set in the living room", "a toilet"])
+        .unwrap();
+    let single = tower.embed_texts(&["a sofa"]).unwrap();
+    let diff = batch[0]
+        .iter()
+        .zip(&single[0])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(diff < 1e-5, "padding leaked into a shorter row: {diff}");
+    let norm: f32 = single[0].iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-5);
+    let e = tower
+        .embed_texts(&[
+            "couch",
+            "sofa",
+            "settee",
+            "toilet",
+            "refrigerator",
+            "fridge",
+        ])
+        .unwrap();
+    assert!(
+        cosine(&e[0], &e[1]) > cosine(&e[0], &e[3]) + 0.2,
+        "couch ~ sofa more than toilet"
+    );
+    eprintln!(
+        "couch~settee {:.3}, couch~refrigerator {:.3}",
+        cosine(&e[0], &e[2]),
+        cosine(&e[0], &e[4])
+    );
+    assert!(
+        cosine(&e[4], &e[5]) > 0.6,
+        "refrigerator ~ fridge: {}",
+        cosine(&e[4], &e[5])
+    );
+    assert!(tower.embed_texts(&[]).is_err());
+}
