@@ -178,3 +178,23 @@ fn erf(x: f32) -> f32 {
         -v
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn erf_matches_known_values() {
+        for (x, want) in [
+            (0.0f32, 0.0f32),
+            (0.5, 0.520_499_9),
+            (1.0, 0.842_700_8),
+            (-2.0, -0.995_322_3),
+            (3.0, 0.999_977_9),
+        ] {
+            assert!(
+                (super::erf(x) - want).abs() < 1e-6,
+                "erf({x}) = {}",
+                super::erf(x)
+            );
+        }
+    }
+}

@@ -55,7 +55,8 @@ impl MiniLmConfig {
                 ),
             });
         }
-        if cfg.num_attention_heads == 0 || cfg.hidden_size % cfg.num_attention_heads != 0 {
+        if cfg.num_attention_heads == 0 || !cfg.hidden_size.is_multiple_of(cfg.num_attention_heads)
+        {
             return Err(Error::Weights {
                 path: path.into(),
                 msg: format!(
