@@ -465,3 +465,84 @@ fn walk_moves_in_small_steps_and_turns_on_free_cells() {
         "explores several rooms ({rooms_visited:?})"
     );
 }
+
+#[test]
+fn training_labels_follow_the_instance_images() {
+    use lernr::sim::dataset::{
+        caption, label_of, label_vocabulary, simulation_frame_labels, MIN_PATCH_PURITY,
+    };
+    assert_eq!(
+        caption(
+            Some(RoomKind::Kitchen),
+            &[
+                ObjectClass::Refrigerator,
+                ObjectClass::Oven,
+                ObjectClass::Cup
+            ]
+        ),
+        "a kitchen with a refrigerator, an oven and a cup"
+    );
+    assert_eq!(caption(Some(RoomKind::Hallway), &[]), "a hallway");
+    let vocab = label_vocabulary();
+    assert_eq!(vocab.len(), ObjectClass::ALL.len() + 3);
+    let (_dir, library) = tiny_library();
+    let sim = prepare(&library, &config(5, Split::Train, 240)).unwrap();
+    assert_eq!(
+        label_of(&sim.layout, ID_FLOOR).map(|l| vocab[l as usize].as_str()),
+        Some("floor")
+    );
+    assert_eq!(label_of(&sim.layout, ID_NONE), None);
+    let first = &sim.layout.objects[0];
+    assert_eq!(
+        label_of(&sim.layout, first.instance_id).map(|l| vocab[l as usize].clone()),
+        Some(first.class.phrase())
+    );
+    let (mut labelled, mut crops) = (0, 0);
+    for i in (0..sim.states.len()).step_by(6) {
+        let (frame, labels) = simulation_frame_labels(&sim, i, 8);
+        assert_eq!(labels.patch_labels.len(), 64);
+        let p = frame.width / 8;
+        for (k, label) in labels.patch_labels.iter().enumerate() {
+            let Some(label) = label else { continue };
+            labelled += 1;
+            let (gx, gy) = (k % 8, k / 8);
+            let agree = (gy * p..(gy + 1) * p)
+                .flat_map(|y| (gx * p..(gx + 1) * p).map(move |x| (x, y)))
+                .filter(|&(x, y)| {
+                    label_of(&sim.layout, frame.instance[y * frame.width + x]) == Some(*label)
+                })
+                .count();
+            assert!(
+                agree as f32 >= MIN_PATCH_PURITY * (p * p) as f32,
+                "patch {k} of frame {i}"
+            );
+        }
+        for crop in &labels.crops {
+            crops += 1;
+            let [x0, y0, x1, y1] = crop.bbox;
+            let inside = (y0..=y1)
+                .flat_map(|y| (x0..=x1).map(move |x| (x, y)))
+                .filter(|&(x, y)| frame.instance[y * frame.width + x] == crop.instance_id)
+                .count();
+            assert_eq!(
+                inside, crop.pixels,
+                "every pixel of the object lies in its box"
+            );
+            assert_eq!(
+                sim.layout.objects[crop.instance_id as usize - 1].class,
+                crop.class
+            );
+            assert!(
+                labels.caption.contains(&crop.class.phrase()),
+                "{} names {:?}",
+                labels.caption,
+                crop.class
+            );
+        }
+        assert!(labels.room.is_some(), "the camera stands in a room");
+    }
+    assert!(
+        labelled > 200 && crops > 5,
+        "{labelled} labelled patches, {crops} crops"
+    );
+}

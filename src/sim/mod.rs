@@ -7,6 +7,7 @@
 
 pub mod catalog;
 pub mod classes;
+pub mod dataset;
 pub mod layout;
 pub mod mesh;
 pub mod nav;
