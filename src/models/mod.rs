@@ -2,6 +2,7 @@
 //! from the authors' PyTorch checkpoints.
 
 pub mod checkpoint;
+pub mod household_vl;
 pub mod clip;
 pub mod clip_io;
 pub mod kernels;
