@@ -59,7 +59,9 @@ impl HouseholdImageTower {
     /// Tensors: `conv{i}.weight/bias`, `patch_proj.weight/bias` (1 × 1), `global_proj.weight/bias`.
     pub fn new(vb: VarBuilder, config: &HouseholdVlConfig) -> candle_core::Result<Self> {
         if config.channels.len() != config.strides.len() || config.channels.is_empty() {
-            candle_core::bail!("household VL config: channels and strides must have the same, non-zero length");
+            candle_core::bail!(
+                "household VL config: channels and strides must have the same, non-zero length"
+            );
         }
         let mut convs = Vec::new();
         let mut in_ch = 3;
@@ -73,7 +75,13 @@ impl HouseholdImageTower {
             in_ch = out_ch;
         }
         Ok(Self {
-            patch_proj: conv2d(in_ch, config.embed_dim, 1, Conv2dConfig::default(), vb.pp("patch_proj"))?,
+            patch_proj: conv2d(
+                in_ch,
+                config.embed_dim,
+                1,
+                Conv2dConfig::default(),
+                vb.pp("patch_proj"),
+            )?,
             global_proj: linear(in_ch, config.embed_dim, vb.pp("global_proj"))?,
             convs,
             config: config.clone(),

@@ -2,9 +2,9 @@
 //! from the authors' PyTorch checkpoints.
 
 pub mod checkpoint;
-pub mod household_vl;
 pub mod clip;
 pub mod clip_io;
+pub mod household_vl;
 pub mod kernels;
 pub mod layers;
 pub mod linear;
