@@ -233,6 +233,35 @@ enum Command {
         #[arg(long)]
         assets: Option<PathBuf>,
     },
+    /// Train the household vision-language image tower on simulated train-split scenes (feature `train`).
+    #[cfg(feature = "train")]
+    TrainVl {
+        /// Output weights (safetensors).
+        #[arg(short, long)]
+        output: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Number of training scenes (seeds 1000, 1001, …).
+        #[arg(long, default_value_t = 12)]
+        scenes: usize,
+        /// Walk length per scene; every third frame is used.
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+        #[arg(long, default_value_t = 4)]
+        epochs: usize,
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        #[arg(long, default_value_t = 2e-3)]
+        lr: f64,
+        /// Evaluation scenes of the eval split (seeds 5000, 5001, …).
+        #[arg(long, default_value_t = 4)]
+        eval_scenes: usize,
+        /// MiniLM folder.
+        #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
+        minilm: PathBuf,
+        #[arg(long)]
+        assets: Option<PathBuf>,
+    },
     /// List the simulator's object classes and how many catalogue models each has per split.
     Classes {
         /// Asset folder (as for `sim`).
@@ -382,6 +411,83 @@ fn run(command: Command) -> Result<()> {
             size,
             assets,
         } => simulate(seed, split, &output, frames, size, assets),
+        #[cfg(feature = "train")]
+        Command::TrainVl {
+            output,
+            seed,
+            scenes,
+            frames,
+            epochs,
+            batch,
+            lr,
+            eval_scenes,
+            minilm,
+            assets,
+        } => {
+            use lernr::sim::classes::Split;
+            use lernr::train::household::*;
+            let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+            let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+            let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
+            let model = lernr::models::household_vl::HouseholdVlConfig::default();
+            let device = candle_core::Device::Cpu;
+            let labels = label_embeddings(&text, &device)?;
+            let t0 = std::time::Instant::now();
+            let data = |split, first_seed, scenes| DataConfig {
+                split,
+                first_seed,
+                scenes,
+                frames_per_scene: frames,
+                frame_stride: 3,
+            };
+            let (train_frames, train_crops) =
+                collect_samples(&library, &data(Split::Train, 1000, scenes), &model)?;
+            let (eval_frames, eval_crops) =
+                collect_samples(&library, &data(Split::Eval, 5000, eval_scenes), &model)?;
+            println!(
+                "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
+                train_frames.len(),
+                train_crops.len(),
+                eval_frames.len(),
+                eval_crops.len(),
+                t0.elapsed().as_secs_f64()
+            );
+            let cfg = TrainConfig {
+                seed,
+                epochs,
+                batch,
+                learning_rate: lr,
+            };
+            let steps = epochs * (train_frames.len() + train_crops.len()).div_ceil(batch);
+            let bar = progress(steps as u64, "training");
+            let t1 = std::time::Instant::now();
+            let (vm, tower) = train(
+                &train_frames,
+                &train_crops,
+                &labels,
+                &model,
+                &cfg,
+                &|epoch, _step, loss| {
+                    bar.inc(1);
+                    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                },
+            )?;
+            bar.finish_and_clear();
+            println!(
+                "trained {steps} steps in {:.0} s",
+                t1.elapsed().as_secs_f64()
+            );
+            save(&vm, &output)?;
+            let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
+            println!(
+                "eval: crop top-1 {:.3}, patch accuracy {:.3}",
+                acc.crop_top1, acc.patch
+            );
+            for (name, cc, ct, pc, pt) in &acc.per_class {
+                println!("  {name:<16} crops {cc:>4}/{ct:<4} patches {pc:>5}/{pt:<5}");
+            }
+            Ok(())
+        }
         Command::Classes { assets } => {
             let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
             let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;

@@ -16,6 +16,8 @@ pub mod models;
 pub mod query;
 pub mod render;
 pub mod sim;
+#[cfg(feature = "train")]
+pub mod train;
 pub mod trajectory;
 pub mod viz;
 

@@ -1,0 +1,322 @@
+//! Trains [`HouseholdImageTower`] on simulated `train`-split frames against frozen all-MiniLM-L6-v2 text
+//! embeddings, and evaluates it on `eval`-split scenes.
+//!
+//! Losses: per patch, cross-entropy of `τ · cos(patch, label)` over the label vocabulary (object classes and
+//! surfaces, [`crate::sim::dataset::label_vocabulary`]), on labelled patches; per object crop (resized to the
+//! input size), cross-entropy of `τ · cos(global, class)` over the object classes. Augmentation: horizontal
+//! flips (labels flipped too) and, for half of the images, RNR-render-like degradation (down to 64 px and back).
+
+use candle_core::{DType, Device, Tensor, D};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+
+use crate::error::{Error, Result};
+use crate::imageops::resize_bilinear;
+use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
+use crate::models::minilm::MiniLmTextTower;
+use crate::sim::catalog::AssetLibrary;
+use crate::sim::classes::{ObjectClass, Split};
+use crate::sim::dataset::{label_prompt, label_vocabulary, simulation_frame_labels};
+use crate::sim::rng::SimRng;
+use crate::sim::scene::{prepare, SimConfig};
+
+/// Logit scale of the cosine losses.
+pub const LOGIT_SCALE: f64 = 20.0;
+
+/// One training or evaluation image: `[3, S, S]` RGB in [0, 1] and its targets.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub rgb: Vec<f32>,
+    /// Row-major grid labels (frames), empty for crops.
+    pub patch_labels: Vec<Option<u16>>,
+    /// Object class index (crops).
+    pub class: Option<u16>,
+}
+
+/// Where the samples come from.
+#[derive(Debug, Clone, Copy)]
+pub struct DataConfig {
+    pub split: Split,
+    pub first_seed: u64,
+    pub scenes: usize,
+    pub frames_per_scene: usize,
+    /// Keep every n-th frame of each walk.
+    pub frame_stride: usize,
+}
+
+fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
+    let [x0, y0, x1, y1] = bbox;
+    // A square box around the object, with a margin, clamped to the frame.
+    let (cx, cy) = ((x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0);
+    let half = (((x1 - x0).max(y1 - y0) as f64) * 0.6 + 4.0).min(size as f64 / 2.0);
+    let bx0 = (cx - half).clamp(0.0, size as f64 - 2.0 * half).round() as usize;
+    let by0 = (cy - half).clamp(0.0, size as f64 - 2.0 * half).round() as usize;
+    let side = ((2.0 * half).round() as usize).clamp(2, size - bx0.max(by0));
+    let mut crop = vec![0f32; 3 * side * side];
+    for c in 0..3 {
+        for y in 0..side {
+            for x in 0..side {
+                crop[(c * side + y) * side + x] = rgb[(c * size + by0 + y) * size + bx0 + x];
+            }
+        }
+    }
+    resize_bilinear(&crop, 3, side, side, out, out)
+}
+
+/// Renders the scenes and collects frame samples (with patch labels) and object-crop samples.
+pub fn collect_samples(
+    library: &AssetLibrary,
+    data: &DataConfig,
+    model: &HouseholdVlConfig,
+) -> Result<(Vec<Sample>, Vec<Sample>)> {
+    let size = model.image_size;
+    let grid = model.grid();
+    let (mut frames, mut crops) = (Vec::new(), Vec::new());
+    for s in 0..data.scenes {
+        let mut cfg = SimConfig {
+            seed: data.first_seed + s as u64,
+            split: data.split,
+            size_px: size as u32,
+            ..SimConfig::default()
+        };
+        cfg.walk.frames = data.frames_per_scene;
+        let sim = prepare(library, &cfg)?;
+        for i in (0..sim.states.len()).step_by(data.frame_stride.max(1)) {
+            let (frame, labels) = simulation_frame_labels(&sim, i, grid);
+            let rgb = crate::sim::scene::to_rgbd(&frame).rgb;
+            for crop in &labels.crops {
+                let class = ObjectClass::ALL
+                    .iter()
+                    .position(|c| *c == crop.class)
+                    .map(|p| p as u16);
+                crops.push(Sample {
+                    rgb: crop_resized(&rgb, size, crop.bbox, size),
+                    patch_labels: Vec::new(),
+                    class,
+                });
+            }
+            frames.push(Sample {
+                rgb,
+                patch_labels: labels.patch_labels,
+                class: None,
+            });
+        }
+    }
+    Ok((frames, crops))
+}
+
+/// L2-normalised MiniLM embeddings of the label prompts (`[labels, 384]`) — rows 0..20 are the object classes.
+pub fn label_embeddings(text: &MiniLmTextTower, device: &Device) -> Result<Tensor> {
+    let prompts: Vec<String> = label_vocabulary().iter().map(|l| label_prompt(l)).collect();
+    let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+    let rows = text.embed_texts(&refs)?;
+    let flat: Vec<f32> = rows.concat();
+    Ok(Tensor::from_vec(flat, (rows.len(), rows[0].len()), device)?)
+}
+
+fn normalize(x: &Tensor) -> candle_core::Result<Tensor> {
+    x.broadcast_div(&x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-6)?)
+}
+
+/// Patch logits `[B·g², labels]` and global logits `[B, classes]`.
+fn logits(
+    tower: &HouseholdImageTower,
+    pixels: &Tensor,
+    labels: &Tensor,
+) -> candle_core::Result<(Tensor, Tensor)> {
+    let (patches, global) = tower.forward(&tower.normalize(pixels)?)?;
+    let (b, e, g, _) = patches.dims4()?;
+    let p = normalize(&patches.permute((0, 2, 3, 1))?.reshape((b * g * g, e))?)?;
+    let patch_logits = (p.matmul(&labels.t()?)? * LOGIT_SCALE)?;
+    let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
+    let global_logits = (normalize(&global)?.matmul(&classes.t()?)? * LOGIT_SCALE)?;
+    Ok((patch_logits, global_logits))
+}
+
+/// Training settings.
+#[derive(Debug, Clone, Copy)]
+pub struct TrainConfig {
+    pub seed: u64,
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+}
+
+fn augment(
+    sample: &Sample,
+    size: usize,
+    grid: usize,
+    rng: &mut SimRng,
+) -> (Vec<f32>, Vec<Option<u16>>) {
+    let mut rgb = sample.rgb.clone();
+    let mut labels = sample.patch_labels.clone();
+    if rng.chance(0.5) {
+        for c in 0..3 {
+            for y in 0..size {
+                rgb[(c * size + y) * size..(c * size + y + 1) * size].reverse();
+            }
+        }
+        for row in labels.chunks_mut(grid) {
+            row.reverse();
+        }
+    }
+    if rng.chance(0.5) {
+        let small = resize_bilinear(&rgb, 3, size, size, size / 2, size / 2);
+        rgb = resize_bilinear(&small, 3, size / 2, size / 2, size, size);
+    }
+    let gain = rng.range(0.8, 1.2) as f32;
+    rgb.iter_mut()
+        .for_each(|v| *v = (*v * gain).clamp(0.0, 1.0));
+    (rgb, labels)
+}
+
+/// Trains a tower from scratch; `progress(epoch, step, loss)` after every step. Returns the trained variables.
+pub fn train(
+    frames: &[Sample],
+    crops: &[Sample],
+    labels: &Tensor,
+    model: &HouseholdVlConfig,
+    cfg: &TrainConfig,
+    progress: &dyn Fn(usize, usize, f32),
+) -> Result<(VarMap, HouseholdImageTower)> {
+    let device = labels.device().clone();
+    let vm = VarMap::new();
+    let tower = HouseholdImageTower::new(VarBuilder::from_varmap(&vm, DType::F32, &device), model)?;
+    let mut opt = AdamW::new(
+        vm.all_vars(),
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: 1e-4,
+            ..Default::default()
+        },
+    )?;
+    let (size, grid) = (model.image_size, model.grid());
+    let mut rng = SimRng::new(cfg.seed, 7);
+    // Frames and crops interleaved: each batch mixes both.
+    let mut order: Vec<(bool, usize)> = (0..frames.len())
+        .map(|i| (true, i))
+        .chain((0..crops.len()).map(|i| (false, i)))
+        .collect();
+    let total_steps = cfg.epochs * order.len().div_ceil(cfg.batch);
+    let mut step = 0;
+    for epoch in 0..cfg.epochs {
+        rng.shuffle(&mut order);
+        for chunk in order.chunks(cfg.batch) {
+            // Cosine learning-rate decay.
+            let lr = cfg.learning_rate
+                * 0.5
+                * (1.0 + (std::f64::consts::PI * step as f64 / total_steps as f64).cos());
+            opt.set_learning_rate(lr);
+            let mut pixels = Vec::with_capacity(chunk.len() * 3 * size * size);
+            let (mut patch_rows, mut patch_targets) = (Vec::new(), Vec::new());
+            let (mut crop_rows, mut crop_targets) = (Vec::new(), Vec::new());
+            for (b, &(is_frame, i)) in chunk.iter().enumerate() {
+                let sample = if is_frame { &frames[i] } else { &crops[i] };
+                let (rgb, labels_aug) = augment(sample, size, grid, &mut rng);
+                pixels.extend_from_slice(&rgb);
+                if is_frame {
+                    for (k, l) in labels_aug.iter().enumerate() {
+                        if let Some(l) = l {
+                            patch_rows.push((b * grid * grid + k) as u32);
+                            patch_targets.push(*l as u32);
+                        }
+                    }
+                } else if let Some(c) = sample.class {
+                    crop_rows.push(b as u32);
+                    crop_targets.push(c as u32);
+                }
+            }
+            let x = Tensor::from_vec(pixels, (chunk.len(), 3, size, size), &device)?;
+            let (patch_logits, global_logits) = logits(&tower, &x, labels)?;
+            let mut loss = Tensor::zeros((), DType::F32, &device)?;
+            if !patch_rows.is_empty() {
+                let rows = Tensor::from_vec(patch_rows.clone(), patch_rows.len(), &device)?;
+                let t = Tensor::from_vec(patch_targets, patch_rows.len(), &device)?;
+                loss = (loss
+                    + candle_nn::loss::cross_entropy(&patch_logits.index_select(&rows, 0)?, &t)?)?;
+            }
+            if !crop_rows.is_empty() {
+                let rows = Tensor::from_vec(crop_rows.clone(), crop_rows.len(), &device)?;
+                let t = Tensor::from_vec(crop_targets, crop_rows.len(), &device)?;
+                loss = (loss
+                    + candle_nn::loss::cross_entropy(&global_logits.index_select(&rows, 0)?, &t)?)?;
+            }
+            opt.backward_step(&loss)?;
+            progress(epoch, step, loss.to_scalar::<f32>()?);
+            step += 1;
+        }
+    }
+    Ok((vm, tower))
+}
+
+/// Accuracy figures on a sample set.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Accuracy {
+    /// Top-1 of object crops over the object classes.
+    pub crop_top1: f64,
+    /// Argmax label of labelled patches.
+    pub patch: f64,
+    /// Per object class: (crop correct, crop total, patch correct, patch total).
+    pub per_class: Vec<(String, usize, usize, usize, usize)>,
+}
+
+/// Zero-shot accuracy against label embeddings (`labels` may come from other words than training's).
+pub fn evaluate(
+    tower: &HouseholdImageTower,
+    frames: &[Sample],
+    crops: &[Sample],
+    labels: &Tensor,
+) -> Result<Accuracy> {
+    let size = tower.config.image_size;
+    let n_classes = ObjectClass::ALL.len();
+    let mut per = vec![(0usize, 0usize, 0usize, 0usize); labels.dim(0)?];
+    let device = labels.device().clone();
+    for chunk in frames.chunks(32) {
+        let px: Vec<f32> = chunk.iter().flat_map(|s| s.rgb.iter().copied()).collect();
+        let x = Tensor::from_vec(px, (chunk.len(), 3, size, size), &device)?;
+        let (patch_logits, _) = logits(tower, &x, labels)?;
+        let pred: Vec<u32> = patch_logits.argmax(D::Minus1)?.to_vec1()?;
+        let g2 = tower.config.grid() * tower.config.grid();
+        for (b, s) in chunk.iter().enumerate() {
+            for (k, l) in s.patch_labels.iter().enumerate() {
+                if let Some(l) = l {
+                    per[*l as usize].3 += 1;
+                    per[*l as usize].2 += (pred[b * g2 + k] == *l as u32) as usize;
+                }
+            }
+        }
+    }
+    for chunk in crops.chunks(32) {
+        let px: Vec<f32> = chunk.iter().flat_map(|s| s.rgb.iter().copied()).collect();
+        let x = Tensor::from_vec(px, (chunk.len(), 3, size, size), &device)?;
+        let (_, global_logits) = logits(tower, &x, labels)?;
+        let pred: Vec<u32> = global_logits.argmax(D::Minus1)?.to_vec1()?;
+        for (s, p) in chunk.iter().zip(pred) {
+            if let Some(c) = s.class {
+                per[c as usize].1 += 1;
+                per[c as usize].0 += (p == c as u32) as usize;
+            }
+        }
+    }
+    let (cc, ct, pc, pt) = per.iter().fold((0, 0, 0, 0), |a, p| {
+        (a.0 + p.0, a.1 + p.1, a.2 + p.2, a.3 + p.3)
+    });
+    let vocab = label_vocabulary();
+    Ok(Accuracy {
+        crop_top1: cc as f64 / ct.max(1) as f64,
+        patch: pc as f64 / pt.max(1) as f64,
+        per_class: per
+            .iter()
+            .enumerate()
+            .take(n_classes + 3)
+            .map(|(i, p)| (vocab[i].clone(), p.0, p.1, p.2, p.3))
+            .collect(),
+    })
+}
+
+/// Saves the trained tower's variables as safetensors.
+pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
+    vm.save(path).map_err(|e| Error::Weights {
+        path: path.into(),
+        msg: format!("cannot save: {e}"),
+    })
+}

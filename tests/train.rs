@@ -1,0 +1,103 @@
+//! Household VL training (feature `train`): samples from simulated frames, a short training run lowers the loss,
+//! and the saved weights load into the inference tower with identical outputs.
+#![cfg(feature = "train")]
+
+mod common;
+
+use candle_core::{DType, Device, Tensor, D};
+use candle_nn::VarBuilder;
+use lernr::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
+use lernr::sim::catalog::AssetLibrary;
+use lernr::sim::classes::Split;
+use lernr::sim::dataset::label_vocabulary;
+use lernr::train::household::{collect_samples, evaluate, save, train, DataConfig, TrainConfig};
+
+#[test]
+fn short_training_lowers_the_loss_and_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(dir.path());
+    let library = AssetLibrary::open(dir.path()).unwrap();
+    let model = HouseholdVlConfig {
+        image_size: 64,
+        channels: vec![8, 16, 16, 16],
+        strides: vec![2, 2, 2, 1],
+        embed_dim: 32,
+        ..HouseholdVlConfig::default()
+    };
+    let data = DataConfig {
+        split: Split::Train,
+        first_seed: 1,
+        scenes: 1,
+        frames_per_scene: 80,
+        frame_stride: 4,
+    };
+    let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
+    assert_eq!(frames.len(), 20);
+    assert!(frames
+        .iter()
+        .all(|f| f.rgb.len() == 3 * 64 * 64 && f.patch_labels.len() == 64));
+    assert!(crops
+        .iter()
+        .all(|c| c.class.is_some() && c.rgb.len() == 3 * 64 * 64));
+    let device = Device::Cpu;
+    let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), 32), &device).unwrap();
+    let labels = labels
+        .broadcast_div(
+            &labels
+                .sqr()
+                .unwrap()
+                .sum_keepdim(D::Minus1)
+                .unwrap()
+                .sqrt()
+                .unwrap(),
+        )
+        .unwrap();
+    let losses = std::sync::Mutex::new(Vec::new());
+    let cfg = TrainConfig {
+        seed: 3,
+        epochs: 6,
+        batch: 8,
+        learning_rate: 3e-3,
+    };
+    let (vm, tower) = train(&frames, &crops, &labels, &model, &cfg, &|_, _, l| {
+        losses.lock().unwrap().push(l)
+    })
+    .unwrap();
+    let losses = losses.into_inner().unwrap();
+    let k = 4.min(losses.len() / 2);
+    let first: f32 = losses[..k].iter().sum::<f32>() / k as f32;
+    let last: f32 = losses[losses.len() - k..].iter().sum::<f32>() / k as f32;
+    assert!(last < first, "loss {first} -> {last}");
+    let acc = evaluate(&tower, &frames, &crops, &labels).unwrap();
+    assert!((0.0..=1.0).contains(&acc.patch) && (0.0..=1.0).contains(&acc.crop_top1));
+
+    // Saved weights load into the inference tower: same outputs.
+    let path = dir.path().join("hvl.safetensors");
+    save(&vm, &path).unwrap();
+    // SAFETY: read-only map of the file just written.
+    let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&path], DType::F32, &device) }.unwrap();
+    let loaded = HouseholdImageTower::new(vb, &model).unwrap();
+    let x = Tensor::rand(0f32, 1.0, (2, 3, 64, 64), &device).unwrap();
+    let (a, ga) = tower.forward(&tower.normalize(&x).unwrap()).unwrap();
+    let (b, gb) = loaded.forward(&loaded.normalize(&x).unwrap()).unwrap();
+    let diff = (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    let gdiff = (ga - gb)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(
+        diff == 0.0 && gdiff == 0.0,
+        "training and inference towers differ: {diff} {gdiff}"
+    );
+}
