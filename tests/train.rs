@@ -80,22 +80,12 @@ fn short_training_lowers_the_loss_and_round_trips() {
     let x = Tensor::rand(0f32, 1.0, (2, 3, 64, 64), &device).unwrap();
     let (a, ga) = tower.forward(&tower.normalize(&x).unwrap()).unwrap();
     let (b, gb) = loaded.forward(&loaded.normalize(&x).unwrap()).unwrap();
-    let diff = (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
-    let gdiff = (ga - gb)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let max_abs_diff = |p: Tensor, q: Tensor| -> f32 {
+        (p - q)
+            .and_then(|d| d.abs()?.max_all()?.to_scalar::<f32>())
+            .unwrap()
+    };
+    let (diff, gdiff) = (max_abs_diff(a, b), max_abs_diff(ga, gb));
     assert!(
         diff == 0.0 && gdiff == 0.0,
         "training and inference towers differ: {diff} {gdiff}"
