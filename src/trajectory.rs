@@ -260,11 +260,7 @@ impl Trajectory {
 
 /// Loads a 16-bit instance-id PNG as row-major ids.
 pub fn load_instance_png(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
-    let img = image::open(path).map_err(|e| Error::Frame {
-        index: 0,
-        path: path.to_path_buf(),
-        msg: format!("cannot read instance PNG: {e}"),
-    })?;
+    let img = image::open(path).map_err(|e| crate::imageops::image_error(path, e))?;
     let img = img.into_luma16();
     let (w, h) = img.dimensions();
     Ok((w as usize, h as usize, img.into_raw()))

@@ -358,30 +358,27 @@ fn sim_then_build_through_the_cli() {
 
     // Bad input: no assets, an unknown split.
     let empty = tempfile::tempdir().unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(["sim", "-o", s, "--assets", empty.path().to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("fetch-assets.sh"),
-        "{err}"
+    let fails_with = |args: &[&str], message: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(message),
+            "lernr {args:?}: {err}"
+        );
+    };
+    fails_with(
+        &["sim", "-o", s, "--assets", empty.path().to_str().unwrap()],
+        "fetch-assets.sh",
     );
-    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(["sim", "-o", s, "--split", "test", "--assets", a])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("unknown split"),
-        "{err}"
+    fails_with(
+        &["sim", "-o", s, "--split", "test", "--assets", a],
+        "unknown split",
     );
-    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(["sim", "-o", s, "--frames", "0", "--assets", a])
-        .output()
-        .unwrap();
-    assert!(
-        !out.status.success()
-            && String::from_utf8_lossy(&out.stderr).contains("at least one frame")
+    fails_with(
+        &["sim", "-o", s, "--frames", "0", "--assets", a],
+        "at least one frame",
     );
 }

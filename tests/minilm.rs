@@ -1,31 +1,22 @@
 //! all-MiniLM-L6-v2 text tower: parity with candle-transformers' independent BERT on the same weights, and the
 //! sentence-embedding behaviour the household model relies on.
 
+mod common;
+
 use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use lernr::models::minilm::MiniLmTextTower;
 
-/// `$LERNR_MINILM`, else `models/minilm` (scripts/fetch-minilm.sh). Skips outside CI when missing; fails under CI.
+/// `$LERNR_MINILM`, else `models/minilm` (scripts/fetch-minilm.sh).
 fn minilm_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("LERNR_MINILM")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/minilm"));
-    if dir.join("model.safetensors").is_file() {
-        return Some(dir);
-    }
-    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!(
-            "{} is missing: .ci/run must fetch it (scripts/fetch-minilm.sh)",
-            dir.display()
-        );
-    }
-    eprintln!(
-        "skipping: no MiniLM in {} (run scripts/fetch-minilm.sh)",
-        dir.display()
-    );
-    None
+    common::model_dir(
+        "LERNR_MINILM",
+        "models/minilm",
+        "model.safetensors",
+        "run scripts/fetch-minilm.sh",
+    )
 }
 
 fn cosine(a: &[f32], b: &[f32]) -> f32 {

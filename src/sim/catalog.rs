@@ -93,8 +93,7 @@ pub fn default_assets_dir() -> PathBuf {
 pub fn parse_properties(text: &str) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
     let mut logical = String::new();
-    let mut lines = text.lines();
-    while let Some(line) = lines.next() {
+    for line in text.lines() {
         let trimmed = line.trim_start();
         if logical.is_empty()
             && (trimmed.is_empty() || trimmed.starts_with('#') || trimmed.starts_with('!'))
@@ -109,7 +108,6 @@ pub fn parse_properties(text: &str) -> BTreeMap<String, String> {
         }
         logical.push_str(trimmed);
         let entry = std::mem::take(&mut logical);
-        let _ = &mut lines;
         let (key, value) = split_property(&entry);
         out.insert(unescape(key), unescape(value.trim_start()));
     }

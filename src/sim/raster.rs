@@ -339,30 +339,18 @@ pub fn render(
     };
     let mut camera_vertices: Vec<[f32; 3]> = Vec::new();
     for inst in &world.instances {
-        // Model → camera, composed in f64 then rounded.
-        let m = &inst.world_from_model;
-        let wm = Matrix4::new(
-            m[0][0] as f64,
-            m[0][1] as f64,
-            m[0][2] as f64,
-            m[0][3] as f64,
-            m[1][0] as f64,
-            m[1][1] as f64,
-            m[1][2] as f64,
-            m[1][3] as f64,
-            m[2][0] as f64,
-            m[2][1] as f64,
-            m[2][2] as f64,
-            m[2][3] as f64,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let cm = world_to_camera * wm;
         if !box_visible(&world_to_camera, inst, &target) {
             continue;
         }
+        // Model → camera, composed in f64 then rounded.
+        let m = &inst.world_from_model;
+        let mut wm = Matrix4::<f64>::identity();
+        for (row, values) in m.iter().enumerate() {
+            for (col, v) in values.iter().enumerate() {
+                wm[(row, col)] = *v as f64;
+            }
+        }
+        let cm = world_to_camera * wm;
         let c: [[f32; 4]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| cm[(r, k)] as f32));
         camera_vertices.clear();
         camera_vertices.extend(inst.mesh.positions.iter().map(|p| {

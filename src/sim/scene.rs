@@ -207,6 +207,8 @@ pub fn write_simulation(
     let mut writer = TrajectoryWriter::create(dir, intrinsics, DEPTH_SCALE)?;
     let mut render_seconds = 0.0;
     let chunk = 32;
+    let picks = sheet_picks(sim.states.len(), 8);
+    let mut sheet_frames = Vec::with_capacity(picks.len());
     for start in (0..sim.states.len()).step_by(chunk) {
         let end = (start + chunk).min(sim.states.len());
         let t0 = Instant::now();
@@ -219,6 +221,13 @@ pub fn write_simulation(
             let pose = sim.states[start + k].camera_to_world(sim.config.walk.camera_height_m);
             writer.push_with_instance(&to_rgbd(frame), &pose, Some(&frame.instance))?;
         }
+        sheet_frames.extend(
+            frames
+                .into_iter()
+                .enumerate()
+                .filter(|(k, _)| picks.contains(&(start + k)))
+                .map(|(_, f)| f),
+        );
         progress(end);
     }
     writer.finish()?;
@@ -226,16 +235,14 @@ pub fn write_simulation(
     let text =
         serde_json::to_string_pretty(&json).map_err(|e| Error::InvalidArgument(e.to_string()))?;
     crate::fsutil::write_atomic(&dir.join("scene.json"), text.as_bytes())?;
-    let sheet = frames_sheet(sim, 8);
     let sheet_path = dir.join("frames.png");
-    sheet.save(&sheet_path).map_err(|e| {
-        Error::InvalidArgument(format!("cannot write {}: {e}", sheet_path.display()))
-    })?;
-    let picture = scene_picture(sim);
+    frames_sheet(&sheet_frames, sim.config.max_depth_m)
+        .save(&sheet_path)
+        .map_err(|e| crate::imageops::image_error(&sheet_path, e))?;
     let png = dir.join("scene.png");
-    picture
+    scene_picture(sim)
         .save(&png)
-        .map_err(|e| Error::InvalidArgument(format!("cannot write {}: {e}", png.display())))?;
+        .map_err(|e| crate::imageops::image_error(&png, e))?;
     let frames = sim.states.len();
     Ok(SimReport {
         frames,
@@ -280,7 +287,7 @@ struct Attribution {
 }
 
 #[derive(Serialize)]
-struct GridJson<'a> {
+struct GridJson {
     cell_m: f64,
     robot_radius_m: f64,
     rows: usize,
@@ -289,8 +296,6 @@ struct GridJson<'a> {
     origin_m: [f64; 2],
     /// One string per row (z), `.` navigable, `#` blocked.
     cells: Vec<String>,
-    #[serde(skip)]
-    _grid: std::marker::PhantomData<&'a ()>,
 }
 
 #[derive(Serialize)]
@@ -305,7 +310,7 @@ struct SceneJson<'a> {
     rooms: &'a [super::layout::Room],
     doors: &'a [super::layout::Door],
     objects: Vec<ObjectJson>,
-    navigable_grid: GridJson<'a>,
+    navigable_grid: GridJson,
     trajectory: &'static str,
     agent_states: &'a [AgentState],
     attributions: Vec<Attribution>,
@@ -404,7 +409,6 @@ fn scene_json(sim: &Simulation) -> SceneJson<'_> {
             cols: sim.grid.cols,
             origin_m: [0.0, 0.0],
             cells: sim.grid.rows_text(),
-            _grid: std::marker::PhantomData,
         },
         trajectory: crate::trajectory::TRAJECTORY_FILE,
         agent_states: &sim.states,
@@ -449,24 +453,29 @@ pub fn instance_colour(id: u16) -> [u8; 3] {
     }
 }
 
-/// `count` frames evenly spread over the walk, in three rows: RGB, depth (near = bright) and instance ids.
-pub fn frames_sheet(sim: &Simulation, count: usize) -> image::RgbImage {
-    let n = sim.states.len();
+/// Which frames of an `n`-frame walk the preview sheet shows: `count` evenly spread, first and last included.
+pub fn sheet_picks(n: usize, count: usize) -> Vec<usize> {
     let count = count.min(n).max(1);
-    let picks: Vec<usize> = (0..count)
-        .map(|k| k * (n - 1) / count.saturating_sub(1).max(1))
-        .collect();
-    let frames: Vec<RenderedFrame> = picks.par_iter().map(|&i| sim.render_frame(i)).collect();
-    let (w, h) = (frames[0].width as u32, frames[0].height as u32);
+    (0..count)
+        .map(|k| k * n.saturating_sub(1) / count.saturating_sub(1).max(1))
+        .collect()
+}
+
+/// Frames (e.g. those of [`sheet_picks`]) in three rows: RGB, depth (near = bright) and instance ids.
+pub fn frames_sheet(frames: &[RenderedFrame], max_depth: f32) -> image::RgbImage {
+    let count = frames.len().max(1);
+    let Some(first) = frames.first() else {
+        return image::RgbImage::new(1, 1);
+    };
+    let (w, h) = (first.width as u32, first.height as u32);
     let mut tiles = Vec::new();
-    let max_depth = sim.config.max_depth_m;
-    for f in &frames {
+    for f in frames {
         tiles.push(image::RgbImage::from_fn(w, h, |x, y| {
             let c = f.rgb[(y * w + x) as usize];
             image::Rgb(to_u8(c, 0.0))
         }));
     }
-    for f in &frames {
+    for f in frames {
         tiles.push(image::RgbImage::from_fn(w, h, |x, y| {
             let d = f.depth_m[(y * w + x) as usize];
             if d <= 0.0 {
@@ -476,7 +485,7 @@ pub fn frames_sheet(sim: &Simulation, count: usize) -> image::RgbImage {
             }
         }));
     }
-    for f in &frames {
+    for f in frames {
         tiles.push(image::RgbImage::from_fn(w, h, |x, y| {
             image::Rgb(instance_colour(f.instance[(y * w + x) as usize]))
         }));

@@ -8,7 +8,7 @@ use crate::error::Result;
 
 use super::catalog::AssetLibrary;
 use super::classes::Vocabulary;
-use super::layout::{Layout, SurfaceStyle, WALL_HALF_THICKNESS_M};
+use super::layout::{Layout, SurfaceStyle};
 use super::mesh::{load_furniture_mesh, Material, Mesh, TextureCache};
 use super::raster::{Instance, World, ID_CEILING, ID_FLOOR, ID_WALL};
 
@@ -47,7 +47,6 @@ pub fn build_world(
     meshes: &mut MeshCache,
 ) -> Result<World> {
     let mut instances = Vec::new();
-    let t = WALL_HALF_THICKNESS_M as f32;
     for (ri, room) in layout.rooms.iter().enumerate() {
         // Floor: the room plus the wall band under its walls (door thresholds are covered from both sides).
         let mut floor = Mesh::default();
@@ -90,7 +89,6 @@ pub fn build_world(
             let hi = [w.max[0] as f32, w.max[1] as f32, w.max[2] as f32];
             walls.push_box(lo, hi, rep, 0);
         }
-        let _ = t;
         if !walls.triangles.is_empty() {
             instances.push(Instance::new(ID_WALL, Arc::new(walls), 0.0, [0.0; 3]));
         }

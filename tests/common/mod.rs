@@ -25,6 +25,25 @@ pub fn shared_dir() -> Option<PathBuf> {
     None
 }
 
+/// A model folder the tests need: `$env_var`, else `default` under the checkout, when `marker` is in it. Returns
+/// `None` (the caller skips, saying so) when it is missing outside CI; under CI (`CI=true`) a missing folder fails.
+pub fn model_dir(env_var: &str, default: &str, marker: &str, fetch_hint: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os(env_var)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(default));
+    if dir.join(marker).is_file() {
+        return Some(dir);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!(
+            "{} is missing: .ci/run must fetch it ({fetch_hint})",
+            dir.display()
+        );
+    }
+    eprintln!("skipping: nothing in {} ({fetch_hint})", dir.display());
+    None
+}
+
 /// A fixture's tensors as f32 vectors with shapes.
 pub struct Fixture {
     pub tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
