@@ -77,7 +77,7 @@ fn benches(c: &mut Criterion) {
     let negs: Vec<Vec<f32>> = (1..5).map(unit).collect();
     let vl = map.vl.as_ref().unwrap();
     c.bench_function("score_128x128x512_4neg", |b| {
-        b.iter(|| score_cells(vl, &q, &negs, ScoreMode::Joint).unwrap())
+        b.iter(|| score_cells(vl, &q, &negs, ScoreMode::Joint, lernr::query::JOINT_SCALE).unwrap())
     });
 }
 

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lernr::geometry::pose::{yaw_of, PoseArg};
 use lernr::geometry::GridSpec;
 use lernr::map::{load_map, save_map, FusionMode, LatentMap, MapBuilder, NavConfig, VlMode};
-use lernr::models::vl::{ClipVl, VisionLanguage};
+use lernr::models::vl::{VisionLanguage, VlSource};
 use lernr::models::RnrModel;
 use lernr::query::{QueryConfig, QueryResult, ScoreMode, Searcher};
 use lernr::render::render_view;
@@ -58,11 +58,20 @@ enum ScoreArg {
     Pairwise,
 }
 
+/// Which vision-language model: lernr's household model by default, CLIP with --clip.
 #[derive(clap::Args, Clone)]
 struct ClipArgs {
     /// CLIP model folder (model.safetensors, config.json, tokenizer.json) — Hugging Face CLIPModel layout.
+    /// Without it, lernr's household model is used.
     #[arg(long = "clip")]
     clip_dir: Option<PathBuf>,
+    /// Household model folder (image_tower.safetensors, config.json); default models/household-vl, or the
+    /// folder recorded in the map.
+    #[arg(long)]
+    household: Option<PathBuf>,
+    /// all-MiniLM-L6-v2 folder (the household model's text tower).
+    #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
+    minilm: PathBuf,
     /// CLIP tokenizer.json, when the model folder has none.
     #[arg(long)]
     tokenizer: Option<PathBuf>,
@@ -132,9 +141,12 @@ enum Command {
         robot_height: f64,
         #[command(flatten)]
         clip: ClipArgs,
-        /// How vision-language codes enter the map (with --clip).
+        /// How vision-language codes enter the map.
         #[arg(long, value_enum, default_value_t = VlModeArg::Global)]
         vl_mode: VlModeArg,
+        /// Build RNR-Map codes only (no language search).
+        #[arg(long)]
+        no_vl: bool,
     },
     /// Find things on a map by words ("couch"; "chair, couch" searches in order) or by a picture.
     Query {
@@ -168,7 +180,7 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Embed texts or images with CLIP, to debug prompts.
+    /// Embed texts or images with the vision-language model (household by default, CLIP with --clip), to debug prompts.
     #[command(subcommand)]
     Clip(ClipCommand),
     /// Render RGB (and depth) of a pose from a map.
@@ -233,6 +245,42 @@ enum Command {
         #[arg(long)]
         assets: Option<PathBuf>,
     },
+    /// Evaluate object-goal search on simulated apartments like Le-RNR-Map's Table 1: success and
+    /// distance-to-success of the map query (with and without negatives) and of baselines.
+    Eval {
+        /// Number of scenes (seeds SEED, SEED + 1, …).
+        #[arg(long, default_value_t = 10)]
+        scenes: usize,
+        #[arg(long, default_value_t = 7000)]
+        seed: u64,
+        /// Furniture models: eval (held out from training) or train.
+        #[arg(long, default_value = "eval")]
+        split: lernr::sim::classes::Split,
+        /// Walk length per scene.
+        #[arg(long, default_value_t = 500)]
+        frames: usize,
+        /// RNR-Map weights (as for build).
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[command(flatten)]
+        clip: ClipArgs,
+        #[arg(long, value_enum, default_value_t = VlModeArg::Dense)]
+        vl_mode: VlModeArg,
+        /// Negative prompts of the map query, comma-separated.
+        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        negatives: String,
+        #[arg(long, value_enum, default_value_t = ScoreArg::Joint)]
+        score: ScoreArg,
+        /// Scenes evaluated at the same time (memory: ~0.5 GB each).
+        #[arg(long, default_value_t = 2)]
+        parallel: usize,
+        /// Asset folder (as for `sim`).
+        #[arg(long)]
+        assets: Option<PathBuf>,
+        /// Output folder: results.md, results.json, failures/*.png.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Train the household vision-language image tower on simulated train-split scenes (feature `train`).
     #[cfg(feature = "train")]
     TrainVl {
@@ -247,6 +295,9 @@ enum Command {
         /// Walk length per scene; every third frame is used.
         #[arg(long, default_value_t = 300)]
         frames: usize,
+        /// Object-centred views per object and training scene (class balance, many sides of each model).
+        #[arg(long, default_value_t = 3)]
+        views: usize,
         #[arg(long, default_value_t = 4)]
         epochs: usize,
         #[arg(long, default_value_t = 16)]
@@ -254,7 +305,7 @@ enum Command {
         #[arg(long, default_value_t = 2e-3)]
         lr: f64,
         /// Evaluation scenes of the eval split (seeds 5000, 5001, …).
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
         /// MiniLM folder.
         #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
@@ -319,6 +370,7 @@ fn run(command: Command) -> Result<()> {
             robot_height,
             clip,
             vl_mode,
+            no_vl,
         } => {
             let grid = GridSpec::new(grid_size, cell_size)?;
             let nav = NavConfig {
@@ -330,9 +382,10 @@ fn run(command: Command) -> Result<()> {
                 FusionArg::Mean => FusionMode::Mean,
                 FusionArg::RnrCompat => FusionMode::RnrCompat,
             };
-            let vl = match &clip.clip_dir {
-                Some(dir) => Some(load_clip(dir, &clip)?),
-                None => None,
+            let vl = if no_vl {
+                None
+            } else {
+                Some(load_vl(&clip.source())?)
             };
             let mode = match vl_mode {
                 VlModeArg::Global => VlMode::Global,
@@ -346,7 +399,7 @@ fn run(command: Command) -> Result<()> {
                 nav,
                 fusion,
                 batch,
-                vl.as_ref().map(|v| (v as &dyn VisionLanguage, mode)),
+                vl.as_deref().map(|v| (v, mode)),
             )
         }
         Command::Query {
@@ -383,6 +436,39 @@ fn run(command: Command) -> Result<()> {
             )
         }
         Command::Clip(cmd) => run_clip(cmd),
+        Command::Eval {
+            scenes,
+            seed,
+            split,
+            frames,
+            weights,
+            clip,
+            vl_mode,
+            negatives,
+            score,
+            parallel,
+            assets,
+            output,
+        } => {
+            let cfg = lernr::eval::EvalConfig {
+                scenes,
+                first_seed: seed,
+                split,
+                frames,
+                vl_mode: match vl_mode {
+                    VlModeArg::Global => VlMode::Global,
+                    VlModeArg::Dense => VlMode::Dense,
+                },
+                negatives: lernr::query::split_list(&negatives),
+                score: match score {
+                    ScoreArg::Joint => ScoreMode::Joint,
+                    ScoreArg::Pairwise => ScoreMode::Pairwise,
+                },
+                grid: GridSpec::new(128, 0.25)?,
+                batch: 8,
+            };
+            run_eval(&cfg, weights, &clip, parallel, assets, &output)
+        }
         Command::Render {
             map,
             pose,
@@ -417,6 +503,7 @@ fn run(command: Command) -> Result<()> {
             seed,
             scenes,
             frames,
+            views,
             epochs,
             batch,
             lr,
@@ -433,17 +520,18 @@ fn run(command: Command) -> Result<()> {
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;
             let t0 = std::time::Instant::now();
-            let data = |split, first_seed, scenes| DataConfig {
+            let data = |split, first_seed, scenes, views_per_object| DataConfig {
                 split,
                 first_seed,
                 scenes,
                 frames_per_scene: frames,
                 frame_stride: 3,
+                views_per_object,
             };
             let (train_frames, train_crops) =
-                collect_samples(&library, &data(Split::Train, 1000, scenes), &model)?;
+                collect_samples(&library, &data(Split::Train, 1000, scenes, views), &model)?;
             let (eval_frames, eval_crops) =
-                collect_samples(&library, &data(Split::Eval, 5000, eval_scenes), &model)?;
+                collect_samples(&library, &data(Split::Eval, 5000, eval_scenes, 0), &model)?;
             println!(
                 "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
                 train_frames.len(),
@@ -458,7 +546,7 @@ fn run(command: Command) -> Result<()> {
                 batch,
                 learning_rate: lr,
             };
-            let steps = epochs * (train_frames.len() + train_crops.len()).div_ceil(batch);
+            let steps = planned_steps(&train_frames, &train_crops, &cfg);
             let bar = progress(steps as u64, "training");
             let t1 = std::time::Instant::now();
             let (vm, tower) = train(
@@ -479,12 +567,27 @@ fn run(command: Command) -> Result<()> {
             );
             save(&vm, &output)?;
             let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
-            println!(
-                "eval: crop top-1 {:.3}, patch accuracy {:.3}",
-                acc.crop_top1, acc.patch
-            );
-            for (name, cc, ct, pc, pt) in &acc.per_class {
-                println!("  {name:<16} crops {cc:>4}/{ct:<4} patches {pc:>5}/{pt:<5}");
+            let syn = evaluate(
+                &tower,
+                &eval_frames,
+                &eval_crops,
+                &synonym_embeddings(&text, &device)?,
+            )?;
+            let report = serde_json::json!({ "class_names": &acc, "synonyms": &syn,
+                "train_frames": train_frames.len(), "train_crops": train_crops.len(),
+                "eval_frames": eval_frames.len(), "eval_crops": eval_crops.len(),
+                "train_seconds": t1.elapsed().as_secs_f64() });
+            let report_path = output.with_extension("eval.json");
+            std::fs::write(&report_path, serde_json::to_string_pretty(&report)?)
+                .with_context(|| format!("cannot write {}", report_path.display()))?;
+            for (what, acc) in [("class names", &acc), ("synonyms", &syn)] {
+                println!(
+                    "eval ({what}): crop top-1 {:.3}, patch accuracy {:.3} (object patches {:.3})",
+                    acc.crop_top1, acc.patch, acc.object_patch
+                );
+            }
+            for ((name, cc, ct, pc, pt), (_, sc, _, spc, _)) in acc.per_class.iter().zip(&syn.per_class) {
+                println!("  {name:<16} crops {cc:>4}/{ct:<4} (synonym {sc:>4}) patches {pc:>5}/{pt:<5} (synonym {spc:>5})");
             }
             Ok(())
         }
@@ -509,6 +612,94 @@ fn run(command: Command) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn run_eval(
+    cfg: &lernr::eval::EvalConfig,
+    weights: Option<PathBuf>,
+    clip: &ClipArgs,
+    parallel: usize,
+    assets: Option<PathBuf>,
+    output: &Path,
+) -> Result<()> {
+    use lernr::eval::*;
+    if cfg.scenes == 0 || cfg.frames == 0 {
+        bail!("--scenes and --frames must be at least 1");
+    }
+    if cfg.negatives.is_empty() {
+        bail!("give at least one negative prompt (the no-negatives variant is always evaluated too)");
+    }
+    let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+    let model = RnrModel::load(&resolve_weights(weights)?)?;
+    let vl = load_vl(&clip.source())?;
+    std::fs::create_dir_all(output.join("failures"))
+        .with_context(|| format!("cannot create {}", output.display()))?;
+    let started = Instant::now();
+    let bar = ProgressBar::new(cfg.scenes as u64);
+    bar.set_style(
+        ProgressStyle::with_template("evaluating [{bar:40}] {pos}/{len} scenes, eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let seeds: Vec<u64> = (0..cfg.scenes as u64).map(|i| cfg.first_seed + i).collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(parallel.clamp(1, cfg.scenes))
+        .build()
+        .context("cannot start the scene threads")?;
+    // Scenes run `parallel` at a time; each scene's own work uses the global pool.
+    let results: Vec<lernr::Result<SceneResult>> = pool.install(|| {
+        seeds
+            .par_iter()
+            .map(|&seed| {
+                let r = evaluate_scene(&library, &model, vl.as_ref(), cfg, seed);
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let scenes = results
+        .into_iter()
+        .zip(&seeds)
+        .map(|(r, seed)| r.with_context(|| format!("scene {seed}")))
+        .collect::<Result<Vec<_>>>()?;
+    let report = EvalReport::new(
+        cfg,
+        &vl.identity().backend,
+        scenes,
+        started.elapsed().as_secs_f64(),
+    );
+    for scene in &report.scenes {
+        let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
+            continue;
+        };
+        for e in scene.episodes.iter().filter(|e| e.method == Method::Map && !e.score.success) {
+            let Some((_, scores)) = scene.heatmaps.iter().find(|(c, _)| *c == e.class) else {
+                continue;
+            };
+            let title = format!("{} seed {} d {:.1} m", e.class.phrase(), scene.seed, e.score.distance_m);
+            let img = episode_picture(map, scores, &class_footprints(layout, e.class), e.goal_xz, false, &title);
+            let path = output.join(format!("failures/{}-{}.png", scene.seed, e.class.name()));
+            img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+        }
+    }
+    let md = report.markdown();
+    std::fs::write(output.join("results.md"), &md)
+        .with_context(|| format!("cannot write {}", output.join("results.md").display()))?;
+    std::fs::write(
+        output.join("results.json"),
+        serde_json::to_string_pretty(&report)?,
+    )
+    .with_context(|| format!("cannot write {}", output.join("results.json").display()))?;
+    println!("{md}");
+    println!(
+        "{} scenes in {:.0} s; tables in {}",
+        report.seeds.len(),
+        report.seconds,
+        output.join("results.md").display()
+    );
+    Ok(())
 }
 
 fn simulate(
@@ -773,7 +964,7 @@ fn info(path: &Path, json: bool) -> Result<()> {
             v.identity.weights.display(),
             v.count.iter().filter(|&&c| c > 0).count()
         ),
-        None => println!("  language     none (build with --clip DIR to search by words)"),
+        None => println!("  language     none (built with --no-vl)"),
     }
     println!(
         "  obstacles    {} cells with points between floor and robot height",
@@ -853,33 +1044,50 @@ impl MapSummary {
     }
 }
 
-/// The tokenizer to use: the flag, the model folder's tokenizer.json, then models/clip/tokenizer.json.
-fn load_clip(dir: &Path, args: &ClipArgs) -> Result<ClipVl> {
-    let tokenizer = match &args.tokenizer {
-        Some(t) => Some(t.clone()),
-        None if dir.join("tokenizer.json").is_file() => None,
-        None if Path::new("models/clip/tokenizer.json").is_file() => {
-            Some(PathBuf::from("models/clip/tokenizer.json"))
+impl ClipArgs {
+    /// CLIP when --clip is given, else the household model.
+    fn source(&self) -> VlSource {
+        match &self.clip_dir {
+            Some(dir) => VlSource::Clip {
+                dir: dir.clone(),
+                tokenizer: self.tokenizer.clone(),
+                dense_size: self.dense_size,
+            },
+            None => VlSource::Household {
+                dir: self
+                    .household
+                    .clone()
+                    .unwrap_or_else(|| lernr::models::household_vl::DEFAULT_HOUSEHOLD_DIR.into()),
+                minilm_dir: self.minilm.clone(),
+            },
         }
-        None => None,
-    };
-    Ok(ClipVl::load(dir, tokenizer.as_deref(), args.dense_size)?)
+    }
+
+    /// What the flags ask for, if anything (otherwise the map's record decides).
+    fn preferred(&self) -> Option<VlSource> {
+        let default_minilm = Path::new(lernr::models::minilm::DEFAULT_MINILM_DIR);
+        (self.clip_dir.is_some() || self.household.is_some() || self.minilm != default_minilm)
+            .then(|| self.source())
+    }
 }
 
-/// The CLIP folder: the flag, else the folder recorded in the map.
-fn clip_for_map(map: &LatentMap, args: &ClipArgs) -> Result<ClipVl> {
-    let dir = match (&args.clip_dir, &map.vl) {
-        (Some(d), _) => d.clone(),
-        (None, Some(v)) => v
-            .identity
-            .weights
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_default(),
-        (None, None) => bail!("the map has no vision-language channels: build it with --clip DIR"),
+fn load_vl(source: &VlSource) -> Result<Box<dyn VisionLanguage>> {
+    source.load().with_context(|| match source {
+        VlSource::Clip { dir, .. } => format!("loading CLIP from {}", dir.display()),
+        VlSource::Household { dir, minilm_dir } => format!(
+            "loading the household model from {} and {} (pass --clip DIR for CLIP)",
+            dir.display(),
+            minilm_dir.display()
+        ),
+    })
+}
+
+/// The backend that built the map: the flags' model if of the same backend, else the recorded one.
+fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn VisionLanguage>> {
+    let Some(v) = &map.vl else {
+        bail!("the map has no vision-language channels: rebuild it without --no-vl");
     };
-    load_clip(&dir, args)
-        .with_context(|| format!("loading CLIP from {} (pass --clip DIR)", dir.display()))
+    load_vl(&VlSource::for_identity(&v.identity, args.preferred().as_ref())?)
 }
 
 fn run_query(
@@ -892,8 +1100,8 @@ fn run_query(
     json: bool,
 ) -> Result<()> {
     let map = load_map(map_path)?;
-    let vl = clip_for_map(&map, clip)?;
-    let searcher = Searcher::new(&vl, cfg)?;
+    let vl = vl_for_map(&map, clip)?;
+    let searcher = Searcher::new(vl.as_ref(), cfg)?;
     let start = map
         .frame_poses
         .last()
@@ -1018,8 +1226,7 @@ fn run_clip(cmd: ClipCommand) -> Result<()> {
             texts,
             output,
         } => {
-            let dir = clip.clip_dir.clone().context("--clip DIR is required")?;
-            let vl = load_clip(&dir, &clip)?;
+            let vl = load_vl(&clip.source())?;
             if texts.is_empty() {
                 bail!("give at least one text");
             }
@@ -1043,12 +1250,11 @@ fn run_clip(cmd: ClipCommand) -> Result<()> {
             text,
             output,
         } => {
-            let dir = clip.clip_dir.clone().context("--clip DIR is required")?;
             let args = ClipArgs {
                 dense_size: size.or(clip.dense_size),
                 ..clip
             };
-            let vl = load_clip(&dir, &args)?;
+            let vl = load_vl(&args.source())?;
             if images.is_empty() {
                 bail!("give at least one image");
             }
@@ -1062,7 +1268,7 @@ fn run_clip(cmd: ClipCommand) -> Result<()> {
                 .collect::<Result<Vec<_>>>()?;
             let names: Vec<String> = images.iter().map(|p| p.display().to_string()).collect();
             if dense {
-                let s = vl.dense_size;
+                let s = args.dense_size.unwrap_or(224);
                 let frames: Vec<Vec<f32>> = imgs
                     .iter()
                     .map(|im| {

@@ -90,6 +90,19 @@ pub fn rgb_to_image(data: &[f32], height: usize, width: usize) -> image::RgbImag
     })
 }
 
+/// A `[3, H, W]` f32 image in [0, 1] from an 8-bit RGB image (the inverse of [`rgb_to_image`]).
+pub fn image_to_rgb(img: &image::RgbImage) -> Vec<f32> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let plane = w * h;
+    let mut out = vec![0f32; 3 * plane];
+    for (i, p) in img.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * plane + i] = p[c] as f32 / 255.0;
+        }
+    }
+    out
+}
+
 /// Saves a `[3, H, W]` f32 image in [0, 1] as an 8-bit PNG.
 pub fn save_rgb_png(path: &Path, data: &[f32], height: usize, width: usize) -> Result<()> {
     rgb_to_image(data, height, width)

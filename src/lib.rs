@@ -8,6 +8,7 @@
 //! removed; grid rows ↔ x, columns ↔ z.
 
 pub mod error;
+pub mod eval;
 pub mod fsutil;
 pub mod geometry;
 pub mod imageops;

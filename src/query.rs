@@ -69,13 +69,14 @@ pub fn split_list(text: &str) -> Vec<String> {
         .collect()
 }
 
-/// Joint score from similarities `[s_query, s_neg_1, …]`.
-pub fn joint_score(sims: &[f32]) -> f32 {
+/// Joint score from similarities `[s_query, s_neg_1, …]` at inverse temperature `scale` (the model's logit
+/// scale: [`JOINT_SCALE`] for CLIP).
+pub fn joint_score(sims: &[f32], scale: f32) -> f32 {
     let max = sims
         .iter()
-        .fold(f32::NEG_INFINITY, |m, &s| m.max(JOINT_SCALE * s));
-    let denom: f32 = sims.iter().map(|&s| (JOINT_SCALE * s - max).exp()).sum();
-    (JOINT_SCALE * sims[0] - max).exp() / denom
+        .fold(f32::NEG_INFINITY, |m, &s| m.max(scale * s));
+    let denom: f32 = sims.iter().map(|&s| (scale * s - max).exp()).sum();
+    (scale * sims[0] - max).exp() / denom
 }
 
 /// Pairwise (LERF) score from cosines `[c_query, c_neg_1, …]`: `min_j σ(10 (c_q − c_j))`.
@@ -87,12 +88,14 @@ pub fn pairwise_score(cosines: &[f32]) -> f32 {
 }
 
 /// Scores every cell (`[S·S]`, row-major `r·S + q`) for a unit-norm query embedding against unit-norm
-/// negatives (at least one).
+/// negatives (at least one); `joint_scale` is the joint softmax's inverse temperature (the model's
+/// [`VisionLanguage::logit_scale`]).
 pub fn score_cells(
     vl: &VlChannels,
     query: &[f32],
     negatives: &[Vec<f32>],
     mode: ScoreMode,
+    joint_scale: f32,
 ) -> Result<Vec<f32>> {
     let d = vl.dim();
     if negatives.is_empty() && mode != ScoreMode::Cosine {
@@ -148,7 +151,7 @@ pub fn score_cells(
                 *c = sims[j * cells + cell];
             }
             match mode {
-                ScoreMode::Joint => joint_score(&col),
+                ScoreMode::Joint => joint_score(&col, joint_scale),
                 ScoreMode::Pairwise => {
                     col.iter_mut().for_each(|c| *c /= norms[cell]);
                     pairwise_score(&col)
@@ -265,7 +268,7 @@ impl<'a> Searcher<'a> {
 
     fn channels<'m>(&self, map: &'m LatentMap) -> Result<&'m VlChannels> {
         let vlc = map.vl.as_ref().ok_or_else(|| {
-            Error::InvalidArgument("the map has no vision-language channels: build it with a vision-language model (lernr build --clip DIR)".into())
+            Error::InvalidArgument("the map has no vision-language channels: lernr build adds them unless --no-vl is given".into())
         })?;
         let (have, want) = (&vlc.identity, self.vl.identity());
         if have.backend != want.backend || have.sha256 != want.sha256 {
@@ -292,7 +295,7 @@ impl<'a> Searcher<'a> {
         from_m: (f64, f64),
     ) -> Result<QueryResult> {
         let vlc = self.channels(map)?;
-        let scores = score_cells(vlc, embedding, &self.negatives, mode)?;
+        let scores = score_cells(vlc, embedding, &self.negatives, mode, self.vl.logit_scale())?;
         let candidates = candidates(map, &scores, &self.cfg, from_m);
         Ok(QueryResult {
             query: label.to_string(),
@@ -363,8 +366,8 @@ mod tests {
     fn joint_softmax_by_hand() {
         // exp(100·0.3) / (exp(100·0.3) + exp(100·0.29) + exp(100·0.2)) = 1 / (1 + e^-1 + e^-10)
         let want = 1.0 / (1.0 + (-1.0f32).exp() + (-10.0f32).exp());
-        assert!((joint_score(&[0.3, 0.29, 0.2]) - want).abs() < 1e-6);
-        assert!((joint_score(&[0.25, 0.25]) - 0.5).abs() < 1e-6);
+        assert!((joint_score(&[0.3, 0.29, 0.2], JOINT_SCALE) - want).abs() < 1e-6);
+        assert!((joint_score(&[0.25, 0.25], JOINT_SCALE) - 0.5).abs() < 1e-6);
     }
 
     #[test]

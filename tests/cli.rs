@@ -60,6 +60,7 @@ fn build_render_info_through_the_cli() {
         map_path.to_str().unwrap(),
         "--weights",
         weights.to_str().unwrap(),
+        "--no-vl",
     ]);
 
     // The library on the same quantized frames.
@@ -226,6 +227,7 @@ fn query_and_clip_commands() {
             &s(&plain),
             "--weights",
             &s(&weights),
+            "--no-vl",
         ]);
         let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
             .args(["query", &s(&plain), "couch"])

@@ -49,18 +49,18 @@ fn cell_scores_by_hand() {
     let vl = map.vl.as_ref().unwrap();
     let q = vec![1.0, 0.0];
     let negs = vec![vec![0.0, 1.0]];
-    let joint = score_cells(vl, &q, &negs, ScoreMode::Joint).unwrap();
+    let joint = score_cells(vl, &q, &negs, ScoreMode::Joint, lernr::query::JOINT_SCALE).unwrap();
     // cell 0: sims (1, 0) → 1/(1+e^-100); cell 1: (0, 1) → e^-100/(1+e^-100); cell 2: (0.6, 0.8) → 1/(1+e^20)
     assert!((joint[0] - 1.0).abs() < 1e-6);
     assert!(joint[1] < 1e-30);
     assert!((joint[2] - 1.0 / (1.0 + 20f32.exp())).abs() < 1e-9);
     assert_eq!(joint[3], 0.0);
-    let pair = score_cells(vl, &q, &negs, ScoreMode::Pairwise).unwrap();
+    let pair = score_cells(vl, &q, &negs, ScoreMode::Pairwise, lernr::query::JOINT_SCALE).unwrap();
     // cell 2: σ(10·(0.6 − 0.8)) = σ(−2)
     assert!((pair[2] - 1.0 / (1.0 + 2f32.exp())).abs() < 1e-6);
     assert!((pair[0] - 1.0 / (1.0 + (-10f32).exp())).abs() < 1e-6);
     assert!(
-        score_cells(vl, &q, &[], ScoreMode::Joint).is_err(),
+        score_cells(vl, &q, &[], ScoreMode::Joint, lernr::query::JOINT_SCALE).is_err(),
         "negatives are required"
     );
 }

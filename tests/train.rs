@@ -30,6 +30,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         scenes: 1,
         frames_per_scene: 80,
         frame_stride: 4,
+        views_per_object: 0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     assert_eq!(frames.len(), 20);

@@ -37,6 +37,10 @@ pub trait VisionLanguage: Send + Sync {
     fn dim(&self) -> usize;
     /// Identity for map metadata.
     fn identity(&self) -> &VlIdentity;
+    /// Inverse temperature of softmaxes over its cosine similarities (CLIP's 100 by default).
+    fn logit_scale(&self) -> f32 {
+        crate::query::JOINT_SCALE
+    }
     /// Global embeddings of RGB frames (`[3, H, W]` in [0, 1], all of one size), one per frame.
     fn embed_frames(&self, frames: &[&[f32]], height: usize, width: usize)
         -> Result<Vec<Vec<f32>>>;
@@ -197,5 +201,94 @@ impl VisionLanguage for ClipVl {
             }
         }
         Ok(out)
+    }
+}
+
+/// Where to load a [`VisionLanguage`] backend from.
+#[derive(Debug, Clone)]
+pub enum VlSource {
+    /// lernr's household model: the trained image tower's folder and the MiniLM folder.
+    Household { dir: PathBuf, minilm_dir: PathBuf },
+    /// CLIP (Hugging Face CLIPModel layout), with an optional tokenizer file and dense input side.
+    Clip {
+        dir: PathBuf,
+        tokenizer: Option<PathBuf>,
+        dense_size: Option<usize>,
+    },
+}
+
+impl VlSource {
+    /// The household model from its default folders ([`super::household_vl::DEFAULT_HOUSEHOLD_DIR`],
+    /// [`super::minilm::DEFAULT_MINILM_DIR`]).
+    pub fn household_default() -> Self {
+        VlSource::Household {
+            dir: super::household_vl::DEFAULT_HOUSEHOLD_DIR.into(),
+            minilm_dir: super::minilm::DEFAULT_MINILM_DIR.into(),
+        }
+    }
+
+    /// Backend name as recorded in [`VlIdentity::backend`].
+    pub fn backend(&self) -> &'static str {
+        match self {
+            VlSource::Household { .. } => "household",
+            VlSource::Clip { .. } => "clip",
+        }
+    }
+
+    /// Loads the backend. CLIP's tokenizer: the given file, else `dir/tokenizer.json`, else
+    /// `models/clip/tokenizer.json`.
+    pub fn load(&self) -> Result<Box<dyn VisionLanguage>> {
+        Ok(match self {
+            VlSource::Household { dir, minilm_dir } => Box::new(
+                super::household_vl::HouseholdVl::load(dir, minilm_dir)?,
+            ),
+            VlSource::Clip {
+                dir,
+                tokenizer,
+                dense_size,
+            } => {
+                let fallback = Path::new("models/clip/tokenizer.json");
+                let tokenizer = match tokenizer {
+                    Some(t) => Some(t.clone()),
+                    None if !dir.join("tokenizer.json").is_file() && fallback.is_file() => {
+                        Some(fallback.to_path_buf())
+                    }
+                    None => None,
+                };
+                Box::new(ClipVl::load(dir, tokenizer.as_deref(), *dense_size)?)
+            }
+        })
+    }
+
+    /// The source that built a map with `identity`, unless `preferred` names one of the same backend:
+    /// the recorded weights' folder, with `preferred`'s other settings. Errors for an unknown backend.
+    pub fn for_identity(identity: &VlIdentity, preferred: Option<&VlSource>) -> Result<Self> {
+        if let Some(p) = preferred {
+            if p.backend() == identity.backend {
+                return Ok(p.clone());
+            }
+        }
+        let dir = identity
+            .weights
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        match identity.backend.as_str() {
+            "household" => Ok(VlSource::Household {
+                dir,
+                minilm_dir: match preferred {
+                    Some(VlSource::Household { minilm_dir, .. }) => minilm_dir.clone(),
+                    _ => super::minilm::DEFAULT_MINILM_DIR.into(),
+                },
+            }),
+            "clip" => Ok(VlSource::Clip {
+                dir,
+                tokenizer: None,
+                dense_size: None,
+            }),
+            other => Err(Error::InvalidArgument(format!(
+                "the map was built with an unknown vision-language backend '{other}'"
+            ))),
+        }
     }
 }

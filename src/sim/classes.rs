@@ -99,6 +99,33 @@ impl ObjectClass {
         self.name().replace('_', " ")
     }
 
+    /// Another common name of the class, never used in training captions or labels (zero-shot tests of the
+    /// text tower: "sofa" for couch, "fridge" for refrigerator).
+    pub fn synonym(self) -> &'static str {
+        match self {
+            ObjectClass::Chair => "seat",
+            ObjectClass::Couch => "sofa",
+            ObjectClass::PottedPlant => "houseplant",
+            ObjectClass::Bed => "mattress",
+            ObjectClass::Toilet => "lavatory",
+            ObjectClass::Tv => "television",
+            ObjectClass::Sink => "washbasin",
+            ObjectClass::Refrigerator => "fridge",
+            ObjectClass::Oven => "stove",
+            ObjectClass::DiningTable => "dinner table",
+            ObjectClass::Bathtub => "bath",
+            ObjectClass::Bookshelf => "bookcase",
+            ObjectClass::Cup => "mug",
+            ObjectClass::Lamp => "light",
+            ObjectClass::Wardrobe => "closet",
+            ObjectClass::Nightstand => "bedside table",
+            ObjectClass::CoffeeTable => "cocktail table",
+            ObjectClass::TvStand => "media console",
+            ObjectClass::KitchenCabinet => "cupboard",
+            ObjectClass::Desk => "writing table",
+        }
+    }
+
     /// Parses a snake-case class name.
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|c| c.name() == name)

@@ -15,12 +15,15 @@ use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
 use crate::models::minilm::MiniLmTextTower;
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
-use crate::sim::dataset::{label_prompt, label_vocabulary, simulation_frame_labels};
+use crate::sim::dataset::{frame_labels, label_prompt, label_vocabulary};
+use crate::sim::raster::render;
 use crate::sim::rng::SimRng;
-use crate::sim::scene::{prepare, SimConfig};
+use crate::sim::scene::{prepare, SimConfig, Simulation};
+use crate::sim::walk::AgentState;
+use rayon::prelude::*;
 
-/// Logit scale of the cosine losses.
-pub const LOGIT_SCALE: f64 = 20.0;
+/// Logit scale of the cosine losses (the one the model is queried with).
+pub const LOGIT_SCALE: f64 = crate::models::household_vl::HOUSEHOLD_LOGIT_SCALE as f64;
 
 /// One training or evaluation image: `[3, S, S]` RGB in [0, 1] and its targets.
 #[derive(Debug, Clone)]
@@ -41,6 +44,9 @@ pub struct DataConfig {
     pub frames_per_scene: usize,
     /// Keep every n-th frame of each walk.
     pub frame_stride: usize,
+    /// Extra object-centred views per object (camera on a free cell 0.8–3 m away, looking at it): balance the
+    /// classes and show each model from many sides. 0 for evaluation data (walk frames only).
+    pub views_per_object: usize,
 }
 
 fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
@@ -80,18 +86,35 @@ pub fn collect_samples(
         };
         cfg.walk.frames = data.frames_per_scene;
         let sim = prepare(library, &cfg)?;
-        for i in (0..sim.states.len()).step_by(data.frame_stride.max(1)) {
-            let (frame, labels) = simulation_frame_labels(&sim, i, grid);
-            let rgb = crate::sim::scene::to_rgbd(&frame).rgb;
+        let mut poses: Vec<(AgentState, Option<u16>)> = (0..sim.states.len())
+            .step_by(data.frame_stride.max(1))
+            .map(|i| (sim.states[i], None))
+            .collect();
+        poses.extend(object_views(&sim, data.views_per_object, cfg.seed));
+        let rendered: Vec<(Vec<f32>, crate::sim::dataset::FrameLabels)> = poses
+            .par_iter()
+            .map(|(state, _)| {
+                let pose = state.camera_to_world(sim.config.walk.camera_height_m);
+                let frame = render(
+                    &sim.world,
+                    &pose,
+                    &sim.config.intrinsics(),
+                    sim.config.max_depth_m,
+                );
+                let labels = frame_labels(&sim.layout, &frame, grid, [state.x, state.z]);
+                (crate::sim::scene::to_rgbd(&frame).rgb, labels)
+            })
+            .collect();
+        for ((rgb, labels), (_, target)) in rendered.into_iter().zip(&poses) {
             for crop in &labels.crops {
-                let class = ObjectClass::ALL
-                    .iter()
-                    .position(|c| *c == crop.class)
-                    .map(|p| p as u16);
+                // An object-centred view gives the crop of its object only (others come from the walk).
+                if target.is_some_and(|id| id != crop.instance_id) {
+                    continue;
+                }
                 crops.push(Sample {
                     rgb: crop_resized(&rgb, size, crop.bbox, size),
                     patch_labels: Vec::new(),
-                    class,
+                    class: Some(class_index(crop.class)),
                 });
             }
             frames.push(Sample {
@@ -104,9 +127,65 @@ pub fn collect_samples(
     Ok((frames, crops))
 }
 
+fn class_index(class: ObjectClass) -> u16 {
+    ObjectClass::ALL
+        .iter()
+        .position(|c| *c == class)
+        .expect("every class is in ObjectClass::ALL") as u16
+}
+
+/// Up to `per_object` camera states per object of the scene: on free cells of the object's room 0.8–3 m from
+/// its centre, looking at it (±0.2 rad). Deterministic in `seed`.
+pub fn object_views(sim: &Simulation, per_object: usize, seed: u64) -> Vec<(AgentState, Option<u16>)> {
+    let mut rng = SimRng::new(seed, 11);
+    let mut out = Vec::new();
+    for object in &sim.layout.objects {
+        let room = &sim.layout.rooms[object.room].rect;
+        let [ox, oz] = object.center;
+        let mut found = 0;
+        for _ in 0..per_object * 20 {
+            if found == per_object {
+                break;
+            }
+            let dist = rng.range(0.8, 3.0);
+            let angle = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
+            let (x, z) = (ox + dist * angle.cos(), oz + dist * angle.sin());
+            if !room.contains(x, z) {
+                continue;
+            }
+            let Some((r, c)) = sim.grid.cell_of(x, z) else {
+                continue;
+            };
+            if !sim.grid.is_free(r, c) {
+                continue;
+            }
+            // The camera looks along (-sin yaw, -cos yaw).
+            let yaw = (-(ox - x)).atan2(-(oz - z)) + rng.range(-0.2, 0.2);
+            out.push((AgentState { x, z, yaw_rad: yaw }, Some(object.instance_id)));
+            found += 1;
+        }
+    }
+    out
+}
+
 /// L2-normalised MiniLM embeddings of the label prompts (`[labels, 384]`) — rows 0..20 are the object classes.
 pub fn label_embeddings(text: &MiniLmTextTower, device: &Device) -> Result<Tensor> {
     let prompts: Vec<String> = label_vocabulary().iter().map(|l| label_prompt(l)).collect();
+    prompt_embeddings(text, &prompts, device)
+}
+
+/// As [`label_embeddings`] with every object class named by its [`ObjectClass::synonym`] instead (surfaces
+/// unchanged): accuracy with words the model never saw in training.
+pub fn synonym_embeddings(text: &MiniLmTextTower, device: &Device) -> Result<Tensor> {
+    let prompts: Vec<String> = ObjectClass::ALL
+        .iter()
+        .map(|c| label_prompt(c.synonym()))
+        .chain(label_vocabulary()[ObjectClass::ALL.len()..].iter().map(|l| label_prompt(l)))
+        .collect();
+    prompt_embeddings(text, &prompts, device)
+}
+
+fn prompt_embeddings(text: &MiniLmTextTower, prompts: &[String], device: &Device) -> Result<Tensor> {
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
     let rows = text.embed_texts(&refs)?;
     let flat: Vec<f32> = rows.concat();
@@ -163,10 +242,31 @@ fn augment(
         let small = resize_bilinear(&rgb, 3, size, size, size / 2, size / 2);
         rgb = resize_bilinear(&small, 3, size / 2, size / 2, size, size);
     }
-    let gain = rng.range(0.8, 1.2) as f32;
-    rgb.iter_mut()
-        .for_each(|v| *v = (*v * gain).clamp(0.0, 1.0));
+    let gain = rng.range(0.75, 1.25) as f32;
+    for c in 0..3 {
+        let g = gain * rng.range(0.9, 1.1) as f32;
+        rgb[c * size * size..(c + 1) * size * size]
+            .iter_mut()
+            .for_each(|v| *v = (*v * g).clamp(0.0, 1.0));
+    }
     (rgb, labels)
+}
+
+/// (classes with crops, crops drawn per class and epoch).
+fn crop_balance(crops: &[Sample]) -> (usize, usize) {
+    let mut seen = [false; ObjectClass::ALL.len()];
+    for c in crops.iter().filter_map(|c| c.class) {
+        seen[c as usize] = true;
+    }
+    let present = seen.iter().filter(|s| **s).count().max(1);
+    (present, crops.len().div_ceil(present))
+}
+
+/// Optimiser steps [`train`] takes.
+pub fn planned_steps(frames: &[Sample], crops: &[Sample], cfg: &TrainConfig) -> usize {
+    let (present, per_class) = crop_balance(crops);
+    let crops = if crops.is_empty() { 0 } else { present * per_class };
+    cfg.epochs * (frames.len() + crops).div_ceil(cfg.batch)
 }
 
 /// Trains a tower from scratch; `progress(epoch, step, loss)` after every step. Returns the trained variables.
@@ -191,14 +291,35 @@ pub fn train(
     )?;
     let (size, grid) = (model.image_size, model.grid());
     let mut rng = SimRng::new(cfg.seed, 7);
-    // Frames and crops interleaved: each batch mixes both.
-    let mut order: Vec<(bool, usize)> = (0..frames.len())
-        .map(|i| (true, i))
-        .chain((0..crops.len()).map(|i| (false, i)))
+    // Class balance: every epoch draws the same number of crops of each class (cycling through a class's
+    // crops in a fresh order), and patch losses are weighted by 1 / sqrt(label frequency).
+    let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); ObjectClass::ALL.len()];
+    for (i, c) in crops.iter().enumerate() {
+        if let Some(c) = c.class {
+            by_class[c as usize].push(i);
+        }
+    }
+    let (_, crops_per_class) = crop_balance(crops);
+    let n_labels = labels.dim(0)?;
+    let mut label_counts = vec![1f64; n_labels];
+    for f in frames {
+        for l in f.patch_labels.iter().flatten() {
+            label_counts[*l as usize] += 1.0;
+        }
+    }
+    let mean_count = label_counts.iter().sum::<f64>() / n_labels as f64;
+    let label_weight: Vec<f32> = label_counts
+        .iter()
+        .map(|c| ((mean_count / c).sqrt().clamp(0.1, 10.0)) as f32)
         .collect();
-    let total_steps = cfg.epochs * order.len().div_ceil(cfg.batch);
+    let total_steps = planned_steps(frames, crops, cfg).max(1);
     let mut step = 0;
     for epoch in 0..cfg.epochs {
+        let mut order: Vec<(bool, usize)> = (0..frames.len()).map(|i| (true, i)).collect();
+        for members in by_class.iter_mut().filter(|v| !v.is_empty()) {
+            rng.shuffle(members);
+            order.extend((0..crops_per_class).map(|k| (false, members[k % members.len()])));
+        }
         rng.shuffle(&mut order);
         for chunk in order.chunks(cfg.batch) {
             // Cosine learning-rate decay.
@@ -207,7 +328,8 @@ pub fn train(
                 * (1.0 + (std::f64::consts::PI * step as f64 / total_steps as f64).cos());
             opt.set_learning_rate(lr);
             let mut pixels = Vec::with_capacity(chunk.len() * 3 * size * size);
-            let (mut patch_rows, mut patch_targets) = (Vec::new(), Vec::new());
+            let (mut patch_rows, mut patch_targets, mut patch_weights) =
+                (Vec::new(), Vec::new(), Vec::new());
             let (mut crop_rows, mut crop_targets) = (Vec::new(), Vec::new());
             for (b, &(is_frame, i)) in chunk.iter().enumerate() {
                 let sample = if is_frame { &frames[i] } else { &crops[i] };
@@ -218,6 +340,7 @@ pub fn train(
                         if let Some(l) = l {
                             patch_rows.push((b * grid * grid + k) as u32);
                             patch_targets.push(*l as u32);
+                            patch_weights.push(label_weight[*l as usize]);
                         }
                     }
                 } else if let Some(c) = sample.class {
@@ -230,9 +353,11 @@ pub fn train(
             let mut loss = Tensor::zeros((), DType::F32, &device)?;
             if !patch_rows.is_empty() {
                 let rows = Tensor::from_vec(patch_rows.clone(), patch_rows.len(), &device)?;
-                let t = Tensor::from_vec(patch_targets, patch_rows.len(), &device)?;
-                loss = (loss
-                    + candle_nn::loss::cross_entropy(&patch_logits.index_select(&rows, 0)?, &t)?)?;
+                let t = Tensor::from_vec(patch_targets, (patch_rows.len(), 1), &device)?;
+                let w = Tensor::from_vec(patch_weights, patch_rows.len(), &device)?;
+                let log_p = candle_nn::ops::log_softmax(&patch_logits.index_select(&rows, 0)?, D::Minus1)?;
+                let nll = log_p.gather(&t, 1)?.squeeze(1)?.neg()?;
+                loss = (loss + ((nll * &w)?.sum_all()? / w.sum_all()?)?)?;
             }
             if !crop_rows.is_empty() {
                 let rows = Tensor::from_vec(crop_rows.clone(), crop_rows.len(), &device)?;
@@ -253,8 +378,10 @@ pub fn train(
 pub struct Accuracy {
     /// Top-1 of object crops over the object classes.
     pub crop_top1: f64,
-    /// Argmax label of labelled patches.
+    /// Argmax label of labelled patches (objects and surfaces).
     pub patch: f64,
+    /// Argmax label of patches whose ground truth is an object class.
+    pub object_patch: f64,
     /// Per object class: (crop correct, crop total, patch correct, patch total).
     pub per_class: Vec<(String, usize, usize, usize, usize)>,
 }
@@ -300,10 +427,14 @@ pub fn evaluate(
     let (cc, ct, pc, pt) = per.iter().fold((0, 0, 0, 0), |a, p| {
         (a.0 + p.0, a.1 + p.1, a.2 + p.2, a.3 + p.3)
     });
+    let (oc, ot) = per[..n_classes]
+        .iter()
+        .fold((0, 0), |a, p| (a.0 + p.2, a.1 + p.3));
     let vocab = label_vocabulary();
     Ok(Accuracy {
         crop_top1: cc as f64 / ct.max(1) as f64,
         patch: pc as f64 / pt.max(1) as f64,
+        object_patch: oc as f64 / ot.max(1) as f64,
         per_class: per
             .iter()
             .enumerate()

@@ -1,0 +1,721 @@
+//! Object-goal evaluation on simulated apartments, as Le-RNR-Map's Table 1 (official `evaluation.py`, see
+//! `rnr-reference.md` §5.5): every object class present in a scene is queried by its name on the map built
+//! from the scene's exploration walk, and the goal is scored against the class's ground-truth footprints.
+//!
+//! Metric: the footprints are dilated by [`GOAL_DILATION_M`]; `d = 0` inside the dilated footprints, else the
+//! distance to them (metres, on the floor plane); success when `d <` [`SUCCESS_THRESHOLD_M`] (so within 2 m
+//! of the object); DTS = `max(0, d − 1)`. The official code rasterises the footprints at 5 cm; lernr measures
+//! the same distance exactly on the axis-aligned footprints.
+//!
+//! Methods scored on the same episodes: the map query with and without negative prompts, a random observed
+//! cell, frame retrieval without a map, and the oracle (ground-truth instance ids splatted into the map).
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::geometry::pose::{rigid_inverse, Pose};
+use crate::geometry::GridSpec;
+use crate::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlMode};
+use crate::models::vl::VisionLanguage;
+use crate::models::RnrModel;
+use crate::query::{QueryConfig, ScoreMode, Searcher};
+use crate::sim::catalog::AssetLibrary;
+use crate::sim::classes::{ObjectClass, Split};
+use crate::sim::layout::{Layout, Rect};
+use crate::sim::raster::{render_all, RenderedFrame, ID_FLOOR, ID_NONE};
+use crate::sim::rng::SimRng;
+use crate::sim::scene::{prepare, to_rgbd, SimConfig, Simulation};
+use crate::Result;
+
+/// Dilation of the ground-truth footprints, metres (official `object_boundary`).
+pub const GOAL_DILATION_M: f64 = 1.0;
+/// Success threshold on `d`, metres (official `success_th`).
+pub const SUCCESS_THRESHOLD_M: f64 = 1.0;
+/// Candidate counts of the ambiguity study (success if any of the first N candidates succeeds).
+pub const CANDIDATE_COUNTS: [usize; 4] = [1, 2, 3, 5];
+
+/// Distance on the floor plane from `(x, z)` to an axis-aligned rectangle (0 inside), metres.
+pub fn distance_to_rect(point: [f64; 2], rect: &Rect) -> f64 {
+    let dx = (rect.min[0] - point[0]).max(point[0] - rect.max[0]).max(0.0);
+    let dz = (rect.min[1] - point[1]).max(point[1] - rect.max[1]).max(0.0);
+    dx.hypot(dz)
+}
+
+/// The official `d`: 0 inside the footprints dilated by [`GOAL_DILATION_M`], else the distance to them;
+/// infinite when there is no footprint.
+pub fn goal_distance(point: [f64; 2], footprints: &[Rect]) -> f64 {
+    footprints
+        .iter()
+        .map(|f| (distance_to_rect(point, f) - GOAL_DILATION_M).max(0.0))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Success and distance-to-success of one goal.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GoalScore {
+    /// `d`, metres.
+    pub distance_m: f64,
+    pub success: bool,
+    /// `max(0, d − 1)`, metres.
+    pub dts_m: f64,
+}
+
+/// Scores a goal position (world `(x, z)`) against the footprints of the queried class.
+pub fn score_goal(point: [f64; 2], footprints: &[Rect]) -> GoalScore {
+    let d = goal_distance(point, footprints);
+    GoalScore {
+        distance_m: d,
+        success: d < SUCCESS_THRESHOLD_M,
+        dts_m: (d - SUCCESS_THRESHOLD_M).max(0.0),
+    }
+}
+
+/// The ways a goal is found, all scored on the same episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The map query with negative prompts.
+    Map,
+    /// The map query without negatives (cosine similarity).
+    MapNoNegatives,
+    /// A uniformly random observed cell.
+    RandomCell,
+    /// No map: the frame whose global embedding best matches the query; the point its centre pixel sees.
+    FrameRetrieval,
+    /// Ground-truth instance ids splatted into the map: the cell with the largest share of the class.
+    Oracle,
+}
+
+impl Method {
+    pub const ALL: [Method; 5] = [
+        Method::Map,
+        Method::MapNoNegatives,
+        Method::RandomCell,
+        Method::FrameRetrieval,
+        Method::Oracle,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Map => "map + negatives",
+            Method::MapNoNegatives => "map, no negatives",
+            Method::RandomCell => "random observed cell",
+            Method::FrameRetrieval => "frame retrieval (no map)",
+            Method::Oracle => "oracle labels",
+        }
+    }
+}
+
+/// One query of one scene by one method.
+#[derive(Debug, Clone, Serialize)]
+pub struct Episode {
+    pub seed: u64,
+    pub class: ObjectClass,
+    pub method: Method,
+    /// Goal, world `(x, z)` metres (where the walk ended when the method has none).
+    pub goal_xz: Option<[f64; 2]>,
+    /// Whether any pixel of the walk saw an object of the class (else no method can find it).
+    pub class_observed: bool,
+    pub score: GoalScore,
+    /// Success with the first N candidates, N in [`CANDIDATE_COUNTS`] (map methods; else as N = 1).
+    pub success_at: [bool; 4],
+}
+
+/// Evaluation settings.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub scenes: usize,
+    pub first_seed: u64,
+    pub split: Split,
+    /// Walk length per scene.
+    pub frames: usize,
+    pub vl_mode: VlMode,
+    /// Negatives of the [`Method::Map`] query.
+    pub negatives: Vec<String>,
+    /// Score of the [`Method::Map`] query (joint or pairwise).
+    pub score: ScoreMode,
+    pub grid: GridSpec,
+    /// Frames per encoder batch.
+    pub batch: usize,
+}
+
+/// Everything measured on one scene.
+#[derive(Debug, Clone, Serialize)]
+pub struct SceneResult {
+    pub seed: u64,
+    pub frames: usize,
+    pub objects: usize,
+    pub classes: Vec<ObjectClass>,
+    pub episodes: Vec<Episode>,
+    pub seconds: f64,
+    /// The maps' scores per queried class (method Map), for pictures; not serialised.
+    #[serde(skip)]
+    pub heatmaps: Vec<(ObjectClass, Vec<f32>)>,
+    #[serde(skip)]
+    pub map: Option<LatentMap>,
+    #[serde(skip)]
+    pub layout: Option<Layout>,
+}
+
+/// Footprints of every object of `class` in `layout`.
+pub fn class_footprints(layout: &Layout, class: ObjectClass) -> Vec<Rect> {
+    layout
+        .objects
+        .iter()
+        .filter(|o| o.class == class)
+        .map(|o| o.footprint())
+        .collect()
+}
+
+fn world_xz_of_cell(map: &LatentMap, cell: usize) -> [f64; 2] {
+    let s = map.grid.size_cells;
+    let (x, z) = map.grid.cell_center_m(cell / s, cell % s);
+    let p = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+    [p[0], p[2]]
+}
+
+/// Per cell and label: pixels of the walk's instance images landing in the cell (labels as
+/// [`crate::sim::dataset::label_of`]); `[cells][classes]` counts of object classes and the total.
+fn oracle_counts(
+    map: &LatentMap,
+    sim: &Simulation,
+    frames: &[RenderedFrame],
+    poses: &[Pose],
+) -> (Vec<Vec<u32>>, Vec<u32>) {
+    let n_cells = map.grid.num_cells();
+    let n_classes = ObjectClass::ALL.len();
+    let mut counts = vec![vec![0u32; n_classes]; n_cells];
+    let mut total = vec![0u32; n_cells];
+    let intrinsics = sim.config.intrinsics();
+    let world_to_map = rigid_inverse(&map.map_to_world);
+    for (frame, pose) in frames.iter().zip(poses) {
+        let hits = map.frame_hits(&frame.depth_m, &intrinsics, &(world_to_map * pose));
+        for (cell, p) in hits {
+            let id = frame.instance[p];
+            total[cell] += 1;
+            if id != ID_NONE && id < ID_FLOOR {
+                if let Some(o) = sim.layout.objects.get(id as usize - 1) {
+                    let k = ObjectClass::ALL.iter().position(|c| *c == o.class).unwrap_or(0);
+                    counts[cell][k] += 1;
+                }
+            }
+        }
+    }
+    (counts, total)
+}
+
+/// The world `(x, z)` the centre of a frame sees (the valid pixel nearest the centre), else the camera's.
+fn frame_centre_point(frame: &RenderedFrame, sim: &Simulation, pose: &Pose) -> [f64; 2] {
+    let (w, h) = (frame.width, frame.height);
+    let rays = sim.config.intrinsics().camera_rays();
+    let mut best: Option<(usize, usize)> = None;
+    for y in 0..h {
+        for x in 0..w {
+            let p = y * w + x;
+            if frame.depth_m[p] > 0.0 {
+                let d2 = (2 * x).abs_diff(w) .pow(2) + (2 * y).abs_diff(h).pow(2);
+                if best.is_none_or(|(b, _)| d2 < b) {
+                    best = Some((d2, p));
+                }
+            }
+        }
+    }
+    match best {
+        Some((_, p)) => {
+            let r = rays[p];
+            let d = frame.depth_m[p] as f64;
+            let c = nalgebra::Vector4::new(r[0] as f64 * d, r[1] as f64 * d, r[2] as f64 * d, 1.0);
+            let wpt = pose * c;
+            [wpt[0], wpt[2]]
+        }
+        None => [pose[(0, 3)], pose[(2, 3)]],
+    }
+}
+
+/// Simulates scene `seed`, builds its map and scores every present class by every method.
+pub fn evaluate_scene(
+    library: &AssetLibrary,
+    model: &RnrModel,
+    vl: &dyn VisionLanguage,
+    cfg: &EvalConfig,
+    seed: u64,
+) -> Result<SceneResult> {
+    let t0 = std::time::Instant::now();
+    let mut sim_cfg = SimConfig {
+        seed,
+        split: cfg.split,
+        ..SimConfig::default()
+    };
+    sim_cfg.walk.frames = cfg.frames;
+    let sim = prepare(library, &sim_cfg)?;
+    let poses: Vec<Pose> = sim
+        .states
+        .iter()
+        .map(|s| s.camera_to_world(sim.config.walk.camera_height_m))
+        .collect();
+    let rendered = render_all(
+        &sim.world,
+        &poses,
+        &sim.config.intrinsics(),
+        sim.config.max_depth_m,
+    );
+    let mut builder = MapBuilder::new(
+        model,
+        sim.config.intrinsics(),
+        &poses[0],
+        cfg.grid,
+        NavConfig {
+            camera_height_m: sim.config.walk.camera_height_m,
+            ..NavConfig::default()
+        },
+        FusionMode::Mean,
+    )?
+    .with_vision_language(vl, cfg.vl_mode)?;
+    let rgbd: Vec<_> = rendered.par_iter().map(to_rgbd).collect();
+    for (chunk_frames, chunk_poses) in rgbd
+        .chunks(cfg.batch.max(1))
+        .zip(poses.chunks(cfg.batch.max(1)))
+    {
+        let batch: Vec<_> = chunk_frames
+            .iter()
+            .cloned()
+            .zip(chunk_poses.iter().copied())
+            .collect();
+        builder.add_frames(&batch)?;
+    }
+    let map = builder.finish();
+
+    let mut classes: Vec<ObjectClass> = sim.layout.objects.iter().map(|o| o.class).collect();
+    classes.sort();
+    classes.dedup();
+    let max_n = *CANDIDATE_COUNTS.last().unwrap_or(&1);
+    let query_cfg = |negatives: Vec<String>, mode| QueryConfig {
+        negatives,
+        mode,
+        threshold: f32::NEG_INFINITY,
+        max_candidates: max_n,
+        ..QueryConfig::default()
+    };
+    // The no-negatives query still needs a negative to construct; cosine scores ignore it.
+    let with_neg = Searcher::new(vl, query_cfg(cfg.negatives.clone(), cfg.score))?;
+    let no_neg = Searcher::new(vl, query_cfg(vec!["things".into()], ScoreMode::Cosine))?;
+    let start = (
+        map.frame_poses.last().map(|p| p[(0, 3)]).unwrap_or(0.0),
+        map.frame_poses.last().map(|p| p[(2, 3)]).unwrap_or(0.0),
+    );
+    let last = poses.last().copied().unwrap_or_else(Pose::identity);
+    let start_world = [last[(0, 3)], last[(2, 3)]];
+    let frame_refs: Vec<&[f32]> = rgbd.iter().map(|f| f.rgb.as_slice()).collect();
+    let (h, w) = (rgbd[0].height, rgbd[0].width);
+    let frame_globals = vl.embed_frames(&frame_refs, h, w)?;
+    let (oracle, _) = oracle_counts(&map, &sim, &rendered, &poses);
+    let observed: Vec<usize> = (0..map.grid.num_cells())
+        .filter(|&c| map.rnr_count[c] > 0)
+        .collect();
+    let mut rng = SimRng::new(seed, 23);
+    let mut episodes = Vec::new();
+    let mut heatmaps = Vec::new();
+    for &class in &classes {
+        let footprints = class_footprints(&sim.layout, class);
+        let k = ObjectClass::ALL.iter().position(|c| *c == class).unwrap_or(0);
+        let class_observed = oracle.iter().any(|c| c[k] > 0);
+        let phrase = class.phrase();
+        let query_embedding = vl.embed_texts(&[phrase.as_str()])?.remove(0);
+        let mut push = |method, mut goals: Vec<[f64; 2]>| {
+            // No goal (nothing observed): the robot stays where it is.
+            if goals.is_empty() {
+                goals.push(start_world);
+            }
+            let scores: Vec<GoalScore> = goals.iter().map(|g| score_goal(*g, &footprints)).collect();
+            let first = scores[0];
+            let success_at = CANDIDATE_COUNTS.map(|n| scores.iter().take(n).any(|s| s.success));
+            episodes.push(Episode {
+                seed,
+                class,
+                method,
+                goal_xz: Some(goals[0]),
+                class_observed,
+                score: first,
+                success_at,
+            });
+        };
+        for (method, searcher) in [(Method::Map, &with_neg), (Method::MapNoNegatives, &no_neg)] {
+            let mode = if method == Method::Map { cfg.score } else { ScoreMode::Cosine };
+            let result = searcher.search_embedding(&map, &phrase, &query_embedding, mode, start)?;
+            let goals = result
+                .candidates
+                .iter()
+                .map(|g| [g.goal_pose_world[3], g.goal_pose_world[11]])
+                .collect();
+            push(method, goals);
+            if method == Method::Map {
+                heatmaps.push((class, result.scores));
+            }
+        }
+        let random = (!observed.is_empty())
+            .then(|| world_xz_of_cell(&map, observed[rng.index(observed.len())]));
+        push(Method::RandomCell, random.into_iter().collect());
+        let best_frame = frame_globals
+            .iter()
+            .enumerate()
+            .map(|(i, g)| (i, g.iter().zip(&query_embedding).map(|(a, b)| a * b).sum::<f32>()))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i);
+        let retrieval = best_frame.map(|i| frame_centre_point(&rendered[i], &sim, &poses[i]));
+        push(Method::FrameRetrieval, retrieval.into_iter().collect());
+        let oracle_cell = oracle
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c[k] > 0)
+            .max_by(|a, b| {
+                let share = |c: &Vec<u32>| c[k] as f64 / c.iter().sum::<u32>().max(1) as f64;
+                share(a.1).total_cmp(&share(b.1)).then(a.1[k].cmp(&b.1[k]))
+            })
+            .map(|(cell, _)| world_xz_of_cell(&map, cell));
+        push(Method::Oracle, oracle_cell.into_iter().collect());
+    }
+    Ok(SceneResult {
+        seed,
+        frames: sim.states.len(),
+        objects: sim.layout.objects.len(),
+        classes,
+        episodes,
+        seconds: t0.elapsed().as_secs_f64(),
+        heatmaps,
+        map: Some(map),
+        layout: Some(sim.layout),
+    })
+}
+
+/// Mean success, mean DTS and success at N candidates of a set of episodes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Summary {
+    pub episodes: usize,
+    pub success: f64,
+    pub dts_m: f64,
+    pub success_at: [f64; 4],
+}
+
+/// Summarises episodes.
+pub fn summarize<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Summary {
+    let list: Vec<&Episode> = episodes.into_iter().collect();
+    let n = list.len();
+    if n == 0 {
+        return Summary::default();
+    }
+    let dts = list.iter().map(|e| e.score.dts_m).sum::<f64>();
+    Summary {
+        episodes: n,
+        success: list.iter().filter(|e| e.score.success).count() as f64 / n as f64,
+        dts_m: dts / n as f64,
+        success_at: std::array::from_fn(|k| {
+            list.iter().filter(|e| e.success_at[k]).count() as f64 / n as f64
+        }),
+    }
+}
+
+/// The goal picture for one episode: the map's scores (viridis), the class's footprints (white) and their
+/// 1 m dilation (light outline), the goal (red star, or yellow when it succeeded).
+pub fn episode_picture(
+    map: &LatentMap,
+    scores: &[f32],
+    footprints: &[Rect],
+    goal_xz: Option<[f64; 2]>,
+    success: bool,
+    title: &str,
+) -> image::RgbImage {
+    let s = map.grid.size_cells;
+    let observed: Vec<usize> = (0..s * s).filter(|&c| map.rnr_count[c] > 0).collect();
+    let (mut r0, mut r1, mut q0, mut q1) = (s, 0, s, 0);
+    for &c in &observed {
+        r0 = r0.min(c / s);
+        r1 = r1.max(c / s);
+        q0 = q0.min(c % s);
+        q1 = q1.max(c % s);
+    }
+    if observed.is_empty() {
+        (r0, r1, q0, q1) = (0, s - 1, 0, s - 1);
+    }
+    let (r0, q0, r1, q1) = (
+        r0.saturating_sub(4),
+        q0.saturating_sub(4),
+        (r1 + 4).min(s - 1),
+        (q1 + 4).min(s - 1),
+    );
+    let px = 8u32;
+    let (w, h) = ((r1 - r0 + 1) as u32 * px, (q1 - q0 + 1) as u32 * px);
+    let header = 20;
+    let mut img = image::RgbImage::from_pixel(w.max(200), h + header, image::Rgb([255, 255, 255]));
+    let max = scores.iter().cloned().fold(0f32, f32::max).max(1e-6);
+    let world_to_map = rigid_inverse(&map.map_to_world);
+    let sub = px as usize;
+    for q in q0..=q1 {
+        for r in r0..=r1 {
+            let cell = r * s + q;
+            let base = if map.rnr_count[cell] == 0 {
+                [45, 45, 45]
+            } else {
+                crate::viz::colormap(scores.get(cell).copied().unwrap_or(0.0) / max)
+            };
+            for dy in 0..sub {
+                for dx in 0..sub {
+                    // Sub-cell sample position in the map frame → world.
+                    let (cx, cz) = map.grid.cell_corner_m(r, q);
+                    let x = cx + (dx as f64 + 0.5) / sub as f64 * map.grid.cell_size_m;
+                    let z = cz + (dy as f64 + 0.5) / sub as f64 * map.grid.cell_size_m;
+                    let p = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+                    let d = footprints
+                        .iter()
+                        .map(|f| distance_to_rect([p[0], p[2]], f))
+                        .fold(f64::INFINITY, f64::min);
+                    let colour = if d == 0.0 {
+                        [255, 255, 255]
+                    } else if (d - GOAL_DILATION_M).abs() < 0.06 {
+                        [230, 230, 230]
+                    } else {
+                        base
+                    };
+                    img.put_pixel(
+                        (r - r0) as u32 * px + dx as u32,
+                        header + (q - q0) as u32 * px + dy as u32,
+                        image::Rgb(colour),
+                    );
+                }
+            }
+        }
+    }
+    if let Some([gx, gz]) = goal_xz {
+        let m = world_to_map * nalgebra::Vector4::new(gx, 0.0, gz, 1.0);
+        let (c0x, c0z) = map.grid.cell_corner_m(r0, q0);
+        let fx = ((m[0] - c0x) / map.grid.cell_size_m) as f32 * px as f32;
+        let fy = header as f32 + ((m[2] - c0z) / map.grid.cell_size_m) as f32 * px as f32;
+        let colour = if success { [255, 220, 0] } else { [230, 30, 30] };
+        crate::viz::draw_star(&mut img, fx, fy, 7.0, colour);
+    }
+    crate::viz::draw_text(&mut img, 4, 4, title, 2, [0, 0, 0]);
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rect(x0: f64, z0: f64, x1: f64, z1: f64) -> Rect {
+        Rect::new(x0, z0, x1, z1)
+    }
+
+    #[test]
+    fn distance_inside_on_border_and_far() {
+        let r = rect(0.0, 0.0, 2.0, 1.0);
+        assert_eq!(distance_to_rect([1.0, 0.5], &r), 0.0);
+        assert_eq!(distance_to_rect([2.0, 0.5], &r), 0.0);
+        assert!((distance_to_rect([5.0, 0.5], &r) - 3.0).abs() < 1e-12);
+        // Diagonal from the corner (2, 1): (3, 4) away → 5 m.
+        assert!((distance_to_rect([5.0, 5.0], &r) - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn official_metric_by_hand() {
+        let fp = [rect(0.0, 0.0, 1.0, 1.0)];
+        // Inside the object and inside the 1 m dilation: d = 0, success, DTS 0.
+        assert_eq!(score_goal([0.5, 0.5], &fp).distance_m, 0.0);
+        let s = score_goal([1.8, 0.5], &fp);
+        assert_eq!((s.distance_m, s.success, s.dts_m), (0.0, true, 0.0));
+        // 1.5 m from the object: d = 0.5, success, DTS 0.
+        let s = score_goal([2.5, 0.5], &fp);
+        assert!((s.distance_m - 0.5).abs() < 1e-12 && s.success && s.dts_m == 0.0);
+        // Exactly 2 m from the object: d = 1.0 is not < 1.0 → failure, DTS 0.
+        let s = score_goal([3.0, 0.5], &fp);
+        assert!(!s.success && s.dts_m.abs() < 1e-12);
+        // 4.5 m away: d = 3.5, DTS 2.5.
+        let s = score_goal([5.5, 0.5], &fp);
+        assert!(!s.success && (s.dts_m - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nearest_of_several_instances_counts() {
+        let fps = [rect(0.0, 0.0, 1.0, 1.0), rect(10.0, 0.0, 11.0, 1.0)];
+        let s = score_goal([8.5, 0.5], &fps);
+        assert!((s.distance_m - 0.5).abs() < 1e-12 && s.success);
+        assert_eq!(score_goal([0.0, 0.0], &[]).distance_m, f64::INFINITY);
+    }
+
+    #[test]
+    fn summaries_average_episodes() {
+        let ep = |success, dts_m, at: [bool; 4]| Episode {
+            seed: 0,
+            class: ObjectClass::Chair,
+            method: Method::Map,
+            goal_xz: Some([0.0, 0.0]),
+            class_observed: true,
+            score: GoalScore {
+                distance_m: dts_m + 1.0,
+                success,
+                dts_m,
+            },
+            success_at: at,
+        };
+        let eps = [
+            ep(true, 0.0, [true; 4]),
+            ep(false, 2.0, [false, false, true, true]),
+        ];
+        let s = summarize(&eps);
+        assert_eq!(s.episodes, 2);
+        assert_eq!(s.success, 0.5);
+        assert_eq!(s.dts_m, 1.0);
+        assert_eq!(s.success_at, [0.5, 0.5, 1.0, 1.0]);
+    }
+}
+
+/// The whole evaluation: per-scene results and summaries.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub backend: String,
+    pub vl_mode: VlMode,
+    pub score: ScoreMode,
+    pub negatives: Vec<String>,
+    pub split: Split,
+    pub seeds: Vec<u64>,
+    /// Per method, over all episodes.
+    pub overall: Vec<(Method, Summary)>,
+    /// Per method and class.
+    pub per_class: Vec<(Method, ObjectClass, Summary)>,
+    /// Per method and scene seed.
+    pub per_scene: Vec<(Method, u64, Summary)>,
+    pub scenes: Vec<SceneResult>,
+    pub seconds: f64,
+}
+
+impl EvalReport {
+    /// Summaries of finished scenes.
+    pub fn new(
+        cfg: &EvalConfig,
+        backend: &str,
+        scenes: Vec<SceneResult>,
+        seconds: f64,
+    ) -> Self {
+        let all: Vec<&Episode> = scenes.iter().flat_map(|s| &s.episodes).collect();
+        let overall = Method::ALL
+            .iter()
+            .map(|&m| (m, summarize(all.iter().copied().filter(|e| e.method == m))))
+            .collect();
+        let mut classes: Vec<ObjectClass> = all.iter().map(|e| e.class).collect();
+        classes.sort();
+        classes.dedup();
+        let per_class = Method::ALL
+            .iter()
+            .flat_map(|&m| classes.iter().map(move |&c| (m, c)))
+            .map(|(m, c)| {
+                let s = summarize(all.iter().copied().filter(|e| e.method == m && e.class == c));
+                (m, c, s)
+            })
+            .collect();
+        let per_scene = Method::ALL
+            .iter()
+            .flat_map(|&m| scenes.iter().map(move |s| (m, s.seed)))
+            .map(|(m, seed)| {
+                let s = summarize(all.iter().copied().filter(|e| e.method == m && e.seed == seed));
+                (m, seed, s)
+            })
+            .collect();
+        EvalReport {
+            backend: backend.to_string(),
+            vl_mode: cfg.vl_mode,
+            score: cfg.score,
+            negatives: cfg.negatives.clone(),
+            split: cfg.split,
+            seeds: scenes.iter().map(|s| s.seed).collect(),
+            overall,
+            per_class,
+            per_scene,
+            scenes,
+            seconds,
+        }
+    }
+
+    /// The report as Markdown tables: overall, success at N candidates, per class, per scene.
+    pub fn markdown(&self) -> String {
+        use std::fmt::Write;
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "# lernr eval: {} scenes ({} split, seeds {}), {} backend, {:?} VL codes, {:?} score\n",
+            self.seeds.len(),
+            self.split.name(),
+            match (self.seeds.first(), self.seeds.last()) {
+                (Some(a), Some(b)) => format!("{a}–{b}"),
+                _ => "none".into(),
+            },
+            self.backend,
+            self.vl_mode,
+            self.score
+        );
+        let _ = writeln!(out, "Negatives: {}\n", self.negatives.join(", "));
+        let queries: Vec<&Episode> = self
+            .scenes
+            .iter()
+            .flat_map(|s| &s.episodes)
+            .filter(|e| e.method == Method::Map)
+            .collect();
+        let seen = queries.iter().filter(|e| e.class_observed).count();
+        let _ = writeln!(
+            out,
+            "{} queries (every class present in a scene, by its name); the walk saw the class in {seen} of them.\n",
+            queries.len()
+        );
+        let _ = writeln!(out, "| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|");
+        for (m, s) in &self.overall {
+            let _ = writeln!(out, "| {} | {} | {:.3} | {:.2} |", m.name(), s.episodes, s.success, s.dts_m);
+        }
+        let _ = writeln!(
+            out,
+            "\n## Ambiguity: success if any of the first N candidates succeeds\n\n| method | N = 1 | N = 2 | N = 3 | N = 5 |\n|---|---:|---:|---:|---:|"
+        );
+        for (m, s) in self.overall.iter().filter(|(m, _)| matches!(m, Method::Map | Method::MapNoNegatives)) {
+            let a = s.success_at;
+            let _ = writeln!(out, "| {} | {:.3} | {:.3} | {:.3} | {:.3} |", m.name(), a[0], a[1], a[2], a[3]);
+        }
+        let methods = Method::ALL;
+        let _ = write!(out, "\n## Per class (success / DTS m)\n\n| class | episodes |");
+        for m in methods {
+            let _ = write!(out, " {} |", m.name());
+        }
+        let _ = write!(out, "\n|---|---:|");
+        for _ in methods {
+            let _ = write!(out, "---:|");
+        }
+        let _ = writeln!(out);
+        let mut classes: Vec<ObjectClass> = self.per_class.iter().map(|(_, c, _)| *c).collect();
+        classes.sort();
+        classes.dedup();
+        for c in classes {
+            let n = self.per_class.iter().find(|(_, k, _)| *k == c).map(|x| x.2.episodes).unwrap_or(0);
+            let _ = write!(out, "| {} | {n} |", c.phrase());
+            for m in methods {
+                if let Some((_, _, s)) = self.per_class.iter().find(|(mm, k, _)| *mm == m && *k == c) {
+                    let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
+                }
+            }
+            let _ = writeln!(out);
+        }
+        let _ = write!(out, "\n## Per scene (success / DTS m)\n\n| seed | episodes |");
+        for m in methods {
+            let _ = write!(out, " {} |", m.name());
+        }
+        let _ = write!(out, "\n|---|---:|");
+        for _ in methods {
+            let _ = write!(out, "---:|");
+        }
+        let _ = writeln!(out);
+        for seed in &self.seeds {
+            let n = self.per_scene.iter().find(|(_, k, _)| k == seed).map(|x| x.2.episodes).unwrap_or(0);
+            let _ = write!(out, "| {seed} | {n} |");
+            for m in methods {
+                if let Some((_, _, s)) = self.per_scene.iter().find(|(mm, k, _)| *mm == m && k == seed) {
+                    let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
+                }
+            }
+            let _ = writeln!(out);
+        }
+        out
+    }
+}
