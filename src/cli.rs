@@ -245,6 +245,33 @@ enum Command {
         #[arg(long)]
         assets: Option<PathBuf>,
     },
+    /// Show the way to something on the map: a path from the robot (or --from), views rendered along it as
+    /// a GIF, the final heading that best shows the query, and its saliency. "chair, couch" chains legs.
+    Go {
+        map: PathBuf,
+        /// What to go to; commas separate items visited one after another.
+        query: String,
+        /// Start pose 'x,z,yaw_deg' in the map frame (or 16 numbers, world frame); default: the last frame.
+        #[arg(long, allow_hyphen_values = true)]
+        from: Option<String>,
+        /// One preview per candidate, for ambiguous queries (single item only).
+        #[arg(long, default_value_t = 1)]
+        candidates: usize,
+        #[command(flatten)]
+        clip: ClipArgs,
+        /// Negative prompts (goal scores and saliency), comma-separated.
+        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        negatives: String,
+        /// RNR-Map weights; default: those recorded in the map, then the default search.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Rays per side of each render.
+        #[arg(long, default_value_t = 64)]
+        res: usize,
+        /// Output folder: path.gif, topdown.png, saliency.png, summary.json, frames/.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Evaluate object-goal search on simulated apartments like Le-RNR-Map's Table 1: success and
     /// distance-to-success of the map query (with and without negatives) and of baselines.
     Eval {
@@ -436,6 +463,27 @@ fn run(command: Command) -> Result<()> {
             )
         }
         Command::Clip(cmd) => run_clip(cmd),
+        Command::Go {
+            map,
+            query,
+            from,
+            candidates,
+            clip,
+            negatives,
+            weights,
+            res,
+            output,
+        } => run_go(
+            &map,
+            &query,
+            from.as_deref(),
+            candidates,
+            &clip,
+            &negatives,
+            weights,
+            res,
+            &output,
+        ),
         Command::Eval {
             scenes,
             seed,
@@ -612,6 +660,199 @@ fn run(command: Command) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The RNR weights for a map: the flag, those recorded in the map if present, then the default search.
+fn weights_for_map(map: &LatentMap, flag: Option<PathBuf>) -> Result<PathBuf> {
+    match flag {
+        Some(w) => Ok(w),
+        None => match &map.rnr_weights {
+            Some(w) if w.path.is_file() => Ok(w.path.clone()),
+            _ => resolve_weights(None),
+        },
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_go(
+    map_path: &Path,
+    query: &str,
+    from: Option<&str>,
+    candidates: usize,
+    clip: &ClipArgs,
+    negatives: &str,
+    weights: Option<PathBuf>,
+    res: usize,
+    output: &Path,
+) -> Result<()> {
+    use lernr::nav::{occupancy_picture, Occupancy};
+    use lernr::preview::*;
+    let started = Instant::now();
+    let map = load_map(map_path)?;
+    let vl = vl_for_map(&map, clip)?;
+    let model = RnrModel::load(&weights_for_map(&map, weights)?)?;
+    let items = lernr::query::split_list(query);
+    if items.is_empty() {
+        bail!("the query is empty");
+    }
+    if items.len() > 1 && candidates > 1 {
+        bail!("--candidates applies to a single item; \"{query}\" has {}", items.len());
+    }
+    let cfg = QueryConfig {
+        negatives: lernr::query::split_list(negatives),
+        max_candidates: candidates.max(1),
+        ..QueryConfig::default()
+    };
+    let searcher = Searcher::new(vl.as_ref(), cfg.clone())?;
+    let negative_refs: Vec<&str> = cfg.negatives.iter().map(String::as_str).collect();
+    let negative_embeddings = vl.embed_texts(&negative_refs)?;
+    let start = match from {
+        Some(text) => {
+            let p = PoseArg::parse(text)?.camera_to_map(&map.map_to_world);
+            (p[(0, 3)], p[(2, 3)])
+        }
+        None => map
+            .frame_poses
+            .last()
+            .map(|p| (p[(0, 3)], p[(2, 3)]))
+            .context("the map has no frames")?,
+    };
+    let occupancy = Occupancy::from_map(&map, GoConfig::default().occupancy);
+    std::fs::create_dir_all(output).with_context(|| format!("cannot create {}", output.display()))?;
+    let go_cfg = GoConfig {
+        render_res: res,
+        ..GoConfig::default()
+    };
+    // Legs: one per candidate (single item) or one per item, chained.
+    let mut legs = Vec::new();
+    let mut from_m = start;
+    for item in &items {
+        let result = searcher.search_text(&map, item, from_m)?;
+        if result.candidates.is_empty() {
+            bail!("nothing on the map matches \"{item}\" (no observed cell)");
+        }
+        let embedding = vl.embed_texts(&[item.as_str()])?.remove(0);
+        let targets: Vec<_> = if items.len() == 1 {
+            result.candidates.clone()
+        } else {
+            result.candidates[..1].to_vec()
+        };
+        for (k, goal) in targets.iter().enumerate() {
+            let leg = go_to(
+                &model,
+                &map,
+                &occupancy,
+                vl.as_ref(),
+                item,
+                &embedding,
+                &negative_embeddings,
+                from_m,
+                goal.cell,
+                &go_cfg,
+            )
+            .with_context(|| format!("planning to \"{item}\" candidate {}", k + 1))?;
+            if items.len() > 1 {
+                from_m = *leg.path.points_m.last().unwrap_or(&from_m);
+            }
+            legs.push((goal.clone(), leg));
+        }
+    }
+    // Pictures: top-down with every path, per leg a GIF, frames and saliency.
+    let all_paths = occupancy_picture(&occupancy, None, None, 6);
+    let mut topdown = all_paths.clone();
+    for (_, leg) in &legs {
+        let with_path = occupancy_picture(&occupancy, Some(&leg.path), None, 6);
+        for (a, b) in topdown.pixels_mut().zip(with_path.pixels()) {
+            if b.0 == [40, 110, 230] || b.0 == [30, 170, 60] || b.0 == [220, 40, 40] {
+                *a = *b;
+            }
+        }
+    }
+    let save = |img: &image::RgbImage, path: &Path| -> Result<()> {
+        img.save(path).with_context(|| format!("cannot write {}", path.display()))
+    };
+    save(&topdown, &output.join("topdown.png"))?;
+    let mut summary_legs = Vec::new();
+    let mut chained_frames = Vec::new();
+    for (i, (goal, leg)) in legs.iter().enumerate() {
+        let dir = if legs.len() == 1 {
+            output.to_path_buf()
+        } else if items.len() == 1 {
+            output.join(format!("candidate-{}", i + 1))
+        } else {
+            output.join(format!("leg-{}", i + 1))
+        };
+        std::fs::create_dir_all(dir.join("frames"))
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let mut frames = Vec::new();
+        for (k, view) in leg.views.iter().enumerate() {
+            let p = leg.poses_map[k];
+            let robot = map.grid.cell_of(p[3] as f32, p[11] as f32);
+            let td = occupancy_picture(&occupancy, Some(&leg.path), robot, 6);
+            let img = lernr::imageops::rgb_to_image(view, leg.view_res, leg.view_res);
+            save(&img, &dir.join(format!("frames/{k:03}.png")))?;
+            let caption = if k + 1 == leg.views.len() {
+                format!("{}: facing it", leg.query)
+            } else {
+                format!("{}: {:.1} of {:.1} m", leg.query, (k as f64 * go_cfg.step_m).min(leg.path.length_m), leg.path.length_m)
+            };
+            frames.push(preview_frame(&img, &td, &caption));
+        }
+        write_gif(&frames, &dir.join("path.gif"), 250)?;
+        chained_frames.extend(frames);
+        let (gh, gw) = leg.saliency_grid;
+        save(
+            &saliency_picture(&leg.final_view, leg.view_res, &leg.saliency, gh, gw, 256),
+            &dir.join("saliency.png"),
+        )?;
+        summary_legs.push(serde_json::json!({
+            "query": leg.query,
+            "goal": goal,
+            "path_length_m": leg.path.length_m,
+            "path_end_to_goal_m": leg.path.end_to_goal_m,
+            "views": leg.views.len(),
+            "heading_yaw_deg": leg.heading.yaw_rad.to_degrees(),
+            "heading_score": leg.heading.score,
+            "headings_tried": leg.heading.tried.len(),
+            "timings_s": leg.timings,
+            "folder": dir,
+            "leg": leg,
+        }));
+        println!(
+            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° (score {:.3}); {}",
+            leg.query,
+            goal.cell,
+            goal.score,
+            leg.path.length_m,
+            leg.views.len(),
+            leg.path.end_to_goal_m,
+            leg.heading.yaw_rad.to_degrees(),
+            leg.heading.score,
+            dir.join("path.gif").display()
+        );
+    }
+    if legs.len() > 1 && items.len() > 1 {
+        write_gif(&chained_frames, &output.join("path.gif"), 250)?;
+        if let Some((_, last)) = legs.last() {
+            let (gh, gw) = last.saliency_grid;
+            save(
+                &saliency_picture(&last.final_view, last.view_res, &last.saliency, gh, gw, 256),
+                &output.join("saliency.png"),
+            )?;
+        }
+    }
+    let summary = serde_json::json!({
+        "map": map_path,
+        "query": query,
+        "start_m": start,
+        "legs": summary_legs,
+        "seconds": started.elapsed().as_secs_f64(),
+    });
+    let path = output.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    println!("done in {:.1} s: {}", started.elapsed().as_secs_f64(), output.display());
+    Ok(())
 }
 
 fn run_eval(

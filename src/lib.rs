@@ -14,6 +14,8 @@ pub mod geometry;
 pub mod imageops;
 pub mod map;
 pub mod models;
+pub mod nav;
+pub mod preview;
 pub mod query;
 pub mod render;
 pub mod sim;

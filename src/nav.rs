@@ -1,0 +1,434 @@
+//! Navigation on a built map: free, obstacle and unknown cells from the per-cell height statistics
+//! ([`crate::map::NavStats`]), clearance for the robot's radius, 8-connected A* and camera poses along a path.
+//!
+//! Conventions: cells `(row, column)` of the map grid (rows ↔ map x, columns ↔ map z, see
+//! [`crate::geometry::GridSpec`]); positions in the map frame, metres; yaw as lernr's (the camera looks along
+//! `(-sin yaw, 0, -cos yaw)`).
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use serde::Serialize;
+
+use crate::geometry::pose::{yaw_pose, Pose};
+use crate::map::LatentMap;
+use crate::{Error, Result};
+
+/// What a cell is, for planning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CellState {
+    /// Floor seen, no obstacle points.
+    Free,
+    /// Points between floor level and robot height.
+    Obstacle,
+    /// Nothing seen at floor or obstacle height.
+    Unknown,
+}
+
+/// Occupancy thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct OccupancyConfig {
+    /// Robot radius, metres: cells closer than this to an obstacle cell are not traversable.
+    pub robot_radius_m: f64,
+    /// A cell is an obstacle when at least this many of its depth points are between floor and robot height…
+    pub min_obstacle_points: u32,
+    /// …and they are at least this share of its floor + obstacle points.
+    pub min_obstacle_share: f32,
+}
+
+impl Default for OccupancyConfig {
+    fn default() -> Self {
+        OccupancyConfig {
+            robot_radius_m: 0.2,
+            min_obstacle_points: 5,
+            min_obstacle_share: 0.1,
+        }
+    }
+}
+
+/// The planning grid of a map.
+#[derive(Debug, Clone)]
+pub struct Occupancy {
+    pub size_cells: usize,
+    pub cell_size_m: f64,
+    pub state: Vec<CellState>,
+    /// Free and clear of obstacles by the robot radius.
+    pub traversable: Vec<bool>,
+    pub config: OccupancyConfig,
+}
+
+impl Occupancy {
+    /// Classifies every cell of `map` from its navigation statistics.
+    pub fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
+        let s = map.grid.size_cells;
+        let nav = &map.nav;
+        let state: Vec<CellState> = (0..s * s)
+            .map(|c| {
+                let (f, o) = (nav.floor_count[c], nav.obstacle_count[c]);
+                if o >= config.min_obstacle_points
+                    && o as f32 >= config.min_obstacle_share * (f + o) as f32
+                {
+                    CellState::Obstacle
+                } else if f > 0 {
+                    CellState::Free
+                } else {
+                    CellState::Unknown
+                }
+            })
+            .collect();
+        let radius = config.robot_radius_m / map.grid.cell_size_m;
+        let reach = radius.ceil() as i64;
+        let mut traversable: Vec<bool> = state.iter().map(|c| *c == CellState::Free).collect();
+        for (c, st) in state.iter().enumerate() {
+            if *st != CellState::Obstacle {
+                continue;
+            }
+            let (r, q) = ((c / s) as i64, (c % s) as i64);
+            for dr in -reach..=reach {
+                for dq in -reach..=reach {
+                    // Cell-to-cell gap (edge distance), so a 0.2 m radius blocks the 8 neighbours at 0.25 m cells.
+                    let gap = ((dr.abs() - 1).max(0) as f64).hypot((dq.abs() - 1).max(0) as f64);
+                    let (rr, qq) = (r + dr, q + dq);
+                    if gap < radius && rr >= 0 && qq >= 0 && (rr as usize) < s && (qq as usize) < s {
+                        traversable[rr as usize * s + qq as usize] = false;
+                    }
+                }
+            }
+        }
+        Occupancy {
+            size_cells: s,
+            cell_size_m: map.grid.cell_size_m,
+            state,
+            traversable,
+            config,
+        }
+    }
+
+    fn neighbours(&self, cell: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let s = self.size_cells as i64;
+        let (r, q) = ((cell as i64) / s, (cell as i64) % s);
+        const STEPS: [(i64, i64); 8] = [
+            (-1, 0),
+            (1, 0),
+            (0, -1),
+            (0, 1),
+            (-1, -1),
+            (-1, 1),
+            (1, -1),
+            (1, 1),
+        ];
+        STEPS.iter().filter_map(move |&(dr, dq)| {
+            let (rr, qq) = (r + dr, q + dq);
+            if rr < 0 || qq < 0 || rr >= s || qq >= s {
+                return None;
+            }
+            let n = (rr * s + qq) as usize;
+            if !self.traversable[n] {
+                return None;
+            }
+            // No corner cutting: a diagonal step needs both orthogonal neighbours.
+            if dr != 0 && dq != 0
+                && (!self.traversable[(r * s + qq) as usize] || !self.traversable[(rr * s + q) as usize])
+            {
+                return None;
+            }
+            Some((n, if dr != 0 && dq != 0 { std::f64::consts::SQRT_2 } else { 1.0 }))
+        })
+    }
+
+    /// Cells reachable from `start` (breadth-first over traversable cells).
+    pub fn reachable_from(&self, start: usize) -> Vec<bool> {
+        let mut seen = vec![false; self.traversable.len()];
+        if !self.traversable.get(start).copied().unwrap_or(false) {
+            return seen;
+        }
+        let mut queue = std::collections::VecDeque::from([start]);
+        seen[start] = true;
+        while let Some(c) = queue.pop_front() {
+            for (n, _) in self.neighbours(c) {
+                if !seen[n] {
+                    seen[n] = true;
+                    queue.push_back(n);
+                }
+            }
+        }
+        seen
+    }
+
+    /// The traversable cell nearest `cell` (Euclidean, in cells) among those `allowed`.
+    pub fn nearest(&self, cell: usize, allowed: &[bool]) -> Option<usize> {
+        let s = self.size_cells;
+        let (r, q) = ((cell / s) as f64, (cell % s) as f64);
+        (0..s * s)
+            .filter(|&c| allowed[c])
+            .min_by(|&a, &b| {
+                let da = ((a / s) as f64 - r).hypot((a % s) as f64 - q);
+                let db = ((b / s) as f64 - r).hypot((b % s) as f64 - q);
+                da.total_cmp(&db).then(a.cmp(&b))
+            })
+    }
+
+    /// Shortest 8-connected path (cells, start first) by A* with the octile heuristic; None if unreachable.
+    pub fn shortest_path(&self, start: usize, goal: usize) -> Option<Vec<usize>> {
+        let n = self.traversable.len();
+        if start >= n || goal >= n || !self.traversable[start] || !self.traversable[goal] {
+            return None;
+        }
+        let s = self.size_cells;
+        let h = |c: usize| {
+            let (dr, dq) = (
+                ((c / s) as f64 - (goal / s) as f64).abs(),
+                ((c % s) as f64 - (goal % s) as f64).abs(),
+            );
+            dr.max(dq) + (std::f64::consts::SQRT_2 - 1.0) * dr.min(dq)
+        };
+        let mut best = vec![f64::INFINITY; n];
+        let mut parent = vec![usize::MAX; n];
+        let mut open = BinaryHeap::new();
+        best[start] = 0.0;
+        // Keys in millicells keep the heap ordering total and deterministic.
+        let key = |f: f64| (f * 1000.0).round() as u64;
+        open.push(Reverse((key(h(start)), start)));
+        while let Some(Reverse((_, c))) = open.pop() {
+            if c == goal {
+                let mut path = vec![goal];
+                let mut k = goal;
+                while k != start {
+                    k = parent[k];
+                    path.push(k);
+                }
+                path.reverse();
+                return Some(path);
+            }
+            for (nb, cost) in self.neighbours(c) {
+                let g = best[c] + cost;
+                if g + 1e-9 < best[nb] {
+                    best[nb] = g;
+                    parent[nb] = c;
+                    open.push(Reverse((key(g + h(nb)), nb)));
+                }
+            }
+        }
+        None
+    }
+}
+
+/// A planned path in the map frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlannedPath {
+    /// Cells from start to end.
+    pub cells: Vec<(usize, usize)>,
+    /// Cell centres, map frame `(x, z)` metres.
+    pub points_m: Vec<(f64, f64)>,
+    pub length_m: f64,
+    /// The cell the path ends in (the traversable cell nearest the goal that the start reaches).
+    pub end_cell: (usize, usize),
+    /// Distance from the path's end to the goal cell, metres.
+    pub end_to_goal_m: f64,
+}
+
+/// Why no path was found.
+fn unreachable(msg: String) -> Error {
+    Error::InvalidArgument(msg)
+}
+
+/// Plans from a map-frame position to the traversable cell nearest `goal_cell` reachable from it. The start
+/// snaps to the nearest traversable cell (the robot may stand in a cell its clearance marks blocked).
+pub fn plan_path(
+    map: &LatentMap,
+    occupancy: &Occupancy,
+    start_m: (f64, f64),
+    goal_cell: (usize, usize),
+) -> Result<PlannedPath> {
+    let s = occupancy.size_cells;
+    let start = map
+        .grid
+        .cell_of(start_m.0 as f32, start_m.1 as f32)
+        .ok_or_else(|| unreachable(format!("the start ({:.2}, {:.2}) m is outside the map", start_m.0, start_m.1)))?;
+    let start = start.0 * s + start.1;
+    let start = occupancy
+        .nearest(start, &occupancy.traversable)
+        .ok_or_else(|| unreachable("the map has no traversable cell".into()))?;
+    let reachable = occupancy.reachable_from(start);
+    let goal = goal_cell.0 * s + goal_cell.1;
+    let end = occupancy
+        .nearest(goal, &reachable)
+        .ok_or_else(|| unreachable("no cell is reachable from the start".into()))?;
+    let cells = occupancy
+        .shortest_path(start, end)
+        .ok_or_else(|| unreachable("no path from the start to the goal".into()))?;
+    let points_m: Vec<(f64, f64)> = cells
+        .iter()
+        .map(|&c| map.grid.cell_center_m(c / s, c % s))
+        .collect();
+    let length_m = points_m
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
+    let (er, eq) = (end / s, end % s);
+    let end_to_goal_m = ((er as f64 - goal_cell.0 as f64).hypot(eq as f64 - goal_cell.1 as f64))
+        * map.grid.cell_size_m;
+    Ok(PlannedPath {
+        cells: cells.iter().map(|&c| (c / s, c % s)).collect(),
+        points_m,
+        length_m,
+        end_cell: (er, eq),
+        end_to_goal_m,
+    })
+}
+
+/// Camera poses (`camera_to_map`) every `step_m` along a polyline at camera height `height_m` above the
+/// floor (the map frame's origin is the first camera, so the floor is at `-height_m`; cameras at y = 0),
+/// each facing along the path; the last keeps the final direction. Always includes both ends.
+pub fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
+    if points_m.is_empty() {
+        return Vec::new();
+    }
+    let yaw_of = |a: (f64, f64), b: (f64, f64)| (-(b.0 - a.0)).atan2(-(b.1 - a.1));
+    if points_m.len() == 1 {
+        return vec![yaw_pose(points_m[0].0, 0.0, points_m[0].1, 0.0)];
+    }
+    let mut out = Vec::new();
+    let mut carried = 0.0; // distance along the current segment where the next sample falls
+    for w in points_m.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let len = (b.0 - a.0).hypot(b.1 - a.1);
+        if len < 1e-9 {
+            continue;
+        }
+        let yaw = yaw_of(a, b);
+        let mut t = carried;
+        while t < len - 1e-9 {
+            let f = t / len;
+            out.push(yaw_pose(a.0 + f * (b.0 - a.0), 0.0, a.1 + f * (b.1 - a.1), yaw));
+            t += step_m;
+        }
+        carried = t - len;
+    }
+    let n = points_m.len();
+    let yaw = yaw_of(points_m[n - 2], points_m[n - 1]);
+    out.push(yaw_pose(points_m[n - 1].0, 0.0, points_m[n - 1].1, yaw));
+    out
+}
+
+/// Top-down picture of the occupancy (free light, obstacles dark, unknown grey) with a path (blue), its
+/// start (green) and end (red) and an optional robot position (orange), `px` pixels per cell, cropped to
+/// the known cells.
+pub fn occupancy_picture(
+    occupancy: &Occupancy,
+    path: Option<&PlannedPath>,
+    robot: Option<(usize, usize)>,
+    px: u32,
+) -> image::RgbImage {
+    let s = occupancy.size_cells;
+    let known: Vec<usize> = (0..s * s)
+        .filter(|&c| occupancy.state[c] != CellState::Unknown)
+        .collect();
+    let (mut r0, mut r1, mut q0, mut q1) = (0, s - 1, 0, s - 1);
+    if !known.is_empty() {
+        r0 = known.iter().map(|c| c / s).min().unwrap_or(0).saturating_sub(2);
+        r1 = (known.iter().map(|c| c / s).max().unwrap_or(s - 1) + 2).min(s - 1);
+        q0 = known.iter().map(|c| c % s).min().unwrap_or(0).saturating_sub(2);
+        q1 = (known.iter().map(|c| c % s).max().unwrap_or(s - 1) + 2).min(s - 1);
+    }
+    let (w, h) = ((r1 - r0 + 1) as u32 * px, (q1 - q0 + 1) as u32 * px);
+    let mut img = image::RgbImage::new(w, h);
+    let fill = |img: &mut image::RgbImage, r: usize, q: usize, c: [u8; 3], inset: u32| {
+        if r < r0 || r > r1 || q < q0 || q > q1 {
+            return;
+        }
+        for dy in inset..px - inset {
+            for dx in inset..px - inset {
+                img.put_pixel((r - r0) as u32 * px + dx, (q - q0) as u32 * px + dy, image::Rgb(c));
+            }
+        }
+    };
+    for c in 0..s * s {
+        let colour = match (occupancy.state[c], occupancy.traversable[c]) {
+            (CellState::Free, true) => [235, 235, 225],
+            (CellState::Free, false) => [190, 190, 180],
+            (CellState::Obstacle, _) => [60, 60, 70],
+            (CellState::Unknown, _) => [130, 130, 130],
+        };
+        fill(&mut img, c / s, c % s, colour, 0);
+    }
+    if let Some(p) = path {
+        for &(r, q) in &p.cells {
+            fill(&mut img, r, q, [40, 110, 230], px / 4);
+        }
+        if let (Some(&(r, q)), Some(&(er, eq))) = (p.cells.first(), p.cells.last()) {
+            fill(&mut img, r, q, [30, 170, 60], 0);
+            fill(&mut img, er, eq, [220, 40, 40], 0);
+        }
+    }
+    if let Some((r, q)) = robot {
+        fill(&mut img, r, q, [255, 150, 0], 0);
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(rows: &[&str]) -> Occupancy {
+        let s = rows.len();
+        let state: Vec<CellState> = rows
+            .iter()
+            .flat_map(|r| {
+                r.chars().map(|c| match c {
+                    '#' => CellState::Obstacle,
+                    '?' => CellState::Unknown,
+                    _ => CellState::Free,
+                })
+            })
+            .collect();
+        Occupancy {
+            size_cells: s,
+            cell_size_m: 0.25,
+            traversable: state.iter().map(|c| *c == CellState::Free).collect(),
+            state,
+            config: OccupancyConfig::default(),
+        }
+    }
+
+    #[test]
+    fn astar_goes_around_a_wall_without_cutting_corners() {
+        let occ = grid(&[".....", ".###.", ".#...", ".#.#.", "....."]);
+        let s = 5;
+        let path = occ.shortest_path(2 * s + 2, 0).unwrap();
+        assert_eq!(path.first(), Some(&(2 * s + 2)));
+        assert_eq!(path.last(), Some(&0));
+        assert!(path.iter().all(|&c| occ.traversable[c]));
+        for w in path.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let (dr, dq) = ((a / s) as i64 - (b / s) as i64, (a % s) as i64 - (b % s) as i64);
+            assert!(dr.abs() <= 1 && dq.abs() <= 1);
+            if dr != 0 && dq != 0 {
+                assert!(occ.traversable[(a / s) * s + b % s] && occ.traversable[(b / s) * s + a % s]);
+            }
+        }
+        // (2,2) → (2,3)/(2,4) → up the right side → along the top: 2 + 3 + 4 moves (some diagonal).
+        assert!(path.len() <= 10, "{path:?}");
+    }
+
+    #[test]
+    fn walled_in_goal_is_unreachable() {
+        let occ = grid(&["..#..", "..#..", "###..", ".....", "....."]);
+        let reach = occ.reachable_from(0);
+        assert!(!reach[4] && !reach[24]);
+        assert!(occ.shortest_path(0, 24).is_none());
+    }
+
+    #[test]
+    fn poses_every_step_facing_along_the_path() {
+        let poses = poses_along(&[(0.0, 0.0), (0.0, -1.0)], 0.25);
+        assert_eq!(poses.len(), 5);
+        for (i, p) in poses.iter().enumerate() {
+            assert!((p[(2, 3)] + 0.25 * i as f64).abs() < 1e-9);
+            // Facing -z: yaw 0, the camera's -z axis is world -z.
+            assert!((p[(2, 2)] - 1.0).abs() < 1e-9);
+        }
+    }
+}
