@@ -53,6 +53,12 @@ enum VlModeArg {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum LlmArg {
+    Local,
+    Openai,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum ScoreArg {
     Joint,
     Pairwise,
@@ -272,6 +278,33 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Affordance search: an LLM lists places or objects for a request ("where can I wash my hands?"),
+    /// each is matched to the model's vocabulary and searched on the map in order.
+    Ask {
+        map: PathBuf,
+        request: String,
+        /// Which LLM: the local GGUF model, or an OpenAI-compatible server ($OPENAI_BASE_URL, $OPENAI_MODEL,
+        /// $OPENAI_API_KEY).
+        #[arg(long, value_enum, default_value_t = LlmArg::Local)]
+        llm: LlmArg,
+        /// Local GGUF model (llama or qwen2 architecture).
+        #[arg(long, default_value = lernr::models::llm::DEFAULT_LLM_PATH)]
+        llm_model: PathBuf,
+        #[command(flatten)]
+        clip: ClipArgs,
+        /// Negative prompts, comma-separated.
+        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        negatives: String,
+        /// Items whose best vocabulary match has a lower text cosine are searched as written.
+        #[arg(long, default_value_t = 0.45)]
+        min_match: f32,
+        /// Heatmap PNGs (one per item) in this folder.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Evaluate object-goal search on simulated apartments like Le-RNR-Map's Table 1: success and
     /// distance-to-success of the map query (with and without negatives) and of baselines.
     Eval {
@@ -301,6 +334,10 @@ enum Command {
         /// Scenes evaluated at the same time (memory: ~0.5 GB each).
         #[arg(long, default_value_t = 2)]
         parallel: usize,
+        /// Also plan paths to the successful ObjectNav-class goals, search the final heading and check both
+        /// against the simulator (about 15 s per query).
+        #[arg(long)]
+        previews: bool,
         /// Asset folder (as for `sim`).
         #[arg(long)]
         assets: Option<PathBuf>,
@@ -484,6 +521,17 @@ fn run(command: Command) -> Result<()> {
             res,
             &output,
         ),
+        Command::Ask {
+            map,
+            request,
+            llm,
+            llm_model,
+            clip,
+            negatives,
+            min_match,
+            output,
+            json,
+        } => run_ask(&map, &request, llm, &llm_model, &clip, &negatives, min_match, output.as_deref(), json),
         Command::Eval {
             scenes,
             seed,
@@ -495,6 +543,7 @@ fn run(command: Command) -> Result<()> {
             negatives,
             score,
             parallel,
+            previews,
             assets,
             output,
         } => {
@@ -515,7 +564,7 @@ fn run(command: Command) -> Result<()> {
                 grid: GridSpec::new(128, 0.25)?,
                 batch: 8,
             };
-            run_eval(&cfg, weights, &clip, parallel, assets, &output)
+            run_eval(&cfg, weights, &clip, parallel, previews, assets, &output)
         }
         Command::Render {
             map,
@@ -603,9 +652,20 @@ fn run(command: Command) -> Result<()> {
                 &labels,
                 &model,
                 &cfg,
-                &|epoch, _step, loss| {
+                &|epoch, step, loss| {
                     bar.inc(1);
                     bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                    if bar.is_hidden() && step % 50 == 0 {
+                        eprintln!(
+                            "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                            t1.elapsed().as_secs_f64()
+                        );
+                    }
+                },
+                &|epoch, vars| {
+                    save(vars, &output)?;
+                    eprintln!("epoch {epoch} done, saved {}", output.display());
+                    Ok(())
                 },
             )?;
             bar.finish_and_clear();
@@ -660,6 +720,117 @@ fn run(command: Command) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn str_refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_ask(
+    map_path: &Path,
+    request: &str,
+    llm: LlmArg,
+    llm_model: &Path,
+    clip: &ClipArgs,
+    negatives: &str,
+    min_match: f32,
+    output: Option<&Path>,
+    json: bool,
+) -> Result<()> {
+    use lernr::affordance::*;
+    let map = load_map(map_path)?;
+    let vl = vl_for_map(&map, clip)?;
+    let t0 = Instant::now();
+    let mut backend = match llm {
+        LlmArg::Local => AffordanceLlm::Local(Box::new(lernr::models::llm::LocalLlm::load(llm_model)?)),
+        LlmArg::Openai => AffordanceLlm::OpenAi(OpenAiChat::from_env()),
+    };
+    let answer = backend.answer(request)?;
+    let llm_s = t0.elapsed().as_secs_f64();
+    let items = parse_answer(&answer);
+    if !json {
+        println!("LLM answer ({llm_s:.2} s): {}", answer.trim());
+    }
+    if items.is_empty() {
+        bail!("the LLM's answer names no place or object: \"{}\"", answer.trim());
+    }
+    // The household model knows its training labels: match each item to the nearest object class by text.
+    let vocabulary: Vec<String> = if vl.identity().backend == "household" {
+        lernr::sim::classes::ObjectClass::ALL.iter().map(|c| c.phrase()).collect()
+    } else {
+        Vec::new()
+    };
+    let matched = if vocabulary.is_empty() {
+        items.iter().map(|i| (i.clone(), None)).collect()
+    } else {
+        let ie = vl.embed_texts(&str_refs(&items))?;
+        let ve = vl.embed_texts(&str_refs(&vocabulary))?;
+        match_vocabulary(&items, &ie, &vocabulary, &ve, min_match)
+    };
+    let searcher = Searcher::new(
+        vl.as_ref(),
+        QueryConfig {
+            negatives: lernr::query::split_list(negatives),
+            max_candidates: 1,
+            ..QueryConfig::default()
+        },
+    )?;
+    let mut from = map
+        .frame_poses
+        .last()
+        .map(|p| (p[(0, 3)], p[(2, 3)]))
+        .unwrap_or((0.0, 0.0));
+    let mut searched: Vec<String> = Vec::new();
+    let mut report = Vec::new();
+    for (item, m) in &matched {
+        let target = m.as_ref().map(|(v, _)| v.clone()).unwrap_or_else(|| item.clone());
+        if searched.contains(&target) {
+            continue;
+        }
+        searched.push(target.clone());
+        let r = searcher.search_text(&map, &target, from)?;
+        if let (Some(dir), Some(_)) = (output, r.goal()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
+            let observed = &map.vl.as_ref().map(|v| v.count.clone()).unwrap_or_default();
+            let img = lernr::viz::score_heatmap(&map, &r.scores, observed, &stars, &format!("{item} -> {target}"));
+            let path = dir.join(format!("{}.png", target.replace(' ', "_")));
+            img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        if let Some(g) = r.goal() {
+            if !json {
+                println!(
+                    "  {item:<20} -> {target:<16} goal ({:.2}, {:.2}) m, cell {:?}, score {:.3}   preview: lernr go {} \"{target}\" -o go-{}",
+                    g.position_m.0,
+                    g.position_m.1,
+                    g.cell,
+                    g.score,
+                    map_path.display(),
+                    target.replace(' ', "_")
+                );
+            }
+            from = g.position_m;
+        }
+        report.push(serde_json::json!({
+            "item": item,
+            "matched": m,
+            "searched": target,
+            "goal": r.goal(),
+        }));
+    }
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "request": request,
+                "answer": answer,
+                "llm_seconds": llm_s,
+                "items": report,
+            }))?
+        );
+    }
+    Ok(())
 }
 
 /// The RNR weights for a map: the flag, those recorded in the map if present, then the default search.
@@ -860,6 +1031,7 @@ fn run_eval(
     weights: Option<PathBuf>,
     clip: &ClipArgs,
     parallel: usize,
+    previews: bool,
     assets: Option<PathBuf>,
     output: &Path,
 ) -> Result<()> {
@@ -905,12 +1077,23 @@ fn run_eval(
         .zip(&seeds)
         .map(|(r, seed)| r.with_context(|| format!("scene {seed}")))
         .collect::<Result<Vec<_>>>()?;
-    let report = EvalReport::new(
+    let mut report = EvalReport::new(
         cfg,
         &vl.identity().backend,
         scenes,
         started.elapsed().as_secs_f64(),
     );
+    if previews {
+        let bar = progress(report.scenes.len() as u64, "previews");
+        for scene in &report.scenes {
+            let checks = check_previews(&library, &model, vl.as_ref(), cfg, scene)
+                .with_context(|| format!("previews of scene {}", scene.seed))?;
+            report.previews.extend(checks);
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        report.seconds = started.elapsed().as_secs_f64();
+    }
     for scene in &report.scenes {
         let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
             continue;

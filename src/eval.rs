@@ -582,6 +582,8 @@ pub struct EvalReport {
     /// Per method and scene seed.
     pub per_scene: Vec<(Method, u64, Summary)>,
     pub scenes: Vec<SceneResult>,
+    /// Path previews checked against the simulator (with `--previews`).
+    pub previews: Vec<PreviewCheck>,
     pub seconds: f64,
 }
 
@@ -628,6 +630,7 @@ impl EvalReport {
             per_class,
             per_scene,
             scenes,
+            previews: Vec::new(),
             seconds,
         }
     }
@@ -716,6 +719,166 @@ impl EvalReport {
             }
             let _ = writeln!(out);
         }
+        if !self.previews.is_empty() {
+            let p = &self.previews;
+            let n = p.len() as f64;
+            let clean = p.iter().filter(|c| c.cells_in_obstacles == 0).count();
+            let near = p.iter().filter(|c| c.end_to_goal_m < 1.0).count();
+            let sees = p.iter().filter(|c| c.sees_target).count();
+            let _ = writeln!(
+                out,
+                "\n## Path previews (successful queries of the six ObjectNav classes)\n\n\
+                 {} previews: paths clear of true obstacles {clean} ({:.0} %), ending within 1 m of the goal cell \
+                 {near} ({:.0} %), final heading sees the target (≥ 50 % of the centre region) {sees} ({:.0} %); \
+                 {:.1} renders and {:.1} s per preview on average.\n",
+                p.len(),
+                100.0 * clean as f64 / n,
+                100.0 * near as f64 / n,
+                100.0 * sees as f64 / n,
+                p.iter().map(|c| c.renders as f64).sum::<f64>() / n,
+                p.iter().map(|c| c.seconds).sum::<f64>() / n,
+            );
+            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | centre share |\n|---|---|---:|---:|---:|---:|---:|");
+            for c in p {
+                let _ = writeln!(
+                    out,
+                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.2} |",
+                    c.seed,
+                    c.class.phrase(),
+                    c.path_length_m,
+                    c.cells_in_obstacles,
+                    c.end_to_goal_m,
+                    c.heading_deg,
+                    c.centre_share
+                );
+            }
+        }
         out
     }
+}
+
+/// Whether a world `(x, z)` lies inside an obstacle of the layout: a wall box reaching below `height_m` or
+/// the footprint of an object whose bottom is below it.
+pub fn inside_obstacle(layout: &Layout, xz: [f64; 2], height_m: f64) -> bool {
+    let walls = layout.walls.iter().any(|w| {
+        w.min[1] < height_m && (w.min[0]..=w.max[0]).contains(&xz[0]) && (w.min[2]..=w.max[2]).contains(&xz[1])
+    });
+    walls
+        || layout
+            .objects
+            .iter()
+            .any(|o| o.elevation_m < height_m && distance_to_rect(xz, &o.footprint()) == 0.0)
+}
+
+/// One path preview checked against the simulator's ground truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct PreviewCheck {
+    pub seed: u64,
+    pub class: ObjectClass,
+    pub path_length_m: f64,
+    /// Path cells whose centre is inside a ground-truth obstacle.
+    pub cells_in_obstacles: usize,
+    /// Distance from the path's end to the goal cell, metres.
+    pub end_to_goal_m: f64,
+    /// Share of the true view's centre region (middle quarter of the image area) covered by objects of the
+    /// class, at the end of the path facing the found heading.
+    pub centre_share: f64,
+    /// `centre_share ≥ 0.5`.
+    pub sees_target: bool,
+    pub heading_deg: f64,
+    pub renders: usize,
+    pub seconds: f64,
+}
+
+/// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose,
+/// searches the heading (no path renders), and checks the path and the final view against the simulator.
+pub fn check_previews(
+    library: &AssetLibrary,
+    model: &RnrModel,
+    vl: &dyn VisionLanguage,
+    cfg: &EvalConfig,
+    scene: &SceneResult,
+) -> Result<Vec<PreviewCheck>> {
+    let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
+        return Ok(Vec::new());
+    };
+    let mut sim_cfg = SimConfig {
+        seed: scene.seed,
+        split: cfg.split,
+        ..SimConfig::default()
+    };
+    sim_cfg.walk.frames = cfg.frames;
+    let sim = prepare(library, &sim_cfg)?;
+    let occupancy = crate::nav::Occupancy::from_map(map, crate::nav::OccupancyConfig::default());
+    let go_cfg = crate::preview::GoConfig {
+        render_path: false,
+        ..Default::default()
+    };
+    let negatives = vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
+    let start = map
+        .frame_poses
+        .last()
+        .map(|p| (p[(0, 3)], p[(2, 3)]))
+        .unwrap_or((0.0, 0.0));
+    let mut out = Vec::new();
+    for e in scene
+        .episodes
+        .iter()
+        .filter(|e| e.method == Method::Map && e.score.success && ObjectClass::OBJECTNAV.contains(&e.class))
+    {
+        let t = std::time::Instant::now();
+        let Some(gxz) = e.goal_xz else { continue };
+        let gm = rigid_inverse(&map.map_to_world) * nalgebra::Vector4::new(gxz[0], 0.0, gxz[1], 1.0);
+        let Some(goal_cell) = map.grid.cell_of(gm[0] as f32, gm[2] as f32) else {
+            continue;
+        };
+        let phrase = e.class.phrase();
+        let q = vl.embed_texts(&[phrase.as_str()])?.remove(0);
+        let leg = crate::preview::go_to(
+            model, map, &occupancy, vl, &phrase, &q, &negatives, start, goal_cell, &go_cfg,
+        )?;
+        let cells_in_obstacles = leg
+            .path
+            .points_m
+            .iter()
+            .filter(|&&(x, z)| {
+                let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+                inside_obstacle(layout, [w[0], w[2]], crate::map::NavConfig::default().robot_height_m)
+            })
+            .count();
+        // The true view at the final pose.
+        let final_map = leg.poses_map.last().copied().unwrap_or([0.0; 16]);
+        let final_map = Pose::from_row_slice(&final_map);
+        let mut world = map.map_to_world * final_map;
+        world[(1, 3)] = sim.config.walk.camera_height_m;
+        let view = crate::sim::raster::render(&sim.world, &world, &sim.config.intrinsics(), sim.config.max_depth_m);
+        let (w, h) = (view.width, view.height);
+        let (mut hit, mut total) = (0usize, 0usize);
+        for y in h / 4..3 * h / 4 {
+            for x in w / 4..3 * w / 4 {
+                total += 1;
+                let id = view.instance[y * w + x];
+                if id != ID_NONE && id < ID_FLOOR {
+                    if let Some(o) = layout.objects.get(id as usize - 1) {
+                        hit += (o.class == e.class) as usize;
+                    }
+                }
+            }
+        }
+        let centre_share = hit as f64 / total.max(1) as f64;
+        let yaw_world = crate::geometry::pose::yaw_of(&world);
+        out.push(PreviewCheck {
+            seed: scene.seed,
+            class: e.class,
+            path_length_m: leg.path.length_m,
+            cells_in_obstacles,
+            end_to_goal_m: leg.path.end_to_goal_m,
+            centre_share,
+            sees_target: centre_share >= 0.5,
+            heading_deg: yaw_world.to_degrees(),
+            renders: leg.heading.tried.len() + 1,
+            seconds: t.elapsed().as_secs_f64(),
+        });
+    }
+    Ok(out)
 }

@@ -7,6 +7,7 @@
 //! `camera_to_world` 4 × 4 rigid transforms in metres; the map frame is the first camera with pitch and roll
 //! removed; grid rows ↔ x, columns ↔ z.
 
+pub mod affordance;
 pub mod error;
 pub mod eval;
 pub mod fsutil;

@@ -47,14 +47,21 @@ impl Default for OccupancyConfig {
     }
 }
 
+/// Extra cost factor of entering a cell closer than the robot radius to an obstacle. Clearance is a cost,
+/// not a wall: at 0.25 m cells a hard 0.2 m margin closes doorways that run diagonally through the grid (the
+/// map frame is the first camera's, not the building's).
+pub const NEAR_OBSTACLE_COST: f64 = 4.0;
+
 /// The planning grid of a map.
 #[derive(Debug, Clone)]
 pub struct Occupancy {
     pub size_cells: usize,
     pub cell_size_m: f64,
     pub state: Vec<CellState>,
-    /// Free and clear of obstacles by the robot radius.
+    /// Free cells: paths only use these.
     pub traversable: Vec<bool>,
+    /// Cells within the robot radius of an obstacle (costlier, see [`NEAR_OBSTACLE_COST`]).
+    pub near_obstacle: Vec<bool>,
     pub config: OccupancyConfig,
 }
 
@@ -79,7 +86,8 @@ impl Occupancy {
             .collect();
         let radius = config.robot_radius_m / map.grid.cell_size_m;
         let reach = radius.ceil() as i64;
-        let mut traversable: Vec<bool> = state.iter().map(|c| *c == CellState::Free).collect();
+        let traversable: Vec<bool> = state.iter().map(|c| *c == CellState::Free).collect();
+        let mut near_obstacle = vec![false; s * s];
         for (c, st) in state.iter().enumerate() {
             if *st != CellState::Obstacle {
                 continue;
@@ -91,7 +99,7 @@ impl Occupancy {
                     let gap = ((dr.abs() - 1).max(0) as f64).hypot((dq.abs() - 1).max(0) as f64);
                     let (rr, qq) = (r + dr, q + dq);
                     if gap < radius && rr >= 0 && qq >= 0 && (rr as usize) < s && (qq as usize) < s {
-                        traversable[rr as usize * s + qq as usize] = false;
+                        near_obstacle[rr as usize * s + qq as usize] = true;
                     }
                 }
             }
@@ -101,6 +109,7 @@ impl Occupancy {
             cell_size_m: map.grid.cell_size_m,
             state,
             traversable,
+            near_obstacle,
             config,
         }
     }
@@ -127,13 +136,15 @@ impl Occupancy {
             if !self.traversable[n] {
                 return None;
             }
-            // No corner cutting: a diagonal step needs both orthogonal neighbours.
+            // No corner cutting: a diagonal step may not touch an obstacle cell.
             if dr != 0 && dq != 0
-                && (!self.traversable[(r * s + qq) as usize] || !self.traversable[(rr * s + q) as usize])
+                && (self.state[(r * s + qq) as usize] == CellState::Obstacle
+                    || self.state[(rr * s + q) as usize] == CellState::Obstacle)
             {
                 return None;
             }
-            Some((n, if dr != 0 && dq != 0 { std::f64::consts::SQRT_2 } else { 1.0 }))
+            let step = if dr != 0 && dq != 0 { std::f64::consts::SQRT_2 } else { 1.0 };
+            Some((n, if self.near_obstacle[n] { step * NEAR_OBSTACLE_COST } else { step }))
         })
     }
 
@@ -255,6 +266,13 @@ pub fn plan_path(
     let end = occupancy
         .nearest(goal, &reachable)
         .ok_or_else(|| unreachable("no cell is reachable from the start".into()))?;
+    tracing::info!(
+        "planning: start cell {:?}, goal cell {:?}, {} cells reachable, path end {:?}",
+        (start / s, start % s),
+        goal_cell,
+        reachable.iter().filter(|r| **r).count(),
+        (end / s, end % s)
+    );
     let cells = occupancy
         .shortest_path(start, end)
         .ok_or_else(|| unreachable("no path from the start to the goal".into()))?;
@@ -345,9 +363,9 @@ pub fn occupancy_picture(
         }
     };
     for c in 0..s * s {
-        let colour = match (occupancy.state[c], occupancy.traversable[c]) {
-            (CellState::Free, true) => [235, 235, 225],
-            (CellState::Free, false) => [190, 190, 180],
+        let colour = match (occupancy.state[c], occupancy.near_obstacle[c]) {
+            (CellState::Free, false) => [235, 235, 225],
+            (CellState::Free, true) => [200, 200, 190],
             (CellState::Obstacle, _) => [60, 60, 70],
             (CellState::Unknown, _) => [130, 130, 130],
         };
@@ -388,6 +406,7 @@ mod tests {
             size_cells: s,
             cell_size_m: 0.25,
             traversable: state.iter().map(|c| *c == CellState::Free).collect(),
+            near_obstacle: vec![false; s * s],
             state,
             config: OccupancyConfig::default(),
         }
@@ -406,7 +425,8 @@ mod tests {
             let (dr, dq) = ((a / s) as i64 - (b / s) as i64, (a % s) as i64 - (b % s) as i64);
             assert!(dr.abs() <= 1 && dq.abs() <= 1);
             if dr != 0 && dq != 0 {
-                assert!(occ.traversable[(a / s) * s + b % s] && occ.traversable[(b / s) * s + a % s]);
+                assert!(occ.state[(a / s) * s + b % s] != CellState::Obstacle);
+                assert!(occ.state[(b / s) * s + a % s] != CellState::Obstacle);
             }
         }
         // (2,2) → (2,3)/(2,4) → up the right side → along the top: 2 + 3 + 4 moves (some diagonal).

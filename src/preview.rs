@@ -268,6 +268,8 @@ pub struct GoConfig {
     /// Refinement levels of the orientation search.
     pub refine_levels: usize,
     pub occupancy: crate::nav::OccupancyConfig,
+    /// Render the views along the path (off: only the orientation search and the final view).
+    pub render_path: bool,
 }
 
 impl Default for GoConfig {
@@ -278,6 +280,7 @@ impl Default for GoConfig {
             coarse_headings: 12,
             refine_levels: 4,
             occupancy: crate::nav::OccupancyConfig::default(),
+            render_path: true,
         }
     }
 }
@@ -338,7 +341,7 @@ pub fn go_to(
     let t = std::time::Instant::now();
     let mut views = Vec::with_capacity(poses.len());
     let mut view_res = 0;
-    for p in &poses {
+    for p in poses.iter().filter(|_| cfg.render_path) {
         let v = render_view(model, map, p, cfg.render_res)?;
         view_res = v.rgb_res;
         views.push(v.rgb);

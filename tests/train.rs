@@ -60,10 +60,21 @@ fn short_training_lowers_the_loss_and_round_trips() {
         batch: 8,
         learning_rate: 3e-3,
     };
-    let (vm, tower) = train(&frames, &crops, &labels, &model, &cfg, &|_, _, l| {
-        losses.lock().unwrap().push(l)
-    })
+    let epochs_done = std::sync::Mutex::new(0);
+    let (vm, tower) = train(
+        &frames,
+        &crops,
+        &labels,
+        &model,
+        &cfg,
+        &|_, _, l| losses.lock().unwrap().push(l),
+        &|_, _| {
+            *epochs_done.lock().unwrap() += 1;
+            Ok(())
+        },
+    )
     .unwrap();
+    assert_eq!(*epochs_done.lock().unwrap(), cfg.epochs);
     let losses = losses.into_inner().unwrap();
     let k = 4.min(losses.len() / 2);
     let first: f32 = losses[..k].iter().sum::<f32>() / k as f32;

@@ -8,6 +8,7 @@ pub mod household_vl;
 pub mod kernels;
 pub mod layers;
 pub mod linear;
+pub mod llm;
 pub mod minilm;
 pub mod rnr;
 pub mod rnr_decoder;

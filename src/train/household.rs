@@ -269,7 +269,8 @@ pub fn planned_steps(frames: &[Sample], crops: &[Sample], cfg: &TrainConfig) -> 
     cfg.epochs * (frames.len() + crops).div_ceil(cfg.batch)
 }
 
-/// Trains a tower from scratch; `progress(epoch, step, loss)` after every step. Returns the trained variables.
+/// Trains a tower from scratch; `progress(epoch, step, loss)` after every step, `epoch_end(epoch, vars)` after
+/// every epoch (checkpoints). Returns the trained variables.
 pub fn train(
     frames: &[Sample],
     crops: &[Sample],
@@ -277,6 +278,7 @@ pub fn train(
     model: &HouseholdVlConfig,
     cfg: &TrainConfig,
     progress: &dyn Fn(usize, usize, f32),
+    epoch_end: &dyn Fn(usize, &VarMap) -> Result<()>,
 ) -> Result<(VarMap, HouseholdImageTower)> {
     let device = labels.device().clone();
     let vm = VarMap::new();
@@ -369,6 +371,7 @@ pub fn train(
             progress(epoch, step, loss.to_scalar::<f32>()?);
             step += 1;
         }
+        epoch_end(epoch, &vm)?;
     }
     Ok((vm, tower))
 }

@@ -1,0 +1,274 @@
+//! Affordance search (Le-RNR-Map §4.4): an LLM turns an indirect request ("where can I wash my hands?") into
+//! places or objects of a house ("bathroom, sink"), which are then searched on the map in order.
+//!
+//! The prompt and the parsing of the answer live here, one place for every backend: a local GGUF model
+//! ([`crate::models::llm::LocalLlm`], SmolLM2-135M-Instruct by default) or any OpenAI-compatible
+//! chat-completions server ([`OpenAiChat`]).
+
+use std::time::Duration;
+
+use serde::Serialize;
+
+use crate::{Error, Result};
+
+/// The system message: the paper's instruction, shortened for small models.
+pub const SYSTEM_PROMPT: &str = "You map requests to places or objects inside a house. Answer with a short \
+comma-separated list of rooms or household objects that satisfy the request, without explanation.";
+
+/// Few-shot examples (request, answer). None of them is in the evaluation list of requests.
+pub const FEW_SHOT: [(&str, &str); 3] = [
+    ("Where can I brush my teeth?", "bathroom, sink"),
+    ("I want to sit down and relax", "couch, armchair, living room"),
+    ("Find me something to drink", "refrigerator, kitchen, cup"),
+];
+
+/// A chat turn for OpenAI-style APIs.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChatMessage {
+    pub role: &'static str,
+    pub content: String,
+}
+
+/// The conversation sent to a chat model: system, the few-shot turns, then the request.
+pub fn chat_messages(request: &str) -> Vec<ChatMessage> {
+    let mut out = vec![ChatMessage {
+        role: "system",
+        content: SYSTEM_PROMPT.into(),
+    }];
+    for (q, a) in FEW_SHOT {
+        out.push(ChatMessage {
+            role: "user",
+            content: q.into(),
+        });
+        out.push(ChatMessage {
+            role: "assistant",
+            content: a.into(),
+        });
+    }
+    out.push(ChatMessage {
+        role: "user",
+        content: request.trim().into(),
+    });
+    out
+}
+
+/// The same conversation in ChatML (SmolLM2, Qwen), ending with the assistant's open turn.
+pub fn chatml_prompt(request: &str) -> String {
+    let mut s = String::new();
+    for m in chat_messages(request) {
+        s.push_str(&format!("<|im_start|>{}\n{}<|im_end|>\n", m.role, m.content));
+    }
+    s.push_str("<|im_start|>assistant\n");
+    s
+}
+
+/// Items of an answer: its first non-empty line split on commas (and "and"/"or"/semicolons), trimmed of
+/// list markers, articles and punctuation, lower-cased, empty and duplicate items dropped, at most 8.
+pub fn parse_answer(answer: &str) -> Vec<String> {
+    let line = answer
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty())
+        .unwrap_or("");
+    let mut out: Vec<String> = Vec::new();
+    for raw in line.split([',', ';']).flat_map(|p| p.split(" and ")).flat_map(|p| p.split(" or ")) {
+        let mut item = raw
+            .trim()
+            .trim_start_matches(|c: char| c == '-' || c == '*' || c.is_ascii_digit() || c == '.' || c == ')')
+            .trim()
+            .trim_end_matches(['.', '!', '?'])
+            .trim()
+            .to_lowercase();
+        for article in ["a ", "an ", "the "] {
+            if let Some(rest) = item.strip_prefix(article) {
+                item = rest.to_string();
+            }
+        }
+        if !item.is_empty() && item.len() <= 40 && !out.contains(&item) {
+            out.push(item);
+        }
+        if out.len() == 8 {
+            break;
+        }
+    }
+    out
+}
+
+/// An OpenAI-compatible chat-completions endpoint.
+#[derive(Debug, Clone)]
+pub struct OpenAiChat {
+    /// Base URL up to `/v1` (e.g. `http://127.0.0.1:8080/v1`); `/chat/completions` is appended.
+    pub base_url: String,
+    pub model: String,
+    pub api_key: Option<String>,
+    pub timeout: Duration,
+}
+
+impl OpenAiChat {
+    /// From `$OPENAI_BASE_URL` (default `https://api.openai.com/v1`), `$OPENAI_MODEL` (default
+    /// `gpt-3.5-turbo`, the paper's) and `$OPENAI_API_KEY`.
+    pub fn from_env() -> Self {
+        OpenAiChat {
+            base_url: std::env::var("OPENAI_BASE_URL").unwrap_or_else(|_| "https://api.openai.com/v1".into()),
+            model: std::env::var("OPENAI_MODEL").unwrap_or_else(|_| "gpt-3.5-turbo".into()),
+            api_key: std::env::var("OPENAI_API_KEY").ok().filter(|k| !k.is_empty()),
+            timeout: Duration::from_secs(30),
+        }
+    }
+
+    /// Sends the request's conversation; returns the assistant's text.
+    pub fn answer(&self, request: &str) -> Result<String> {
+        let url = format!("{}/chat/completions", self.base_url.trim_end_matches('/'));
+        let body = serde_json::json!({
+            "model": self.model,
+            "messages": chat_messages(request),
+            "temperature": 0,
+            "max_tokens": 48,
+        });
+        let agent: ureq::Agent = ureq::Agent::config_builder()
+            .timeout_global(Some(self.timeout))
+            .http_status_as_error(false)
+            .build()
+            .into();
+        let mut req = agent.post(&url).header("Content-Type", "application/json");
+        if let Some(key) = &self.api_key {
+            req = req.header("Authorization", &format!("Bearer {key}"));
+        }
+        let err = |msg: String| Error::InvalidArgument(format!("chat completions at {url}: {msg}"));
+        let mut resp = req
+            .send(body.to_string().as_bytes())
+            .map_err(|e| err(format!("request failed: {e}")))?;
+        let status = resp.status().as_u16();
+        let text = resp
+            .body_mut()
+            .read_to_string()
+            .map_err(|e| err(format!("cannot read the response: {e}")))?;
+        if status != 200 {
+            return Err(err(format!("HTTP {status}: {}", text.chars().take(300).collect::<String>())));
+        }
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| err(format!("response is not JSON: {e}")))?;
+        v["choices"][0]["message"]["content"]
+            .as_str()
+            .map(str::to_string)
+            .ok_or_else(|| err(format!("no choices[0].message.content in {}", text.chars().take(300).collect::<String>())))
+    }
+}
+
+/// An LLM backend for affordance requests.
+pub enum AffordanceLlm {
+    Local(Box<crate::models::llm::LocalLlm>),
+    OpenAi(OpenAiChat),
+}
+
+impl AffordanceLlm {
+    /// The raw answer to a request.
+    pub fn answer(&mut self, request: &str) -> Result<String> {
+        if request.trim().is_empty() {
+            return Err(Error::InvalidArgument("the request is empty".into()));
+        }
+        match self {
+            AffordanceLlm::Local(llm) => llm.complete(&chatml_prompt(request), 32, true),
+            AffordanceLlm::OpenAi(chat) => chat.answer(request),
+        }
+    }
+}
+
+/// Matches answer items to a vocabulary by text-embedding cosine: for each item the best vocabulary entry
+/// and its cosine (embeddings unit-norm). Items below `min_cosine` map to None (kept as free text).
+pub fn match_vocabulary(
+    items: &[String],
+    item_embeddings: &[Vec<f32>],
+    vocabulary: &[String],
+    vocabulary_embeddings: &[Vec<f32>],
+    min_cosine: f32,
+) -> Vec<(String, Option<(String, f32)>)> {
+    items
+        .iter()
+        .zip(item_embeddings)
+        .map(|(item, e)| {
+            let best = vocabulary
+                .iter()
+                .zip(vocabulary_embeddings)
+                .map(|(v, ve)| (v, e.iter().zip(ve).map(|(a, b)| a * b).sum::<f32>()))
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let m = best.filter(|(_, c)| *c >= min_cosine).map(|(v, c)| (v.clone(), c));
+            (item.clone(), m)
+        })
+        .collect()
+}
+
+/// The 20 affordance requests of the evaluation, each with the answers accepted for it (object classes,
+/// their synonyms and rooms where the request is done).
+pub const EVAL_REQUESTS: [(&str, &[&str]); 20] = [
+    ("Where can I wash my hands?", &["bathroom", "sink", "washbasin", "kitchen", "basin"]),
+    ("I want to take a nap", &["bedroom", "bed", "couch", "sofa"]),
+    ("Where can I cook dinner?", &["kitchen", "oven", "stove"]),
+    ("I want to watch a movie", &["living room", "tv", "television", "couch", "sofa"]),
+    ("Where do I keep food cold?", &["refrigerator", "fridge", "kitchen", "freezer"]),
+    ("I want to read a book", &["bookshelf", "bookcase", "library", "couch", "sofa", "armchair", "bed", "lamp", "desk", "living room", "study"]),
+    ("Where can I take a bath?", &["bathroom", "bathtub", "bath", "tub"]),
+    ("I need to use the toilet", &["bathroom", "toilet", "restroom", "lavatory"]),
+    ("Where can I sleep tonight?", &["bedroom", "bed"]),
+    ("Where can I eat breakfast?", &["kitchen", "dining room", "dining table", "table"]),
+    ("I want a cup of coffee", &["kitchen", "cup", "mug", "coffee maker", "coffee machine"]),
+    ("Where can I work on my laptop?", &["desk", "office", "study", "table", "dining table"]),
+    ("Where can I hang my clothes?", &["wardrobe", "closet", "bedroom"]),
+    ("I want to water the plants", &["potted plant", "plant", "plants", "garden", "balcony", "houseplant"]),
+    ("Where can I sit with friends?", &["living room", "couch", "sofa", "chair", "dining table", "dining room"]),
+    ("Where can I bake a cake?", &["kitchen", "oven"]),
+    ("I need more light to see", &["lamp", "light", "window"]),
+    ("Where can I put my books?", &["bookshelf", "bookcase", "shelf", "shelves", "library", "study"]),
+    ("Where can I wash the dishes?", &["kitchen", "sink", "dishwasher"]),
+    ("I want to relax after a long day at work", &["living room", "couch", "sofa", "bedroom", "bed", "armchair", "bathtub"]),
+];
+
+/// Whether any item of an answer is acceptable: an item equals an accepted answer, or contains one as a
+/// whole word ("the kitchen sink" accepts "sink"), or an accepted answer contains it.
+pub fn acceptable(items: &[String], accepted: &[&str]) -> bool {
+    items.iter().any(|item| {
+        accepted.iter().any(|a| {
+            let words: Vec<&str> = item.split_whitespace().collect();
+            item == a || words.windows(a.split_whitespace().count().max(1)).any(|w| w.join(" ") == *a)
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn answers_parse_into_clean_items() {
+        assert_eq!(parse_answer("bathroom, sink"), vec!["bathroom", "sink"]);
+        assert_eq!(
+            parse_answer("  \n1. The Kitchen; a fridge and the oven.\nmore text"),
+            vec!["kitchen", "fridge", "oven"]
+        );
+        assert_eq!(parse_answer("bed, bed, , Bed"), vec!["bed"]);
+        assert!(parse_answer("").is_empty());
+    }
+
+    #[test]
+    fn chatml_has_system_shots_and_open_turn() {
+        let p = chatml_prompt("where can I sleep?");
+        assert!(p.starts_with("<|im_start|>system\n"));
+        assert_eq!(p.matches("<|im_start|>user").count(), FEW_SHOT.len() + 1);
+        assert!(p.ends_with("where can I sleep?<|im_end|>\n<|im_start|>assistant\n"));
+    }
+
+    #[test]
+    fn acceptance_by_word() {
+        let accepted: &[&str] = &["sink", "living room"];
+        assert!(acceptable(&["kitchen sink".into()], accepted));
+        assert!(acceptable(&["the living room".into()], accepted));
+        assert!(!acceptable(&["sinkhole".into(), "room".into()], accepted));
+    }
+
+    #[test]
+    fn few_shot_examples_are_not_evaluation_requests() {
+        for (q, _) in FEW_SHOT {
+            assert!(EVAL_REQUESTS.iter().all(|(r, _)| !r.eq_ignore_ascii_case(q)));
+        }
+    }
+}
