@@ -12,14 +12,16 @@ use serde::Serialize;
 use crate::{Error, Result};
 
 /// The system message: the paper's instruction, shortened for small models.
-pub const SYSTEM_PROMPT: &str = "You map requests to places or objects inside a house. Answer with a short \
-comma-separated list of rooms or household objects that satisfy the request, without explanation.";
+pub const SYSTEM_PROMPT: &str = "You are a home robot. List the rooms (bedroom, bathroom, kitchen, living room, \
+dining room, office) and furniture of the house where the request can be done, comma-separated, nothing else. \
+Never name places outside the house.";
 
 /// Few-shot examples (request, answer). None of them is in the evaluation list of requests.
-pub const FEW_SHOT: [(&str, &str); 3] = [
+pub const FEW_SHOT: [(&str, &str); 4] = [
     ("Where can I brush my teeth?", "bathroom, sink"),
-    ("I want to sit down and relax", "couch, armchair, living room"),
-    ("Find me something to drink", "refrigerator, kitchen, cup"),
+    ("I want to sit down", "chair, couch, living room"),
+    ("Find me something to drink", "kitchen, refrigerator, cup"),
+    ("Where can I make a sandwich?", "kitchen, dining table"),
 ];
 
 /// A chat turn for OpenAI-style APIs.

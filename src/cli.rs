@@ -371,6 +371,13 @@ enum Command {
         /// Evaluation scenes of the eval split (seeds 5000, 5001, …).
         #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
+        /// Object-centred views per object in the evaluation scenes too (crops of every class present), on
+        /// top of the walk frames.
+        #[arg(long, default_value_t = 0)]
+        eval_views: usize,
+        /// Evaluate the weights at --output instead of training them.
+        #[arg(long)]
+        evaluate_only: bool,
         /// MiniLM folder.
         #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
         minilm: PathBuf,
@@ -605,6 +612,8 @@ fn run(command: Command) -> Result<()> {
             batch,
             lr,
             eval_scenes,
+            eval_views,
+            evaluate_only,
             minilm,
             assets,
         } => {
@@ -625,55 +634,67 @@ fn run(command: Command) -> Result<()> {
                 frame_stride: 3,
                 views_per_object,
             };
-            let (train_frames, train_crops) =
-                collect_samples(&library, &data(Split::Train, 1000, scenes, views), &model)?;
-            let (eval_frames, eval_crops) =
-                collect_samples(&library, &data(Split::Eval, 5000, eval_scenes, 0), &model)?;
-            println!(
-                "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
-                train_frames.len(),
-                train_crops.len(),
-                eval_frames.len(),
-                eval_crops.len(),
-                t0.elapsed().as_secs_f64()
-            );
-            let cfg = TrainConfig {
-                seed,
-                epochs,
-                batch,
-                learning_rate: lr,
-            };
-            let steps = planned_steps(&train_frames, &train_crops, &cfg);
-            let bar = progress(steps as u64, "training");
-            let t1 = std::time::Instant::now();
-            let (vm, tower) = train(
-                &train_frames,
-                &train_crops,
-                &labels,
+            let (eval_frames, eval_crops) = collect_samples(
+                &library,
+                &data(Split::Eval, 5000, eval_scenes, eval_views),
                 &model,
-                &cfg,
-                &|epoch, step, loss| {
-                    bar.inc(1);
-                    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
-                    if bar.is_hidden() && step % 50 == 0 {
-                        eprintln!(
-                            "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
-                            t1.elapsed().as_secs_f64()
-                        );
-                    }
-                },
-                &|epoch, vars| {
-                    save(vars, &output)?;
-                    eprintln!("epoch {epoch} done, saved {}", output.display());
-                    Ok(())
-                },
             )?;
-            bar.finish_and_clear();
-            println!(
-                "trained {steps} steps in {:.0} s",
-                t1.elapsed().as_secs_f64()
-            );
-            save(&vm, &output)?;
+            let (tower, train_counts, train_seconds) = if evaluate_only {
+                let vb = unsafe {
+                    candle_nn::VarBuilder::from_mmaped_safetensors(&[&output], candle_core::DType::F32, &device)
+                }
+                .with_context(|| format!("reading {}", output.display()))?;
+                let tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
+                    .with_context(|| format!("{} is not an image tower of the default config", output.display()))?;
+                (tower, (0, 0), 0.0)
+            } else {
+                let (train_frames, train_crops) =
+                    collect_samples(&library, &data(Split::Train, 1000, scenes, views), &model)?;
+                println!(
+                    "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
+                    train_frames.len(),
+                    train_crops.len(),
+                    eval_frames.len(),
+                    eval_crops.len(),
+                    t0.elapsed().as_secs_f64()
+                );
+                let cfg = TrainConfig {
+                    seed,
+                    epochs,
+                    batch,
+                    learning_rate: lr,
+                };
+                let steps = planned_steps(&train_frames, &train_crops, &cfg);
+                let bar = progress(steps as u64, "training");
+                let t1 = std::time::Instant::now();
+                let (vm, tower) = train(
+                    &train_frames,
+                    &train_crops,
+                    &labels,
+                    &model,
+                    &cfg,
+                    &|epoch, step, loss| {
+                        bar.inc(1);
+                        bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                        if bar.is_hidden() && step % 50 == 0 {
+                            eprintln!(
+                                "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                                t1.elapsed().as_secs_f64()
+                            );
+                        }
+                    },
+                    &|epoch, vars| {
+                        save(vars, &output)?;
+                        eprintln!("epoch {epoch} done, saved {}", output.display());
+                        Ok(())
+                    },
+                )?;
+                bar.finish_and_clear();
+                let secs = t1.elapsed().as_secs_f64();
+                println!("trained {steps} steps in {secs:.0} s");
+                save(&vm, &output)?;
+                (tower, (train_frames.len(), train_crops.len()), secs)
+            };
             let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
             let syn = evaluate(
                 &tower,
@@ -682,10 +703,15 @@ fn run(command: Command) -> Result<()> {
                 &synonym_embeddings(&text, &device)?,
             )?;
             let report = serde_json::json!({ "class_names": &acc, "synonyms": &syn,
-                "train_frames": train_frames.len(), "train_crops": train_crops.len(),
+                "train_frames": train_counts.0, "train_crops": train_counts.1,
                 "eval_frames": eval_frames.len(), "eval_crops": eval_crops.len(),
-                "train_seconds": t1.elapsed().as_secs_f64() });
-            let report_path = output.with_extension("eval.json");
+                "eval_scenes": eval_scenes, "eval_views_per_object": eval_views,
+                "train_seconds": train_seconds });
+            let report_path = if evaluate_only {
+                output.with_extension(format!("eval-{eval_scenes}x{eval_views}.json"))
+            } else {
+                output.with_extension("eval.json")
+            };
             std::fs::write(&report_path, serde_json::to_string_pretty(&report)?)
                 .with_context(|| format!("cannot write {}", report_path.display()))?;
             for (what, acc) in [("class names", &acc), ("synonyms", &syn)] {

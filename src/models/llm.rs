@@ -12,6 +12,8 @@ use candle_core::{Device, Tensor};
 
 use crate::error::{Error, Result};
 
+/// GGUF files smaller than this are dequantized to f32 at load (see [`LocalLlm::load`]).
+pub const SMALL_MODEL_BYTES: u64 = 300_000_000;
 /// Where `scripts/fetch-llm.sh` puts SmolLM2-135M-Instruct.
 pub const DEFAULT_LLM_PATH: &str = "models/llm/SmolLM2-135M-Instruct.Q4_1.gguf";
 
@@ -52,6 +54,14 @@ impl LocalLlm {
                  pass --llm-model FILE.gguf)"
                     .into(),
             ));
+        }
+        // Small models run with f32 weights: prompts then go through GEMM instead of per-row quantized dot
+        // products (SmolLM2-135M: prompt 1.7 → 0.5 s, answer 2.1 → 0.7 s on 2 cores) for 4x the memory
+        // (~0.5 GB). Bigger files stay quantized. `CANDLE_DEQUANTIZE_ALL` set by the user wins.
+        let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+        if size < SMALL_MODEL_BYTES && std::env::var_os("CANDLE_DEQUANTIZE_ALL").is_none() {
+            // candle reads this once per thread when the first quantized matmul is built (below).
+            std::env::set_var("CANDLE_DEQUANTIZE_ALL", "1");
         }
         let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let content = gguf_file::Content::read(&mut file)

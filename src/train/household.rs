@@ -49,7 +49,9 @@ pub struct DataConfig {
     pub views_per_object: usize,
 }
 
-fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
+/// The square crop around `bbox` (with a margin, clamped to the frame) of a `[3, size, size]` image, resized to
+/// `out × out`.
+pub fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
     let [x0, y0, x1, y1] = bbox;
     // A square box around the object, with a margin, clamped to the frame.
     let (cx, cy) = ((x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0);
