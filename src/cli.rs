@@ -52,6 +52,18 @@ enum VlModeArg {
     Dense,
 }
 
+/// `--negatives auto`: the backend's own default negatives ([`VisionLanguage::default_negatives`]).
+const AUTO_NEGATIVES: &str = "auto";
+
+/// The negatives to use: the backend's defaults for `auto`, else the list given.
+fn resolve_negatives(given: &[String], vl: &dyn VisionLanguage) -> Vec<String> {
+    if given.len() == 1 && given[0] == AUTO_NEGATIVES {
+        vl.default_negatives()
+    } else {
+        given.to_vec()
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum LlmArg {
     Local,
@@ -164,8 +176,8 @@ enum Command {
         image: Option<PathBuf>,
         #[command(flatten)]
         clip: ClipArgs,
-        /// Negative prompts, comma-separated.
-        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        /// Negative prompts, comma-separated; `auto`: the model's own (CLIP: Le-RNR-Map's; household: floor, wall, ceiling).
+        #[arg(long, default_value = AUTO_NEGATIVES)]
         negatives: String,
         /// Score: Le-RNR-Map's joint softmax or LERF's pairwise form.
         #[arg(long, value_enum, default_value_t = ScoreArg::Joint)]
@@ -265,8 +277,8 @@ enum Command {
         candidates: usize,
         #[command(flatten)]
         clip: ClipArgs,
-        /// Negative prompts (goal scores and saliency), comma-separated.
-        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        /// Negative prompts (goal scores and saliency), comma-separated; `auto`: the model's own.
+        #[arg(long, default_value = AUTO_NEGATIVES)]
         negatives: String,
         /// RNR-Map weights; default: those recorded in the map, then the default search.
         #[arg(long)]
@@ -292,8 +304,8 @@ enum Command {
         llm_model: PathBuf,
         #[command(flatten)]
         clip: ClipArgs,
-        /// Negative prompts, comma-separated.
-        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        /// Negative prompts, comma-separated; `auto`: the model's own (CLIP: Le-RNR-Map's; household: floor, wall, ceiling).
+        #[arg(long, default_value = AUTO_NEGATIVES)]
         negatives: String,
         /// Items whose best vocabulary match has a lower text cosine are searched as written.
         #[arg(long, default_value_t = 0.45)]
@@ -326,8 +338,8 @@ enum Command {
         clip: ClipArgs,
         #[arg(long, value_enum, default_value_t = VlModeArg::Dense)]
         vl_mode: VlModeArg,
-        /// Negative prompts of the map query, comma-separated.
-        #[arg(long, default_value = lernr::query::DEFAULT_NEGATIVES)]
+        /// Negative prompts of the map query, comma-separated; `auto`: the model's own.
+        #[arg(long, default_value = AUTO_NEGATIVES)]
         negatives: String,
         #[arg(long, value_enum, default_value_t = ScoreArg::Joint)]
         score: ScoreArg,
@@ -797,7 +809,7 @@ fn run_ask(
     let searcher = Searcher::new(
         vl.as_ref(),
         QueryConfig {
-            negatives: lernr::query::split_list(negatives),
+            negatives: resolve_negatives(&lernr::query::split_list(negatives), vl.as_ref()),
             max_candidates: 1,
             ..QueryConfig::default()
         },
@@ -896,7 +908,7 @@ fn run_go(
         bail!("--candidates applies to a single item; \"{query}\" has {}", items.len());
     }
     let cfg = QueryConfig {
-        negatives: lernr::query::split_list(negatives),
+        negatives: resolve_negatives(&lernr::query::split_list(negatives), vl.as_ref()),
         max_candidates: candidates.max(1),
         ..QueryConfig::default()
     };
@@ -1072,6 +1084,10 @@ fn run_eval(
     let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
     let model = RnrModel::load(&resolve_weights(weights)?)?;
     let vl = load_vl(&clip.source())?;
+    let cfg = &lernr::eval::EvalConfig {
+        negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
+        ..cfg.clone()
+    };
     std::fs::create_dir_all(output.join("failures"))
         .with_context(|| format!("cannot create {}", output.display()))?;
     let started = Instant::now();
@@ -1551,6 +1567,10 @@ fn run_query(
 ) -> Result<()> {
     let map = load_map(map_path)?;
     let vl = vl_for_map(&map, clip)?;
+    let cfg = QueryConfig {
+        negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
+        ..cfg
+    };
     let searcher = Searcher::new(vl.as_ref(), cfg)?;
     let start = map
         .frame_poses

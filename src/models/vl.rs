@@ -37,6 +37,10 @@ pub trait VisionLanguage: Send + Sync {
     fn dim(&self) -> usize;
     /// Identity for map metadata.
     fn identity(&self) -> &VlIdentity;
+    /// Negative prompts of queries when none are given (Le-RNR-Map's for CLIP by default).
+    fn default_negatives(&self) -> Vec<String> {
+        crate::query::split_list(crate::query::DEFAULT_NEGATIVES)
+    }
     /// Inverse temperature of softmaxes over its cosine similarities (CLIP's 100 by default).
     fn logit_scale(&self) -> f32 {
         crate::query::JOINT_SCALE
@@ -260,13 +264,21 @@ impl VlSource {
         })
     }
 
-    /// The source that built a map with `identity`, unless `preferred` names one of the same backend:
-    /// the recorded weights' folder, with `preferred`'s other settings. Errors for an unknown backend.
+    /// The source that built a map with `identity`: `preferred` if given (it must be of the same backend;
+    /// the hashes are checked when querying), else the recorded weights' folder. Errors for another or an
+    /// unknown backend.
     pub fn for_identity(identity: &VlIdentity, preferred: Option<&VlSource>) -> Result<Self> {
         if let Some(p) = preferred {
             if p.backend() == identity.backend {
                 return Ok(p.clone());
             }
+            return Err(Error::InvalidArgument(format!(
+                "the map's vision-language codes come from the {} backend ({}), not {}: query with the model \
+                 that built the map",
+                identity.backend,
+                identity.weights.display(),
+                p.backend()
+            )));
         }
         let dir = identity
             .weights

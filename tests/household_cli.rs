@@ -1,0 +1,101 @@
+//! The language path through the CLI with lernr's own household model (the default backend) on a simulated
+//! walk over the tiny asset set: `sim` → `build` (household, dense) → `info`, `query`, `go`, `ask`, `eval`
+//! (deterministic), and the backend mismatch error. Needs ../shared (RNR weights) and models/minilm.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use common::{model_dir, shared_dir};
+
+fn lernr(args: &[&str]) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "lernr {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+#[test]
+fn household_backend_end_to_end() {
+    let Some(shared) = shared_dir() else { return };
+    if model_dir("LERNR_MINILM", "models/minilm", "model.safetensors", "scripts/fetch-minilm.sh").is_none() {
+        return;
+    }
+    let weights = shared.join("models/rnr/autoenc_large.ckpt");
+    let assets = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(assets.path());
+    let tmp = tempfile::tempdir().unwrap();
+    let sim = tmp.path().join("sim");
+    let a = s(assets.path());
+    lernr(&["sim", "--seed", "2", "--split", "eval", "-o", &s(&sim), "--frames", "40", "--assets", &a]);
+    let map = tmp.path().join("map.safetensors");
+    lernr(&[
+        "build", &s(&sim), "-o", &s(&map), "--weights", &s(&weights), "--vl-mode", "dense",
+    ]);
+    let info = String::from_utf8_lossy(&lernr(&["info", &s(&map)]).stdout).to_string();
+    assert!(info.contains("household"), "{info}");
+
+    // query: the recorded backend is found without flags.
+    let out = lernr(&["query", &s(&map), "bed", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v.to_string().contains("candidates"), "{v}");
+
+    // go: path GIF, top-down, saliency, summary (tiny renders to stay quick).
+    let go = tmp.path().join("go");
+    lernr(&["go", &s(&map), "bed", "--res", "16", "-o", &s(&go), "--weights", &s(&weights)]);
+    for f in ["path.gif", "topdown.png", "saliency.png", "summary.json", "frames/000.png"] {
+        assert!(go.join(f).is_file(), "{f} missing");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(go.join("summary.json")).unwrap()).unwrap();
+    let leg = &summary["legs"][0];
+    assert!(leg["path_length_m"].as_f64().unwrap() >= 0.0);
+    assert_eq!(leg["headings_tried"].as_u64().unwrap(), 12 + 2 * 4);
+
+    // eval: same command, same table.
+    let run_eval = |dir: &Path| {
+        lernr(&[
+            "eval", "--scenes", "1", "--seed", "3", "--frames", "30", "--assets", &a, "--weights",
+            &s(&weights), "-o", &s(dir),
+        ]);
+        std::fs::read_to_string(dir.join("results.md")).unwrap()
+    };
+    let (e1, e2) = (run_eval(&tmp.path().join("e1")), run_eval(&tmp.path().join("e2")));
+    assert_eq!(e1, e2, "eval is deterministic");
+    assert!(e1.contains("oracle labels") && e1.contains("N = 5"), "{e1}");
+
+    // ask, with the local LLM when fetched.
+    if model_dir("LERNR_LLM_DIR", "models/llm", "SmolLM2-135M-Instruct.Q4_1.gguf", "scripts/fetch-llm.sh").is_some() {
+        let out = lernr(&["ask", &s(&map), "where can I sleep tonight?"]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("LLM answer"), "{text}");
+    }
+
+    // Another backend than the one that built the map is refused.
+    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args([
+            "query",
+            &s(&map),
+            "bed",
+            "--clip",
+            &s(&shared.join("fixtures/clip-tiny")),
+            "--tokenizer",
+            &s(&shared.join("models/clip/tokenizer.json")),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("query with the model that built the map"), "{err}");
+}
