@@ -738,18 +738,19 @@ impl EvalReport {
                 p.iter().map(|c| c.renders as f64).sum::<f64>() / n,
                 p.iter().map(|c| c.seconds).sum::<f64>() / n,
             );
-            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | centre share |\n|---|---|---:|---:|---:|---:|---:|");
+            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | centre share | best of 36 true views |\n|---|---|---:|---:|---:|---:|---:|---:|");
             for c in p {
                 let _ = writeln!(
                     out,
-                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.2} |",
+                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.2} | {:.2} |",
                     c.seed,
                     c.class.phrase(),
                     c.path_length_m,
                     c.cells_in_obstacles,
                     c.end_to_goal_m,
                     c.heading_deg,
-                    c.centre_share
+                    c.centre_share,
+                    c.best_centre_share
                 );
             }
         }
@@ -783,6 +784,8 @@ pub struct PreviewCheck {
     /// Share of the true view's centre region (middle quarter of the image area) covered by objects of the
     /// class, at the end of the path facing the found heading.
     pub centre_share: f64,
+    /// The largest centre share of 36 true views at the same spot (what a perfect heading search finds).
+    pub best_centre_share: f64,
     /// `centre_share ≥ 0.5`.
     pub sees_target: bool,
     pub heading_deg: f64,
@@ -851,21 +854,31 @@ pub fn check_previews(
         let final_map = Pose::from_row_slice(&final_map);
         let mut world = map.map_to_world * final_map;
         world[(1, 3)] = sim.config.walk.camera_height_m;
-        let view = crate::sim::raster::render(&sim.world, &world, &sim.config.intrinsics(), sim.config.max_depth_m);
-        let (w, h) = (view.width, view.height);
-        let (mut hit, mut total) = (0usize, 0usize);
-        for y in h / 4..3 * h / 4 {
-            for x in w / 4..3 * w / 4 {
-                total += 1;
-                let id = view.instance[y * w + x];
-                if id != ID_NONE && id < ID_FLOOR {
-                    if let Some(o) = layout.objects.get(id as usize - 1) {
-                        hit += (o.class == e.class) as usize;
+        let share_at = |pose: &Pose| {
+            let view = crate::sim::raster::render(&sim.world, pose, &sim.config.intrinsics(), sim.config.max_depth_m);
+            let (w, h) = (view.width, view.height);
+            let (mut hit, mut total) = (0usize, 0usize);
+            for y in h / 4..3 * h / 4 {
+                for x in w / 4..3 * w / 4 {
+                    total += 1;
+                    let id = view.instance[y * w + x];
+                    if id != ID_NONE && id < ID_FLOOR {
+                        if let Some(o) = layout.objects.get(id as usize - 1) {
+                            hit += (o.class == e.class) as usize;
+                        }
                     }
                 }
             }
-        }
-        let centre_share = hit as f64 / total.max(1) as f64;
+            hit as f64 / total.max(1) as f64
+        };
+        let centre_share = share_at(&world);
+        // The best any heading at that spot could do (36 true views): what the search could have found.
+        let best_share = (0..36)
+            .map(|k| {
+                let yaw = k as f64 * std::f64::consts::TAU / 36.0;
+                share_at(&crate::geometry::pose::yaw_pose(world[(0, 3)], world[(1, 3)], world[(2, 3)], yaw))
+            })
+            .fold(0.0, f64::max);
         let yaw_world = crate::geometry::pose::yaw_of(&world);
         out.push(PreviewCheck {
             seed: scene.seed,
@@ -874,6 +887,7 @@ pub fn check_previews(
             cells_in_obstacles,
             end_to_goal_m: leg.path.end_to_goal_m,
             centre_share,
+            best_centre_share: best_share,
             sees_target: centre_share >= 0.5,
             heading_deg: yaw_world.to_degrees(),
             renders: leg.heading.tried.len() + 1,

@@ -167,6 +167,33 @@ impl Occupancy {
         seen
     }
 
+    /// Path cost (cells, with the clearance penalty) from `start` to every cell (infinite where unreachable):
+    /// Dijkstra over the same moves as [`Occupancy::shortest_path`].
+    pub fn costs_from(&self, start: usize) -> Vec<f64> {
+        let n = self.traversable.len();
+        let mut cost = vec![f64::INFINITY; n];
+        if !self.traversable.get(start).copied().unwrap_or(false) {
+            return cost;
+        }
+        let key = |f: f64| (f * 1000.0).round() as u64;
+        let mut open = BinaryHeap::new();
+        cost[start] = 0.0;
+        open.push(Reverse((0u64, start)));
+        while let Some(Reverse((k, c))) = open.pop() {
+            if k > key(cost[c]) {
+                continue;
+            }
+            for (nb, step) in self.neighbours(c) {
+                let g = cost[c] + step;
+                if g + 1e-9 < cost[nb] {
+                    cost[nb] = g;
+                    open.push(Reverse((key(g), nb)));
+                }
+            }
+        }
+        cost
+    }
+
     /// The traversable cell nearest `cell` (Euclidean, in cells) among those `allowed`.
     pub fn nearest(&self, cell: usize, allowed: &[bool]) -> Option<usize> {
         let s = self.size_cells;
@@ -244,8 +271,13 @@ fn unreachable(msg: String) -> Error {
     Error::InvalidArgument(msg)
 }
 
-/// Plans from a map-frame position to the traversable cell nearest `goal_cell` reachable from it. The start
-/// snaps to the nearest traversable cell (the robot may stand in a cell its clearance marks blocked).
+/// How far from the goal cell a path should stop, metres: close enough to count as reached (< 1 m), far
+/// enough to see the object rather than stand in it.
+pub const STANDOFF_M: f64 = 0.75;
+
+/// Plans from a map-frame position to a free cell reachable from it near `goal_cell`: among the cells between
+/// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the cheapest to reach, else the reachable
+/// cell nearest the goal. The start snaps to the nearest free cell.
 pub fn plan_path(
     map: &LatentMap,
     occupancy: &Occupancy,
@@ -261,10 +293,21 @@ pub fn plan_path(
     let start = occupancy
         .nearest(start, &occupancy.traversable)
         .ok_or_else(|| unreachable("the map has no traversable cell".into()))?;
-    let reachable = occupancy.reachable_from(start);
+    let costs = occupancy.costs_from(start);
+    let reachable: Vec<bool> = costs.iter().map(|c| c.is_finite()).collect();
     let goal = goal_cell.0 * s + goal_cell.1;
-    let end = occupancy
-        .nearest(goal, &reachable)
+    let cell_m = occupancy.cell_size_m;
+    let dist_m = |c: usize| {
+        ((c / s) as f64 - goal_cell.0 as f64).hypot((c % s) as f64 - goal_cell.1 as f64) * cell_m
+    };
+    let cheapest = |lo: f64| {
+        (0..s * s)
+            .filter(|&c| reachable[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
+            .min_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)))
+    };
+    let end = cheapest(STANDOFF_M - 0.25)
+        .or_else(|| cheapest(0.0))
+        .or_else(|| occupancy.nearest(goal, &reachable))
         .ok_or_else(|| unreachable("no cell is reachable from the start".into()))?;
     tracing::info!(
         "planning: start cell {:?}, goal cell {:?}, {} cells reachable, path end {:?}",
