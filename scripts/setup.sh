@@ -53,6 +53,7 @@ echo "==> simulator: furniture libraries (scripts/fetch-assets.sh) and a simulat
 if scripts/fetch-assets.sh; then
   ./target/release/lernr sim --seed 0 --split train -o demo/sim0 --frames 400
   ./target/release/lernr build demo/sim0 -o demo/sim0.safetensors
+  ./target/release/lernr query demo/sim0.safetensors "bed" -o demo/sim0-bed.png
   ./target/release/lernr render demo/sim0.safetensors --pose "0,0,90" -o demo/sim0_view.png --depth-preview demo/sim0_depth.png
 else
   echo "could not fetch the Sweet Home 3D libraries (needs apt-get): skipping the simulator demo" >&2
