@@ -1553,7 +1553,22 @@ fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn VisionLanguage
     let Some(v) = &map.vl else {
         bail!("the map has no vision-language channels: rebuild it without --no-vl");
     };
-    load_vl(&VlSource::for_identity(&v.identity, args.preferred().as_ref())?)
+    let mut source = VlSource::for_identity(&v.identity, args.preferred().as_ref())?;
+    // --tokenizer / --dense-size apply to the recorded CLIP folder too.
+    if let VlSource::Clip {
+        tokenizer,
+        dense_size,
+        ..
+    } = &mut source
+    {
+        if args.tokenizer.is_some() {
+            tokenizer.clone_from(&args.tokenizer);
+        }
+        if args.dense_size.is_some() {
+            *dense_size = args.dense_size;
+        }
+    }
+    load_vl(&source)
 }
 
 fn run_query(
