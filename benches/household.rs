@@ -8,11 +8,16 @@ use lernr::models::minilm::DEFAULT_MINILM_DIR;
 
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let Ok(vl) = HouseholdVl::load(&root.join(DEFAULT_HOUSEHOLD_DIR), &root.join(DEFAULT_MINILM_DIR)) else {
+    let Ok(vl) = HouseholdVl::load(
+        &root.join(DEFAULT_HOUSEHOLD_DIR),
+        &root.join(DEFAULT_MINILM_DIR),
+    ) else {
         eprintln!("skipping: no household model or MiniLM (run scripts/fetch-minilm.sh)");
         return;
     };
-    let frame: Vec<f32> = (0..3 * 128 * 128).map(|i| ((i * 37) % 255) as f32 / 255.0).collect();
+    let frame: Vec<f32> = (0..3 * 128 * 128)
+        .map(|i| ((i * 37) % 255) as f32 / 255.0)
+        .collect();
     c.bench_function("household_dense_global_1x128", |b| {
         b.iter(|| vl.embed_frames_both(&[frame.as_slice()], 128, 128).unwrap())
     });

@@ -26,7 +26,11 @@ fn main() -> lernr::Result<()> {
         let items = parse_answer(&answer);
         let good = acceptable(&items, accepted);
         ok += good as usize;
-        println!("| {request} | {} | {} |", answer.trim(), if good { "yes" } else { "no" });
+        println!(
+            "| {request} | {} | {} |",
+            answer.trim(),
+            if good { "yes" } else { "no" }
+        );
     }
     times.sort_by(f64::total_cmp);
     println!(

@@ -17,8 +17,14 @@ use lernr::sim::classes::{ObjectClass, Split};
 fn main() -> lernr::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let scenes: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(3);
-    let assets = args.get(2).map(std::path::PathBuf::from).unwrap_or_else(lernr::sim::catalog::default_assets_dir);
-    let weights = args.get(3).cloned().unwrap_or_else(|| "models/rnr/autoenc_large.ckpt".into());
+    let assets = args
+        .get(2)
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let weights = args
+        .get(3)
+        .cloned()
+        .unwrap_or_else(|| "models/rnr/autoenc_large.ckpt".into());
     let library = lernr::sim::catalog::AssetLibrary::open(&assets)?;
     let model = lernr::models::RnrModel::load(std::path::Path::new(&weights))?;
     let vl = HouseholdVl::load(DEFAULT_HOUSEHOLD_DIR.as_ref(), DEFAULT_MINILM_DIR.as_ref())?;
@@ -70,10 +76,19 @@ fn main() -> lernr::Result<()> {
     println!("| seed | request | answer | first item searched | reached an acceptable object |\n|---|---|---|---|---|");
     for seed in 7000..7000 + scenes {
         let scene = evaluate_scene(&library, &model, &vl, &cfg, seed)?;
-        let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else { continue };
-        let start = map.frame_poses.last().map(|p| (p[(0, 3)], p[(2, 3)])).unwrap_or((0.0, 0.0));
+        let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
+            continue;
+        };
+        let start = map
+            .frame_poses
+            .last()
+            .map(|p| (p[(0, 3)], p[(2, 3)]))
+            .unwrap_or((0.0, 0.0));
         for (request, answer, targets, ok_classes) in &plans {
-            let footprints: Vec<_> = ok_classes.iter().flat_map(|c| class_footprints(layout, *c)).collect();
+            let footprints: Vec<_> = ok_classes
+                .iter()
+                .flat_map(|c| class_footprints(layout, *c))
+                .collect();
             if footprints.is_empty() {
                 continue;
             }
@@ -83,7 +98,10 @@ fn main() -> lernr::Result<()> {
                 Some(t) => {
                     let r = searcher.search_text(map, t, start)?;
                     r.goal()
-                        .map(|g| score_goal([g.goal_pose_world[3], g.goal_pose_world[11]], &footprints).success)
+                        .map(|g| {
+                            score_goal([g.goal_pose_world[3], g.goal_pose_world[11]], &footprints)
+                                .success
+                        })
                         .unwrap_or(false)
                 }
                 None => false,

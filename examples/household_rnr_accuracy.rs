@@ -19,9 +19,14 @@ use lernr::train::household::{crop_resized, evaluate, label_embeddings, Sample};
 fn main() -> lernr::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let assets = args.get(1).cloned().unwrap_or_else(|| {
-        lernr::sim::catalog::default_assets_dir().display().to_string()
+        lernr::sim::catalog::default_assets_dir()
+            .display()
+            .to_string()
     });
-    let weights = args.get(2).cloned().unwrap_or_else(|| "models/rnr/autoenc_large.ckpt".into());
+    let weights = args
+        .get(2)
+        .cloned()
+        .unwrap_or_else(|| "models/rnr/autoenc_large.ckpt".into());
     let scenes: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2);
     let frames: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(300);
     let library = lernr::sim::catalog::AssetLibrary::open(std::path::Path::new(&assets))?;
@@ -30,7 +35,8 @@ fn main() -> lernr::Result<()> {
     let labels = label_embeddings(&vl.text, &Device::Cpu)?;
     let size = vl.tower.config.image_size;
     let grid = vl.tower.config.grid();
-    let (mut true_frames, mut true_crops, mut rnr_frames, mut rnr_crops) = (vec![], vec![], vec![], vec![]);
+    let (mut true_frames, mut true_crops, mut rnr_frames, mut rnr_crops) =
+        (vec![], vec![], vec![], vec![]);
     for s in 0..scenes {
         let mut cfg = SimConfig {
             seed: 5000 + s,
@@ -54,7 +60,11 @@ fn main() -> lernr::Result<()> {
             FusionMode::Mean,
         )?;
         for (chunk, pchunk) in rendered.chunks(8).zip(poses.chunks(8)) {
-            let batch: Vec<_> = chunk.iter().map(to_rgbd).zip(pchunk.iter().copied()).collect();
+            let batch: Vec<_> = chunk
+                .iter()
+                .map(to_rgbd)
+                .zip(pchunk.iter().copied())
+                .collect();
             builder.add_frames(&batch)?;
         }
         let map = builder.finish();
@@ -66,14 +76,18 @@ fn main() -> lernr::Result<()> {
             let truth = to_rgbd(frame).rgb;
             let view = lernr::render::render_view(&model, &map, &(world_to_map * poses[i]), 64)?;
             let up = resize_bilinear(&view.rgb, 3, view.rgb_res, view.rgb_res, size, size);
-            for (rgb, frames_out, crops_out) in
-                [(&truth, &mut true_frames, &mut true_crops), (&up, &mut rnr_frames, &mut rnr_crops)]
-            {
+            for (rgb, frames_out, crops_out) in [
+                (&truth, &mut true_frames, &mut true_crops),
+                (&up, &mut rnr_frames, &mut rnr_crops),
+            ] {
                 for c in &fl.crops {
                     crops_out.push(Sample {
                         rgb: crop_resized(rgb, size, c.bbox, size),
                         patch_labels: vec![],
-                        class: ObjectClass::ALL.iter().position(|k| *k == c.class).map(|p| p as u16),
+                        class: ObjectClass::ALL
+                            .iter()
+                            .position(|k| *k == c.class)
+                            .map(|p| p as u16),
                     });
                 }
                 frames_out.push(Sample {
@@ -90,7 +104,12 @@ fn main() -> lernr::Result<()> {
     println!("| input | frames | crops | crop top-1 | patch accuracy | object patches |\n|---|---:|---:|---:|---:|---:|");
     for (name, a, n, c) in [
         ("simulator frames", &t, true_frames.len(), true_crops.len()),
-        ("RNR-Map renders (64 px, upsampled)", &r, rnr_frames.len(), rnr_crops.len()),
+        (
+            "RNR-Map renders (64 px, upsampled)",
+            &r,
+            rnr_frames.len(),
+            rnr_crops.len(),
+        ),
     ] {
         println!(
             "| {name} | {n} | {c} | {:.3} | {:.3} | {:.3} |",

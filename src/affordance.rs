@@ -58,7 +58,10 @@ pub fn chat_messages(request: &str) -> Vec<ChatMessage> {
 pub fn chatml_prompt(request: &str) -> String {
     let mut s = String::new();
     for m in chat_messages(request) {
-        s.push_str(&format!("<|im_start|>{}\n{}<|im_end|>\n", m.role, m.content));
+        s.push_str(&format!(
+            "<|im_start|>{}\n{}<|im_end|>\n",
+            m.role, m.content
+        ));
     }
     s.push_str("<|im_start|>assistant\n");
     s
@@ -73,10 +76,16 @@ pub fn parse_answer(answer: &str) -> Vec<String> {
         .find(|l| !l.is_empty())
         .unwrap_or("");
     let mut out: Vec<String> = Vec::new();
-    for raw in line.split([',', ';']).flat_map(|p| p.split(" and ")).flat_map(|p| p.split(" or ")) {
+    for raw in line
+        .split([',', ';'])
+        .flat_map(|p| p.split(" and "))
+        .flat_map(|p| p.split(" or "))
+    {
         let mut item = raw
             .trim()
-            .trim_start_matches(|c: char| c == '-' || c == '*' || c.is_ascii_digit() || c == '.' || c == ')')
+            .trim_start_matches(|c: char| {
+                c == '-' || c == '*' || c.is_ascii_digit() || c == '.' || c == ')'
+            })
             .trim()
             .trim_end_matches(['.', '!', '?'])
             .trim()
@@ -111,9 +120,12 @@ impl OpenAiChat {
     /// `gpt-3.5-turbo`, the paper's) and `$OPENAI_API_KEY`.
     pub fn from_env() -> Self {
         OpenAiChat {
-            base_url: std::env::var("OPENAI_BASE_URL").unwrap_or_else(|_| "https://api.openai.com/v1".into()),
+            base_url: std::env::var("OPENAI_BASE_URL")
+                .unwrap_or_else(|_| "https://api.openai.com/v1".into()),
             model: std::env::var("OPENAI_MODEL").unwrap_or_else(|_| "gpt-3.5-turbo".into()),
-            api_key: std::env::var("OPENAI_API_KEY").ok().filter(|k| !k.is_empty()),
+            api_key: std::env::var("OPENAI_API_KEY")
+                .ok()
+                .filter(|k| !k.is_empty()),
             timeout: Duration::from_secs(30),
         }
     }
@@ -146,14 +158,22 @@ impl OpenAiChat {
             .read_to_string()
             .map_err(|e| err(format!("cannot read the response: {e}")))?;
         if status != 200 {
-            return Err(err(format!("HTTP {status}: {}", text.chars().take(300).collect::<String>())));
+            return Err(err(format!(
+                "HTTP {status}: {}",
+                text.chars().take(300).collect::<String>()
+            )));
         }
         let v: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| err(format!("response is not JSON: {e}")))?;
         v["choices"][0]["message"]["content"]
             .as_str()
             .map(str::to_string)
-            .ok_or_else(|| err(format!("no choices[0].message.content in {}", text.chars().take(300).collect::<String>())))
+            .ok_or_else(|| {
+                err(format!(
+                    "no choices[0].message.content in {}",
+                    text.chars().take(300).collect::<String>()
+                ))
+            })
     }
 }
 
@@ -194,7 +214,9 @@ pub fn match_vocabulary(
                 .zip(vocabulary_embeddings)
                 .map(|(v, ve)| (v, e.iter().zip(ve).map(|(a, b)| a * b).sum::<f32>()))
                 .max_by(|a, b| a.1.total_cmp(&b.1));
-            let m = best.filter(|(_, c)| *c >= min_cosine).map(|(v, c)| (v.clone(), c));
+            let m = best
+                .filter(|(_, c)| *c >= min_cosine)
+                .map(|(v, c)| (v.clone(), c));
             (item.clone(), m)
         })
         .collect()
@@ -203,26 +225,112 @@ pub fn match_vocabulary(
 /// The 20 affordance requests of the evaluation, each with the answers accepted for it (object classes,
 /// their synonyms and rooms where the request is done).
 pub const EVAL_REQUESTS: [(&str, &[&str]); 20] = [
-    ("Where can I wash my hands?", &["bathroom", "sink", "washbasin", "kitchen", "basin"]),
+    (
+        "Where can I wash my hands?",
+        &["bathroom", "sink", "washbasin", "kitchen", "basin"],
+    ),
     ("I want to take a nap", &["bedroom", "bed", "couch", "sofa"]),
     ("Where can I cook dinner?", &["kitchen", "oven", "stove"]),
-    ("I want to watch a movie", &["living room", "tv", "television", "couch", "sofa"]),
-    ("Where do I keep food cold?", &["refrigerator", "fridge", "kitchen", "freezer"]),
-    ("I want to read a book", &["bookshelf", "bookcase", "library", "couch", "sofa", "armchair", "bed", "lamp", "desk", "living room", "study"]),
-    ("Where can I take a bath?", &["bathroom", "bathtub", "bath", "tub"]),
-    ("I need to use the toilet", &["bathroom", "toilet", "restroom", "lavatory"]),
+    (
+        "I want to watch a movie",
+        &["living room", "tv", "television", "couch", "sofa"],
+    ),
+    (
+        "Where do I keep food cold?",
+        &["refrigerator", "fridge", "kitchen", "freezer"],
+    ),
+    (
+        "I want to read a book",
+        &[
+            "bookshelf",
+            "bookcase",
+            "library",
+            "couch",
+            "sofa",
+            "armchair",
+            "bed",
+            "lamp",
+            "desk",
+            "living room",
+            "study",
+        ],
+    ),
+    (
+        "Where can I take a bath?",
+        &["bathroom", "bathtub", "bath", "tub"],
+    ),
+    (
+        "I need to use the toilet",
+        &["bathroom", "toilet", "restroom", "lavatory"],
+    ),
     ("Where can I sleep tonight?", &["bedroom", "bed"]),
-    ("Where can I eat breakfast?", &["kitchen", "dining room", "dining table", "table"]),
-    ("I want a cup of coffee", &["kitchen", "cup", "mug", "coffee maker", "coffee machine"]),
-    ("Where can I work on my laptop?", &["desk", "office", "study", "table", "dining table"]),
-    ("Where can I hang my clothes?", &["wardrobe", "closet", "bedroom"]),
-    ("I want to water the plants", &["potted plant", "plant", "plants", "garden", "balcony", "houseplant"]),
-    ("Where can I sit with friends?", &["living room", "couch", "sofa", "chair", "dining table", "dining room"]),
+    (
+        "Where can I eat breakfast?",
+        &["kitchen", "dining room", "dining table", "table"],
+    ),
+    (
+        "I want a cup of coffee",
+        &["kitchen", "cup", "mug", "coffee maker", "coffee machine"],
+    ),
+    (
+        "Where can I work on my laptop?",
+        &["desk", "office", "study", "table", "dining table"],
+    ),
+    (
+        "Where can I hang my clothes?",
+        &["wardrobe", "closet", "bedroom"],
+    ),
+    (
+        "I want to water the plants",
+        &[
+            "potted plant",
+            "plant",
+            "plants",
+            "garden",
+            "balcony",
+            "houseplant",
+        ],
+    ),
+    (
+        "Where can I sit with friends?",
+        &[
+            "living room",
+            "couch",
+            "sofa",
+            "chair",
+            "dining table",
+            "dining room",
+        ],
+    ),
     ("Where can I bake a cake?", &["kitchen", "oven"]),
     ("I need more light to see", &["lamp", "light", "window"]),
-    ("Where can I put my books?", &["bookshelf", "bookcase", "shelf", "shelves", "library", "study"]),
-    ("Where can I wash the dishes?", &["kitchen", "sink", "dishwasher"]),
-    ("I want to relax after a long day at work", &["living room", "couch", "sofa", "bedroom", "bed", "armchair", "bathtub"]),
+    (
+        "Where can I put my books?",
+        &[
+            "bookshelf",
+            "bookcase",
+            "shelf",
+            "shelves",
+            "library",
+            "study",
+        ],
+    ),
+    (
+        "Where can I wash the dishes?",
+        &["kitchen", "sink", "dishwasher"],
+    ),
+    (
+        "I want to relax after a long day at work",
+        &[
+            "living room",
+            "couch",
+            "sofa",
+            "bedroom",
+            "bed",
+            "armchair",
+            "bathtub",
+        ],
+    ),
 ];
 
 /// Whether any item of an answer is acceptable: an item equals an accepted answer, or contains one as a
@@ -231,7 +339,10 @@ pub fn acceptable(items: &[String], accepted: &[&str]) -> bool {
     items.iter().any(|item| {
         accepted.iter().any(|a| {
             let words: Vec<&str> = item.split_whitespace().collect();
-            item == a || words.windows(a.split_whitespace().count().max(1)).any(|w| w.join(" ") == *a)
+            item == a
+                || words
+                    .windows(a.split_whitespace().count().max(1))
+                    .any(|w| w.join(" ") == *a)
         })
     })
 }
@@ -270,7 +381,9 @@ mod tests {
     #[test]
     fn few_shot_examples_are_not_evaluation_requests() {
         for (q, _) in FEW_SHOT {
-            assert!(EVAL_REQUESTS.iter().all(|(r, _)| !r.eq_ignore_ascii_case(q)));
+            assert!(EVAL_REQUESTS
+                .iter()
+                .all(|(r, _)| !r.eq_ignore_ascii_case(q)));
         }
     }
 }

@@ -550,7 +550,17 @@ fn run(command: Command) -> Result<()> {
             min_match,
             output,
             json,
-        } => run_ask(&map, &request, llm, &llm_model, &clip, &negatives, min_match, output.as_deref(), json),
+        } => run_ask(
+            &map,
+            &request,
+            llm,
+            &llm_model,
+            &clip,
+            &negatives,
+            min_match,
+            output.as_deref(),
+            json,
+        ),
         Command::Eval {
             scenes,
             seed,
@@ -653,11 +663,20 @@ fn run(command: Command) -> Result<()> {
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {
                 let vb = unsafe {
-                    candle_nn::VarBuilder::from_mmaped_safetensors(&[&output], candle_core::DType::F32, &device)
+                    candle_nn::VarBuilder::from_mmaped_safetensors(
+                        &[&output],
+                        candle_core::DType::F32,
+                        &device,
+                    )
                 }
                 .with_context(|| format!("reading {}", output.display()))?;
                 let tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
-                    .with_context(|| format!("{} is not an image tower of the default config", output.display()))?;
+                    .with_context(|| {
+                        format!(
+                            "{} is not an image tower of the default config",
+                            output.display()
+                        )
+                    })?;
                 (tower, (0, 0), 0.0)
             } else {
                 let (train_frames, train_crops) =
@@ -732,7 +751,9 @@ fn run(command: Command) -> Result<()> {
                     acc.crop_top1, acc.patch, acc.object_patch
                 );
             }
-            for ((name, cc, ct, pc, pt), (_, sc, _, spc, _)) in acc.per_class.iter().zip(&syn.per_class) {
+            for ((name, cc, ct, pc, pt), (_, sc, _, spc, _)) in
+                acc.per_class.iter().zip(&syn.per_class)
+            {
                 println!("  {name:<16} crops {cc:>4}/{ct:<4} (synonym {sc:>4}) patches {pc:>5}/{pt:<5} (synonym {spc:>5})");
             }
             Ok(())
@@ -781,7 +802,9 @@ fn run_ask(
     let vl = vl_for_map(&map, clip)?;
     let t0 = Instant::now();
     let mut backend = match llm {
-        LlmArg::Local => AffordanceLlm::Local(Box::new(lernr::models::llm::LocalLlm::load(llm_model)?)),
+        LlmArg::Local => {
+            AffordanceLlm::Local(Box::new(lernr::models::llm::LocalLlm::load(llm_model)?))
+        }
         LlmArg::Openai => AffordanceLlm::OpenAi(OpenAiChat::from_env()),
     };
     let answer = backend.answer(request)?;
@@ -791,11 +814,17 @@ fn run_ask(
         println!("LLM answer ({llm_s:.2} s): {}", answer.trim());
     }
     if items.is_empty() {
-        bail!("the LLM's answer names no place or object: \"{}\"", answer.trim());
+        bail!(
+            "the LLM's answer names no place or object: \"{}\"",
+            answer.trim()
+        );
     }
     // The household model knows its training labels: match each item to the nearest object class by text.
     let vocabulary: Vec<String> = if vl.identity().backend == "household" {
-        lernr::sim::classes::ObjectClass::ALL.iter().map(|c| c.phrase()).collect()
+        lernr::sim::classes::ObjectClass::ALL
+            .iter()
+            .map(|c| c.phrase())
+            .collect()
     } else {
         Vec::new()
     };
@@ -822,19 +851,30 @@ fn run_ask(
     let mut searched: Vec<String> = Vec::new();
     let mut report = Vec::new();
     for (item, m) in &matched {
-        let target = m.as_ref().map(|(v, _)| v.clone()).unwrap_or_else(|| item.clone());
+        let target = m
+            .as_ref()
+            .map(|(v, _)| v.clone())
+            .unwrap_or_else(|| item.clone());
         if searched.contains(&target) {
             continue;
         }
         searched.push(target.clone());
         let r = searcher.search_text(&map, &target, from)?;
         if let (Some(dir), Some(_)) = (output, r.goal()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
             let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
             let observed = &map.vl.as_ref().map(|v| v.count.clone()).unwrap_or_default();
-            let img = lernr::viz::score_heatmap(&map, &r.scores, observed, &stars, &format!("{item} -> {target}"));
+            let img = lernr::viz::score_heatmap(
+                &map,
+                &r.scores,
+                observed,
+                &stars,
+                &format!("{item} -> {target}"),
+            );
             let path = dir.join(format!("{}.png", target.replace(' ', "_")));
-            img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+            img.save(&path)
+                .with_context(|| format!("cannot write {}", path.display()))?;
         }
         if let Some(g) = r.goal() {
             if !json {
@@ -905,7 +945,10 @@ fn run_go(
         bail!("the query is empty");
     }
     if items.len() > 1 && candidates > 1 {
-        bail!("--candidates applies to a single item; \"{query}\" has {}", items.len());
+        bail!(
+            "--candidates applies to a single item; \"{query}\" has {}",
+            items.len()
+        );
     }
     let cfg = QueryConfig {
         negatives: resolve_negatives(&lernr::query::split_list(negatives), vl.as_ref()),
@@ -927,7 +970,8 @@ fn run_go(
             .context("the map has no frames")?,
     };
     let occupancy = Occupancy::from_map(&map, GoConfig::default().occupancy);
-    std::fs::create_dir_all(output).with_context(|| format!("cannot create {}", output.display()))?;
+    std::fs::create_dir_all(output)
+        .with_context(|| format!("cannot create {}", output.display()))?;
     let go_cfg = GoConfig {
         render_res: res,
         ..GoConfig::default()
@@ -978,7 +1022,8 @@ fn run_go(
         }
     }
     let save = |img: &image::RgbImage, path: &Path| -> Result<()> {
-        img.save(path).with_context(|| format!("cannot write {}", path.display()))
+        img.save(path)
+            .with_context(|| format!("cannot write {}", path.display()))
     };
     save(&topdown, &output.join("topdown.png"))?;
     let mut summary_legs = Vec::new();
@@ -1003,7 +1048,12 @@ fn run_go(
             let caption = if k + 1 == leg.views.len() {
                 format!("{}: facing it", leg.query)
             } else {
-                format!("{}: {:.1} of {:.1} m", leg.query, (k as f64 * go_cfg.step_m).min(leg.path.length_m), leg.path.length_m)
+                format!(
+                    "{}: {:.1} of {:.1} m",
+                    leg.query,
+                    (k as f64 * go_cfg.step_m).min(leg.path.length_m),
+                    leg.path.length_m
+                )
             };
             frames.push(preview_frame(&img, &td, &caption));
         }
@@ -1060,7 +1110,11 @@ fn run_go(
     let path = output.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("cannot write {}", path.display()))?;
-    println!("done in {:.1} s: {}", started.elapsed().as_secs_f64(), output.display());
+    println!(
+        "done in {:.1} s: {}",
+        started.elapsed().as_secs_f64(),
+        output.display()
+    );
     Ok(())
 }
 
@@ -1078,7 +1132,9 @@ fn run_eval(
         bail!("--scenes and --frames must be at least 1");
     }
     if cfg.negatives.is_empty() {
-        bail!("give at least one negative prompt (the no-negatives variant is always evaluated too)");
+        bail!(
+            "give at least one negative prompt (the no-negatives variant is always evaluated too)"
+        );
     }
     let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
     let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
@@ -1140,14 +1196,31 @@ fn run_eval(
         let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
             continue;
         };
-        for e in scene.episodes.iter().filter(|e| e.method == Method::Map && !e.score.success) {
+        for e in scene
+            .episodes
+            .iter()
+            .filter(|e| e.method == Method::Map && !e.score.success)
+        {
             let Some((_, scores)) = scene.heatmaps.iter().find(|(c, _)| *c == e.class) else {
                 continue;
             };
-            let title = format!("{} seed {} d {:.1} m", e.class.phrase(), scene.seed, e.score.distance_m);
-            let img = episode_picture(map, scores, &class_footprints(layout, e.class), e.goal_xz, false, &title);
+            let title = format!(
+                "{} seed {} d {:.1} m",
+                e.class.phrase(),
+                scene.seed,
+                e.score.distance_m
+            );
+            let img = episode_picture(
+                map,
+                scores,
+                &class_footprints(layout, e.class),
+                e.goal_xz,
+                false,
+                &title,
+            );
             let path = output.join(format!("failures/{}-{}.png", scene.seed, e.class.name()));
-            img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+            img.save(&path)
+                .with_context(|| format!("cannot write {}", path.display()))?;
         }
     }
     let md = report.markdown();

@@ -36,8 +36,12 @@ pub const CANDIDATE_COUNTS: [usize; 4] = [1, 2, 3, 5];
 
 /// Distance on the floor plane from `(x, z)` to an axis-aligned rectangle (0 inside), metres.
 pub fn distance_to_rect(point: [f64; 2], rect: &Rect) -> f64 {
-    let dx = (rect.min[0] - point[0]).max(point[0] - rect.max[0]).max(0.0);
-    let dz = (rect.min[1] - point[1]).max(point[1] - rect.max[1]).max(0.0);
+    let dx = (rect.min[0] - point[0])
+        .max(point[0] - rect.max[0])
+        .max(0.0);
+    let dz = (rect.min[1] - point[1])
+        .max(point[1] - rect.max[1])
+        .max(0.0);
     dx.hypot(dz)
 }
 
@@ -194,7 +198,10 @@ fn oracle_counts(
             total[cell] += 1;
             if id != ID_NONE && id < ID_FLOOR {
                 if let Some(o) = sim.layout.objects.get(id as usize - 1) {
-                    let k = ObjectClass::ALL.iter().position(|c| *c == o.class).unwrap_or(0);
+                    let k = ObjectClass::ALL
+                        .iter()
+                        .position(|c| *c == o.class)
+                        .unwrap_or(0);
                     counts[cell][k] += 1;
                 }
             }
@@ -212,7 +219,7 @@ fn frame_centre_point(frame: &RenderedFrame, sim: &Simulation, pose: &Pose) -> [
         for x in 0..w {
             let p = y * w + x;
             if frame.depth_m[p] > 0.0 {
-                let d2 = (2 * x).abs_diff(w) .pow(2) + (2 * y).abs_diff(h).pow(2);
+                let d2 = (2 * x).abs_diff(w).pow(2) + (2 * y).abs_diff(h).pow(2);
                 if best.is_none_or(|(b, _)| d2 < b) {
                     best = Some((d2, p));
                 }
@@ -316,7 +323,10 @@ pub fn evaluate_scene(
     let mut heatmaps = Vec::new();
     for &class in &classes {
         let footprints = class_footprints(&sim.layout, class);
-        let k = ObjectClass::ALL.iter().position(|c| *c == class).unwrap_or(0);
+        let k = ObjectClass::ALL
+            .iter()
+            .position(|c| *c == class)
+            .unwrap_or(0);
         let class_observed = oracle.iter().any(|c| c[k] > 0);
         let phrase = class.phrase();
         let query_embedding = vl.embed_texts(&[phrase.as_str()])?.remove(0);
@@ -325,7 +335,8 @@ pub fn evaluate_scene(
             if goals.is_empty() {
                 goals.push(start_world);
             }
-            let scores: Vec<GoalScore> = goals.iter().map(|g| score_goal(*g, &footprints)).collect();
+            let scores: Vec<GoalScore> =
+                goals.iter().map(|g| score_goal(*g, &footprints)).collect();
             let first = scores[0];
             let success_at = CANDIDATE_COUNTS.map(|n| scores.iter().take(n).any(|s| s.success));
             episodes.push(Episode {
@@ -339,7 +350,11 @@ pub fn evaluate_scene(
             });
         };
         for (method, searcher) in [(Method::Map, &with_neg), (Method::MapNoNegatives, &no_neg)] {
-            let mode = if method == Method::Map { cfg.score } else { ScoreMode::Cosine };
+            let mode = if method == Method::Map {
+                cfg.score
+            } else {
+                ScoreMode::Cosine
+            };
             let result = searcher.search_embedding(&map, &phrase, &query_embedding, mode, start)?;
             let goals = result
                 .candidates
@@ -357,7 +372,15 @@ pub fn evaluate_scene(
         let best_frame = frame_globals
             .iter()
             .enumerate()
-            .map(|(i, g)| (i, g.iter().zip(&query_embedding).map(|(a, b)| a * b).sum::<f32>()))
+            .map(|(i, g)| {
+                (
+                    i,
+                    g.iter()
+                        .zip(&query_embedding)
+                        .map(|(a, b)| a * b)
+                        .sum::<f32>(),
+                )
+            })
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(i, _)| i);
         let retrieval = best_frame.map(|i| frame_centre_point(&rendered[i], &sim, &poses[i]));
@@ -488,7 +511,11 @@ pub fn episode_picture(
         let (c0x, c0z) = map.grid.cell_corner_m(r0, q0);
         let fx = ((m[0] - c0x) / map.grid.cell_size_m) as f32 * px as f32;
         let fy = header as f32 + ((m[2] - c0z) / map.grid.cell_size_m) as f32 * px as f32;
-        let colour = if success { [255, 220, 0] } else { [230, 30, 30] };
+        let colour = if success {
+            [255, 220, 0]
+        } else {
+            [230, 30, 30]
+        };
         crate::viz::draw_star(&mut img, fx, fy, 7.0, colour);
     }
     crate::viz::draw_text(&mut img, 4, 4, title, 2, [0, 0, 0]);
@@ -589,12 +616,7 @@ pub struct EvalReport {
 
 impl EvalReport {
     /// Summaries of finished scenes.
-    pub fn new(
-        cfg: &EvalConfig,
-        backend: &str,
-        scenes: Vec<SceneResult>,
-        seconds: f64,
-    ) -> Self {
+    pub fn new(cfg: &EvalConfig, backend: &str, scenes: Vec<SceneResult>, seconds: f64) -> Self {
         let all: Vec<&Episode> = scenes.iter().flat_map(|s| &s.episodes).collect();
         let overall = Method::ALL
             .iter()
@@ -607,7 +629,11 @@ impl EvalReport {
             .iter()
             .flat_map(|&m| classes.iter().map(move |&c| (m, c)))
             .map(|(m, c)| {
-                let s = summarize(all.iter().copied().filter(|e| e.method == m && e.class == c));
+                let s = summarize(
+                    all.iter()
+                        .copied()
+                        .filter(|e| e.method == m && e.class == c),
+                );
                 (m, c, s)
             })
             .collect();
@@ -615,7 +641,11 @@ impl EvalReport {
             .iter()
             .flat_map(|&m| scenes.iter().map(move |s| (m, s.seed)))
             .map(|(m, seed)| {
-                let s = summarize(all.iter().copied().filter(|e| e.method == m && e.seed == seed));
+                let s = summarize(
+                    all.iter()
+                        .copied()
+                        .filter(|e| e.method == m && e.seed == seed),
+                );
                 (m, seed, s)
             })
             .collect();
@@ -665,20 +695,45 @@ impl EvalReport {
             "{} queries (every class present in a scene, by its name); the walk saw the class in {seen} of them.\n",
             queries.len()
         );
-        let _ = writeln!(out, "| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|");
+        let _ = writeln!(
+            out,
+            "| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|"
+        );
         for (m, s) in &self.overall {
-            let _ = writeln!(out, "| {} | {} | {:.3} | {:.2} |", m.name(), s.episodes, s.success, s.dts_m);
+            let _ = writeln!(
+                out,
+                "| {} | {} | {:.3} | {:.2} |",
+                m.name(),
+                s.episodes,
+                s.success,
+                s.dts_m
+            );
         }
         let _ = writeln!(
             out,
             "\n## Ambiguity: success if any of the first N candidates succeeds\n\n| method | N = 1 | N = 2 | N = 3 | N = 5 |\n|---|---:|---:|---:|---:|"
         );
-        for (m, s) in self.overall.iter().filter(|(m, _)| matches!(m, Method::Map | Method::MapNoNegatives)) {
+        for (m, s) in self
+            .overall
+            .iter()
+            .filter(|(m, _)| matches!(m, Method::Map | Method::MapNoNegatives))
+        {
             let a = s.success_at;
-            let _ = writeln!(out, "| {} | {:.3} | {:.3} | {:.3} | {:.3} |", m.name(), a[0], a[1], a[2], a[3]);
+            let _ = writeln!(
+                out,
+                "| {} | {:.3} | {:.3} | {:.3} | {:.3} |",
+                m.name(),
+                a[0],
+                a[1],
+                a[2],
+                a[3]
+            );
         }
         let methods = Method::ALL;
-        let _ = write!(out, "\n## Per class (success / DTS m)\n\n| class | episodes |");
+        let _ = write!(
+            out,
+            "\n## Per class (success / DTS m)\n\n| class | episodes |"
+        );
         for m in methods {
             let _ = write!(out, " {} |", m.name());
         }
@@ -691,16 +746,26 @@ impl EvalReport {
         classes.sort();
         classes.dedup();
         for c in classes {
-            let n = self.per_class.iter().find(|(_, k, _)| *k == c).map(|x| x.2.episodes).unwrap_or(0);
+            let n = self
+                .per_class
+                .iter()
+                .find(|(_, k, _)| *k == c)
+                .map(|x| x.2.episodes)
+                .unwrap_or(0);
             let _ = write!(out, "| {} | {n} |", c.phrase());
             for m in methods {
-                if let Some((_, _, s)) = self.per_class.iter().find(|(mm, k, _)| *mm == m && *k == c) {
+                if let Some((_, _, s)) =
+                    self.per_class.iter().find(|(mm, k, _)| *mm == m && *k == c)
+                {
                     let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
                 }
             }
             let _ = writeln!(out);
         }
-        let _ = write!(out, "\n## Per scene (success / DTS m)\n\n| seed | episodes |");
+        let _ = write!(
+            out,
+            "\n## Per scene (success / DTS m)\n\n| seed | episodes |"
+        );
         for m in methods {
             let _ = write!(out, " {} |", m.name());
         }
@@ -710,10 +775,19 @@ impl EvalReport {
         }
         let _ = writeln!(out);
         for seed in &self.seeds {
-            let n = self.per_scene.iter().find(|(_, k, _)| k == seed).map(|x| x.2.episodes).unwrap_or(0);
+            let n = self
+                .per_scene
+                .iter()
+                .find(|(_, k, _)| k == seed)
+                .map(|x| x.2.episodes)
+                .unwrap_or(0);
             let _ = write!(out, "| {seed} | {n} |");
             for m in methods {
-                if let Some((_, _, s)) = self.per_scene.iter().find(|(mm, k, _)| *mm == m && k == seed) {
+                if let Some((_, _, s)) = self
+                    .per_scene
+                    .iter()
+                    .find(|(mm, k, _)| *mm == m && k == seed)
+                {
                     let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
                 }
             }
@@ -762,7 +836,9 @@ impl EvalReport {
 /// the footprint of an object whose bottom is below it.
 pub fn inside_obstacle(layout: &Layout, xz: [f64; 2], height_m: f64) -> bool {
     let walls = layout.walls.iter().any(|w| {
-        w.min[1] < height_m && (w.min[0]..=w.max[0]).contains(&xz[0]) && (w.min[2]..=w.max[2]).contains(&xz[1])
+        w.min[1] < height_m
+            && (w.min[0]..=w.max[0]).contains(&xz[0])
+            && (w.min[2]..=w.max[2]).contains(&xz[1])
     });
     walls
         || layout
@@ -817,21 +893,21 @@ pub fn check_previews(
         render_path: false,
         ..Default::default()
     };
-    let negatives = vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
+    let negatives =
+        vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
     let start = map
         .frame_poses
         .last()
         .map(|p| (p[(0, 3)], p[(2, 3)]))
         .unwrap_or((0.0, 0.0));
     let mut out = Vec::new();
-    for e in scene
-        .episodes
-        .iter()
-        .filter(|e| e.method == Method::Map && e.score.success && ObjectClass::OBJECTNAV.contains(&e.class))
-    {
+    for e in scene.episodes.iter().filter(|e| {
+        e.method == Method::Map && e.score.success && ObjectClass::OBJECTNAV.contains(&e.class)
+    }) {
         let t = std::time::Instant::now();
         let Some(gxz) = e.goal_xz else { continue };
-        let gm = rigid_inverse(&map.map_to_world) * nalgebra::Vector4::new(gxz[0], 0.0, gxz[1], 1.0);
+        let gm =
+            rigid_inverse(&map.map_to_world) * nalgebra::Vector4::new(gxz[0], 0.0, gxz[1], 1.0);
         let Some(goal_cell) = map.grid.cell_of(gm[0] as f32, gm[2] as f32) else {
             continue;
         };
@@ -846,7 +922,11 @@ pub fn check_previews(
             .iter()
             .filter(|&&(x, z)| {
                 let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
-                inside_obstacle(layout, [w[0], w[2]], crate::map::NavConfig::default().robot_height_m)
+                inside_obstacle(
+                    layout,
+                    [w[0], w[2]],
+                    crate::map::NavConfig::default().robot_height_m,
+                )
             })
             .count();
         // The true view at the final pose.
@@ -855,7 +935,12 @@ pub fn check_previews(
         let mut world = map.map_to_world * final_map;
         world[(1, 3)] = sim.config.walk.camera_height_m;
         let share_at = |pose: &Pose| {
-            let view = crate::sim::raster::render(&sim.world, pose, &sim.config.intrinsics(), sim.config.max_depth_m);
+            let view = crate::sim::raster::render(
+                &sim.world,
+                pose,
+                &sim.config.intrinsics(),
+                sim.config.max_depth_m,
+            );
             let (w, h) = (view.width, view.height);
             let (mut hit, mut total) = (0usize, 0usize);
             for y in h / 4..3 * h / 4 {
@@ -876,7 +961,12 @@ pub fn check_previews(
         let best_share = (0..36)
             .map(|k| {
                 let yaw = k as f64 * std::f64::consts::TAU / 36.0;
-                share_at(&crate::geometry::pose::yaw_pose(world[(0, 3)], world[(1, 3)], world[(2, 3)], yaw))
+                share_at(&crate::geometry::pose::yaw_pose(
+                    world[(0, 3)],
+                    world[(1, 3)],
+                    world[(2, 3)],
+                    yaw,
+                ))
             })
             .fold(0.0, f64::max);
         let yaw_world = crate::geometry::pose::yaw_of(&world);

@@ -98,7 +98,8 @@ impl Occupancy {
                     // Cell-to-cell gap (edge distance), so a 0.2 m radius blocks the 8 neighbours at 0.25 m cells.
                     let gap = ((dr.abs() - 1).max(0) as f64).hypot((dq.abs() - 1).max(0) as f64);
                     let (rr, qq) = (r + dr, q + dq);
-                    if gap < radius && rr >= 0 && qq >= 0 && (rr as usize) < s && (qq as usize) < s {
+                    if gap < radius && rr >= 0 && qq >= 0 && (rr as usize) < s && (qq as usize) < s
+                    {
                         near_obstacle[rr as usize * s + qq as usize] = true;
                     }
                 }
@@ -137,14 +138,26 @@ impl Occupancy {
                 return None;
             }
             // No corner cutting: a diagonal step may not touch an obstacle cell.
-            if dr != 0 && dq != 0
+            if dr != 0
+                && dq != 0
                 && (self.state[(r * s + qq) as usize] == CellState::Obstacle
                     || self.state[(rr * s + q) as usize] == CellState::Obstacle)
             {
                 return None;
             }
-            let step = if dr != 0 && dq != 0 { std::f64::consts::SQRT_2 } else { 1.0 };
-            Some((n, if self.near_obstacle[n] { step * NEAR_OBSTACLE_COST } else { step }))
+            let step = if dr != 0 && dq != 0 {
+                std::f64::consts::SQRT_2
+            } else {
+                1.0
+            };
+            Some((
+                n,
+                if self.near_obstacle[n] {
+                    step * NEAR_OBSTACLE_COST
+                } else {
+                    step
+                },
+            ))
         })
     }
 
@@ -198,13 +211,11 @@ impl Occupancy {
     pub fn nearest(&self, cell: usize, allowed: &[bool]) -> Option<usize> {
         let s = self.size_cells;
         let (r, q) = ((cell / s) as f64, (cell % s) as f64);
-        (0..s * s)
-            .filter(|&c| allowed[c])
-            .min_by(|&a, &b| {
-                let da = ((a / s) as f64 - r).hypot((a % s) as f64 - q);
-                let db = ((b / s) as f64 - r).hypot((b % s) as f64 - q);
-                da.total_cmp(&db).then(a.cmp(&b))
-            })
+        (0..s * s).filter(|&c| allowed[c]).min_by(|&a, &b| {
+            let da = ((a / s) as f64 - r).hypot((a % s) as f64 - q);
+            let db = ((b / s) as f64 - r).hypot((b % s) as f64 - q);
+            da.total_cmp(&db).then(a.cmp(&b))
+        })
     }
 
     /// Shortest 8-connected path (cells, start first) by A* with the octile heuristic; None if unreachable.
@@ -288,7 +299,12 @@ pub fn plan_path(
     let start = map
         .grid
         .cell_of(start_m.0 as f32, start_m.1 as f32)
-        .ok_or_else(|| unreachable(format!("the start ({:.2}, {:.2}) m is outside the map", start_m.0, start_m.1)))?;
+        .ok_or_else(|| {
+            unreachable(format!(
+                "the start ({:.2}, {:.2}) m is outside the map",
+                start_m.0, start_m.1
+            ))
+        })?;
     let start = start.0 * s + start.1;
     let start = occupancy
         .nearest(start, &occupancy.traversable)
@@ -362,7 +378,12 @@ pub fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
         let mut t = carried;
         while t < len - 1e-9 {
             let f = t / len;
-            out.push(yaw_pose(a.0 + f * (b.0 - a.0), 0.0, a.1 + f * (b.1 - a.1), yaw));
+            out.push(yaw_pose(
+                a.0 + f * (b.0 - a.0),
+                0.0,
+                a.1 + f * (b.1 - a.1),
+                yaw,
+            ));
             t += step_m;
         }
         carried = t - len;
@@ -388,9 +409,19 @@ pub fn occupancy_picture(
         .collect();
     let (mut r0, mut r1, mut q0, mut q1) = (0, s - 1, 0, s - 1);
     if !known.is_empty() {
-        r0 = known.iter().map(|c| c / s).min().unwrap_or(0).saturating_sub(2);
+        r0 = known
+            .iter()
+            .map(|c| c / s)
+            .min()
+            .unwrap_or(0)
+            .saturating_sub(2);
         r1 = (known.iter().map(|c| c / s).max().unwrap_or(s - 1) + 2).min(s - 1);
-        q0 = known.iter().map(|c| c % s).min().unwrap_or(0).saturating_sub(2);
+        q0 = known
+            .iter()
+            .map(|c| c % s)
+            .min()
+            .unwrap_or(0)
+            .saturating_sub(2);
         q1 = (known.iter().map(|c| c % s).max().unwrap_or(s - 1) + 2).min(s - 1);
     }
     let (w, h) = ((r1 - r0 + 1) as u32 * px, (q1 - q0 + 1) as u32 * px);
@@ -401,7 +432,11 @@ pub fn occupancy_picture(
         }
         for dy in inset..px - inset {
             for dx in inset..px - inset {
-                img.put_pixel((r - r0) as u32 * px + dx, (q - q0) as u32 * px + dy, image::Rgb(c));
+                img.put_pixel(
+                    (r - r0) as u32 * px + dx,
+                    (q - q0) as u32 * px + dy,
+                    image::Rgb(c),
+                );
             }
         }
     };
@@ -465,7 +500,10 @@ mod tests {
         assert!(path.iter().all(|&c| occ.traversable[c]));
         for w in path.windows(2) {
             let (a, b) = (w[0], w[1]);
-            let (dr, dq) = ((a / s) as i64 - (b / s) as i64, (a % s) as i64 - (b % s) as i64);
+            let (dr, dq) = (
+                (a / s) as i64 - (b / s) as i64,
+                (a % s) as i64 - (b % s) as i64,
+            );
             assert!(dr.abs() <= 1 && dq.abs() <= 1);
             if dr != 0 && dq != 0 {
                 assert!(occ.state[(a / s) * s + b % s] != CellState::Obstacle);

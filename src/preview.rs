@@ -38,7 +38,9 @@ pub fn coarse_to_fine(
     levels: usize,
 ) -> Result<HeadingSearch> {
     if coarse == 0 {
-        return Err(Error::InvalidArgument("at least one coarse heading is needed".into()));
+        return Err(Error::InvalidArgument(
+            "at least one coarse heading is needed".into(),
+        ));
     }
     let mut tried = Vec::new();
     let step0 = std::f64::consts::TAU / coarse as f64;
@@ -83,10 +85,10 @@ pub fn full_sweep(mut score: impl FnMut(f64) -> Result<f32>, n: usize) -> Result
 }
 
 fn best_of(tried: &[(f64, f32)]) -> (f64, f32) {
-    tried
-        .iter()
-        .copied()
-        .fold((0.0, f32::NEG_INFINITY), |b, t| if t.1 > b.1 { t } else { b })
+    tried.iter().copied().fold(
+        (0.0, f32::NEG_INFINITY),
+        |b, t| if t.1 > b.1 { t } else { b },
+    )
 }
 
 /// How well a view shows the query in its middle: the mean cosine of the query with the dense features of
@@ -159,7 +161,8 @@ pub fn saliency_picture(
     out_px: u32,
 ) -> image::RgbImage {
     let view = crate::imageops::rgb_to_image(rgb, res, res);
-    let view = image::imageops::resize(&view, out_px, out_px, image::imageops::FilterType::Triangle);
+    let view =
+        image::imageops::resize(&view, out_px, out_px, image::imageops::FilterType::Triangle);
     let n = out_px as usize;
     let up = upsample_grid(saliency_grid, gh, gw, n, n);
     let mut overlay = view.clone();
@@ -179,7 +182,11 @@ pub fn saliency_picture(
 
 /// One frame of a path preview: the rendered view (scaled to the top-down picture's height, at least
 /// 192 px) beside the top-down picture, with a caption.
-pub fn preview_frame(view: &image::RgbImage, topdown: &image::RgbImage, caption: &str) -> image::RgbImage {
+pub fn preview_frame(
+    view: &image::RgbImage,
+    topdown: &image::RgbImage,
+    caption: &str,
+) -> image::RgbImage {
     let h = topdown.height().max(192);
     let v = image::imageops::resize(view, h, h, image::imageops::FilterType::Triangle);
     let td = if topdown.height() == h {
@@ -189,7 +196,8 @@ pub fn preview_frame(view: &image::RgbImage, topdown: &image::RgbImage, caption:
         image::imageops::resize(topdown, w.max(1), h, image::imageops::FilterType::Nearest)
     };
     let header = 18;
-    let mut out = image::RgbImage::from_pixel(h + 8 + td.width(), h + header, image::Rgb([255, 255, 255]));
+    let mut out =
+        image::RgbImage::from_pixel(h + 8 + td.width(), h + header, image::Rgb([255, 255, 255]));
     image::imageops::overlay(&mut out, &v, 0, header as i64);
     image::imageops::overlay(&mut out, &td, h as i64 + 8, header as i64);
     crate::viz::draw_text(&mut out, 2, 3, caption, 2, [0, 0, 0]);
@@ -201,11 +209,14 @@ pub fn write_gif(frames: &[image::RgbImage], path: &Path, delay_ms: u32) -> Resu
     use image::codecs::gif::{GifEncoder, Repeat};
     let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
     let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
-    let gif_err = |e: image::ImageError| Error::InvalidArgument(format!("{}: cannot encode GIF: {e}", path.display()));
+    let gif_err = |e: image::ImageError| {
+        Error::InvalidArgument(format!("{}: cannot encode GIF: {e}", path.display()))
+    };
     enc.set_repeat(Repeat::Infinite).map_err(gif_err)?;
     for f in frames {
         let rgba = image::DynamicImage::ImageRgb8(f.clone()).to_rgba8();
-        let frame = image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(delay_ms, 1));
+        let frame =
+            image::Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(delay_ms, 1));
         enc.encode_frame(frame).map_err(gif_err)?;
     }
     Ok(())
@@ -250,7 +261,12 @@ mod tests {
                 data.extend_from_slice(if centre { &[1.0, 0.0] } else { &[0.0, 1.0] });
             }
         }
-        let dense = DenseFeatures { grid_h: 4, grid_w: 4, dim: 2, data };
+        let dense = DenseFeatures {
+            grid_h: 4,
+            grid_w: 4,
+            dim: 2,
+            data,
+        };
         assert_eq!(centre_score(&dense, &[1.0, 0.0]), 1.0);
         assert_eq!(centre_score(&dense, &[0.0, 1.0]), 0.0);
     }
@@ -354,7 +370,10 @@ pub fn go_to(
     let heading = coarse_to_fine(
         |yaw| {
             let v = render_view(model, map, &yaw_pose(ex, 0.0, ez, yaw), cfg.render_res)?;
-            Ok(centre_score(&dense_of(vl, &v.rgb, v.rgb_res)?, query_embedding))
+            Ok(centre_score(
+                &dense_of(vl, &v.rgb, v.rgb_res)?,
+                query_embedding,
+            ))
         },
         cfg.coarse_headings,
         cfg.refine_levels,

@@ -9,7 +9,11 @@ use lernr::affordance::{parse_answer, OpenAiChat};
 
 /// Serves one connection with `status` and `body`; returns the address and a handle yielding the request
 /// (head + body) it received.
-fn serve_once(status: u16, body: &'static str, delay: Duration) -> (String, std::thread::JoinHandle<String>) {
+fn serve_once(
+    status: u16,
+    body: &'static str,
+    delay: Duration,
+) -> (String, std::thread::JoinHandle<String>) {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap().to_string();
     let handle = std::thread::spawn(move || {
@@ -64,26 +68,50 @@ fn chat_completions_round_trip() {
     assert_eq!(answer, "bathroom, sink");
     assert_eq!(parse_answer(&answer), vec!["bathroom", "sink"]);
     let request = server.join().unwrap();
-    assert!(request.starts_with("POST /v1/chat/completions"), "{request}");
-    assert!(request.to_ascii_lowercase().contains("authorization: bearer secret-key"));
-    let body: serde_json::Value = serde_json::from_str(&request[request.find('{').unwrap()..]).unwrap();
+    assert!(
+        request.starts_with("POST /v1/chat/completions"),
+        "{request}"
+    );
+    assert!(request
+        .to_ascii_lowercase()
+        .contains("authorization: bearer secret-key"));
+    let body: serde_json::Value =
+        serde_json::from_str(&request[request.find('{').unwrap()..]).unwrap();
     assert_eq!(body["model"], "tiny-test-model");
     let messages = body["messages"].as_array().unwrap();
     assert_eq!(messages[0]["role"], "system");
-    assert_eq!(messages.last().unwrap()["content"], "Where can I wash my hands?");
+    assert_eq!(
+        messages.last().unwrap()["content"],
+        "Where can I wash my hands?"
+    );
 }
 
 #[test]
 fn http_errors_and_timeouts_are_reported() {
     let (addr, _server) = serve_once(500, r#"{"error":"model overloaded"}"#, Duration::ZERO);
-    let err = client(&addr, Duration::from_secs(5)).answer("take a nap").unwrap_err().to_string();
-    assert!(err.contains("HTTP 500") && err.contains("model overloaded"), "{err}");
+    let err = client(&addr, Duration::from_secs(5))
+        .answer("take a nap")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("HTTP 500") && err.contains("model overloaded"),
+        "{err}"
+    );
 
     let (addr, _server) = serve_once(200, r#"{"choices":[]}"#, Duration::ZERO);
-    let err = client(&addr, Duration::from_secs(5)).answer("take a nap").unwrap_err().to_string();
+    let err = client(&addr, Duration::from_secs(5))
+        .answer("take a nap")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("no choices[0].message.content"), "{err}");
 
     let (addr, _server) = serve_once(200, "{}", Duration::from_secs(3));
-    let err = client(&addr, Duration::from_millis(500)).answer("take a nap").unwrap_err().to_string();
-    assert!(err.contains("request failed") || err.contains("cannot read"), "{err}");
+    let err = client(&addr, Duration::from_millis(500))
+        .answer("take a nap")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("request failed") || err.contains("cannot read"),
+        "{err}"
+    );
 }

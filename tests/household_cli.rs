@@ -30,7 +30,14 @@ fn s(p: &Path) -> String {
 #[test]
 fn household_backend_end_to_end() {
     let Some(shared) = shared_dir() else { return };
-    if model_dir("LERNR_MINILM", "models/minilm", "model.safetensors", "scripts/fetch-minilm.sh").is_none() {
+    if model_dir(
+        "LERNR_MINILM",
+        "models/minilm",
+        "model.safetensors",
+        "scripts/fetch-minilm.sh",
+    )
+    .is_none()
+    {
         return;
     }
     let weights = shared.join("models/rnr/autoenc_large.ckpt");
@@ -39,10 +46,29 @@ fn household_backend_end_to_end() {
     let tmp = tempfile::tempdir().unwrap();
     let sim = tmp.path().join("sim");
     let a = s(assets.path());
-    lernr(&["sim", "--seed", "2", "--split", "eval", "-o", &s(&sim), "--frames", "40", "--assets", &a]);
+    lernr(&[
+        "sim",
+        "--seed",
+        "2",
+        "--split",
+        "eval",
+        "-o",
+        &s(&sim),
+        "--frames",
+        "40",
+        "--assets",
+        &a,
+    ]);
     let map = tmp.path().join("map.safetensors");
     lernr(&[
-        "build", &s(&sim), "-o", &s(&map), "--weights", &s(&weights), "--vl-mode", "dense",
+        "build",
+        &s(&sim),
+        "-o",
+        &s(&map),
+        "--weights",
+        &s(&weights),
+        "--vl-mode",
+        "dense",
     ]);
     let info = String::from_utf8_lossy(&lernr(&["info", &s(&map)]).stdout).to_string();
     assert!(info.contains("household"), "{info}");
@@ -54,8 +80,24 @@ fn household_backend_end_to_end() {
 
     // go: path GIF, top-down, saliency, summary (tiny renders to stay quick).
     let go = tmp.path().join("go");
-    lernr(&["go", &s(&map), "bed", "--res", "16", "-o", &s(&go), "--weights", &s(&weights)]);
-    for f in ["path.gif", "topdown.png", "saliency.png", "summary.json", "frames/000.png"] {
+    lernr(&[
+        "go",
+        &s(&map),
+        "bed",
+        "--res",
+        "16",
+        "-o",
+        &s(&go),
+        "--weights",
+        &s(&weights),
+    ]);
+    for f in [
+        "path.gif",
+        "topdown.png",
+        "saliency.png",
+        "summary.json",
+        "frames/000.png",
+    ] {
         assert!(go.join(f).is_file(), "{f} missing");
     }
     let summary: serde_json::Value =
@@ -67,17 +109,38 @@ fn household_backend_end_to_end() {
     // eval: same command, same table.
     let run_eval = |dir: &Path| {
         lernr(&[
-            "eval", "--scenes", "1", "--seed", "3", "--frames", "30", "--assets", &a, "--weights",
-            &s(&weights), "-o", &s(dir),
+            "eval",
+            "--scenes",
+            "1",
+            "--seed",
+            "3",
+            "--frames",
+            "30",
+            "--assets",
+            &a,
+            "--weights",
+            &s(&weights),
+            "-o",
+            &s(dir),
         ]);
         std::fs::read_to_string(dir.join("results.md")).unwrap()
     };
-    let (e1, e2) = (run_eval(&tmp.path().join("e1")), run_eval(&tmp.path().join("e2")));
+    let (e1, e2) = (
+        run_eval(&tmp.path().join("e1")),
+        run_eval(&tmp.path().join("e2")),
+    );
     assert_eq!(e1, e2, "eval is deterministic");
     assert!(e1.contains("oracle labels") && e1.contains("N = 5"), "{e1}");
 
     // ask, with the local LLM when fetched.
-    if model_dir("LERNR_LLM_DIR", "models/llm", "SmolLM2-135M-Instruct.Q4_1.gguf", "scripts/fetch-llm.sh").is_some() {
+    if model_dir(
+        "LERNR_LLM_DIR",
+        "models/llm",
+        "SmolLM2-135M-Instruct.Q4_1.gguf",
+        "scripts/fetch-llm.sh",
+    )
+    .is_some()
+    {
         let out = lernr(&["ask", &s(&map), "where can I sleep tonight?"]);
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("LLM answer"), "{text}");
@@ -97,5 +160,8 @@ fn household_backend_end_to_end() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("query with the model that built the map"), "{err}");
+    assert!(
+        !out.status.success() && err.contains("query with the model that built the map"),
+        "{err}"
+    );
 }

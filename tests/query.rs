@@ -55,7 +55,14 @@ fn cell_scores_by_hand() {
     assert!(joint[1] < 1e-30);
     assert!((joint[2] - 1.0 / (1.0 + 20f32.exp())).abs() < 1e-9);
     assert_eq!(joint[3], 0.0);
-    let pair = score_cells(vl, &q, &negs, ScoreMode::Pairwise, lernr::query::JOINT_SCALE).unwrap();
+    let pair = score_cells(
+        vl,
+        &q,
+        &negs,
+        ScoreMode::Pairwise,
+        lernr::query::JOINT_SCALE,
+    )
+    .unwrap();
     // cell 2: σ(10·(0.6 − 0.8)) = σ(−2)
     assert!((pair[2] - 1.0 / (1.0 + 2f32.exp())).abs() < 1e-6);
     assert!((pair[0] - 1.0 / (1.0 + (-10f32).exp())).abs() < 1e-6);

@@ -179,9 +179,9 @@ impl HouseholdVl {
         let vb =
             unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, &Device::Cpu) }
                 .map_err(|e| Error::Weights {
-                    path: weights.clone(),
-                    msg: format!("cannot read safetensors: {e}"),
-                })?;
+                path: weights.clone(),
+                msg: format!("cannot read safetensors: {e}"),
+            })?;
         let tower = HouseholdImageTower::new(vb, &config).map_err(|e| Error::Weights {
             path: weights.clone(),
             msg: format!("not a household image tower of this configuration: {e}"),
@@ -239,9 +239,7 @@ impl HouseholdVl {
             let x = Tensor::from_vec(px, (chunk.len(), 3, s, s), &Device::Cpu)?;
             let (patches, g) = self.tower.forward(&self.tower.normalize(&x)?)?;
             let (b, _, gh, gw) = patches.dims4()?;
-            let rows = patches
-                .permute((0, 2, 3, 1))?
-                .reshape((b * gh * gw, d))?;
+            let rows = patches.permute((0, 2, 3, 1))?.reshape((b * gh * gw, d))?;
             let flat = normalize_rows(&rows)?.flatten_all()?.to_vec1::<f32>()?;
             for k in 0..b {
                 dense.push(DenseFeatures {

@@ -58,7 +58,9 @@ impl LocalLlm {
         // Small models run with f32 weights: prompts then go through GEMM instead of per-row quantized dot
         // products (SmolLM2-135M: prompt 1.7 → 0.5 s, answer 2.1 → 0.7 s on 2 cores) for 4x the memory
         // (~0.5 GB). Bigger files stay quantized. `CANDLE_DEQUANTIZE_ALL` set by the user wins.
-        let size = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+        let size = std::fs::metadata(path)
+            .map_err(|e| Error::io(path, e))?
+            .len();
         if size < SMALL_MODEL_BYTES && std::env::var_os("CANDLE_DEQUANTIZE_ALL").is_none() {
             // candle reads this once per thread when the first quantized matmul is built (below).
             std::env::set_var("CANDLE_DEQUANTIZE_ALL", "1");
@@ -68,7 +70,11 @@ impl LocalLlm {
             .map_err(|e| weights_err(format!("not a GGUF file: {e}")))?;
         let architecture = match content.metadata.get("general.architecture") {
             Some(gguf_file::Value::String(s)) => s.clone(),
-            _ => return Err(weights_err("no general.architecture in the GGUF metadata".into())),
+            _ => {
+                return Err(weights_err(
+                    "no general.architecture in the GGUF metadata".into(),
+                ))
+            }
         };
         let tokenizer = tokenizers::Tokenizer::from_gguf(&content)
             .map_err(|e| weights_err(format!("cannot build the tokenizer from the GGUF: {e}")))?;
@@ -107,7 +113,12 @@ impl LocalLlm {
 
     /// Greedy completion of `prompt` (already in the model's chat format): at most `max_tokens` new tokens,
     /// stopping at an end token or, with `stop_at_newline`, at the first newline after some text.
-    pub fn complete(&mut self, prompt: &str, max_tokens: usize, stop_at_newline: bool) -> Result<String> {
+    pub fn complete(
+        &mut self,
+        prompt: &str,
+        max_tokens: usize,
+        stop_at_newline: bool,
+    ) -> Result<String> {
         let enc = self
             .tokenizer
             .encode(prompt, false)

@@ -243,9 +243,9 @@ impl VlSource {
     /// `models/clip/tokenizer.json`.
     pub fn load(&self) -> Result<Box<dyn VisionLanguage>> {
         Ok(match self {
-            VlSource::Household { dir, minilm_dir } => Box::new(
-                super::household_vl::HouseholdVl::load(dir, minilm_dir)?,
-            ),
+            VlSource::Household { dir, minilm_dir } => {
+                Box::new(super::household_vl::HouseholdVl::load(dir, minilm_dir)?)
+            }
             VlSource::Clip {
                 dir,
                 tokenizer,

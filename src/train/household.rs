@@ -138,7 +138,11 @@ fn class_index(class: ObjectClass) -> u16 {
 
 /// Up to `per_object` camera states per object of the scene: on free cells of the object's room 0.8–3 m from
 /// its centre, looking at it (±0.2 rad). Deterministic in `seed`.
-pub fn object_views(sim: &Simulation, per_object: usize, seed: u64) -> Vec<(AgentState, Option<u16>)> {
+pub fn object_views(
+    sim: &Simulation,
+    per_object: usize,
+    seed: u64,
+) -> Vec<(AgentState, Option<u16>)> {
     let mut rng = SimRng::new(seed, 11);
     let mut out = Vec::new();
     for object in &sim.layout.objects {
@@ -182,12 +186,20 @@ pub fn synonym_embeddings(text: &MiniLmTextTower, device: &Device) -> Result<Ten
     let prompts: Vec<String> = ObjectClass::ALL
         .iter()
         .map(|c| label_prompt(c.synonym()))
-        .chain(label_vocabulary()[ObjectClass::ALL.len()..].iter().map(|l| label_prompt(l)))
+        .chain(
+            label_vocabulary()[ObjectClass::ALL.len()..]
+                .iter()
+                .map(|l| label_prompt(l)),
+        )
         .collect();
     prompt_embeddings(text, &prompts, device)
 }
 
-fn prompt_embeddings(text: &MiniLmTextTower, prompts: &[String], device: &Device) -> Result<Tensor> {
+fn prompt_embeddings(
+    text: &MiniLmTextTower,
+    prompts: &[String],
+    device: &Device,
+) -> Result<Tensor> {
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
     let rows = text.embed_texts(&refs)?;
     let flat: Vec<f32> = rows.concat();
@@ -267,7 +279,11 @@ fn crop_balance(crops: &[Sample]) -> (usize, usize) {
 /// Optimiser steps [`train`] takes.
 pub fn planned_steps(frames: &[Sample], crops: &[Sample], cfg: &TrainConfig) -> usize {
     let (present, per_class) = crop_balance(crops);
-    let crops = if crops.is_empty() { 0 } else { present * per_class };
+    let crops = if crops.is_empty() {
+        0
+    } else {
+        present * per_class
+    };
     cfg.epochs * (frames.len() + crops).div_ceil(cfg.batch)
 }
 
@@ -359,7 +375,8 @@ pub fn train(
                 let rows = Tensor::from_vec(patch_rows.clone(), patch_rows.len(), &device)?;
                 let t = Tensor::from_vec(patch_targets, (patch_rows.len(), 1), &device)?;
                 let w = Tensor::from_vec(patch_weights, patch_rows.len(), &device)?;
-                let log_p = candle_nn::ops::log_softmax(&patch_logits.index_select(&rows, 0)?, D::Minus1)?;
+                let log_p =
+                    candle_nn::ops::log_softmax(&patch_logits.index_select(&rows, 0)?, D::Minus1)?;
                 let nll = log_p.gather(&t, 1)?.squeeze(1)?.neg()?;
                 loss = (loss + ((nll * &w)?.sum_all()? / w.sum_all()?)?)?;
             }
