@@ -662,14 +662,7 @@ fn run(command: Command) -> Result<()> {
                 &model,
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {
-                let vb = unsafe {
-                    candle_nn::VarBuilder::from_mmaped_safetensors(
-                        &[&output],
-                        candle_core::DType::F32,
-                        &device,
-                    )
-                }
-                .with_context(|| format!("reading {}", output.display()))?;
+                let vb = lernr::models::checkpoint::mmap_var_builder(&output)?;
                 let tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
                     .with_context(|| {
                         format!(

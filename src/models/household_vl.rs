@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Module, Tensor, D};
+use candle_core::{Device, Module, Tensor, D};
 use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -175,13 +175,7 @@ impl HouseholdVl {
             });
         }
         let config = HouseholdVlConfig::from_json_file(&dir.join("config.json"))?;
-        // SAFETY: read-only memory map; lernr never writes weights files while reading them.
-        let vb =
-            unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, &Device::Cpu) }
-                .map_err(|e| Error::Weights {
-                path: weights.clone(),
-                msg: format!("cannot read safetensors: {e}"),
-            })?;
+        let vb = super::checkpoint::mmap_var_builder(&weights)?;
         let tower = HouseholdImageTower::new(vb, &config).map_err(|e| Error::Weights {
             path: weights.clone(),
             msg: format!("not a household image tower of this configuration: {e}"),

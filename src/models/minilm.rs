@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Module, Tensor, D};
+use candle_core::{Device, Module, Tensor, D};
 use candle_nn::{embedding, layer_norm, Embedding, LayerNorm, VarBuilder};
 use serde::Deserialize;
 
@@ -168,13 +168,7 @@ impl MiniLm {
                 msg: "file not found (run scripts/setup.sh, which unpacks all-MiniLM-L6-v2 into models/minilm)".into(),
             });
         }
-        // SAFETY: read-only memory map; lernr never writes weights files while reading them.
-        let vb =
-            unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, &Device::Cpu) }
-                .map_err(|e| Error::Weights {
-                path: weights.clone(),
-                msg: format!("cannot read safetensors: {e}"),
-            })?;
+        let vb = super::checkpoint::mmap_var_builder(&weights)?;
         Self::new(vb, &config).map_err(|e| Error::Weights {
             path: weights,
             msg: format!("not a BERT model of this configuration: {e}"),
