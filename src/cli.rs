@@ -286,6 +286,10 @@ enum Command {
         /// Rays per side of each render.
         #[arg(long, default_value_t = 64)]
         res: usize,
+        /// Orientation search window around the goal's bearing, degrees: 0 faces the goal cell found on the
+        /// map (no search), 360 is the paper's full turn; the pitch is always chosen by renders.
+        #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
+        heading_window: f64,
         /// Output folder: path.gif, topdown.png, saliency.png, summary.json, frames/.
         #[arg(short, long)]
         output: PathBuf,
@@ -350,6 +354,10 @@ enum Command {
         /// against the simulator (about 15 s per query).
         #[arg(long)]
         previews: bool,
+        /// Orientation search window around the goal's bearing, degrees: 0 faces the goal cell found on the
+        /// map (no search), 360 is the paper's full turn; the pitch is always chosen by renders.
+        #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
+        heading_window: f64,
         /// Asset folder (as for `sim`).
         #[arg(long)]
         assets: Option<PathBuf>,
@@ -528,6 +536,7 @@ fn run(command: Command) -> Result<()> {
             negatives,
             weights,
             res,
+            heading_window,
             output,
         } => run_go(
             &map,
@@ -537,7 +546,11 @@ fn run(command: Command) -> Result<()> {
             &clip,
             &negatives,
             weights,
-            res,
+            &lernr::preview::GoConfig {
+                render_res: res,
+                heading_window_deg: heading_window,
+                ..Default::default()
+            },
             &output,
         ),
         Command::Ask {
@@ -573,6 +586,7 @@ fn run(command: Command) -> Result<()> {
             score,
             parallel,
             previews,
+            heading_window,
             assets,
             output,
         } => {
@@ -593,6 +607,11 @@ fn run(command: Command) -> Result<()> {
                 grid: GridSpec::new(128, 0.25)?,
                 batch: 8,
             };
+            let previews = previews.then_some(lernr::preview::GoConfig {
+                heading_window_deg: heading_window,
+                render_path: false,
+                ..Default::default()
+            });
             run_eval(&cfg, weights, &clip, parallel, previews, assets, &output)
         }
         Command::Render {
@@ -924,7 +943,7 @@ fn run_go(
     clip: &ClipArgs,
     negatives: &str,
     weights: Option<PathBuf>,
-    res: usize,
+    go_cfg: &lernr::preview::GoConfig,
     output: &Path,
 ) -> Result<()> {
     use lernr::nav::{occupancy_picture, Occupancy};
@@ -962,13 +981,9 @@ fn run_go(
             .map(|p| (p[(0, 3)], p[(2, 3)]))
             .context("the map has no frames")?,
     };
-    let occupancy = Occupancy::from_map(&map, GoConfig::default().occupancy);
+    let occupancy = Occupancy::from_map(&map, go_cfg.occupancy);
     std::fs::create_dir_all(output)
         .with_context(|| format!("cannot create {}", output.display()))?;
-    let go_cfg = GoConfig {
-        render_res: res,
-        ..GoConfig::default()
-    };
     // Legs: one per candidate (single item) or one per item, chained.
     let mut legs = Vec::new();
     let mut from_m = start;
@@ -994,7 +1009,7 @@ fn run_go(
                 &negative_embeddings,
                 from_m,
                 goal.cell,
-                &go_cfg,
+                go_cfg,
             )
             .with_context(|| format!("planning to \"{item}\" candidate {}", k + 1))?;
             if items.len() > 1 {
@@ -1065,6 +1080,7 @@ fn run_go(
             "views": leg.views.len(),
             "heading_yaw_deg": leg.heading.yaw_rad.to_degrees(),
             "heading_score": leg.heading.score,
+            "heading_pitch_deg": leg.heading.pitch_rad.to_degrees(),
             "headings_tried": leg.heading.tried.len(),
             "timings_s": leg.timings,
             "folder": dir,
@@ -1116,7 +1132,7 @@ fn run_eval(
     weights: Option<PathBuf>,
     clip: &ClipArgs,
     parallel: usize,
-    previews: bool,
+    previews: Option<lernr::preview::GoConfig>,
     assets: Option<PathBuf>,
     output: &Path,
 ) -> Result<()> {
@@ -1174,10 +1190,10 @@ fn run_eval(
         scenes,
         started.elapsed().as_secs_f64(),
     );
-    if previews {
+    if let Some(go_cfg) = &previews {
         let bar = progress(report.scenes.len() as u64, "previews");
         for scene in &report.scenes {
-            let checks = check_previews(&library, &model, vl.as_ref(), cfg, scene)
+            let checks = check_previews(&library, &model, vl.as_ref(), cfg, go_cfg, scene)
                 .with_context(|| format!("previews of scene {}", scene.seed))?;
             report.previews.extend(checks);
             bar.inc(1);

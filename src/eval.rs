@@ -729,106 +729,95 @@ impl EvalReport {
                 a[3]
             );
         }
-        let methods = Method::ALL;
-        let _ = write!(
-            out,
-            "\n## Per class (success / DTS m)\n\n| class | episodes |"
-        );
-        for m in methods {
-            let _ = write!(out, " {} |", m.name());
-        }
-        let _ = write!(out, "\n|---|---:|");
-        for _ in methods {
-            let _ = write!(out, "---:|");
-        }
-        let _ = writeln!(out);
         let mut classes: Vec<ObjectClass> = self.per_class.iter().map(|(_, c, _)| *c).collect();
         classes.sort();
         classes.dedup();
-        for c in classes {
-            let n = self
-                .per_class
-                .iter()
-                .find(|(_, k, _)| *k == c)
-                .map(|x| x.2.episodes)
-                .unwrap_or(0);
-            let _ = write!(out, "| {} | {n} |", c.phrase());
-            for m in methods {
-                if let Some((_, _, s)) =
-                    self.per_class.iter().find(|(mm, k, _)| *mm == m && *k == c)
-                {
-                    let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
-                }
-            }
-            let _ = writeln!(out);
-        }
-        let _ = write!(
-            out,
-            "\n## Per scene (success / DTS m)\n\n| seed | episodes |"
-        );
-        for m in methods {
-            let _ = write!(out, " {} |", m.name());
-        }
-        let _ = write!(out, "\n|---|---:|");
-        for _ in methods {
-            let _ = write!(out, "---:|");
-        }
-        let _ = writeln!(out);
-        for seed in &self.seeds {
-            let n = self
-                .per_scene
-                .iter()
-                .find(|(_, k, _)| k == seed)
-                .map(|x| x.2.episodes)
-                .unwrap_or(0);
-            let _ = write!(out, "| {seed} | {n} |");
-            for m in methods {
-                if let Some((_, _, s)) = self
-                    .per_scene
-                    .iter()
-                    .find(|(mm, k, _)| *mm == m && k == seed)
-                {
-                    let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
-                }
-            }
-            let _ = writeln!(out);
-        }
+        let class_rows: Vec<(String, ObjectClass)> =
+            classes.iter().map(|c| (c.phrase(), *c)).collect();
+        breakdown_table(&mut out, "Per class", "class", &class_rows, &self.per_class);
+        let scene_rows: Vec<(String, u64)> =
+            self.seeds.iter().map(|s| (s.to_string(), *s)).collect();
+        breakdown_table(&mut out, "Per scene", "seed", &scene_rows, &self.per_scene);
         if !self.previews.is_empty() {
             let p = &self.previews;
             let n = p.len() as f64;
             let clean = p.iter().filter(|c| c.cells_in_obstacles == 0).count();
             let near = p.iter().filter(|c| c.end_to_goal_m < 1.0).count();
             let sees = p.iter().filter(|c| c.sees_target).count();
+            let could = p.iter().filter(|c| c.best_centre_box_share >= 0.5).count();
             let _ = writeln!(
                 out,
                 "\n## Path previews (successful queries of the six ObjectNav classes)\n\n\
                  {} previews: paths clear of true obstacles {clean} ({:.0} %), ending within 1 m of the goal cell \
-                 {near} ({:.0} %), final heading sees the target (≥ 50 % of the centre region) {sees} ({:.0} %); \
-                 {:.1} renders and {:.1} s per preview on average.\n",
+                 {near} ({:.0} %), final view sees the target (it covers ≥ 50 % of the \
+                 image centre region, the central box of a quarter of each side) {sees} ({:.0} %), the best true view \
+                 at the same spot would {could} ({:.0} %); {:.1} renders and {:.1} s per preview on average.\n",
                 p.len(),
                 100.0 * clean as f64 / n,
                 100.0 * near as f64 / n,
                 100.0 * sees as f64 / n,
+                100.0 * could as f64 / n,
                 p.iter().map(|c| c.renders as f64).sum::<f64>() / n,
                 p.iter().map(|c| c.seconds).sum::<f64>() / n,
             );
-            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | centre share | best of 36 true views |\n|---|---|---:|---:|---:|---:|---:|---:|");
+            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | pitch (°) | centre region covered | best true view | middle half covered | best true view |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
             for c in p {
                 let _ = writeln!(
                     out,
-                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.2} | {:.2} |",
+                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.2} |",
                     c.seed,
                     c.class.phrase(),
                     c.path_length_m,
                     c.cells_in_obstacles,
                     c.end_to_goal_m,
                     c.heading_deg,
+                    c.pitch_deg,
+                    c.centre_box_share,
+                    c.best_centre_box_share,
                     c.centre_share,
                     c.best_centre_share
                 );
             }
         }
         out
+    }
+}
+
+/// A Markdown table of `summaries` (method, key, summary): one row per `(label, key)` of `rows`, one column
+/// per method, cells "success / DTS".
+fn breakdown_table<K: PartialEq>(
+    out: &mut String,
+    title: &str,
+    key_name: &str,
+    rows: &[(String, K)],
+    summaries: &[(Method, K, Summary)],
+) {
+    use std::fmt::Write as _;
+    let _ = write!(
+        out,
+        "\n## {title} (success / DTS m)\n\n| {key_name} | episodes |"
+    );
+    for m in Method::ALL {
+        let _ = write!(out, " {} |", m.name());
+    }
+    let _ = write!(out, "\n|---|---:|");
+    for _ in Method::ALL {
+        let _ = write!(out, "---:|");
+    }
+    let _ = writeln!(out);
+    for (label, key) in rows {
+        let n = summaries
+            .iter()
+            .find(|(_, k, _)| k == key)
+            .map(|x| x.2.episodes)
+            .unwrap_or(0);
+        let _ = write!(out, "| {label} | {n} |");
+        for m in Method::ALL {
+            if let Some((_, _, s)) = summaries.iter().find(|(mm, k, _)| *mm == m && k == key) {
+                let _ = write!(out, " {:.2} / {:.2} |", s.success, s.dts_m);
+            }
+        }
+        let _ = writeln!(out);
     }
 }
 
@@ -857,25 +846,34 @@ pub struct PreviewCheck {
     pub cells_in_obstacles: usize,
     /// Distance from the path's end to the goal cell, metres.
     pub end_to_goal_m: f64,
-    /// Share of the true view's centre region (middle quarter of the image area) covered by objects of the
-    /// class, at the end of the path facing the found heading.
+    /// Share of the true view's middle box (the middle half of each side: a quarter of the image area)
+    /// covered by objects of the class, at the end of the path facing the found heading and pitch.
     pub centre_share: f64,
-    /// The largest centre share of 36 true views at the same spot (what a perfect heading search finds).
+    /// The largest such share of 36 true headings × [`crate::preview::FINAL_PITCHES_DEG`] at the same spot
+    /// (what a perfect search finds).
     pub best_centre_share: f64,
-    /// `centre_share ≥ 0.5`.
+    /// Share of the image centre region — the central box with a quarter of each side (1/16 of the area,
+    /// 22.5° of the 90° field of view) — covered by objects of the class.
+    pub centre_box_share: f64,
+    /// The largest `centre_box_share` of the 36 × pitches true views at the same spot.
+    pub best_centre_box_share: f64,
+    /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
     pub heading_deg: f64,
+    /// Pitch of the final view, degrees (negative: looking down).
+    pub pitch_deg: f64,
     pub renders: usize,
     pub seconds: f64,
 }
 
 /// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose,
-/// searches the heading (no path renders), and checks the path and the final view against the simulator.
+/// searches the heading as `go_cfg` says (set `render_path: false` to skip the path renders), and checks the path and the final view against the simulator.
 pub fn check_previews(
     library: &AssetLibrary,
     model: &RnrModel,
     vl: &dyn VisionLanguage,
     cfg: &EvalConfig,
+    go_cfg: &crate::preview::GoConfig,
     scene: &SceneResult,
 ) -> Result<Vec<PreviewCheck>> {
     let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
@@ -889,10 +887,6 @@ pub fn check_previews(
     sim_cfg.walk.frames = cfg.frames;
     let sim = prepare(library, &sim_cfg)?;
     let occupancy = crate::nav::Occupancy::from_map(map, crate::nav::OccupancyConfig::default());
-    let go_cfg = crate::preview::GoConfig {
-        render_path: false,
-        ..Default::default()
-    };
     let negatives =
         vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
     let start = map
@@ -914,7 +908,7 @@ pub fn check_previews(
         let phrase = e.class.phrase();
         let q = vl.embed_texts(&[phrase.as_str()])?.remove(0);
         let leg = crate::preview::go_to(
-            model, map, &occupancy, vl, &phrase, &q, &negatives, start, goal_cell, &go_cfg,
+            model, map, &occupancy, vl, &phrase, &q, &negatives, start, goal_cell, go_cfg,
         )?;
         let cells_in_obstacles = leg
             .path
@@ -934,6 +928,8 @@ pub fn check_previews(
         let final_map = Pose::from_row_slice(&final_map);
         let mut world = map.map_to_world * final_map;
         world[(1, 3)] = sim.config.walk.camera_height_m;
+        // Shares of two centre boxes of the true view covered by objects of the class: [the middle half of
+        // each side (a quarter of the area), the middle quarter of each side (1/16 of the area)].
         let share_at = |pose: &Pose| {
             let view = crate::sim::raster::render(
                 &sim.world,
@@ -942,33 +938,45 @@ pub fn check_previews(
                 sim.config.max_depth_m,
             );
             let (w, h) = (view.width, view.height);
-            let (mut hit, mut total) = (0usize, 0usize);
-            for y in h / 4..3 * h / 4 {
-                for x in w / 4..3 * w / 4 {
-                    total += 1;
-                    let id = view.instance[y * w + x];
-                    if id != ID_NONE && id < ID_FLOOR {
-                        if let Some(o) = layout.objects.get(id as usize - 1) {
-                            hit += (o.class == e.class) as usize;
+            [(0.25, 0.75), (0.375, 0.625)].map(|(lo, hi): (f64, f64)| {
+                let (mut hit, mut total) = (0usize, 0usize);
+                let span = |n: usize| {
+                    (
+                        (n as f64 * lo).round() as usize,
+                        (n as f64 * hi).round() as usize,
+                    )
+                };
+                let ((y0, y1), (x0, x1)) = (span(h), span(w));
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        total += 1;
+                        let id = view.instance[y * w + x];
+                        if id != ID_NONE && id < ID_FLOOR {
+                            if let Some(o) = layout.objects.get(id as usize - 1) {
+                                hit += (o.class == e.class) as usize;
+                            }
                         }
                     }
                 }
-            }
-            hit as f64 / total.max(1) as f64
+                hit as f64 / total.max(1) as f64
+            })
         };
-        let centre_share = share_at(&world);
-        // The best any heading at that spot could do (36 true views): what the search could have found.
-        let best_share = (0..36)
-            .map(|k| {
+        let [centre_share, centre_box_share] = share_at(&world);
+        // The best any view at that spot could do (36 true headings × the searched pitches): what the search
+        // could have found.
+        let best = (0..36)
+            .flat_map(|k| crate::preview::FINAL_PITCHES_DEG.map(|pitch| (k, pitch)))
+            .map(|(k, pitch_deg)| {
                 let yaw = k as f64 * std::f64::consts::TAU / 36.0;
-                share_at(&crate::geometry::pose::yaw_pose(
+                share_at(&crate::preview::look_pose(
                     world[(0, 3)],
                     world[(1, 3)],
                     world[(2, 3)],
                     yaw,
+                    f64::to_radians(pitch_deg),
                 ))
             })
-            .fold(0.0, f64::max);
+            .fold([0.0f64; 2], |a, b| [a[0].max(b[0]), a[1].max(b[1])]);
         let yaw_world = crate::geometry::pose::yaw_of(&world);
         out.push(PreviewCheck {
             seed: scene.seed,
@@ -977,10 +985,13 @@ pub fn check_previews(
             cells_in_obstacles,
             end_to_goal_m: leg.path.end_to_goal_m,
             centre_share,
-            best_centre_share: best_share,
-            sees_target: centre_share >= 0.5,
+            best_centre_share: best[0],
+            centre_box_share,
+            best_centre_box_share: best[1],
+            sees_target: centre_box_share >= 0.5,
             heading_deg: yaw_world.to_degrees(),
-            renders: leg.heading.tried.len() + 1,
+            pitch_deg: leg.heading.pitch_rad.to_degrees(),
+            renders: leg.heading.tried.len() + 1 + leg.heading.pitches_tried,
             seconds: t.elapsed().as_secs_f64(),
         });
     }

@@ -66,6 +66,26 @@ pub struct Occupancy {
 }
 
 impl Occupancy {
+    /// Whether the straight segment between the centres of cells `from` and `to` (row-major indices) crosses
+    /// no obstacle cell farther than `ignore_within_m` from `to` (sampled every quarter cell).
+    pub fn line_of_sight(&self, from: usize, to: usize, ignore_within_m: f64) -> bool {
+        let s = self.size_cells;
+        let (r0, q0) = ((from / s) as f64, (from % s) as f64);
+        let (r1, q1) = ((to / s) as f64, (to % s) as f64);
+        let len = (r1 - r0).hypot(q1 - q0);
+        let steps = (len * 4.0).ceil() as usize;
+        let ignore_cells = ignore_within_m / self.cell_size_m;
+        (0..=steps).all(|k| {
+            let t = k as f64 / steps.max(1) as f64;
+            let (r, q) = (r0 + t * (r1 - r0), q0 + t * (q1 - q0));
+            if (r1 - r).hypot(q1 - q) <= ignore_cells {
+                return true;
+            }
+            let cell = r.round() as usize * s + q.round() as usize;
+            self.state[cell] != CellState::Obstacle
+        })
+    }
+
     /// Classifies every cell of `map` from its navigation statistics.
     pub fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
         let s = map.grid.size_cells;
@@ -286,9 +306,13 @@ fn unreachable(msg: String) -> Error {
 /// enough to see the object rather than stand in it.
 pub const STANDOFF_M: f64 = 0.75;
 
+/// Obstacle cells this close to the goal are the object itself and do not block the line of sight, metres.
+pub const SIGHT_IGNORE_M: f64 = 0.6;
+
 /// Plans from a map-frame position to a free cell reachable from it near `goal_cell`: among the cells between
-/// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the cheapest to reach, else the reachable
-/// cell nearest the goal. The start snaps to the nearest free cell.
+/// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the cheapest to reach, preferring cells
+/// with a line of sight to the goal ([`Occupancy::line_of_sight`]), else the reachable cell nearest the goal.
+/// The start snaps to the nearest free cell.
 pub fn plan_path(
     map: &LatentMap,
     occupancy: &Occupancy,
@@ -316,13 +340,16 @@ pub fn plan_path(
     let dist_m = |c: usize| {
         ((c / s) as f64 - goal_cell.0 as f64).hypot((c % s) as f64 - goal_cell.1 as f64) * cell_m
     };
-    let cheapest = |lo: f64| {
+    let cheapest = |lo: f64, sight: bool| {
         (0..s * s)
             .filter(|&c| reachable[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
+            .filter(|&c| !sight || occupancy.line_of_sight(c, goal, SIGHT_IGNORE_M))
             .min_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)))
     };
-    let end = cheapest(STANDOFF_M - 0.25)
-        .or_else(|| cheapest(0.0))
+    let end = cheapest(STANDOFF_M - 0.25, true)
+        .or_else(|| cheapest(STANDOFF_M - 0.25, false))
+        .or_else(|| cheapest(0.0, true))
+        .or_else(|| cheapest(0.0, false))
         .or_else(|| occupancy.nearest(goal, &reachable))
         .ok_or_else(|| unreachable("no cell is reachable from the start".into()))?;
     tracing::info!(
@@ -512,6 +539,21 @@ mod tests {
         }
         // (2,2) → (2,3)/(2,4) → up the right side → along the top: 2 + 3 + 4 moves (some diagonal).
         assert!(path.len() <= 10, "{path:?}");
+    }
+
+    #[test]
+    fn line_of_sight_is_blocked_by_walls_but_not_by_the_object_itself() {
+        // 7 × 7 cells of 0.25 m; a wall in column 3 rows 0–4, the object at (6, 6) (rows 5–6, cols 5–6).
+        let occ = grid(&[
+            "...#...", "...#...", "...#...", "...#...", "...#...", ".....##", ".....##",
+        ]);
+        let s = 7;
+        // Across the wall: blocked.
+        assert!(!occ.line_of_sight(2 * s, 2 * s + 6, 0.6));
+        // Along row 6 towards the object: its own cells within 0.6 m of the goal do not count.
+        assert!(occ.line_of_sight(6 * s, 6 * s + 6, 0.6));
+        // With nothing ignored the object's first cell blocks.
+        assert!(!occ.line_of_sight(6 * s, 6 * s + 6, 0.0));
     }
 
     #[test]

@@ -9,11 +9,38 @@ use serde::Serialize;
 use crate::models::vl::{DenseFeatures, VisionLanguage};
 use crate::{Error, Result};
 
+/// Camera pitches tried at the best heading, degrees (negative: looking down). Low furniture (beds, toilets,
+/// tables) lies below the horizon of a level camera at 1.25 m, seen from the 0.5–1 m standoff.
+pub const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
+
+/// Default width of the heading window, degrees, centred on the bearing of the goal cell from the path's end:
+/// 0, face the goal cell the map query found (renders choose only the pitch). Measured with `lernr eval
+/// --previews` on validation apartments 8000–8001: facing the goal sees the target in 3 of 8 previews, a
+/// render search over ±30° in 1 of 8 and over ±60° or the full turn worse — the household model on the
+/// blurry RNR renders cannot steer the heading, the map's codes (fused from real frames) can. 360 gives the
+/// paper's full-turn search.
+pub const DEFAULT_HEADING_WINDOW_DEG: f64 = 0.0;
+
+/// A camera at `(x, y, z)` turned by `yaw_rad` about +y, then pitched by `pitch_rad` about its own x axis
+/// (positive looks up).
+pub fn look_pose(x: f64, y: f64, z: f64, yaw_rad: f64, pitch_rad: f64) -> crate::geometry::Pose {
+    let mut pose = crate::geometry::pose::yaw_pose(x, y, z, yaw_rad);
+    let pitch = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::x_axis(), pitch_rad);
+    let r = pose.fixed_view::<3, 3>(0, 0) * pitch.matrix();
+    pose.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    pose
+}
+
 /// Result of a heading search.
 #[derive(Debug, Clone, Serialize)]
 pub struct HeadingSearch {
     /// Best heading, lernr's yaw in radians, in (-π, π].
     pub yaw_rad: f64,
+    /// Camera pitch of the final view, radians (0 level, negative looking down): the best of
+    /// [`FINAL_PITCHES_DEG`] at the best heading.
+    pub pitch_rad: f64,
+    /// Renders spent on the pitch (after the headings in `tried`).
+    pub pitches_tried: usize,
     pub score: f32,
     /// Every heading tried, in order, with its score.
     pub tried: Vec<(f64, f32)>,
@@ -33,7 +60,19 @@ fn wrap(a: f64) -> f64 {
 /// the best ± half the previous spacing (12 coarse + 2 per level: 12 + 2·4 = 20 renders for 1.9° spacing,
 /// against 360 for a per-degree sweep).
 pub fn coarse_to_fine(
+    score: impl FnMut(f64) -> Result<f32>,
+    coarse: usize,
+    levels: usize,
+) -> Result<HeadingSearch> {
+    coarse_to_fine_within(score, 0.0, std::f64::consts::TAU, coarse, levels)
+}
+
+/// [`coarse_to_fine`] over the window of `width_rad` centred on `centre_rad` (a full turn when `width_rad`
+/// ≥ 2π): `coarse` headings at the centres of equal parts of the window, then `levels` refinements.
+pub fn coarse_to_fine_within(
     mut score: impl FnMut(f64) -> Result<f32>,
+    centre_rad: f64,
+    width_rad: f64,
     coarse: usize,
     levels: usize,
 ) -> Result<HeadingSearch> {
@@ -42,10 +81,21 @@ pub fn coarse_to_fine(
             "at least one coarse heading is needed".into(),
         ));
     }
+    if !(width_rad.is_finite() && width_rad > 0.0) {
+        return Err(Error::InvalidArgument(format!(
+            "the heading window must be a positive angle, got {width_rad} rad"
+        )));
+    }
+    let full = width_rad >= std::f64::consts::TAU - 1e-9;
+    let step0 = width_rad.min(std::f64::consts::TAU) / coarse as f64;
+    let first = if full {
+        0.0
+    } else {
+        centre_rad - width_rad / 2.0 + step0 / 2.0
+    };
     let mut tried = Vec::new();
-    let step0 = std::f64::consts::TAU / coarse as f64;
     for k in 0..coarse {
-        let yaw = wrap(k as f64 * step0);
+        let yaw = wrap(first + k as f64 * step0);
         tried.push((yaw, score(yaw)?));
     }
     let mut best = best_of(&tried);
@@ -63,6 +113,8 @@ pub fn coarse_to_fine(
     }
     Ok(HeadingSearch {
         yaw_rad: best.0,
+        pitch_rad: 0.0,
+        pitches_tried: 0,
         score: best.1,
         tried,
     })
@@ -79,6 +131,8 @@ pub fn full_sweep(mut score: impl FnMut(f64) -> Result<f32>, n: usize) -> Result
     let best = best_of(&tried);
     Ok(HeadingSearch {
         yaw_rad: best.0,
+        pitch_rad: 0.0,
+        pitches_tried: 0,
         score: best.1,
         tried,
     })
@@ -91,18 +145,26 @@ fn best_of(tried: &[(f64, f32)]) -> (f64, f32) {
     )
 }
 
-/// How well a view shows the query in its middle: the mean cosine of the query with the dense features of
-/// the central patches (the middle half of the grid in each direction).
-pub fn centre_score(dense: &DenseFeatures, query: &[f32]) -> f32 {
-    let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
-    let (r0, r1) = (gh / 4, (gh * 3).div_ceil(4).max(gh / 4 + 1));
-    let (c0, c1) = (gw / 4, (gw * 3).div_ceil(4).max(gw / 4 + 1));
-    let mut sum = 0.0;
-    let mut n = 0;
-    for r in r0..r1 {
-        for c in c0..c1 {
-            let f = &dense.data[(r * gw + c) * d..(r * gw + c + 1) * d];
-            sum += f.iter().zip(query).map(|(a, b)| a * b).sum::<f32>();
+/// How much the query stands out in the very middle of a view: the mean [`saliency`] of the central quarter
+/// of the grid in each direction (at least one patch; 2 × 2 of the household model's 8 × 8), so that the
+/// score peaks when the object is straight ahead and discounts views that look like floor or wall.
+pub fn centre_saliency(
+    dense: &DenseFeatures,
+    query: &[f32],
+    negatives: &[Vec<f32>],
+    logit_scale: f32,
+) -> f32 {
+    let sal = saliency(dense, query, negatives, logit_scale);
+    let (gh, gw) = (dense.grid_h, dense.grid_w);
+    let span = |n: usize| {
+        let k = n.div_ceil(4).max(1);
+        let lo = (n - k) / 2;
+        lo..lo + k
+    };
+    let (mut sum, mut n) = (0.0, 0);
+    for r in span(gh) {
+        for c in span(gw) {
+            sum += sal[r * gw + c];
             n += 1;
         }
     }
@@ -243,6 +305,33 @@ mod tests {
     }
 
     #[test]
+    fn windowed_search_stays_in_its_window() {
+        // Two peaks: the global one at 2.5 rad, a local one at 0.3 rad; the window ±60° around 0 finds the
+        // local one, with 4 coarse headings (at ±15°, ±45°) and 4 refinements.
+        let score = |yaw: f64| {
+            Ok((2.0 * (-(wrap(yaw - 2.5)).powi(2) * 8.0).exp()
+                + (-(wrap(yaw - 0.3)).powi(2) * 8.0).exp()) as f32)
+        };
+        let s = coarse_to_fine_within(score, 0.0, 120f64.to_radians(), 4, 4).unwrap();
+        assert_eq!(s.tried.len(), 4 + 8);
+        assert!((s.tried[0].0 + 45f64.to_radians()).abs() < 1e-9);
+        assert!((s.yaw_rad - 0.3).abs() < 0.04, "{}", s.yaw_rad);
+        let full = coarse_to_fine_within(score, 0.0, std::f64::consts::TAU, 12, 5).unwrap();
+        assert!((full.yaw_rad - 2.5).abs() < 0.04, "{}", full.yaw_rad);
+        assert!(coarse_to_fine_within(score, 0.0, 0.0, 4, 1).is_err());
+    }
+
+    #[test]
+    fn look_pose_pitches_the_viewing_direction() {
+        // Yaw 0 looks along -z; 30° down tilts the -z axis towards -y.
+        let p = look_pose(1.0, 2.0, 3.0, 0.0, -30f64.to_radians());
+        let forward = -p.fixed_view::<3, 1>(0, 2).into_owned();
+        assert!((forward.y + 0.5).abs() < 1e-9 && (forward.z + 0.75f64.sqrt()).abs() < 1e-9);
+        assert_eq!(p[(0, 3)], 1.0);
+        assert!((crate::geometry::pose::yaw_of(&p)).abs() < 1e-9);
+    }
+
+    #[test]
     fn upsampling_keeps_constant_grids_and_corners() {
         let up = upsample_grid(&[1.0, 1.0, 1.0, 1.0], 2, 2, 8, 8);
         assert!(up.iter().all(|v| (v - 1.0).abs() < 1e-6));
@@ -252,23 +341,27 @@ mod tests {
     }
 
     #[test]
-    fn centre_score_reads_the_middle_patches() {
-        // 4 × 4 grid, 2-d features: centre patches (1..3, 1..3) along +x, others along +y.
+    fn centre_saliency_reads_the_middle_patches() {
+        // 8 × 8 grid, 2-d features: the central 2 × 2 patches (3..5) along +x, the others along +y.
         let mut data = Vec::new();
-        for r in 0..4 {
-            for c in 0..4 {
-                let centre = (1..3).contains(&r) && (1..3).contains(&c);
+        for r in 0..8 {
+            for c in 0..8 {
+                let centre = (3..5).contains(&r) && (3..5).contains(&c);
                 data.extend_from_slice(if centre { &[1.0, 0.0] } else { &[0.0, 1.0] });
             }
         }
         let dense = DenseFeatures {
-            grid_h: 4,
-            grid_w: 4,
+            grid_h: 8,
+            grid_w: 8,
             dim: 2,
             data,
         };
-        assert_eq!(centre_score(&dense, &[1.0, 0.0]), 1.0);
-        assert_eq!(centre_score(&dense, &[0.0, 1.0]), 0.0);
+        // softmax(20 · [1, 0])₀ = 1 / (1 + e^-20) in the centre, whatever the rest shows.
+        let want = 1.0 / (1.0 + (-20.0f32).exp());
+        let x = centre_saliency(&dense, &[1.0, 0.0], &[vec![0.0, 1.0]], 20.0);
+        assert!((x - want).abs() < 1e-6, "{x}");
+        let y = centre_saliency(&dense, &[0.0, 1.0], &[vec![1.0, 0.0]], 20.0);
+        assert!(y < 1e-6, "{y}");
     }
 }
 
@@ -283,6 +376,12 @@ pub struct GoConfig {
     pub coarse_headings: usize,
     /// Refinement levels of the orientation search.
     pub refine_levels: usize,
+    /// Width of the heading window around the goal's bearing, degrees (360: a full turn; 0: face the goal
+    /// cell without a search); the coarse headings are spread over it in proportion
+    /// (`coarse_headings · width / 360`, at least 3). A full turn is searched when the path ends on the goal.
+    pub heading_window_deg: f64,
+    /// Also choose the final view's pitch among [`FINAL_PITCHES_DEG`].
+    pub search_pitch: bool,
     pub occupancy: crate::nav::OccupancyConfig,
     /// Render the views along the path (off: only the orientation search and the final view).
     pub render_path: bool,
@@ -295,6 +394,8 @@ impl Default for GoConfig {
             render_res: 64,
             coarse_headings: 12,
             refine_levels: 4,
+            heading_window_deg: DEFAULT_HEADING_WINDOW_DEG,
+            search_pitch: true,
             occupancy: crate::nav::OccupancyConfig::default(),
             render_path: true,
         }
@@ -347,6 +448,12 @@ pub fn go_to(
     cfg: &GoConfig,
 ) -> Result<GoLeg> {
     use crate::geometry::pose::{pose_to_row_major, yaw_pose};
+    if !(cfg.heading_window_deg.is_finite() && cfg.heading_window_deg >= 0.0) {
+        return Err(Error::InvalidArgument(format!(
+            "the heading window must be 0 (face the goal) or a positive number of degrees, got {}",
+            cfg.heading_window_deg
+        )));
+    }
     use crate::render::render_view;
     let mut timings = GoTimings::default();
     let t = std::time::Instant::now();
@@ -364,22 +471,62 @@ pub fn go_to(
     }
     timings.path_renders_s = t.elapsed().as_secs_f64();
 
-    // Orientation search at the end of the path.
+    // Orientation search at the end of the path: headings in a window around the goal's bearing, then the
+    // pitch at the best heading.
     let t = std::time::Instant::now();
     let (ex, ez) = *path.points_m.last().unwrap_or(&start_m);
-    let heading = coarse_to_fine(
-        |yaw| {
-            let v = render_view(model, map, &yaw_pose(ex, 0.0, ez, yaw), cfg.render_res)?;
-            Ok(centre_score(
-                &dense_of(vl, &v.rgb, v.rgb_res)?,
-                query_embedding,
-            ))
-        },
-        cfg.coarse_headings,
-        cfg.refine_levels,
-    )?;
-    let final_pose = yaw_pose(ex, 0.0, ez, heading.yaw_rad);
-    let final_view = render_view(model, map, &final_pose, cfg.render_res)?;
+    let (gx, gz) = map.grid.cell_center_m(goal_cell.0, goal_cell.1);
+    let (dx, dz) = (gx - ex, gz - ez);
+    let (bearing, width) = if dx.hypot(dz) > 1e-6 {
+        ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
+    } else {
+        (0.0, std::f64::consts::TAU)
+    };
+    let coarse = if width >= std::f64::consts::TAU - 1e-9 {
+        cfg.coarse_headings
+    } else {
+        ((cfg.coarse_headings as f64 * width / std::f64::consts::TAU).round() as usize).max(3)
+    };
+    let view_score = |pose: &crate::geometry::Pose| -> Result<(f32, crate::render::RenderedView)> {
+        let v = render_view(model, map, pose, cfg.render_res)?;
+        let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
+        let s = centre_saliency(&dense, query_embedding, negatives, vl.logit_scale());
+        Ok((s, v))
+    };
+    let mut heading = if width == 0.0 {
+        // Face the goal: one render, for the score.
+        let (s, _) = view_score(&yaw_pose(ex, 0.0, ez, bearing))?;
+        HeadingSearch {
+            yaw_rad: bearing,
+            pitch_rad: 0.0,
+            pitches_tried: 0,
+            score: s,
+            tried: vec![(bearing, s)],
+        }
+    } else {
+        coarse_to_fine_within(
+            |yaw| Ok(view_score(&yaw_pose(ex, 0.0, ez, yaw))?.0),
+            bearing,
+            width,
+            coarse,
+            cfg.refine_levels,
+        )?
+    };
+    let mut final_pose = yaw_pose(ex, 0.0, ez, heading.yaw_rad);
+    let mut final_view = render_view(model, map, &final_pose, cfg.render_res)?;
+    if cfg.search_pitch {
+        for pitch_deg in FINAL_PITCHES_DEG.iter().filter(|p| **p != 0.0) {
+            let pose = look_pose(ex, 0.0, ez, heading.yaw_rad, pitch_deg.to_radians());
+            let (s, v) = view_score(&pose)?;
+            heading.pitches_tried += 1;
+            if s > heading.score {
+                heading.score = s;
+                heading.pitch_rad = pitch_deg.to_radians();
+                final_pose = pose;
+                final_view = v;
+            }
+        }
+    }
     timings.orientation_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();

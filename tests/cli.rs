@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{shared_dir, Fixture};
+use common::{lernr, shared_dir, Fixture};
 use lernr::geometry::pose::rigid_inverse;
 use lernr::geometry::{GridSpec, Intrinsics};
 use lernr::map::{load_map, FusionMode, MapBuilder, NavConfig};
@@ -28,20 +28,6 @@ fn write_fixture_trajectory(fx: &Fixture, dir: &Path) {
         w.push(&frame, &rigid_inverse(&fx.matrix("Rt", t))).unwrap();
     }
     w.finish().unwrap();
-}
-
-fn lernr(args: &[&str]) -> std::process::Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(args)
-        .output()
-        .expect("run lernr");
-    assert!(
-        out.status.success(),
-        "lernr {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
 }
 
 #[test]

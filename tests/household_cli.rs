@@ -7,21 +7,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{model_dir, shared_dir};
-
-fn lernr(args: &[&str]) -> std::process::Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "lernr {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
+use common::{lernr, model_dir, shared_dir};
 
 fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()
@@ -90,6 +76,8 @@ fn household_backend_end_to_end() {
         &s(&go),
         "--weights",
         &s(&weights),
+        "--heading-window",
+        "360",
     ]);
     for f in [
         "path.gif",
@@ -104,7 +92,30 @@ fn household_backend_end_to_end() {
         serde_json::from_str(&std::fs::read_to_string(go.join("summary.json")).unwrap()).unwrap();
     let leg = &summary["legs"][0];
     assert!(leg["path_length_m"].as_f64().unwrap() >= 0.0);
+    // The paper's full turn: 12 coarse headings + 2 per refinement level, then the pitch.
     assert_eq!(leg["headings_tried"].as_u64().unwrap(), 12 + 2 * 4);
+    let pitch = leg["heading_pitch_deg"].as_f64().unwrap();
+    assert!(
+        lernr::preview::FINAL_PITCHES_DEG.contains(&pitch),
+        "{pitch}"
+    );
+    // A negative window is refused.
+    let bad = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(["go", &s(&map), "bed", "--res", "16", "--heading-window=-5"])
+        .args([
+            "-o",
+            &s(&tmp.path().join("go-bad")),
+            "--weights",
+            &s(&weights),
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("heading window"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
 
     // eval: same command, same table.
     let run_eval = |dir: &Path| {

@@ -6,6 +6,21 @@ use std::path::PathBuf;
 
 use lernr::geometry::pose::Pose;
 
+/// Runs the `lernr` binary with `args` and asserts that it succeeds (printing its output when not).
+pub fn lernr(args: &[&str]) -> std::process::Output {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(args)
+        .output()
+        .expect("run lernr");
+    assert!(
+        out.status.success(),
+        "lernr {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// `../shared` beside the checkout (or `$LERNR_SHARED`). Returns `None` (the caller skips) when it is
 /// missing outside CI; under CI (`CI=true`) a missing folder fails the test.
 pub fn shared_dir() -> Option<PathBuf> {
