@@ -16,9 +16,9 @@ pub const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
 /// Default width of the heading window, degrees, centred on the bearing of the goal cell from the path's end:
 /// 0, face the goal cell the map query found (renders choose only the pitch). Measured with `lernr eval
 /// --previews` on validation apartments 8000–8001: facing the goal sees the target in 3 of 8 previews, a
-/// render search over ±30° in 1 of 8 and over ±60° or the full turn worse — the household model on the
-/// blurry RNR renders cannot steer the heading, the map's codes (fused from real frames) can. 360 gives the
-/// paper's full-turn search.
+/// render search over a 60° window in 1 of 8 (and over 120° in 1 of 7 on 7000–7001) — the household model on
+/// the blurry RNR renders cannot steer the heading, the map's codes (fused from real frames) can. 360 gives
+/// the paper's full-turn search.
 pub const DEFAULT_HEADING_WINDOW_DEG: f64 = 0.0;
 
 /// A camera at `(x, y, z)` turned by `yaw_rad` about +y, then pitched by `pitch_rad` about its own x axis
