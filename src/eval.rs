@@ -867,7 +867,8 @@ pub struct PreviewCheck {
 }
 
 /// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose,
-/// searches the heading as `go_cfg` says (set `render_path: false` to skip the path renders), and checks the path and the final view against the simulator.
+/// searches the heading as `go_cfg` says (set `render_path: false` to skip the path renders), and checks the
+/// path and the final view against the simulator.
 pub fn check_previews(
     library: &AssetLibrary,
     model: &RnrModel,
@@ -886,7 +887,7 @@ pub fn check_previews(
     };
     sim_cfg.walk.frames = cfg.frames;
     let sim = prepare(library, &sim_cfg)?;
-    let occupancy = crate::nav::Occupancy::from_map(map, crate::nav::OccupancyConfig::default());
+    let occupancy = crate::nav::Occupancy::from_map(map, go_cfg.occupancy);
     let negatives =
         vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
     let start = map
@@ -991,7 +992,7 @@ pub fn check_previews(
             sees_target: centre_box_share >= 0.5,
             heading_deg: yaw_world.to_degrees(),
             pitch_deg: leg.heading.pitch_rad.to_degrees(),
-            renders: leg.heading.tried.len() + 1 + leg.heading.pitches_tried,
+            renders: leg.heading.tried.len() + leg.heading.pitches_tried,
             seconds: t.elapsed().as_secs_f64(),
         });
     }

@@ -181,25 +181,6 @@ impl Occupancy {
         })
     }
 
-    /// Cells reachable from `start` (breadth-first over traversable cells).
-    pub fn reachable_from(&self, start: usize) -> Vec<bool> {
-        let mut seen = vec![false; self.traversable.len()];
-        if !self.traversable.get(start).copied().unwrap_or(false) {
-            return seen;
-        }
-        let mut queue = std::collections::VecDeque::from([start]);
-        seen[start] = true;
-        while let Some(c) = queue.pop_front() {
-            for (n, _) in self.neighbours(c) {
-                if !seen[n] {
-                    seen[n] = true;
-                    queue.push_back(n);
-                }
-            }
-        }
-        seen
-    }
-
     /// Path cost (cells, with the clearance penalty) from `start` to every cell (infinite where unreachable):
     /// Dijkstra over the same moves as [`Occupancy::shortest_path`].
     pub fn costs_from(&self, start: usize) -> Vec<f64> {
@@ -559,8 +540,8 @@ mod tests {
     #[test]
     fn walled_in_goal_is_unreachable() {
         let occ = grid(&["..#..", "..#..", "###..", ".....", "....."]);
-        let reach = occ.reachable_from(0);
-        assert!(!reach[4] && !reach[24]);
+        let costs = occ.costs_from(0);
+        assert!(costs[4].is_infinite() && costs[24].is_infinite());
         assert!(occ.shortest_path(0, 24).is_none());
     }
 

@@ -448,13 +448,13 @@ pub fn go_to(
     cfg: &GoConfig,
 ) -> Result<GoLeg> {
     use crate::geometry::pose::{pose_to_row_major, yaw_pose};
+    use crate::render::{render_view, RenderedView};
     if !(cfg.heading_window_deg.is_finite() && cfg.heading_window_deg >= 0.0) {
         return Err(Error::InvalidArgument(format!(
             "the heading window must be 0 (face the goal) or a positive number of degrees, got {}",
             cfg.heading_window_deg
         )));
     }
-    use crate::render::render_view;
     let mut timings = GoTimings::default();
     let t = std::time::Instant::now();
     let path = crate::nav::plan_path(map, occupancy, start_m, goal_cell)?;
@@ -487,15 +487,22 @@ pub fn go_to(
     } else {
         ((cfg.coarse_headings as f64 * width / std::f64::consts::TAU).round() as usize).max(3)
     };
-    let view_score = |pose: &crate::geometry::Pose| -> Result<(f32, crate::render::RenderedView)> {
+    // Every view scored, with its render and dense features: the best becomes the final view (no re-render).
+    let view_score = |pose: &crate::geometry::Pose| -> Result<(f32, RenderedView, DenseFeatures)> {
         let v = render_view(model, map, pose, cfg.render_res)?;
         let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
         let s = centre_saliency(&dense, query_embedding, negatives, vl.logit_scale());
-        Ok((s, v))
+        Ok((s, v, dense))
+    };
+    let mut level_views: Vec<(f64, RenderedView, DenseFeatures)> = Vec::new();
+    let mut score_heading = |yaw: f64| -> Result<f32> {
+        let (s, v, dense) = view_score(&yaw_pose(ex, 0.0, ez, yaw))?;
+        level_views.push((yaw, v, dense));
+        Ok(s)
     };
     let mut heading = if width == 0.0 {
         // Face the goal: one render, for the score.
-        let (s, _) = view_score(&yaw_pose(ex, 0.0, ez, bearing))?;
+        let s = score_heading(bearing)?;
         HeadingSearch {
             yaw_rad: bearing,
             pitch_rad: 0.0,
@@ -505,7 +512,7 @@ pub fn go_to(
         }
     } else {
         coarse_to_fine_within(
-            |yaw| Ok(view_score(&yaw_pose(ex, 0.0, ez, yaw))?.0),
+            &mut score_heading,
             bearing,
             width,
             coarse,
@@ -513,25 +520,35 @@ pub fn go_to(
         )?
     };
     let mut final_pose = yaw_pose(ex, 0.0, ez, heading.yaw_rad);
-    let mut final_view = render_view(model, map, &final_pose, cfg.render_res)?;
+    let (mut final_view, mut final_dense) = match level_views
+        .into_iter()
+        .find(|(yaw, _, _)| *yaw == heading.yaw_rad)
+    {
+        Some((_, v, dense)) => (v, dense),
+        None => {
+            let v = render_view(model, map, &final_pose, cfg.render_res)?;
+            let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
+            (v, dense)
+        }
+    };
     if cfg.search_pitch {
         for pitch_deg in FINAL_PITCHES_DEG.iter().filter(|p| **p != 0.0) {
             let pose = look_pose(ex, 0.0, ez, heading.yaw_rad, pitch_deg.to_radians());
-            let (s, v) = view_score(&pose)?;
+            let (s, v, dense) = view_score(&pose)?;
             heading.pitches_tried += 1;
             if s > heading.score {
                 heading.score = s;
                 heading.pitch_rad = pitch_deg.to_radians();
                 final_pose = pose;
                 final_view = v;
+                final_dense = dense;
             }
         }
     }
     timings.orientation_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();
-    let dense = dense_of(vl, &final_view.rgb, final_view.rgb_res)?;
-    let sal = saliency(&dense, query_embedding, negatives, vl.logit_scale());
+    let sal = saliency(&final_dense, query_embedding, negatives, vl.logit_scale());
     timings.saliency_s = t.elapsed().as_secs_f64();
     poses.push(final_pose);
     views.push(final_view.rgb.clone());
@@ -544,7 +561,7 @@ pub fn go_to(
         heading,
         final_view: final_view.rgb,
         saliency: sal,
-        saliency_grid: (dense.grid_h, dense.grid_w),
+        saliency_grid: (final_dense.grid_h, final_dense.grid_w),
         timings,
     })
 }
