@@ -286,10 +286,14 @@ enum Command {
         /// Rays per side of each render.
         #[arg(long, default_value_t = 64)]
         res: usize,
-        /// Orientation search window around the goal's bearing, degrees: 0 faces the goal cell found on the
-        /// map (no search), 360 is the paper's full turn; the pitch is always chosen by renders.
+        /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces
+        /// it (no search), 360 is the paper's full turn.
         #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
         heading_window: f64,
+        /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches
+        /// the query best (default: look down at the object's height as the map has it).
+        #[arg(long)]
+        pitch_search: bool,
         /// Output folder: path.gif, topdown.png, saliency.png, summary.json, frames/.
         #[arg(short, long)]
         output: PathBuf,
@@ -354,10 +358,14 @@ enum Command {
         /// against the simulator (about 15 s per query).
         #[arg(long)]
         previews: bool,
-        /// Orientation search window around the goal's bearing, degrees: 0 faces the goal cell found on the
-        /// map (no search), 360 is the paper's full turn; the pitch is always chosen by renders.
+        /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces
+        /// it (no search), 360 is the paper's full turn.
         #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
         heading_window: f64,
+        /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches
+        /// the query best (default: look down at the object's height as the map has it).
+        #[arg(long)]
+        pitch_search: bool,
         /// Asset folder (as for `sim`).
         #[arg(long)]
         assets: Option<PathBuf>,
@@ -537,6 +545,7 @@ fn run(command: Command) -> Result<()> {
             weights,
             res,
             heading_window,
+            pitch_search,
             output,
         } => run_go(
             &map,
@@ -549,6 +558,7 @@ fn run(command: Command) -> Result<()> {
             &lernr::preview::GoConfig {
                 render_res: res,
                 heading_window_deg: heading_window,
+                search_pitch: pitch_search,
                 ..Default::default()
             },
             &output,
@@ -587,6 +597,7 @@ fn run(command: Command) -> Result<()> {
             parallel,
             previews,
             heading_window,
+            pitch_search,
             assets,
             output,
         } => {
@@ -609,6 +620,7 @@ fn run(command: Command) -> Result<()> {
             };
             let previews = previews.then_some(lernr::preview::GoConfig {
                 heading_window_deg: heading_window,
+                search_pitch: pitch_search,
                 render_path: false,
                 ..Default::default()
             });
@@ -1007,6 +1019,7 @@ fn run_go(
                 item,
                 &embedding,
                 &negative_embeddings,
+                &result.scores,
                 from_m,
                 goal.cell,
                 go_cfg,
@@ -1087,7 +1100,7 @@ fn run_go(
             "leg": leg,
         }));
         println!(
-            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° (score {:.3}); {}",
+            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° pitched {:.0}° at the object ({} map cells, aim {:.2} m above the floor; score {:.3}); {}",
             leg.query,
             goal.cell,
             goal.score,
@@ -1095,6 +1108,9 @@ fn run_go(
             leg.views.len(),
             leg.path.end_to_goal_m,
             leg.heading.yaw_rad.to_degrees(),
+            leg.heading.pitch_rad.to_degrees(),
+            leg.object.cells.len(),
+            leg.object.aim_height_m,
             leg.heading.score,
             dir.join("path.gif").display()
         );

@@ -836,6 +836,9 @@ pub fn inside_obstacle(layout: &Layout, xz: [f64; 2], height_m: f64) -> bool {
             .any(|o| o.elevation_m < height_m && distance_to_rect(xz, &o.footprint()) == 0.0)
 }
 
+/// Pitches of the true views that bound what a heading and pitch search could find at a path's end, degrees.
+pub const BEST_VIEW_PITCHES_DEG: [f64; 5] = [0.0, -15.0, -30.0, -45.0, -60.0];
+
 /// One path preview checked against the simulator's ground truth.
 #[derive(Debug, Clone, Serialize)]
 pub struct PreviewCheck {
@@ -849,7 +852,7 @@ pub struct PreviewCheck {
     /// Share of the true view's middle box (the middle half of each side: a quarter of the image area)
     /// covered by objects of the class, at the end of the path facing the found heading and pitch.
     pub centre_share: f64,
-    /// The largest such share of 36 true headings × [`crate::preview::FINAL_PITCHES_DEG`] at the same spot
+    /// The largest such share of 36 true headings × [`BEST_VIEW_PITCHES_DEG`] at the same spot
     /// (what a perfect search finds).
     pub best_centre_share: f64,
     /// Share of the image centre region — the central box with a quarter of each side (1/16 of the area,
@@ -908,8 +911,14 @@ pub fn check_previews(
         };
         let phrase = e.class.phrase();
         let q = vl.embed_texts(&[phrase.as_str()])?.remove(0);
+        let scores = match &map.vl {
+            Some(channels) => {
+                crate::query::score_cells(channels, &q, &negatives, cfg.score, vl.logit_scale())?
+            }
+            None => Vec::new(),
+        };
         let leg = crate::preview::go_to(
-            model, map, &occupancy, vl, &phrase, &q, &negatives, start, goal_cell, go_cfg,
+            model, map, &occupancy, vl, &phrase, &q, &negatives, &scores, start, goal_cell, go_cfg,
         )?;
         let cells_in_obstacles = leg
             .path
@@ -966,7 +975,7 @@ pub fn check_previews(
         // The best any view at that spot could do (36 true headings × the searched pitches): what the search
         // could have found.
         let best = (0..36)
-            .flat_map(|k| crate::preview::FINAL_PITCHES_DEG.map(|pitch| (k, pitch)))
+            .flat_map(|k| BEST_VIEW_PITCHES_DEG.map(|pitch| (k, pitch)))
             .map(|(k, pitch_deg)| {
                 let yaw = k as f64 * std::f64::consts::TAU / 36.0;
                 share_at(&crate::preview::look_pose(
@@ -979,6 +988,27 @@ pub fn check_previews(
             })
             .fold([0.0f64; 2], |a, b| [a[0].max(b[0]), a[1].max(b[1])]);
         let yaw_world = crate::geometry::pose::yaw_of(&world);
+        let to_world = |(x, z): (f64, f64)| {
+            let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+            (w[0], w[2])
+        };
+        tracing::debug!(
+            "preview {} {}: end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}",
+            scene.seed,
+            phrase,
+            (world[(0, 3)], world[(2, 3)]),
+            to_world(leg.object.centre_m),
+            leg.object.cells.len(),
+            leg.object.top_m,
+            leg.object.aim_height_m,
+            gxz,
+            layout
+                .objects
+                .iter()
+                .filter(|o| o.class == e.class)
+                .map(|o| (o.center, o.elevation_m + o.size_m[1]))
+                .collect::<Vec<_>>()
+        );
         out.push(PreviewCheck {
             seed: scene.seed,
             class: e.class,

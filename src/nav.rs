@@ -67,8 +67,15 @@ pub struct Occupancy {
 
 impl Occupancy {
     /// Whether the straight segment between the centres of cells `from` and `to` (row-major indices) crosses
-    /// no obstacle cell farther than `ignore_within_m` from `to` (sampled every quarter cell).
-    pub fn line_of_sight(&self, from: usize, to: usize, ignore_within_m: f64) -> bool {
+    /// no obstacle cell but `to`, those within `ignore_within_m` of it and those listed in `ignored` (the object
+    /// looked at; sampled every quarter cell).
+    pub fn line_of_sight(
+        &self,
+        from: usize,
+        to: usize,
+        ignore_within_m: f64,
+        ignored: &[usize],
+    ) -> bool {
         let s = self.size_cells;
         let (r0, q0) = ((from / s) as f64, (from % s) as f64);
         let (r1, q1) = ((to / s) as f64, (to % s) as f64);
@@ -82,7 +89,7 @@ impl Occupancy {
                 return true;
             }
             let cell = r.round() as usize * s + q.round() as usize;
-            self.state[cell] != CellState::Obstacle
+            self.state[cell] != CellState::Obstacle || cell == to || ignored.contains(&cell)
         })
     }
 
@@ -264,6 +271,166 @@ impl Occupancy {
     }
 }
 
+/// Obstacle cells within this distance of the goal cell are searched for the object it stands for, metres
+/// (a goal counts as found within 1 m of the object).
+pub const OBJECT_SEARCH_RADIUS_M: f64 = 1.25;
+
+/// The view aims at the object's cells within this distance of its best-scoring part, metres.
+pub const AIM_REGION_M: f64 = 0.5;
+
+/// The peak's neighbourhood score is discounted by a Gaussian of its distance to the goal cell with this
+/// scale, metres: the goal cell is the query's best evidence of where the object is.
+pub const PEAK_DISTANCE_SCALE_M: f64 = 0.75;
+
+/// Obstacle cells whose top comes this close to robot height (the top of the obstacle band) are walls or tall
+/// furniture, not an object to look at, metres. Small: a TV on its stand reaches 1.44 m.
+pub const WALL_TOP_MARGIN_M: f64 = 0.03;
+
+/// The view aims this far below the object's top (but not below its middle), metres: at the seat of a chair,
+/// the mattress of a bed, the screen of a TV.
+pub const AIM_BELOW_TOP_M: f64 = 0.2;
+
+/// Height above the floor the view aims at when the map shows no object near the goal, metres.
+pub const DEFAULT_AIM_HEIGHT_M: f64 = 0.5;
+
+/// Where the object behind a goal cell is, from the map's occupancy, obstacle tops and the query's scores.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObjectEstimate {
+    /// The object's obstacle cells `(row, column)`: among the non-wall obstacle cells within
+    /// [`OBJECT_SEARCH_RADIUS_M`] of the goal, the 8-connected group of the peak (the cell whose 3 × 3
+    /// neighbourhood of such cells scores most). Empty when there is none; the goal cell then stands in.
+    pub cells: Vec<(usize, usize)>,
+    /// Score-weighted centroid of the `cells` within [`AIM_REGION_M`] of the peak, map frame `(x, z)`, metres.
+    pub centre_m: (f64, f64),
+    /// The cell holding `centre_m`.
+    pub centre_cell: (usize, usize),
+    /// Top of the object above the floor, metres: the mean of those cells' score-weighted mean obstacle top
+    /// and their highest (None without cells).
+    pub top_m: Option<f64>,
+    /// Height above the floor the final view aims at, metres.
+    pub aim_height_m: f64,
+}
+
+impl ObjectEstimate {
+    /// Estimates the object near `goal_cell`. `scores` are the query's per-cell scores (`[S·S]`, higher is
+    /// better; empty: all cells weigh the same).
+    pub fn locate(
+        map: &LatentMap,
+        occupancy: &Occupancy,
+        scores: &[f32],
+        goal_cell: (usize, usize),
+    ) -> Self {
+        let s = occupancy.size_cells;
+        let floor = -map.nav_config.camera_height_m;
+        let wall_top = map.nav_config.robot_height_m - WALL_TOP_MARGIN_M;
+        let top_of = |c: usize| map.nav.obstacle_top_m[c] as f64 - floor;
+        let weight = |c: usize| scores.get(c).map_or(1.0, |&v| (v as f64).max(1e-6));
+        let radius = OBJECT_SEARCH_RADIUS_M / occupancy.cell_size_m;
+        let (gr, gq) = (goal_cell.0 as f64, goal_cell.1 as f64);
+        let dist = |c: usize| ((c / s) as f64 - gr).hypot((c % s) as f64 - gq);
+        // Object cells: non-wall obstacles, the object may reach beyond the search radius (a bed's foot
+        // near the goal); candidates for the peak: those within it.
+        let object_cell: Vec<bool> = (0..s * s)
+            .map(|c| {
+                occupancy.state[c] == CellState::Obstacle
+                    && dist(c) <= 2.0 * radius
+                    && top_of(c).is_finite()
+                    && top_of(c) < wall_top
+            })
+            .collect();
+        let candidate: Vec<bool> = (0..s * s)
+            .map(|c| object_cell[c] && dist(c) <= radius)
+            .collect();
+        // The peak: the candidate whose 3 × 3 neighbourhood of object cells scores most (a lone cell of a
+        // blurred score map weighs less than the body of an object); ties go to the cell nearest the goal.
+        let neighbours = |c: usize| {
+            let (r, q) = ((c / s) as i64, (c % s) as i64);
+            (-1..=1)
+                .flat_map(move |dr| (-1..=1).map(move |dq| (r + dr, q + dq)))
+                .filter(move |&(rr, qq)| rr >= 0 && qq >= 0 && rr < s as i64 && qq < s as i64)
+                .map(move |(rr, qq)| rr as usize * s + qq as usize)
+        };
+        let density = |c: usize| {
+            neighbours(c)
+                .filter(|&n| object_cell[n])
+                .map(weight)
+                .sum::<f64>()
+        };
+        let sigma = PEAK_DISTANCE_SCALE_M / occupancy.cell_size_m;
+        let peak_score = |c: usize| density(c) * (-0.5 * (dist(c) / sigma).powi(2)).exp();
+        let peak = (0..s * s).filter(|&c| candidate[c]).max_by(|&a, &b| {
+            peak_score(a)
+                .total_cmp(&peak_score(b))
+                .then(dist(b).total_cmp(&dist(a)))
+                .then(b.cmp(&a))
+        });
+        let goal_centre = map.grid.cell_center_m(goal_cell.0, goal_cell.1);
+        let Some(peak) = peak else {
+            return ObjectEstimate {
+                cells: Vec::new(),
+                centre_m: goal_centre,
+                centre_cell: goal_cell,
+                top_m: None,
+                aim_height_m: DEFAULT_AIM_HEIGHT_M,
+            };
+        };
+        // The object: the peak's 8-connected group of candidates.
+        let mut in_group = vec![false; s * s];
+        in_group[peak] = true;
+        let mut members = vec![peak];
+        let mut k = 0;
+        while k < members.len() {
+            let c = members[k];
+            k += 1;
+            for n in neighbours(c) {
+                if object_cell[n] && !in_group[n] {
+                    in_group[n] = true;
+                    members.push(n);
+                }
+            }
+        }
+        members.sort_unstable();
+        // Aim at the part of it around the peak (a table with chairs is one group, a bed is long).
+        let (pr, pq) = ((peak / s) as f64, (peak % s) as f64);
+        let reach = AIM_REGION_M / occupancy.cell_size_m;
+        let region: Vec<usize> = members
+            .iter()
+            .copied()
+            .filter(|&c| ((c / s) as f64 - pr).hypot((c % s) as f64 - pq) <= reach + 1e-9)
+            .collect();
+        let total: f64 = region.iter().map(|&c| weight(c)).sum();
+        let mean = |f: &dyn Fn(usize) -> f64| {
+            region.iter().map(|&c| weight(c) * f(c)).sum::<f64>() / total
+        };
+        let centre_m = (
+            mean(&|c| map.grid.cell_center_m(c / s, c % s).0),
+            mean(&|c| map.grid.cell_center_m(c / s, c % s).1),
+        );
+        // Between the mean and the highest top of the region: a TV above its stand, a chair's back above
+        // its seat.
+        let top = 0.5 * (mean(&top_of) + region.iter().map(|&c| top_of(c)).fold(0.0, f64::max));
+        let centre_cell = map
+            .grid
+            .cell_of(centre_m.0 as f32, centre_m.1 as f32)
+            .unwrap_or(goal_cell);
+        ObjectEstimate {
+            cells: members.iter().map(|&c| (c / s, c % s)).collect(),
+            centre_m,
+            centre_cell,
+            top_m: Some(top),
+            aim_height_m: (top - AIM_BELOW_TOP_M).max(top / 2.0),
+        }
+    }
+
+    /// Camera pitch that looks from a camera at `camera_height_m` above the floor, `distance_m` away on the
+    /// floor plane, at the aim point, radians (negative: down), within [−60°, 0°].
+    pub fn pitch_from(&self, distance_m: f64, camera_height_m: f64) -> f64 {
+        (self.aim_height_m - camera_height_m)
+            .atan2(distance_m.max(1e-3))
+            .clamp(-std::f64::consts::FRAC_PI_3, 0.0)
+    }
+}
+
 /// A planned path in the map frame.
 #[derive(Debug, Clone, Serialize)]
 pub struct PlannedPath {
@@ -287,18 +454,26 @@ fn unreachable(msg: String) -> Error {
 /// enough to see the object rather than stand in it.
 pub const STANDOFF_M: f64 = 0.75;
 
-/// Obstacle cells this close to the goal are the object itself and do not block the line of sight, metres.
+/// Distances from the object's centre a path end should keep to frame the object, metres: the camera at
+/// 1.25 m looks down at it within the 90° field of view without standing over it.
+pub const VIEWING_DISTANCE_M: (f64, f64) = (0.75, 1.75);
+
+/// Without object cells on the map, obstacle cells this close to the goal are taken for the object itself and do
+/// not block the line of sight, metres.
 pub const SIGHT_IGNORE_M: f64 = 0.6;
 
 /// Plans from a map-frame position to a free cell reachable from it near `goal_cell`: among the cells between
 /// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the cheapest to reach, preferring cells
-/// with a line of sight to the goal ([`Occupancy::line_of_sight`]), else the reachable cell nearest the goal.
-/// The start snaps to the nearest free cell.
+/// with a line of sight to `object`'s centre past obstacles other than the object
+/// ([`Occupancy::line_of_sight`]) and, first, those also at a [`VIEWING_DISTANCE_M`] from it; else the
+/// reachable cell nearest the goal. The start snaps to the nearest
+/// free cell.
 pub fn plan_path(
     map: &LatentMap,
     occupancy: &Occupancy,
     start_m: (f64, f64),
     goal_cell: (usize, usize),
+    object: &ObjectEstimate,
 ) -> Result<PlannedPath> {
     let s = occupancy.size_cells;
     let start = map
@@ -321,16 +496,30 @@ pub fn plan_path(
     let dist_m = |c: usize| {
         ((c / s) as f64 - goal_cell.0 as f64).hypot((c % s) as f64 - goal_cell.1 as f64) * cell_m
     };
-    let cheapest = |lo: f64, sight: bool| {
+    let target = object.centre_cell.0 * s + object.centre_cell.1;
+    let ignored: Vec<usize> = object.cells.iter().map(|&(r, q)| r * s + q).collect();
+    let ignore_within_m = if ignored.is_empty() {
+        SIGHT_IGNORE_M
+    } else {
+        0.0
+    };
+    let viewing_m = |c: usize| {
+        let (x, z) = map.grid.cell_center_m(c / s, c % s);
+        let d = (x - object.centre_m.0).hypot(z - object.centre_m.1);
+        (VIEWING_DISTANCE_M.0..=VIEWING_DISTANCE_M.1).contains(&d)
+    };
+    let cheapest = |lo: f64, sight: bool, viewing: bool| {
         (0..s * s)
             .filter(|&c| reachable[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
-            .filter(|&c| !sight || occupancy.line_of_sight(c, goal, SIGHT_IGNORE_M))
+            .filter(|&c| !viewing || viewing_m(c))
+            .filter(|&c| !sight || occupancy.line_of_sight(c, target, ignore_within_m, &ignored))
             .min_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)))
     };
-    let end = cheapest(STANDOFF_M - 0.25, true)
-        .or_else(|| cheapest(STANDOFF_M - 0.25, false))
-        .or_else(|| cheapest(0.0, true))
-        .or_else(|| cheapest(0.0, false))
+    let end = cheapest(STANDOFF_M - 0.25, true, true)
+        .or_else(|| cheapest(STANDOFF_M - 0.25, true, false))
+        .or_else(|| cheapest(STANDOFF_M - 0.25, false, false))
+        .or_else(|| cheapest(0.0, true, false))
+        .or_else(|| cheapest(0.0, false, false))
         .or_else(|| occupancy.nearest(goal, &reachable))
         .ok_or_else(|| unreachable("no cell is reachable from the start".into()))?;
     tracing::info!(
@@ -522,6 +711,96 @@ mod tests {
         assert!(path.len() <= 10, "{path:?}");
     }
 
+    /// A 12 × 12 map of 0.25 m cells whose obstacle tops are `tops` (height above the floor, metres) at the
+    /// `#` cells of `rows`, with its occupancy.
+    fn map_with_tops(rows: &[&str], tops: &[((usize, usize), f64)]) -> (LatentMap, Occupancy) {
+        let mut map = LatentMap::new(
+            crate::geometry::GridSpec::new(rows.len(), 0.25).unwrap(),
+            32,
+            Pose::identity(),
+            crate::map::NavConfig::default(),
+        )
+        .unwrap();
+        let floor = -map.nav_config.camera_height_m;
+        for &((r, q), top) in tops {
+            map.nav.obstacle_top_m[r * rows.len() + q] = (floor + top) as f32;
+        }
+        (map, grid(rows))
+    }
+
+    #[test]
+    fn object_estimate_finds_the_object_by_the_goal_and_skips_walls() {
+        let rows = [
+            "############",
+            "............",
+            "............",
+            "............",
+            "....##......",
+            "....##......",
+            "............",
+            "............",
+            ".........#..",
+            "............",
+            "............",
+            "............",
+        ];
+        let mut tops: Vec<((usize, usize), f64)> = (0..12).map(|q| ((0, q), 1.49)).collect();
+        tops.extend([((4, 4), 0.6), ((4, 5), 0.6), ((5, 4), 0.4), ((5, 5), 0.4)]);
+        tops.push(((8, 9), 0.9));
+        let (map, occ) = map_with_tops(&rows, &tops);
+        // The goal cell found by a query lies next to the 2 × 2 object; the wall row (top at robot height)
+        // and the far lone cell are not it.
+        let goal = (3, 5);
+        let scores = vec![0.5f32; 144];
+        let est = ObjectEstimate::locate(&map, &occ, &scores, goal);
+        assert_eq!(est.cells, vec![(4, 4), (4, 5), (5, 4), (5, 5)]);
+        // Centroid of the four cells (equal scores): between rows 4/5 and columns 4/5.
+        let (cx, cz) = map.grid.cell_center_m(4, 4);
+        assert!(
+            (est.centre_m.0 - (cx + 0.125)).abs() < 1e-9,
+            "{:?}",
+            est.centre_m
+        );
+        assert!(
+            (est.centre_m.1 - (cz + 0.125)).abs() < 1e-9,
+            "{:?}",
+            est.centre_m
+        );
+        // Top: mean of the mean (0.5) and the highest (0.6) = 0.55; aim 0.2 m below it, not below the middle.
+        let top = est.top_m.unwrap();
+        assert!((top - 0.55).abs() < 1e-6, "{top}");
+        assert!(
+            (est.aim_height_m - 0.35).abs() < 1e-6,
+            "{}",
+            est.aim_height_m
+        );
+        // Scores weigh the centroid: the top row of the object scoring 3× pulls it up by a quarter cell.
+        let mut weighted = scores.clone();
+        weighted[4 * 12 + 4] = 1.5;
+        weighted[4 * 12 + 5] = 1.5;
+        let est = ObjectEstimate::locate(&map, &occ, &weighted, goal);
+        assert!(
+            (est.centre_m.0 - (cx + 0.0625)).abs() < 1e-9,
+            "{:?}",
+            est.centre_m
+        );
+        // Nothing but the wall near the goal: the goal cell stands in, at the default height.
+        let est = ObjectEstimate::locate(&map, &occ, &scores, (1, 10));
+        assert!(est.cells.is_empty());
+        assert_eq!(est.centre_cell, (1, 10));
+        assert_eq!(est.aim_height_m, DEFAULT_AIM_HEIGHT_M);
+    }
+
+    #[test]
+    fn pitch_looks_down_at_the_aim_point_within_limits() {
+        let (map, occ) = map_with_tops(&["......"; 6], &[]);
+        let est = ObjectEstimate::locate(&map, &occ, &[], (2, 2));
+        // Aim 0.5 m, camera 1.25 m: 0.75 m down over 0.75 m is −45°; level with it 0; close up clamped at −60°.
+        assert!((est.pitch_from(0.75, 1.25).to_degrees() + 45.0).abs() < 1e-9);
+        assert_eq!(est.pitch_from(2.0, 0.5), 0.0);
+        assert!((est.pitch_from(0.05, 1.25).to_degrees() + 60.0).abs() < 1e-9);
+    }
+
     #[test]
     fn line_of_sight_is_blocked_by_walls_but_not_by_the_object_itself() {
         // 7 × 7 cells of 0.25 m; a wall in column 3 rows 0–4, the object at (6, 6) (rows 5–6, cols 5–6).
@@ -530,11 +809,14 @@ mod tests {
         ]);
         let s = 7;
         // Across the wall: blocked.
-        assert!(!occ.line_of_sight(2 * s, 2 * s + 6, 0.6));
+        assert!(!occ.line_of_sight(2 * s, 2 * s + 6, 0.6, &[]));
         // Along row 6 towards the object: its own cells within 0.6 m of the goal do not count.
-        assert!(occ.line_of_sight(6 * s, 6 * s + 6, 0.6));
-        // With nothing ignored the object's first cell blocks.
-        assert!(!occ.line_of_sight(6 * s, 6 * s + 6, 0.0));
+        assert!(occ.line_of_sight(6 * s, 6 * s + 6, 0.6, &[]));
+        // With nothing ignored the object's first cell blocks…
+        assert!(!occ.line_of_sight(6 * s, 6 * s + 6, 0.0, &[]));
+        // …unless it is listed as the object looked at; the wall still blocks when only the object is.
+        assert!(occ.line_of_sight(6 * s, 6 * s + 6, 0.0, &[6 * s + 5]));
+        assert!(!occ.line_of_sight(2 * s, 2 * s + 6, 0.0, &[5 * s + 5, 5 * s + 6]));
     }
 
     #[test]

@@ -9,16 +9,17 @@ use serde::Serialize;
 use crate::models::vl::{DenseFeatures, VisionLanguage};
 use crate::{Error, Result};
 
-/// Camera pitches tried at the best heading, degrees (negative: looking down). Low furniture (beds, toilets,
-/// tables) lies below the horizon of a level camera at 1.25 m, seen from the 0.5–1 m standoff.
+/// Camera pitches tried at the best heading with [`GoConfig::search_pitch`], degrees (negative: looking down).
+/// Low furniture (beds, toilets, tables) lies below the horizon of a level camera at 1.25 m, seen from the
+/// 0.5–1 m standoff.
 pub const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
 
-/// Default width of the heading window, degrees, centred on the bearing of the goal cell from the path's end:
-/// 0, face the goal cell the map query found (renders choose only the pitch). Measured with `lernr eval
-/// --previews` on validation apartments 8000–8001: facing the goal sees the target in 3 of 8 previews, a
-/// render search over a 60° window in 1 of 8 (and over 120° in 1 of 7 on 7000–7001) — the household model on
-/// the blurry RNR renders cannot steer the heading, the map's codes (fused from real frames) can. 360 gives
-/// the paper's full-turn search.
+/// Default width of the heading window, degrees, centred on the bearing of the object found near the goal
+/// ([`crate::nav::ObjectEstimate`]) from the path's end: 0, face it (renders only make the final view).
+/// Measured with `lernr eval --previews` on validation apartments 8000–8001 when the robot still faced the goal
+/// cell: facing it saw the target in 3 of 8 previews, a render search over a 60° window in 1 of 8 (and over
+/// 120° in 1 of 7 on 7000–7001) — the household model on the blurry RNR renders cannot steer the heading, the
+/// map (codes fused from real frames, obstacle cells) can. 360 gives the paper's full-turn search.
 pub const DEFAULT_HEADING_WINDOW_DEG: f64 = 0.0;
 
 /// A camera at `(x, y, z)` turned by `yaw_rad` about +y, then pitched by `pitch_rad` about its own x axis
@@ -36,8 +37,9 @@ pub fn look_pose(x: f64, y: f64, z: f64, yaw_rad: f64, pitch_rad: f64) -> crate:
 pub struct HeadingSearch {
     /// Best heading, lernr's yaw in radians, in (-π, π].
     pub yaw_rad: f64,
-    /// Camera pitch of the final view, radians (0 level, negative looking down): the best of
-    /// [`FINAL_PITCHES_DEG`] at the best heading.
+    /// Camera pitch of the final view, radians (0 level, negative looking down): down at the object's aim
+    /// height ([`crate::nav::ObjectEstimate::pitch_from`]), or with [`GoConfig::search_pitch`] the best of that
+    /// and [`FINAL_PITCHES_DEG`] at the best heading.
     pub pitch_rad: f64,
     /// Renders spent on the pitch (after the headings in `tried`).
     pub pitches_tried: usize,
@@ -376,11 +378,12 @@ pub struct GoConfig {
     pub coarse_headings: usize,
     /// Refinement levels of the orientation search.
     pub refine_levels: usize,
-    /// Width of the heading window around the goal's bearing, degrees (360: a full turn; 0: face the goal
-    /// cell without a search); the coarse headings are spread over it in proportion
-    /// (`coarse_headings · width / 360`, at least 3). A full turn is searched when the path ends on the goal.
+    /// Width of the heading window around the bearing of the object near the goal, degrees (360: a full turn;
+    /// 0: face it without a search); the coarse headings are spread over it in proportion
+    /// (`coarse_headings · width / 360`, at least 3). A full turn is searched when the path ends on it.
     pub heading_window_deg: f64,
-    /// Also choose the final view's pitch among [`FINAL_PITCHES_DEG`].
+    /// Also try the pitches [`FINAL_PITCHES_DEG`] at the chosen heading and keep the view whose centre
+    /// matches the query best (off: look down at the object's aim height, [`crate::nav::ObjectEstimate`]).
     pub search_pitch: bool,
     pub occupancy: crate::nav::OccupancyConfig,
     /// Render the views along the path (off: only the orientation search and the final view).
@@ -395,7 +398,7 @@ impl Default for GoConfig {
             coarse_headings: 12,
             refine_levels: 4,
             heading_window_deg: DEFAULT_HEADING_WINDOW_DEG,
-            search_pitch: true,
+            search_pitch: false,
             occupancy: crate::nav::OccupancyConfig::default(),
             render_path: true,
         }
@@ -416,6 +419,8 @@ pub struct GoTimings {
 pub struct GoLeg {
     pub query: String,
     pub path: crate::nav::PlannedPath,
+    /// The object the final view looks at.
+    pub object: crate::nav::ObjectEstimate,
     /// `camera_to_map` poses of the rendered views (row-major 4 × 4), the last one turned to `heading`.
     pub poses_map: Vec<[f64; 16]>,
     #[serde(skip)]
@@ -432,8 +437,10 @@ pub struct GoLeg {
     pub timings: GoTimings,
 }
 
-/// Plans from `start_m` to `goal_cell`, renders the views along the path, searches the final heading for
-/// `query_embedding` and computes the final view's saliency against `negatives`.
+/// Plans from `start_m` to `goal_cell`, renders the views along the path, turns the final view to the object
+/// there ([`crate::nav::ObjectEstimate`] from the map and the query's per-cell `scores`; empty: unweighted),
+/// searches the heading and pitch around it for `query_embedding` as `cfg` says, and computes the final view's
+/// saliency against `negatives`.
 #[allow(clippy::too_many_arguments)]
 pub fn go_to(
     model: &crate::models::RnrModel,
@@ -443,11 +450,12 @@ pub fn go_to(
     query: &str,
     query_embedding: &[f32],
     negatives: &[Vec<f32>],
+    scores: &[f32],
     start_m: (f64, f64),
     goal_cell: (usize, usize),
     cfg: &GoConfig,
 ) -> Result<GoLeg> {
-    use crate::geometry::pose::{pose_to_row_major, yaw_pose};
+    use crate::geometry::pose::pose_to_row_major;
     use crate::render::{render_view, RenderedView};
     if !(cfg.heading_window_deg.is_finite() && cfg.heading_window_deg >= 0.0) {
         return Err(Error::InvalidArgument(format!(
@@ -457,7 +465,8 @@ pub fn go_to(
     }
     let mut timings = GoTimings::default();
     let t = std::time::Instant::now();
-    let path = crate::nav::plan_path(map, occupancy, start_m, goal_cell)?;
+    let object = crate::nav::ObjectEstimate::locate(map, occupancy, scores, goal_cell);
+    let path = crate::nav::plan_path(map, occupancy, start_m, goal_cell, &object)?;
     let mut poses = crate::nav::poses_along(&path.points_m, cfg.step_m);
     timings.planning_s = t.elapsed().as_secs_f64();
 
@@ -471,12 +480,13 @@ pub fn go_to(
     }
     timings.path_renders_s = t.elapsed().as_secs_f64();
 
-    // Orientation search at the end of the path: headings in a window around the goal's bearing, then the
-    // pitch at the best heading.
+    // Orientation search at the end of the path: headings in a window around the object's bearing, looking
+    // down at it, then (optionally) the fixed pitches at the best heading.
     let t = std::time::Instant::now();
     let (ex, ez) = *path.points_m.last().unwrap_or(&start_m);
-    let (gx, gz) = map.grid.cell_center_m(goal_cell.0, goal_cell.1);
+    let (gx, gz) = object.centre_m;
     let (dx, dz) = (gx - ex, gz - ez);
+    let aim_pitch = object.pitch_from(dx.hypot(dz), map.nav_config.camera_height_m);
     let (bearing, width) = if dx.hypot(dz) > 1e-6 {
         ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
     } else {
@@ -496,7 +506,7 @@ pub fn go_to(
     };
     let mut level_views: Vec<(f64, RenderedView, DenseFeatures)> = Vec::new();
     let mut score_heading = |yaw: f64| -> Result<f32> {
-        let (s, v, dense) = view_score(&yaw_pose(ex, 0.0, ez, yaw))?;
+        let (s, v, dense) = view_score(&look_pose(ex, 0.0, ez, yaw, aim_pitch))?;
         level_views.push((yaw, v, dense));
         Ok(s)
     };
@@ -505,21 +515,24 @@ pub fn go_to(
         let s = score_heading(bearing)?;
         HeadingSearch {
             yaw_rad: bearing,
-            pitch_rad: 0.0,
+            pitch_rad: aim_pitch,
             pitches_tried: 0,
             score: s,
             tried: vec![(bearing, s)],
         }
     } else {
-        coarse_to_fine_within(
-            &mut score_heading,
-            bearing,
-            width,
-            coarse,
-            cfg.refine_levels,
-        )?
+        HeadingSearch {
+            pitch_rad: aim_pitch,
+            ..coarse_to_fine_within(
+                &mut score_heading,
+                bearing,
+                width,
+                coarse,
+                cfg.refine_levels,
+            )?
+        }
     };
-    let mut final_pose = yaw_pose(ex, 0.0, ez, heading.yaw_rad);
+    let mut final_pose = look_pose(ex, 0.0, ez, heading.yaw_rad, aim_pitch);
     let (mut final_view, mut final_dense) = match level_views
         .into_iter()
         .find(|(yaw, _, _)| *yaw == heading.yaw_rad)
@@ -532,7 +545,7 @@ pub fn go_to(
         }
     };
     if cfg.search_pitch {
-        for pitch_deg in FINAL_PITCHES_DEG.iter().filter(|p| **p != 0.0) {
+        for pitch_deg in FINAL_PITCHES_DEG {
             let pose = look_pose(ex, 0.0, ez, heading.yaw_rad, pitch_deg.to_radians());
             let (s, v, dense) = view_score(&pose)?;
             heading.pitches_tried += 1;
@@ -555,6 +568,7 @@ pub fn go_to(
     Ok(GoLeg {
         query: query.to_string(),
         path,
+        object,
         poses_map: poses.iter().map(pose_to_row_major).collect(),
         views,
         view_res: view_res.max(final_view.rgb_res),

@@ -226,9 +226,30 @@ fn tiny_map() -> LatentMap {
 fn map_file_round_trip() {
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("m.safetensors");
-    let m = tiny_map();
+    let mut m = tiny_map();
+    m.nav.obstacle_top_m[9] = -0.65;
     save_map(&m, &p).unwrap();
     assert_eq!(load_map(&p).unwrap(), m);
+
+    // A map written before lernr kept obstacle tops (no `nav_obstacle_top`) loads with none (−∞ everywhere).
+    let bytes = std::fs::read(&p).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let kept: Vec<(String, safetensors::tensor::TensorView)> = st
+        .tensors()
+        .into_iter()
+        .filter(|(name, _)| name != "nav_obstacle_top")
+        .collect();
+    let old = safetensors::serialize(kept, meta.metadata().clone()).unwrap();
+    let old_path = tmp.path().join("old.safetensors");
+    std::fs::write(&old_path, old).unwrap();
+    let loaded = load_map(&old_path).unwrap();
+    assert!(loaded
+        .nav
+        .obstacle_top_m
+        .iter()
+        .all(|t| *t == f32::NEG_INFINITY));
+    assert_eq!(loaded.rnr, m.rnr);
 }
 
 #[test]

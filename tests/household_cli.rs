@@ -94,11 +94,11 @@ fn household_backend_end_to_end() {
     assert!(leg["path_length_m"].as_f64().unwrap() >= 0.0);
     // The paper's full turn: 12 coarse headings + 2 per refinement level, then the pitch.
     assert_eq!(leg["headings_tried"].as_u64().unwrap(), 12 + 2 * 4);
+    // Looking down at the object found near the goal (or level), never steeper than 60°.
     let pitch = leg["heading_pitch_deg"].as_f64().unwrap();
-    assert!(
-        lernr::preview::FINAL_PITCHES_DEG.contains(&pitch),
-        "{pitch}"
-    );
+    assert!((-60.0..=0.0).contains(&pitch), "{pitch}");
+    let aim = leg["leg"]["object"]["aim_height_m"].as_f64().unwrap();
+    assert!((0.0..1.5).contains(&aim), "{aim}");
     // A negative window is refused.
     let bad = Command::new(env!("CARGO_BIN_EXE_lernr"))
         .args(["go", &s(&map), "bed", "--res", "16", "--heading-window=-5"])

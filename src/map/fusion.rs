@@ -99,6 +99,10 @@ pub struct NavStats {
     /// Lowest / highest point height `y` in the map frame, metres (0 where `point_count` is 0).
     pub height_min_m: Vec<f32>,
     pub height_max_m: Vec<f32>,
+    /// Highest obstacle-band point (between floor level and robot height) per cell, map-frame `y` in metres;
+    /// −∞ where the cell has none (and in maps written before lernr kept it): the top of the furniture there,
+    /// which `height_max_m` (polluted by ceiling points seen from afar) is not.
+    pub obstacle_top_m: Vec<f32>,
 }
 
 impl NavStats {
@@ -109,6 +113,7 @@ impl NavStats {
             obstacle_count: vec![0; cells],
             height_min_m: vec![0.0; cells],
             height_max_m: vec![0.0; cells],
+            obstacle_top_m: vec![f32::NEG_INFINITY; cells],
         }
     }
 }
@@ -283,6 +288,7 @@ impl LatentMap {
                 nav.floor_count[cell] += 1;
             } else if y > floor + tol && y < top {
                 nav.obstacle_count[cell] += 1;
+                nav.obstacle_top_m[cell] = nav.obstacle_top_m[cell].max(y);
             }
         }
     }
