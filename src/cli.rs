@@ -1032,16 +1032,11 @@ fn run_go(
         }
     }
     // Pictures: top-down with every path, per leg a GIF, frames and saliency.
-    let all_paths = occupancy_picture(&occupancy, None, None, 6);
-    let mut topdown = all_paths.clone();
-    for (_, leg) in &legs {
-        let with_path = occupancy_picture(&occupancy, Some(&leg.path), None, 6);
-        for (a, b) in topdown.pixels_mut().zip(with_path.pixels()) {
-            if b.0 == [40, 110, 230] || b.0 == [30, 170, 60] || b.0 == [220, 40, 40] {
-                *a = *b;
-            }
-        }
-    }
+    let marks: Vec<_> = legs
+        .iter()
+        .map(|(_, leg)| (&leg.path, Some(&leg.object)))
+        .collect();
+    let topdown = occupancy_picture(&occupancy, &marks, None, 6);
     let save = |img: &image::RgbImage, path: &Path| -> Result<()> {
         img.save(path)
             .with_context(|| format!("cannot write {}", path.display()))
@@ -1063,7 +1058,7 @@ fn run_go(
         for (k, view) in leg.views.iter().enumerate() {
             let p = leg.poses_map[k];
             let robot = map.grid.cell_of(p[3] as f32, p[11] as f32);
-            let td = occupancy_picture(&occupancy, Some(&leg.path), robot, 6);
+            let td = occupancy_picture(&occupancy, &[(&leg.path, Some(&leg.object))], robot, 6);
             let img = lernr::imageops::rgb_to_image(view, leg.view_res, leg.view_res);
             save(&img, &dir.join(format!("frames/{k:03}.png")))?;
             let caption = if k + 1 == leg.views.len() {

@@ -591,12 +591,12 @@ pub fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
     out
 }
 
-/// Top-down picture of the occupancy (free light, obstacles dark, unknown grey) with a path (blue), its
-/// start (green) and end (red) and an optional robot position (orange), `px` pixels per cell, cropped to
-/// the known cells.
+/// Top-down picture of the occupancy (free light, near obstacles darker, obstacles dark, unknown grey) with
+/// paths (blue), their starts (green) and ends (red), the objects they go to (purple, the aim point's cell
+/// brighter) and an optional robot position (orange), `px` pixels per cell, cropped to the known cells.
 pub fn occupancy_picture(
     occupancy: &Occupancy,
-    path: Option<&PlannedPath>,
+    legs: &[(&PlannedPath, Option<&ObjectEstimate>)],
     robot: Option<(usize, usize)>,
     px: u32,
 ) -> image::RgbImage {
@@ -646,10 +646,26 @@ pub fn occupancy_picture(
         };
         fill(&mut img, c / s, c % s, colour, 0);
     }
-    if let Some(p) = path {
+    for (_, object) in legs {
+        if let Some(o) = object {
+            for &(r, q) in &o.cells {
+                fill(&mut img, r, q, [150, 60, 190], 0);
+            }
+            fill(
+                &mut img,
+                o.centre_cell.0,
+                o.centre_cell.1,
+                [220, 120, 255],
+                px / 6,
+            );
+        }
+    }
+    for (p, _) in legs {
         for &(r, q) in &p.cells {
             fill(&mut img, r, q, [40, 110, 230], px / 4);
         }
+    }
+    for (p, _) in legs {
         if let (Some(&(r, q)), Some(&(er, eq))) = (p.cells.first(), p.cells.last()) {
             fill(&mut img, r, q, [30, 170, 60], 0);
             fill(&mut img, er, eq, [220, 40, 40], 0);
@@ -789,6 +805,36 @@ mod tests {
         assert!(est.cells.is_empty());
         assert_eq!(est.centre_cell, (1, 10));
         assert_eq!(est.aim_height_m, DEFAULT_AIM_HEIGHT_M);
+    }
+
+    #[test]
+    fn picture_marks_paths_ends_and_the_object() {
+        let occ = grid(&["....", "..##", "....", "...."]);
+        let path = PlannedPath {
+            cells: vec![(3, 0), (2, 1), (2, 2)],
+            points_m: Vec::new(),
+            length_m: 0.0,
+            end_cell: (2, 2),
+            end_to_goal_m: 0.0,
+        };
+        let object = ObjectEstimate {
+            cells: vec![(1, 2), (1, 3)],
+            centre_m: (0.0, 0.0),
+            centre_cell: (1, 3),
+            top_m: Some(0.5),
+            aim_height_m: 0.3,
+        };
+        let img = occupancy_picture(&occ, &[(&path, Some(&object))], Some((0, 0)), 6);
+        // All cells are known, so no crop: 4 × 4 cells of 6 px; x ↔ row, y ↔ column.
+        assert_eq!(img.dimensions(), (24, 24));
+        let at = |r: u32, q: u32| img.get_pixel(r * 6 + 3, q * 6 + 3).0;
+        assert_eq!(at(3, 0), [30, 170, 60]); // start
+        assert_eq!(at(2, 1), [40, 110, 230]); // path
+        assert_eq!(at(2, 2), [220, 40, 40]); // end
+        assert_eq!(at(1, 2), [150, 60, 190]); // object
+        assert_eq!(at(1, 3), [220, 120, 255]); // its aim cell
+        assert_eq!(at(0, 0), [255, 150, 0]); // robot
+        assert_eq!(at(0, 3), [235, 235, 225]); // free
     }
 
     #[test]
