@@ -355,7 +355,7 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         parallel: usize,
         /// Also plan paths to the successful ObjectNav-class goals, search the final heading and check both
-        /// against the simulator (about 15 s per query).
+        /// against the simulator (about 2 s per query).
         #[arg(long)]
         previews: bool,
         /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces

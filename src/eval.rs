@@ -869,9 +869,10 @@ pub struct PreviewCheck {
     pub seconds: f64,
 }
 
-/// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose,
-/// searches the heading as `go_cfg` says (set `render_path: false` to skip the path renders), and checks the
-/// path and the final view against the simulator.
+/// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose to
+/// the object the map shows near the goal, turns to it as `go_cfg` says (set `render_path: false` to skip the
+/// path renders), and checks the path and the final view against the simulator (`RUST_LOG=lernr::eval=debug`
+/// logs the object estimate against the true objects).
 pub fn check_previews(
     library: &AssetLibrary,
     model: &RnrModel,
