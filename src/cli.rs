@@ -76,6 +76,30 @@ enum ScoreArg {
     Pairwise,
 }
 
+/// How `go` and `eval --previews` turn the final view towards the object.
+#[derive(clap::Args, Clone, Copy)]
+struct OrientationArgs {
+    /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces it (no
+    /// search), 360 is the paper's full turn.
+    #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
+    heading_window: f64,
+    /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches the
+    /// query best (default: look down at the object's height as the map has it).
+    #[arg(long)]
+    pitch_search: bool,
+}
+
+impl OrientationArgs {
+    /// The default go settings with these orientation flags.
+    fn go_config(self) -> lernr::preview::GoConfig {
+        lernr::preview::GoConfig {
+            heading_window_deg: self.heading_window,
+            search_pitch: self.pitch_search,
+            ..Default::default()
+        }
+    }
+}
+
 /// Which vision-language model: lernr's household model by default, CLIP with --clip.
 #[derive(clap::Args, Clone)]
 struct ClipArgs {
@@ -286,14 +310,8 @@ enum Command {
         /// Rays per side of each render.
         #[arg(long, default_value_t = 64)]
         res: usize,
-        /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces
-        /// it (no search), 360 is the paper's full turn.
-        #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
-        heading_window: f64,
-        /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches
-        /// the query best (default: look down at the object's height as the map has it).
-        #[arg(long)]
-        pitch_search: bool,
+        #[command(flatten)]
+        orientation: OrientationArgs,
         /// Output folder: path.gif, topdown.png, saliency.png, summary.json, frames/.
         #[arg(short, long)]
         output: PathBuf,
@@ -358,14 +376,8 @@ enum Command {
         /// against the simulator (about 2 s per query).
         #[arg(long)]
         previews: bool,
-        /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces
-        /// it (no search), 360 is the paper's full turn.
-        #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
-        heading_window: f64,
-        /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches
-        /// the query best (default: look down at the object's height as the map has it).
-        #[arg(long)]
-        pitch_search: bool,
+        #[command(flatten)]
+        orientation: OrientationArgs,
         /// Asset folder (as for `sim`).
         #[arg(long)]
         assets: Option<PathBuf>,
@@ -544,8 +556,7 @@ fn run(command: Command) -> Result<()> {
             negatives,
             weights,
             res,
-            heading_window,
-            pitch_search,
+            orientation,
             output,
         } => run_go(
             &map,
@@ -557,9 +568,7 @@ fn run(command: Command) -> Result<()> {
             weights,
             &lernr::preview::GoConfig {
                 render_res: res,
-                heading_window_deg: heading_window,
-                search_pitch: pitch_search,
-                ..Default::default()
+                ..orientation.go_config()
             },
             &output,
         ),
@@ -596,8 +605,7 @@ fn run(command: Command) -> Result<()> {
             score,
             parallel,
             previews,
-            heading_window,
-            pitch_search,
+            orientation,
             assets,
             output,
         } => {
@@ -619,10 +627,8 @@ fn run(command: Command) -> Result<()> {
                 batch: 8,
             };
             let previews = previews.then_some(lernr::preview::GoConfig {
-                heading_window_deg: heading_window,
-                search_pitch: pitch_search,
                 render_path: false,
-                ..Default::default()
+                ..orientation.go_config()
             });
             run_eval(&cfg, weights, &clip, parallel, previews, assets, &output)
         }

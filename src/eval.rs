@@ -912,24 +912,29 @@ pub fn check_previews(
         };
         let phrase = e.class.phrase();
         let q = vl.embed_texts(&[phrase.as_str()])?.remove(0);
-        let scores = match &map.vl {
-            Some(channels) => {
-                crate::query::score_cells(channels, &q, &negatives, cfg.score, vl.logit_scale())?
-            }
-            None => Vec::new(),
-        };
+        // The query's per-cell scores, as the episode's search computed them.
+        let scores = scene
+            .heatmaps
+            .iter()
+            .find(|(c, _)| *c == e.class)
+            .map_or(&[][..], |(_, s)| s.as_slice());
         let leg = crate::preview::go_to(
-            model, map, &occupancy, vl, &phrase, &q, &negatives, &scores, start, goal_cell, go_cfg,
+            model, map, &occupancy, vl, &phrase, &q, &negatives, scores, start, goal_cell, go_cfg,
         )?;
+        // Map-frame (x, z) on the floor plane to world (x, z).
+        let to_world = |(x, z): (f64, f64)| {
+            let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+            (w[0], w[2])
+        };
         let cells_in_obstacles = leg
             .path
             .points_m
             .iter()
-            .filter(|&&(x, z)| {
-                let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+            .filter(|&&p| {
+                let (x, z) = to_world(p);
                 inside_obstacle(
                     layout,
-                    [w[0], w[2]],
+                    [x, z],
                     crate::map::NavConfig::default().robot_height_m,
                 )
             })
@@ -989,10 +994,6 @@ pub fn check_previews(
             })
             .fold([0.0f64; 2], |a, b| [a[0].max(b[0]), a[1].max(b[1])]);
         let yaw_world = crate::geometry::pose::yaw_of(&world);
-        let to_world = |(x, z): (f64, f64)| {
-            let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
-            (w[0], w[2])
-        };
         tracing::debug!(
             "preview {} {}: end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}",
             scene.seed,

@@ -374,7 +374,7 @@ impl ObjectEstimate {
                 aim_height_m: DEFAULT_AIM_HEIGHT_M,
             };
         };
-        // The object: the peak's 8-connected group of candidates.
+        // The object: the peak's 8-connected group of object cells.
         let mut in_group = vec![false; s * s];
         in_group[peak] = true;
         let mut members = vec![peak];
@@ -466,8 +466,7 @@ pub const SIGHT_IGNORE_M: f64 = 0.6;
 /// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the cheapest to reach, preferring cells
 /// with a line of sight to `object`'s centre past obstacles other than the object
 /// ([`Occupancy::line_of_sight`]) and, first, those also at a [`VIEWING_DISTANCE_M`] from it; else the
-/// reachable cell nearest the goal. The start snaps to the nearest
-/// free cell.
+/// reachable cell nearest the goal. The start snaps to the nearest free cell.
 pub fn plan_path(
     map: &LatentMap,
     occupancy: &Occupancy,
@@ -727,8 +726,8 @@ mod tests {
         assert!(path.len() <= 10, "{path:?}");
     }
 
-    /// A 12 × 12 map of 0.25 m cells whose obstacle tops are `tops` (height above the floor, metres) at the
-    /// `#` cells of `rows`, with its occupancy.
+    /// A square map of 0.25 m cells laid out by `rows` (`#` obstacle), whose obstacle tops are `tops` (height
+    /// above the floor, metres), with its occupancy.
     fn map_with_tops(rows: &[&str], tops: &[((usize, usize), f64)]) -> (LatentMap, Occupancy) {
         let mut map = LatentMap::new(
             crate::geometry::GridSpec::new(rows.len(), 0.25).unwrap(),

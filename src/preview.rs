@@ -459,7 +459,7 @@ pub fn go_to(
     use crate::render::{render_view, RenderedView};
     if !(cfg.heading_window_deg.is_finite() && cfg.heading_window_deg >= 0.0) {
         return Err(Error::InvalidArgument(format!(
-            "the heading window must be 0 (face the goal) or a positive number of degrees, got {}",
+            "the heading window must be 0 (face the object) or a positive number of degrees, got {}",
             cfg.heading_window_deg
         )));
     }
@@ -511,7 +511,7 @@ pub fn go_to(
         Ok(s)
     };
     let mut heading = if width == 0.0 {
-        // Face the goal: one render, for the score.
+        // Face the object: one render, for the score.
         let s = score_heading(bearing)?;
         HeadingSearch {
             yaw_rad: bearing,
