@@ -14,6 +14,19 @@ fn bench(c: &mut Criterion) {
     c.bench_function("minilm_text_short", |b| {
         b.iter(|| tower.embed_texts(&["a cup of coffee"]).unwrap())
     });
+    // The two parts of it: WordPiece tokenizing, and the 6-layer forward pass of its token ids.
+    c.bench_function("minilm_tokenize_short", |b| {
+        b.iter(|| tower.tokenizer.encode("a cup of coffee").unwrap())
+    });
+    let ids = tower.tokenizer.encode("a cup of coffee").unwrap();
+    c.bench_function("minilm_forward_short", |b| {
+        b.iter(|| {
+            tower
+                .model
+                .embed_token_ids(std::slice::from_ref(&ids))
+                .unwrap()
+        })
+    });
 }
 
 criterion_group!(benches, bench);

@@ -88,12 +88,14 @@ fn main() -> lernr::Result<()> {
                             .iter()
                             .position(|k| *k == c.class)
                             .map(|p| p as u16),
+                        object_mask: Vec::new(),
                     });
                 }
                 frames_out.push(Sample {
                     rgb: rgb.clone(),
                     patch_labels: fl.patch_labels.clone(),
                     class: None,
+                    object_mask: Vec::new(),
                 });
             }
         }

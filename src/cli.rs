@@ -396,7 +396,7 @@ enum Command {
         /// Number of training scenes (seeds 1000, 1001, …).
         #[arg(long, default_value_t = 12)]
         scenes: usize,
-        /// Walk length per scene; every third frame is used.
+        /// Walk length per training scene; every third frame is used.
         #[arg(long, default_value_t = 300)]
         frames: usize,
         /// Object-centred views per object and training scene (class balance, many sides of each model).
@@ -408,9 +408,23 @@ enum Command {
         batch: usize,
         #[arg(long, default_value_t = 2e-3)]
         lr: f64,
-        /// Evaluation scenes of the eval split (seeds 5000, 5001, …).
+        /// Probability that an object crop's background is replaced by a random training frame (0: the shipped
+        /// recipe; 0.5 measured worse, see the model card).
+        #[arg(long, default_value_t = 0.0)]
+        background_swap: f64,
+        /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
+        /// Walk length per evaluation scene; every third frame is used.
+        #[arg(long, default_value_t = 300)]
+        eval_frames: usize,
+        /// First layout seed of the evaluation scenes.
+        #[arg(long, default_value_t = 5000)]
+        eval_seed: u64,
+        /// Split of the evaluation scenes' furniture: `eval` (held-out models) or `train` (the training
+        /// models in other apartments, e.g. `--eval-seed 1100`: the generalisation gap).
+        #[arg(long, default_value = "eval")]
+        eval_split: lernr::sim::classes::Split,
         /// Object-centred views per object in the evaluation scenes too (crops of every class present), on
         /// top of the walk frames.
         #[arg(long, default_value_t = 0)]
@@ -670,7 +684,11 @@ fn run(command: Command) -> Result<()> {
             epochs,
             batch,
             lr,
+            background_swap,
             eval_scenes,
+            eval_frames,
+            eval_seed,
+            eval_split,
             eval_views,
             evaluate_only,
             minilm,
@@ -685,7 +703,7 @@ fn run(command: Command) -> Result<()> {
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;
             let t0 = std::time::Instant::now();
-            let data = |split, first_seed, scenes, views_per_object| DataConfig {
+            let data = |split, first_seed, scenes, frames, views_per_object| DataConfig {
                 split,
                 first_seed,
                 scenes,
@@ -695,7 +713,7 @@ fn run(command: Command) -> Result<()> {
             };
             let (eval_frames, eval_crops) = collect_samples(
                 &library,
-                &data(Split::Eval, 5000, eval_scenes, eval_views),
+                &data(eval_split, eval_seed, eval_scenes, eval_frames, eval_views),
                 &model,
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {
@@ -709,8 +727,11 @@ fn run(command: Command) -> Result<()> {
                     })?;
                 (tower, (0, 0), 0.0)
             } else {
-                let (train_frames, train_crops) =
-                    collect_samples(&library, &data(Split::Train, 1000, scenes, views), &model)?;
+                let (train_frames, train_crops) = collect_samples(
+                    &library,
+                    &data(Split::Train, 1000, scenes, frames, views),
+                    &model,
+                )?;
                 println!(
                     "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
                     train_frames.len(),
@@ -724,6 +745,7 @@ fn run(command: Command) -> Result<()> {
                     epochs,
                     batch,
                     learning_rate: lr,
+                    background_swap,
                 };
                 let steps = planned_steps(&train_frames, &train_crops, &cfg);
                 let bar = progress(steps as u64, "training");
@@ -769,7 +791,10 @@ fn run(command: Command) -> Result<()> {
                 "eval_scenes": eval_scenes, "eval_views_per_object": eval_views,
                 "train_seconds": train_seconds });
             let report_path = if evaluate_only {
-                output.with_extension(format!("eval-{eval_scenes}x{eval_views}.json"))
+                output.with_extension(format!(
+                    "eval-{}{eval_seed}-{eval_scenes}x{eval_views}.json",
+                    eval_split.name()
+                ))
             } else {
                 output.with_extension("eval.json")
             };

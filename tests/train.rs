@@ -40,6 +40,10 @@ fn short_training_lowers_the_loss_and_round_trips() {
     assert!(crops
         .iter()
         .all(|c| c.class.is_some() && c.rgb.len() == 3 * 64 * 64));
+    // Every crop knows which of its pixels are the object (for background replacement).
+    assert!(crops
+        .iter()
+        .all(|c| c.object_mask.len() == 64 * 64 && c.object_mask.iter().any(|m| *m)));
     let device = Device::Cpu;
     let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), 32), &device).unwrap();
     let labels = labels
@@ -59,6 +63,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         epochs: 6,
         batch: 8,
         learning_rate: 3e-3,
+        background_swap: 0.5,
     };
     let epochs_done = std::sync::Mutex::new(0);
     let (vm, tower) = train(

@@ -1,6 +1,8 @@
 //! The image tower of lernr's household vision-language model: a small CNN mapping an RGB frame to a grid of
 //! patch embeddings and a global embedding in the all-MiniLM-L6-v2 text space (384-d), so words and pictures
-//! can be compared. Inference side (candle); the weights are trained by lernr on simulated frames.
+//! can be compared. The weights are trained by lernr on simulated frames through [`HouseholdImageTower::forward`]
+//! (candle, differentiable); [`HouseholdVl`] embeds frames with the same network on the project's SIMD
+//! convolution kernels (one frame per task, bias and ReLU fused), tested equal to it.
 //!
 //! Architecture (one source of truth: [`HouseholdVlConfig`]): five 3 × 3 convolutions with ReLU (strides
 //! 2, 2, 2, 2, 1; 128 px in → 8 × 8 patches of 16 px), a 1 × 1 convolution to the embedding width for the patch
@@ -9,11 +11,12 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{Device, Module, Tensor, D};
+use candle_core::{Module, Tensor, D};
 use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::clip::normalize_rows;
+use super::kernels::ConvKernel;
 use super::minilm::MiniLmTextTower;
 use super::vl::{DenseFeatures, VisionLanguage, VlIdentity};
 use crate::error::{Error, Result};
@@ -25,8 +28,6 @@ pub const DEFAULT_HOUSEHOLD_DIR: &str = "models/household-vl";
 pub const HOUSEHOLD_LOGIT_SCALE: f32 = 20.0;
 /// Default negative prompts of queries with this model.
 pub const HOUSEHOLD_NEGATIVES: [&str; 3] = ["the floor", "the wall", "the ceiling"];
-/// Frames per image-tower forward pass.
-const HOUSEHOLD_BATCH: usize = 16;
 
 /// Hyper-parameters of the image tower.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,6 +128,116 @@ impl HouseholdImageTower {
     }
 }
 
+/// The image tower on the project's SIMD convolution kernels, for inference: the same function as
+/// [`HouseholdImageTower::forward`] (which training differentiates through candle's autograd; a test holds the
+/// two equal), one frame at a time on planar buffers — no im2col of the whole batch, bias and ReLU fused.
+#[derive(Debug, Clone)]
+struct FastTower {
+    /// Per 3 × 3 convolution: kernel, bias, stride.
+    convs: Vec<(ConvKernel, Vec<f32>, usize)>,
+    /// `[embed, channels]` row-major.
+    patch_weight: Vec<f32>,
+    patch_bias: Vec<f32>,
+    /// `[embed, channels]` row-major.
+    global_weight: Vec<f32>,
+    global_bias: Vec<f32>,
+    channels: usize,
+    embed_dim: usize,
+    pixel_mean: [f32; 3],
+    pixel_std: [f32; 3],
+}
+
+impl FastTower {
+    fn new(tower: &HouseholdImageTower) -> candle_core::Result<Self> {
+        let flat = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+        let bias = |b: Option<&Tensor>, n: usize| match b {
+            Some(b) => flat(b),
+            None => Ok(vec![0f32; n]),
+        };
+        let mut convs = Vec::new();
+        let mut in_ch = 3;
+        for (conv, (&out_ch, &stride)) in tower
+            .convs
+            .iter()
+            .zip(tower.config.channels.iter().zip(&tower.config.strides))
+        {
+            let kernel = ConvKernel::new(&flat(conv.weight())?, out_ch, in_ch, 3);
+            convs.push((kernel, bias(conv.bias(), out_ch)?, stride));
+            in_ch = out_ch;
+        }
+        let e = tower.config.embed_dim;
+        Ok(Self {
+            convs,
+            patch_weight: flat(tower.patch_proj.weight())?,
+            patch_bias: bias(tower.patch_proj.bias(), e)?,
+            global_weight: flat(tower.global_proj.weight())?,
+            global_bias: bias(tower.global_proj.bias(), e)?,
+            channels: in_ch,
+            embed_dim: e,
+            pixel_mean: tower.config.pixel_mean,
+            pixel_std: tower.config.pixel_std,
+        })
+    }
+
+    /// `(patches [grid², embed] row-major, global [embed])`, not normalised, of one planar RGB frame
+    /// `[3, S, S]` in [0, 1]; `threads` for the GEMMs.
+    fn forward_frame(&self, rgb: &[f32], size: usize, threads: usize) -> (Vec<f32>, Vec<f32>) {
+        let plane = size * size;
+        let mut x: Vec<f32> = rgb.to_vec();
+        for (c, chunk) in x.chunks_mut(plane).enumerate() {
+            let (m, inv) = (self.pixel_mean[c], 1.0 / self.pixel_std[c]);
+            chunk.iter_mut().for_each(|v| *v = (*v - m) * inv);
+        }
+        let (mut h, mut w) = (size, size);
+        for (kernel, bias, stride) in &self.convs {
+            let (mut y, oh, ow) = kernel.forward(&x, h, w, *stride, 1, threads);
+            for (p, b) in y.chunks_mut(oh * ow).zip(bias) {
+                p.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
+            }
+            (x, h, w) = (y, oh, ow);
+        }
+        let (c, e, n) = (self.channels, self.embed_dim, h * w);
+        // Patch embeddings: [embed, channels] · [channels, patches], written transposed with the bias.
+        let mut by_embed = vec![0f32; e * n];
+        super::kernels::sgemm(
+            e,
+            n,
+            c,
+            &self.patch_weight,
+            c,
+            &x,
+            n,
+            1,
+            &mut by_embed,
+            false,
+            threads,
+        );
+        let mut patches = vec![0f32; n * e];
+        for (k, row) in by_embed.chunks(n).enumerate() {
+            for (p, v) in row.iter().enumerate() {
+                patches[p * e + k] = v + self.patch_bias[k];
+            }
+        }
+        let pooled: Vec<f32> = x
+            .chunks(n)
+            .map(|p| p.iter().sum::<f32>() / n as f32)
+            .collect();
+        let global = self
+            .global_weight
+            .chunks(c)
+            .zip(&self.global_bias)
+            .map(|(row, b)| row.iter().zip(&pooled).map(|(w, v)| w * v).sum::<f32>() + b)
+            .collect();
+        (patches, global)
+    }
+}
+
+/// `v / max(|v|, 1e-12)` in place.
+fn normalize_in_place(v: &mut [f32]) {
+    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+    v.iter_mut().for_each(|x| *x /= norm);
+}
+
 impl HouseholdVlConfig {
     /// Reads a config JSON file.
     pub fn from_json_file(path: &Path) -> Result<Self> {
@@ -159,6 +270,7 @@ pub fn query_prompt(text: &str) -> String {
 pub struct HouseholdVl {
     pub tower: HouseholdImageTower,
     pub text: MiniLmTextTower,
+    fast: FastTower,
     identity: VlIdentity,
 }
 
@@ -196,9 +308,11 @@ impl HouseholdVl {
             weights,
             dim: tower.config.embed_dim,
         };
+        let fast = FastTower::new(&tower)?;
         Ok(Self {
             tower,
             text,
+            fast,
             identity,
         })
     }
@@ -211,8 +325,6 @@ impl HouseholdVl {
         width: usize,
     ) -> Result<(Vec<DenseFeatures>, Vec<Vec<f32>>)> {
         let s = self.tower.config.image_size;
-        let d = self.tower.config.embed_dim;
-        let (mut dense, mut global) = (Vec::new(), Vec::new());
         for (i, f) in frames.iter().enumerate() {
             if f.len() != 3 * height * width {
                 return Err(Error::InvalidArgument(format!(
@@ -221,31 +333,35 @@ impl HouseholdVl {
                 )));
             }
         }
-        for chunk in frames.chunks(HOUSEHOLD_BATCH) {
-            let mut px = Vec::with_capacity(chunk.len() * 3 * s * s);
-            for f in chunk {
-                if height == s && width == s {
-                    px.extend_from_slice(f);
-                } else {
-                    px.extend(resize_bilinear(f, 3, height, width, s, s));
-                }
-            }
-            let x = Tensor::from_vec(px, (chunk.len(), 3, s, s), &Device::Cpu)?;
-            let (patches, g) = self.tower.forward(&self.tower.normalize(&x)?)?;
-            let (b, _, gh, gw) = patches.dims4()?;
-            let rows = patches.permute((0, 2, 3, 1))?.reshape((b * gh * gw, d))?;
-            let flat = normalize_rows(&rows)?.flatten_all()?.to_vec1::<f32>()?;
-            for k in 0..b {
-                dense.push(DenseFeatures {
-                    grid_h: gh,
-                    grid_w: gw,
+        let (g, d) = (self.tower.config.grid(), self.tower.config.embed_dim);
+        let embed_one = |f: &&[f32], threads: usize| {
+            let resized;
+            let px: &[f32] = if height == s && width == s {
+                f
+            } else {
+                resized = resize_bilinear(f, 3, height, width, s, s);
+                &resized
+            };
+            let (mut patches, mut global) = self.fast.forward_frame(px, s, threads);
+            patches.chunks_mut(d).for_each(normalize_in_place);
+            normalize_in_place(&mut global);
+            (
+                DenseFeatures {
+                    grid_h: g,
+                    grid_w: g,
                     dim: d,
-                    data: flat[k * gh * gw * d..(k + 1) * gh * gw * d].to_vec(),
-                });
-            }
-            global.extend(normalize_rows(&g)?.to_vec2::<f32>()?);
-        }
-        Ok((dense, global))
+                    data: patches,
+                },
+                global,
+            )
+        };
+        // Frames in parallel, or one frame with parallel GEMMs.
+        let out: Vec<(DenseFeatures, Vec<f32>)> = if frames.len() == 1 {
+            vec![embed_one(&frames[0], rayon::current_num_threads())]
+        } else {
+            frames.par_iter().map(|f| embed_one(f, 1)).collect()
+        };
+        Ok(out.into_iter().unzip())
     }
 }
 
@@ -326,6 +442,65 @@ mod tests {
         let (patches, global) = tower.forward(&tower.normalize(&x).unwrap()).unwrap();
         assert_eq!(patches.dims(), &[2, 384, 8, 8]);
         assert_eq!(global.dims(), &[2, 384]);
+    }
+
+    #[test]
+    fn fast_inference_matches_the_training_forward_pass() {
+        // Random (Kaiming-initialised) weights, a non-trivial frame: the SIMD path and candle's autograd-ready
+        // forward pass compute the same patch and global embeddings.
+        let cfg = HouseholdVlConfig::default();
+        let vm = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let tower = HouseholdImageTower::new(vb, &cfg).unwrap();
+        // Non-zero biases too (the initialiser may leave them at zero).
+        for (name, var) in vm.data().lock().unwrap().iter() {
+            if name.ends_with("bias") {
+                let n = var.elem_count();
+                let b: Vec<f32> = (0..n)
+                    .map(|i| ((i * 7) % 11) as f32 * 0.01 - 0.05)
+                    .collect();
+                var.set(&Tensor::from_vec(b, n, &Device::Cpu).unwrap())
+                    .unwrap();
+            }
+        }
+        let s = cfg.image_size;
+        let rgb: Vec<f32> = (0..3 * s * s)
+            .map(|i| ((i * 37) % 251) as f32 / 251.0)
+            .collect();
+        let x = Tensor::from_vec(rgb.clone(), (1, 3, s, s), &Device::Cpu).unwrap();
+        let (patches, global) = tower.forward(&tower.normalize(&x).unwrap()).unwrap();
+        let (e, g) = (cfg.embed_dim, cfg.grid());
+        let want_patches: Vec<f32> = patches
+            .permute((0, 2, 3, 1))
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let want_global: Vec<f32> = global.flatten_all().unwrap().to_vec1().unwrap();
+        let fast = FastTower::new(&tower).unwrap();
+        for threads in [1, 2] {
+            let (got_patches, got_global) = fast.forward_frame(&rgb, s, threads);
+            assert_eq!(got_patches.len(), g * g * e);
+            let scale = want_patches.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let err = got_patches
+                .iter()
+                .zip(&want_patches)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                err <= 1e-4 * scale.max(1.0),
+                "patches: max error {err} (scale {scale})"
+            );
+            let err = got_global
+                .iter()
+                .zip(&want_global)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err <= 1e-4, "global: max error {err}");
+        }
+        assert!(
+            want_global.iter().any(|v| v.abs() > 1e-3),
+            "degenerate test input"
+        );
     }
 
     #[test]

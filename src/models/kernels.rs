@@ -607,6 +607,27 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn dot_rows_matches_a_plain_sum() {
+        for k in [5usize, 16, 37, 384] {
+            for m in 1..=9 {
+                let xs: Vec<f32> = (0..m * k)
+                    .map(|i| ((i * 13) % 17) as f32 / 17.0 - 0.4)
+                    .collect();
+                let w: Vec<f32> = (0..k).map(|i| ((i * 7) % 11) as f32 / 11.0 - 0.5).collect();
+                let mut out = vec![f32::NAN; m];
+                super::dot_rows(&xs, k, &w, &mut out);
+                for (r, got) in out.iter().enumerate() {
+                    let want: f32 = (0..k).map(|c| xs[r * k + c] * w[c]).sum();
+                    assert!(
+                        (got - want).abs() < 1e-4,
+                        "k {k} m {m} row {r}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
 }
 
 /// Which SIMD the small hand-written kernels below use, detected once at run time (the binary itself targets

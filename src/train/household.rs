@@ -4,7 +4,9 @@
 //! Losses: per patch, cross-entropy of `τ · cos(patch, label)` over the label vocabulary (object classes and
 //! surfaces, [`crate::sim::dataset::label_vocabulary`]), on labelled patches; per object crop (resized to the
 //! input size), cross-entropy of `τ · cos(global, class)` over the object classes. Augmentation: horizontal
-//! flips (labels flipped too) and, for half of the images, RNR-render-like degradation (down to 64 px and back).
+//! flips (labels flipped too), for half of the images RNR-render-like degradation (down to 64 px and back), and
+//! for crops (with [`TrainConfig::background_swap`]) the background outside the object's mask replaced by
+//! another training frame.
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -33,6 +35,9 @@ pub struct Sample {
     pub patch_labels: Vec<Option<u16>>,
     /// Object class index (crops).
     pub class: Option<u16>,
+    /// Crops: which of the `S × S` pixels show the object itself (row-major), for background replacement;
+    /// empty for frames (and where unknown: no replacement).
+    pub object_mask: Vec<bool>,
 }
 
 /// Where the samples come from.
@@ -49,25 +54,51 @@ pub struct DataConfig {
     pub views_per_object: usize,
 }
 
-/// The square crop around `bbox` (with a margin, clamped to the frame) of a `[3, size, size]` image, resized to
-/// `out × out`.
-pub fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
+/// The square window `(x0, y0, side)` around `bbox` (a margin of 20 % of its longer side plus 4 px, clamped to
+/// a `size × size` frame) that object crops are cut from.
+pub fn crop_window(size: usize, bbox: [usize; 4]) -> (usize, usize, usize) {
     let [x0, y0, x1, y1] = bbox;
-    // A square box around the object, with a margin, clamped to the frame.
     let (cx, cy) = ((x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0);
     let half = (((x1 - x0).max(y1 - y0) as f64) * 0.6 + 4.0).min(size as f64 / 2.0);
     let bx0 = (cx - half).clamp(0.0, size as f64 - 2.0 * half).round() as usize;
     let by0 = (cy - half).clamp(0.0, size as f64 - 2.0 * half).round() as usize;
     let side = ((2.0 * half).round() as usize).clamp(2, size - bx0.max(by0));
+    (bx0, by0, side)
+}
+
+/// The [`crop_window`] around `bbox` of a `[3, size, size]` image, resized to `out × out`.
+pub fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
+    let (bx0, by0, side) = crop_window(size, bbox);
     let mut crop = vec![0f32; 3 * side * side];
     for c in 0..3 {
         for y in 0..side {
-            for x in 0..side {
-                crop[(c * side + y) * side + x] = rgb[(c * size + by0 + y) * size + bx0 + x];
-            }
+            let row = (c * size + by0 + y) * size + bx0;
+            crop[(c * side + y) * side..(c * side + y + 1) * side]
+                .copy_from_slice(&rgb[row..row + side]);
         }
     }
     resize_bilinear(&crop, 3, side, side, out, out)
+}
+
+/// Which pixels of the `out × out` [`crop_resized`] image show instance `id` of a `size × size` instance image
+/// (nearest-neighbour resampling).
+pub fn crop_mask(
+    instance: &[u16],
+    size: usize,
+    bbox: [usize; 4],
+    id: u16,
+    out: usize,
+) -> Vec<bool> {
+    let (bx0, by0, side) = crop_window(size, bbox);
+    let mut mask = Vec::with_capacity(out * out);
+    for y in 0..out {
+        let sy = by0 + ((y as f64 + 0.5) * side as f64 / out as f64) as usize;
+        for x in 0..out {
+            let sx = bx0 + ((x as f64 + 0.5) * side as f64 / out as f64) as usize;
+            mask.push(instance[sy.min(size - 1) * size + sx.min(size - 1)] == id);
+        }
+    }
+    mask
 }
 
 /// Renders the scenes and collects frame samples (with patch labels) and object-crop samples.
@@ -93,7 +124,8 @@ pub fn collect_samples(
             .map(|i| (sim.states[i], None))
             .collect();
         poses.extend(object_views(&sim, data.views_per_object, cfg.seed));
-        let rendered: Vec<(Vec<f32>, crate::sim::dataset::FrameLabels)> = poses
+        type Rendered = (Vec<f32>, Vec<u16>, crate::sim::dataset::FrameLabels);
+        let rendered: Vec<Rendered> = poses
             .par_iter()
             .map(|(state, _)| {
                 let pose = state.camera_to_world(sim.config.walk.camera_height_m);
@@ -104,10 +136,11 @@ pub fn collect_samples(
                     sim.config.max_depth_m,
                 );
                 let labels = frame_labels(&sim.layout, &frame, grid, [state.x, state.z]);
-                (crate::sim::scene::to_rgbd(&frame).rgb, labels)
+                let rgb = crate::sim::scene::to_rgbd(&frame).rgb;
+                (rgb, frame.instance, labels)
             })
             .collect();
-        for ((rgb, labels), (_, target)) in rendered.into_iter().zip(&poses) {
+        for ((rgb, instance, labels), (_, target)) in rendered.into_iter().zip(&poses) {
             for crop in &labels.crops {
                 // An object-centred view gives the crop of its object only (others come from the walk).
                 if target.is_some_and(|id| id != crop.instance_id) {
@@ -117,12 +150,14 @@ pub fn collect_samples(
                     rgb: crop_resized(&rgb, size, crop.bbox, size),
                     patch_labels: Vec::new(),
                     class: Some(class_index(crop.class)),
+                    object_mask: crop_mask(&instance, size, crop.bbox, crop.instance_id, size),
                 });
             }
             frames.push(Sample {
                 rgb,
                 patch_labels: labels.patch_labels,
                 class: None,
+                object_mask: Vec::new(),
             });
         }
     }
@@ -232,16 +267,36 @@ pub struct TrainConfig {
     pub epochs: usize,
     pub batch: usize,
     pub learning_rate: f64,
+    /// Probability that a crop's background (every pixel outside its object mask) is replaced by a random
+    /// training frame: the class must then be told from the object, not from the room around it.
+    pub background_swap: f64,
 }
 
+/// Augments one sample; `background` (a `[3, size, size]` frame) replaces the pixels outside a crop's object
+/// mask.
 fn augment(
     sample: &Sample,
     size: usize,
     grid: usize,
+    background: Option<&[f32]>,
     rng: &mut SimRng,
 ) -> (Vec<f32>, Vec<Option<u16>>) {
     let mut rgb = sample.rgb.clone();
     let mut labels = sample.patch_labels.clone();
+    if let Some(background) = background.filter(|_| sample.object_mask.len() == size * size) {
+        for c in 0..3 {
+            let plane = c * size * size..(c + 1) * size * size;
+            for ((v, b), keep) in rgb[plane.clone()]
+                .iter_mut()
+                .zip(&background[plane])
+                .zip(&sample.object_mask)
+            {
+                if !keep {
+                    *v = *b;
+                }
+            }
+        }
+    }
     if rng.chance(0.5) {
         for c in 0..3 {
             for y in 0..size {
@@ -353,7 +408,13 @@ pub fn train(
             let (mut crop_rows, mut crop_targets) = (Vec::new(), Vec::new());
             for (b, &(is_frame, i)) in chunk.iter().enumerate() {
                 let sample = if is_frame { &frames[i] } else { &crops[i] };
-                let (rgb, labels_aug) = augment(sample, size, grid, &mut rng);
+                // (No draw at all without swapping: recipes without it stay reproducible.)
+                let swap = !is_frame
+                    && !frames.is_empty()
+                    && cfg.background_swap > 0.0
+                    && rng.chance(cfg.background_swap);
+                let background = swap.then(|| frames[rng.index(frames.len())].rgb.as_slice());
+                let (rgb, labels_aug) = augment(sample, size, grid, background, &mut rng);
                 pixels.extend_from_slice(&rgb);
                 if is_frame {
                     for (k, l) in labels_aug.iter().enumerate() {
@@ -472,4 +533,41 @@ pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
         path: path.into(),
         msg: format!("cannot save: {e}"),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crop_mask_follows_the_crop_window() {
+        // A 32 × 32 instance image with object 5 on x 8..=15, y 10..=13 (bbox [8, 10, 15, 13]).
+        let size = 32;
+        let mut instance = vec![0u16; size * size];
+        for y in 10..=13 {
+            for x in 8..=15 {
+                instance[y * size + x] = 5;
+            }
+        }
+        let bbox = [8, 10, 15, 13];
+        // Longer side 7 px: half = 7 · 0.6 + 4 = 8.2, centre (11.5, 11.5) -> window x, y 3..=19 (side 16).
+        let (x0, y0, side) = crop_window(size, bbox);
+        assert_eq!((x0, y0, side), (3, 3, 16));
+        // At the window's own resolution the mask is the object's pixels, shifted by the window origin.
+        let mask = crop_mask(&instance, size, bbox, 5, side);
+        for y in 0..side {
+            for x in 0..side {
+                let inside = (8..=15).contains(&(x + x0)) && (10..=13).contains(&(y + y0));
+                assert_eq!(mask[y * side + x], inside, "pixel ({x}, {y})");
+            }
+        }
+        // Resized to twice the side: every mask pixel doubles; other ids are not the object.
+        let big = crop_mask(&instance, size, bbox, 5, 2 * side);
+        assert_eq!(big.iter().filter(|m| **m).count(), 4 * 8 * 4);
+        assert!(crop_mask(&instance, size, bbox, 6, side).iter().all(|m| !m));
+        // The RGB crop is cut from the same window: a pixel painted at the window's corner lands at (0, 0).
+        let mut rgb = vec![0f32; 3 * size * size];
+        rgb[y0 * size + x0] = 1.0;
+        assert_eq!(crop_resized(&rgb, size, bbox, side)[0], 1.0);
+    }
 }
