@@ -686,7 +686,7 @@ fn run(command: Command) -> Result<()> {
             lr,
             background_swap,
             eval_scenes,
-            eval_frames,
+            eval_frames: eval_walk_frames,
             eval_seed,
             eval_split,
             eval_views,
@@ -713,7 +713,13 @@ fn run(command: Command) -> Result<()> {
             };
             let (eval_frames, eval_crops) = collect_samples(
                 &library,
-                &data(eval_split, eval_seed, eval_scenes, eval_frames, eval_views),
+                &data(
+                    eval_split,
+                    eval_seed,
+                    eval_scenes,
+                    eval_walk_frames,
+                    eval_views,
+                ),
                 &model,
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {

@@ -16,7 +16,7 @@ use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::kernels::ConvKernel;
+use super::kernels::{normalize_pixels, ConvKernel};
 use super::minilm::MiniLmTextTower;
 use super::vl::{DenseFeatures, VisionLanguage, VlIdentity};
 use crate::error::{Error, Result};
@@ -141,10 +141,6 @@ struct FastTower {
     /// `[embed, channels]` row-major.
     global_weight: Vec<f32>,
     global_bias: Vec<f32>,
-    channels: usize,
-    embed_dim: usize,
-    pixel_mean: [f32; 3],
-    pixel_std: [f32; 3],
 }
 
 impl FastTower {
@@ -172,20 +168,22 @@ impl FastTower {
             patch_bias: bias(tower.patch_proj.bias(), e)?,
             global_weight: flat(tower.global_proj.weight())?,
             global_bias: bias(tower.global_proj.bias(), e)?,
-            channels: in_ch,
-            embed_dim: e,
-            pixel_mean: tower.config.pixel_mean,
-            pixel_std: tower.config.pixel_std,
         })
     }
 
     /// `(patches [grid², embed] row-major, global [embed])`, not normalised, of one planar RGB frame
-    /// `[3, S, S]` in [0, 1]; `threads` for the GEMMs.
-    fn forward_frame(&self, rgb: &[f32], size: usize, threads: usize) -> (Vec<f32>, Vec<f32>) {
-        let plane = size * size;
+    /// `[3, S, S]` in [0, 1] (S = `config.image_size`, the config the tower was built with); `threads` for the
+    /// GEMMs.
+    fn forward_frame(
+        &self,
+        config: &HouseholdVlConfig,
+        rgb: &[f32],
+        threads: usize,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let size = config.image_size;
         let mut x: Vec<f32> = rgb.to_vec();
-        for (c, chunk) in x.chunks_mut(plane).enumerate() {
-            let (m, inv) = (self.pixel_mean[c], 1.0 / self.pixel_std[c]);
+        for (c, chunk) in x.chunks_mut(size * size).enumerate() {
+            let (m, inv) = (config.pixel_mean[c], 1.0 / config.pixel_std[c]);
             chunk.iter_mut().for_each(|v| *v = (*v - m) * inv);
         }
         let (mut h, mut w) = (size, size);
@@ -196,7 +194,9 @@ impl FastTower {
             }
             (x, h, w) = (y, oh, ow);
         }
-        let (c, e, n) = (self.channels, self.embed_dim, h * w);
+        // The tower's constructor rejects empty channel lists.
+        let c = config.channels.last().copied().unwrap_or(3);
+        let (e, n) = (config.embed_dim, h * w);
         // Patch embeddings: [embed, channels] · [channels, patches], written transposed with the bias.
         let mut by_embed = vec![0f32; e * n];
         super::kernels::sgemm(
@@ -230,12 +230,6 @@ impl FastTower {
             .collect();
         (patches, global)
     }
-}
-
-/// `v / max(|v|, 1e-12)` in place.
-fn normalize_in_place(v: &mut [f32]) {
-    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
-    v.iter_mut().for_each(|x| *x /= norm);
 }
 
 impl HouseholdVlConfig {
@@ -342,9 +336,13 @@ impl HouseholdVl {
                 resized = resize_bilinear(f, 3, height, width, s, s);
                 &resized
             };
-            let (mut patches, mut global) = self.fast.forward_frame(px, s, threads);
-            patches.chunks_mut(d).for_each(normalize_in_place);
-            normalize_in_place(&mut global);
+            let (mut patches, mut global) =
+                self.fast.forward_frame(&self.tower.config, px, threads);
+            // Unit norm per patch row and for the global vector (each a [C = d, N = 1] buffer).
+            patches
+                .chunks_mut(d)
+                .for_each(|row| normalize_pixels(row, 1));
+            normalize_pixels(&mut global, 1);
             (
                 DenseFeatures {
                     grid_h: g,
@@ -480,7 +478,7 @@ mod tests {
         let want_global: Vec<f32> = global.flatten_all().unwrap().to_vec1().unwrap();
         let fast = FastTower::new(&tower).unwrap();
         for threads in [1, 2] {
-            let (got_patches, got_global) = fast.forward_frame(&rgb, s, threads);
+            let (got_patches, got_global) = fast.forward_frame(&cfg, &rgb, threads);
             assert_eq!(got_patches.len(), g * g * e);
             let scale = want_patches.iter().fold(0f32, |m, v| m.max(v.abs()));
             let err = got_patches

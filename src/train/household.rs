@@ -550,7 +550,7 @@ mod tests {
             }
         }
         let bbox = [8, 10, 15, 13];
-        // Longer side 7 px: half = 7 · 0.6 + 4 = 8.2, centre (11.5, 11.5) -> window x, y 3..=19 (side 16).
+        // Longer side 7 px: half = 7 · 0.6 + 4 = 8.2, centre (11.5, 11.5) -> window x, y 3..=18 (side 16).
         let (x0, y0, side) = crop_window(size, bbox);
         assert_eq!((x0, y0, side), (3, 3, 16));
         // At the window's own resolution the mask is the object's pixels, shifted by the window origin.
