@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-use super::linear::FastLinear;
+use super::linear::{FastLinear, WeightLayout};
 
 /// Activation of the MLPs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -184,13 +184,13 @@ struct Attention {
 }
 
 impl Attention {
-    fn new(vb: VarBuilder, c: &ClipTowerConfig, in_major: bool) -> candle_core::Result<Self> {
+    fn new(vb: VarBuilder, c: &ClipTowerConfig, layout: WeightLayout) -> candle_core::Result<Self> {
         let h = c.hidden_size;
         Ok(Attention {
-            q: FastLinear::new(vb.pp("q_proj"), h, h, true, in_major)?,
-            k: FastLinear::new(vb.pp("k_proj"), h, h, true, in_major)?,
-            v: FastLinear::new(vb.pp("v_proj"), h, h, true, in_major)?,
-            out: FastLinear::new(vb.pp("out_proj"), h, h, true, in_major)?,
+            q: FastLinear::new(vb.pp("q_proj"), h, h, true, layout)?,
+            k: FastLinear::new(vb.pp("k_proj"), h, h, true, layout)?,
+            v: FastLinear::new(vb.pp("v_proj"), h, h, true, layout)?,
+            out: FastLinear::new(vb.pp("out_proj"), h, h, true, layout)?,
             heads: c.num_attention_heads,
             head_dim: h / c.num_attention_heads,
         })
@@ -229,12 +229,12 @@ impl Mlp {
         vb: VarBuilder,
         c: &ClipTowerConfig,
         act: ClipActivation,
-        in_major: bool,
+        layout: WeightLayout,
     ) -> candle_core::Result<Self> {
         let (h, i) = (c.hidden_size, c.intermediate_size);
         Ok(Mlp {
-            fc1: FastLinear::new(vb.pp("fc1"), h, i, true, in_major)?,
-            fc2: FastLinear::new(vb.pp("fc2"), i, h, true, in_major)?,
+            fc1: FastLinear::new(vb.pp("fc1"), h, i, true, layout)?,
+            fc2: FastLinear::new(vb.pp("fc2"), i, h, true, layout)?,
             act,
         })
     }
@@ -254,19 +254,19 @@ struct EncoderLayer {
 }
 
 impl EncoderLayer {
-    /// `in_major`: weight layout for the GEMM path (image tower) instead of the dot path (text tower).
+    /// `layout`: the image tower's in-major weights for the GEMM path, the text tower's panels for its few tokens.
     fn new(
         vb: VarBuilder,
         c: &ClipTowerConfig,
         cfg: &ClipConfig,
-        in_major: bool,
+        layout: WeightLayout,
     ) -> candle_core::Result<Self> {
         let h = c.hidden_size;
         Ok(EncoderLayer {
             ln1: layer_norm(h, cfg.layer_norm_eps, vb.pp("layer_norm1"))?,
-            attn: Attention::new(vb.pp("self_attn"), c, in_major)?,
+            attn: Attention::new(vb.pp("self_attn"), c, layout)?,
             ln2: layer_norm(h, cfg.layer_norm_eps, vb.pp("layer_norm2"))?,
-            mlp: Mlp::new(vb.pp("mlp"), c, cfg.activation, in_major)?,
+            mlp: Mlp::new(vb.pp("mlp"), c, cfg.activation, layout)?,
         })
     }
 
@@ -319,7 +319,14 @@ impl VisionTower {
             patch_positions: pos.narrow(0, 1, grid * grid)?,
             pre_ln: layer_norm(w, cfg.layer_norm_eps, vb.pp("pre_layrnorm"))?,
             layers: (0..c.num_hidden_layers)
-                .map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), c, cfg, true))
+                .map(|i| {
+                    EncoderLayer::new(
+                        vb.pp(format!("encoder.layers.{i}")),
+                        c,
+                        cfg,
+                        WeightLayout::InMajor,
+                    )
+                })
                 .collect::<candle_core::Result<_>>()?,
             post_ln: layer_norm(w, cfg.layer_norm_eps, vb.pp("post_layernorm"))?,
             patch: cfg.patch_size,
@@ -381,7 +388,14 @@ impl TextTower {
                 "position_embedding.weight",
             )?,
             layers: (0..c.num_hidden_layers)
-                .map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), c, cfg, false))
+                .map(|i| {
+                    EncoderLayer::new(
+                        vb.pp(format!("encoder.layers.{i}")),
+                        c,
+                        cfg,
+                        WeightLayout::Panels,
+                    )
+                })
                 .collect::<candle_core::Result<_>>()?,
             final_ln: layer_norm(c.hidden_size, cfg.layer_norm_eps, vb.pp("final_layer_norm"))?,
         })
@@ -423,14 +437,14 @@ impl ClipModel {
                 config.vision.hidden_size,
                 p,
                 false,
-                true,
+                WeightLayout::InMajor,
             )?,
             text_projection: FastLinear::new(
                 vb.pp("text_projection"),
                 config.text.hidden_size,
                 p,
                 false,
-                false,
+                WeightLayout::Panels,
             )?,
             logit_scale,
             config: config.clone(),

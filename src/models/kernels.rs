@@ -609,21 +609,37 @@ mod tests {
     }
 
     #[test]
-    fn dot_rows_matches_a_plain_sum() {
-        for k in [5usize, 16, 37, 384] {
+    fn few_rows_matmul_matches_a_plain_sum() {
+        // A partial panel, row groups of 4 plus a remainder, several panels.
+        for (k, n) in [(5usize, 32usize), (37, 70), (384, 130)] {
+            let w: Vec<f32> = (0..k * n)
+                .map(|i| ((i * 7) % 11) as f32 / 11.0 - 0.5)
+                .collect();
+            let panels = super::pack_column_panels(&w, k, n);
+            let pc = super::PANEL_COLUMNS;
+            assert_eq!(panels.len(), n.div_ceil(pc) * k * pc);
             for m in 1..=9 {
                 let xs: Vec<f32> = (0..m * k)
                     .map(|i| ((i * 13) % 17) as f32 / 17.0 - 0.4)
                     .collect();
-                let w: Vec<f32> = (0..k).map(|i| ((i * 7) % 11) as f32 / 11.0 - 0.5).collect();
-                let mut out = vec![f32::NAN; m];
-                super::dot_rows(&xs, k, &w, &mut out);
-                for (r, got) in out.iter().enumerate() {
-                    let want: f32 = (0..k).map(|c| xs[r * k + c] * w[c]).sum();
-                    assert!(
-                        (got - want).abs() < 1e-4,
-                        "k {k} m {m} row {r}: {got} vs {want}"
-                    );
+                for (p, panel) in panels.chunks(k * pc).enumerate() {
+                    let mut out = vec![f32::NAN; m * pc];
+                    super::few_rows_matmul(&xs, k, panel, &mut out);
+                    for r in 0..m {
+                        for j in 0..pc {
+                            let o = p * pc + j;
+                            let want: f32 = if o < n {
+                                (0..k).map(|c| xs[r * k + c] * w[c * n + o]).sum()
+                            } else {
+                                0.0
+                            };
+                            let got = out[r * pc + j];
+                            assert!(
+                                (got - want).abs() < 1e-4,
+                                "k {k} n {n} m {m} row {r} col {o}: {got} vs {want}"
+                            );
+                        }
+                    }
                 }
             }
         }
@@ -658,60 +674,93 @@ fn simd() -> Simd {
     })
 }
 
-/// `out[i] = x_i · w` for the `m` rows `x_i` of `xs` (`[m, k]` row-major): one pass over `w`, which is read
-/// once whatever `m` (for small `m`, where a GEMM's packing costs more than it saves). `out.len() == m`.
-pub fn dot_rows(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
-    debug_assert_eq!(w.len(), k);
-    debug_assert_eq!(xs.len(), k * out.len());
+/// Columns per weight panel of [`few_rows_matmul`]: a tile of 4 rows × 32 columns is 16 eight-lane accumulators
+/// (LLVM keeps 256-bit vectors on these CPUs), all in registers.
+pub const PANEL_COLUMNS: usize = 32;
+
+/// In-major weights `w` (`[k, n]` row-major) as column panels for [`few_rows_matmul`]: panel `p` holds columns
+/// `32 p .. 32 p + 32` as a contiguous `[k, 32]` block (the last one zero-padded), so a panel is streamed front to
+/// back instead of 128 bytes per `n`-wide row.
+pub fn pack_column_panels(w: &[f32], k: usize, n: usize) -> Vec<f32> {
+    assert_eq!(w.len(), k * n, "pack_column_panels: weights are not [k, n]");
+    let panels = n.div_ceil(PANEL_COLUMNS);
+    let mut out = vec![0f32; panels * k * PANEL_COLUMNS];
+    for (p, panel) in out.chunks_mut(k * PANEL_COLUMNS).enumerate() {
+        let (o0, width) = (p * PANEL_COLUMNS, PANEL_COLUMNS.min(n - p * PANEL_COLUMNS));
+        for c in 0..k {
+            panel[c * PANEL_COLUMNS..c * PANEL_COLUMNS + width]
+                .copy_from_slice(&w[c * n + o0..c * n + o0 + width]);
+        }
+    }
+    out
+}
+
+/// `out = xs · panel` for the rows `xs` (`[m, k]` row-major) and one weight panel of [`pack_column_panels`]
+/// (`[k, 32]`): `out` is `[m, 32]` row-major (padded columns come out 0). Weight-streaming: each panel row is
+/// loaded once for up to four input rows, every output lane its own accumulator (no horizontal sums, no dependency
+/// chain per output). Meant for the few rows of a short text.
+pub fn few_rows_matmul(xs: &[f32], k: usize, panel: &[f32], out: &mut [f32]) {
+    let m = xs.len() / k.max(1);
+    assert!(
+        xs.len() == m * k && panel.len() == k * PANEL_COLUMNS && out.len() == m * PANEL_COLUMNS,
+        "few_rows_matmul: shapes do not match"
+    );
     match simd() {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU supports the features, checked by `simd()`.
-        Simd::Avx512 => unsafe { dot_rows_avx512(xs, k, w, out) },
+        Simd::Avx512 => unsafe { few_rows_avx512(xs, m, k, panel, out) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Simd::Avx2Fma => unsafe { dot_rows_avx2(xs, k, w, out) },
-        _ => dot_rows_generic(xs, k, w, out),
-    }
-}
-
-/// The body shared by every SIMD level: 16 independent fused multiply-add lanes per row (the compiler
-/// vectorises it for the features of the function it is inlined into).
-#[inline(always)]
-fn dot_rows_body(xs: &[f32], k: usize, w: &[f32], out: &mut [f32], fused: bool) {
-    let full = k / 16 * 16;
-    for (i, o) in out.iter_mut().enumerate() {
-        let x = &xs[i * k..(i + 1) * k];
-        let mut acc = [0f32; 16];
-        for c in (0..full).step_by(16) {
-            let (xc, wc) = (&x[c..c + 16], &w[c..c + 16]);
-            for l in 0..16 {
-                acc[l] = if fused {
-                    xc[l].mul_add(wc[l], acc[l])
-                } else {
-                    acc[l] + xc[l] * wc[l]
-                };
-            }
-        }
-        let mut s: f32 = acc.iter().sum();
-        for c in full..k {
-            s += x[c] * w[c];
-        }
-        *o = s;
+        Simd::Avx2Fma => unsafe { few_rows_avx2(xs, m, k, panel, out) },
+        _ => few_rows_body(xs, m, k, panel, out, false),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn dot_rows_avx512(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
-    dot_rows_body(xs, k, w, out, true)
+unsafe fn few_rows_avx512(xs: &[f32], m: usize, k: usize, panel: &[f32], out: &mut [f32]) {
+    few_rows_body(xs, m, k, panel, out, true)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn dot_rows_avx2(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
-    dot_rows_body(xs, k, w, out, true)
+unsafe fn few_rows_avx2(xs: &[f32], m: usize, k: usize, panel: &[f32], out: &mut [f32]) {
+    few_rows_body(xs, m, k, panel, out, true)
 }
 
-fn dot_rows_generic(xs: &[f32], k: usize, w: &[f32], out: &mut [f32]) {
-    dot_rows_body(xs, k, w, out, false)
+/// Row groups of 4 (then the rest).
+#[inline(always)]
+fn few_rows_body(xs: &[f32], m: usize, k: usize, panel: &[f32], out: &mut [f32], fused: bool) {
+    for r0 in (0..m).step_by(4) {
+        let rows = (m - r0).min(4);
+        let x = &xs[r0 * k..(r0 + rows) * k];
+        let dst = &mut out[r0 * PANEL_COLUMNS..(r0 + rows) * PANEL_COLUMNS];
+        match rows {
+            4 => few_rows_tile::<4>(x, k, panel, dst, fused),
+            3 => few_rows_tile::<3>(x, k, panel, dst, fused),
+            2 => few_rows_tile::<2>(x, k, panel, dst, fused),
+            _ => few_rows_tile::<1>(x, k, panel, dst, fused),
+        }
+    }
+}
+
+/// One `R × 32` tile: `dst[r] = x_r · panel`.
+#[inline(always)]
+fn few_rows_tile<const R: usize>(x: &[f32], k: usize, panel: &[f32], dst: &mut [f32], fused: bool) {
+    let mut acc = [[0f32; PANEL_COLUMNS]; R];
+    for (c, wc) in panel.chunks_exact(PANEL_COLUMNS).enumerate().take(k) {
+        for (r, a) in acc.iter_mut().enumerate() {
+            let xv = x[r * k + c];
+            for l in 0..PANEL_COLUMNS {
+                a[l] = if fused {
+                    xv.mul_add(wc[l], a[l])
+                } else {
+                    a[l] + xv * wc[l]
+                };
+            }
+        }
+    }
+    for (a, d) in acc.iter().zip(dst.chunks_exact_mut(PANEL_COLUMNS)) {
+        d.copy_from_slice(a);
+    }
 }

@@ -5,19 +5,26 @@ use candle_nn::VarBuilder;
 
 use super::clip::ClipActivation;
 
-/// Rows up to which [`FastLinear`] streams the weights with dot products instead of a GEMM: a GEMM packs the
-/// whole weight matrix per call, which dominates for a few text tokens.
-const DOT_PATH_MAX_ROWS: usize = 8;
+/// How a [`FastLinear`] keeps its weights, chosen by the model for its typical row counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum WeightLayout {
+    /// `[in, out]`: the GEMM reads the rhs row by row, which packs faster (measured: ViT-B/32 batch 8,
+    /// 66 → 53 ms per image).
+    InMajor,
+    /// `[in, out]` cut into contiguous 32-column panels ([`super::kernels::pack_column_panels`]): register
+    /// tiles of 4 rows stream each panel once ([`super::kernels::few_rows_matmul`]), whatever the row count.
+    /// For text towers, whose inputs are a few tokens: a short MiniLM phrase 3.9 ms against 4.8 ms with
+    /// per-output dot products over `[out, in]` rows (`cargo bench --bench minilm`, 2 cores).
+    Panels,
+}
 
-/// A linear layer `y = x Wᵀ + b` on the project's SIMD GEMM, over all leading dimensions at once (one large
-/// product instead of one per batch element), with a weight-streaming path for a few rows.
+/// A linear layer `y = x Wᵀ + b` on the project's SIMD kernels, over all leading dimensions at once (one large
+/// product instead of one per batch element): a GEMM or weight-streaming panels, by [`WeightLayout`].
 #[derive(Debug, Clone)]
 pub(crate) struct FastLinear {
-    /// `[out, in]` row-major (as stored), or `[in, out]` when `in_major`.
+    /// In `layout`'s order.
     weight: Vec<f32>,
-    /// Weights kept `[in, out]`: the GEMM then reads the rhs row by row, which packs faster (measured: ViT-B/32
-    /// batch 8, 66 → 53 ms per image). The text tower keeps `[out, in]` for its one-pass dot path.
-    in_major: bool,
+    layout: WeightLayout,
     bias: Option<Vec<f32>>,
     in_dim: usize,
     out_dim: usize,
@@ -29,11 +36,17 @@ impl FastLinear {
         in_dim: usize,
         out_dim: usize,
         bias: bool,
-        in_major: bool,
+        layout: WeightLayout,
     ) -> candle_core::Result<Self> {
         let w = vb.get((out_dim, in_dim), "weight")?;
-        let w = if in_major { w.t()?.contiguous()? } else { w };
-        let weight = w.flatten_all()?.to_vec1::<f32>()?;
+        let weight = match layout {
+            WeightLayout::InMajor => w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?,
+            WeightLayout::Panels => super::kernels::pack_column_panels(
+                &w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?,
+                in_dim,
+                out_dim,
+            ),
+        };
         let bias = if bias {
             Some(vb.get(out_dim, "bias")?.to_vec1::<f32>()?)
         } else {
@@ -41,7 +54,7 @@ impl FastLinear {
         };
         Ok(FastLinear {
             weight,
-            in_major,
+            layout,
             bias,
             in_dim,
             out_dim,
@@ -55,18 +68,43 @@ impl FastLinear {
             .first()
             .ok_or_else(|| candle_core::Error::Msg("no layers to stack".into()))?;
         if parts.iter().any(|p| {
-            p.in_major || p.in_dim != first.in_dim || p.bias.is_some() != first.bias.is_some()
+            p.layout != first.layout
+                || p.in_dim != first.in_dim
+                || p.bias.is_some() != first.bias.is_some()
         }) {
             candle_core::bail!(
-                "stacked layers need the same input size, [out, in] weights and bias presence"
+                "stacked layers need the same input size, weight layout and bias presence"
             );
         }
-        Ok(FastLinear {
-            weight: parts
+        let weight = match first.layout {
+            // [in, out] each: the parts' columns side by side, input row by input row.
+            WeightLayout::InMajor => (0..first.in_dim)
+                .flat_map(|c| {
+                    parts
+                        .iter()
+                        .flat_map(move |p| p.weight[c * p.out_dim..(c + 1) * p.out_dim].iter())
+                })
+                .copied()
+                .collect(),
+            // Panels of each part after another: only whole panels stack.
+            WeightLayout::Panels
+                if parts[..parts.len() - 1]
+                    .iter()
+                    .any(|p| !p.out_dim.is_multiple_of(super::kernels::PANEL_COLUMNS)) =>
+            {
+                candle_core::bail!(
+                    "stacked panel layers need output sizes that are multiples of {}",
+                    super::kernels::PANEL_COLUMNS
+                )
+            }
+            WeightLayout::Panels => parts
                 .iter()
                 .flat_map(|p| p.weight.iter().copied())
                 .collect(),
-            in_major: false,
+        };
+        Ok(FastLinear {
+            weight,
+            layout: first.layout,
             bias: first.bias.as_ref().map(|_| {
                 parts
                     .iter()
@@ -97,25 +135,40 @@ impl FastLinear {
         let xs = x.flatten_all()?.to_vec1::<f32>()?;
         let m = xs.len() / k;
         let mut out = vec![0f32; m * n];
-        if m <= DOT_PATH_MAX_ROWS && !self.in_major {
-            // out[i, o] = x[i] · W[o]: read each weight row once, all rows of x at a time.
-            // Bias and activation are applied in the same task, so a layer costs one parallel pass.
-            let mut out_t = vec![0f32; n * m];
+        if self.layout == WeightLayout::Panels {
+            // Register tiles over groups of panels; bias and activation in the same task.
+            let pc = super::kernels::PANEL_COLUMNS;
+            // One equal share of the panels per thread (3 tasks of 4 on 2 threads measured slower).
+            let per_task = n.div_ceil(pc).div_ceil(rayon::current_num_threads()).max(1);
             let bias = self.bias.as_deref();
-            out_t
-                .par_chunks_mut(m * 64)
+            let blocks: Vec<(usize, Vec<f32>)> = self
+                .weight
+                .par_chunks(k * pc * per_task)
                 .enumerate()
-                .for_each(|(ci, block)| {
-                    for (j, dst) in block.chunks_mut(m).enumerate() {
-                        let o = ci * 64 + j;
-                        super::kernels::dot_rows(&xs, k, &self.weight[o * k..(o + 1) * k], dst);
-                        let b = bias.map_or(0.0, |b| b[o]);
-                        dst.iter_mut().for_each(|v| *v = activate(*v + b, act));
+                .map(|(task, panels)| {
+                    let mut tiles = Vec::with_capacity(per_task * m * pc);
+                    let mut tile = vec![0f32; m * pc];
+                    for (j, panel) in panels.chunks_exact(k * pc).enumerate() {
+                        let o0 = (task * per_task + j) * pc;
+                        super::kernels::few_rows_matmul(&xs, k, panel, &mut tile);
+                        for row in tile.chunks_mut(pc) {
+                            for (l, v) in row.iter_mut().enumerate().take(n.saturating_sub(o0)) {
+                                *v = activate(*v + bias.map_or(0.0, |b| b[o0 + l]), act);
+                            }
+                        }
+                        tiles.extend_from_slice(&tile);
                     }
-                });
-            for i in 0..m {
-                for o in 0..n {
-                    out[i * n + o] = out_t[o * m + i];
+                    (task * per_task * pc, tiles)
+                })
+                .collect();
+            for (o0, tiles) in blocks {
+                for (j, tile) in tiles.chunks_exact(m * pc).enumerate() {
+                    let start = o0 + j * pc;
+                    let width = pc.min(n - start);
+                    for i in 0..m {
+                        out[i * n + start..i * n + start + width]
+                            .copy_from_slice(&tile[i * pc..i * pc + width]);
+                    }
                 }
             }
         } else {
@@ -126,8 +179,8 @@ impl FastLinear {
                 &xs,
                 k,
                 &self.weight,
-                if self.in_major { n } else { 1 },
-                if self.in_major { 1 } else { k },
+                n,
+                1,
                 &mut out,
                 false,
                 rayon::current_num_threads(),
@@ -157,8 +210,9 @@ fn activate(y: f32, act: Option<ClipActivation>) -> f32 {
 }
 
 /// The error function, |error| < 1.2e-7 (Numerical Recipes' Chebyshev fit of erfc), for exact-GELU models.
+/// In `f32` (an `f64` exponential cost a tenth of a MiniLM phrase's time); the unit test holds it to 1e-6.
 fn erf(x: f32) -> f32 {
-    let z = x.abs() as f64;
+    let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
     let r = t
         * (-z * z - 1.265_512_23
@@ -171,7 +225,7 @@ fn erf(x: f32) -> f32 {
                                     + t * (1.488_515_87
                                         + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
             .exp();
-    let v = (1.0 - r) as f32;
+    let v = 1.0 - r;
     if x >= 0.0 {
         v
     } else {
@@ -181,6 +235,90 @@ fn erf(x: f32) -> f32 {
 
 #[cfg(test)]
 mod tests {
+    use super::{FastLinear, WeightLayout};
+    use crate::models::clip::ClipActivation;
+    use candle_core::{Device, Tensor};
+    use candle_nn::VarBuilder;
+
+    fn layer(out: usize, inp: usize, seed: usize, layout: WeightLayout) -> FastLinear {
+        let w: Vec<f32> = (0..out * inp)
+            .map(|i| (((i + seed) * 7919) % 23) as f32 / 23.0 - 0.5)
+            .collect();
+        let b: Vec<f32> = (0..out).map(|i| (i % 5) as f32 * 0.1 - 0.2).collect();
+        let dev = Device::Cpu;
+        let tensors = std::collections::HashMap::from([
+            (
+                "weight".to_string(),
+                Tensor::from_vec(w, (out, inp), &dev).unwrap(),
+            ),
+            ("bias".to_string(), Tensor::from_vec(b, out, &dev).unwrap()),
+        ]);
+        let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, &dev);
+        FastLinear::new(vb, inp, out, true, layout).unwrap()
+    }
+
+    #[test]
+    fn panels_match_the_gemm_layout_and_stack() {
+        // 70 outputs: two full panels and a padded one; rows from one token to more than a register tile.
+        let (inp, out) = (37, 70);
+        let gemm = layer(out, inp, 1, WeightLayout::InMajor);
+        let panels = layer(out, inp, 1, WeightLayout::Panels);
+        for rows in [1usize, 3, 6, 9, 20] {
+            let x: Vec<f32> = (0..rows * inp)
+                .map(|i| ((i * 31) % 13) as f32 / 13.0 - 0.3)
+                .collect();
+            let x = Tensor::from_vec(x, (rows, inp), &Device::Cpu).unwrap();
+            for act in [None, Some(ClipActivation::Gelu)] {
+                let a: Vec<f32> = gemm
+                    .forward_act(&x, act)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                let b: Vec<f32> = panels
+                    .forward_act(&x, act)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                assert_eq!(a.len(), rows * out);
+                let diff = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0f32, f32::max);
+                assert!(diff < 1e-5, "{rows} rows, {act:?}: {diff}");
+            }
+        }
+        // Stacked panel layers = the parts side by side; a part with a partial panel cannot stack.
+        let parts = [
+            layer(64, inp, 2, WeightLayout::Panels),
+            layer(32, inp, 3, WeightLayout::Panels),
+        ];
+        let stacked = FastLinear::stacked(&parts).unwrap();
+        let x = Tensor::from_vec(
+            (0..2 * inp).map(|i| i as f32 / 50.0).collect(),
+            (2, inp),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let joined = Tensor::cat(
+            &[parts[0].forward(&x).unwrap(), parts[1].forward(&x).unwrap()],
+            1,
+        )
+        .unwrap();
+        let diff = (stacked.forward(&x).unwrap() - joined)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap();
+        assert!(diff.to_scalar::<f32>().unwrap() < 1e-6);
+        assert!(FastLinear::stacked(&[panels.clone(), panels]).is_err());
+    }
+
     #[test]
     fn erf_matches_known_values() {
         for (x, want) in [

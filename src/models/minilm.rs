@@ -13,7 +13,7 @@ use serde::Deserialize;
 use crate::error::{Error, Result};
 
 use super::clip::ClipActivation;
-use super::linear::FastLinear;
+use super::linear::{FastLinear, WeightLayout};
 
 /// sentence-transformers' `max_seq_length` for all-MiniLM-L6-v2: longer texts are truncated.
 pub const MINILM_MAX_TOKENS: usize = 256;
@@ -84,7 +84,7 @@ impl BertLayer {
     fn new(vb: VarBuilder, c: &MiniLmConfig) -> candle_core::Result<Self> {
         let (h, i) = (c.hidden_size, c.intermediate_size);
         let att = vb.pp("attention");
-        let lin = |vb: VarBuilder, a, b| FastLinear::new(vb, a, b, true, false);
+        let lin = |vb: VarBuilder, a, b| FastLinear::new(vb, a, b, true, WeightLayout::Panels);
         Ok(BertLayer {
             qkv: FastLinear::stacked(&[
                 lin(att.pp("self.query"), h, h)?,
