@@ -211,6 +211,7 @@ fn activate(y: f32, act: Option<ClipActivation>) -> f32 {
 
 /// The error function, |error| < 1.2e-7 (Numerical Recipes' Chebyshev fit of erfc), for exact-GELU models.
 /// In `f32` (an `f64` exponential cost a tenth of a MiniLM phrase's time); the unit test holds it to 1e-6.
+#[allow(clippy::excessive_precision)] // the published coefficients, as printed
 fn erf(x: f32) -> f32 {
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
