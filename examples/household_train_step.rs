@@ -1,7 +1,8 @@
 //! Times one training step (forward, loss, backward, AdamW update) of the household VL image tower with
 //! candle's autograd — the measurement the burn-vs-candle training decision of issue 5 needs.
 //!
-//! `cargo run --release --example household_train_step -- [BATCH]`
+//! `cargo run --release --example household_train_step -- [BATCH] [CONFIG_JSON]` (default: the shipped
+//! architecture)
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -14,7 +15,10 @@ fn main() -> anyhow::Result<()> {
         .transpose()?
         .unwrap_or(16);
     let dev = Device::Cpu;
-    let cfg = HouseholdVlConfig::default();
+    let cfg = match std::env::args().nth(2) {
+        Some(path) => HouseholdVlConfig::from_json_file(std::path::Path::new(&path))?,
+        None => HouseholdVlConfig::default(),
+    };
     let vm = VarMap::new();
     let tower = HouseholdImageTower::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), &cfg)?;
     let mut opt = AdamW::new(

@@ -432,6 +432,10 @@ enum Command {
         /// Evaluate the weights at --output instead of training them.
         #[arg(long)]
         evaluate_only: bool,
+        /// The tower's architecture (a household VL `config.json`); default: the shipped architecture when
+        /// training, the `config.json` beside --output when evaluating. Training writes it beside --output.
+        #[arg(long)]
+        model_config: Option<PathBuf>,
         /// MiniLM folder.
         #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
         minilm: PathBuf,
@@ -691,6 +695,7 @@ fn run(command: Command) -> Result<()> {
             eval_split,
             eval_views,
             evaluate_only,
+            model_config,
             minilm,
             assets,
         } => {
@@ -699,7 +704,15 @@ fn run(command: Command) -> Result<()> {
             let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
             let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
             let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
-            let model = lernr::models::household_vl::HouseholdVlConfig::default();
+            use lernr::models::household_vl::HouseholdVlConfig;
+            let config_path = output.with_file_name("config.json");
+            let model = match &model_config {
+                Some(path) => HouseholdVlConfig::from_json_file(path)?,
+                None if evaluate_only && config_path.is_file() => {
+                    HouseholdVlConfig::from_json_file(&config_path)?
+                }
+                None => HouseholdVlConfig::default(),
+            };
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;
             let t0 = std::time::Instant::now();
@@ -727,7 +740,7 @@ fn run(command: Command) -> Result<()> {
                 let tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
                     .with_context(|| {
                         format!(
-                            "{} is not an image tower of the default config",
+                            "{} is not an image tower of the configured architecture",
                             output.display()
                         )
                     })?;
@@ -753,6 +766,12 @@ fn run(command: Command) -> Result<()> {
                     learning_rate: lr,
                     background_swap,
                 };
+                if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("cannot create {}", dir.display()))?;
+                }
+                std::fs::write(&config_path, serde_json::to_string_pretty(&model)? + "\n")
+                    .with_context(|| format!("cannot write {}", config_path.display()))?;
                 let steps = planned_steps(&train_frames, &train_crops, &cfg);
                 let bar = progress(steps as u64, "training");
                 let t1 = std::time::Instant::now();

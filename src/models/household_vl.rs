@@ -42,6 +42,11 @@ pub struct HouseholdVlConfig {
     pub embed_dim: usize,
     pub pixel_mean: [f32; 3],
     pub pixel_std: [f32; 3],
+    /// Adds a linear map of the frame's mean feature (the global pooling's input) to every patch embedding
+    /// (`context_proj`, no bias): each patch knows the whole view, e.g. which room it is in. Absent in older
+    /// config files: off.
+    #[serde(default)]
+    pub global_context: bool,
 }
 
 impl Default for HouseholdVlConfig {
@@ -53,6 +58,7 @@ impl Default for HouseholdVlConfig {
             embed_dim: 384,
             pixel_mean: [0.5, 0.5, 0.5],
             pixel_std: [0.25, 0.25, 0.25],
+            global_context: false,
         }
     }
 }
@@ -71,10 +77,12 @@ pub struct HouseholdImageTower {
     convs: Vec<Conv2d>,
     patch_proj: Conv2d,
     global_proj: Linear,
+    context_proj: Option<Linear>,
 }
 
 impl HouseholdImageTower {
-    /// Tensors: `conv{i}.weight/bias`, `patch_proj.weight/bias` (1 × 1), `global_proj.weight/bias`.
+    /// Tensors: `conv{i}.weight/bias`, `patch_proj.weight/bias` (1 × 1), `global_proj.weight/bias`, and with
+    /// [`HouseholdVlConfig::global_context`] `context_proj.weight`.
     pub fn new(vb: VarBuilder, config: &HouseholdVlConfig) -> candle_core::Result<Self> {
         if config.channels.len() != config.strides.len() || config.channels.is_empty() {
             candle_core::bail!(
@@ -101,6 +109,15 @@ impl HouseholdImageTower {
                 vb.pp("patch_proj"),
             )?,
             global_proj: linear(in_ch, config.embed_dim, vb.pp("global_proj"))?,
+            context_proj: if config.global_context {
+                Some(candle_nn::linear_no_bias(
+                    in_ch,
+                    config.embed_dim,
+                    vb.pp("context_proj"),
+                )?)
+            } else {
+                None
+            },
             convs,
             config: config.clone(),
         })
@@ -113,8 +130,12 @@ impl HouseholdImageTower {
         for conv in &self.convs {
             x = conv.forward(&x)?.relu()?;
         }
-        let patches = self.patch_proj.forward(&x)?;
+        let mut patches = self.patch_proj.forward(&x)?;
         let pooled = x.mean(D::Minus1)?.mean(D::Minus1)?;
+        if let Some(context) = &self.context_proj {
+            patches =
+                patches.broadcast_add(&context.forward(&pooled)?.unsqueeze(2)?.unsqueeze(3)?)?;
+        }
         let global = self.global_proj.forward(&pooled)?;
         Ok((patches, global))
     }
@@ -141,6 +162,8 @@ struct FastTower {
     /// `[embed, channels]` row-major.
     global_weight: Vec<f32>,
     global_bias: Vec<f32>,
+    /// `[embed, channels]` row-major, with [`HouseholdVlConfig::global_context`].
+    context_weight: Option<Vec<f32>>,
 }
 
 impl FastTower {
@@ -168,6 +191,11 @@ impl FastTower {
             patch_bias: bias(tower.patch_proj.bias(), e)?,
             global_weight: flat(tower.global_proj.weight())?,
             global_bias: bias(tower.global_proj.bias(), e)?,
+            context_weight: tower
+                .context_proj
+                .as_ref()
+                .map(|l| flat(l.weight()))
+                .transpose()?,
         })
     }
 
@@ -212,21 +240,35 @@ impl FastTower {
             false,
             threads,
         );
-        let mut patches = vec![0f32; n * e];
-        for (k, row) in by_embed.chunks(n).enumerate() {
-            for (p, v) in row.iter().enumerate() {
-                patches[p * e + k] = v + self.patch_bias[k];
-            }
-        }
         let pooled: Vec<f32> = x
             .chunks(n)
             .map(|p| p.iter().sum::<f32>() / n as f32)
             .collect();
-        let global = self
-            .global_weight
-            .chunks(c)
-            .zip(&self.global_bias)
-            .map(|(row, b)| row.iter().zip(&pooled).map(|(w, v)| w * v).sum::<f32>() + b)
+        let project = |weight: &[f32], k: usize| -> f32 {
+            weight[k * c..(k + 1) * c]
+                .iter()
+                .zip(&pooled)
+                .map(|(w, v)| w * v)
+                .sum()
+        };
+        // Per embedding channel: the patch bias plus, with global context, the frame's context term.
+        let offset: Vec<f32> = (0..e)
+            .map(|k| {
+                self.patch_bias[k]
+                    + self
+                        .context_weight
+                        .as_deref()
+                        .map_or(0.0, |w| project(w, k))
+            })
+            .collect();
+        let mut patches = vec![0f32; n * e];
+        for (k, row) in by_embed.chunks(n).enumerate() {
+            for (p, v) in row.iter().enumerate() {
+                patches[p * e + k] = v + offset[k];
+            }
+        }
+        let global = (0..e)
+            .map(|k| project(&self.global_weight, k) + self.global_bias[k])
             .collect();
         (patches, global)
     }
@@ -445,11 +487,23 @@ mod tests {
     #[test]
     fn fast_inference_matches_the_training_forward_pass() {
         // Random (Kaiming-initialised) weights, a non-trivial frame: the SIMD path and candle's autograd-ready
-        // forward pass compute the same patch and global embeddings.
-        let cfg = HouseholdVlConfig::default();
+        // forward pass compute the same patch and global embeddings — for the shipped architecture and for a
+        // deeper one with global context.
+        let deeper = HouseholdVlConfig {
+            channels: vec![16, 24, 32, 40, 48, 48],
+            strides: vec![2, 2, 2, 2, 1, 1],
+            global_context: true,
+            ..HouseholdVlConfig::default()
+        };
+        for cfg in [HouseholdVlConfig::default(), deeper] {
+            check_fast_tower(&cfg);
+        }
+    }
+
+    fn check_fast_tower(cfg: &HouseholdVlConfig) {
         let vm = candle_nn::VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
-        let tower = HouseholdImageTower::new(vb, &cfg).unwrap();
+        let tower = HouseholdImageTower::new(vb, cfg).unwrap();
         // Non-zero biases too (the initialiser may leave them at zero).
         for (name, var) in vm.data().lock().unwrap().iter() {
             if name.ends_with("bias") {
@@ -478,7 +532,7 @@ mod tests {
         let want_global: Vec<f32> = global.flatten_all().unwrap().to_vec1().unwrap();
         let fast = FastTower::new(&tower).unwrap();
         for threads in [1, 2] {
-            let (got_patches, got_global) = fast.forward_frame(&cfg, &rgb, threads);
+            let (got_patches, got_global) = fast.forward_frame(cfg, &rgb, threads);
             assert_eq!(got_patches.len(), g * g * e);
             let scale = want_patches.iter().fold(0f32, |m, v| m.max(v.abs()));
             let err = got_patches
