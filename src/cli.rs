@@ -410,7 +410,7 @@ enum Command {
         lr: f64,
         /// Probability that an object crop's background is replaced by a random training frame (0: the shipped
         /// recipe; 0.5 measured worse, see the model card).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = probability)]
         background_swap: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
@@ -448,6 +448,19 @@ enum Command {
         #[arg(long)]
         assets: Option<PathBuf>,
     },
+}
+
+/// A probability in [0, 1] (clap value parser).
+#[cfg(feature = "train")]
+fn probability(s: &str) -> std::result::Result<f64, String> {
+    let p: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("{p} is not a probability in [0, 1]"))
+    }
 }
 
 /// Entry point: runs the command and reports errors with their causes.

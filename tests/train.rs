@@ -22,6 +22,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         channels: vec![8, 16, 16, 16],
         strides: vec![2, 2, 2, 1],
         embed_dim: 32,
+        global_context: true,
         ..HouseholdVlConfig::default()
     };
     let data = DataConfig {
@@ -107,4 +108,29 @@ fn short_training_lowers_the_loss_and_round_trips() {
         diff == 0.0 && gdiff == 0.0,
         "training and inference towers differ: {diff} {gdiff}"
     );
+}
+
+#[test]
+fn train_vl_rejects_a_background_swap_outside_0_1() {
+    for bad in ["1.5", "-0.1", "half"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+            .args([
+                "train-vl",
+                "-o",
+                "unused.safetensors",
+                &format!("--background-swap={bad}"),
+            ])
+            .output()
+            .expect("run lernr");
+        assert!(
+            !out.status.success(),
+            "--background-swap {bad} was accepted"
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("--background-swap")
+                && (err.contains("probability") || err.contains("number")),
+            "unclear error for {bad}: {err}"
+        );
+    }
 }
