@@ -432,6 +432,11 @@ enum Command {
         /// Evaluate the weights at --output instead of training them.
         #[arg(long)]
         evaluate_only: bool,
+        /// After every epoch: evaluate on the evaluation scenes (printed) and keep that epoch's weights as
+        /// `OUTPUT.epochK.safetensors` (learning curves; `--evaluate-only` on a kept file scores it on other
+        /// scenes).
+        #[arg(long)]
+        epoch_evals: bool,
         /// The tower's architecture (a household VL `config.json`); default: the shipped architecture when
         /// training, the `config.json` beside --output when evaluating. Training writes it beside --output.
         #[arg(long)]
@@ -708,6 +713,7 @@ fn run(command: Command) -> Result<()> {
             eval_split,
             eval_views,
             evaluate_only,
+            epoch_evals,
             model_config,
             minilm,
             assets,
@@ -807,6 +813,26 @@ fn run(command: Command) -> Result<()> {
                     &|epoch, vars| {
                         save(vars, &output)?;
                         eprintln!("epoch {epoch} done, saved {}", output.display());
+                        if epoch_evals {
+                            let kept = output.with_extension(format!("epoch{epoch}.safetensors"));
+                            save(vars, &kept)?;
+                            let vb = candle_nn::VarBuilder::from_varmap(
+                                vars,
+                                candle_core::DType::F32,
+                                &device,
+                            );
+                            let tower =
+                                lernr::models::household_vl::HouseholdImageTower::new(vb, &model)?;
+                            let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
+                            println!(
+                                "epoch {epoch} eval: crop top-1 {:.3}, patch accuracy {:.3} (object patches \
+                                 {:.3}); weights kept as {}",
+                                acc.crop_top1,
+                                acc.patch,
+                                acc.object_patch,
+                                kept.display()
+                            );
+                        }
                         Ok(())
                     },
                 )?;
