@@ -270,20 +270,11 @@ mod tests {
                 .collect();
             let x = Tensor::from_vec(x, (rows, inp), &Device::Cpu).unwrap();
             for act in [None, Some(ClipActivation::Gelu)] {
-                let a: Vec<f32> = gemm
-                    .forward_act(&x, act)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1()
-                    .unwrap();
-                let b: Vec<f32> = panels
-                    .forward_act(&x, act)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1()
-                    .unwrap();
+                let run = |l: &FastLinear| -> Vec<f32> {
+                    let y = l.forward_act(&x, act).unwrap();
+                    y.flatten_all().unwrap().to_vec1().unwrap()
+                };
+                let (a, b) = (run(&gemm), run(&panels));
                 assert_eq!(a.len(), rows * out);
                 let diff = a
                     .iter()
