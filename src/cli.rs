@@ -408,6 +408,9 @@ enum Command {
         batch: usize,
         #[arg(long, default_value_t = 2e-3)]
         lr: f64,
+        /// AdamW's decoupled weight decay.
+        #[arg(long, default_value_t = 1e-4)]
+        weight_decay: f64,
         /// Probability that an object crop's background is replaced by a random training frame (0: the shipped
         /// recipe; 0.5 measured worse, see the model card).
         #[arg(long, default_value_t = 0.0, value_parser = probability)]
@@ -706,6 +709,7 @@ fn run(command: Command) -> Result<()> {
             epochs,
             batch,
             lr,
+            weight_decay,
             background_swap,
             eval_scenes,
             eval_frames: eval_walk_frames,
@@ -783,6 +787,7 @@ fn run(command: Command) -> Result<()> {
                     epochs,
                     batch,
                     learning_rate: lr,
+                    weight_decay,
                     background_swap,
                 };
                 if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -64,6 +64,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         epochs: 6,
         batch: 8,
         learning_rate: 3e-3,
+        weight_decay: 1e-4,
         background_swap: 0.5,
     };
     let epochs_done = std::sync::Mutex::new(0);

@@ -267,6 +267,8 @@ pub struct TrainConfig {
     pub epochs: usize,
     pub batch: usize,
     pub learning_rate: f64,
+    /// AdamW's decoupled weight decay (the shipped recipe: 1e-4).
+    pub weight_decay: f64,
     /// Probability that a crop's background (every pixel outside its object mask) is replaced by a random
     /// training frame: the class must then be told from the object, not from the room around it.
     pub background_swap: f64,
@@ -360,7 +362,7 @@ pub fn train(
         vm.all_vars(),
         ParamsAdamW {
             lr: cfg.learning_rate,
-            weight_decay: 1e-4,
+            weight_decay: cfg.weight_decay,
             ..Default::default()
         },
     )?;
