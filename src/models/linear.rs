@@ -13,8 +13,8 @@ pub(crate) enum WeightLayout {
     InMajor,
     /// `[in, out]` cut into contiguous 32-column panels ([`super::kernels::pack_column_panels`]): register
     /// tiles of 4 rows stream each panel once ([`super::kernels::few_rows_matmul`]), whatever the row count.
-    /// For text towers, whose inputs are a few tokens: a short MiniLM phrase 3.9 ms against 4.8 ms with
-    /// per-output dot products over `[out, in]` rows (`cargo bench --bench minilm`, 2 cores).
+    /// For text towers, whose inputs are a few tokens: a short MiniLM phrase's forward pass 3.7 ms against
+    /// 4.8 ms with per-output dot products over `[out, in]` rows (`cargo bench --bench minilm`, 2 cores).
     Panels,
 }
 
@@ -61,47 +61,35 @@ impl FastLinear {
         })
     }
 
-    /// One layer computing several `[out, in]` layers on the same input at once (their outputs side by side),
+    /// One layer computing several panel layers on the same input at once (their outputs side by side),
     /// e.g. attention's query, key and value: one pass over the input instead of three.
     pub(crate) fn stacked(parts: &[FastLinear]) -> candle_core::Result<Self> {
         let first = parts
             .first()
             .ok_or_else(|| candle_core::Error::Msg("no layers to stack".into()))?;
+        // Panels of each part after another (only whole panels stack): one pass over the input for all parts.
         if parts.iter().any(|p| {
-            p.layout != first.layout
+            p.layout != WeightLayout::Panels
                 || p.in_dim != first.in_dim
                 || p.bias.is_some() != first.bias.is_some()
         }) {
             candle_core::bail!(
-                "stacked layers need the same input size, weight layout and bias presence"
+                "stacked layers need panel weights, the same input size and bias presence"
             );
         }
-        let weight = match first.layout {
-            // [in, out] each: the parts' columns side by side, input row by input row.
-            WeightLayout::InMajor => (0..first.in_dim)
-                .flat_map(|c| {
-                    parts
-                        .iter()
-                        .flat_map(move |p| p.weight[c * p.out_dim..(c + 1) * p.out_dim].iter())
-                })
-                .copied()
-                .collect(),
-            // Panels of each part after another: only whole panels stack.
-            WeightLayout::Panels
-                if parts[..parts.len() - 1]
-                    .iter()
-                    .any(|p| !p.out_dim.is_multiple_of(super::kernels::PANEL_COLUMNS)) =>
-            {
-                candle_core::bail!(
-                    "stacked panel layers need output sizes that are multiples of {}",
-                    super::kernels::PANEL_COLUMNS
-                )
-            }
-            WeightLayout::Panels => parts
-                .iter()
-                .flat_map(|p| p.weight.iter().copied())
-                .collect(),
-        };
+        if parts[..parts.len() - 1]
+            .iter()
+            .any(|p| !p.out_dim.is_multiple_of(super::kernels::PANEL_COLUMNS))
+        {
+            candle_core::bail!(
+                "stacked panel layers need output sizes that are multiples of {}",
+                super::kernels::PANEL_COLUMNS
+            );
+        }
+        let weight = parts
+            .iter()
+            .flat_map(|p| p.weight.iter().copied())
+            .collect();
         Ok(FastLinear {
             weight,
             layout: first.layout,
