@@ -43,7 +43,7 @@ fn main() -> anyhow::Result<()> {
     let mut times = Vec::new();
     for step in 0..6 {
         let t0 = std::time::Instant::now();
-        let (patches, _) = tower.forward(&x)?;
+        let (patches, _) = tower.forward_t(&x, true)?;
         let p = patches
             .permute((0, 2, 3, 1))?
             .reshape((batch * g * g, cfg.embed_dim))?;

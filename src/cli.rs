@@ -408,8 +408,8 @@ enum Command {
         batch: usize,
         #[arg(long, default_value_t = 2e-3)]
         lr: f64,
-        /// AdamW's decoupled weight decay.
-        #[arg(long, default_value_t = 1e-4)]
+        /// AdamW's decoupled weight decay (0.05: the shipped recipe).
+        #[arg(long, default_value_t = 0.05)]
         weight_decay: f64,
         /// Probability that an object crop's background is replaced by a random training frame (0: the shipped
         /// recipe; 0.5 measured worse, see the model card).
@@ -432,6 +432,10 @@ enum Command {
         /// top of the walk frames.
         #[arg(long, default_value_t = 0)]
         eval_views: usize,
+        /// Render new training apartments for every epoch after the first (same count, walks and views;
+        /// layout seeds `train_scene_seed`) instead of showing the first epoch's images again.
+        #[arg(long)]
+        fresh_scenes: bool,
         /// Evaluate the weights at --output instead of training them.
         #[arg(long)]
         evaluate_only: bool,
@@ -716,6 +720,7 @@ fn run(command: Command) -> Result<()> {
             eval_seed,
             eval_split,
             eval_views,
+            fresh_scenes,
             evaluate_only,
             epoch_evals,
             model_config,
@@ -771,9 +776,27 @@ fn run(command: Command) -> Result<()> {
             } else {
                 let (train_frames, train_crops) = collect_samples(
                     &library,
-                    &data(Split::Train, 1000, scenes, frames, views),
+                    &data(Split::Train, train_scene_seed(0, 0), scenes, frames, views),
                     &model,
                 )?;
+                let epoch_data = |epoch: usize| {
+                    let t = std::time::Instant::now();
+                    let first = train_scene_seed(epoch, 0);
+                    let samples = collect_samples(
+                        &library,
+                        &data(Split::Train, first, scenes, frames, views),
+                        &model,
+                    )?;
+                    eprintln!(
+                        "epoch {epoch} data: {} frames + {} crops from scenes {first}…{} ({:.1} s)",
+                        samples.0.len(),
+                        samples.1.len(),
+                        first + scenes as u64 - 1,
+                        t.elapsed().as_secs_f64()
+                    );
+                    Ok(samples)
+                };
+                let fresh_data: Option<EpochData> = fresh_scenes.then_some(&epoch_data);
                 println!(
                     "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
                     train_frames.len(),
@@ -802,6 +825,7 @@ fn run(command: Command) -> Result<()> {
                 let (vm, tower) = train(
                     &train_frames,
                     &train_crops,
+                    fresh_data,
                     &labels,
                     &model,
                     &cfg,

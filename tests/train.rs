@@ -23,6 +23,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         strides: vec![2, 2, 2, 1],
         embed_dim: 32,
         global_context: true,
+        batch_norm: true,
         ..HouseholdVlConfig::default()
     };
     let data = DataConfig {
@@ -71,6 +72,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
     let (vm, tower) = train(
         &frames,
         &crops,
+        None,
         &labels,
         &model,
         &cfg,
@@ -134,4 +136,64 @@ fn train_vl_rejects_a_background_swap_outside_0_1() {
             "unclear error for {bad}: {err}"
         );
     }
+}
+
+#[test]
+fn fresh_scenes_feed_every_epoch_after_the_first() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(dir.path());
+    let library = AssetLibrary::open(dir.path()).unwrap();
+    let model = HouseholdVlConfig {
+        image_size: 32,
+        channels: vec![4, 8, 8],
+        strides: vec![2, 2, 2],
+        embed_dim: 16,
+        batch_norm: true,
+        ..HouseholdVlConfig::default()
+    };
+    let data = |epoch: usize| DataConfig {
+        split: Split::Train,
+        first_seed: lernr::train::household::train_scene_seed(epoch, 0),
+        scenes: 1,
+        frames_per_scene: 24,
+        frame_stride: 4,
+        views_per_object: 0,
+    };
+    let (frames, crops) = collect_samples(&library, &data(0), &model).unwrap();
+    let labels = Tensor::eye(label_vocabulary().len(), DType::F32, &Device::Cpu)
+        .unwrap()
+        .narrow(1, 0, 16)
+        .unwrap();
+    let asked = std::sync::Mutex::new(Vec::new());
+    let fresh = |epoch: usize| {
+        asked.lock().unwrap().push(epoch);
+        collect_samples(&library, &data(epoch), &model)
+    };
+    let steps = std::sync::Mutex::new(vec![0usize; 3]);
+    let cfg = TrainConfig {
+        seed: 1,
+        epochs: 3,
+        batch: 4,
+        learning_rate: 1e-3,
+        weight_decay: 0.0,
+        background_swap: 0.0,
+    };
+    train(
+        &frames,
+        &crops,
+        Some(&fresh),
+        &labels,
+        &model,
+        &cfg,
+        &|epoch, _, _| steps.lock().unwrap()[epoch] += 1,
+        &|_, _| Ok(()),
+    )
+    .unwrap();
+    // Epoch 0 trains on the given samples, epochs 1 and 2 on new ones from other apartments.
+    assert_eq!(*asked.lock().unwrap(), vec![1, 2]);
+    assert!(steps.lock().unwrap().iter().all(|s| *s >= frames.len() / 4));
+    assert_ne!(
+        lernr::train::household::train_scene_seed(1, 0),
+        lernr::train::household::train_scene_seed(0, 0)
+    );
 }

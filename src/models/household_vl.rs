@@ -4,15 +4,19 @@
 //! (candle, differentiable); [`HouseholdVl`] embeds frames with the same network on the project's SIMD
 //! convolution kernels (one frame per task, bias and ReLU fused), tested equal to it.
 //!
-//! Architecture (one source of truth: [`HouseholdVlConfig`]): five 3 × 3 convolutions with ReLU (strides
-//! 2, 2, 2, 2, 1; 128 px in → 8 × 8 patches of 16 px), a 1 × 1 convolution to the embedding width for the patch
+//! Architecture (one source of truth: [`HouseholdVlConfig`]): five 3 × 3 convolutions, each with batch
+//! normalisation and ReLU (strides 2, 2, 2, 2, 1; 128 px in → 8 × 8 patches of 16 px; at inference the batch
+//! norms are folded into the convolutions), a 1 × 1 convolution to the embedding width for the patch
 //! embeddings, and a linear layer on the mean of the last features for the global embedding. Input: RGB in
 //! [0, 1], normalised with [`HouseholdVlConfig::pixel_mean`] / `pixel_std`.
 
 use std::path::{Path, PathBuf};
 
 use candle_core::{Module, Tensor, D};
-use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
+use candle_nn::{
+    batch_norm, conv2d, linear, BatchNorm, BatchNormConfig, Conv2d, Conv2dConfig, Linear, ModuleT,
+    VarBuilder,
+};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -47,6 +51,11 @@ pub struct HouseholdVlConfig {
     /// config files: off.
     #[serde(default)]
     pub global_context: bool,
+    /// Batch normalisation after every 3 × 3 convolution (before its ReLU; tensors `bn{i}.weight/bias/
+    /// running_mean/running_var`). Training normalises with batch statistics, inference with the running
+    /// ones, folded into the convolution. Absent in older config files: off.
+    #[serde(default)]
+    pub batch_norm: bool,
 }
 
 impl Default for HouseholdVlConfig {
@@ -59,6 +68,7 @@ impl Default for HouseholdVlConfig {
             pixel_mean: [0.5, 0.5, 0.5],
             pixel_std: [0.25, 0.25, 0.25],
             global_context: false,
+            batch_norm: true,
         }
     }
 }
@@ -75,6 +85,8 @@ impl HouseholdVlConfig {
 pub struct HouseholdImageTower {
     pub config: HouseholdVlConfig,
     convs: Vec<Conv2d>,
+    /// With [`HouseholdVlConfig::batch_norm`]: one per convolution.
+    norms: Vec<BatchNorm>,
     patch_proj: Conv2d,
     global_proj: Linear,
     context_proj: Option<Linear>,
@@ -82,14 +94,15 @@ pub struct HouseholdImageTower {
 
 impl HouseholdImageTower {
     /// Tensors: `conv{i}.weight/bias`, `patch_proj.weight/bias` (1 × 1), `global_proj.weight/bias`, and with
-    /// [`HouseholdVlConfig::global_context`] `context_proj.weight`.
+    /// [`HouseholdVlConfig::global_context`] `context_proj.weight`, with [`HouseholdVlConfig::batch_norm`]
+    /// `bn{i}.weight/bias/running_mean/running_var`.
     pub fn new(vb: VarBuilder, config: &HouseholdVlConfig) -> candle_core::Result<Self> {
         if config.channels.len() != config.strides.len() || config.channels.is_empty() {
             candle_core::bail!(
                 "household VL config: channels and strides must have the same, non-zero length"
             );
         }
-        let mut convs = Vec::new();
+        let (mut convs, mut norms) = (Vec::new(), Vec::new());
         let mut in_ch = 3;
         for (i, (&out_ch, &stride)) in config.channels.iter().zip(&config.strides).enumerate() {
             let cfg = Conv2dConfig {
@@ -98,6 +111,13 @@ impl HouseholdImageTower {
                 ..Default::default()
             };
             convs.push(conv2d(in_ch, out_ch, 3, cfg, vb.pp(format!("conv{i}")))?);
+            if config.batch_norm {
+                norms.push(batch_norm(
+                    out_ch,
+                    BatchNormConfig::default(),
+                    vb.pp(format!("bn{i}")),
+                )?);
+            }
             in_ch = out_ch;
         }
         Ok(Self {
@@ -119,16 +139,27 @@ impl HouseholdImageTower {
                 None
             },
             convs,
+            norms,
             config: config.clone(),
         })
     }
 
     /// `(patches [B, embed, grid, grid], global [B, embed])`, not normalised, for normalised pixels
-    /// `[B, 3, S, S]` with S = `image_size`.
+    /// `[B, 3, S, S]` with S = `image_size` (inference: batch norms use their running statistics).
     pub fn forward(&self, pixels: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
+        self.forward_t(pixels, false)
+    }
+
+    /// As [`Self::forward`]; with `train` the batch norms normalise with the batch's statistics and update
+    /// their running ones (training steps).
+    pub fn forward_t(&self, pixels: &Tensor, train: bool) -> candle_core::Result<(Tensor, Tensor)> {
         let mut x = pixels.clone();
-        for conv in &self.convs {
-            x = conv.forward(&x)?.relu()?;
+        for (i, conv) in self.convs.iter().enumerate() {
+            x = conv.forward(&x)?;
+            if let Some(norm) = self.norms.get(i) {
+                x = norm.forward_t(&x, train)?;
+            }
+            x = x.relu()?;
         }
         let mut patches = self.patch_proj.forward(&x)?;
         let pooled = x.mean(D::Minus1)?.mean(D::Minus1)?;
@@ -175,13 +206,32 @@ impl FastTower {
         };
         let mut convs = Vec::new();
         let mut in_ch = 3;
-        for (conv, (&out_ch, &stride)) in tower
+        for (i, (conv, (&out_ch, &stride))) in tower
             .convs
             .iter()
             .zip(tower.config.channels.iter().zip(&tower.config.strides))
+            .enumerate()
         {
-            let kernel = ConvKernel::new(&flat(conv.weight())?, out_ch, in_ch, 3);
-            convs.push((kernel, bias(conv.bias(), out_ch)?, stride));
+            let mut weight = flat(conv.weight())?;
+            let mut b = bias(conv.bias(), out_ch)?;
+            if let Some(norm) = tower.norms.get(i) {
+                // Inference batch norm folded in: y = (conv(x) + b − mean) · γ / √(var + ε) + β.
+                let (mean, var) = (flat(norm.running_mean())?, flat(norm.running_var())?);
+                let (gamma, beta) = match norm.weight_and_bias() {
+                    Some((g, be)) => (flat(g)?, flat(be)?),
+                    None => (vec![1f32; out_ch], vec![0f32; out_ch]),
+                };
+                let per_out = weight.len() / out_ch;
+                for o in 0..out_ch {
+                    let scale = gamma[o] / (var[o] + norm.eps() as f32).sqrt();
+                    weight[o * per_out..(o + 1) * per_out]
+                        .iter_mut()
+                        .for_each(|w| *w *= scale);
+                    b[o] = (b[o] - mean[o]) * scale + beta[o];
+                }
+            }
+            let kernel = ConvKernel::new(&weight, out_ch, in_ch, 3);
+            convs.push((kernel, b, stride));
             in_ch = out_ch;
         }
         let e = tower.config.embed_dim;
@@ -493,9 +543,14 @@ mod tests {
             channels: vec![16, 24, 32, 40, 48, 48],
             strides: vec![2, 2, 2, 2, 1, 1],
             global_context: true,
+            batch_norm: false,
             ..HouseholdVlConfig::default()
         };
-        for cfg in [HouseholdVlConfig::default(), deeper] {
+        let plain = HouseholdVlConfig {
+            batch_norm: false,
+            ..HouseholdVlConfig::default()
+        };
+        for cfg in [HouseholdVlConfig::default(), deeper, plain] {
             check_fast_tower(&cfg);
         }
     }
@@ -504,16 +559,24 @@ mod tests {
         let vm = candle_nn::VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
         let tower = HouseholdImageTower::new(vb, cfg).unwrap();
-        // Non-zero biases too (the initialiser may leave them at zero).
+        // Non-zero biases too (the initialiser may leave them at zero), and batch-norm statistics and scales
+        // away from the identity.
         for (name, var) in vm.data().lock().unwrap().iter() {
-            if name.ends_with("bias") {
-                let n = var.elem_count();
-                let b: Vec<f32> = (0..n)
-                    .map(|i| ((i * 7) % 11) as f32 * 0.01 - 0.05)
-                    .collect();
-                var.set(&Tensor::from_vec(b, n, &Device::Cpu).unwrap())
-                    .unwrap();
-            }
+            let n = var.elem_count();
+            let pattern = |lo: f32, step: f32| -> Vec<f32> {
+                (0..n).map(|i| lo + ((i * 7) % 11) as f32 * step).collect()
+            };
+            let values = if name.ends_with("running_var") || name.ends_with("bn0.weight") {
+                pattern(0.5, 0.1)
+            } else if name.ends_with("bias") || name.ends_with("running_mean") {
+                pattern(-0.05, 0.01)
+            } else if name.starts_with("bn") && name.ends_with("weight") {
+                pattern(0.8, 0.04)
+            } else {
+                continue;
+            };
+            var.set(&Tensor::from_vec(values, n, &Device::Cpu).unwrap())
+                .unwrap();
         }
         let s = cfg.image_size;
         let rgb: Vec<f32> = (0..3 * s * s)

@@ -245,13 +245,15 @@ fn normalize(x: &Tensor) -> candle_core::Result<Tensor> {
     x.broadcast_div(&x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-6)?)
 }
 
-/// Patch logits `[B·g², labels]` and global logits `[B, classes]`.
+/// Patch logits `[B·g², labels]` and global logits `[B, classes]`; `train` for training steps (batch
+/// statistics in the batch norms).
 fn logits(
     tower: &HouseholdImageTower,
     pixels: &Tensor,
     labels: &Tensor,
+    train: bool,
 ) -> candle_core::Result<(Tensor, Tensor)> {
-    let (patches, global) = tower.forward(&tower.normalize(pixels)?)?;
+    let (patches, global) = tower.forward_t(&tower.normalize(pixels)?, train)?;
     let (b, e, g, _) = patches.dims4()?;
     let p = normalize(&patches.permute((0, 2, 3, 1))?.reshape((b * g * g, e))?)?;
     let patch_logits = (p.matmul(&labels.t()?)? * LOGIT_SCALE)?;
@@ -267,7 +269,7 @@ pub struct TrainConfig {
     pub epochs: usize,
     pub batch: usize,
     pub learning_rate: f64,
-    /// AdamW's decoupled weight decay (the shipped recipe: 1e-4).
+    /// AdamW's decoupled weight decay (the shipped recipe: 0.05).
     pub weight_decay: f64,
     /// Probability that a crop's background (every pixel outside its object mask) is replaced by a random
     /// training frame: the class must then be told from the object, not from the room around it.
@@ -344,11 +346,70 @@ pub fn planned_steps(frames: &[Sample], crops: &[Sample], cfg: &TrainConfig) -> 
     cfg.epochs * (frames.len() + crops).div_ceil(cfg.batch)
 }
 
-/// Trains a tower from scratch; `progress(epoch, step, loss)` after every step, `epoch_end(epoch, vars)` after
-/// every epoch (checkpoints). Returns the trained variables.
+/// Draws the tower's initial weights from `seed` (candle's own initialisers use an unseeded generator on the
+/// CPU, which made reruns differ): every convolution and linear `weight` from Kaiming's normal distribution
+/// (std √(2 / fan-in)), every `bias` uniform in ±1 / √fan-in; batch norms keep their identity start (scale 1,
+/// shift 0, running mean 0, variance 1). Variables in name order, so the draw does not depend on hashing.
+pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
+    let data = vm
+        .data()
+        .lock()
+        .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().filter(|n| !n.starts_with("bn")).collect();
+    names.sort();
+    let mut rng = SimRng::new(seed, 13);
+    let fan_in = |name: &str| -> Option<usize> {
+        let prefix = name.rsplit_once('.')?.0;
+        let w = data.get(&format!("{prefix}.weight"))?;
+        Some(w.elem_count() / w.dims().first().copied()?.max(1))
+    };
+    for name in names {
+        let var = &data[name];
+        let n = var.elem_count();
+        let fan = fan_in(name).unwrap_or(1).max(1) as f64;
+        let values: Vec<f32> = if name.ends_with(".weight") {
+            let std = (2.0 / fan).sqrt();
+            (0..n)
+                .map(|_| {
+                    // Box–Muller.
+                    let (u1, u2) = (1.0 - rng.unit(), rng.unit());
+                    (std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+                })
+                .collect()
+        } else if name.ends_with(".bias") {
+            let bound = 1.0 / fan.sqrt();
+            (0..n).map(|_| rng.range(-bound, bound) as f32).collect()
+        } else {
+            continue;
+        };
+        var.set(&Tensor::from_vec(values, var.shape(), var.device())?)?;
+    }
+    Ok(())
+}
+
+/// New `(frames, crops)` for an epoch ≥ 1 (see [`train`]).
+pub type EpochData<'a> = &'a dyn Fn(usize) -> Result<(Vec<Sample>, Vec<Sample>)>;
+
+/// The layout seed of training scene `scene` of `epoch`: seeds 1000, 1001, … in epoch 0 (and in every epoch of
+/// a fixed dataset); with fresh scenes every epoch, epoch e ≥ 1 uses 100 000 + 1000 e + scene — away from the
+/// evaluation (5000…), navigation-evaluation (7000…, 8000…) and gap-measurement (1100…) seeds.
+pub fn train_scene_seed(epoch: usize, scene: usize) -> u64 {
+    if epoch == 0 {
+        1000 + scene as u64
+    } else {
+        100_000 + 1000 * epoch as u64 + scene as u64
+    }
+}
+
+/// Trains a tower from scratch on `frames` and `crops`, or, with `fresh_data`, on new samples from
+/// `fresh_data(epoch)` in every epoch after the first (never the same image twice: nothing to memorise).
+/// `progress(epoch, step, loss)` after every step, `epoch_end(epoch, vars)` after every epoch (checkpoints).
+/// Label weights and the learning-rate schedule follow the first epoch's data. Returns the trained variables.
+#[allow(clippy::too_many_arguments)]
 pub fn train(
     frames: &[Sample],
     crops: &[Sample],
+    fresh_data: Option<EpochData>,
     labels: &Tensor,
     model: &HouseholdVlConfig,
     cfg: &TrainConfig,
@@ -358,6 +419,7 @@ pub fn train(
     let device = labels.device().clone();
     let vm = VarMap::new();
     let tower = HouseholdImageTower::new(VarBuilder::from_varmap(&vm, DType::F32, &device), model)?;
+    seeded_init(&vm, cfg.seed)?;
     let mut opt = AdamW::new(
         vm.all_vars(),
         ParamsAdamW {
@@ -368,15 +430,7 @@ pub fn train(
     )?;
     let (size, grid) = (model.image_size, model.grid());
     let mut rng = SimRng::new(cfg.seed, 7);
-    // Class balance: every epoch draws the same number of crops of each class (cycling through a class's
-    // crops in a fresh order), and patch losses are weighted by 1 / sqrt(label frequency).
-    let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); ObjectClass::ALL.len()];
-    for (i, c) in crops.iter().enumerate() {
-        if let Some(c) = c.class {
-            by_class[c as usize].push(i);
-        }
-    }
-    let (_, crops_per_class) = crop_balance(crops);
+    // Patch losses are weighted by 1 / sqrt(label frequency).
     let n_labels = labels.dim(0)?;
     let mut label_counts = vec![1f64; n_labels];
     for f in frames {
@@ -391,7 +445,24 @@ pub fn train(
         .collect();
     let total_steps = planned_steps(frames, crops, cfg).max(1);
     let mut step = 0;
+    let mut fresh: Option<(Vec<Sample>, Vec<Sample>)> = None;
     for epoch in 0..cfg.epochs {
+        if let Some(data) = fresh_data.filter(|_| epoch > 0) {
+            fresh = Some(data(epoch)?);
+        }
+        let (frames, crops) = match &fresh {
+            Some((f, c)) => (f.as_slice(), c.as_slice()),
+            None => (frames, crops),
+        };
+        // Class balance: every epoch draws the same number of crops of each class (cycling through a class's
+        // crops in a fresh order).
+        let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); ObjectClass::ALL.len()];
+        for (i, c) in crops.iter().enumerate() {
+            if let Some(c) = c.class {
+                by_class[c as usize].push(i);
+            }
+        }
+        let (_, crops_per_class) = crop_balance(crops);
         let mut order: Vec<(bool, usize)> = (0..frames.len()).map(|i| (true, i)).collect();
         for members in by_class.iter_mut().filter(|v| !v.is_empty()) {
             rng.shuffle(members);
@@ -400,9 +471,8 @@ pub fn train(
         rng.shuffle(&mut order);
         for chunk in order.chunks(cfg.batch) {
             // Cosine learning-rate decay.
-            let lr = cfg.learning_rate
-                * 0.5
-                * (1.0 + (std::f64::consts::PI * step as f64 / total_steps as f64).cos());
+            let progress_frac = (step as f64 / total_steps as f64).min(1.0);
+            let lr = cfg.learning_rate * 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos());
             opt.set_learning_rate(lr);
             let mut pixels = Vec::with_capacity(chunk.len() * 3 * size * size);
             let (mut patch_rows, mut patch_targets, mut patch_weights) =
@@ -432,7 +502,7 @@ pub fn train(
                 }
             }
             let x = Tensor::from_vec(pixels, (chunk.len(), 3, size, size), &device)?;
-            let (patch_logits, global_logits) = logits(&tower, &x, labels)?;
+            let (patch_logits, global_logits) = logits(&tower, &x, labels, true)?;
             let mut loss = Tensor::zeros((), DType::F32, &device)?;
             if !patch_rows.is_empty() {
                 let rows = Tensor::from_vec(patch_rows.clone(), patch_rows.len(), &device)?;
@@ -485,7 +555,7 @@ pub fn evaluate(
     for chunk in frames.chunks(32) {
         let px: Vec<f32> = chunk.iter().flat_map(|s| s.rgb.iter().copied()).collect();
         let x = Tensor::from_vec(px, (chunk.len(), 3, size, size), &device)?;
-        let (patch_logits, _) = logits(tower, &x, labels)?;
+        let (patch_logits, _) = logits(tower, &x, labels, false)?;
         let pred: Vec<u32> = patch_logits.argmax(D::Minus1)?.to_vec1()?;
         let g2 = tower.config.grid() * tower.config.grid();
         for (b, s) in chunk.iter().enumerate() {
@@ -500,7 +570,7 @@ pub fn evaluate(
     for chunk in crops.chunks(32) {
         let px: Vec<f32> = chunk.iter().flat_map(|s| s.rgb.iter().copied()).collect();
         let x = Tensor::from_vec(px, (chunk.len(), 3, size, size), &device)?;
-        let (_, global_logits) = logits(tower, &x, labels)?;
+        let (_, global_logits) = logits(tower, &x, labels, false)?;
         let pred: Vec<u32> = global_logits.argmax(D::Minus1)?.to_vec1()?;
         for (s, p) in chunk.iter().zip(pred) {
             if let Some(c) = s.class {
@@ -540,6 +610,44 @@ pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seeded_init_is_reproducible_and_kaiming_scaled() {
+        let model = HouseholdVlConfig {
+            batch_norm: true,
+            ..HouseholdVlConfig::default()
+        };
+        let init = |seed: u64| {
+            let vm = VarMap::new();
+            HouseholdImageTower::new(
+                VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+                &model,
+            )
+            .unwrap();
+            seeded_init(&vm, seed).unwrap();
+            let data = vm.data().lock().unwrap();
+            let mut all: Vec<(String, Vec<f32>)> = data
+                .iter()
+                .map(|(k, v)| (k.clone(), v.flatten_all().unwrap().to_vec1().unwrap()))
+                .collect();
+            all.sort_by(|a, b| a.0.cmp(&b.0));
+            all
+        };
+        let (a, b, c) = (init(5), init(5), init(6));
+        assert_eq!(a, b, "same seed, same weights");
+        assert_ne!(a, c, "another seed, other weights");
+        let get = |name: &str| &a.iter().find(|(k, _)| k == name).unwrap().1;
+        // conv2: 128 × 64 × 3 × 3, fan-in 576: std √(2 / 576) ≈ 0.0589.
+        let w = get("conv2.weight");
+        let std = (w.iter().map(|v| v * v).sum::<f32>() / w.len() as f32).sqrt();
+        assert!((std - (2.0f32 / 576.0).sqrt()).abs() < 0.002, "std {std}");
+        // Biases within ±1/√fan-in (global_proj: fan-in 192), batch norms at the identity.
+        assert!(get("global_proj.bias")
+            .iter()
+            .all(|v| v.abs() <= 1.0 / 192f32.sqrt()));
+        assert!(get("bn1.weight").iter().all(|v| *v == 1.0));
+        assert!(get("bn1.running_var").iter().all(|v| *v == 1.0));
+    }
 
     #[test]
     fn crop_mask_follows_the_crop_window() {
