@@ -469,8 +469,8 @@ impl VisionLanguage for HouseholdVl {
     }
 
     /// The building surfaces it was trained on: Le-RNR-Map's "stuff, things, objects, textures" mean little
-    /// to a model that never saw those words (10 eval apartments, dense: success 0.37 → 0.46, DTS 2.34 →
-    /// 1.93 m).
+    /// to a model that never saw those words (10 eval apartments, dense, v2 weights: success 0.45 → 0.51, DTS
+    /// 2.15 → 1.82 m).
     fn default_negatives(&self) -> Vec<String> {
         HOUSEHOLD_NEGATIVES.iter().map(|s| s.to_string()).collect()
     }
