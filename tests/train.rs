@@ -10,13 +10,21 @@ use lernr::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::classes::Split;
 use lernr::sim::dataset::label_vocabulary;
-use lernr::train::household::{collect_samples, evaluate, save, train, DataConfig, TrainConfig};
+use lernr::train::household::{
+    collect_samples, evaluate, planned_steps, save, train, DataConfig, TrainConfig,
+};
 
-#[test]
-fn short_training_lowers_the_loss_and_round_trips() {
+/// The tiny asset set in a temporary folder (kept alive by the returned guard) and its library.
+fn tiny_library() -> (tempfile::TempDir, AssetLibrary) {
     let dir = tempfile::tempdir().unwrap();
     common::tiny_assets::write_tiny_assets(dir.path());
     let library = AssetLibrary::open(dir.path()).unwrap();
+    (dir, library)
+}
+
+#[test]
+fn short_training_lowers_the_loss_and_round_trips() {
+    let (dir, library) = tiny_library();
     let model = HouseholdVlConfig {
         image_size: 64,
         channels: vec![8, 16, 16, 16],
@@ -140,9 +148,7 @@ fn train_vl_rejects_a_background_swap_outside_0_1() {
 
 #[test]
 fn fresh_scenes_feed_every_epoch_after_the_first() {
-    let dir = tempfile::tempdir().unwrap();
-    common::tiny_assets::write_tiny_assets(dir.path());
-    let library = AssetLibrary::open(dir.path()).unwrap();
+    let (_dir, library) = tiny_library();
     let model = HouseholdVlConfig {
         image_size: 32,
         channels: vec![4, 8, 8],
@@ -164,12 +170,6 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         .unwrap()
         .narrow(1, 0, 16)
         .unwrap();
-    let asked = std::sync::Mutex::new(Vec::new());
-    let fresh = |epoch: usize| {
-        asked.lock().unwrap().push(epoch);
-        collect_samples(&library, &data(epoch), &model)
-    };
-    let steps = std::sync::Mutex::new(vec![0usize; 3]);
     let cfg = TrainConfig {
         seed: 1,
         epochs: 3,
@@ -178,6 +178,18 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         weight_decay: 0.0,
         background_swap: 0.0,
     };
+    let one_epoch = TrainConfig { epochs: 1, ..cfg };
+    // Per epoch asked for: the steps its samples make and its first frame.
+    let asked = std::sync::Mutex::new(Vec::new());
+    let fresh = |epoch: usize| {
+        let (f, c) = collect_samples(&library, &data(epoch), &model)?;
+        asked
+            .lock()
+            .unwrap()
+            .push((epoch, planned_steps(&f, &c, &one_epoch), f[0].rgb.clone()));
+        Ok((f, c))
+    };
+    let steps = std::sync::Mutex::new(vec![0usize; 3]);
     train(
         &frames,
         &crops,
@@ -189,11 +201,17 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         &|_, _| Ok(()),
     )
     .unwrap();
-    // Epoch 0 trains on the given samples, epochs 1 and 2 on new ones from other apartments.
-    assert_eq!(*asked.lock().unwrap(), vec![1, 2]);
-    assert!(steps.lock().unwrap().iter().all(|s| *s >= frames.len() / 4));
-    assert_ne!(
-        lernr::train::household::train_scene_seed(1, 0),
-        lernr::train::household::train_scene_seed(0, 0)
-    );
+    // Epoch 0 trains on the given samples, epochs 1 and 2 on new ones from other apartments: each epoch takes
+    // exactly the steps of its own samples, and the new frames are not the first epoch's.
+    let asked = asked.into_inner().unwrap();
+    assert_eq!(asked.iter().map(|a| a.0).collect::<Vec<_>>(), vec![1, 2]);
+    let steps = steps.into_inner().unwrap();
+    assert_eq!(steps[0], planned_steps(&frames, &crops, &one_epoch));
+    for (epoch, planned, first_frame) in &asked {
+        assert_eq!(steps[*epoch], *planned, "epoch {epoch}");
+        assert_ne!(
+            *first_frame, frames[0].rgb,
+            "epoch {epoch} shows the first epoch's apartment"
+        );
+    }
 }
