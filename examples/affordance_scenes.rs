@@ -1,11 +1,14 @@
 //! `lernr ask` on simulated scenes: for each of the 20 affordance requests and each eval apartment that holds an
-//! object of an acceptable class, the local LLM's answer is matched to the class vocabulary and searched in
-//! order (as `lernr ask`); success when the first goal is within the official success distance (d < 1 m of
-//! the 1 m-dilated footprints) of an object of an acceptable class.
+//! object of an acceptable class, the local LLM's answer is matched to the class vocabulary and its targets
+//! ordered as `lernr ask` orders them (most relevant to the request first; `LERNR_LLM_ORDER=1`: the answer's
+//! order, `lernr ask --llm-order`); success when the first goal is within the official success distance
+//! (d < 1 m of the 1 m-dilated footprints) of an object of an acceptable class.
 //!
 //! `cargo run --release --example affordance_scenes -- [SCENES] [ASSETS] [RNR_WEIGHTS]`
 
-use lernr::affordance::{chatml_prompt, match_vocabulary, parse_answer, EVAL_REQUESTS};
+use lernr::affordance::{
+    chatml_prompt, match_vocabulary, order_by_relevance, parse_answer, EVAL_REQUESTS,
+};
 use lernr::eval::{class_footprints, evaluate_scene, score_goal, EvalConfig};
 use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
 use lernr::models::llm::{LocalLlm, DEFAULT_LLM_PATH};
@@ -32,6 +35,7 @@ fn main() -> lernr::Result<()> {
     let vocabulary: Vec<String> = ObjectClass::ALL.iter().map(|c| c.phrase()).collect();
     let vocab_refs: Vec<&str> = vocabulary.iter().map(String::as_str).collect();
     let vocab_emb = vl.embed_texts(&vocab_refs)?;
+    let llm_order = std::env::var("LERNR_LLM_ORDER").is_ok_and(|v| v == "1");
     // Answers once per request.
     let mut plans = Vec::new();
     for (request, accepted) in EVAL_REQUESTS {
@@ -42,10 +46,19 @@ fn main() -> lernr::Result<()> {
             Vec::new()
         } else {
             let emb = vl.embed_texts(&refs)?;
-            match_vocabulary(&items, &emb, &vocabulary, &vocab_emb, 0.45)
-                .into_iter()
-                .map(|(item, m)| m.map(|(v, _)| v).unwrap_or(item))
-                .collect()
+            let matched = match_vocabulary(&items, &emb, &vocabulary, &vocab_emb, 0.45);
+            if llm_order {
+                matched
+                    .into_iter()
+                    .map(|(item, m)| m.map(|(v, _)| v).unwrap_or(item))
+                    .collect()
+            } else {
+                let request_embedding = vl.embed_texts(&[request])?.remove(0);
+                order_by_relevance(&matched, &request_embedding, |t| vl.embed_texts(t))?
+                    .into_iter()
+                    .map(|t| t.target)
+                    .collect()
+            }
         };
         let ok_classes: Vec<ObjectClass> = ObjectClass::ALL
             .into_iter()

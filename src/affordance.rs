@@ -222,6 +222,56 @@ pub fn match_vocabulary(
         .collect()
 }
 
+/// One search target of an answer: the answer's `item`, the `target` searched for it (its vocabulary match, or
+/// the item itself), and `relevance`, the text-embedding cosine of the target with the request.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RankedTarget {
+    pub item: String,
+    pub target: String,
+    pub relevance: f32,
+}
+
+/// The distinct targets of matched answer items (see [`match_vocabulary`]; unmatched items stand for
+/// themselves), most relevant to the request first: by the cosine of each target's embedding with the
+/// request's (`embed(target)` gives unit-norm embeddings), ties in the answer's order. The LLM proposes, the
+/// text model orders: "kitchen, oven" for "where can I bake a cake?" searches the oven (cosine 0.44 with the
+/// request under MiniLM) before the kitchen cabinet that "kitchen" matches (0.20).
+pub fn order_by_relevance(
+    matched: &[(String, Option<(String, f32)>)],
+    request_embedding: &[f32],
+    mut embed: impl FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
+) -> Result<Vec<RankedTarget>> {
+    let mut out: Vec<RankedTarget> = Vec::new();
+    for (item, m) in matched {
+        let target = m.as_ref().map_or(item, |(v, _)| v);
+        if !out.iter().any(|t| &t.target == target) {
+            out.push(RankedTarget {
+                item: item.clone(),
+                target: target.clone(),
+                relevance: 0.0,
+            });
+        }
+    }
+    if out.is_empty() {
+        return Ok(out);
+    }
+    let refs: Vec<&str> = out.iter().map(|t| t.target.as_str()).collect();
+    let embeddings = embed(&refs)?;
+    if embeddings.len() != out.len() {
+        return Err(Error::InvalidArgument(format!(
+            "{} target embeddings for {} targets",
+            embeddings.len(),
+            out.len()
+        )));
+    }
+    for (t, e) in out.iter_mut().zip(&embeddings) {
+        t.relevance = e.iter().zip(request_embedding).map(|(a, b)| a * b).sum();
+    }
+    // Stable: equal relevance keeps the answer's order.
+    out.sort_by(|a, b| b.relevance.total_cmp(&a.relevance));
+    Ok(out)
+}
+
 /// The 20 affordance requests of the evaluation, each with the answers accepted for it (object classes,
 /// their synonyms and rooms where the request is done).
 pub const EVAL_REQUESTS: [(&str, &[&str]); 20] = [
@@ -368,6 +418,56 @@ mod tests {
         assert!(p.starts_with("<|im_start|>system\n"));
         assert_eq!(p.matches("<|im_start|>user").count(), FEW_SHOT.len() + 1);
         assert!(p.ends_with("where can I sleep?<|im_end|>\n<|im_start|>assistant\n"));
+    }
+
+    #[test]
+    fn targets_are_deduplicated_and_ordered_by_relevance() {
+        // "kitchen" and "cupboard" both match "kitchen cabinet"; "oven" is itself; "garden" is unmatched.
+        let matched = vec![
+            (
+                "kitchen".to_string(),
+                Some(("kitchen cabinet".to_string(), 0.5)),
+            ),
+            ("oven".to_string(), Some(("oven".to_string(), 1.0))),
+            (
+                "cupboard".to_string(),
+                Some(("kitchen cabinet".to_string(), 0.7)),
+            ),
+            ("garden".to_string(), None),
+        ];
+        // Unit vectors in 2-d: the request along x; oven at 60° (cos 0.5), kitchen cabinet at 90° (cos 0),
+        // garden at 60° too (a tie with the oven: the answer's order decides).
+        let request = [1.0f32, 0.0];
+        let s3 = 3f32.sqrt() / 2.0;
+        let embed = |texts: &[&str]| -> Result<Vec<Vec<f32>>> {
+            Ok(texts
+                .iter()
+                .map(|t| match *t {
+                    "oven" => vec![0.5, s3],
+                    "garden" => vec![0.5, -s3],
+                    _ => vec![0.0, 1.0],
+                })
+                .collect())
+        };
+        let ranked = order_by_relevance(&matched, &request, embed).unwrap();
+        let got: Vec<(&str, &str)> = ranked
+            .iter()
+            .map(|t| (t.item.as_str(), t.target.as_str()))
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                ("oven", "oven"),
+                ("garden", "garden"),
+                ("kitchen", "kitchen cabinet")
+            ]
+        );
+        assert!((ranked[0].relevance - 0.5).abs() < 1e-6);
+        assert!(ranked[2].relevance.abs() < 1e-6);
+        // A backend that returns the wrong number of embeddings is an error, not a silent truncation.
+        let short = |_: &[&str]| -> Result<Vec<Vec<f32>>> { Ok(vec![vec![1.0, 0.0]]) };
+        assert!(order_by_relevance(&matched, &request, short).is_err());
+        assert!(order_by_relevance(&[], &request, short).unwrap().is_empty());
     }
 
     #[test]

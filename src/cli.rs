@@ -317,7 +317,7 @@ enum Command {
         output: PathBuf,
     },
     /// Affordance search: an LLM lists places or objects for a request ("where can I wash my hands?"),
-    /// each is matched to the model's vocabulary and searched on the map in order.
+    /// each is matched to the model's vocabulary and searched on the map, most relevant to the request first.
     Ask {
         map: PathBuf,
         request: String,
@@ -336,6 +336,10 @@ enum Command {
         /// Items whose best vocabulary match has a lower text cosine are searched as written.
         #[arg(long, default_value_t = 0.45)]
         min_match: f32,
+        /// Search the items in the LLM's order (default: the targets most relevant to the request first, by
+        /// the text model's cosine with it).
+        #[arg(long)]
+        llm_order: bool,
         /// Heatmap PNGs (one per item) in this folder.
         #[arg(short, long)]
         output: Option<PathBuf>,
@@ -623,6 +627,7 @@ fn run(command: Command) -> Result<()> {
             clip,
             negatives,
             min_match,
+            llm_order,
             output,
             json,
         } => run_ask(
@@ -633,6 +638,7 @@ fn run(command: Command) -> Result<()> {
             &clip,
             &negatives,
             min_match,
+            llm_order,
             output.as_deref(),
             json,
         ),
@@ -899,10 +905,22 @@ fn run(command: Command) -> Result<()> {
                     acc.crop_top1, acc.patch, acc.object_patch
                 );
             }
-            for ((name, cc, ct, pc, pt), (_, sc, _, spc, _)) in
-                acc.per_class.iter().zip(&syn.per_class)
+            for (k, ((name, cc, ct, pc, pt), (_, sc, _, spc, _))) in
+                acc.per_class.iter().zip(&syn.per_class).enumerate()
             {
-                println!("  {name:<16} crops {cc:>4}/{ct:<4} (synonym {sc:>4}) patches {pc:>5}/{pt:<5} (synonym {spc:>5})");
+                // The class this one's crops are most often mistaken for.
+                let confused = acc
+                    .crop_confusion
+                    .get(k)
+                    .and_then(|row| {
+                        row.iter()
+                            .enumerate()
+                            .filter(|&(j, &n)| j != k && n > 0)
+                            .max_by_key(|&(j, &n)| (n, std::cmp::Reverse(j)))
+                    })
+                    .map(|(j, n)| format!(", most often taken for {} ({n})", acc.per_class[j].0))
+                    .unwrap_or_default();
+                println!("  {name:<16} crops {cc:>4}/{ct:<4} (synonym {sc:>4}) patches {pc:>5}/{pt:<5} (synonym {spc:>5}){confused}");
             }
             Ok(())
         }
@@ -942,6 +960,7 @@ fn run_ask(
     clip: &ClipArgs,
     negatives: &str,
     min_match: f32,
+    llm_order: bool,
     output: Option<&Path>,
     json: bool,
 ) -> Result<()> {
@@ -983,6 +1002,18 @@ fn run_ask(
         let ve = vl.embed_texts(&str_refs(&vocabulary))?;
         match_vocabulary(&items, &ie, &vocabulary, &ve, min_match)
     };
+    let request_embedding = vl.embed_texts(&[request])?.remove(0);
+    let mut ranked = order_by_relevance(&matched, &request_embedding, |t| vl.embed_texts(t))?;
+    if llm_order {
+        // Back to the answer's order (targets are distinct, each from its first item).
+        let first_item = |t: &RankedTarget| {
+            matched
+                .iter()
+                .position(|(item, _)| *item == t.item)
+                .unwrap_or(usize::MAX)
+        };
+        ranked.sort_by_key(first_item);
+    }
     let searcher = Searcher::new(
         vl.as_ref(),
         QueryConfig {
@@ -996,18 +1027,18 @@ fn run_ask(
         .last()
         .map(|p| (p[(0, 3)], p[(2, 3)]))
         .unwrap_or((0.0, 0.0));
-    let mut searched: Vec<String> = Vec::new();
     let mut report = Vec::new();
-    for (item, m) in &matched {
-        let target = m
-            .as_ref()
-            .map(|(v, _)| v.clone())
-            .unwrap_or_else(|| item.clone());
-        if searched.contains(&target) {
-            continue;
-        }
-        searched.push(target.clone());
-        let r = searcher.search_text(&map, &target, from)?;
+    for RankedTarget {
+        item,
+        target,
+        relevance,
+    } in &ranked
+    {
+        let m = matched
+            .iter()
+            .find(|(i, _)| i == item)
+            .and_then(|(_, m)| m.clone());
+        let r = searcher.search_text(&map, target, from)?;
         if let (Some(dir), Some(_)) = (output, r.goal()) {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create {}", dir.display()))?;
@@ -1027,7 +1058,7 @@ fn run_ask(
         if let Some(g) = r.goal() {
             if !json {
                 println!(
-                    "  {item:<20} -> {target:<16} goal ({:.2}, {:.2}) m, cell {:?}, score {:.3}   preview: lernr go {} \"{target}\" -o go-{}",
+                    "  {item:<20} -> {target:<16} (relevance {relevance:.2}) goal ({:.2}, {:.2}) m, cell {:?}, score {:.3}   preview: lernr go {} \"{target}\" -o go-{}",
                     g.position_m.0,
                     g.position_m.1,
                     g.cell,
@@ -1042,6 +1073,7 @@ fn run_ask(
             "item": item,
             "matched": m,
             "searched": target,
+            "relevance": relevance,
             "goal": r.goal(),
         }));
     }

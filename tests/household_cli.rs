@@ -155,6 +155,38 @@ fn household_backend_end_to_end() {
         let out = lernr(&["ask", &s(&map), "where can I sleep tonight?"]);
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("LLM answer"), "{text}");
+        // JSON: the targets come most relevant to the request first; --llm-order searches the same targets.
+        let searched = |extra: &[&str]| -> Vec<(String, f64)> {
+            let mut args = vec!["ask", &s(&map), "where can I take a bath?", "--json"];
+            args.extend_from_slice(extra);
+            let out = lernr(&args);
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            v["items"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|i| {
+                    (
+                        i["searched"].as_str().unwrap().to_string(),
+                        i["relevance"].as_f64().unwrap(),
+                    )
+                })
+                .collect()
+        };
+        let ranked = searched(&[]);
+        assert!(!ranked.is_empty());
+        assert!(
+            ranked.windows(2).all(|w| w[0].1 >= w[1].1),
+            "not ordered by relevance: {ranked:?}"
+        );
+        let mut in_llm_order: Vec<String> = searched(&["--llm-order"])
+            .into_iter()
+            .map(|t| t.0)
+            .collect();
+        let mut by_relevance: Vec<String> = ranked.into_iter().map(|t| t.0).collect();
+        in_llm_order.sort();
+        by_relevance.sort();
+        assert_eq!(in_llm_order, by_relevance);
     }
 
     // Another backend than the one that built the map is refused.

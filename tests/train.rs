@@ -99,6 +99,17 @@ fn short_training_lowers_the_loss_and_round_trips() {
     assert!(last < first, "loss {first} -> {last}");
     let acc = evaluate(&tower, &frames, &crops, &labels).unwrap();
     assert!((0.0..=1.0).contains(&acc.patch) && (0.0..=1.0).contains(&acc.crop_top1));
+    // The crop confusion matrix agrees with the per-class counts: row sums are the crops of each class, the
+    // diagonal the correct ones, and every crop is counted once.
+    let n_classes = lernr::sim::classes::ObjectClass::ALL.len();
+    assert_eq!(acc.crop_confusion.len(), n_classes);
+    for (k, row) in acc.crop_confusion.iter().enumerate() {
+        let (_, correct, total, _, _) = &acc.per_class[k];
+        assert_eq!(row.iter().sum::<usize>(), *total, "row {k}");
+        assert_eq!(row[k], *correct, "diagonal {k}");
+    }
+    let counted: usize = acc.crop_confusion.iter().flatten().sum();
+    assert_eq!(counted, crops.iter().filter(|c| c.class.is_some()).count());
 
     // Saved weights load into the inference tower: same outputs.
     let path = dir.path().join("hvl.safetensors");

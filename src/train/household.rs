@@ -539,6 +539,8 @@ pub struct Accuracy {
     pub object_patch: f64,
     /// Per object class: (crop correct, crop total, patch correct, patch total).
     pub per_class: Vec<(String, usize, usize, usize, usize)>,
+    /// Crop confusion counts, `[true class][predicted class]` over [`ObjectClass::ALL`].
+    pub crop_confusion: Vec<Vec<usize>>,
 }
 
 /// Zero-shot accuracy against label embeddings (`labels` may come from other words than training's).
@@ -551,6 +553,7 @@ pub fn evaluate(
     let size = tower.config.image_size;
     let n_classes = ObjectClass::ALL.len();
     let mut per = vec![(0usize, 0usize, 0usize, 0usize); labels.dim(0)?];
+    let mut confusion = vec![vec![0usize; n_classes]; n_classes];
     let device = labels.device().clone();
     for chunk in frames.chunks(32) {
         let px: Vec<f32> = chunk.iter().flat_map(|s| s.rgb.iter().copied()).collect();
@@ -576,6 +579,7 @@ pub fn evaluate(
             if let Some(c) = s.class {
                 per[c as usize].1 += 1;
                 per[c as usize].0 += (p == c as u32) as usize;
+                confusion[c as usize][p as usize] += 1;
             }
         }
     }
@@ -596,6 +600,7 @@ pub fn evaluate(
             .take(n_classes + 3)
             .map(|(i, p)| (vocab[i].clone(), p.0, p.1, p.2, p.3))
             .collect(),
+        crop_confusion: confusion,
     })
 }
 
