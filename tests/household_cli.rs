@@ -156,8 +156,9 @@ fn household_backend_end_to_end() {
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("LLM answer"), "{text}");
         // JSON: the targets come most relevant to the request first; --llm-order searches the same targets.
+        let map_arg = s(&map);
         let searched = |extra: &[&str]| -> Vec<(String, f64)> {
-            let mut args = vec!["ask", &s(&map), "where can I take a bath?", "--json"];
+            let mut args = vec!["ask", &map_arg, "where can I take a bath?", "--json"];
             args.extend_from_slice(extra);
             let out = lernr(&args);
             let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

@@ -7,7 +7,8 @@
 //! Architecture (one source of truth: [`HouseholdVlConfig`]): five 3 × 3 convolutions, each with batch
 //! normalisation and ReLU (strides 2, 2, 2, 2, 1; 128 px in → 8 × 8 patches of 16 px; at inference the batch
 //! norms are folded into the convolutions), a 1 × 1 convolution to the embedding width for the patch
-//! embeddings, and a linear layer on the mean of the last features for the global embedding. Input: RGB in
+//! embeddings, and a linear layer on the mean of the last features (plain, or centre-weighted with
+//! [`HouseholdVlConfig::centre_pooling_sigma_patches`]) for the global embedding. Input: RGB in
 //! [0, 1], normalised with [`HouseholdVlConfig::pixel_mean`] / `pixel_std`.
 
 use std::path::{Path, PathBuf};
@@ -56,6 +57,12 @@ pub struct HouseholdVlConfig {
     /// ones, folded into the convolution. Absent in older config files: off.
     #[serde(default)]
     pub batch_norm: bool,
+    /// Centre-weighted global pooling: the global embedding's input is the mean of the last features weighted
+    /// by a Gaussian of this standard deviation, in patches, around the grid's centre
+    /// ([`HouseholdVlConfig::pooling_weights`]), instead of their plain mean — an object crop's class is the
+    /// object in its middle, not its neighbours at the edges. Absent in older config files: plain mean.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub centre_pooling_sigma_patches: Option<f64>,
 }
 
 impl Default for HouseholdVlConfig {
@@ -69,6 +76,7 @@ impl Default for HouseholdVlConfig {
             pixel_std: [0.25, 0.25, 0.25],
             global_context: false,
             batch_norm: true,
+            centre_pooling_sigma_patches: None,
         }
     }
 }
@@ -77,6 +85,25 @@ impl HouseholdVlConfig {
     /// Patches per side.
     pub fn grid(&self) -> usize {
         self.image_size / self.strides.iter().product::<usize>()
+    }
+
+    /// Weights of the global pooling over the `grid × grid` last features (row-major, summing to 1): equal
+    /// without [`Self::centre_pooling_sigma_patches`], else `exp(−r² / 2σ²)` of each patch centre's distance
+    /// `r` (patches) from the grid's centre, normalised.
+    pub fn pooling_weights(&self) -> Vec<f32> {
+        let g = self.grid();
+        let centre = (g as f64 - 1.0) / 2.0;
+        let raw: Vec<f64> = (0..g * g)
+            .map(|p| match self.centre_pooling_sigma_patches {
+                Some(sigma) => {
+                    let (dy, dx) = ((p / g) as f64 - centre, (p % g) as f64 - centre);
+                    (-(dx * dx + dy * dy) / (2.0 * sigma * sigma)).exp()
+                }
+                None => 1.0,
+            })
+            .collect();
+        let total: f64 = raw.iter().sum();
+        raw.iter().map(|w| (w / total) as f32).collect()
     }
 }
 
@@ -162,7 +189,15 @@ impl HouseholdImageTower {
             x = x.relu()?;
         }
         let mut patches = self.patch_proj.forward(&x)?;
-        let pooled = x.mean(D::Minus1)?.mean(D::Minus1)?;
+        let pooled = match self.config.centre_pooling_sigma_patches {
+            None => x.mean(D::Minus1)?.mean(D::Minus1)?,
+            Some(_) => {
+                let (_, _, h, w) = x.dims4()?;
+                let weights =
+                    Tensor::from_vec(self.config.pooling_weights(), (1, 1, h, w), x.device())?;
+                x.broadcast_mul(&weights)?.sum(D::Minus1)?.sum(D::Minus1)?
+            }
+        };
         if let Some(context) = &self.context_proj {
             patches =
                 patches.broadcast_add(&context.forward(&pooled)?.unsqueeze(2)?.unsqueeze(3)?)?;
@@ -290,10 +325,18 @@ impl FastTower {
             false,
             threads,
         );
-        let pooled: Vec<f32> = x
-            .chunks(n)
-            .map(|p| p.iter().sum::<f32>() / n as f32)
-            .collect();
+        let pooled: Vec<f32> = match config.centre_pooling_sigma_patches {
+            None => x
+                .chunks(n)
+                .map(|p| p.iter().sum::<f32>() / n as f32)
+                .collect(),
+            Some(_) => {
+                let weights = config.pooling_weights();
+                x.chunks(n)
+                    .map(|p| p.iter().zip(&weights).map(|(v, w)| v * w).sum::<f32>())
+                    .collect()
+            }
+        };
         let project = |weight: &[f32], k: usize| -> f32 {
             weight[k * c..(k + 1) * c]
                 .iter()
@@ -550,8 +593,38 @@ mod tests {
             batch_norm: false,
             ..HouseholdVlConfig::default()
         };
-        for cfg in [HouseholdVlConfig::default(), deeper, plain] {
+        let centre_pooled = HouseholdVlConfig {
+            centre_pooling_sigma_patches: Some(2.0),
+            ..HouseholdVlConfig::default()
+        };
+        for cfg in [HouseholdVlConfig::default(), deeper, plain, centre_pooled] {
             check_fast_tower(&cfg);
+        }
+    }
+
+    #[test]
+    fn pooling_weights_are_uniform_or_a_centred_gaussian() {
+        let plain = HouseholdVlConfig::default().pooling_weights();
+        assert_eq!(plain.len(), 64);
+        assert!(plain.iter().all(|w| (w - 1.0 / 64.0).abs() < 1e-7));
+        let cfg = HouseholdVlConfig {
+            centre_pooling_sigma_patches: Some(2.0),
+            ..HouseholdVlConfig::default()
+        };
+        let w = cfg.pooling_weights();
+        assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        // 8 × 8 grid, centre (3.5, 3.5): the corner (0, 0) is at r² = 2 · 3.5² = 24.5 from it, patch (3, 3)
+        // at r² = 2 · 0.5² = 0.5; their weights' ratio is exp(−(24.5 − 0.5) / (2 · 2²)) = exp(−3).
+        let ratio = w[0] / w[3 * 8 + 3];
+        assert!(
+            (ratio - (-(24.5f32 - 0.5) / 8.0).exp()).abs() < 1e-6,
+            "{ratio}"
+        );
+        // Symmetric under flips and transposition.
+        for p in 0..64 {
+            let (y, x) = (p / 8, p % 8);
+            assert!((w[p] - w[y * 8 + (7 - x)]).abs() < 1e-7);
+            assert!((w[p] - w[x * 8 + y]).abs() < 1e-7);
         }
     }
 
