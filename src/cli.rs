@@ -343,6 +343,16 @@ enum Command {
         /// Heatmap PNGs (one per item) in this folder.
         #[arg(short, long)]
         output: Option<PathBuf>,
+        /// Also show the way to the first target found (the most relevant one), as `lernr go` does: path.gif,
+        /// topdown.png, saliency.png and summary.json in OUTPUT/go-TARGET.
+        #[arg(long, requires = "output", conflicts_with = "json")]
+        preview: bool,
+        /// RNR-Map weights for --preview; default: those recorded in the map, then the default search.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Rays per side of the --preview renders.
+        #[arg(long, default_value_t = 64)]
+        res: usize,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -419,6 +429,10 @@ enum Command {
         /// recipe; 0.5 measured worse, see the model card).
         #[arg(long, default_value_t = 0.0, value_parser = probability)]
         background_swap: f64,
+        /// Also train the dense head on the object crops (the object's patches labelled with its class), so it
+        /// sees objects at crop scale too.
+        #[arg(long)]
+        crop_patches: bool,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
@@ -629,6 +643,9 @@ fn run(command: Command) -> Result<()> {
             min_match,
             llm_order,
             output,
+            preview,
+            weights,
+            res,
             json,
         } => run_ask(
             &map,
@@ -640,6 +657,7 @@ fn run(command: Command) -> Result<()> {
             min_match,
             llm_order,
             output.as_deref(),
+            preview.then_some((weights, res)),
             json,
         ),
         Command::Eval {
@@ -721,6 +739,7 @@ fn run(command: Command) -> Result<()> {
             lr,
             weight_decay,
             background_swap,
+            crop_patches,
             eval_scenes,
             eval_frames: eval_walk_frames,
             eval_seed,
@@ -818,6 +837,7 @@ fn run(command: Command) -> Result<()> {
                     learning_rate: lr,
                     weight_decay,
                     background_swap,
+                    crop_patches,
                 };
                 if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
                     std::fs::create_dir_all(dir)
@@ -962,6 +982,7 @@ fn run_ask(
     min_match: f32,
     llm_order: bool,
     output: Option<&Path>,
+    preview: Option<(Option<PathBuf>, usize)>,
     json: bool,
 ) -> Result<()> {
     use lernr::affordance::*;
@@ -1028,6 +1049,7 @@ fn run_ask(
         .map(|p| (p[(0, 3)], p[(2, 3)]))
         .unwrap_or((0.0, 0.0));
     let mut report = Vec::new();
+    let mut first_found: Option<String> = None;
     for RankedTarget {
         item,
         target,
@@ -1068,6 +1090,7 @@ fn run_ask(
                 );
             }
             from = g.position_m;
+            first_found.get_or_insert_with(|| target.clone());
         }
         report.push(serde_json::json!({
             "item": item,
@@ -1087,6 +1110,29 @@ fn run_ask(
                 "items": report,
             }))?
         );
+    }
+    if let Some((weights, res)) = preview {
+        let dir = output.context("--preview needs -o DIR")?;
+        match &first_found {
+            Some(target) => {
+                println!("preview of the way to the {target}:");
+                run_go(
+                    map_path,
+                    target,
+                    None,
+                    1,
+                    clip,
+                    negatives,
+                    weights,
+                    &lernr::preview::GoConfig {
+                        render_res: res,
+                        ..Default::default()
+                    },
+                    &dir.join(format!("go-{}", target.replace(' ', "_"))),
+                )?;
+            }
+            None => println!("no target was found on the map: nothing to preview"),
+        }
     }
     Ok(())
 }

@@ -188,6 +188,28 @@ fn household_backend_end_to_end() {
         in_llm_order.sort();
         by_relevance.sort();
         assert_eq!(in_llm_order, by_relevance);
+        // --preview shows the way to the most relevant target found, as `go` does.
+        let asked = tmp.path().join("ask");
+        let out = lernr(&[
+            "ask",
+            &map_arg,
+            "where can I take a bath?",
+            "-o",
+            &s(&asked),
+            "--preview",
+            "--res",
+            "16",
+            "--weights",
+            &s(&weights),
+        ]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        let found = ranked_first_found(&text);
+        for f in ["path.gif", "topdown.png", "saliency.png", "summary.json"] {
+            let p = asked
+                .join(format!("go-{}", found.replace(' ', "_")))
+                .join(f);
+            assert!(p.is_file(), "{} missing; output:\n{text}", p.display());
+        }
     }
 
     // Another backend than the one that built the map is refused.
@@ -208,4 +230,14 @@ fn household_backend_end_to_end() {
         !out.status.success() && err.contains("query with the model that built the map"),
         "{err}"
     );
+}
+
+/// The target `lernr ask --preview` previews: the one its "preview of the way to the …:" line names.
+fn ranked_first_found(stdout: &str) -> String {
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("preview of the way to the "))
+        .and_then(|l| l.strip_suffix(':'))
+        .unwrap_or_else(|| panic!("no preview line in:\n{stdout}"))
+        .to_string()
 }

@@ -75,6 +75,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         learning_rate: 3e-3,
         weight_decay: 1e-4,
         background_swap: 0.5,
+        crop_patches: true,
     };
     let epochs_done = std::sync::Mutex::new(0);
     let (vm, tower) = train(
@@ -188,6 +189,7 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         learning_rate: 1e-3,
         weight_decay: 0.0,
         background_swap: 0.0,
+        crop_patches: false,
     };
     let one_epoch = TrainConfig { epochs: 1, ..cfg };
     // Per epoch asked for: the steps its samples make and its first frame.

@@ -3,7 +3,8 @@
 //!
 //! Losses: per patch, cross-entropy of `τ · cos(patch, label)` over the label vocabulary (object classes and
 //! surfaces, [`crate::sim::dataset::label_vocabulary`]), on labelled patches; per object crop (resized to the
-//! input size), cross-entropy of `τ · cos(global, class)` over the object classes. Augmentation: horizontal
+//! input size), cross-entropy of `τ · cos(global, class)` over the object classes (with
+//! [`TrainConfig::crop_patches`] the crop's object patches also count in the patch loss). Augmentation: horizontal
 //! flips (labels flipped too), for half of the images RNR-render-like degradation (down to 64 px and back), and
 //! for crops (with [`TrainConfig::background_swap`]) the background outside the object's mask replaced by
 //! another training frame.
@@ -31,7 +32,8 @@ pub const LOGIT_SCALE: f64 = crate::models::household_vl::HOUSEHOLD_LOGIT_SCALE 
 #[derive(Debug, Clone)]
 pub struct Sample {
     pub rgb: Vec<f32>,
-    /// Row-major grid labels (frames), empty for crops.
+    /// Row-major grid labels: frames from the instance ids; crops the object's class on the patches its mask
+    /// covers at least half of (other patches unlabelled; used with [`TrainConfig::crop_patches`]).
     pub patch_labels: Vec<Option<u16>>,
     /// Object class index (crops).
     pub class: Option<u16>,
@@ -146,11 +148,13 @@ pub fn collect_samples(
                 if target.is_some_and(|id| id != crop.instance_id) {
                     continue;
                 }
+                let class = class_index(crop.class);
+                let object_mask = crop_mask(&instance, size, crop.bbox, crop.instance_id, size);
                 crops.push(Sample {
                     rgb: crop_resized(&rgb, size, crop.bbox, size),
-                    patch_labels: Vec::new(),
-                    class: Some(class_index(crop.class)),
-                    object_mask: crop_mask(&instance, size, crop.bbox, crop.instance_id, size),
+                    patch_labels: mask_patch_labels(&object_mask, size, grid, class),
+                    class: Some(class),
+                    object_mask,
                 });
             }
             frames.push(Sample {
@@ -162,6 +166,22 @@ pub fn collect_samples(
         }
     }
     Ok((frames, crops))
+}
+
+/// `label` on the patches of a `grid × grid` split of a `size × size` mask that the mask covers at least half
+/// of, None elsewhere (row-major).
+pub fn mask_patch_labels(mask: &[bool], size: usize, grid: usize, label: u16) -> Vec<Option<u16>> {
+    let side = size / grid.max(1);
+    (0..grid * grid)
+        .map(|p| {
+            let (py, px) = (p / grid, p % grid);
+            let covered = (0..side)
+                .flat_map(|y| (0..side).map(move |x| (py * side + y) * size + px * side + x))
+                .filter(|&i| mask.get(i).copied().unwrap_or(false))
+                .count();
+            (2 * covered >= side * side).then_some(label)
+        })
+        .collect()
 }
 
 fn class_index(class: ObjectClass) -> u16 {
@@ -274,6 +294,9 @@ pub struct TrainConfig {
     /// Probability that a crop's background (every pixel outside its object mask) is replaced by a random
     /// training frame: the class must then be told from the object, not from the room around it.
     pub background_swap: f64,
+    /// Also train the dense head on object crops: their object's patches ([`Sample::patch_labels`]) count in
+    /// the patch loss like a frame's, showing the dense head objects at crop scale.
+    pub crop_patches: bool,
 }
 
 /// Augments one sample; `background` (a `[3, size, size]` frame) replaces the pixels outside a crop's object
@@ -488,7 +511,7 @@ pub fn train(
                 let background = swap.then(|| frames[rng.index(frames.len())].rgb.as_slice());
                 let (rgb, labels_aug) = augment(sample, size, grid, background, &mut rng);
                 pixels.extend_from_slice(&rgb);
-                if is_frame {
+                if is_frame || cfg.crop_patches {
                     for (k, l) in labels_aug.iter().enumerate() {
                         if let Some(l) = l {
                             patch_rows.push((b * grid * grid + k) as u32);
@@ -496,7 +519,8 @@ pub fn train(
                             patch_weights.push(label_weight[*l as usize]);
                         }
                     }
-                } else if let Some(c) = sample.class {
+                }
+                if let Some(c) = sample.class.filter(|_| !is_frame) {
                     crop_rows.push(b as u32);
                     crop_targets.push(c as u32);
                 }
@@ -652,6 +676,29 @@ mod tests {
             .all(|v| v.abs() <= 1.0 / 192f32.sqrt()));
         assert!(get("bn1.weight").iter().all(|v| *v == 1.0));
         assert!(get("bn1.running_var").iter().all(|v| *v == 1.0));
+    }
+
+    #[test]
+    fn mask_patch_labels_need_half_a_patch() {
+        // 8 × 8 mask, 2 × 2 grid of 4-px patches: the top-left patch fully covered, the top-right one half
+        // (8 of 16 px), the bottom-left 7 of 16 px, the bottom-right empty.
+        let size = 8;
+        let mut mask = vec![false; size * size];
+        let mut paint = |x0: usize, x1: usize, y0: usize, y1: usize| {
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    mask[y * size + x] = true;
+                }
+            }
+        };
+        paint(0, 4, 0, 4);
+        paint(4, 8, 0, 2);
+        paint(0, 4, 4, 5);
+        paint(0, 3, 5, 6);
+        assert_eq!(
+            mask_patch_labels(&mask, size, 2, 7),
+            vec![Some(7), Some(7), None, None]
+        );
     }
 
     #[test]
