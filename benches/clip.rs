@@ -62,6 +62,7 @@ fn benches(c: &mut Criterion) {
             weights: "none".into(),
             sha256: "0".into(),
             dim: d,
+            config_sha256: None,
         },
         data,
         count: vec![1; s * s],

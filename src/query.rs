@@ -271,6 +271,20 @@ impl<'a> Searcher<'a> {
             Error::InvalidArgument("the map has no vision-language channels: lernr build adds them unless --no-vl is given".into())
         })?;
         let (have, want) = (&vlc.identity, self.vl.identity());
+        let configs_differ = matches!(
+            (&have.config_sha256, &want.config_sha256),
+            (Some(a), Some(b)) if a != b
+        );
+        if configs_differ && have.backend == want.backend && have.sha256 == want.sha256 {
+            return Err(Error::InvalidArgument(format!(
+                "the map's vision-language codes come from the same {} weights ({}) with another architecture \
+                 config (config sha256 {} vs {}): query with the config that built the map",
+                want.backend,
+                want.weights.display(),
+                have.config_sha256.as_deref().map_or("", |h| &h[..12.min(h.len())]),
+                want.config_sha256.as_deref().map_or("", |h| &h[..12.min(h.len())]),
+            )));
+        }
         if have.backend != want.backend || have.sha256 != want.sha256 {
             return Err(Error::InvalidArgument(format!(
                 "the map's vision-language codes come from {} {} (sha256 {}), the query model is {} {} (sha256 {}): query with the model that built the map",

@@ -29,6 +29,7 @@ fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> Late
             weights: PathBuf::from("none"),
             sha256: "0".into(),
             dim,
+            config_sha256: None,
         },
         data,
         count,
@@ -292,6 +293,7 @@ fn dense_features_land_where_they_were_seen() {
             weights: PathBuf::from("none"),
             sha256: "c".into(),
             dim: 4,
+            config_sha256: None,
         },
     };
     // One frame facing -z whose left half is red and right half blue, a wall 3 m away.
@@ -337,4 +339,37 @@ fn dense_features_land_where_they_were_seen() {
         assert_eq!(x < 0.0, want_left, "{colour:?} at x = {x}");
         assert!(g.score > 0.95);
     }
+}
+
+#[test]
+fn same_weights_with_another_config_are_refused() {
+    // A map built by "colour" weights "c" under config "aaa"; the query model has the same weights.
+    let mut map = tiny_vl_map(vec![0.5; 4 * 4], vec![1; 4], 4, 2);
+    let identity = |config: Option<&str>| VlIdentity {
+        backend: "colour".into(),
+        weights: PathBuf::from("none"),
+        sha256: "c".into(),
+        dim: 4,
+        config_sha256: config.map(String::from),
+    };
+    map.vl.as_mut().unwrap().identity = identity(Some("aaa"));
+    let query = colour_embedding(1.0, 0.0, 0.0);
+    let search = |vl: &ColourVl, map: &LatentMap| {
+        Searcher::new(vl, QueryConfig::default())
+            .unwrap()
+            .search_embedding(map, "red", &query, ScoreMode::Joint, (0.0, 0.0))
+            .map(|_| ())
+    };
+    let other = ColourVl {
+        identity: identity(Some("bbb")),
+    };
+    let e = search(&other, &map).unwrap_err().to_string();
+    assert!(e.contains("another architecture config"), "{e}");
+    // The same config, or a map from before configs were recorded: accepted.
+    let same = ColourVl {
+        identity: identity(Some("aaa")),
+    };
+    assert!(search(&same, &map).is_ok());
+    map.vl.as_mut().unwrap().identity = identity(None);
+    assert!(search(&other, &map).is_ok());
 }

@@ -368,6 +368,15 @@ impl FastTower {
 }
 
 impl HouseholdVlConfig {
+    /// SHA-256 (hex) of the config as canonical JSON (serde's field order, no whitespace): two configs that
+    /// load the same weights into different networks (e.g. another global pooling) differ here.
+    pub fn sha256(&self) -> Result<String> {
+        use sha2::Digest;
+        let json = serde_json::to_vec(self)
+            .map_err(|e| Error::InvalidArgument(format!("household VL config: {e}")))?;
+        Ok(format!("{:x}", sha2::Sha256::digest(&json)))
+    }
+
     /// Reads a config JSON file.
     pub fn from_json_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
@@ -436,6 +445,7 @@ impl HouseholdVl {
             sha256: crate::fsutil::sha256_file(&weights)?,
             weights,
             dim: tower.config.embed_dim,
+            config_sha256: Some(tower.config.sha256()?),
         };
         let fast = FastTower::new(&tower)?;
         Ok(Self {
@@ -600,6 +610,18 @@ mod tests {
         for cfg in [HouseholdVlConfig::default(), deeper, plain, centre_pooled] {
             check_fast_tower(&cfg);
         }
+    }
+
+    #[test]
+    fn config_hash_tells_architectures_apart() {
+        let shipped = HouseholdVlConfig::default();
+        let centred = HouseholdVlConfig {
+            centre_pooling_sigma_patches: Some(2.0),
+            ..HouseholdVlConfig::default()
+        };
+        assert_eq!(shipped.sha256().unwrap(), shipped.clone().sha256().unwrap());
+        assert_ne!(shipped.sha256().unwrap(), centred.sha256().unwrap());
+        assert_eq!(shipped.sha256().unwrap().len(), 64);
     }
 
     #[test]

@@ -20,6 +20,11 @@ pub struct VlIdentity {
     pub sha256: String,
     /// Embedding size.
     pub dim: usize,
+    /// SHA-256 of the architecture settings that change the embeddings without changing the weights file (the
+    /// household model's canonical `config.json`), where the backend has any. Maps written before it was
+    /// recorded have none; the check then falls back to the weights alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config_sha256: Option<String>,
 }
 
 /// Dense per-patch features of one image: `[grid_h, grid_w, dim]`, rows unit-norm.
@@ -106,6 +111,7 @@ impl ClipVl {
             sha256: crate::fsutil::sha256_file(&weights)?,
             weights,
             dim: config.projection_dim,
+            config_sha256: None,
         };
         Ok(ClipVl {
             model,
