@@ -7,7 +7,7 @@
 //! `cargo run --release --example affordance_scenes -- [SCENES] [ASSETS] [RNR_WEIGHTS]`
 
 use lernr::affordance::{
-    chatml_prompt, match_vocabulary, order_by_relevance, parse_answer, EVAL_REQUESTS,
+    chatml_prompt, match_vocabulary, order_by_relevance, parse_answer, score_targets, EVAL_REQUESTS,
 };
 use lernr::eval::{class_footprints, evaluate_scene, score_goal, EvalConfig};
 use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
@@ -47,18 +47,14 @@ fn main() -> lernr::Result<()> {
         } else {
             let emb = vl.embed_texts(&refs)?;
             let matched = match_vocabulary(&items, &emb, &vocabulary, &vocab_emb, 0.45);
-            if llm_order {
-                matched
-                    .into_iter()
-                    .map(|(item, m)| m.map(|(v, _)| v).unwrap_or(item))
-                    .collect()
+            let request_embedding = vl.embed_texts(&[request])?.remove(0);
+            let embed = |t: &[&str]| vl.embed_texts(t);
+            let ranked = if llm_order {
+                score_targets(&matched, &request_embedding, embed)?
             } else {
-                let request_embedding = vl.embed_texts(&[request])?.remove(0);
-                order_by_relevance(&matched, &request_embedding, |t| vl.embed_texts(t))?
-                    .into_iter()
-                    .map(|t| t.target)
-                    .collect()
-            }
+                order_by_relevance(&matched, &request_embedding, embed)?
+            };
+            ranked.into_iter().map(|t| t.target).collect()
         };
         let ok_classes: Vec<ObjectClass> = ObjectClass::ALL
             .into_iter()

@@ -232,11 +232,9 @@ pub struct RankedTarget {
 }
 
 /// The distinct targets of matched answer items (see [`match_vocabulary`]; unmatched items stand for
-/// themselves), most relevant to the request first: by the cosine of each target's embedding with the
-/// request's (`embed(target)` gives unit-norm embeddings), ties in the answer's order. The LLM proposes, the
-/// text model orders: "kitchen, oven" for "where can I bake a cake?" searches the oven (cosine 0.44 with the
-/// request under MiniLM) before the kitchen cabinet that "kitchen" matches (0.20).
-pub fn order_by_relevance(
+/// themselves) in the answer's order, each from its first item, with its relevance: the cosine of the target's
+/// embedding with the request's (`embed(target)` gives unit-norm embeddings).
+pub fn score_targets(
     matched: &[(String, Option<(String, f32)>)],
     request_embedding: &[f32],
     mut embed: impl FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
@@ -267,6 +265,18 @@ pub fn order_by_relevance(
     for (t, e) in out.iter_mut().zip(&embeddings) {
         t.relevance = e.iter().zip(request_embedding).map(|(a, b)| a * b).sum();
     }
+    Ok(out)
+}
+
+/// [`score_targets`], most relevant to the request first (ties in the answer's order). The LLM proposes, the
+/// text model orders: "kitchen, oven" for "where can I bake a cake?" searches the oven (cosine 0.44 with the
+/// request under MiniLM) before the kitchen cabinet that "kitchen" matches (0.20).
+pub fn order_by_relevance(
+    matched: &[(String, Option<(String, f32)>)],
+    request_embedding: &[f32],
+    embed: impl FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
+) -> Result<Vec<RankedTarget>> {
+    let mut out = score_targets(matched, request_embedding, embed)?;
     // Stable: equal relevance keeps the answer's order.
     out.sort_by(|a, b| b.relevance.total_cmp(&a.relevance));
     Ok(out)

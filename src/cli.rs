@@ -1024,17 +1024,12 @@ fn run_ask(
         match_vocabulary(&items, &ie, &vocabulary, &ve, min_match)
     };
     let request_embedding = vl.embed_texts(&[request])?.remove(0);
-    let mut ranked = order_by_relevance(&matched, &request_embedding, |t| vl.embed_texts(t))?;
-    if llm_order {
-        // Back to the answer's order (targets are distinct, each from its first item).
-        let first_item = |t: &RankedTarget| {
-            matched
-                .iter()
-                .position(|(item, _)| *item == t.item)
-                .unwrap_or(usize::MAX)
-        };
-        ranked.sort_by_key(first_item);
-    }
+    let embed = |t: &[&str]| vl.embed_texts(t);
+    let ranked = if llm_order {
+        score_targets(&matched, &request_embedding, embed)?
+    } else {
+        order_by_relevance(&matched, &request_embedding, embed)?
+    };
     let searcher = Searcher::new(
         vl.as_ref(),
         QueryConfig {
@@ -1116,12 +1111,14 @@ fn run_ask(
         match &first_found {
             Some(target) => {
                 println!("preview of the way to the {target}:");
-                run_go(
+                go_on_map(
+                    Instant::now(),
                     map_path,
+                    &map,
+                    vl.as_ref(),
                     target,
                     None,
                     1,
-                    clip,
                     negatives,
                     weights,
                     &lernr::preview::GoConfig {
@@ -1160,12 +1157,43 @@ fn run_go(
     go_cfg: &lernr::preview::GoConfig,
     output: &Path,
 ) -> Result<()> {
-    use lernr::nav::{occupancy_picture, Occupancy};
-    use lernr::preview::*;
     let started = Instant::now();
     let map = load_map(map_path)?;
     let vl = vl_for_map(&map, clip)?;
-    let model = RnrModel::load(&weights_for_map(&map, weights)?)?;
+    go_on_map(
+        started,
+        map_path,
+        &map,
+        vl.as_ref(),
+        query,
+        from,
+        candidates,
+        negatives,
+        weights,
+        go_cfg,
+        output,
+    )
+}
+
+/// `lernr go` on a loaded map and model (`ask --preview` reuses those it searched with); `started` times the
+/// whole command.
+#[allow(clippy::too_many_arguments)]
+fn go_on_map(
+    started: Instant,
+    map_path: &Path,
+    map: &LatentMap,
+    vl: &dyn VisionLanguage,
+    query: &str,
+    from: Option<&str>,
+    candidates: usize,
+    negatives: &str,
+    weights: Option<PathBuf>,
+    go_cfg: &lernr::preview::GoConfig,
+    output: &Path,
+) -> Result<()> {
+    use lernr::nav::{occupancy_picture, Occupancy};
+    use lernr::preview::*;
+    let model = RnrModel::load(&weights_for_map(map, weights)?)?;
     let items = lernr::query::split_list(query);
     if items.is_empty() {
         bail!("the query is empty");
@@ -1177,11 +1205,11 @@ fn run_go(
         );
     }
     let cfg = QueryConfig {
-        negatives: resolve_negatives(&lernr::query::split_list(negatives), vl.as_ref()),
+        negatives: resolve_negatives(&lernr::query::split_list(negatives), vl),
         max_candidates: candidates.max(1),
         ..QueryConfig::default()
     };
-    let searcher = Searcher::new(vl.as_ref(), cfg.clone())?;
+    let searcher = Searcher::new(vl, cfg.clone())?;
     let negative_refs: Vec<&str> = cfg.negatives.iter().map(String::as_str).collect();
     let negative_embeddings = vl.embed_texts(&negative_refs)?;
     let start = match from {
@@ -1195,14 +1223,14 @@ fn run_go(
             .map(|p| (p[(0, 3)], p[(2, 3)]))
             .context("the map has no frames")?,
     };
-    let occupancy = Occupancy::from_map(&map, go_cfg.occupancy);
+    let occupancy = Occupancy::from_map(map, go_cfg.occupancy);
     std::fs::create_dir_all(output)
         .with_context(|| format!("cannot create {}", output.display()))?;
     // Legs: one per candidate (single item) or one per item, chained.
     let mut legs = Vec::new();
     let mut from_m = start;
     for item in &items {
-        let result = searcher.search_text(&map, item, from_m)?;
+        let result = searcher.search_text(map, item, from_m)?;
         if result.candidates.is_empty() {
             bail!("nothing on the map matches \"{item}\" (no observed cell)");
         }
@@ -1215,9 +1243,9 @@ fn run_go(
         for (k, goal) in targets.iter().enumerate() {
             let leg = go_to(
                 &model,
-                &map,
+                map,
                 &occupancy,
-                vl.as_ref(),
+                vl,
                 item,
                 &embedding,
                 &negative_embeddings,

@@ -117,6 +117,8 @@ pub struct HouseholdImageTower {
     patch_proj: Conv2d,
     global_proj: Linear,
     context_proj: Option<Linear>,
+    /// `[1, 1, grid, grid]` [`HouseholdVlConfig::pooling_weights`], with centre-weighted pooling.
+    centre_pooling: Option<Tensor>,
 }
 
 impl HouseholdImageTower {
@@ -167,6 +169,17 @@ impl HouseholdImageTower {
             },
             convs,
             norms,
+            centre_pooling: match config.centre_pooling_sigma_patches {
+                Some(_) => {
+                    let g = config.grid();
+                    Some(Tensor::from_vec(
+                        config.pooling_weights(),
+                        (1, 1, g, g),
+                        vb.device(),
+                    )?)
+                }
+                None => None,
+            },
             config: config.clone(),
         })
     }
@@ -189,14 +202,9 @@ impl HouseholdImageTower {
             x = x.relu()?;
         }
         let mut patches = self.patch_proj.forward(&x)?;
-        let pooled = match self.config.centre_pooling_sigma_patches {
+        let pooled = match &self.centre_pooling {
             None => x.mean(D::Minus1)?.mean(D::Minus1)?,
-            Some(_) => {
-                let (_, _, h, w) = x.dims4()?;
-                let weights =
-                    Tensor::from_vec(self.config.pooling_weights(), (1, 1, h, w), x.device())?;
-                x.broadcast_mul(&weights)?.sum(D::Minus1)?.sum(D::Minus1)?
-            }
+            Some(weights) => x.broadcast_mul(weights)?.sum(D::Minus1)?.sum(D::Minus1)?,
         };
         if let Some(context) = &self.context_proj {
             patches =
@@ -230,6 +238,8 @@ struct FastTower {
     global_bias: Vec<f32>,
     /// `[embed, channels]` row-major, with [`HouseholdVlConfig::global_context`].
     context_weight: Option<Vec<f32>>,
+    /// [`HouseholdVlConfig::pooling_weights`], with centre-weighted pooling.
+    centre_pooling: Option<Vec<f32>>,
 }
 
 impl FastTower {
@@ -281,6 +291,10 @@ impl FastTower {
                 .as_ref()
                 .map(|l| flat(l.weight()))
                 .transpose()?,
+            centre_pooling: tower
+                .config
+                .centre_pooling_sigma_patches
+                .map(|_| tower.config.pooling_weights()),
         })
     }
 
@@ -325,17 +339,15 @@ impl FastTower {
             false,
             threads,
         );
-        let pooled: Vec<f32> = match config.centre_pooling_sigma_patches {
+        let pooled: Vec<f32> = match &self.centre_pooling {
             None => x
                 .chunks(n)
                 .map(|p| p.iter().sum::<f32>() / n as f32)
                 .collect(),
-            Some(_) => {
-                let weights = config.pooling_weights();
-                x.chunks(n)
-                    .map(|p| p.iter().zip(&weights).map(|(v, w)| v * w).sum::<f32>())
-                    .collect()
-            }
+            Some(weights) => x
+                .chunks(n)
+                .map(|p| p.iter().zip(weights).map(|(v, w)| v * w).sum::<f32>())
+                .collect(),
         };
         let project = |weight: &[f32], k: usize| -> f32 {
             weight[k * c..(k + 1) * c]

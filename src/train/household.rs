@@ -18,7 +18,7 @@ use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
 use crate::models::minilm::MiniLmTextTower;
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
-use crate::sim::dataset::{frame_labels, label_prompt, label_vocabulary};
+use crate::sim::dataset::{frame_labels, label_prompt, label_vocabulary, MIN_PATCH_PURITY};
 use crate::sim::raster::render;
 use crate::sim::rng::SimRng;
 use crate::sim::scene::{prepare, SimConfig, Simulation};
@@ -168,8 +168,8 @@ pub fn collect_samples(
     Ok((frames, crops))
 }
 
-/// `label` on the patches of a `grid × grid` split of a `size × size` mask that the mask covers at least half
-/// of, None elsewhere (row-major).
+/// `label` on the patches of a `grid × grid` split of a `size × size` mask that the mask covers at least
+/// [`MIN_PATCH_PURITY`] of (the frames' patch-label threshold: half), None elsewhere (row-major).
 pub fn mask_patch_labels(mask: &[bool], size: usize, grid: usize, label: u16) -> Vec<Option<u16>> {
     let side = size / grid.max(1);
     (0..grid * grid)
@@ -179,7 +179,7 @@ pub fn mask_patch_labels(mask: &[bool], size: usize, grid: usize, label: u16) ->
                 .flat_map(|y| (0..side).map(move |x| (py * side + y) * size + px * side + x))
                 .filter(|&i| mask.get(i).copied().unwrap_or(false))
                 .count();
-            (2 * covered >= side * side).then_some(label)
+            (covered as f32 >= MIN_PATCH_PURITY * (side * side) as f32).then_some(label)
         })
         .collect()
 }
