@@ -7,7 +7,7 @@
 //! `cargo run --release --example affordance_scenes -- [SCENES] [ASSETS] [RNR_WEIGHTS]`
 
 use lernr::affordance::{
-    chatml_prompt, match_vocabulary, order_by_relevance, parse_answer, score_targets, EVAL_REQUESTS,
+    chatml_prompt, match_vocabulary, parse_answer, search_order, EVAL_REQUESTS,
 };
 use lernr::eval::{class_footprints, evaluate_scene, score_goal, EvalConfig};
 use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
@@ -47,14 +47,10 @@ fn main() -> lernr::Result<()> {
         } else {
             let emb = vl.embed_texts(&refs)?;
             let matched = match_vocabulary(&items, &emb, &vocabulary, &vocab_emb, 0.45);
-            let request_embedding = vl.embed_texts(&[request])?.remove(0);
-            let embed = |t: &[&str]| vl.embed_texts(t);
-            let ranked = if llm_order {
-                score_targets(&matched, &request_embedding, embed)?
-            } else {
-                order_by_relevance(&matched, &request_embedding, embed)?
-            };
-            ranked.into_iter().map(|t| t.target).collect()
+            search_order(&vl, request, &matched, llm_order)?
+                .into_iter()
+                .map(|t| t.target)
+                .collect()
         };
         let ok_classes: Vec<ObjectClass> = ObjectClass::ALL
             .into_iter()

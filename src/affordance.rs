@@ -282,6 +282,23 @@ pub fn order_by_relevance(
     Ok(out)
 }
 
+/// The order `lernr ask` searches in: the request and the targets embedded by `vl`'s text model, then
+/// [`order_by_relevance`], or with `answer_order` [`score_targets`]'s order of the answer.
+pub fn search_order(
+    vl: &dyn crate::models::vl::VisionLanguage,
+    request: &str,
+    matched: &[(String, Option<(String, f32)>)],
+    answer_order: bool,
+) -> Result<Vec<RankedTarget>> {
+    let request_embedding = vl.embed_texts(&[request])?.remove(0);
+    let embed = |t: &[&str]| vl.embed_texts(t);
+    if answer_order {
+        score_targets(matched, &request_embedding, embed)
+    } else {
+        order_by_relevance(matched, &request_embedding, embed)
+    }
+}
+
 /// The 20 affordance requests of the evaluation, each with the answers accepted for it (object classes,
 /// their synonyms and rooms where the request is done).
 pub const EVAL_REQUESTS: [(&str, &[&str]); 20] = [

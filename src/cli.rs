@@ -1023,13 +1023,7 @@ fn run_ask(
         let ve = vl.embed_texts(&str_refs(&vocabulary))?;
         match_vocabulary(&items, &ie, &vocabulary, &ve, min_match)
     };
-    let request_embedding = vl.embed_texts(&[request])?.remove(0);
-    let embed = |t: &[&str]| vl.embed_texts(t);
-    let ranked = if llm_order {
-        score_targets(&matched, &request_embedding, embed)?
-    } else {
-        order_by_relevance(&matched, &request_embedding, embed)?
-    };
+    let ranked = search_order(vl.as_ref(), request, &matched, llm_order)?;
     let searcher = Searcher::new(
         vl.as_ref(),
         QueryConfig {
