@@ -65,7 +65,7 @@ fn main() -> lernr::Result<()> {
         frames: 500,
         vl_mode: lernr::map::VlMode::Dense,
         negatives: vl.default_negatives(),
-        score: lernr::query::ScoreMode::Joint,
+        score: vl.default_text_score(),
         grid: lernr::geometry::GridSpec::new(128, 0.25)?,
         batch: 8,
     };
@@ -73,6 +73,7 @@ fn main() -> lernr::Result<()> {
         &vl,
         QueryConfig {
             negatives: vl.default_negatives(),
+            mode: vl.default_text_score(),
             max_candidates: 1,
             ..QueryConfig::default()
         },

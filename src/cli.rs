@@ -72,8 +72,22 @@ enum LlmArg {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum ScoreArg {
+    /// The model's own (`VisionLanguage::default_text_score`: CLIP and household v2 joint, household v3 cosine).
+    Auto,
     Joint,
     Pairwise,
+    /// Plain cosine with the query (negatives unused).
+    Cosine,
+}
+
+/// The score mode an argument asks for, `auto` resolved with the model.
+fn resolve_score(arg: ScoreArg, vl: &dyn VisionLanguage) -> ScoreMode {
+    match arg {
+        ScoreArg::Auto => vl.default_text_score(),
+        ScoreArg::Joint => ScoreMode::Joint,
+        ScoreArg::Pairwise => ScoreMode::Pairwise,
+        ScoreArg::Cosine => ScoreMode::Cosine,
+    }
 }
 
 /// How `go` and `eval --previews` turn the final view towards the object.
@@ -203,8 +217,8 @@ enum Command {
         /// Negative prompts, comma-separated; `auto`: the model's own (CLIP: Le-RNR-Map's; household: floor, wall, ceiling).
         #[arg(long, default_value = AUTO_NEGATIVES)]
         negatives: String,
-        /// Score: Le-RNR-Map's joint softmax or LERF's pairwise form.
-        #[arg(long, value_enum, default_value_t = ScoreArg::Joint)]
+        /// Score: the model's own (auto), Le-RNR-Map's joint softmax, LERF's pairwise form, or plain cosine.
+        #[arg(long, value_enum, default_value_t = ScoreArg::Auto)]
         score: ScoreArg,
         /// Report up to this many candidates (ambiguous queries), best first.
         #[arg(long, default_value_t = 1)]
@@ -381,7 +395,8 @@ enum Command {
         /// Negative prompts of the map query, comma-separated; `auto`: the model's own.
         #[arg(long, default_value = AUTO_NEGATIVES)]
         negatives: String,
-        #[arg(long, value_enum, default_value_t = ScoreArg::Joint)]
+        /// Score of the map query: the model's own (auto), joint, pairwise or cosine.
+        #[arg(long, value_enum, default_value_t = ScoreArg::Auto)]
         score: ScoreArg,
         /// Scenes evaluated at the same time (memory: ~0.5 GB each).
         #[arg(long, default_value_t = 2)]
@@ -466,6 +481,14 @@ enum Command {
         /// training, the `config.json` beside --output when evaluating. Training writes it beside --output.
         #[arg(long)]
         model_config: Option<PathBuf>,
+        /// Train heads on a frozen pretrained backbone instead of the from-scratch CNN (v3; `efficientnet-lite0`,
+        /// fetched by scripts/fetch-efficientnet.sh): the backbone's features are computed once per augmented
+        /// copy, then `--epochs` passes over the labelled patches train both heads.
+        #[arg(long, value_parser = ["efficientnet-lite0"], conflicts_with = "model_config")]
+        backbone: Option<String>,
+        /// With --backbone: hidden width of the heads' MLP (0: linear heads).
+        #[arg(long, default_value_t = 512, requires = "backbone")]
+        head_hidden: usize,
         /// MiniLM folder.
         #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
         minilm: PathBuf,
@@ -589,10 +612,8 @@ fn run(command: Command) -> Result<()> {
         } => {
             let cfg = QueryConfig {
                 negatives: lernr::query::split_list(&negatives),
-                mode: match score {
-                    ScoreArg::Joint => ScoreMode::Joint,
-                    ScoreArg::Pairwise => ScoreMode::Pairwise,
-                },
+                // Resolved with the map's model in run_query.
+                mode: ScoreMode::Joint,
                 suppress_radius_m: radius,
                 threshold,
                 max_candidates: candidates.max(1),
@@ -603,6 +624,7 @@ fn run(command: Command) -> Result<()> {
                 image.as_deref(),
                 &clip,
                 cfg,
+                score,
                 output.as_deref(),
                 json,
             )
@@ -686,10 +708,8 @@ fn run(command: Command) -> Result<()> {
                     VlModeArg::Dense => VlMode::Dense,
                 },
                 negatives: lernr::query::split_list(&negatives),
-                score: match score {
-                    ScoreArg::Joint => ScoreMode::Joint,
-                    ScoreArg::Pairwise => ScoreMode::Pairwise,
-                },
+                // Resolved with the model in run_eval.
+                score: ScoreMode::Joint,
                 grid: GridSpec::new(128, 0.25)?,
                 batch: 8,
             };
@@ -697,7 +717,9 @@ fn run(command: Command) -> Result<()> {
                 render_path: false,
                 ..orientation.go_config()
             });
-            run_eval(&cfg, weights, &clip, parallel, previews, assets, &output)
+            run_eval(
+                &cfg, score, weights, &clip, parallel, previews, assets, &output,
+            )
         }
         Command::Render {
             map,
@@ -749,6 +771,8 @@ fn run(command: Command) -> Result<()> {
             evaluate_only,
             epoch_evals,
             model_config,
+            backbone,
+            head_hidden,
             minilm,
             assets,
         } => {
@@ -759,12 +783,30 @@ fn run(command: Command) -> Result<()> {
             let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
             use lernr::models::household_vl::HouseholdVlConfig;
             let config_path = output.with_file_name("config.json");
-            let model = match &model_config {
-                Some(path) => HouseholdVlConfig::from_json_file(path)?,
-                None if evaluate_only && config_path.is_file() => {
+            let weights_dir = output
+                .parent()
+                .map(std::path::Path::to_path_buf)
+                .unwrap_or_default();
+            let model = match (&model_config, &backbone) {
+                (Some(path), _) => HouseholdVlConfig::from_json_file(path)?,
+                (None, Some(_)) => {
+                    let dir = lernr::models::household_vl::backbone_dir(&weights_dir);
+                    let file = dir.join("model.safetensors");
+                    let sha = lernr::fsutil::sha256_file(&file).with_context(|| {
+                        "the backbone's weights: run scripts/fetch-efficientnet.sh".to_string()
+                    })?;
+                    HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha))
+                }
+                (None, None) if evaluate_only && config_path.is_file() => {
                     HouseholdVlConfig::from_json_file(&config_path)?
                 }
-                None => HouseholdVlConfig::default(),
+                (None, None) => HouseholdVlConfig::default(),
+            };
+            let backbone_net = match &model.backbone {
+                Some(b) => Some(std::sync::Arc::new(
+                    lernr::models::household_vl::load_backbone(&weights_dir, b)?,
+                )),
+                None => None,
             };
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;
@@ -790,13 +832,16 @@ fn run(command: Command) -> Result<()> {
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {
                 let vb = lernr::models::checkpoint::mmap_var_builder(&output)?;
-                let tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
+                let mut tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
                     .with_context(|| {
-                        format!(
-                            "{} is not an image tower of the configured architecture",
-                            output.display()
-                        )
-                    })?;
+                    format!(
+                        "{} is not an image tower of the configured architecture",
+                        output.display()
+                    )
+                })?;
+                if let Some(net) = &backbone_net {
+                    tower = tower.with_backbone(net.clone());
+                }
                 (tower, (0, 0), 0.0)
             } else {
                 let (train_frames, train_crops) = collect_samples(
@@ -845,41 +890,77 @@ fn run(command: Command) -> Result<()> {
                 }
                 std::fs::write(&config_path, serde_json::to_string_pretty(&model)? + "\n")
                     .with_context(|| format!("cannot write {}", config_path.display()))?;
-                let steps = planned_steps(&train_frames, &train_crops, &cfg);
-                let bar = progress(steps as u64, "training");
-                let t1 = std::time::Instant::now();
-                let (vm, tower) = train(
-                    &train_frames,
-                    &train_crops,
-                    fresh_data,
-                    &labels,
-                    &model,
-                    &cfg,
-                    &|epoch, step, loss| {
-                        bar.inc(1);
-                        bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
-                        if bar.is_hidden() && step % 50 == 0 {
+                if let Some(net) = &backbone_net {
+                    let t1 = std::time::Instant::now();
+                    let bar = progress(0, "training heads");
+                    let (vm, tower) = train_heads(
+                        &train_frames,
+                        &train_crops,
+                        &labels,
+                        &model,
+                        &cfg,
+                        net.clone(),
+                        &|patches, crops| {
                             eprintln!(
-                                "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                                "backbone features: {patches} labelled patches, {crops} crop copies ({:.0} s)",
                                 t1.elapsed().as_secs_f64()
-                            );
-                        }
-                    },
-                    &|epoch, vars| {
-                        save(vars, &output)?;
-                        eprintln!("epoch {epoch} done, saved {}", output.display());
-                        if epoch_evals {
-                            let kept = output.with_extension(format!("epoch{epoch}.safetensors"));
-                            save(vars, &kept)?;
-                            let vb = candle_nn::VarBuilder::from_varmap(
-                                vars,
-                                candle_core::DType::F32,
-                                &device,
-                            );
-                            let tower =
-                                lernr::models::household_vl::HouseholdImageTower::new(vb, &model)?;
-                            let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
-                            println!(
+                            )
+                        },
+                        &|epoch, step, total, loss| {
+                            bar.set_length(total as u64);
+                            bar.inc(1);
+                            bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                            if bar.is_hidden() && step % 100 == 0 {
+                                eprintln!(
+                                    "step {step}/{total} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                                    t1.elapsed().as_secs_f64()
+                                );
+                            }
+                        },
+                    )?;
+                    bar.finish_and_clear();
+                    let secs = t1.elapsed().as_secs_f64();
+                    println!("trained the heads in {secs:.0} s (features included)");
+                    save(&vm, &output)?;
+                    (tower, (train_frames.len(), train_crops.len()), secs)
+                } else {
+                    let steps = planned_steps(&train_frames, &train_crops, &cfg);
+                    let bar = progress(steps as u64, "training");
+                    let t1 = std::time::Instant::now();
+                    let (vm, tower) = train(
+                        &train_frames,
+                        &train_crops,
+                        fresh_data,
+                        &labels,
+                        &model,
+                        &cfg,
+                        &|epoch, step, loss| {
+                            bar.inc(1);
+                            bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                            if bar.is_hidden() && step % 50 == 0 {
+                                eprintln!(
+                                    "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                                    t1.elapsed().as_secs_f64()
+                                );
+                            }
+                        },
+                        &|epoch, vars| {
+                            save(vars, &output)?;
+                            eprintln!("epoch {epoch} done, saved {}", output.display());
+                            if epoch_evals {
+                                let kept =
+                                    output.with_extension(format!("epoch{epoch}.safetensors"));
+                                save(vars, &kept)?;
+                                let vb = candle_nn::VarBuilder::from_varmap(
+                                    vars,
+                                    candle_core::DType::F32,
+                                    &device,
+                                );
+                                let tower = lernr::models::household_vl::HouseholdImageTower::new(
+                                    vb, &model,
+                                )?;
+                                let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
+                                println!(
                                 "epoch {epoch} eval: crop top-1 {:.3}, patch accuracy {:.3} (object patches \
                                  {:.3}); weights kept as {}",
                                 acc.crop_top1,
@@ -887,15 +968,16 @@ fn run(command: Command) -> Result<()> {
                                 acc.object_patch,
                                 kept.display()
                             );
-                        }
-                        Ok(())
-                    },
-                )?;
-                bar.finish_and_clear();
-                let secs = t1.elapsed().as_secs_f64();
-                println!("trained {steps} steps in {secs:.0} s");
-                save(&vm, &output)?;
-                (tower, (train_frames.len(), train_crops.len()), secs)
+                            }
+                            Ok(())
+                        },
+                    )?;
+                    bar.finish_and_clear();
+                    let secs = t1.elapsed().as_secs_f64();
+                    println!("trained {steps} steps in {secs:.0} s");
+                    save(&vm, &output)?;
+                    (tower, (train_frames.len(), train_crops.len()), secs)
+                }
             };
             let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
             let syn = evaluate(
@@ -1028,6 +1110,7 @@ fn run_ask(
         vl.as_ref(),
         QueryConfig {
             negatives: resolve_negatives(&lernr::query::split_list(negatives), vl.as_ref()),
+            mode: vl.default_text_score(),
             max_candidates: 1,
             ..QueryConfig::default()
         },
@@ -1200,6 +1283,7 @@ fn go_on_map(
     }
     let cfg = QueryConfig {
         negatives: resolve_negatives(&lernr::query::split_list(negatives), vl),
+        mode: vl.default_text_score(),
         max_candidates: candidates.max(1),
         ..QueryConfig::default()
     };
@@ -1362,8 +1446,10 @@ fn go_on_map(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_eval(
     cfg: &lernr::eval::EvalConfig,
+    score: ScoreArg,
     weights: Option<PathBuf>,
     clip: &ClipArgs,
     parallel: usize,
@@ -1386,6 +1472,7 @@ fn run_eval(
     let vl = load_vl(&clip.source())?;
     let cfg = &lernr::eval::EvalConfig {
         negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
+        score: resolve_score(score, vl.as_ref()),
         ..cfg.clone()
     };
     std::fs::create_dir_all(output.join("failures"))
@@ -1888,12 +1975,14 @@ fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn VisionLanguage
     load_vl(&source)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_query(
     map_path: &Path,
     query: Option<&str>,
     image: Option<&Path>,
     clip: &ClipArgs,
     cfg: QueryConfig,
+    score: ScoreArg,
     output: Option<&Path>,
     json: bool,
 ) -> Result<()> {
@@ -1901,6 +1990,7 @@ fn run_query(
     let vl = vl_for_map(&map, clip)?;
     let cfg = QueryConfig {
         negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
+        mode: resolve_score(score, vl.as_ref()),
         ..cfg
     };
     let searcher = Searcher::new(vl.as_ref(), cfg)?;

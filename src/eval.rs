@@ -100,8 +100,8 @@ impl Method {
     ];
     pub fn name(self) -> &'static str {
         match self {
-            Method::Map => "map + negatives",
-            Method::MapNoNegatives => "map, no negatives",
+            Method::Map => "map (model's score, negatives)",
+            Method::MapNoNegatives => "map, cosine (no negatives)",
             Method::RandomCell => "random observed cell",
             Method::FrameRetrieval => "frame retrieval (no map)",
             Method::Oracle => "oracle labels",

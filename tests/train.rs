@@ -228,3 +228,122 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         );
     }
 }
+
+/// The v3 recipe on a tiny apartment: heads on the frozen EfficientNet-Lite0 (scripts/fetch-efficientnet.sh)
+/// learn (the loss falls), the feature statistics become the heads' standardisation and are not trained, and the
+/// saved heads load into a tower with identical outputs.
+#[test]
+fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
+    use lernr::models::efficientnet_lite::{EfficientNetLite, DEFAULT_EFFICIENTNET_DIR};
+    use lernr::models::household_vl::BACKBONE_NORM_TENSORS;
+    use lernr::train::household::train_heads;
+    let (dir, library) = tiny_library();
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let net =
+        std::sync::Arc::new(EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap());
+    let model = HouseholdVlConfig {
+        embed_dim: 32,
+        ..HouseholdVlConfig::efficientnet_lite0(16, None)
+    };
+    let data = DataConfig {
+        split: Split::Train,
+        first_seed: 1,
+        scenes: 1,
+        frames_per_scene: 40,
+        frame_stride: 4,
+        views_per_object: 1,
+    };
+    let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
+    assert!(!crops.is_empty());
+    let device = Device::Cpu;
+    let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), 32), &device).unwrap();
+    let labels = labels
+        .broadcast_div(
+            &labels
+                .sqr()
+                .unwrap()
+                .sum_keepdim(D::Minus1)
+                .unwrap()
+                .sqrt()
+                .unwrap(),
+        )
+        .unwrap();
+    let cfg = TrainConfig {
+        seed: 5,
+        epochs: 8,
+        batch: 16,
+        learning_rate: 3e-3,
+        weight_decay: 1e-4,
+        background_swap: 0.0,
+        crop_patches: false,
+    };
+    let losses = std::sync::Mutex::new(Vec::new());
+    let counted = std::sync::Mutex::new((0, 0));
+    let (vm, tower) = train_heads(
+        &frames,
+        &crops,
+        &labels,
+        &model,
+        &cfg,
+        net.clone(),
+        &|patches, crop_copies| *counted.lock().unwrap() = (patches, crop_copies),
+        &|_, _, _, l| losses.lock().unwrap().push(l),
+    )
+    .unwrap();
+    let (patches, crop_copies) = *counted.lock().unwrap();
+    let labelled: usize = frames
+        .iter()
+        .map(|f| f.patch_labels.iter().flatten().count())
+        .sum();
+    // Two copies of every frame (flipped copies keep the same number of labelled patches), four of every crop.
+    assert_eq!(patches, 2 * labelled);
+    assert_eq!(crop_copies, 4 * crops.len());
+    let losses = losses.into_inner().unwrap();
+    assert_eq!(losses.len(), cfg.epochs * patches.div_ceil(1024));
+    let k = 2.min(losses.len() / 2);
+    let first: f32 = losses[..k].iter().sum::<f32>() / k as f32;
+    let last: f32 = losses[losses.len() - k..].iter().sum::<f32>() / k as f32;
+    assert!(last < first, "loss {first} -> {last}");
+    // Standardisation: the training features' statistics (ReLU6 features: means in [0, 6], not the 0 / 1 they
+    // start from).
+    let data = vm.data().lock().unwrap();
+    let mean: Vec<f32> = data[BACKBONE_NORM_TENSORS[0]]
+        .as_tensor()
+        .to_vec1()
+        .unwrap();
+    assert!(mean.iter().all(|m| (-1e-3..=6.0).contains(m)) && mean.iter().any(|m| *m > 0.01));
+    drop(data);
+    let acc = evaluate(&tower, &frames, &crops, &labels).unwrap();
+    assert!((0.0..=1.0).contains(&acc.patch));
+
+    let path = dir.path().join("heads.safetensors");
+    save(&vm, &path).unwrap();
+    // SAFETY: read-only map of the file just written.
+    let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&path], DType::F32, &device) }.unwrap();
+    let loaded = HouseholdImageTower::new(vb, &model)
+        .unwrap()
+        .with_backbone(net);
+    let x = Tensor::rand(0f32, 1.0, (2, 3, 128, 128), &device).unwrap();
+    let (a, ga) = tower.forward_rgb_t(&x, false).unwrap();
+    let (b, gb) = loaded.forward_rgb_t(&x, false).unwrap();
+    let diff = (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    let gdiff = (ga - gb)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(
+        diff == 0.0 && gdiff == 0.0,
+        "trained and loaded heads differ: {diff} {gdiff}"
+    );
+}

@@ -21,6 +21,9 @@ use candle_nn::{
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use std::sync::Arc;
+
+use super::efficientnet_lite::EfficientNetLite;
 use super::kernels::{normalize_pixels, ConvKernel};
 use super::minilm::MiniLmTextTower;
 use super::vl::{DenseFeatures, VisionLanguage, VlIdentity};
@@ -63,6 +66,24 @@ pub struct HouseholdVlConfig {
     /// object in its middle, not its neighbours at the edges. Absent in older config files: plain mean.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub centre_pooling_sigma_patches: Option<f64>,
+    /// A frozen pretrained backbone (v3): the tower is then two trained heads on its features, and
+    /// `channels`, `strides`, `batch_norm`, `global_context`, the pixel statistics and the centre pooling are
+    /// unused. Absent in older config files: the from-scratch CNN.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backbone: Option<BackboneConfig>,
+}
+
+/// Which frozen backbone feeds the heads, and the file it was trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BackboneConfig {
+    /// `"efficientnet-lite0"` (the only one so far).
+    pub name: String,
+    /// The block whose output (stride 16: one vector per patch) joins the head features.
+    pub tap_block: usize,
+    /// Hidden width of both heads' two-layer MLP (0: linear heads).
+    pub head_hidden: usize,
+    /// SHA-256 of the backbone's `model.safetensors` the heads were trained on (checked at load).
+    pub sha256: Option<String>,
 }
 
 impl Default for HouseholdVlConfig {
@@ -77,14 +98,42 @@ impl Default for HouseholdVlConfig {
             global_context: false,
             batch_norm: true,
             centre_pooling_sigma_patches: None,
+            backbone: None,
         }
     }
 }
 
 impl HouseholdVlConfig {
+    /// The v3 architecture: heads on frozen EfficientNet-Lite0 features (block 10, stride 16, 112 channels,
+    /// plus the 1280-channel head convolution at stride 32 repeated over its 2 × 2 patches), 128 px in, 8 × 8
+    /// patches. `sha256`: of the backbone weights the heads are trained on.
+    pub fn efficientnet_lite0(head_hidden: usize, sha256: Option<String>) -> Self {
+        Self {
+            backbone: Some(BackboneConfig {
+                name: "efficientnet-lite0".into(),
+                tap_block: 10,
+                head_hidden,
+                sha256,
+            }),
+            ..Self::default()
+        }
+    }
+
     /// Patches per side.
     pub fn grid(&self) -> usize {
+        if self.backbone.is_some() {
+            return self.image_size / 16;
+        }
         self.image_size / self.strides.iter().product::<usize>()
+    }
+
+    /// Width of the per-patch backbone features the heads read (tap channels + head channels).
+    pub fn backbone_feature_dim(&self) -> usize {
+        let lite = super::efficientnet_lite::EfficientNetLiteConfig::lite0();
+        match &self.backbone {
+            Some(b) => lite.channels_after(b.tap_block) + lite.head_channels,
+            None => 0,
+        }
     }
 
     /// Weights of the global pooling over the `grid × grid` last features (row-major, summing to 1): equal
@@ -107,10 +156,9 @@ impl HouseholdVlConfig {
     }
 }
 
-/// The image tower.
+/// The from-scratch CNN's layers.
 #[derive(Debug, Clone)]
-pub struct HouseholdImageTower {
-    pub config: HouseholdVlConfig,
+struct ScratchParts {
     convs: Vec<Conv2d>,
     /// With [`HouseholdVlConfig::batch_norm`]: one per convolution.
     norms: Vec<BatchNorm>,
@@ -121,11 +169,168 @@ pub struct HouseholdImageTower {
     centre_pooling: Option<Tensor>,
 }
 
+/// The trained heads of a backbone tower (v3), differentiable: standardised backbone features → (optionally a
+/// hidden ReLU layer) → embedding, one head per patch and one on the patches' mean. Tensors
+/// `dense_norm.mean/inv_std`, `global_norm.mean/inv_std` (`[F]`: feature statistics of the training set, fixed
+/// before training), `dense1`, `dense2`, `global1`, `global2` (`dense2`/`global2` only with a hidden layer).
+#[derive(Debug, Clone)]
+pub struct BackboneHeads {
+    dense: Vec<Linear>,
+    global: Vec<Linear>,
+    dense_norm: (Tensor, Tensor),
+    global_norm: (Tensor, Tensor),
+}
+
+/// Names of the feature statistics (not trained: excluded from the optimiser).
+pub const BACKBONE_NORM_TENSORS: [&str; 4] = [
+    "dense_norm.mean",
+    "dense_norm.inv_std",
+    "global_norm.mean",
+    "global_norm.inv_std",
+];
+
+impl BackboneHeads {
+    fn new(
+        vb: &VarBuilder,
+        features: usize,
+        hidden: usize,
+        embed: usize,
+    ) -> candle_core::Result<Self> {
+        let mlp = |name: &str| -> candle_core::Result<Vec<Linear>> {
+            if hidden == 0 {
+                Ok(vec![linear(features, embed, vb.pp(format!("{name}1")))?])
+            } else {
+                Ok(vec![
+                    linear(features, hidden, vb.pp(format!("{name}1")))?,
+                    linear(hidden, embed, vb.pp(format!("{name}2")))?,
+                ])
+            }
+        };
+        let norm = |name: &str| -> candle_core::Result<(Tensor, Tensor)> {
+            Ok((
+                vb.get_with_hints(
+                    features,
+                    &format!("{name}.mean"),
+                    candle_nn::Init::Const(0.0),
+                )?,
+                vb.get_with_hints(
+                    features,
+                    &format!("{name}.inv_std"),
+                    candle_nn::Init::Const(1.0),
+                )?,
+            ))
+        };
+        Ok(Self {
+            dense: mlp("dense")?,
+            global: mlp("global")?,
+            dense_norm: norm("dense_norm")?,
+            global_norm: norm("global_norm")?,
+        })
+    }
+
+    fn run(
+        layers: &[Linear],
+        norm: &(Tensor, Tensor),
+        x: &Tensor,
+        dropout: f32,
+    ) -> candle_core::Result<Tensor> {
+        let mut x = x.broadcast_sub(&norm.0)?.broadcast_mul(&norm.1)?;
+        if dropout > 0.0 {
+            x = candle_nn::ops::dropout(&x, dropout)?;
+        }
+        for (i, layer) in layers.iter().enumerate() {
+            if i > 0 {
+                x = x.relu()?;
+            }
+            x = layer.forward(&x)?;
+        }
+        Ok(x)
+    }
+
+    /// Patch embeddings `[N, embed]` of per-patch backbone features `[N, F]`, not normalised; `dropout` on the
+    /// standardised input (training; 0 at inference).
+    pub fn dense_t(&self, features: &Tensor, dropout: f32) -> candle_core::Result<Tensor> {
+        Self::run(&self.dense, &self.dense_norm, features, dropout)
+    }
+
+    /// Global embeddings `[B, embed]` of the patch-mean backbone features `[B, F]`, not normalised.
+    pub fn global_t(&self, pooled: &Tensor, dropout: f32) -> candle_core::Result<Tensor> {
+        Self::run(&self.global, &self.global_norm, pooled, dropout)
+    }
+}
+
+/// Per-patch backbone features of one planar RGB frame `[3, S, S]` in [0, 1]: `[grid², F]` row-major, each
+/// row the tap block's vector of that patch followed by the head convolution's vector of the stride-32 cell
+/// that contains it (nearest upsampling ×2).
+pub fn backbone_patch_features(
+    net: &EfficientNetLite,
+    config: &HouseholdVlConfig,
+    rgb: &[f32],
+    threads: usize,
+) -> Vec<f32> {
+    let tap = config.backbone.as_ref().map_or(10, |b| b.tap_block);
+    let s = config.image_size;
+    let f = net.features(rgb, s, s, &[tap], true, threads);
+    let (t, tc, th, tw) = &f.taps[0];
+    let empty = Vec::new();
+    let (head, hh, hw) = f
+        .head
+        .as_ref()
+        .map_or((&empty, 0, 0), |(v, h, w)| (v, *h, *w));
+    let hc = net.config.head_channels;
+    let mut out = Vec::with_capacity(th * tw * (tc + hc));
+    for p in 0..th * tw {
+        let (y, x) = (p / tw, p % tw);
+        out.extend_from_slice(&t[p * tc..(p + 1) * tc]);
+        let q = (y / 2).min(hh.saturating_sub(1)) * hw + (x / 2).min(hw.saturating_sub(1));
+        out.extend_from_slice(&head[q * hc..(q + 1) * hc]);
+    }
+    out
+}
+
+/// The mean over patches of [`backbone_patch_features`] `[grid², F]`: the global head's input `[F]`.
+pub fn pooled_features(patch_features: &[f32], features: usize) -> Vec<f32> {
+    let n = patch_features.len() / features.max(1);
+    let mut pooled = vec![0f32; features];
+    for row in patch_features.chunks_exact(features) {
+        pooled.iter_mut().zip(row).for_each(|(a, v)| *a += v);
+    }
+    pooled.iter_mut().for_each(|v| *v /= n.max(1) as f32);
+    pooled
+}
+
+/// The image tower: the from-scratch CNN, or trained heads on a frozen backbone
+/// ([`HouseholdVlConfig::backbone`]).
+#[derive(Debug, Clone)]
+pub struct HouseholdImageTower {
+    pub config: HouseholdVlConfig,
+    scratch: Option<ScratchParts>,
+    heads: Option<BackboneHeads>,
+    backbone: Option<Arc<EfficientNetLite>>,
+}
+
 impl HouseholdImageTower {
     /// Tensors: `conv{i}.weight/bias`, `patch_proj.weight/bias` (1 × 1), `global_proj.weight/bias`, and with
     /// [`HouseholdVlConfig::global_context`] `context_proj.weight`, with [`HouseholdVlConfig::batch_norm`]
-    /// `bn{i}.weight/bias/running_mean/running_var`.
+    /// `bn{i}.weight/bias/running_mean/running_var`; with a backbone, those of [`BackboneHeads`] (and the
+    /// backbone itself comes through [`Self::with_backbone`]).
     pub fn new(vb: VarBuilder, config: &HouseholdVlConfig) -> candle_core::Result<Self> {
+        if let Some(b) = &config.backbone {
+            if b.name != "efficientnet-lite0" {
+                candle_core::bail!("household VL config: unknown backbone {:?}", b.name);
+            }
+            return Ok(Self {
+                config: config.clone(),
+                scratch: None,
+                heads: Some(BackboneHeads::new(
+                    &vb,
+                    config.backbone_feature_dim(),
+                    b.head_hidden,
+                    config.embed_dim,
+                )?),
+                backbone: None,
+            });
+        }
         if config.channels.len() != config.strides.len() || config.channels.is_empty() {
             candle_core::bail!(
                 "household VL config: channels and strides must have the same, non-zero length"
@@ -149,7 +354,7 @@ impl HouseholdImageTower {
             }
             in_ch = out_ch;
         }
-        Ok(Self {
+        let scratch = ScratchParts {
             patch_proj: conv2d(
                 in_ch,
                 config.embed_dim,
@@ -180,12 +385,30 @@ impl HouseholdImageTower {
                 }
                 None => None,
             },
+        };
+        Ok(Self {
             config: config.clone(),
+            scratch: Some(scratch),
+            heads: None,
+            backbone: None,
         })
     }
 
+    /// Attaches the frozen backbone a backbone config's heads read (needed for [`Self::forward_rgb_t`] and
+    /// inference).
+    pub fn with_backbone(mut self, net: Arc<EfficientNetLite>) -> Self {
+        self.backbone = Some(net);
+        self
+    }
+
+    /// The trained heads, for a backbone config.
+    pub fn heads(&self) -> Option<&BackboneHeads> {
+        self.heads.as_ref()
+    }
+
     /// `(patches [B, embed, grid, grid], global [B, embed])`, not normalised, for normalised pixels
-    /// `[B, 3, S, S]` with S = `image_size` (inference: batch norms use their running statistics).
+    /// `[B, 3, S, S]` with S = `image_size` (inference: batch norms use their running statistics). From-scratch
+    /// towers only (a backbone tower reads RGB: [`Self::forward_rgb_t`]).
     pub fn forward(&self, pixels: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
         self.forward_t(pixels, false)
     }
@@ -193,25 +416,65 @@ impl HouseholdImageTower {
     /// As [`Self::forward`]; with `train` the batch norms normalise with the batch's statistics and update
     /// their running ones (training steps).
     pub fn forward_t(&self, pixels: &Tensor, train: bool) -> candle_core::Result<(Tensor, Tensor)> {
+        let Some(parts) = &self.scratch else {
+            candle_core::bail!("a backbone tower embeds RGB through forward_rgb_t");
+        };
         let mut x = pixels.clone();
-        for (i, conv) in self.convs.iter().enumerate() {
+        for (i, conv) in parts.convs.iter().enumerate() {
             x = conv.forward(&x)?;
-            if let Some(norm) = self.norms.get(i) {
+            if let Some(norm) = parts.norms.get(i) {
                 x = norm.forward_t(&x, train)?;
             }
             x = x.relu()?;
         }
-        let mut patches = self.patch_proj.forward(&x)?;
-        let pooled = match &self.centre_pooling {
+        let mut patches = parts.patch_proj.forward(&x)?;
+        let pooled = match &parts.centre_pooling {
             None => x.mean(D::Minus1)?.mean(D::Minus1)?,
             Some(weights) => x.broadcast_mul(weights)?.sum(D::Minus1)?.sum(D::Minus1)?,
         };
-        if let Some(context) = &self.context_proj {
+        if let Some(context) = &parts.context_proj {
             patches =
                 patches.broadcast_add(&context.forward(&pooled)?.unsqueeze(2)?.unsqueeze(3)?)?;
         }
-        let global = self.global_proj.forward(&pooled)?;
+        let global = parts.global_proj.forward(&pooled)?;
         Ok((patches, global))
+    }
+
+    /// `(patches [B, embed, grid, grid], global [B, embed])`, not normalised, of RGB `[B, 3, S, S]` in [0, 1]:
+    /// either tower (the scratch CNN normalises with the configured statistics; a backbone tower runs its
+    /// frozen backbone, then the heads).
+    pub fn forward_rgb_t(
+        &self,
+        rgb: &Tensor,
+        train: bool,
+    ) -> candle_core::Result<(Tensor, Tensor)> {
+        let Some(heads) = &self.heads else {
+            return self.forward_t(&self.normalize(rgb)?, train);
+        };
+        let Some(net) = &self.backbone else {
+            candle_core::bail!(
+                "backbone tower without its backbone (HouseholdImageTower::with_backbone)"
+            );
+        };
+        let (b, _, s, _) = rgb.dims4()?;
+        let flat: Vec<f32> = rgb.flatten_all()?.to_vec1()?;
+        let f = self.config.backbone_feature_dim();
+        let per: Vec<Vec<f32>> = flat
+            .par_chunks(3 * s * s)
+            .map(|px| backbone_patch_features(net, &self.config, px, 1))
+            .collect();
+        let g2 = per.first().map_or(0, |p| p.len() / f);
+        let pooled: Vec<f32> = per.iter().flat_map(|p| pooled_features(p, f)).collect();
+        let dev = rgb.device();
+        let patch_in = Tensor::from_vec(per.concat(), (b * g2, f), dev)?;
+        let pooled = Tensor::from_vec(pooled, (b, f), dev)?;
+        let dropout = if train { 0.2 } else { 0.0 };
+        let patches = heads.dense_t(&patch_in, dropout)?;
+        let g = (g2 as f64).sqrt().round() as usize;
+        let patches = patches
+            .reshape((b, g, g, self.config.embed_dim))?
+            .permute((0, 3, 1, 2))?;
+        Ok((patches, heads.global_t(&pooled, dropout)?))
     }
 
     /// Normalises `[B, 3, S, S]` RGB in [0, 1] with the configured mean and std.
@@ -227,7 +490,7 @@ impl HouseholdImageTower {
 /// [`HouseholdImageTower::forward`] (which training differentiates through candle's autograd; a test holds the
 /// two equal), one frame at a time on planar buffers — no im2col of the whole batch, bias and ReLU fused.
 #[derive(Debug, Clone)]
-struct FastTower {
+struct FastScratch {
     /// Per 3 × 3 convolution: kernel, bias, stride.
     convs: Vec<(ConvKernel, Vec<f32>, usize)>,
     /// `[embed, channels]` row-major.
@@ -242,8 +505,8 @@ struct FastTower {
     centre_pooling: Option<Vec<f32>>,
 }
 
-impl FastTower {
-    fn new(tower: &HouseholdImageTower) -> candle_core::Result<Self> {
+impl FastScratch {
+    fn new(tower: &HouseholdImageTower, parts: &ScratchParts) -> candle_core::Result<Self> {
         let flat = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
         let bias = |b: Option<&Tensor>, n: usize| match b {
             Some(b) => flat(b),
@@ -251,7 +514,7 @@ impl FastTower {
         };
         let mut convs = Vec::new();
         let mut in_ch = 3;
-        for (i, (conv, (&out_ch, &stride))) in tower
+        for (i, (conv, (&out_ch, &stride))) in parts
             .convs
             .iter()
             .zip(tower.config.channels.iter().zip(&tower.config.strides))
@@ -259,7 +522,7 @@ impl FastTower {
         {
             let mut weight = flat(conv.weight())?;
             let mut b = bias(conv.bias(), out_ch)?;
-            if let Some(norm) = tower.norms.get(i) {
+            if let Some(norm) = parts.norms.get(i) {
                 // Inference batch norm folded in: y = (conv(x) + b − mean) · γ / √(var + ε) + β.
                 let (mean, var) = (flat(norm.running_mean())?, flat(norm.running_var())?);
                 let (gamma, beta) = match norm.weight_and_bias() {
@@ -282,11 +545,11 @@ impl FastTower {
         let e = tower.config.embed_dim;
         Ok(Self {
             convs,
-            patch_weight: flat(tower.patch_proj.weight())?,
-            patch_bias: bias(tower.patch_proj.bias(), e)?,
-            global_weight: flat(tower.global_proj.weight())?,
-            global_bias: bias(tower.global_proj.bias(), e)?,
-            context_weight: tower
+            patch_weight: flat(parts.patch_proj.weight())?,
+            patch_bias: bias(parts.patch_proj.bias(), e)?,
+            global_weight: flat(parts.global_proj.weight())?,
+            global_bias: bias(parts.global_proj.bias(), e)?,
+            context_weight: parts
                 .context_proj
                 .as_ref()
                 .map(|l| flat(l.weight()))
@@ -379,6 +642,214 @@ impl FastTower {
     }
 }
 
+/// [`BackboneHeads`] on plain buffers: `(weight [out, in] row-major, bias)` per layer, the feature statistics.
+#[derive(Debug, Clone)]
+struct FastHeads {
+    dense: Vec<(Vec<f32>, Vec<f32>)>,
+    global: Vec<(Vec<f32>, Vec<f32>)>,
+    dense_norm: (Vec<f32>, Vec<f32>),
+    global_norm: (Vec<f32>, Vec<f32>),
+}
+
+impl FastHeads {
+    fn new(heads: &BackboneHeads) -> candle_core::Result<Self> {
+        let flat = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+        let layers = |ls: &[Linear]| -> candle_core::Result<Vec<(Vec<f32>, Vec<f32>)>> {
+            ls.iter()
+                .map(|l| {
+                    let out = l.weight().dim(0)?;
+                    Ok((
+                        flat(l.weight())?,
+                        match l.bias() {
+                            Some(b) => flat(b)?,
+                            None => vec![0f32; out],
+                        },
+                    ))
+                })
+                .collect()
+        };
+        Ok(Self {
+            dense: layers(&heads.dense)?,
+            global: layers(&heads.global)?,
+            dense_norm: (flat(&heads.dense_norm.0)?, flat(&heads.dense_norm.1)?),
+            global_norm: (flat(&heads.global_norm.0)?, flat(&heads.global_norm.1)?),
+        })
+    }
+
+    /// `(patches [grid², embed], global [embed])` of one frame. The dense head's first layer is split: the
+    /// tap part per patch, the head-convolution part once per stride-32 cell (each repeats over 2 × 2 patches
+    /// in the features), so the 1280-wide half costs a quarter of a per-patch product.
+    fn forward_frame(
+        &self,
+        net: &EfficientNetLite,
+        config: &HouseholdVlConfig,
+        rgb: &[f32],
+        threads: usize,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let tap_block = config.backbone.as_ref().map_or(10, |b| b.tap_block);
+        let s = config.image_size;
+        let feats = net.features(rgb, s, s, &[tap_block], true, threads);
+        let (tap, tc, th, tw) = &feats.taps[0];
+        let (tc, th, tw) = (*tc, *th, *tw);
+        let empty = Vec::new();
+        let (head, hh, hw) = feats
+            .head
+            .as_ref()
+            .map_or((&empty, 0, 0), |(v, h, w)| (v, *h, *w));
+        let hc = net.config.head_channels;
+        let f = tc + hc;
+        let (mean, inv) = &self.dense_norm;
+        let standardise = |rows: &[f32], width: usize, offset: usize| -> Vec<f32> {
+            rows.chunks_exact(width)
+                .flat_map(|row| {
+                    row.iter()
+                        .enumerate()
+                        .map(move |(i, v)| (v - mean[offset + i]) * inv[offset + i])
+                })
+                .collect()
+        };
+        let (tap_std, head_std) = (standardise(tap, tc, 0), standardise(head, hc, tc));
+        let (w0, b0) = &self.dense[0];
+        let out = b0.len();
+        let (n, cells) = (th * tw, hh * hw);
+        let mut by_patch = vec![0f32; n * out];
+        let mut by_cell = vec![0f32; cells * out];
+        // The two halves of the first layer side by side (each a single-threaded GEMM).
+        let mut tap_half =
+            || super::kernels::sgemm(n, out, tc, &tap_std, tc, w0, 1, f, &mut by_patch, false, 1);
+        let mut head_half = || {
+            super::kernels::sgemm(
+                cells,
+                out,
+                hc,
+                &head_std,
+                hc,
+                &w0[tc..],
+                1,
+                f,
+                &mut by_cell,
+                false,
+                1,
+            )
+        };
+        if threads > 1 {
+            rayon::join(tap_half, head_half);
+        } else {
+            tap_half();
+            head_half();
+        }
+        for (p, row) in by_patch.chunks_exact_mut(out).enumerate() {
+            let (y, x) = (p / tw, p % tw);
+            let q = (y / 2).min(hh.saturating_sub(1)) * hw + (x / 2).min(hw.saturating_sub(1));
+            let cell = &by_cell[q * out..(q + 1) * out];
+            for ((v, c), b) in row.iter_mut().zip(cell).zip(b0) {
+                *v += c + b;
+            }
+        }
+        let patches = Self::layers_from(&self.dense[1..], by_patch, out, true, threads);
+        // Global: the mean of the per-patch features, i.e. the tap's mean and the cells' mean (each cell repeats
+        // over the same number of patches when the grid is twice the cells' side).
+        let mut pooled = vec![0f32; f];
+        for row in tap.chunks_exact(tc) {
+            pooled[..tc]
+                .iter_mut()
+                .zip(row)
+                .for_each(|(a, v)| *a += v / n as f32);
+        }
+        for p in 0..n {
+            let (y, xx) = (p / tw, p % tw);
+            let q = (y / 2).min(hh.saturating_sub(1)) * hw + (xx / 2).min(hw.saturating_sub(1));
+            pooled[tc..]
+                .iter_mut()
+                .zip(&head[q * hc..(q + 1) * hc])
+                .for_each(|(a, v)| *a += v / n as f32);
+        }
+        let global = Self::run(&self.global, &self.global_norm, &pooled, f, 1);
+        (patches, global)
+    }
+
+    /// The remaining layers (ReLU before each) on `[n, width]` activations.
+    fn layers_from(
+        layers: &[(Vec<f32>, Vec<f32>)],
+        mut cur: Vec<f32>,
+        mut width: usize,
+        relu_first: bool,
+        threads: usize,
+    ) -> Vec<f32> {
+        let n = cur.len() / width.max(1);
+        for (i, (w, b)) in layers.iter().enumerate() {
+            if i > 0 || relu_first {
+                cur.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            let out = b.len();
+            let mut y = vec![0f32; n * out];
+            super::efficientnet_lite::rows_matmul(&cur, width, w, out, &mut y, threads);
+            for row in y.chunks_exact_mut(out) {
+                row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
+            }
+            (cur, width) = (y, out);
+        }
+        cur
+    }
+
+    /// `[n, out]` of rows `[n, in]`: standardise, then the layers (ReLU between).
+    fn run(
+        layers: &[(Vec<f32>, Vec<f32>)],
+        norm: &(Vec<f32>, Vec<f32>),
+        x: &[f32],
+        features: usize,
+        threads: usize,
+    ) -> Vec<f32> {
+        let cur: Vec<f32> = x
+            .chunks_exact(features)
+            .flat_map(|row| {
+                row.iter()
+                    .zip(&norm.0)
+                    .zip(&norm.1)
+                    .map(|((v, m), s)| (v - m) * s)
+            })
+            .collect();
+        Self::layers_from(layers, cur, features, false, threads)
+    }
+}
+
+/// The inference path of either tower.
+#[derive(Debug, Clone)]
+enum FastTower {
+    Scratch(FastScratch),
+    Backbone {
+        heads: FastHeads,
+        net: Arc<EfficientNetLite>,
+    },
+}
+
+impl FastTower {
+    fn new(tower: &HouseholdImageTower) -> candle_core::Result<Self> {
+        match (&tower.scratch, &tower.heads, &tower.backbone) {
+            (Some(parts), _, _) => Ok(Self::Scratch(FastScratch::new(tower, parts)?)),
+            (None, Some(heads), Some(net)) => Ok(Self::Backbone {
+                heads: FastHeads::new(heads)?,
+                net: net.clone(),
+            }),
+            _ => candle_core::bail!("backbone tower without its backbone"),
+        }
+    }
+
+    /// `(patches [grid², embed] row-major, global [embed])`, not normalised, of one planar RGB frame
+    /// `[3, S, S]` in [0, 1]; `threads` for the GEMMs.
+    fn forward_frame(
+        &self,
+        config: &HouseholdVlConfig,
+        rgb: &[f32],
+        threads: usize,
+    ) -> (Vec<f32>, Vec<f32>) {
+        match self {
+            Self::Scratch(t) => t.forward_frame(config, rgb, threads),
+            Self::Backbone { heads, net } => heads.forward_frame(net, config, rgb, threads),
+        }
+    }
+}
+
 impl HouseholdVlConfig {
     /// SHA-256 (hex) of the config as canonical JSON (serde's field order, no whitespace): two configs that
     /// load the same weights into different networks (e.g. another global pooling) differ here.
@@ -414,6 +885,38 @@ pub fn query_prompt(text: &str) -> String {
     }
 }
 
+/// Where a backbone tower in `household_dir` finds its backbone: `$LERNR_EFFICIENTNET`, else the
+/// `efficientnet-lite0` folder beside `household_dir` (`models/efficientnet-lite0`, where
+/// `scripts/fetch-efficientnet.sh` puts it).
+pub fn backbone_dir(household_dir: &Path) -> PathBuf {
+    match std::env::var_os("LERNR_EFFICIENTNET") {
+        Some(dir) => PathBuf::from(dir),
+        None => household_dir
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join("efficientnet-lite0"),
+    }
+}
+
+/// Loads the backbone a config names and checks it is the file the heads were trained on.
+pub fn load_backbone(household_dir: &Path, backbone: &BackboneConfig) -> Result<EfficientNetLite> {
+    let dir = backbone_dir(household_dir);
+    let net = EfficientNetLite::load(&dir)?;
+    if let Some(want) = &backbone.sha256 {
+        let got = crate::fsutil::sha256_file(&net.weights)?;
+        if &got != want {
+            return Err(Error::Weights {
+                path: net.weights.clone(),
+                msg: format!(
+                    "sha256 {got}, but the household model's heads were trained on {want}: fetch the \
+                     backbone with scripts/fetch-efficientnet.sh"
+                ),
+            });
+        }
+    }
+    Ok(net)
+}
+
 /// lernr's household vision-language model as a [`VisionLanguage`] backend: the trained image tower for
 /// pictures (dense 8 × 8 patch features and a global embedding from one pass) and frozen all-MiniLM-L6-v2 for
 /// texts. A stand-in for CLIP that is trained on simulated apartments only.
@@ -438,10 +941,13 @@ impl HouseholdVl {
         }
         let config = HouseholdVlConfig::from_json_file(&dir.join("config.json"))?;
         let vb = super::checkpoint::mmap_var_builder(&weights)?;
-        let tower = HouseholdImageTower::new(vb, &config).map_err(|e| Error::Weights {
+        let mut tower = HouseholdImageTower::new(vb, &config).map_err(|e| Error::Weights {
             path: weights.clone(),
             msg: format!("not a household image tower of this configuration: {e}"),
         })?;
+        if let Some(backbone) = &config.backbone {
+            tower = tower.with_backbone(Arc::new(load_backbone(dir, backbone)?));
+        }
         let text = MiniLmTextTower::load(minilm_dir)?;
         Self::from_parts(tower, text, weights)
     }
@@ -510,9 +1016,15 @@ impl HouseholdVl {
                 global,
             )
         };
-        // Frames in parallel, or one frame with parallel GEMMs.
+        // Frames in parallel, or one frame with parallel GEMMs — for the from-scratch CNN; the backbone's
+        // many small layers run faster on one thread than split (measured: 6.3 against 11.8 ms on 2 cores).
+        let single_frame_threads = if self.tower.config.backbone.is_some() {
+            1
+        } else {
+            rayon::current_num_threads()
+        };
         let out: Vec<(DenseFeatures, Vec<f32>)> = if frames.len() == 1 {
-            vec![embed_one(&frames[0], rayon::current_num_threads())]
+            vec![embed_one(&frames[0], single_frame_threads)]
         } else {
             frames.par_iter().map(|f| embed_one(f, 1)).collect()
         };
@@ -538,6 +1050,17 @@ impl VisionLanguage for HouseholdVl {
     /// 2.15 → 1.82 m).
     fn default_negatives(&self) -> Vec<String> {
         HOUSEHOLD_NEGATIVES.iter().map(|s| s.to_string()).collect()
+    }
+
+    /// The from-scratch CNN (v2): the joint softmax with the surfaces as negatives. The backbone towers (v3):
+    /// plain cosine — their patch embeddings rank objects better alone than against floor, wall and ceiling
+    /// (10 eval apartments, `lernr eval --scenes 10 --seed 7000`: success 0.51 → 0.67, DTS 1.78 → 1.27 m).
+    fn default_text_score(&self) -> crate::query::ScoreMode {
+        if self.tower.config.backbone.is_some() {
+            crate::query::ScoreMode::Cosine
+        } else {
+            crate::query::ScoreMode::Joint
+        }
     }
 
     fn embed_frames(

@@ -4,6 +4,7 @@
 pub mod checkpoint;
 pub mod clip;
 pub mod clip_io;
+pub mod efficientnet_lite;
 pub mod household_vl;
 pub mod kernels;
 pub mod layers;

@@ -46,6 +46,10 @@ pub trait VisionLanguage: Send + Sync {
     fn default_negatives(&self) -> Vec<String> {
         crate::query::split_list(crate::query::DEFAULT_NEGATIVES)
     }
+    /// How text queries score map cells when none is asked for (Le-RNR-Map's joint softmax by default).
+    fn default_text_score(&self) -> crate::query::ScoreMode {
+        crate::query::ScoreMode::Joint
+    }
     /// Inverse temperature of softmaxes over its cosine similarities (CLIP's 100 by default).
     fn logit_scale(&self) -> f32 {
         crate::query::JOINT_SCALE

@@ -273,7 +273,7 @@ fn logits(
     labels: &Tensor,
     train: bool,
 ) -> candle_core::Result<(Tensor, Tensor)> {
-    let (patches, global) = tower.forward_t(&tower.normalize(pixels)?, train)?;
+    let (patches, global) = tower.forward_rgb_t(pixels, train)?;
     let (b, e, g, _) = patches.dims4()?;
     let p = normalize(&patches.permute((0, 2, 3, 1))?.reshape((b * g * g, e))?)?;
     let patch_logits = (p.matmul(&labels.t()?)? * LOGIT_SCALE)?;
@@ -548,6 +548,236 @@ pub fn train(
             step += 1;
         }
         epoch_end(epoch, &vm)?;
+    }
+    Ok((vm, tower))
+}
+
+/// Augmented copies of every sample whose backbone features [`train_heads`] caches: frames, crops (the
+/// original is always one of them).
+pub const HEAD_COPIES: (usize, usize) = (2, 4);
+/// Patch rows per step of [`train_heads`] (each step also takes [`HEAD_CROP_BATCH`] crops).
+pub const HEAD_PATCH_BATCH: usize = 1024;
+/// Crop rows per step of [`train_heads`].
+pub const HEAD_CROP_BATCH: usize = 128;
+/// Dropout on the heads' standardised input while training.
+pub const HEAD_DROPOUT: f32 = 0.2;
+
+/// Per-feature `(mean, 1 / std)` of rows `[n, f]`.
+fn feature_stats(rows: &[f32], f: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = (rows.len() / f.max(1)).max(1) as f64;
+    let (mut sum, mut sq) = (vec![0f64; f], vec![0f64; f]);
+    for row in rows.chunks_exact(f) {
+        for (i, v) in row.iter().enumerate() {
+            sum[i] += *v as f64;
+            sq[i] += (*v as f64) * (*v as f64);
+        }
+    }
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let inv_std = sum
+        .iter()
+        .zip(&sq)
+        .map(|(s, q)| {
+            let var = (q / n - (s / n) * (s / n)).max(0.0);
+            (1.0 / var.sqrt().max(1e-3)) as f32
+        })
+        .collect();
+    (mean, inv_std)
+}
+
+/// Trains a backbone tower's heads ([`HouseholdVlConfig::backbone`]; the backbone stays frozen). Every sample's
+/// backbone features are computed once per copy ([`HEAD_COPIES`]: the original, then [`augment`]ed ones, each
+/// sample with its own seeded generator so the result does not depend on threads), the feature statistics of
+/// the training set become the heads' standardisation, and AdamW trains both heads together for `cfg.epochs`
+/// passes over the labelled patches: per step [`HEAD_PATCH_BATCH`] patches (cross-entropy of `τ · cos` over
+/// all labels, weighted by 1/√frequency as in [`train`]) plus [`HEAD_CROP_BATCH`] class-balanced crops
+/// (over the classes). `progress(epoch, step, total_steps, loss)` after every step.
+#[allow(clippy::too_many_arguments)]
+pub fn train_heads(
+    frames: &[Sample],
+    crops: &[Sample],
+    labels: &Tensor,
+    model: &HouseholdVlConfig,
+    cfg: &TrainConfig,
+    net: std::sync::Arc<crate::models::efficientnet_lite::EfficientNetLite>,
+    features_done: &dyn Fn(usize, usize),
+    progress: &dyn Fn(usize, usize, usize, f32),
+) -> Result<(VarMap, HouseholdImageTower)> {
+    use crate::models::household_vl::{
+        backbone_patch_features, pooled_features, BACKBONE_NORM_TENSORS,
+    };
+    let device = labels.device().clone();
+    let (size, grid) = (model.image_size, model.grid());
+    let f = model.backbone_feature_dim();
+    if model.backbone.is_none() {
+        return Err(Error::InvalidArgument(
+            "train_heads needs a backbone config".into(),
+        ));
+    }
+    let copies = |sample: &Sample, index: usize, n: usize| -> Vec<(Vec<f32>, Vec<Option<u16>>)> {
+        let mut rng = SimRng::new(cfg.seed ^ (index as u64).wrapping_mul(0x9E37_79B9), 17);
+        (0..n)
+            .map(|k| {
+                if k == 0 {
+                    (sample.rgb.clone(), sample.patch_labels.clone())
+                } else {
+                    augment(sample, size, grid, None, &mut rng)
+                }
+            })
+            .collect()
+    };
+    // Dense rows: the labelled patches of every frame copy.
+    let dense: Vec<(Vec<f32>, Vec<u32>)> = frames
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(i, s)| copies(s, i, HEAD_COPIES.0))
+        .map(|(rgb, patch_labels)| {
+            let x = backbone_patch_features(&net, model, &rgb, 1);
+            let mut rows = Vec::new();
+            let mut targets = Vec::new();
+            for (p, l) in patch_labels.iter().enumerate() {
+                if let Some(l) = l {
+                    rows.extend_from_slice(&x[p * f..(p + 1) * f]);
+                    targets.push(*l as u32);
+                }
+            }
+            (rows, targets)
+        })
+        .collect();
+    let crop_rows: Vec<(Vec<f32>, u32)> = crops
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.class.map(|c| (i, s, c)))
+        .flat_map_iter(|(i, s, c)| {
+            copies(s, frames.len() + i, HEAD_COPIES.1)
+                .into_iter()
+                .map(move |(rgb, _)| (rgb, c))
+        })
+        .map(|(rgb, c)| {
+            let x = backbone_patch_features(&net, model, &rgb, 1);
+            (pooled_features(&x, f), c as u32)
+        })
+        .collect();
+    let patch_x: Vec<f32> = dense.iter().flat_map(|d| d.0.iter().copied()).collect();
+    let patch_y: Vec<u32> = dense.iter().flat_map(|d| d.1.iter().copied()).collect();
+    drop(dense);
+    let crop_x: Vec<f32> = crop_rows.iter().flat_map(|c| c.0.iter().copied()).collect();
+    let crop_y: Vec<u32> = crop_rows.iter().map(|c| c.1).collect();
+    features_done(patch_y.len(), crop_y.len());
+    if patch_y.is_empty() {
+        return Err(Error::InvalidArgument(
+            "no labelled patches to train on".into(),
+        ));
+    }
+
+    let vm = VarMap::new();
+    let tower = HouseholdImageTower::new(VarBuilder::from_varmap(&vm, DType::F32, &device), model)?
+        .with_backbone(net.clone());
+    seeded_init(&vm, cfg.seed)?;
+    let stats = [feature_stats(&patch_x, f), feature_stats(&crop_x, f)];
+    let trainable = {
+        let data = vm
+            .data()
+            .lock()
+            .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+        for (k, name) in BACKBONE_NORM_TENSORS.iter().enumerate() {
+            let (mean, inv) = &stats[k / 2];
+            let values = if k % 2 == 0 { mean } else { inv };
+            data[*name].set(&Tensor::from_vec(values.clone(), f, &device)?)?;
+        }
+        let mut names: Vec<&String> = data
+            .keys()
+            .filter(|n| !BACKBONE_NORM_TENSORS.contains(&n.as_str()))
+            .collect();
+        names.sort();
+        names
+            .into_iter()
+            .map(|n| data[n].clone())
+            .collect::<Vec<_>>()
+    };
+    let mut opt = AdamW::new(
+        trainable,
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: cfg.weight_decay,
+            ..Default::default()
+        },
+    )?;
+    let heads = tower
+        .heads()
+        .ok_or_else(|| Error::InvalidArgument("backbone tower without heads".into()))?;
+    let n_labels = labels.dim(0)?;
+    let mut counts = vec![1f64; n_labels];
+    for l in &patch_y {
+        counts[*l as usize] += 1.0;
+    }
+    let mean_count = counts.iter().sum::<f64>() / n_labels as f64;
+    let label_weight: Vec<f32> = counts
+        .iter()
+        .map(|c| ((mean_count / c).sqrt().clamp(0.1, 10.0)) as f32)
+        .collect();
+    let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
+    let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); ObjectClass::ALL.len()];
+    for (i, c) in crop_y.iter().enumerate() {
+        by_class[*c as usize].push(i);
+    }
+    let present: Vec<usize> = (0..by_class.len())
+        .filter(|c| !by_class[*c].is_empty())
+        .collect();
+    let mut rng = SimRng::new(cfg.seed, 7);
+    let steps_per_epoch = patch_y.len().div_ceil(HEAD_PATCH_BATCH);
+    let total = cfg.epochs * steps_per_epoch;
+    let cos_logits = |x: &Tensor, targets: &Tensor| -> candle_core::Result<Tensor> {
+        normalize(x)?.matmul(&targets.t()?)? * LOGIT_SCALE
+    };
+    let mut step = 0;
+    for epoch in 0..cfg.epochs {
+        let mut order: Vec<usize> = (0..patch_y.len()).collect();
+        rng.shuffle(&mut order);
+        for chunk in order.chunks(HEAD_PATCH_BATCH) {
+            let frac = (step as f64 / total.max(1) as f64).min(1.0);
+            opt.set_learning_rate(
+                cfg.learning_rate * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()),
+            );
+            let xs: Vec<f32> = chunk
+                .iter()
+                .flat_map(|&i| patch_x[i * f..(i + 1) * f].iter().copied())
+                .collect();
+            let ys: Vec<u32> = chunk.iter().map(|&i| patch_y[i]).collect();
+            let ws: Vec<f32> = ys.iter().map(|&l| label_weight[l as usize]).collect();
+            let x = Tensor::from_vec(xs, (chunk.len(), f), &device)?;
+            let y = Tensor::from_vec(ys, (chunk.len(), 1), &device)?;
+            let w = Tensor::from_vec(ws, chunk.len(), &device)?;
+            let log_p = candle_nn::ops::log_softmax(
+                &cos_logits(&heads.dense_t(&x, HEAD_DROPOUT)?, labels)?,
+                D::Minus1,
+            )?;
+            let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
+            let mut loss = ((nll * &w)?.sum_all()? / w.sum_all()?)?;
+            if !present.is_empty() {
+                // Class-balanced crops: a class, then one of its crop copies.
+                let picks: Vec<usize> = (0..HEAD_CROP_BATCH)
+                    .map(|_| {
+                        let members = &by_class[present[rng.index(present.len())]];
+                        members[rng.index(members.len())]
+                    })
+                    .collect();
+                let xs: Vec<f32> = picks
+                    .iter()
+                    .flat_map(|&i| crop_x[i * f..(i + 1) * f].iter().copied())
+                    .collect();
+                let ys: Vec<u32> = picks.iter().map(|&i| crop_y[i]).collect();
+                let x = Tensor::from_vec(xs, (picks.len(), f), &device)?;
+                let y = Tensor::from_vec(ys, picks.len(), &device)?;
+                loss = (loss
+                    + candle_nn::loss::cross_entropy(
+                        &cos_logits(&heads.global_t(&x, HEAD_DROPOUT)?, &classes)?,
+                        &y,
+                    )?)?;
+            }
+            opt.backward_step(&loss)?;
+            progress(epoch, step, total, loss.to_scalar::<f32>()?);
+            step += 1;
+        }
     }
     Ok((vm, tower))
 }

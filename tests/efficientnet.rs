@@ -1,0 +1,122 @@
+//! EfficientNet-Lite0 (ImageNet-pretrained, fetched by scripts/fetch-efficientnet.sh) recognises real
+//! photographs: the port (folded batch norms, TensorFlow "same" padding, ReLU6) computes what the network
+//! learned.
+
+use std::path::PathBuf;
+
+use lernr::models::efficientnet_lite::{EfficientNetLite, DEFAULT_EFFICIENTNET_DIR};
+
+fn top5(logits: &[f32]) -> Vec<(usize, f32)> {
+    let max = logits.iter().cloned().fold(f32::MIN, f32::max);
+    let total: f32 = logits.iter().map(|v| (v - max).exp()).sum();
+    let mut p: Vec<(usize, f32)> = logits
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (i, (v - max).exp() / total))
+        .collect();
+    p.sort_by(|a, b| b.1.total_cmp(&a.1));
+    p.truncate(5);
+    p
+}
+
+#[test]
+fn imagenet_classes_of_real_photographs() {
+    let shared = std::env::var("LERNR_SHARED").unwrap_or_else(|_| "../shared".into());
+    let net = EfficientNetLite::load(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_EFFICIENTNET_DIR),
+    )
+    .expect("EfficientNet-Lite0 weights (scripts/fetch-efficientnet.sh)");
+    // ImageNet-1k indices: 504 coffee mug, 967 espresso, 968 cup; 281 tabby, 282 tiger cat, 285 Egyptian cat.
+    for (file, wanted) in [
+        ("coffee.png", &[504usize, 967, 968][..]),
+        ("chelsea.png", &[281, 282, 285][..]),
+    ] {
+        let path = PathBuf::from(&shared).join("fixtures/images").join(file);
+        let im = image::open(&path).unwrap().to_rgb8();
+        let im = image::imageops::resize(&im, 224, 224, image::imageops::FilterType::Triangle);
+        let rgb = lernr::imageops::image_to_rgb(&im);
+        let logits = net.classify(&rgb, 224, 224).unwrap();
+        let best = top5(&logits);
+        println!("{file}: {best:?}");
+        assert!(wanted.contains(&best[0].0), "{file}: top-5 {best:?}");
+    }
+}
+
+/// The v3 tower's two forward passes agree: candle's (`forward_rgb_t`, which training's evaluation and
+/// the heads' autograd use) and the inference path of `HouseholdVl` (plain buffers, folded GEMMs), on random
+/// heads with non-trivial feature statistics, linear and with a hidden layer.
+#[test]
+fn backbone_tower_inference_matches_the_candle_heads() {
+    use candle_core::{DType, Device, Tensor};
+    use lernr::models::household_vl::{
+        HouseholdImageTower, HouseholdVl, HouseholdVlConfig, BACKBONE_NORM_TENSORS,
+    };
+    use std::sync::Arc;
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let net = Arc::new(EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap());
+    for hidden in [0, 48] {
+        let cfg = HouseholdVlConfig::efficientnet_lite0(hidden, None);
+        let vm = candle_nn::VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let tower = HouseholdImageTower::new(vb, &cfg)
+            .unwrap()
+            .with_backbone(net.clone());
+        let f = cfg.backbone_feature_dim();
+        for (k, name) in BACKBONE_NORM_TENSORS.iter().enumerate() {
+            let values: Vec<f32> = (0..f)
+                .map(|i| {
+                    if k % 2 == 0 {
+                        ((i * 7) % 13) as f32 * 0.05
+                    } else {
+                        0.5 + ((i * 3) % 5) as f32 * 0.2
+                    }
+                })
+                .collect();
+            vm.data().lock().unwrap()[*name]
+                .set(&Tensor::from_vec(values, f, &Device::Cpu).unwrap())
+                .unwrap();
+        }
+        let s = cfg.image_size;
+        let rgb: Vec<f32> = (0..3 * s * s)
+            .map(|i| ((i * 37) % 251) as f32 / 251.0)
+            .collect();
+        let x = Tensor::from_vec(rgb.clone(), (1, 3, s, s), &Device::Cpu).unwrap();
+        let (patches, global) = tower.forward_rgb_t(&x, false).unwrap();
+        let unit = |v: Vec<f32>| -> Vec<f32> {
+            let n = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+            v.iter().map(|a| a / n).collect()
+        };
+        let e = cfg.embed_dim;
+        let want_patches: Vec<f32> = patches
+            .permute((0, 2, 3, 1))
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let want_global = unit(global.flatten_all().unwrap().to_vec1().unwrap());
+        let text = lernr::models::minilm::MiniLmTextTower::load(
+            root.join(lernr::models::minilm::DEFAULT_MINILM_DIR),
+        )
+        .unwrap();
+        let weights = std::env::temp_dir().join(format!("lernr-v3-parity-{hidden}.safetensors"));
+        vm.save(&weights).unwrap();
+        let vl = HouseholdVl::from_parts(tower, text, weights.clone()).unwrap();
+        let (dense, globals) = vl.embed_frames_both(&[&rgb], s, s).unwrap();
+        let _ = std::fs::remove_file(&weights);
+        assert_eq!((dense[0].grid_h, dense[0].grid_w, dense[0].dim), (8, 8, e));
+        for (p, got) in dense[0].data.chunks(e).enumerate() {
+            let want = unit(want_patches[p * e..(p + 1) * e].to_vec());
+            let err = got
+                .iter()
+                .zip(&want)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err < 1e-4, "hidden {hidden}, patch {p}: max error {err}");
+        }
+        let err = globals[0]
+            .iter()
+            .zip(&want_global)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(err < 1e-4, "hidden {hidden}, global: max error {err}");
+    }
+}
