@@ -1,4 +1,5 @@
-//! Probe: how well do frozen ImageNet features (EfficientNet-Lite0) of object crops tell the household classes
+//! Probe (measurement tool behind the model card's linear-probe figures; `cargo run --release --features train
+//! --example backbone_probe [-- dense]`): how well do frozen ImageNet features (EfficientNet-Lite0) of object crops tell the household classes
 //! apart, through a linear map into MiniLM's space trained on train-split crops? Zero-shot top-1 on eval crops.
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{Optimizer, VarBuilder, VarMap};
@@ -59,14 +60,6 @@ fn dense_probe(
 ) -> anyhow::Result<()> {
     let dev = Device::Cpu;
     let model = HouseholdVlConfig::default();
-    let data = |split, first_seed, scenes, frames, views| DataConfig {
-        split,
-        first_seed,
-        scenes,
-        frames_per_scene: frames,
-        frame_stride: 3,
-        views_per_object: views,
-    };
     let (train_frames, _) =
         collect_samples(library, &data(Split::Train, 1000, 20, 300, 4), &model)?;
     let (eval_frames, _) = collect_samples(library, &data(Split::Eval, 5000, 8, 300, 0), &model)?;
@@ -101,34 +94,8 @@ fn dense_probe(
         eval.len()
     );
     let d = train[0].0.len();
-    let mut mean = vec![0f32; d];
-    let mut var = vec![0f32; d];
-    for (f, _) in &train {
-        for i in 0..d {
-            mean[i] += f[i];
-        }
-    }
-    mean.iter_mut().for_each(|m| *m /= train.len() as f32);
-    for (f, _) in &train {
-        for i in 0..d {
-            var[i] += (f[i] - mean[i]).powi(2);
-        }
-    }
-    let std: Vec<f32> = var
-        .iter()
-        .map(|v| (v / train.len() as f32).sqrt().max(1e-4))
-        .collect();
-    let to_t = |rows: &[(Vec<f32>, u32)]| -> anyhow::Result<(Tensor, Tensor)> {
-        let x: Vec<f32> = rows
-            .iter()
-            .flat_map(|(f, _)| f.iter().enumerate().map(|(i, v)| (v - mean[i]) / std[i]))
-            .collect();
-        let y: Vec<u32> = rows.iter().map(|r| r.1).collect();
-        Ok((
-            Tensor::from_vec(x, (rows.len(), d), &dev)?,
-            Tensor::from_vec(y, rows.len(), &dev)?,
-        ))
-    };
+    let standardiser = Standardiser::fit(&train);
+    let to_t = |rows: &[(Vec<f32>, u32)]| standardiser.tensors(rows, &dev);
     let (xt, yt) = to_t(&train)?;
     let (xe, ye) = to_t(&eval)?;
     let mut counts = [1f32; 23];
@@ -163,14 +130,7 @@ fn dense_probe(
     let mut rng = lernr::sim::rng::SimRng::new(0, 1);
     let n = train.len();
     for epoch in 0..12 {
-        let mut idx: Vec<usize> = (0..n).collect();
-        rng.shuffle(&mut idx);
-        for chunk in idx.chunks(512) {
-            let ids = Tensor::from_vec(
-                chunk.iter().map(|&i| i as u32).collect::<Vec<_>>(),
-                chunk.len(),
-                &dev,
-            )?;
+        for ids in shuffled_batches(n, 512, &mut rng, &dev)? {
             let y = yt.index_select(&ids, 0)?;
             let logp = candle_nn::ops::log_softmax(&fwd(&xt.index_select(&ids, 0)?)?, D::Minus1)?;
             let nll = logp.gather(&y.unsqueeze(1)?, 1)?.squeeze(1)?.neg()?;
@@ -199,6 +159,75 @@ fn dense_probe(
     Ok(())
 }
 
+/// `scenes` apartments of `split` from `first_seed`: every third frame of `frames`-frame walks, `views` object
+/// views per object.
+fn data(split: Split, first_seed: u64, scenes: usize, frames: usize, views: usize) -> DataConfig {
+    DataConfig {
+        split,
+        first_seed,
+        scenes,
+        frames_per_scene: frames,
+        frame_stride: 3,
+        views_per_object: views,
+    }
+}
+
+/// Row indices `0..n` in a fresh random order, as index tensors of `batch` rows.
+fn shuffled_batches(
+    n: usize,
+    batch: usize,
+    rng: &mut lernr::sim::rng::SimRng,
+    dev: &Device,
+) -> anyhow::Result<Vec<Tensor>> {
+    let mut idx: Vec<u32> = (0..n as u32).collect();
+    rng.shuffle(&mut idx);
+    idx.chunks(batch)
+        .map(|c| Ok(Tensor::from_vec(c.to_vec(), c.len(), dev)?))
+        .collect()
+}
+
+/// Per-feature standardisation fitted on training rows.
+struct Standardiser {
+    mean: Vec<f32>,
+    std: Vec<f32>,
+}
+
+impl Standardiser {
+    fn fit(rows: &[(Vec<f32>, u32)]) -> Self {
+        let (d, n) = (rows[0].0.len(), rows.len() as f32);
+        let mut mean = vec![0f32; d];
+        for (f, _) in rows {
+            mean.iter_mut().zip(f).for_each(|(m, v)| *m += v / n);
+        }
+        let mut var = vec![0f32; d];
+        for (f, _) in rows {
+            for ((s, v), m) in var.iter_mut().zip(f).zip(&mean) {
+                *s += (v - m).powi(2) / n;
+            }
+        }
+        let std = var.iter().map(|v| v.sqrt().max(1e-4)).collect();
+        Self { mean, std }
+    }
+
+    /// `(standardised features [n, d], targets [n])`.
+    fn tensors(&self, rows: &[(Vec<f32>, u32)], dev: &Device) -> anyhow::Result<(Tensor, Tensor)> {
+        let x: Vec<f32> = rows
+            .iter()
+            .flat_map(|(f, _)| {
+                f.iter()
+                    .zip(&self.mean)
+                    .zip(&self.std)
+                    .map(|((v, m), s)| (v - m) / s)
+            })
+            .collect();
+        let y: Vec<u32> = rows.iter().map(|r| r.1).collect();
+        Ok((
+            Tensor::from_vec(x, (rows.len(), self.mean.len()), dev)?,
+            Tensor::from_vec(y, rows.len(), dev)?,
+        ))
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     if args.get(1).map(String::as_str) == Some("dense") {
@@ -219,14 +248,6 @@ fn main() -> anyhow::Result<()> {
     let dev = Device::Cpu;
     let labels = label_embeddings(&text, &dev)?;
     let classes = labels.narrow(0, 0, 20)?;
-    let data = |split, first_seed, scenes, frames, views| DataConfig {
-        split,
-        first_seed,
-        scenes,
-        frames_per_scene: frames,
-        frame_stride: 3,
-        views_per_object: views,
-    };
     let t0 = std::time::Instant::now();
     let (_, train_crops) =
         collect_samples(&library, &data(Split::Train, 1000, 20, 300, 4), &model)?;
@@ -289,35 +310,8 @@ fn main() -> anyhow::Result<()> {
         };
         let (train, eval, broad) = (pick(&all_train), pick(&all_eval), pick(&all_broad));
         let d = train[0].0.len();
-        // Standardise with train statistics.
-        let mut mean = vec![0f32; d];
-        let mut var = vec![0f32; d];
-        for (f, _) in &train {
-            for i in 0..d {
-                mean[i] += f[i];
-            }
-        }
-        mean.iter_mut().for_each(|m| *m /= train.len() as f32);
-        for (f, _) in &train {
-            for i in 0..d {
-                var[i] += (f[i] - mean[i]).powi(2);
-            }
-        }
-        let std: Vec<f32> = var
-            .iter()
-            .map(|v| (v / train.len() as f32).sqrt().max(1e-4))
-            .collect();
-        let to_t = |rows: &[(Vec<f32>, u32)]| -> anyhow::Result<(Tensor, Tensor)> {
-            let x: Vec<f32> = rows
-                .iter()
-                .flat_map(|(f, _)| f.iter().enumerate().map(|(i, v)| (v - mean[i]) / std[i]))
-                .collect();
-            let y: Vec<u32> = rows.iter().map(|r| r.1).collect();
-            Ok((
-                Tensor::from_vec(x, (rows.len(), d), &dev)?,
-                Tensor::from_vec(y, rows.len(), &dev)?,
-            ))
-        };
+        let standardiser = Standardiser::fit(&train);
+        let to_t = |rows: &[(Vec<f32>, u32)]| standardiser.tensors(rows, &dev);
         let (xt, yt) = to_t(&train)?;
         let (xe, ye) = to_t(&eval)?;
         let (xb, yb) = to_t(&broad)?;
@@ -354,14 +348,7 @@ fn main() -> anyhow::Result<()> {
             let n = train.len();
             let mut rng = lernr::sim::rng::SimRng::new(0, 1);
             for epoch in 0..30 {
-                let mut idx: Vec<usize> = (0..n).collect();
-                rng.shuffle(&mut idx);
-                for chunk in idx.chunks(128) {
-                    let ids = Tensor::from_vec(
-                        chunk.iter().map(|&i| i as u32).collect::<Vec<_>>(),
-                        chunk.len(),
-                        &dev,
-                    )?;
+                for ids in shuffled_batches(n, 128, &mut rng, &dev)? {
                     let loss = candle_nn::loss::cross_entropy(
                         &fwd(&xt.index_select(&ids, 0)?, true)?,
                         &yt.index_select(&ids, 0)?,

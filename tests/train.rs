@@ -22,6 +22,26 @@ fn tiny_library() -> (tempfile::TempDir, AssetLibrary) {
     (dir, library)
 }
 
+/// Largest absolute element-wise difference of two tensors.
+fn max_abs_diff(p: Tensor, q: Tensor) -> f32 {
+    (p - q)
+        .and_then(|d| d.abs()?.max_all()?.to_scalar::<f32>())
+        .unwrap()
+}
+
+/// Random unit-norm label embeddings `[labels, dim]` (stand-ins for MiniLM's).
+fn random_unit_labels(dim: usize, device: &Device) -> Tensor {
+    let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), dim), device).unwrap();
+    let norms = labels
+        .sqr()
+        .unwrap()
+        .sum_keepdim(D::Minus1)
+        .unwrap()
+        .sqrt()
+        .unwrap();
+    labels.broadcast_div(&norms).unwrap()
+}
+
 #[test]
 fn short_training_lowers_the_loss_and_round_trips() {
     let (dir, library) = tiny_library();
@@ -55,18 +75,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         .iter()
         .all(|c| c.object_mask.len() == 64 * 64 && c.object_mask.iter().any(|m| *m)));
     let device = Device::Cpu;
-    let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), 32), &device).unwrap();
-    let labels = labels
-        .broadcast_div(
-            &labels
-                .sqr()
-                .unwrap()
-                .sum_keepdim(D::Minus1)
-                .unwrap()
-                .sqrt()
-                .unwrap(),
-        )
-        .unwrap();
+    let labels = random_unit_labels(32, &device);
     let losses = std::sync::Mutex::new(Vec::new());
     let cfg = TrainConfig {
         seed: 3,
@@ -121,11 +130,6 @@ fn short_training_lowers_the_loss_and_round_trips() {
     let x = Tensor::rand(0f32, 1.0, (2, 3, 64, 64), &device).unwrap();
     let (a, ga) = tower.forward(&tower.normalize(&x).unwrap()).unwrap();
     let (b, gb) = loaded.forward(&loaded.normalize(&x).unwrap()).unwrap();
-    let max_abs_diff = |p: Tensor, q: Tensor| -> f32 {
-        (p - q)
-            .and_then(|d| d.abs()?.max_all()?.to_scalar::<f32>())
-            .unwrap()
-    };
     let (diff, gdiff) = (max_abs_diff(a, b), max_abs_diff(ga, gb));
     assert!(
         diff == 0.0 && gdiff == 0.0,
@@ -256,18 +260,7 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     assert!(!crops.is_empty());
     let device = Device::Cpu;
-    let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), 32), &device).unwrap();
-    let labels = labels
-        .broadcast_div(
-            &labels
-                .sqr()
-                .unwrap()
-                .sum_keepdim(D::Minus1)
-                .unwrap()
-                .sqrt()
-                .unwrap(),
-        )
-        .unwrap();
+    let labels = random_unit_labels(32, &device);
     let cfg = TrainConfig {
         seed: 5,
         epochs: 8,
@@ -304,14 +297,15 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
     let first: f32 = losses[..k].iter().sum::<f32>() / k as f32;
     let last: f32 = losses[losses.len() - k..].iter().sum::<f32>() / k as f32;
     assert!(last < first, "loss {first} -> {last}");
-    // Standardisation: the training features' statistics (ReLU6 features: means in [0, 6], not the 0 / 1 they
-    // start from).
+    // Standardisation: the training features' statistics, not the 0 / 1 they start from (the tap block's
+    // 112 features are a linear projection, the head convolution's 1280 after ReLU6: their means in [0, 6]).
     let data = vm.data().lock().unwrap();
     let mean: Vec<f32> = data[BACKBONE_NORM_TENSORS[0]]
         .as_tensor()
         .to_vec1()
         .unwrap();
-    assert!(mean.iter().all(|m| (-1e-3..=6.0).contains(m)) && mean.iter().any(|m| *m > 0.01));
+    assert!(mean[112..].iter().all(|m| (-1e-3..=6.0).contains(m)));
+    assert!(mean.iter().any(|m| m.abs() > 0.01));
     drop(data);
     let acc = evaluate(&tower, &frames, &crops, &labels).unwrap();
     assert!((0.0..=1.0).contains(&acc.patch));
@@ -326,22 +320,7 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
     let x = Tensor::rand(0f32, 1.0, (2, 3, 128, 128), &device).unwrap();
     let (a, ga) = tower.forward_rgb_t(&x, false).unwrap();
     let (b, gb) = loaded.forward_rgb_t(&x, false).unwrap();
-    let diff = (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
-    let gdiff = (ga - gb)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let (diff, gdiff) = (max_abs_diff(a, b), max_abs_diff(ga, gb));
     assert!(
         diff == 0.0 && gdiff == 0.0,
         "trained and loaded heads differ: {diff} {gdiff}"

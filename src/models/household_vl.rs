@@ -259,6 +259,57 @@ impl BackboneHeads {
     }
 }
 
+/// The backbone's two feature maps of one frame, as the heads read them (interleaved `[h, w, c]`).
+struct BackboneMaps {
+    /// The tap block's output: one row of `tap_channels` per patch.
+    tap: Vec<f32>,
+    tap_channels: usize,
+    grid_w: usize,
+    /// The head convolution's output: one row of `head_channels` per stride-32 cell.
+    head: Vec<f32>,
+    head_channels: usize,
+    head_h: usize,
+    head_w: usize,
+}
+
+impl BackboneMaps {
+    fn of(net: &EfficientNetLite, config: &HouseholdVlConfig, rgb: &[f32], threads: usize) -> Self {
+        let tap_block = config.backbone.as_ref().map_or(10, |b| b.tap_block);
+        let s = config.image_size;
+        let mut f = net.features(rgb, s, s, &[tap_block], true, threads);
+        let (tap, tap_channels, _, grid_w) = f.taps.remove(0);
+        let (head, head_h, head_w) = f.head.take().unwrap_or((Vec::new(), 0, 0));
+        Self {
+            tap,
+            tap_channels,
+            grid_w,
+            head,
+            head_channels: net.config.head_channels,
+            head_h,
+            head_w,
+        }
+    }
+
+    fn patches(&self) -> usize {
+        self.tap.len() / self.tap_channels.max(1)
+    }
+
+    /// The stride-32 cell containing patch `p` (nearest upsampling ×2).
+    fn cell_of(&self, p: usize) -> usize {
+        let (y, x) = (p / self.grid_w, p % self.grid_w);
+        (y / 2).min(self.head_h.saturating_sub(1)) * self.head_w
+            + (x / 2).min(self.head_w.saturating_sub(1))
+    }
+
+    fn tap_row(&self, p: usize) -> &[f32] {
+        &self.tap[p * self.tap_channels..(p + 1) * self.tap_channels]
+    }
+
+    fn head_row(&self, cell: usize) -> &[f32] {
+        &self.head[cell * self.head_channels..(cell + 1) * self.head_channels]
+    }
+}
+
 /// Per-patch backbone features of one planar RGB frame `[3, S, S]` in [0, 1]: `[grid², F]` row-major, each
 /// row the tap block's vector of that patch followed by the head convolution's vector of the stride-32 cell
 /// that contains it (nearest upsampling ×2).
@@ -268,22 +319,12 @@ pub fn backbone_patch_features(
     rgb: &[f32],
     threads: usize,
 ) -> Vec<f32> {
-    let tap = config.backbone.as_ref().map_or(10, |b| b.tap_block);
-    let s = config.image_size;
-    let f = net.features(rgb, s, s, &[tap], true, threads);
-    let (t, tc, th, tw) = &f.taps[0];
-    let empty = Vec::new();
-    let (head, hh, hw) = f
-        .head
-        .as_ref()
-        .map_or((&empty, 0, 0), |(v, h, w)| (v, *h, *w));
-    let hc = net.config.head_channels;
-    let mut out = Vec::with_capacity(th * tw * (tc + hc));
-    for p in 0..th * tw {
-        let (y, x) = (p / tw, p % tw);
-        out.extend_from_slice(&t[p * tc..(p + 1) * tc]);
-        let q = (y / 2).min(hh.saturating_sub(1)) * hw + (x / 2).min(hw.saturating_sub(1));
-        out.extend_from_slice(&head[q * hc..(q + 1) * hc]);
+    let maps = BackboneMaps::of(net, config, rgb, threads);
+    let n = maps.patches();
+    let mut out = Vec::with_capacity(n * (maps.tap_channels + maps.head_channels));
+    for p in 0..n {
+        out.extend_from_slice(maps.tap_row(p));
+        out.extend_from_slice(maps.head_row(maps.cell_of(p)));
     }
     out
 }
@@ -686,17 +727,8 @@ impl FastHeads {
         rgb: &[f32],
         threads: usize,
     ) -> (Vec<f32>, Vec<f32>) {
-        let tap_block = config.backbone.as_ref().map_or(10, |b| b.tap_block);
-        let s = config.image_size;
-        let feats = net.features(rgb, s, s, &[tap_block], true, threads);
-        let (tap, tc, th, tw) = &feats.taps[0];
-        let (tc, th, tw) = (*tc, *th, *tw);
-        let empty = Vec::new();
-        let (head, hh, hw) = feats
-            .head
-            .as_ref()
-            .map_or((&empty, 0, 0), |(v, h, w)| (v, *h, *w));
-        let hc = net.config.head_channels;
+        let maps = BackboneMaps::of(net, config, rgb, threads);
+        let (tc, hc) = (maps.tap_channels, maps.head_channels);
         let f = tc + hc;
         let (mean, inv) = &self.dense_norm;
         let standardise = |rows: &[f32], width: usize, offset: usize| -> Vec<f32> {
@@ -708,10 +740,13 @@ impl FastHeads {
                 })
                 .collect()
         };
-        let (tap_std, head_std) = (standardise(tap, tc, 0), standardise(head, hc, tc));
+        let (tap_std, head_std) = (
+            standardise(&maps.tap, tc, 0),
+            standardise(&maps.head, hc, tc),
+        );
         let (w0, b0) = &self.dense[0];
         let out = b0.len();
-        let (n, cells) = (th * tw, hh * hw);
+        let (n, cells) = (maps.patches(), maps.head_h * maps.head_w);
         let mut by_patch = vec![0f32; n * out];
         let mut by_cell = vec![0f32; cells * out];
         // The two halves of the first layer side by side (each a single-threaded GEMM).
@@ -738,32 +773,24 @@ impl FastHeads {
             tap_half();
             head_half();
         }
+        // Global input: the mean of the per-patch features (each patch's tap row and its cell's head row).
+        let mut pooled = vec![0f32; f];
         for (p, row) in by_patch.chunks_exact_mut(out).enumerate() {
-            let (y, x) = (p / tw, p % tw);
-            let q = (y / 2).min(hh.saturating_sub(1)) * hw + (x / 2).min(hw.saturating_sub(1));
+            let q = maps.cell_of(p);
             let cell = &by_cell[q * out..(q + 1) * out];
             for ((v, c), b) in row.iter_mut().zip(cell).zip(b0) {
                 *v += c + b;
             }
-        }
-        let patches = Self::layers_from(&self.dense[1..], by_patch, out, true, threads);
-        // Global: the mean of the per-patch features, i.e. the tap's mean and the cells' mean (each cell repeats
-        // over the same number of patches when the grid is twice the cells' side).
-        let mut pooled = vec![0f32; f];
-        for row in tap.chunks_exact(tc) {
             pooled[..tc]
                 .iter_mut()
-                .zip(row)
+                .zip(maps.tap_row(p))
                 .for_each(|(a, v)| *a += v / n as f32);
-        }
-        for p in 0..n {
-            let (y, xx) = (p / tw, p % tw);
-            let q = (y / 2).min(hh.saturating_sub(1)) * hw + (xx / 2).min(hw.saturating_sub(1));
             pooled[tc..]
                 .iter_mut()
-                .zip(&head[q * hc..(q + 1) * hc])
+                .zip(maps.head_row(q))
                 .for_each(|(a, v)| *a += v / n as f32);
         }
+        let patches = Self::layers_from(&self.dense[1..], by_patch, out, true, threads);
         let global = Self::run(&self.global, &self.global_norm, &pooled, f, 1);
         (patches, global)
     }
