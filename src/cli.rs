@@ -223,9 +223,10 @@ enum Command {
         /// Report up to this many candidates (ambiguous queries), best first.
         #[arg(long, default_value_t = 1)]
         candidates: usize,
-        /// Further candidates need a score above this.
-        #[arg(long, default_value_t = lernr::query::DEFAULT_THRESHOLD)]
-        threshold: f32,
+        /// Further candidates need a score above this; default Le-RNR-Map's 0.6 for the softmax scores, none
+        /// for cosine (cosines are not probabilities: up to --candidates are reported).
+        #[arg(long)]
+        threshold: Option<f32>,
         /// Cells within this radius of a candidate are suppressed before the next, metres.
         #[arg(long, default_value_t = lernr::query::DEFAULT_SUPPRESS_RADIUS_M)]
         radius: f64,
@@ -615,7 +616,8 @@ fn run(command: Command) -> Result<()> {
                 // Resolved with the map's model in run_query.
                 mode: ScoreMode::Joint,
                 suppress_radius_m: radius,
-                threshold,
+                // Resolved with the score mode in run_query.
+                threshold: lernr::query::DEFAULT_THRESHOLD,
                 max_candidates: candidates.max(1),
             };
             run_query(
@@ -625,6 +627,7 @@ fn run(command: Command) -> Result<()> {
                 &clip,
                 cfg,
                 score,
+                threshold,
                 output.as_deref(),
                 json,
             )
@@ -1284,6 +1287,7 @@ fn go_on_map(
     let cfg = QueryConfig {
         negatives: resolve_negatives(&lernr::query::split_list(negatives), vl),
         mode: vl.default_text_score(),
+        threshold: lernr::query::default_threshold(vl.default_text_score()),
         max_candidates: candidates.max(1),
         ..QueryConfig::default()
     };
@@ -1983,14 +1987,17 @@ fn run_query(
     clip: &ClipArgs,
     cfg: QueryConfig,
     score: ScoreArg,
+    threshold: Option<f32>,
     output: Option<&Path>,
     json: bool,
 ) -> Result<()> {
     let map = load_map(map_path)?;
     let vl = vl_for_map(&map, clip)?;
+    let mode = resolve_score(score, vl.as_ref());
     let cfg = QueryConfig {
         negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
-        mode: resolve_score(score, vl.as_ref()),
+        mode,
+        threshold: threshold.unwrap_or_else(|| lernr::query::default_threshold(mode)),
         ..cfg
     };
     let searcher = Searcher::new(vl.as_ref(), cfg)?;

@@ -27,6 +27,15 @@ pub const DEFAULT_SUPPRESS_RADIUS_M: f64 = 3.15;
 /// Le-RNR-Map's stopping score for further candidates.
 pub const DEFAULT_THRESHOLD: f32 = 0.6;
 
+/// The stopping score for further candidates by default: Le-RNR-Map's [`DEFAULT_THRESHOLD`] for the softmax
+/// scores (probabilities), none for cosine (not a probability: up to `max_candidates` are reported).
+pub fn default_threshold(mode: ScoreMode) -> f32 {
+    match mode {
+        ScoreMode::Cosine => f32::NEG_INFINITY,
+        _ => DEFAULT_THRESHOLD,
+    }
+}
+
 /// How cell scores are computed from similarities.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -374,6 +383,14 @@ impl<'a> Searcher<'a> {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn softmax_scores_stop_at_le_rnr_maps_threshold_cosines_do_not() {
+        assert_eq!(default_threshold(ScoreMode::Joint), DEFAULT_THRESHOLD);
+        assert_eq!(default_threshold(ScoreMode::Pairwise), DEFAULT_THRESHOLD);
+        assert_eq!(default_threshold(ScoreMode::Cosine), f32::NEG_INFINITY);
+    }
+
     use super::*;
 
     #[test]
