@@ -790,26 +790,35 @@ fn run(command: Command) -> Result<()> {
                 .parent()
                 .map(std::path::Path::to_path_buf)
                 .unwrap_or_default();
-            let model = match (&model_config, &backbone) {
-                (Some(path), _) => HouseholdVlConfig::from_json_file(path)?,
+            // With --backbone the backbone is loaded once and its file hashed once (the hash goes into the
+            // config); a config naming a backbone loads it through the checked path.
+            let (model, backbone_net) = match (&model_config, &backbone) {
                 (None, Some(_)) => {
-                    let dir = lernr::models::household_vl::backbone_dir(&weights_dir);
-                    let file = dir.join("model.safetensors");
-                    let sha = lernr::fsutil::sha256_file(&file).with_context(|| {
-                        "the backbone's weights: run scripts/fetch-efficientnet.sh".to_string()
-                    })?;
-                    HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha))
+                    let net = lernr::models::efficientnet_lite::EfficientNetLite::load(
+                        &lernr::models::household_vl::backbone_dir(&weights_dir),
+                    )?;
+                    let sha = lernr::fsutil::sha256_file(&net.weights)?;
+                    (
+                        HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha)),
+                        Some(std::sync::Arc::new(net)),
+                    )
                 }
-                (None, None) if evaluate_only && config_path.is_file() => {
-                    HouseholdVlConfig::from_json_file(&config_path)?
+                _ => {
+                    let model = match &model_config {
+                        Some(path) => HouseholdVlConfig::from_json_file(path)?,
+                        None if evaluate_only && config_path.is_file() => {
+                            HouseholdVlConfig::from_json_file(&config_path)?
+                        }
+                        None => HouseholdVlConfig::default(),
+                    };
+                    let net = match &model.backbone {
+                        Some(b) => Some(std::sync::Arc::new(
+                            lernr::models::household_vl::load_backbone(&weights_dir, b)?,
+                        )),
+                        None => None,
+                    };
+                    (model, net)
                 }
-                (None, None) => HouseholdVlConfig::default(),
-            };
-            let backbone_net = match &model.backbone {
-                Some(b) => Some(std::sync::Arc::new(
-                    lernr::models::household_vl::load_backbone(&weights_dir, b)?,
-                )),
-                None => None,
             };
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;

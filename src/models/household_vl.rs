@@ -810,7 +810,7 @@ impl FastHeads {
             }
             let out = b.len();
             let mut y = vec![0f32; n * out];
-            super::efficientnet_lite::rows_matmul(&cur, width, w, out, &mut y, threads);
+            super::kernels::rows_matmul(&cur, width, w, out, &mut y, threads);
             for row in y.chunks_exact_mut(out) {
                 row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
             }

@@ -58,6 +58,36 @@ pub fn sgemm(
     }
 }
 
+/// Below this many multiply-adds a layer runs on one thread (splitting costs more than it saves).
+pub const PARALLEL_MIN_MACS: usize = 1 << 18;
+
+/// `y [n, out] = x [n, in] · wᵀ` for row-major weights `w [out, in]` (a 1 × 1 convolution of an interleaved
+/// map, or a linear layer on rows): with `threads > 1` and enough work, blocks of rows in parallel, each one
+/// single-threaded GEMM (the GEMM's own threading costs more than it saves on these small products).
+pub fn rows_matmul(
+    x: &[f32],
+    in_ch: usize,
+    w: &[f32],
+    out_ch: usize,
+    y: &mut [f32],
+    threads: usize,
+) {
+    let n = x.len() / in_ch.max(1);
+    let run = |(xs, ys): (&[f32], &mut [f32])| {
+        let rows = xs.len() / in_ch;
+        sgemm(rows, out_ch, in_ch, xs, in_ch, w, 1, in_ch, ys, false, 1);
+    };
+    if threads > 1 && n >= 2 * threads && n * in_ch * out_ch >= PARALLEL_MIN_MACS {
+        use rayon::prelude::*;
+        let per = n.div_ceil(threads);
+        x.par_chunks(per * in_ch)
+            .zip(y.par_chunks_mut(per * out_ch))
+            .for_each(run);
+    } else {
+        run((x, y));
+    }
+}
+
 /// Zero-pads a planar image `[C, H, W]` by `pad` on every side into `[C, H + 2p, Wp]` with `Wp ≥ W + 2p`
 /// (extra columns zero), plus `slack` trailing zeros so shifted views may run past the last plane.
 pub fn pad_planar(
