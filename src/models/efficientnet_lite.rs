@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use super::kernels::{rows_matmul, ConvKernel, PARALLEL_MIN_MACS};
+use super::kernels::{bias_rows, rows_matmul, ConvKernel, PARALLEL_MIN_MACS};
 use crate::error::{Error, Result};
 
 /// Where `scripts/fetch-efficientnet.sh` puts the weights (ignored by git).
@@ -90,10 +90,266 @@ impl EfficientNetLiteConfig {
     }
 }
 
+/// Channels per register block of the depthwise loop: 64 (eight independent 8-lane accumulators, so the adds
+/// of successive taps overlap), then blocks of 16 (EfficientNet-Lite's depthwise widths are multiples of 16);
+/// the rest of a row, if any, runs scalar.
+const DEPTHWISE_BLOCK: usize = 64;
+const DEPTHWISE_TAIL_BLOCK: usize = 16;
+
+/// Shapes of one depthwise convolution (TensorFlow "same" padding before the first row / column).
+struct DepthwiseGeometry {
+    k: usize,
+    stride: usize,
+    channels: usize,
+    h: usize,
+    w: usize,
+    pad_y: usize,
+    pad_x: usize,
+}
+
+/// The instruction set the depthwise loop runs with, detected once per call: fused multiply-adds with
+/// AVX-512 or AVX2 where the CPU has them (the default build targets plain x86-64).
+#[derive(Clone, Copy)]
+enum DepthwiseKernel {
+    Plain,
+    #[cfg(target_arch = "x86_64")]
+    Avx2Fma,
+    #[cfg(target_arch = "x86_64")]
+    Avx512Fma,
+}
+
+impl DepthwiseKernel {
+    fn best() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
+                return Self::Avx512Fma;
+            }
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return Self::Avx2Fma;
+            }
+        }
+        Self::Plain
+    }
+
+    /// Output row `oy` (`[ow, channels]`) of the convolution.
+    #[allow(clippy::too_many_arguments)]
+    fn row(
+        self,
+        g: &DepthwiseGeometry,
+        taps: &[f32],
+        bias: &[f32],
+        x: &[f32],
+        relu6: bool,
+        oy: usize,
+        out: &mut [f32],
+    ) {
+        match self {
+            Self::Plain => depthwise_row::<false>(g, taps, bias, x, relu6, oy, out),
+            // SAFETY: `best` chose these only where the CPU has the features they are compiled for.
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2Fma => unsafe { depthwise_row_avx2(g, taps, bias, x, relu6, oy, out) },
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512Fma => unsafe { depthwise_row_avx512(g, taps, bias, x, relu6, oy, out) },
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn depthwise_row_avx2(
+    g: &DepthwiseGeometry,
+    taps: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    relu6: bool,
+    oy: usize,
+    out: &mut [f32],
+) {
+    depthwise_row::<true>(g, taps, bias, x, relu6, oy, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+#[allow(clippy::too_many_arguments)]
+fn depthwise_row_avx512(
+    g: &DepthwiseGeometry,
+    taps: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    relu6: bool,
+    oy: usize,
+    out: &mut [f32],
+) {
+    depthwise_row_with::<true>(g, taps, bias, x, relu6, oy, out, |inside, c0, o| {
+        // (The closure inherits this function's target features.)
+        depthwise_block64_avx512(inside, taps, bias, x, g.channels, c0, relu6, o)
+    })
+}
+
+/// [`depthwise_block`] for 64 channels in four 16-lane registers (LLVM's auto-vectoriser keeps to 8 lanes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+fn depthwise_block64_avx512(
+    inside: &[(usize, usize)],
+    taps: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    c: usize,
+    c0: usize,
+    relu6: bool,
+    o: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    const B: usize = 64;
+    let load = |v: &[f32], at: usize| {
+        let v = &v[at..at + B];
+        // SAFETY: `v` holds the 64 values read (the slice above is bounds-checked).
+        unsafe {
+            [
+                _mm512_loadu_ps(v.as_ptr()),
+                _mm512_loadu_ps(v.as_ptr().add(16)),
+                _mm512_loadu_ps(v.as_ptr().add(32)),
+                _mm512_loadu_ps(v.as_ptr().add(48)),
+            ]
+        }
+    };
+    let mut acc = load(bias, c0);
+    for &(t, at) in inside {
+        let (tw, xv) = (load(taps, t * c + c0), load(x, at + c0));
+        for j in 0..4 {
+            acc[j] = _mm512_fmadd_ps(tw[j], xv[j], acc[j]);
+        }
+    }
+    if relu6 {
+        let (zero, six) = (_mm512_setzero_ps(), _mm512_set1_ps(6.0));
+        for a in acc.iter_mut() {
+            *a = _mm512_min_ps(_mm512_max_ps(*a, zero), six);
+        }
+    }
+    let o = &mut o[c0..c0 + B];
+    for (j, a) in acc.iter().enumerate() {
+        // SAFETY: `o` holds 64 values (bounds-checked above).
+        unsafe { _mm512_storeu_ps(o.as_mut_ptr().add(16 * j), *a) };
+    }
+}
+
+/// One output row of a depthwise convolution: per output pixel, the taps inside the image, then the
+/// channels in register blocks ([`depthwise_block`]) and a scalar tail. `FUSED`: fused multiply-adds (only
+/// where the CPU has them: `f32::mul_add` is a slow library call otherwise).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn depthwise_row<const FUSED: bool>(
+    g: &DepthwiseGeometry,
+    taps: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    relu6: bool,
+    oy: usize,
+    out: &mut [f32],
+) {
+    depthwise_row_with::<FUSED>(g, taps, bias, x, relu6, oy, out, |inside, c0, o| {
+        depthwise_block::<DEPTHWISE_BLOCK, FUSED>(inside, taps, bias, x, g.channels, c0, relu6, o)
+    })
+}
+
+/// [`depthwise_row`] with the 64-channel block given (`block(inside, c0, pixel)`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn depthwise_row_with<const FUSED: bool>(
+    g: &DepthwiseGeometry,
+    taps: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    relu6: bool,
+    oy: usize,
+    out: &mut [f32],
+    block: impl Fn(&[(usize, usize)], usize, &mut [f32]),
+) {
+    let (k, s, c) = (g.k, g.stride, g.channels);
+    let top = (oy * s) as isize - g.pad_y as isize;
+    for (ox, o) in out.chunks_exact_mut(c).enumerate() {
+        let left = (ox * s) as isize - g.pad_x as isize;
+        let kx_lo = (-left).max(0) as usize;
+        let kx_hi = ((g.w as isize - left).min(k as isize)).max(0) as usize;
+        // (tap index, input offset) of every tap inside the image.
+        let mut inside = [(0usize, 0usize); MAX_DEPTHWISE_TAPS];
+        let mut count = 0;
+        for ky in 0..k {
+            let iy = top + ky as isize;
+            if iy < 0 || iy >= g.h as isize {
+                continue;
+            }
+            for kx in kx_lo..kx_hi {
+                let ix = (left + kx as isize) as usize;
+                inside[count] = (ky * k + kx, (iy as usize * g.w + ix) * c);
+                count += 1;
+            }
+        }
+        let inside = &inside[..count];
+        let mut c0 = 0;
+        while c0 + DEPTHWISE_BLOCK <= c {
+            block(inside, c0, o);
+            c0 += DEPTHWISE_BLOCK;
+        }
+        while c0 + DEPTHWISE_TAIL_BLOCK <= c {
+            depthwise_block::<DEPTHWISE_TAIL_BLOCK, FUSED>(inside, taps, bias, x, c, c0, relu6, o);
+            c0 += DEPTHWISE_TAIL_BLOCK;
+        }
+        for (j, o) in o.iter_mut().enumerate().skip(c0) {
+            let v = inside
+                .iter()
+                .fold(bias[j], |a, &(t, at)| a + taps[t * c + j] * x[at + j]);
+            *o = if relu6 { v.clamp(0.0, 6.0) } else { v };
+        }
+    }
+}
+
+/// `o[c0..c0 + B]` = the bias plus the sum over `inside` (tap index, input offset) of tap weights × inputs
+/// (then clamped to [0, 6] with `relu6`), channels `c0..c0 + B` of `c`, accumulated in a fixed-size block
+/// (registers).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn depthwise_block<const B: usize, const FUSED: bool>(
+    inside: &[(usize, usize)],
+    taps: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    c: usize,
+    c0: usize,
+    relu6: bool,
+    o: &mut [f32],
+) {
+    let mut acc: [f32; B] = bias[c0..c0 + B].try_into().expect("block of B");
+    for &(t, at) in inside {
+        let tw: &[f32; B] = taps[t * c + c0..t * c + c0 + B]
+            .try_into()
+            .expect("block of B");
+        let xv: &[f32; B] = x[at + c0..at + c0 + B].try_into().expect("block of B");
+        for j in 0..B {
+            acc[j] = if FUSED {
+                tw[j].mul_add(xv[j], acc[j])
+            } else {
+                acc[j] + tw[j] * xv[j]
+            };
+        }
+    }
+    if relu6 {
+        acc.iter_mut().for_each(|a| *a = a.clamp(0.0, 6.0));
+    }
+    o[c0..c0 + B].copy_from_slice(&acc);
+}
+
+/// Largest depthwise kernel supported, in taps (7 × 7; EfficientNet-Lite uses 3 × 3 and 5 × 5).
+const MAX_DEPTHWISE_TAPS: usize = 49;
+
 /// A convolution with its batch norm folded in.
 #[derive(Debug, Clone)]
 struct FoldedConv {
-    /// `[out, in, k, k]` row-major; depthwise: `[k·k, channels]` (tap-major).
+    /// `[out, in, k, k]` row-major; 1 × 1: `[in, out]` (in-major, for [`rows_matmul`]); depthwise:
+    /// `[k·k, channels]` (tap-major).
     weight: Vec<f32>,
     bias: Vec<f32>,
     out_ch: usize,
@@ -131,6 +387,11 @@ impl FoldedConv {
             bias[o] = beta[o] - mean[o] * scale;
         }
         let depthwise = conv.ends_with("_depthwise_conv");
+        if depthwise && k * k > MAX_DEPTHWISE_TAPS {
+            return Err(candle_core::Error::Msg(format!(
+                "{conv}: depthwise kernels up to 7 × 7 are supported, got {k} × {k}"
+            )));
+        }
         if depthwise {
             // [channels, k, k] → [k·k, channels]: one contiguous row of channel weights per tap.
             let kk = k * k;
@@ -144,6 +405,9 @@ impl FoldedConv {
         }
         let kernel =
             (!depthwise && k > 1).then(|| ConvKernel::new(&weight, out_ch, in_per_group, k));
+        if !depthwise && k == 1 {
+            weight = super::kernels::in_major(&weight, out_ch, in_per_group);
+        }
         Ok(Self {
             weight,
             bias,
@@ -173,56 +437,65 @@ impl FoldedConv {
         relu6: bool,
         threads: usize,
     ) -> (Vec<f32>, usize, usize) {
-        let (mut y, oh, ow) = if self.depthwise {
-            self.depthwise(x, h, w, threads)
-        } else if self.k == 1 && self.stride == 1 {
-            let mut y = vec![0f32; h * w * self.out_ch];
+        if self.depthwise {
+            // Bias and clamp folded into the register blocks.
+            return self.depthwise(x, h, w, relu6, threads);
+        }
+        let (mut y, oh, ow) = if self.k == 1 && self.stride == 1 {
+            let mut y = bias_rows(&self.bias, h * w);
             rows_matmul(x, self.in_ch, &self.weight, self.out_ch, &mut y, threads);
             (y, h, w)
         } else {
-            self.dense(x, h, w, threads)
-        };
-        for row in y.chunks_mut(self.out_ch) {
-            if relu6 {
-                for (v, b) in row.iter_mut().zip(&self.bias) {
-                    *v = (*v + b).clamp(0.0, 6.0);
-                }
-            } else {
-                for (v, b) in row.iter_mut().zip(&self.bias) {
-                    *v += b;
-                }
+            let (mut y, oh, ow) = self.dense(x, h, w, threads);
+            for row in y.chunks_mut(self.out_ch) {
+                row.iter_mut().zip(&self.bias).for_each(|(v, b)| *v += b);
             }
+            (y, oh, ow)
+        };
+        if relu6 {
+            y.iter_mut().for_each(|v| *v = v.clamp(0.0, 6.0));
         }
         (y, oh, ow)
     }
 
-    /// Depthwise `k × k` convolution of an interleaved map: every tap is one multiply-add over all channels
-    /// of a pixel (contiguous, vectorised); output rows in parallel.
-    fn depthwise(&self, x: &[f32], h: usize, w: usize, threads: usize) -> (Vec<f32>, usize, usize) {
+    /// Depthwise `k × k` convolution of an interleaved map: per output pixel and block of channels, the taps
+    /// accumulate in registers (fixed-size blocks the compiler vectorises) and the block is stored once; output
+    /// rows in parallel.
+    fn depthwise(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        relu6: bool,
+        threads: usize,
+    ) -> (Vec<f32>, usize, usize) {
+        self.depthwise_with(DepthwiseKernel::best(), x, h, w, relu6, threads)
+    }
+
+    fn depthwise_with(
+        &self,
+        kernel: DepthwiseKernel,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        relu6: bool,
+        threads: usize,
+    ) -> (Vec<f32>, usize, usize) {
         let (k, s, c) = (self.k, self.stride, self.out_ch);
         let (pad_y, oh) = self.same_padding(h);
         let (pad_x, ow) = self.same_padding(w);
         let mut y = vec![0f32; oh * ow * c];
+        let geometry = DepthwiseGeometry {
+            k,
+            stride: s,
+            channels: c,
+            h,
+            w,
+            pad_y,
+            pad_x,
+        };
         let row = |(oy, out): (usize, &mut [f32])| {
-            for ky in 0..k {
-                let iy = (oy * s + ky) as isize - pad_y as isize;
-                if iy < 0 || iy >= h as isize {
-                    continue;
-                }
-                for kx in 0..k {
-                    let taps = &self.weight[(ky * k + kx) * c..(ky * k + kx + 1) * c];
-                    for (ox, o) in out.chunks_exact_mut(c).enumerate() {
-                        let ix = (ox * s + kx) as isize - pad_x as isize;
-                        if ix < 0 || ix >= w as isize {
-                            continue;
-                        }
-                        let at = (iy as usize * w + ix as usize) * c;
-                        for ((o, t), v) in o.iter_mut().zip(taps).zip(&x[at..at + c]) {
-                            *o += t * v;
-                        }
-                    }
-                }
-            }
+            kernel.row(&geometry, &self.weight, &self.bias, x, relu6, oy, out)
         };
         if threads > 1 && oh > 1 && oh * ow * c * k * k >= PARALLEL_MIN_MACS {
             y.par_chunks_mut(ow * c).enumerate().for_each(row);
@@ -518,8 +791,16 @@ mod tests {
     fn depthwise_matches_a_direct_convolution() {
         // 3 channels of 7 × 6 (interleaved), k = 3 and 5, strides 1 and 2: the tap-major loop against the plain
         // formula with TensorFlow's padding, on one thread and on two.
-        for (k, stride) in [(3, 1), (5, 1), (3, 2), (5, 2)] {
-            let (c, h, w) = (3, 7, 6);
+        // 3 channels run the scalar tail only, 19 a block of 16 and the tail, 83 all three kinds.
+        for (k, stride, c) in [
+            (3, 1, 3),
+            (5, 1, 3),
+            (3, 2, 3),
+            (5, 2, 3),
+            (3, 1, 19),
+            (5, 2, 83),
+        ] {
+            let (h, w) = (7, 6);
             let planar_w: Vec<f32> = (0..c * k * k).map(|i| ((i * 5) % 7) as f32 - 3.0).collect();
             let mut taps = vec![0f32; c * k * k];
             for ch in 0..c {
@@ -538,7 +819,7 @@ mod tests {
                 kernel: None,
             };
             let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 3) % 11) as f32).collect();
-            let (y, oh, ow) = conv.depthwise(&x, h, w, 1);
+            let (y, oh, ow) = conv.depthwise(&x, h, w, false, 1);
             let (py, _) = conv.same_padding(h);
             let (px, _) = conv.same_padding(w);
             for ch in 0..c {
@@ -559,8 +840,11 @@ mod tests {
                     }
                 }
             }
-            let (y2, _, _) = conv.depthwise(&x, h, w, 2);
+            let (y2, _, _) = conv.depthwise(&x, h, w, false, 2);
             assert_eq!(y, y2);
+            // The portable loop (what a CPU without FMA runs) gives the same (integer) sums.
+            let (y3, _, _) = conv.depthwise_with(DepthwiseKernel::Plain, &x, h, w, false, 1);
+            assert_eq!(y, y3);
         }
     }
 }

@@ -683,7 +683,8 @@ impl FastScratch {
     }
 }
 
-/// [`BackboneHeads`] on plain buffers: `(weight [out, in] row-major, bias)` per layer, the feature statistics.
+/// [`BackboneHeads`] on plain buffers: `(weight [in, out] row-major (in-major, for
+/// [`super::kernels::rows_matmul`]), bias)` per layer, the feature statistics.
 #[derive(Debug, Clone)]
 struct FastHeads {
     dense: Vec<(Vec<f32>, Vec<f32>)>,
@@ -698,9 +699,9 @@ impl FastHeads {
         let layers = |ls: &[Linear]| -> candle_core::Result<Vec<(Vec<f32>, Vec<f32>)>> {
             ls.iter()
                 .map(|l| {
-                    let out = l.weight().dim(0)?;
+                    let (out, inp) = l.weight().dims2()?;
                     Ok((
-                        flat(l.weight())?,
+                        super::kernels::in_major(&flat(l.weight())?, out, inp),
                         match l.bias() {
                             Some(b) => flat(b)?,
                             None => vec![0f32; out],
@@ -750,23 +751,11 @@ impl FastHeads {
         let mut by_patch = vec![0f32; n * out];
         let mut by_cell = vec![0f32; cells * out];
         // The two halves of the first layer side by side (each a single-threaded GEMM).
+        // (In-major weights: the tap half is their first `tc` rows, the head half the rest.)
         let mut tap_half =
-            || super::kernels::sgemm(n, out, tc, &tap_std, tc, w0, 1, f, &mut by_patch, false, 1);
-        let mut head_half = || {
-            super::kernels::sgemm(
-                cells,
-                out,
-                hc,
-                &head_std,
-                hc,
-                &w0[tc..],
-                1,
-                f,
-                &mut by_cell,
-                false,
-                1,
-            )
-        };
+            || super::kernels::rows_matmul(&tap_std, tc, &w0[..tc * out], out, &mut by_patch, 1);
+        let mut head_half =
+            || super::kernels::rows_matmul(&head_std, hc, &w0[tc * out..], out, &mut by_cell, 1);
         if threads > 1 {
             rayon::join(tap_half, head_half);
         } else {
@@ -809,11 +798,8 @@ impl FastHeads {
                 cur.iter_mut().for_each(|v| *v = v.max(0.0));
             }
             let out = b.len();
-            let mut y = vec![0f32; n * out];
+            let mut y = super::kernels::bias_rows(b, n);
             super::kernels::rows_matmul(&cur, width, w, out, &mut y, threads);
-            for row in y.chunks_exact_mut(out) {
-                row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
-            }
             (cur, width) = (y, out);
         }
         cur
@@ -1044,7 +1030,8 @@ impl HouseholdVl {
             )
         };
         // Frames in parallel, or one frame with parallel GEMMs — for the from-scratch CNN; the backbone's
-        // many small layers run faster on one thread than split (measured: 6.3 against 11.8 ms on 2 cores).
+        // many small layers run faster on one thread than split (examples/vl_speed medians: 5.2 against 7.1 ms
+        // on 2 cores; splitting only layers above 2M or 8M multiply-adds: 9.1 and 7.1 ms).
         let single_frame_threads = if self.tower.config.backbone.is_some() {
             1
         } else {

@@ -61,13 +61,16 @@ pub fn sgemm(
 /// Below this many multiply-adds a layer runs on one thread (splitting costs more than it saves).
 pub const PARALLEL_MIN_MACS: usize = 1 << 18;
 
-/// `y [n, out] = x [n, in] · wᵀ` for row-major weights `w [out, in]` (a 1 × 1 convolution of an interleaved
-/// map, or a linear layer on rows): with `threads > 1` and enough work, blocks of rows in parallel, each one
-/// single-threaded GEMM (the GEMM's own threading costs more than it saves on these small products).
+/// `y [n, out] += x [n, in] · w` (fill `y` with zeros, or with the bias rows, first) for in-major weights `w [in, out]` (row-major; [`in_major`] turns a
+/// `[out, in]` layer into it): a 1 × 1 convolution of an interleaved map, or a linear layer on rows. With
+/// `threads > 1` and enough work, blocks of rows in parallel, each one single-threaded GEMM (the GEMM's own
+/// threading costs more than it saves on these small products). In-major weights are what the GEMM reads
+/// without re-packing them for every block of rows (out-major ones cost a third of a 128 × 128 EfficientNet
+/// pass in packing).
 pub fn rows_matmul(
     x: &[f32],
     in_ch: usize,
-    w: &[f32],
+    w_in_major: &[f32],
     out_ch: usize,
     y: &mut [f32],
     threads: usize,
@@ -75,7 +78,9 @@ pub fn rows_matmul(
     let n = x.len() / in_ch.max(1);
     let run = |(xs, ys): (&[f32], &mut [f32])| {
         let rows = xs.len() / in_ch;
-        sgemm(rows, out_ch, in_ch, xs, in_ch, w, 1, in_ch, ys, false, 1);
+        sgemm(
+            rows, out_ch, in_ch, xs, in_ch, w_in_major, out_ch, 1, ys, true, 1,
+        );
     };
     if threads > 1 && n >= 2 * threads && n * in_ch * out_ch >= PARALLEL_MIN_MACS {
         use rayon::prelude::*;
@@ -86,6 +91,28 @@ pub fn rows_matmul(
     } else {
         run((x, y));
     }
+}
+
+/// `rows` copies of `bias` one after the other (`[rows, bias.len()]` row-major): the start of a
+/// [`rows_matmul`] with bias.
+pub fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
+    let mut y = Vec::with_capacity(rows * bias.len());
+    for _ in 0..rows {
+        y.extend_from_slice(bias);
+    }
+    y
+}
+
+/// `[out, in]` row-major weights (PyTorch's layout) as `[in, out]` row-major, for [`rows_matmul`].
+pub fn in_major(w: &[f32], out_ch: usize, in_ch: usize) -> Vec<f32> {
+    assert_eq!(w.len(), out_ch * in_ch, "in_major: shape does not match");
+    let mut t = vec![0f32; w.len()];
+    for o in 0..out_ch {
+        for i in 0..in_ch {
+            t[i * out_ch + o] = w[o * in_ch + i];
+        }
+    }
+    t
 }
 
 /// Zero-pads a planar image `[C, H, W]` by `pad` on every side into `[C, H + 2p, Wp]` with `Wp ≥ W + 2p`
