@@ -463,7 +463,8 @@ pub const VIEWING_DISTANCE_M: (f64, f64) = (0.75, 1.75);
 pub const SIGHT_IGNORE_M: f64 = 0.6;
 
 /// Plans from a map-frame position to a free cell reachable from it near `goal_cell`: among the cells between
-/// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the cheapest to reach, preferring cells
+/// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the one nearest `object`'s centre (a
+/// small object fills the view only from close by; ties: the cheapest to reach), preferring cells
 /// with a line of sight to `object`'s centre past obstacles other than the object
 /// ([`Occupancy::line_of_sight`]) and, first, those also at a [`VIEWING_DISTANCE_M`] from it; else the
 /// reachable cell nearest the goal. The start snaps to the nearest free cell.
@@ -502,23 +503,30 @@ pub fn plan_path(
     } else {
         0.0
     };
-    let viewing_m = |c: usize| {
+    let to_object_m = |c: usize| {
         let (x, z) = map.grid.cell_center_m(c / s, c % s);
-        let d = (x - object.centre_m.0).hypot(z - object.centre_m.1);
-        (VIEWING_DISTANCE_M.0..=VIEWING_DISTANCE_M.1).contains(&d)
+        (x - object.centre_m.0).hypot(z - object.centre_m.1)
     };
-    let cheapest = |lo: f64, sight: bool, viewing: bool| {
+    let viewing_m =
+        |c: usize| (VIEWING_DISTANCE_M.0..=VIEWING_DISTANCE_M.1).contains(&to_object_m(c));
+    // Nearest the object first (a small object fills the view only from close by), then the cheapest.
+    let closest = |lo: f64, sight: bool, viewing: bool| {
         (0..s * s)
             .filter(|&c| reachable[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
             .filter(|&c| !viewing || viewing_m(c))
             .filter(|&c| !sight || occupancy.line_of_sight(c, target, ignore_within_m, &ignored))
-            .min_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)))
+            .min_by(|&a, &b| {
+                to_object_m(a)
+                    .total_cmp(&to_object_m(b))
+                    .then(costs[a].total_cmp(&costs[b]))
+                    .then(a.cmp(&b))
+            })
     };
-    let end = cheapest(STANDOFF_M - 0.25, true, true)
-        .or_else(|| cheapest(STANDOFF_M - 0.25, true, false))
-        .or_else(|| cheapest(STANDOFF_M - 0.25, false, false))
-        .or_else(|| cheapest(0.0, true, false))
-        .or_else(|| cheapest(0.0, false, false))
+    let end = closest(STANDOFF_M - 0.25, true, true)
+        .or_else(|| closest(STANDOFF_M - 0.25, true, false))
+        .or_else(|| closest(STANDOFF_M - 0.25, false, false))
+        .or_else(|| closest(0.0, true, false))
+        .or_else(|| closest(0.0, false, false))
         .or_else(|| occupancy.nearest(goal, &reachable))
         .ok_or_else(|| unreachable("no cell is reachable from the start".into()))?;
     tracing::info!(
