@@ -96,9 +96,15 @@ pub fn rows_matmul(
 /// `rows` copies of `bias` one after the other (`[rows, bias.len()]` row-major): the start of a
 /// [`rows_matmul`] with bias.
 pub fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
-    let mut y = Vec::with_capacity(rows * bias.len());
-    for _ in 0..rows {
+    let total = rows * bias.len();
+    let mut y = Vec::with_capacity(total);
+    if rows > 0 {
         y.extend_from_slice(bias);
+    }
+    // Doubling copies: a few large moves rather than one per row.
+    while y.len() < total {
+        let n = y.len().min(total - y.len());
+        y.extend_from_within(..n);
     }
     y
 }
@@ -560,6 +566,21 @@ pub fn bias_leaky_relu(x: &mut [f32], bias: &[f32], n: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bias_rows_repeat_the_bias_and_rows_matmul_adds_to_them() {
+        for rows in [0, 1, 2, 5, 8] {
+            let y = bias_rows(&[1.0, 2.0, 3.0], rows);
+            assert_eq!(y, [1.0, 2.0, 3.0].repeat(rows));
+        }
+        // x [2, 2] · w with w = [[1, 2, 3], [4, 5, 6]] in-major ([in = 2, out = 3]), from `in_major` of the
+        // [out, in] layout.
+        let w = in_major(&[1.0, 4.0, 2.0, 5.0, 3.0, 6.0], 3, 2);
+        assert_eq!(w, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        let mut y = bias_rows(&[0.5, 0.5, 0.5], 2);
+        rows_matmul(&[1.0, 0.0, 1.0, 1.0], 2, &w, 3, &mut y, 1);
+        assert_eq!(y, [1.5, 2.5, 3.5, 5.5, 7.5, 9.5]);
+    }
 
     /// Naive PyTorch-style conv2d for reference.
     #[allow(clippy::too_many_arguments)]
