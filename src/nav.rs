@@ -276,7 +276,7 @@ impl Occupancy {
 pub const OBJECT_SEARCH_RADIUS_M: f64 = 1.25;
 
 /// The view aims at the object's cells within this distance of its best-scoring part, metres.
-pub const AIM_REGION_M: f64 = 0.5;
+pub const AIM_REGION_M: f64 = 0.75;
 
 /// The peak's neighbourhood score is discounted by a Gaussian of its distance to the goal cell with this
 /// scale, metres: the goal cell is the query's best evidence of where the object is.
