@@ -96,8 +96,9 @@ impl EfficientNetLiteConfig {
 const DEPTHWISE_BLOCK: usize = 64;
 const DEPTHWISE_TAIL_BLOCK: usize = 16;
 
-/// Shapes of one depthwise convolution (TensorFlow "same" padding before the first row / column).
-struct DepthwiseGeometry {
+/// One depthwise convolution to run: shapes (TensorFlow "same" padding before the first row / column),
+/// tap-major weights, bias, the interleaved input and whether ReLU6 follows.
+struct DepthwiseRun<'a> {
     k: usize,
     stride: usize,
     channels: usize,
@@ -105,6 +106,10 @@ struct DepthwiseGeometry {
     w: usize,
     pad_y: usize,
     pad_x: usize,
+    taps: &'a [f32],
+    bias: &'a [f32],
+    x: &'a [f32],
+    relu6: bool,
 }
 
 /// The instruction set the depthwise loop runs with, detected once per call: fused multiply-adds with
@@ -133,77 +138,45 @@ impl DepthwiseKernel {
     }
 
     /// Output row `oy` (`[ow, channels]`) of the convolution.
-    #[allow(clippy::too_many_arguments)]
-    fn row(
-        self,
-        g: &DepthwiseGeometry,
-        taps: &[f32],
-        bias: &[f32],
-        x: &[f32],
-        relu6: bool,
-        oy: usize,
-        out: &mut [f32],
-    ) {
+    fn row(self, run: &DepthwiseRun, oy: usize, out: &mut [f32]) {
         match self {
-            Self::Plain => depthwise_row::<false>(g, taps, bias, x, relu6, oy, out),
+            Self::Plain => depthwise_row::<false>(run, oy, out),
             // SAFETY: `best` chose these only where the CPU has the features they are compiled for.
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2Fma => unsafe { depthwise_row_avx2(g, taps, bias, x, relu6, oy, out) },
+            Self::Avx2Fma => unsafe { depthwise_row_avx2(run, oy, out) },
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512Fma => unsafe { depthwise_row_avx512(g, taps, bias, x, relu6, oy, out) },
+            Self::Avx512Fma => unsafe { depthwise_row_avx512(run, oy, out) },
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-fn depthwise_row_avx2(
-    g: &DepthwiseGeometry,
-    taps: &[f32],
-    bias: &[f32],
-    x: &[f32],
-    relu6: bool,
-    oy: usize,
-    out: &mut [f32],
-) {
-    depthwise_row::<true>(g, taps, bias, x, relu6, oy, out)
+fn depthwise_row_avx2(run: &DepthwiseRun, oy: usize, out: &mut [f32]) {
+    depthwise_row::<true>(run, oy, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-#[allow(clippy::too_many_arguments)]
-fn depthwise_row_avx512(
-    g: &DepthwiseGeometry,
-    taps: &[f32],
-    bias: &[f32],
-    x: &[f32],
-    relu6: bool,
-    oy: usize,
-    out: &mut [f32],
-) {
-    depthwise_row_with::<true>(g, taps, bias, x, relu6, oy, out, |inside, c0, o| {
-        // (The closure inherits this function's target features.)
-        depthwise_block64_avx512(inside, taps, bias, x, g.channels, c0, relu6, o)
+fn depthwise_row_avx512(run: &DepthwiseRun, oy: usize, out: &mut [f32]) {
+    // (The closure inherits this function's target features.)
+    depthwise_row_with::<true>(run, oy, out, |inside, c0, o| {
+        depthwise_block64_avx512(run, inside, c0, o)
     })
 }
 
 /// [`depthwise_block`] for 64 channels in four 16-lane registers (LLVM's auto-vectoriser keeps to 8 lanes).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
 fn depthwise_block64_avx512(
+    run: &DepthwiseRun,
     inside: &[(usize, usize)],
-    taps: &[f32],
-    bias: &[f32],
-    x: &[f32],
-    c: usize,
     c0: usize,
-    relu6: bool,
     o: &mut [f32],
 ) {
     use std::arch::x86_64::*;
     const B: usize = 64;
+    let c = run.channels;
     let load = |v: &[f32], at: usize| {
         let v = &v[at..at + B];
         // SAFETY: `v` holds the 64 values read (the slice above is bounds-checked).
@@ -216,14 +189,14 @@ fn depthwise_block64_avx512(
             ]
         }
     };
-    let mut acc = load(bias, c0);
+    let mut acc = load(run.bias, c0);
     for &(t, at) in inside {
-        let (tw, xv) = (load(taps, t * c + c0), load(x, at + c0));
+        let (tw, xv) = (load(run.taps, t * c + c0), load(run.x, at + c0));
         for j in 0..4 {
             acc[j] = _mm512_fmadd_ps(tw[j], xv[j], acc[j]);
         }
     }
-    if relu6 {
+    if run.relu6 {
         let (zero, six) = (_mm512_setzero_ps(), _mm512_set1_ps(6.0));
         for a in acc.iter_mut() {
             *a = _mm512_min_ps(_mm512_max_ps(*a, zero), six);
@@ -240,51 +213,38 @@ fn depthwise_block64_avx512(
 /// channels in register blocks ([`depthwise_block`]) and a scalar tail. `FUSED`: fused multiply-adds (only
 /// where the CPU has them: `f32::mul_add` is a slow library call otherwise).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn depthwise_row<const FUSED: bool>(
-    g: &DepthwiseGeometry,
-    taps: &[f32],
-    bias: &[f32],
-    x: &[f32],
-    relu6: bool,
-    oy: usize,
-    out: &mut [f32],
-) {
-    depthwise_row_with::<FUSED>(g, taps, bias, x, relu6, oy, out, |inside, c0, o| {
-        depthwise_block::<DEPTHWISE_BLOCK, FUSED>(inside, taps, bias, x, g.channels, c0, relu6, o)
+fn depthwise_row<const FUSED: bool>(run: &DepthwiseRun, oy: usize, out: &mut [f32]) {
+    depthwise_row_with::<FUSED>(run, oy, out, |inside, c0, o| {
+        depthwise_block::<DEPTHWISE_BLOCK, FUSED>(run, inside, c0, o)
     })
 }
 
 /// [`depthwise_row`] with the 64-channel block given (`block(inside, c0, pixel)`).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn depthwise_row_with<const FUSED: bool>(
-    g: &DepthwiseGeometry,
-    taps: &[f32],
-    bias: &[f32],
-    x: &[f32],
-    relu6: bool,
+    run: &DepthwiseRun,
     oy: usize,
     out: &mut [f32],
     block: impl Fn(&[(usize, usize)], usize, &mut [f32]),
 ) {
-    let (k, s, c) = (g.k, g.stride, g.channels);
-    let top = (oy * s) as isize - g.pad_y as isize;
+    let (k, s, c) = (run.k, run.stride, run.channels);
+    let (taps, bias, x) = (run.taps, run.bias, run.x);
+    let top = (oy * s) as isize - run.pad_y as isize;
     for (ox, o) in out.chunks_exact_mut(c).enumerate() {
-        let left = (ox * s) as isize - g.pad_x as isize;
+        let left = (ox * s) as isize - run.pad_x as isize;
         let kx_lo = (-left).max(0) as usize;
-        let kx_hi = ((g.w as isize - left).min(k as isize)).max(0) as usize;
+        let kx_hi = ((run.w as isize - left).min(k as isize)).max(0) as usize;
         // (tap index, input offset) of every tap inside the image.
         let mut inside = [(0usize, 0usize); MAX_DEPTHWISE_TAPS];
         let mut count = 0;
         for ky in 0..k {
             let iy = top + ky as isize;
-            if iy < 0 || iy >= g.h as isize {
+            if iy < 0 || iy >= run.h as isize {
                 continue;
             }
             for kx in kx_lo..kx_hi {
                 let ix = (left + kx as isize) as usize;
-                inside[count] = (ky * k + kx, (iy as usize * g.w + ix) * c);
+                inside[count] = (ky * k + kx, (iy as usize * run.w + ix) * c);
                 count += 1;
             }
         }
@@ -295,33 +255,28 @@ fn depthwise_row_with<const FUSED: bool>(
             c0 += DEPTHWISE_BLOCK;
         }
         while c0 + DEPTHWISE_TAIL_BLOCK <= c {
-            depthwise_block::<DEPTHWISE_TAIL_BLOCK, FUSED>(inside, taps, bias, x, c, c0, relu6, o);
+            depthwise_block::<DEPTHWISE_TAIL_BLOCK, FUSED>(run, inside, c0, o);
             c0 += DEPTHWISE_TAIL_BLOCK;
         }
         for (j, o) in o.iter_mut().enumerate().skip(c0) {
             let v = inside
                 .iter()
                 .fold(bias[j], |a, &(t, at)| a + taps[t * c + j] * x[at + j]);
-            *o = if relu6 { v.clamp(0.0, 6.0) } else { v };
+            *o = if run.relu6 { v.clamp(0.0, 6.0) } else { v };
         }
     }
 }
 
 /// `o[c0..c0 + B]` = the bias plus the sum over `inside` (tap index, input offset) of tap weights × inputs
-/// (then clamped to [0, 6] with `relu6`), channels `c0..c0 + B` of `c`, accumulated in a fixed-size block
-/// (registers).
+/// (then clamped to [0, 6] with ReLU6), channels `c0..c0 + B`, accumulated in a fixed-size block (registers).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn depthwise_block<const B: usize, const FUSED: bool>(
+    run: &DepthwiseRun,
     inside: &[(usize, usize)],
-    taps: &[f32],
-    bias: &[f32],
-    x: &[f32],
-    c: usize,
     c0: usize,
-    relu6: bool,
     o: &mut [f32],
 ) {
+    let (taps, bias, x, c) = (run.taps, run.bias, run.x, run.channels);
     let mut acc: [f32; B] = bias[c0..c0 + B].try_into().expect("block of B");
     for &(t, at) in inside {
         let tw: &[f32; B] = taps[t * c + c0..t * c + c0 + B]
@@ -336,7 +291,7 @@ fn depthwise_block<const B: usize, const FUSED: bool>(
             };
         }
     }
-    if relu6 {
+    if run.relu6 {
         acc.iter_mut().for_each(|a| *a = a.clamp(0.0, 6.0));
     }
     o[c0..c0 + B].copy_from_slice(&acc);
@@ -439,7 +394,7 @@ impl FoldedConv {
     ) -> (Vec<f32>, usize, usize) {
         if self.depthwise {
             // Bias and clamp folded into the register blocks.
-            return self.depthwise(x, h, w, relu6, threads);
+            return self.depthwise_with(DepthwiseKernel::best(), x, h, w, relu6, threads);
         }
         let (mut y, oh, ow) = if self.k == 1 && self.stride == 1 {
             let mut y = bias_rows(&self.bias, h * w);
@@ -458,20 +413,9 @@ impl FoldedConv {
         (y, oh, ow)
     }
 
-    /// Depthwise `k × k` convolution of an interleaved map: per output pixel and block of channels, the taps
-    /// accumulate in registers (fixed-size blocks the compiler vectorises) and the block is stored once; output
-    /// rows in parallel.
-    fn depthwise(
-        &self,
-        x: &[f32],
-        h: usize,
-        w: usize,
-        relu6: bool,
-        threads: usize,
-    ) -> (Vec<f32>, usize, usize) {
-        self.depthwise_with(DepthwiseKernel::best(), x, h, w, relu6, threads)
-    }
-
+    /// Depthwise `k × k` convolution of an interleaved map with `kernel`'s instructions: per output pixel and
+    /// block of channels, the taps accumulate in registers and the block is stored once (bias and ReLU6
+    /// included); output rows in parallel.
     fn depthwise_with(
         &self,
         kernel: DepthwiseKernel,
@@ -485,7 +429,7 @@ impl FoldedConv {
         let (pad_y, oh) = self.same_padding(h);
         let (pad_x, ow) = self.same_padding(w);
         let mut y = vec![0f32; oh * ow * c];
-        let geometry = DepthwiseGeometry {
+        let run = DepthwiseRun {
             k,
             stride: s,
             channels: c,
@@ -493,10 +437,12 @@ impl FoldedConv {
             w,
             pad_y,
             pad_x,
+            taps: &self.weight,
+            bias: &self.bias,
+            x,
+            relu6,
         };
-        let row = |(oy, out): (usize, &mut [f32])| {
-            kernel.row(&geometry, &self.weight, &self.bias, x, relu6, oy, out)
-        };
+        let row = |(oy, out): (usize, &mut [f32])| kernel.row(&run, oy, out);
         if threads > 1 && oh > 1 && oh * ow * c * k * k >= PARALLEL_MIN_MACS {
             y.par_chunks_mut(ow * c).enumerate().for_each(row);
         } else {
@@ -819,7 +765,7 @@ mod tests {
                 kernel: None,
             };
             let x: Vec<f32> = (0..c * h * w).map(|i| ((i * 3) % 11) as f32).collect();
-            let (y, oh, ow) = conv.depthwise(&x, h, w, false, 1);
+            let (y, oh, ow) = conv.depthwise_with(DepthwiseKernel::best(), &x, h, w, false, 1);
             let (py, _) = conv.same_padding(h);
             let (px, _) = conv.same_padding(w);
             for ch in 0..c {
@@ -840,7 +786,7 @@ mod tests {
                     }
                 }
             }
-            let (y2, _, _) = conv.depthwise(&x, h, w, false, 2);
+            let (y2, _, _) = conv.depthwise_with(DepthwiseKernel::best(), &x, h, w, false, 2);
             assert_eq!(y, y2);
             // The portable loop (what a CPU without FMA runs) gives the same (integer) sums.
             let (y3, _, _) = conv.depthwise_with(DepthwiseKernel::Plain, &x, h, w, false, 1);
