@@ -401,11 +401,7 @@ impl FoldedConv {
             rows_matmul(x, self.in_ch, &self.weight, self.out_ch, &mut y, threads);
             (y, h, w)
         } else {
-            let (mut y, oh, ow) = self.dense(x, h, w, threads);
-            for row in y.chunks_mut(self.out_ch) {
-                row.iter_mut().zip(&self.bias).for_each(|(v, b)| *v += b);
-            }
-            (y, oh, ow)
+            self.dense(x, h, w, threads)
         };
         if relu6 {
             y.iter_mut().for_each(|v| *v = v.clamp(0.0, 6.0));
@@ -451,8 +447,8 @@ impl FoldedConv {
         (y, oh, ow)
     }
 
-    /// Dense `k × k` convolution (the stem) of a planar `[in, h, w]` input: zero-padded the TensorFlow way into a buffer that needs
-    /// no further padding, then [`ConvKernel`]'s GEMM.
+    /// Dense `k × k` convolution (the stem) of a planar `[in, h, w]` input, plus bias: zero-padded the TensorFlow
+    /// way into a buffer that needs no further padding, then [`ConvKernel`]'s GEMM.
     fn dense(&self, x: &[f32], h: usize, w: usize, threads: usize) -> (Vec<f32>, usize, usize) {
         let (k, s, cin) = (self.k, self.stride, self.in_ch);
         let (pad_y, oh) = self.same_padding(h);
@@ -472,11 +468,12 @@ impl FoldedConv {
             .expect("dense convolutions keep a kernel");
         let (planar, yh, yw) = kernel.forward(&xp, hp, wp, s, 0, threads);
         debug_assert_eq!((yh, yw), (oh, ow));
+        // Planar → interleaved, with the bias.
         let n = oh * ow;
         let mut y = vec![0f32; n * self.out_ch];
-        for (o, plane) in planar.chunks_exact(n).enumerate() {
+        for ((o, plane), b) in planar.chunks_exact(n).enumerate().zip(&self.bias) {
             for (p, v) in plane.iter().enumerate() {
-                y[p * self.out_ch + o] = *v;
+                y[p * self.out_ch + o] = v + b;
             }
         }
         (y, oh, ow)
@@ -735,9 +732,9 @@ mod tests {
 
     #[test]
     fn depthwise_matches_a_direct_convolution() {
-        // 3 channels of 7 × 6 (interleaved), k = 3 and 5, strides 1 and 2: the tap-major loop against the plain
-        // formula with TensorFlow's padding, on one thread and on two.
-        // 3 channels run the scalar tail only, 19 a block of 16 and the tail, 83 all three kinds.
+        // c channels of 7 × 6 (interleaved), k = 3 and 5, strides 1 and 2: the tap-major loop against the plain
+        // formula with TensorFlow's padding, on one thread and on two. 3 channels run the scalar tail only, 19 a
+        // block of 16 and the tail, 83 all three kinds.
         for (k, stride, c) in [
             (3, 1, 3),
             (5, 1, 3),
@@ -791,6 +788,20 @@ mod tests {
             // The portable loop (what a CPU without FMA runs) gives the same (integer) sums.
             let (y3, _, _) = conv.depthwise_with(DepthwiseKernel::Plain, &x, h, w, false, 1);
             assert_eq!(y, y3);
+            // Bias and ReLU6, folded into every kind of block, on both kernels: clamp(sum + bias, 0, 6).
+            let biased = FoldedConv {
+                bias: (0..c).map(|ch| ch as f32 % 5.0 - 2.0).collect(),
+                ..conv.clone()
+            };
+            let want: Vec<f32> = y
+                .iter()
+                .enumerate()
+                .map(|(i, v)| (v + biased.bias[i % c]).clamp(0.0, 6.0))
+                .collect();
+            for kernel in [DepthwiseKernel::best(), DepthwiseKernel::Plain] {
+                let (got, _, _) = biased.depthwise_with(kernel, &x, h, w, true, 1);
+                assert_eq!(got, want, "k {k} s {stride} c {c}, bias and ReLU6");
+            }
         }
     }
 }

@@ -61,8 +61,9 @@ pub fn sgemm(
 /// Below this many multiply-adds a layer runs on one thread (splitting costs more than it saves).
 pub const PARALLEL_MIN_MACS: usize = 1 << 18;
 
-/// `y [n, out] += x [n, in] · w` (fill `y` with zeros, or with the bias rows, first) for in-major weights `w [in, out]` (row-major; [`in_major`] turns a
-/// `[out, in]` layer into it): a 1 × 1 convolution of an interleaved map, or a linear layer on rows. With
+/// `y [n, out] += x [n, in] · w` (fill `y` with zeros, or with [`bias_rows`], first) for in-major weights
+/// `w [in, out]` (row-major; [`in_major`] turns an `[out, in]` layer into it): a 1 × 1 convolution of an
+/// interleaved map, or a linear layer on rows. With
 /// `threads > 1` and enough work, blocks of rows in parallel, each one single-threaded GEMM (the GEMM's own
 /// threading costs more than it saves on these small products). In-major weights are what the GEMM reads
 /// without re-packing them for every block of rows (out-major ones cost a third of a 128 × 128 EfficientNet
