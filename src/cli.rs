@@ -490,6 +490,14 @@ enum Command {
         /// With --backbone: hidden width of the heads' MLP (0: linear heads).
         #[arg(long, default_value_t = 512, requires = "backbone")]
         head_hidden: usize,
+        /// With --backbone: fine-tune the backbone's blocks from this one on (stride-1 blocks after the tap:
+        /// 12–15 for EfficientNet-Lite0) and its head convolution together with the heads; their weights are
+        /// saved with the heads.
+        #[arg(long, requires = "backbone")]
+        tune_from: Option<usize>,
+        /// Learning rate of the fine-tuned backbone blocks (--tune-from).
+        #[arg(long, default_value_t = 1e-4)]
+        backbone_lr: f64,
         /// MiniLM folder.
         #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
         minilm: PathBuf,
@@ -776,11 +784,14 @@ fn run(command: Command) -> Result<()> {
             model_config,
             backbone,
             head_hidden,
+            tune_from,
+            backbone_lr,
             minilm,
             assets,
         } => {
             use lernr::sim::classes::Split;
             use lernr::train::household::*;
+            keep_freed_memory();
             let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
             let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
             let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
@@ -798,10 +809,15 @@ fn run(command: Command) -> Result<()> {
                         &lernr::models::household_vl::backbone_dir(&weights_dir),
                     )?;
                     let sha = lernr::fsutil::sha256_file(&net.weights)?;
-                    (
-                        HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha)),
-                        Some(std::sync::Arc::new(net)),
-                    )
+                    let mut model = HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha));
+                    if let (Some(b), Some(from)) = (model.backbone.as_mut(), tune_from) {
+                        lernr::models::efficientnet_lite::EfficientNetLite::check_tunable(
+                            &net.config,
+                            from,
+                        )?;
+                        b.tuned_from_block = Some(from);
+                    }
+                    (model, Some(std::sync::Arc::new(net)))
                 }
                 _ => {
                     let model = match &model_config {
@@ -844,15 +860,18 @@ fn run(command: Command) -> Result<()> {
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {
                 let vb = lernr::models::checkpoint::mmap_var_builder(&output)?;
-                let mut tower = lernr::models::household_vl::HouseholdImageTower::new(vb, &model)
-                    .with_context(|| {
-                    format!(
-                        "{} is not an image tower of the configured architecture",
-                        output.display()
-                    )
-                })?;
-                if let Some(net) = &backbone_net {
-                    tower = tower.with_backbone(net.clone());
+                let mut tower =
+                    lernr::models::household_vl::HouseholdImageTower::new(vb.clone(), &model)
+                        .with_context(|| {
+                            format!(
+                                "{} is not an image tower of the configured architecture",
+                                output.display()
+                            )
+                        })?;
+                if let (Some(net), Some(b)) = (&backbone_net, &model.backbone) {
+                    let mut net = (**net).clone();
+                    lernr::models::household_vl::apply_tuned_top(&mut net, b, &vb, &output)?;
+                    tower = tower.with_backbone(std::sync::Arc::new(net));
                 }
                 (tower, (0, 0), 0.0)
             } else {
@@ -893,6 +912,7 @@ fn run(command: Command) -> Result<()> {
                     batch,
                     learning_rate: lr,
                     weight_decay,
+                    backbone_learning_rate: backbone_lr,
                     background_swap,
                     crop_patches,
                 };
@@ -2232,5 +2252,19 @@ fn run_clip(cmd: ClipCommand) -> Result<()> {
                 }
             }
         }
+    }
+}
+
+/// Training allocates and frees many large tensors per step: keep freed memory in the heap instead of returning
+/// every block over glibc's mmap threshold to the kernel (whose page faults on reuse cost a third of a
+/// fine-tuning step: 1.3 → 0.8 s measured). Elsewhere a no-op.
+#[cfg(feature = "train")]
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; called before the training allocates.
+    unsafe {
+        // 32 MiB: glibc's largest mmap threshold (a step's tensors are up to 12 MB).
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
 }

@@ -120,3 +120,78 @@ fn backbone_tower_inference_matches_the_candle_heads() {
         assert!(err < 1e-4, "hidden {hidden}, global: max error {err}");
     }
 }
+
+/// The fine-tunable top (`TunedTop`, candle, differentiated in training) computes what the inference network
+/// computes from the same block output — with the pretrained weights, and after changing them and swapping them
+/// into the network with `replace_top` (the path a fine-tuned household model loads through).
+#[test]
+fn tuned_top_matches_the_inference_network() {
+    use candle_core::{DType, Device, Tensor};
+    use lernr::models::efficientnet_lite::TunedTop;
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let net = EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap();
+    let s = 128;
+    let rgb: Vec<f32> = (0..3 * s * s)
+        .map(|i| ((i * 37) % 251) as f32 / 251.0)
+        .collect();
+    let from = 14;
+    let max_err =
+        |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+    let top_of = |tensors: &[(String, Vec<usize>, Vec<f32>)]| {
+        let map = tensors
+            .iter()
+            .map(|(n, shape, v)| {
+                (
+                    n.clone(),
+                    Tensor::from_vec(v.clone(), shape.as_slice(), &Device::Cpu).unwrap(),
+                )
+            })
+            .collect();
+        candle_nn::VarBuilder::from_tensors(map, DType::F32, &Device::Cpu)
+    };
+    let pretrained = net.top_tensors(from);
+    // Changed weights: every value scaled by 1 ± 0.3, deterministically.
+    let changed: Vec<_> = pretrained
+        .iter()
+        .map(|(n, shape, v)| {
+            let v = v
+                .iter()
+                .enumerate()
+                .map(|(i, x)| x * (1.0 + 0.3 * ((i * 7919) as f32).sin()))
+                .collect();
+            (n.clone(), shape.clone(), v)
+        })
+        .collect();
+    let mut swapped = net.clone();
+    swapped.replace_top(&top_of(&changed), from).unwrap();
+    for (tensors, network) in [(&pretrained, &net), (&changed, &swapped)] {
+        let f = network.features(&rgb, s, s, &[from - 1], true, 1);
+        let (block_out, c, h, w) = &f.taps[0];
+        let (head, hh, hw) = f.head.as_ref().unwrap();
+        assert_eq!((*h, *w, *hh, *hw), (4, 4, 4, 4));
+        let top = TunedTop::new(top_of(tensors), &network.config, from).unwrap();
+        let x = Tensor::from_vec(block_out.clone(), (1, *h, *w, *c), &Device::Cpu).unwrap();
+        let got: Vec<f32> = top
+            .forward(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let scale = head.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let err = max_err(&got, head);
+        assert!(
+            scale > 0.1 && err < 1e-4 * scale.max(1.0),
+            "max error {err} (scale {scale})"
+        );
+        let (direct, _, _) = network.head_from(block_out, *h, *w, from, 1);
+        assert!(max_err(&direct, head) < 1e-5);
+    }
+    // The changed weights change the output: the swap took effect.
+    let a = net.features(&rgb, s, s, &[], true, 1).head.unwrap().0;
+    let b = swapped.features(&rgb, s, s, &[], true, 1).head.unwrap().0;
+    assert!(max_err(&a, &b) > 1e-2);
+    // Blocks that change resolution cannot be fine-tuned.
+    assert!(EfficientNetLite::check_tunable(&net.config, 11).is_err());
+    assert!(EfficientNetLite::check_tunable(&net.config, 16).is_err());
+}

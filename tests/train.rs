@@ -83,6 +83,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         batch: 8,
         learning_rate: 3e-3,
         weight_decay: 1e-4,
+        backbone_learning_rate: 1e-4,
         background_swap: 0.5,
         crop_patches: true,
     };
@@ -192,6 +193,7 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         batch: 4,
         learning_rate: 1e-3,
         weight_decay: 0.0,
+        backbone_learning_rate: 1e-4,
         background_swap: 0.0,
         crop_patches: false,
     };
@@ -267,6 +269,7 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
         batch: 16,
         learning_rate: 3e-3,
         weight_decay: 1e-4,
+        backbone_learning_rate: 1e-4,
         background_swap: 0.0,
         crop_patches: false,
     };
@@ -325,4 +328,122 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
         diff == 0.0 && gdiff == 0.0,
         "trained and loaded heads differ: {diff} {gdiff}"
     );
+}
+
+/// Fine-tuning the backbone's top with the heads (`tuned_from_block`): the loss falls, the top's weights move
+/// away from the pretrained ones, and the saved file — heads plus top, swapped into the pretrained network by
+/// `apply_tuned_top` as `HouseholdVl::load` does — reproduces the trained tower exactly; without the swap the
+/// outputs differ. A top that would change the tap block's features is refused.
+#[test]
+fn fine_tuning_the_backbone_top_trains_and_round_trips() {
+    use lernr::models::efficientnet_lite::{EfficientNetLite, DEFAULT_EFFICIENTNET_DIR};
+    use lernr::models::household_vl::{apply_tuned_top, TUNED_BACKBONE_PREFIX};
+    use lernr::train::household::{train_heads, TUNED_FRAME_BATCH};
+    let (dir, library) = tiny_library();
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let net =
+        std::sync::Arc::new(EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap());
+    let mut model = HouseholdVlConfig {
+        embed_dim: 32,
+        ..HouseholdVlConfig::efficientnet_lite0(16, None)
+    };
+    model.backbone.as_mut().unwrap().tuned_from_block = Some(15);
+    let data = DataConfig {
+        split: Split::Train,
+        first_seed: 1,
+        scenes: 1,
+        frames_per_scene: 40,
+        frame_stride: 4,
+        views_per_object: 1,
+    };
+    let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
+    let device = Device::Cpu;
+    let labels = random_unit_labels(32, &device);
+    let cfg = TrainConfig {
+        seed: 5,
+        epochs: 6,
+        batch: 16,
+        learning_rate: 3e-3,
+        weight_decay: 1e-4,
+        backbone_learning_rate: 1e-3,
+        background_swap: 0.0,
+        crop_patches: false,
+    };
+    let losses = std::sync::Mutex::new(Vec::new());
+    let (vm, tower) = train_heads(
+        &frames,
+        &crops,
+        &labels,
+        &model,
+        &cfg,
+        net.clone(),
+        &|_, _| {},
+        &|_, _, _, l| losses.lock().unwrap().push(l),
+    )
+    .unwrap();
+    let losses = losses.into_inner().unwrap();
+    // An epoch is one pass over the frame copies (two per frame).
+    assert_eq!(
+        losses.len(),
+        cfg.epochs * (2 * frames.len()).div_ceil(TUNED_FRAME_BATCH)
+    );
+    let k = 2.min(losses.len() / 2);
+    let first: f32 = losses[..k].iter().sum::<f32>() / k as f32;
+    let last: f32 = losses[losses.len() - k..].iter().sum::<f32>() / k as f32;
+    assert!(last < first, "loss {first} -> {last}");
+    {
+        let data = vm.data().lock().unwrap();
+        let moved = net.top_tensors(15).iter().any(|(name, _, start)| {
+            let now: Vec<f32> = data[&format!("{TUNED_BACKBONE_PREFIX}.{name}")]
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            max_abs_diff(
+                Tensor::new(now.as_slice(), &device).unwrap(),
+                Tensor::new(start.as_slice(), &device).unwrap(),
+            ) > 1e-4
+        });
+        assert!(moved, "the fine-tuned top kept its pretrained weights");
+    }
+
+    let path = dir.path().join("tuned.safetensors");
+    save(&vm, &path).unwrap();
+    // SAFETY: read-only map of the file just written.
+    let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&path], DType::F32, &device) }.unwrap();
+    let mut swapped = (*net).clone();
+    apply_tuned_top(&mut swapped, model.backbone.as_ref().unwrap(), &vb, &path).unwrap();
+    let heads = HouseholdImageTower::new(vb, &model).unwrap();
+    let loaded = heads.clone().with_backbone(std::sync::Arc::new(swapped));
+    let pretrained = heads.with_backbone(net.clone());
+    let x = Tensor::rand(0f32, 1.0, (2, 3, 128, 128), &device).unwrap();
+    let (a, ga) = tower.forward_rgb_t(&x, false).unwrap();
+    let (b, gb) = loaded.forward_rgb_t(&x, false).unwrap();
+    assert_eq!(
+        (max_abs_diff(a.clone(), b), max_abs_diff(ga.clone(), gb)),
+        (0.0, 0.0)
+    );
+    let (c, _) = pretrained.forward_rgb_t(&x, false).unwrap();
+    assert!(
+        max_abs_diff(a, c) > 1e-4,
+        "the fine-tuned top made no difference"
+    );
+
+    // Tuning blocks at or before the tap would change the features the heads were built around.
+    let mut early = model.clone();
+    let b = early.backbone.as_mut().unwrap();
+    b.tap_block = 13;
+    b.tuned_from_block = Some(12);
+    let refused = train_heads(
+        &frames,
+        &crops,
+        &labels,
+        &early,
+        &cfg,
+        net,
+        &|_, _| {},
+        &|_, _, _, _| {},
+    );
+    assert!(matches!(refused, Err(lernr::Error::InvalidArgument(m)) if m.contains("tap block")));
 }

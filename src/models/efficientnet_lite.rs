@@ -375,6 +375,42 @@ impl FoldedConv {
         })
     }
 
+    /// A 1 × 1 or depthwise convolution from already folded weights in the stored layouts (1 × 1: `[in, out]`,
+    /// depthwise: `[k·k, channels]`), e.g. fine-tuned ones ([`EfficientNetLite::replace_top`]).
+    fn from_folded(
+        weight: Vec<f32>,
+        bias: Vec<f32>,
+        k: usize,
+        stride: usize,
+        depthwise: bool,
+    ) -> Self {
+        let out_ch = bias.len();
+        let in_ch = if depthwise {
+            out_ch
+        } else {
+            weight.len() / out_ch.max(1)
+        };
+        Self {
+            weight,
+            bias,
+            out_ch,
+            in_ch,
+            k,
+            stride,
+            depthwise,
+            kernel: None,
+        }
+    }
+
+    /// Stored shape of the weight of a 1 × 1 (`[in, out]`) or depthwise (`[k·k, channels]`) convolution.
+    fn stored_shape(&self) -> Vec<usize> {
+        if self.depthwise {
+            vec![self.k * self.k, self.out_ch]
+        } else {
+            vec![self.in_ch, self.out_ch]
+        }
+    }
+
     /// TensorFlow "same" padding before the first row/column, and the output side, for an input side `n`.
     fn same_padding(&self, n: usize) -> (usize, usize) {
         let out = n.div_ceil(self.stride);
@@ -486,6 +522,43 @@ struct Block {
     depthwise: FoldedConv,
     project: FoldedConv,
     residual: bool,
+}
+
+impl Block {
+    /// The block on an interleaved `[h, w, in]` map: `([oh, ow, out], oh, ow)`.
+    fn forward(&self, x: &[f32], h: usize, w: usize, threads: usize) -> (Vec<f32>, usize, usize) {
+        let (mut y, mut yh, mut yw) = match &self.expand {
+            Some(expand) => expand.forward(x, h, w, true, threads),
+            None => self.depthwise.forward(x, h, w, true, threads),
+        };
+        if self.expand.is_some() {
+            (y, yh, yw) = self.depthwise.forward(&y, yh, yw, true, threads);
+        }
+        (y, yh, yw) = self.project.forward(&y, yh, yw, false, threads);
+        if self.residual {
+            y.iter_mut().zip(x).for_each(|(a, b)| *a += b);
+        }
+        (y, yh, yw)
+    }
+}
+
+/// Names of a fine-tuned top's tensors (`blocks.{i}.{expand,depthwise,project}.{weight,bias}`, `head.weight`,
+/// `head.bias`), in block order, with the convolution each belongs to.
+fn top_convs<'a>(
+    blocks: &'a [Block],
+    head: &'a FoldedConv,
+    from_block: usize,
+) -> Vec<(String, &'a FoldedConv)> {
+    let mut convs = Vec::new();
+    for (i, block) in blocks.iter().enumerate().skip(from_block) {
+        if let Some(expand) = &block.expand {
+            convs.push((format!("blocks.{i}.expand"), expand));
+        }
+        convs.push((format!("blocks.{i}.depthwise"), &block.depthwise));
+        convs.push((format!("blocks.{i}.project"), &block.project));
+    }
+    convs.push(("head".to_string(), head));
+    convs
 }
 
 /// Feature maps of one frame, interleaved: `[h, w, channels]` row-major (one pixel's channels contiguous).
@@ -638,18 +711,7 @@ impl EfficientNetLite {
             head: None,
         };
         for (i, block) in self.blocks.iter().enumerate().take(last + 1) {
-            let (mut y, mut yh, mut yw) = match &block.expand {
-                Some(expand) => expand.forward(&x, h, w, true, threads),
-                None => block.depthwise.forward(&x, h, w, true, threads),
-            };
-            if block.expand.is_some() {
-                (y, yh, yw) = block.depthwise.forward(&y, yh, yw, true, threads);
-            }
-            (y, yh, yw) = block.project.forward(&y, yh, yw, false, threads);
-            if block.residual {
-                y.iter_mut().zip(&x).for_each(|(a, b)| *a += b);
-            }
-            (x, h, w) = (y, yh, yw);
+            (x, h, w) = block.forward(&x, h, w, threads);
             if taps.contains(&i) {
                 out.taps.push((x.clone(), block.project.out_ch, h, w));
             }
@@ -659,6 +721,95 @@ impl EfficientNetLite {
             out.head = Some((y, yh, yw));
         }
         out
+    }
+
+    /// Checks that blocks `from_block..` can be fine-tuned by [`TunedTop`]: they exist, keep the resolution
+    /// (stride 1) and expand (ratio > 1).
+    pub fn check_tunable(config: &EfficientNetLiteConfig, from_block: usize) -> Result<()> {
+        let n = config.blocks.len();
+        let bad = |why: String| Err(Error::InvalidArgument(why));
+        if from_block >= n {
+            return bad(format!(
+                "cannot fine-tune from block {from_block}: the network has blocks 0–{}",
+                n - 1
+            ));
+        }
+        for (i, b) in config.blocks.iter().enumerate().skip(from_block) {
+            if b.stride != 1 || b.expand_ratio == 1 {
+                return bad(format!(
+                    "cannot fine-tune from block {from_block}: block {i} has stride {} and expansion {} \
+                     (fine-tuning needs stride 1 and an expansion; EfficientNet-Lite0: from block 12 on)",
+                    b.stride, b.expand_ratio
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The folded weights of blocks `from_block..` and of the head convolution, as `(name, shape, values)` in
+    /// the stored layouts (1 × 1: `[in, out]`; depthwise: `[k·k, channels]`; biases `[out]`; names as
+    /// [`TunedTop`] reads them): the start of fine-tuning.
+    pub fn top_tensors(&self, from_block: usize) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+        top_convs(&self.blocks, &self.head, from_block)
+            .into_iter()
+            .flat_map(|(name, conv)| {
+                [
+                    (
+                        format!("{name}.weight"),
+                        conv.stored_shape(),
+                        conv.weight.clone(),
+                    ),
+                    (format!("{name}.bias"), vec![conv.out_ch], conv.bias.clone()),
+                ]
+            })
+            .collect()
+    }
+
+    /// Replaces blocks `from_block..` and the head convolution by the fine-tuned tensors in `vb` (names and
+    /// layouts of [`Self::top_tensors`]; shapes checked).
+    pub fn replace_top(&mut self, vb: &VarBuilder, from_block: usize) -> candle_core::Result<()> {
+        Self::check_tunable(&self.config, from_block)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let load = |name: &str, conv: &FoldedConv| -> candle_core::Result<FoldedConv> {
+            let flat = |t: candle_core::Tensor| t.flatten_all()?.to_vec1::<f32>();
+            let weight = flat(vb.get(conv.stored_shape(), &format!("{name}.weight"))?)?;
+            let bias = flat(vb.get(conv.out_ch, &format!("{name}.bias"))?)?;
+            Ok(FoldedConv::from_folded(
+                weight,
+                bias,
+                conv.k,
+                conv.stride,
+                conv.depthwise,
+            ))
+        };
+        let mut blocks = self.blocks.clone();
+        for (i, block) in blocks.iter_mut().enumerate().skip(from_block) {
+            if let Some(expand) = &block.expand {
+                block.expand = Some(load(&format!("blocks.{i}.expand"), expand)?);
+            }
+            block.depthwise = load(&format!("blocks.{i}.depthwise"), &block.depthwise)?;
+            block.project = load(&format!("blocks.{i}.project"), &block.project)?;
+        }
+        self.head = load("head", &self.head)?;
+        self.blocks = blocks;
+        Ok(())
+    }
+
+    /// Runs an interleaved `[h, w, c]` map (the output of block `from_block − 1`) through blocks `from_block..`
+    /// and the head convolution (ReLU6): `([oh, ow, head_channels], oh, ow)`.
+    pub fn head_from(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        from_block: usize,
+        threads: usize,
+    ) -> (Vec<f32>, usize, usize) {
+        let (mut x, mut h, mut w) = (x.to_vec(), h, w);
+        for block in &self.blocks[from_block..] {
+            (x, h, w) = block.forward(&x, h, w, threads);
+        }
+        self.head.forward(&x, h, w, true, threads)
     }
 
     /// ImageNet logits `[classes]` of one planar RGB frame in [0, 1] (224 × 224 is what it was trained at);
@@ -694,6 +845,130 @@ impl EfficientNetLite {
                 .collect(),
         )
     }
+}
+
+/// The top of the network — blocks `from_block..` and the head convolution, batch norms folded — as a
+/// differentiable candle module, for fine-tuning (`lernr train-vl --tune-from`): the same function as
+/// [`EfficientNetLite::head_from`] (a test holds them equal), on channel-last `[B, H, W, C]` tensors so the
+/// 1 × 1 convolutions are plain matrix products. Stride-1 blocks only ([`EfficientNetLite::check_tunable`]).
+/// Tensors as [`EfficientNetLite::top_tensors`] names them.
+#[derive(Debug, Clone)]
+pub struct TunedTop {
+    /// Per block: expansion `([in, mid], [mid])`, depthwise `([k·k, mid], [mid], k)`, projection, residual.
+    blocks: Vec<TunedBlock>,
+    head: (candle_core::Tensor, candle_core::Tensor),
+}
+
+#[derive(Debug, Clone)]
+struct TunedBlock {
+    expand: (candle_core::Tensor, candle_core::Tensor),
+    depthwise: (candle_core::Tensor, candle_core::Tensor),
+    kernel: usize,
+    project: (candle_core::Tensor, candle_core::Tensor),
+    residual: bool,
+}
+
+impl TunedTop {
+    /// Reads the top's tensors from `vb` (a training `VarMap`'s builder creates them; set them from
+    /// [`EfficientNetLite::top_tensors`] before training).
+    pub fn new(
+        vb: VarBuilder,
+        config: &EfficientNetLiteConfig,
+        from_block: usize,
+    ) -> candle_core::Result<Self> {
+        EfficientNetLite::check_tunable(config, from_block)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let pair = |name: &str, shape: (usize, usize)| -> candle_core::Result<_> {
+            Ok((
+                vb.get(shape, &format!("{name}.weight"))?,
+                vb.get(shape.1, &format!("{name}.bias"))?,
+            ))
+        };
+        let mut in_ch = config.channels_after(from_block - 1);
+        let mut blocks = Vec::new();
+        for (i, spec) in config.blocks.iter().enumerate().skip(from_block) {
+            let mid = in_ch * spec.expand_ratio;
+            blocks.push(TunedBlock {
+                expand: pair(&format!("blocks.{i}.expand"), (in_ch, mid))?,
+                depthwise: pair(
+                    &format!("blocks.{i}.depthwise"),
+                    (spec.kernel * spec.kernel, mid),
+                )?,
+                kernel: spec.kernel,
+                project: pair(&format!("blocks.{i}.project"), (mid, spec.out_channels))?,
+                residual: in_ch == spec.out_channels,
+            });
+            in_ch = spec.out_channels;
+        }
+        Ok(Self {
+            blocks,
+            head: pair("head", (in_ch, config.head_channels))?,
+        })
+    }
+
+    /// `[B, H, W, in] → [B, H, W, head_channels]` (after the head's ReLU6).
+    pub fn forward(&self, x: &candle_core::Tensor) -> candle_core::Result<candle_core::Tensor> {
+        let pointwise = |x: &candle_core::Tensor,
+                         (w, b): &(candle_core::Tensor, candle_core::Tensor)|
+         -> candle_core::Result<candle_core::Tensor> {
+            let (n, h, wd, c) = x.dims4()?;
+            let out = w.dim(1)?;
+            x.reshape((n * h * wd, c))?
+                .matmul(w)?
+                .broadcast_add(b)?
+                .reshape((n, h, wd, out))
+        };
+        let relu6 = |x: candle_core::Tensor| x.clamp(0f32, 6f32);
+        let mut x = x.clone();
+        for block in &self.blocks {
+            let y = relu6(pointwise(&x, &block.expand)?)?;
+            let y = relu6(
+                depthwise(&y, &block.depthwise.0, block.kernel)?
+                    .broadcast_add(&block.depthwise.1)?,
+            )?;
+            let y = pointwise(&y, &block.project)?;
+            x = if block.residual { (y + x)? } else { y };
+        }
+        relu6(pointwise(&x, &self.head)?)
+    }
+}
+
+/// Depthwise `k × k` convolution, stride 1, TensorFlow "same" (symmetric) padding, of channel-last
+/// `x [B, H, W, C]` with tap-major weights `[k·k, C]`, without bias. On the small maps at the top of the
+/// network every channel's convolution is an `[H·W, H·W]` matrix (its entries are taps, or zero outside the
+/// kernel), so the whole layer is one batched matrix product over channels — cheap to differentiate, unlike a
+/// sum of shifted windows.
+fn depthwise(
+    x: &candle_core::Tensor,
+    taps: &candle_core::Tensor,
+    k: usize,
+) -> candle_core::Result<candle_core::Tensor> {
+    let (b, h, w, c) = x.dims4()?;
+    let (n, kk, pad) = (h * w, k * k, (k as isize - 1) / 2);
+    // index[i · n + o]: the tap that input position i feeds output position o with, or the zero row kk.
+    let mut index = vec![kk as u32; n * n];
+    for o in 0..n {
+        let (oy, ox) = ((o / w) as isize, (o % w) as isize);
+        for i in 0..n {
+            let (ky, kx) = ((i / w) as isize - oy + pad, (i % w) as isize - ox + pad);
+            if (0..k as isize).contains(&ky) && (0..k as isize).contains(&kx) {
+                index[i * n + o] = (ky as usize * k + kx as usize) as u32;
+            }
+        }
+    }
+    let zero = candle_core::Tensor::zeros((1, c), taps.dtype(), taps.device())?;
+    let taps = candle_core::Tensor::cat(&[taps, &zero], 0)?;
+    let index = candle_core::Tensor::from_vec(index, n * n, taps.device())?;
+    // [C, n_in, n_out] per-channel matrices; x as [C, B, n_in].
+    let matrices = taps
+        .index_select(&index, 0)?
+        .reshape((n, n, c))?
+        .permute((2, 0, 1))?
+        .contiguous()?;
+    let xs = x.reshape((b, n, c))?.permute((2, 0, 1))?.contiguous()?;
+    xs.matmul(&matrices)?
+        .permute((1, 2, 0))?
+        .reshape((b, h, w, c))
 }
 
 #[cfg(test)]

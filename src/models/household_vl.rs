@@ -84,7 +84,16 @@ pub struct BackboneConfig {
     pub head_hidden: usize,
     /// SHA-256 of the backbone's `model.safetensors` the heads were trained on (checked at load).
     pub sha256: Option<String>,
+    /// Blocks from this one on and the head convolution were fine-tuned with the heads: their folded weights
+    /// are in the heads file (`backbone.blocks.{i}.…`, `backbone.head.…`; see
+    /// [`EfficientNetLite::top_tensors`]) and replace the pretrained ones at load. Absent: the backbone is
+    /// frozen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuned_from_block: Option<usize>,
 }
+
+/// Prefix of a fine-tuned backbone top's tensors in the heads file.
+pub const TUNED_BACKBONE_PREFIX: &str = "backbone";
 
 impl Default for HouseholdVlConfig {
     fn default() -> Self {
@@ -114,6 +123,7 @@ impl HouseholdVlConfig {
                 tap_block: 10,
                 head_hidden,
                 sha256,
+                tuned_from_block: None,
             }),
             ..Self::default()
         }
@@ -296,9 +306,7 @@ impl BackboneMaps {
 
     /// The stride-32 cell containing patch `p` (nearest upsampling ×2).
     fn cell_of(&self, p: usize) -> usize {
-        let (y, x) = (p / self.grid_w, p % self.grid_w);
-        (y / 2).min(self.head_h.saturating_sub(1)) * self.head_w
-            + (x / 2).min(self.head_w.saturating_sub(1))
+        patch_cell(p, self.grid_w, self.head_h, self.head_w)
     }
 
     fn tap_row(&self, p: usize) -> &[f32] {
@@ -308,6 +316,13 @@ impl BackboneMaps {
     fn head_row(&self, cell: usize) -> &[f32] {
         &self.head[cell * self.head_channels..(cell + 1) * self.head_channels]
     }
+}
+
+/// The stride-32 cell (row-major in `head_h × head_w`) that contains stride-16 patch `p` of a grid `grid_w`
+/// patches wide: the head features are upsampled ×2, nearest.
+pub fn patch_cell(p: usize, grid_w: usize, head_h: usize, head_w: usize) -> usize {
+    let (y, x) = (p / grid_w, p % grid_w);
+    (y / 2).min(head_h.saturating_sub(1)) * head_w + (x / 2).min(head_w.saturating_sub(1))
 }
 
 /// Per-patch backbone features of one planar RGB frame `[3, S, S]` in [0, 1]: `[grid², F]` row-major, each
@@ -930,6 +945,24 @@ pub fn load_backbone(household_dir: &Path, backbone: &BackboneConfig) -> Result<
     Ok(net)
 }
 
+/// Swaps the fine-tuned top stored with the heads (`heads`, read from `heads_file`) into the pretrained
+/// backbone, if the config says it was fine-tuned ([`BackboneConfig::tuned_from_block`]).
+pub fn apply_tuned_top(
+    net: &mut EfficientNetLite,
+    backbone: &BackboneConfig,
+    heads: &VarBuilder,
+    heads_file: &Path,
+) -> Result<()> {
+    if let Some(from) = backbone.tuned_from_block {
+        net.replace_top(&heads.pp(TUNED_BACKBONE_PREFIX), from)
+            .map_err(|e| Error::Weights {
+                path: heads_file.into(),
+                msg: format!("the fine-tuned backbone blocks {from}… do not load: {e}"),
+            })?;
+    }
+    Ok(())
+}
+
 /// lernr's household vision-language model as a [`VisionLanguage`] backend: the trained image tower for
 /// pictures (dense 8 × 8 patch features and a global embedding from one pass) and frozen all-MiniLM-L6-v2 for
 /// texts. A stand-in for CLIP that is trained on simulated apartments only.
@@ -954,12 +987,15 @@ impl HouseholdVl {
         }
         let config = HouseholdVlConfig::from_json_file(&dir.join("config.json"))?;
         let vb = super::checkpoint::mmap_var_builder(&weights)?;
-        let mut tower = HouseholdImageTower::new(vb, &config).map_err(|e| Error::Weights {
-            path: weights.clone(),
-            msg: format!("not a household image tower of this configuration: {e}"),
-        })?;
+        let mut tower =
+            HouseholdImageTower::new(vb.clone(), &config).map_err(|e| Error::Weights {
+                path: weights.clone(),
+                msg: format!("not a household image tower of this configuration: {e}"),
+            })?;
         if let Some(backbone) = &config.backbone {
-            tower = tower.with_backbone(Arc::new(load_backbone(dir, backbone)?));
+            let mut net = load_backbone(dir, backbone)?;
+            apply_tuned_top(&mut net, backbone, &vb, &weights)?;
+            tower = tower.with_backbone(Arc::new(net));
         }
         let text = MiniLmTextTower::load(minilm_dir)?;
         Self::from_parts(tower, text, weights)

@@ -291,6 +291,9 @@ pub struct TrainConfig {
     pub learning_rate: f64,
     /// AdamW's decoupled weight decay (the shipped recipe: 0.05).
     pub weight_decay: f64,
+    /// Learning rate of fine-tuned backbone blocks ([`crate::models::household_vl::BackboneConfig::tuned_from_block`];
+    /// no weight decay: they start from pretrained values, not from zero).
+    pub backbone_learning_rate: f64,
     /// Probability that a crop's background (every pixel outside its object mask) is replaced by a random
     /// training frame: the class must then be told from the object, not from the room around it.
     pub background_swap: f64,
@@ -562,26 +565,65 @@ pub const HEAD_CROP_BATCH: usize = 128;
 /// Dropout on the heads' standardised input while training.
 pub const HEAD_DROPOUT: f32 = 0.2;
 
-/// Per-feature `(mean, 1 / std)` of rows `[n, f]`.
-fn feature_stats(rows: &[f32], f: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (rows.len() / f.max(1)).max(1) as f64;
-    let (mut sum, mut sq) = (vec![0f64; f], vec![0f64; f]);
-    for row in rows.chunks_exact(f) {
-        for (i, v) in row.iter().enumerate() {
-            sum[i] += *v as f64;
-            sq[i] += (*v as f64) * (*v as f64);
+/// Running per-feature sums of rows, for the heads' standardisation.
+#[derive(Debug, Clone)]
+struct Moments {
+    n: f64,
+    sum: Vec<f64>,
+    sq: Vec<f64>,
+}
+
+impl Moments {
+    fn new(f: usize) -> Self {
+        Self {
+            n: 0.0,
+            sum: vec![0.0; f],
+            sq: vec![0.0; f],
         }
     }
-    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
-    let inv_std = sum
-        .iter()
-        .zip(&sq)
-        .map(|(s, q)| {
-            let var = (q / n - (s / n) * (s / n)).max(0.0);
-            (1.0 / var.sqrt().max(1e-3)) as f32
-        })
-        .collect();
-    (mean, inv_std)
+
+    /// Adds one row, given as consecutive parts (e.g. tap features, then head features).
+    fn add(&mut self, parts: &[&[f32]]) {
+        let values = parts.iter().flat_map(|p| p.iter());
+        for ((s, q), v) in self.sum.iter_mut().zip(self.sq.iter_mut()).zip(values) {
+            *s += *v as f64;
+            *q += (*v as f64) * (*v as f64);
+        }
+        self.n += 1.0;
+    }
+
+    fn merge(mut self, other: &Self) -> Self {
+        self.n += other.n;
+        self.sum
+            .iter_mut()
+            .zip(&other.sum)
+            .for_each(|(a, b)| *a += b);
+        self.sq.iter_mut().zip(&other.sq).for_each(|(a, b)| *a += b);
+        self
+    }
+
+    /// Per-feature `(mean, 1 / std)` (std floored at 1e-3).
+    fn finish(&self) -> (Vec<f32>, Vec<f32>) {
+        let n = self.n.max(1.0);
+        let mean = self.sum.iter().map(|s| (s / n) as f32).collect();
+        let inv_std = self
+            .sum
+            .iter()
+            .zip(&self.sq)
+            .map(|(s, q)| {
+                let var = (q / n - (s / n) * (s / n)).max(0.0);
+                (1.0 / var.sqrt().max(1e-3)) as f32
+            })
+            .collect();
+        (mean, inv_std)
+    }
+}
+
+/// Per-feature `(mean, 1 / std)` of rows `[n, f]`.
+fn feature_stats(rows: &[f32], f: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut m = Moments::new(f);
+    rows.chunks_exact(f).for_each(|row| m.add(&[row]));
+    m.finish()
 }
 
 /// Trains a backbone tower's heads ([`HouseholdVlConfig::backbone`]; the backbone stays frozen). Every sample's
@@ -602,16 +644,27 @@ pub fn train_heads(
     features_done: &dyn Fn(usize, usize),
     progress: &dyn Fn(usize, usize, usize, f32),
 ) -> Result<(VarMap, HouseholdImageTower)> {
-    use crate::models::household_vl::{
-        backbone_patch_features, pooled_features, BACKBONE_NORM_TENSORS,
-    };
+    use crate::models::household_vl::{backbone_patch_features, pooled_features};
     let device = labels.device().clone();
     let (size, grid) = (model.image_size, model.grid());
     let f = model.backbone_feature_dim();
-    if model.backbone.is_none() {
+    let Some(backbone) = &model.backbone else {
         return Err(Error::InvalidArgument(
             "train_heads needs a backbone config".into(),
         ));
+    };
+    if let Some(from) = backbone.tuned_from_block {
+        return train_heads_tuned(
+            frames,
+            crops,
+            labels,
+            model,
+            cfg,
+            net,
+            from,
+            features_done,
+            progress,
+        );
     }
     let copies = |sample: &Sample, index: usize, n: usize| -> Vec<(Vec<f32>, Vec<Option<u16>>)> {
         let mut rng = SimRng::new(cfg.seed ^ (index as u64).wrapping_mul(0x9E37_79B9), 17);
@@ -673,27 +726,11 @@ pub fn train_heads(
     let tower = HouseholdImageTower::new(VarBuilder::from_varmap(&vm, DType::F32, &device), model)?
         .with_backbone(net.clone());
     seeded_init(&vm, cfg.seed)?;
-    let stats = [feature_stats(&patch_x, f), feature_stats(&crop_x, f)];
-    let trainable = {
-        let data = vm
-            .data()
-            .lock()
-            .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
-        for (k, name) in BACKBONE_NORM_TENSORS.iter().enumerate() {
-            let (mean, inv) = &stats[k / 2];
-            let values = if k % 2 == 0 { mean } else { inv };
-            data[*name].set(&Tensor::from_vec(values.clone(), f, &device)?)?;
-        }
-        let mut names: Vec<&String> = data
-            .keys()
-            .filter(|n| !BACKBONE_NORM_TENSORS.contains(&n.as_str()))
-            .collect();
-        names.sort();
-        names
-            .into_iter()
-            .map(|n| data[n].clone())
-            .collect::<Vec<_>>()
-    };
+    let trainable = set_norms_and_trainable(
+        &vm,
+        &[feature_stats(&patch_x, f), feature_stats(&crop_x, f)],
+        &device,
+    )?;
     let mut opt = AdamW::new(
         trainable,
         ParamsAdamW {
@@ -705,24 +742,9 @@ pub fn train_heads(
     let heads = tower
         .heads()
         .ok_or_else(|| Error::InvalidArgument("backbone tower without heads".into()))?;
-    let n_labels = labels.dim(0)?;
-    let mut counts = vec![1f64; n_labels];
-    for l in &patch_y {
-        counts[*l as usize] += 1.0;
-    }
-    let mean_count = counts.iter().sum::<f64>() / n_labels as f64;
-    let label_weight: Vec<f32> = counts
-        .iter()
-        .map(|c| ((mean_count / c).sqrt().clamp(0.1, 10.0)) as f32)
-        .collect();
+    let label_weight = label_weights(patch_y.iter().copied(), labels.dim(0)?);
     let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
-    let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); ObjectClass::ALL.len()];
-    for (i, c) in crop_y.iter().enumerate() {
-        by_class[*c as usize].push(i);
-    }
-    let present: Vec<usize> = (0..by_class.len())
-        .filter(|c| !by_class[*c].is_empty())
-        .collect();
+    let (by_class, present) = crops_by_class(&crop_y);
     let mut rng = SimRng::new(cfg.seed, 7);
     let steps_per_epoch = patch_y.len().div_ceil(HEAD_PATCH_BATCH);
     let total = cfg.epochs * steps_per_epoch;
@@ -754,13 +776,7 @@ pub fn train_heads(
             let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
             let mut loss = ((nll * &w)?.sum_all()? / w.sum_all()?)?;
             if !present.is_empty() {
-                // Class-balanced crops: a class, then one of its crop copies.
-                let picks: Vec<usize> = (0..HEAD_CROP_BATCH)
-                    .map(|_| {
-                        let members = &by_class[present[rng.index(present.len())]];
-                        members[rng.index(members.len())]
-                    })
-                    .collect();
+                let picks = draw_crops(&mut rng, &by_class, &present, HEAD_CROP_BATCH);
                 let xs: Vec<f32> = picks
                     .iter()
                     .flat_map(|&i| crop_x[i * f..(i + 1) * f].iter().copied())
@@ -780,6 +796,356 @@ pub fn train_heads(
         }
     }
     Ok((vm, tower))
+}
+
+/// Sets the heads' feature statistics (`stats`: dense, global) in `vm` and returns the other variables, in
+/// name order: what the heads' optimiser trains.
+fn set_norms_and_trainable(
+    vm: &VarMap,
+    stats: &[(Vec<f32>, Vec<f32>); 2],
+    device: &Device,
+) -> Result<Vec<candle_core::Var>> {
+    use crate::models::household_vl::BACKBONE_NORM_TENSORS;
+    let data = vm
+        .data()
+        .lock()
+        .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+    for (k, name) in BACKBONE_NORM_TENSORS.iter().enumerate() {
+        let (mean, inv) = &stats[k / 2];
+        let values = if k % 2 == 0 { mean } else { inv };
+        data[*name].set(&Tensor::from_vec(values.clone(), values.len(), device)?)?;
+    }
+    let mut names: Vec<&String> = data
+        .keys()
+        .filter(|n| !BACKBONE_NORM_TENSORS.contains(&n.as_str()))
+        .collect();
+    names.sort();
+    Ok(names.into_iter().map(|n| data[n].clone()).collect())
+}
+
+/// Per-label weights of the patch loss: 1/√(frequency relative to the mean), clamped to [0.1, 10].
+fn label_weights(patch_labels: impl Iterator<Item = u32>, n_labels: usize) -> Vec<f32> {
+    let mut counts = vec![1f64; n_labels];
+    for l in patch_labels {
+        counts[l as usize] += 1.0;
+    }
+    let mean_count = counts.iter().sum::<f64>() / n_labels as f64;
+    counts
+        .iter()
+        .map(|c| ((mean_count / c).sqrt().clamp(0.1, 10.0)) as f32)
+        .collect()
+}
+
+/// Crop indices per object class, and the classes that have any.
+fn crops_by_class(crop_classes: &[u32]) -> (Vec<Vec<usize>>, Vec<usize>) {
+    let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); ObjectClass::ALL.len()];
+    for (i, c) in crop_classes.iter().enumerate() {
+        by_class[*c as usize].push(i);
+    }
+    let present = (0..by_class.len())
+        .filter(|c| !by_class[*c].is_empty())
+        .collect();
+    (by_class, present)
+}
+
+/// `n` class-balanced crops: each a class drawn uniformly from `present`, then one of its crops.
+fn draw_crops(
+    rng: &mut SimRng,
+    by_class: &[Vec<usize>],
+    present: &[usize],
+    n: usize,
+) -> Vec<usize> {
+    if present.is_empty() {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|_| {
+            let members = &by_class[present[rng.index(present.len())]];
+            members[rng.index(members.len())]
+        })
+        .collect()
+}
+
+/// Frame copies per step of [`train_heads`] with a fine-tuned backbone top (all their labelled patches count).
+pub const TUNED_FRAME_BATCH: usize = 16;
+
+/// One cached frame copy for fine-tuning: the tap block's output `[grid², tap]`, the fine-tuned top's input
+/// `[cells, c]` (interleaved), and the labelled patches.
+struct TunedFrame {
+    tap: Vec<f32>,
+    top_in: Vec<f32>,
+    labels: Vec<(usize, u32)>,
+}
+
+/// [`train_heads`] with the backbone's top (blocks `from..` and the head convolution) fine-tuned too: every
+/// copy's tap features and the top's input are cached, each step runs the top ([`TunedTop`], candle) on
+/// [`TUNED_FRAME_BATCH`] frame copies (their labelled patches form the patch loss) and [`HEAD_CROP_BATCH`]
+/// class-balanced crop copies, and two AdamW optimisers step: the heads' (`learning_rate`, `weight_decay`) and
+/// the top's (`backbone_learning_rate`, no decay), both on the cosine schedule. The heads' standardisation is
+/// fixed from the pretrained features. An epoch is one pass over the frame copies.
+#[allow(clippy::too_many_arguments)]
+fn train_heads_tuned(
+    frames: &[Sample],
+    crops: &[Sample],
+    labels: &Tensor,
+    model: &HouseholdVlConfig,
+    cfg: &TrainConfig,
+    net: std::sync::Arc<crate::models::efficientnet_lite::EfficientNetLite>,
+    from: usize,
+    features_done: &dyn Fn(usize, usize),
+    progress: &dyn Fn(usize, usize, usize, f32),
+) -> Result<(VarMap, HouseholdImageTower)> {
+    use crate::models::efficientnet_lite::{EfficientNetLite, TunedTop};
+    use crate::models::household_vl::{patch_cell, TUNED_BACKBONE_PREFIX};
+    EfficientNetLite::check_tunable(&net.config, from)?;
+    let tap_block = model.backbone.as_ref().map_or(10, |b| b.tap_block);
+    if from <= tap_block {
+        return Err(Error::InvalidArgument(format!(
+            "fine-tuning from block {from} would change the tap block {tap_block}'s features: tune from a \
+             later block"
+        )));
+    }
+    let device = labels.device().clone();
+    let (size, grid) = (model.image_size, model.grid());
+    let (tc, hc) = (
+        net.config.channels_after(tap_block),
+        net.config.head_channels,
+    );
+    let ci = net.config.channels_after(from - 1);
+    let f = tc + hc;
+    let copies = |sample: &Sample, index: usize, n: usize| -> Vec<(Vec<f32>, Vec<Option<u16>>)> {
+        let mut rng = SimRng::new(cfg.seed ^ (index as u64).wrapping_mul(0x9E37_79B9), 17);
+        (0..n)
+            .map(|k| {
+                if k == 0 {
+                    (sample.rgb.clone(), sample.patch_labels.clone())
+                } else {
+                    augment(sample, size, grid, None, &mut rng)
+                }
+            })
+            .collect()
+    };
+    // The two cached maps of a copy and the pretrained head map (for the statistics).
+    let maps = |rgb: &[f32]| {
+        let mut fs = net.features(rgb, size, size, &[tap_block, from - 1], false, 1);
+        let (top_in, _, th, tw) = fs.taps.remove(1);
+        let (tap, ..) = fs.taps.remove(0);
+        let (head, hh, hw) = net.head_from(&top_in, th, tw, from, 1);
+        (tap, top_in, head, hh, hw)
+    };
+    let head_dims = {
+        let (_, _, _, hh, hw) = maps(&vec![0.5; 3 * size * size]);
+        (hh, hw)
+    };
+    let cells = head_dims.0 * head_dims.1;
+    let cell = |p: usize| patch_cell(p, grid, head_dims.0, head_dims.1);
+    let frame_rows: Vec<(TunedFrame, Moments)> = frames
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(i, s)| copies(s, i, HEAD_COPIES.0))
+        .map(|(rgb, patch_labels)| {
+            let (tap, top_in, head, ..) = maps(&rgb);
+            let mut m = Moments::new(f);
+            let labels: Vec<(usize, u32)> = patch_labels
+                .iter()
+                .enumerate()
+                .filter_map(|(p, l)| l.map(|l| (p, l as u32)))
+                .collect();
+            for &(p, _) in &labels {
+                let q = cell(p);
+                m.add(&[&tap[p * tc..(p + 1) * tc], &head[q * hc..(q + 1) * hc]]);
+            }
+            (
+                TunedFrame {
+                    tap,
+                    top_in,
+                    labels,
+                },
+                m,
+            )
+        })
+        .collect();
+    let crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)> = crops
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.class.map(|c| (i, s, c)))
+        .flat_map_iter(|(i, s, c)| {
+            copies(s, frames.len() + i, HEAD_COPIES.1)
+                .into_iter()
+                .map(move |(rgb, _)| (rgb, c))
+        })
+        .map(|(rgb, c)| {
+            let (tap, top_in, head, ..) = maps(&rgb);
+            let tap_mean = pooled_mean(&tap, tc);
+            let mut m = Moments::new(f);
+            m.add(&[&tap_mean, &pooled_mean(&head, hc)]);
+            (tap_mean, top_in, c as u32, m)
+        })
+        .collect();
+    let dense_stats = frame_rows
+        .iter()
+        .fold(Moments::new(f), |a, (_, m)| a.merge(m))
+        .finish();
+    let global_stats = crop_rows
+        .iter()
+        .fold(Moments::new(f), |a, r| a.merge(&r.3))
+        .finish();
+    let frame_rows: Vec<TunedFrame> = frame_rows.into_iter().map(|(t, _)| t).collect();
+    let crop_y: Vec<u32> = crop_rows.iter().map(|c| c.2).collect();
+    let n_patches: usize = frame_rows.iter().map(|t| t.labels.len()).sum();
+    features_done(n_patches, crop_y.len());
+    if n_patches == 0 {
+        return Err(Error::InvalidArgument(
+            "no labelled patches to train on".into(),
+        ));
+    }
+
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &device);
+    let tower = HouseholdImageTower::new(vb.clone(), model)?;
+    seeded_init(&vm, cfg.seed)?;
+    let head_vars = set_norms_and_trainable(&vm, &[dense_stats, global_stats], &device)?;
+    // The top's variables, created after the heads' initialisation and set to the pretrained weights.
+    let top = TunedTop::new(vb.pp(TUNED_BACKBONE_PREFIX), &net.config, from)?;
+    let top_vars = {
+        let data = vm
+            .data()
+            .lock()
+            .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+        let mut vars = Vec::new();
+        for (name, shape, values) in net.top_tensors(from) {
+            let var = &data[&format!("{TUNED_BACKBONE_PREFIX}.{name}")];
+            var.set(&Tensor::from_vec(values, shape, &device)?)?;
+            vars.push(var.clone());
+        }
+        vars
+    };
+    let mut opt = AdamW::new(
+        head_vars,
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: cfg.weight_decay,
+            ..Default::default()
+        },
+    )?;
+    let mut opt_top = AdamW::new(
+        top_vars,
+        ParamsAdamW {
+            lr: cfg.backbone_learning_rate,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )?;
+    let heads = tower
+        .heads()
+        .ok_or_else(|| Error::InvalidArgument("backbone tower without heads".into()))?;
+    let label_weight = label_weights(
+        frame_rows.iter().flat_map(|t| t.labels.iter().map(|l| l.1)),
+        labels.dim(0)?,
+    );
+    let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
+    let (by_class, present) = crops_by_class(&crop_y);
+    let mut rng = SimRng::new(cfg.seed, 7);
+    let steps_per_epoch = frame_rows.len().div_ceil(TUNED_FRAME_BATCH);
+    let total = cfg.epochs * steps_per_epoch;
+    let cos_logits = |x: &Tensor, targets: &Tensor| -> candle_core::Result<Tensor> {
+        normalize(x)?.matmul(&targets.t()?)? * LOGIT_SCALE
+    };
+    let (hh, hw) = head_dims;
+    let mut step = 0;
+    for epoch in 0..cfg.epochs {
+        let mut order: Vec<usize> = (0..frame_rows.len()).collect();
+        rng.shuffle(&mut order);
+        for chunk in order.chunks(TUNED_FRAME_BATCH) {
+            let frac = (step as f64 / total.max(1) as f64).min(1.0);
+            let decay = 0.5 * (1.0 + (std::f64::consts::PI * frac).cos());
+            opt.set_learning_rate(cfg.learning_rate * decay);
+            opt_top.set_learning_rate(cfg.backbone_learning_rate * decay);
+            let picks = draw_crops(&mut rng, &by_class, &present, HEAD_CROP_BATCH);
+            let (nf, nc) = (chunk.len(), picks.len());
+            let top_in: Vec<f32> = chunk
+                .iter()
+                .map(|&i| &frame_rows[i].top_in)
+                .chain(picks.iter().map(|&i| &crop_rows[i].1))
+                .flat_map(|v| v.iter().copied())
+                .collect();
+            let top_in = Tensor::from_vec(top_in, (nf + nc, hh, hw, ci), &device)?;
+            let head = top.forward(&top_in)?.reshape(((nf + nc) * cells, hc))?;
+            // Patches: their tap rows beside their cells' head rows.
+            let (mut taps, mut rows, mut ys) = (Vec::new(), Vec::new(), Vec::new());
+            for (j, &i) in chunk.iter().enumerate() {
+                let t = &frame_rows[i];
+                for &(p, l) in &t.labels {
+                    taps.extend_from_slice(&t.tap[p * tc..(p + 1) * tc]);
+                    rows.push((j * cells + cell(p)) as u32);
+                    ys.push(l);
+                }
+            }
+            let n = ys.len();
+            let mut loss = Tensor::zeros((), DType::F32, &device)?;
+            if n > 0 {
+                let ws: Vec<f32> = ys.iter().map(|&l| label_weight[l as usize]).collect();
+                let x = Tensor::cat(
+                    &[
+                        Tensor::from_vec(taps, (n, tc), &device)?,
+                        head.index_select(&Tensor::from_vec(rows, n, &device)?, 0)?,
+                    ],
+                    1,
+                )?;
+                let y = Tensor::from_vec(ys, (n, 1), &device)?;
+                let w = Tensor::from_vec(ws, n, &device)?;
+                let log_p = candle_nn::ops::log_softmax(
+                    &cos_logits(&heads.dense_t(&x, HEAD_DROPOUT)?, labels)?,
+                    D::Minus1,
+                )?;
+                let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
+                loss = ((nll * &w)?.sum_all()? / w.sum_all()?)?;
+            }
+            if nc > 0 {
+                let tap_means: Vec<f32> = picks
+                    .iter()
+                    .flat_map(|&i| crop_rows[i].0.iter().copied())
+                    .collect();
+                let head_means = head
+                    .narrow(0, nf * cells, nc * cells)?
+                    .reshape((nc, cells, hc))?
+                    .mean(1)?;
+                let x = Tensor::cat(
+                    &[Tensor::from_vec(tap_means, (nc, tc), &device)?, head_means],
+                    1,
+                )?;
+                let y = Tensor::from_vec(
+                    picks.iter().map(|&i| crop_y[i]).collect::<Vec<_>>(),
+                    nc,
+                    &device,
+                )?;
+                loss = (loss
+                    + candle_nn::loss::cross_entropy(
+                        &cos_logits(&heads.global_t(&x, HEAD_DROPOUT)?, &classes)?,
+                        &y,
+                    )?)?;
+            }
+            let grads = loss.backward()?;
+            opt.step(&grads)?;
+            opt_top.step(&grads)?;
+            progress(epoch, step, total, loss.to_scalar::<f32>()?);
+            step += 1;
+        }
+    }
+    // Inference reads the fine-tuned top through the network itself.
+    let mut tuned = (*net).clone();
+    tuned.replace_top(&vb.pp(TUNED_BACKBONE_PREFIX), from)?;
+    Ok((vm, tower.with_backbone(std::sync::Arc::new(tuned))))
+}
+
+/// Mean over the rows of `[n, c]`.
+fn pooled_mean(rows: &[f32], c: usize) -> Vec<f32> {
+    let n = (rows.len() / c.max(1)).max(1) as f32;
+    let mut mean = vec![0f32; c];
+    for row in rows.chunks_exact(c) {
+        mean.iter_mut().zip(row).for_each(|(a, v)| *a += v / n);
+    }
+    mean
 }
 
 /// Accuracy figures on a sample set.
