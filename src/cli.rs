@@ -2256,8 +2256,9 @@ fn run_clip(cmd: ClipCommand) -> Result<()> {
 }
 
 /// Training allocates and frees many large tensors per step: keep freed memory in the heap instead of returning
-/// every block over glibc's mmap threshold to the kernel (whose page faults on reuse cost a third of a
-/// fine-tuning step: 1.3 → 0.8 s measured). Elsewhere a no-op.
+/// every block over glibc's mmap threshold to the kernel, whose page faults on reuse cost a third of a
+/// fine-tuning step (1.3 → 0.8 s per step with `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_` set; this
+/// call cut a short run's system time from 38 s to 25 s on a loaded machine). Elsewhere a no-op.
 #[cfg(feature = "train")]
 fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

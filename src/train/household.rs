@@ -666,17 +666,8 @@ pub fn train_heads(
             progress,
         );
     }
-    let copies = |sample: &Sample, index: usize, n: usize| -> Vec<(Vec<f32>, Vec<Option<u16>>)> {
-        let mut rng = SimRng::new(cfg.seed ^ (index as u64).wrapping_mul(0x9E37_79B9), 17);
-        (0..n)
-            .map(|k| {
-                if k == 0 {
-                    (sample.rgb.clone(), sample.patch_labels.clone())
-                } else {
-                    augment(sample, size, grid, None, &mut rng)
-                }
-            })
-            .collect()
+    let copies = |sample: &Sample, index: usize, n: usize| {
+        augmented_copies(sample, index, n, cfg.seed, size, grid)
     };
     // Dense rows: the labelled patches of every frame copy.
     let dense: Vec<(Vec<f32>, Vec<u32>)> = frames
@@ -696,15 +687,7 @@ pub fn train_heads(
             (rows, targets)
         })
         .collect();
-    let crop_rows: Vec<(Vec<f32>, u32)> = crops
-        .par_iter()
-        .enumerate()
-        .filter_map(|(i, s)| s.class.map(|c| (i, s, c)))
-        .flat_map_iter(|(i, s, c)| {
-            copies(s, frames.len() + i, HEAD_COPIES.1)
-                .into_iter()
-                .map(move |(rgb, _)| (rgb, c))
-        })
+    let crop_rows: Vec<(Vec<f32>, u32)> = crop_copies(crops, frames.len(), cfg.seed, size, grid)
         .map(|(rgb, c)| {
             let x = backbone_patch_features(&net, model, &rgb, 1);
             (pooled_features(&x, f), c as u32)
@@ -748,9 +731,6 @@ pub fn train_heads(
     let mut rng = SimRng::new(cfg.seed, 7);
     let steps_per_epoch = patch_y.len().div_ceil(HEAD_PATCH_BATCH);
     let total = cfg.epochs * steps_per_epoch;
-    let cos_logits = |x: &Tensor, targets: &Tensor| -> candle_core::Result<Tensor> {
-        normalize(x)?.matmul(&targets.t()?)? * LOGIT_SCALE
-    };
     let mut step = 0;
     for epoch in 0..cfg.epochs {
         let mut order: Vec<usize> = (0..patch_y.len()).collect();
@@ -765,16 +745,8 @@ pub fn train_heads(
                 .flat_map(|&i| patch_x[i * f..(i + 1) * f].iter().copied())
                 .collect();
             let ys: Vec<u32> = chunk.iter().map(|&i| patch_y[i]).collect();
-            let ws: Vec<f32> = ys.iter().map(|&l| label_weight[l as usize]).collect();
             let x = Tensor::from_vec(xs, (chunk.len(), f), &device)?;
-            let y = Tensor::from_vec(ys, (chunk.len(), 1), &device)?;
-            let w = Tensor::from_vec(ws, chunk.len(), &device)?;
-            let log_p = candle_nn::ops::log_softmax(
-                &cos_logits(&heads.dense_t(&x, HEAD_DROPOUT)?, labels)?,
-                D::Minus1,
-            )?;
-            let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
-            let mut loss = ((nll * &w)?.sum_all()? / w.sum_all()?)?;
+            let mut loss = patch_loss(heads, &x, ys, &label_weight, labels)?;
             if !present.is_empty() {
                 let picks = draw_crops(&mut rng, &by_class, &present, HEAD_CROP_BATCH);
                 let xs: Vec<f32> = picks
@@ -783,12 +755,7 @@ pub fn train_heads(
                     .collect();
                 let ys: Vec<u32> = picks.iter().map(|&i| crop_y[i]).collect();
                 let x = Tensor::from_vec(xs, (picks.len(), f), &device)?;
-                let y = Tensor::from_vec(ys, picks.len(), &device)?;
-                loss = (loss
-                    + candle_nn::loss::cross_entropy(
-                        &cos_logits(&heads.global_t(&x, HEAD_DROPOUT)?, &classes)?,
-                        &y,
-                    )?)?;
+                loss = (loss + crop_loss(heads, &x, ys, &classes)?)?;
             }
             opt.backward_step(&loss)?;
             progress(epoch, step, total, loss.to_scalar::<f32>()?);
@@ -796,6 +763,85 @@ pub fn train_heads(
         }
     }
     Ok((vm, tower))
+}
+
+/// `n` copies of sample number `index` whose backbone features the head training caches: the original, then
+/// [`augment`]ed ones from the sample's own seeded generator (so the copies do not depend on the thread count).
+fn augmented_copies(
+    sample: &Sample,
+    index: usize,
+    n: usize,
+    seed: u64,
+    size: usize,
+    grid: usize,
+) -> Vec<(Vec<f32>, Vec<Option<u16>>)> {
+    let mut rng = SimRng::new(seed ^ (index as u64).wrapping_mul(0x9E37_79B9), 17);
+    (0..n)
+        .map(|k| {
+            if k == 0 {
+                (sample.rgb.clone(), sample.patch_labels.clone())
+            } else {
+                augment(sample, size, grid, None, &mut rng)
+            }
+        })
+        .collect()
+}
+
+/// [`HEAD_COPIES`]`.1` augmented copies of every labelled crop, as `(rgb, class)`; crop `i` is sample number
+/// `first_index + i` for [`augmented_copies`].
+fn crop_copies(
+    crops: &[Sample],
+    first_index: usize,
+    seed: u64,
+    size: usize,
+    grid: usize,
+) -> impl ParallelIterator<Item = (Vec<f32>, u16)> + '_ {
+    crops
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.class.map(|c| (i, s, c)))
+        .flat_map_iter(move |(i, s, c)| {
+            augmented_copies(s, first_index + i, HEAD_COPIES.1, seed, size, grid)
+                .into_iter()
+                .map(move |(rgb, _)| (rgb, c))
+        })
+}
+
+/// `τ · cos(x, target)` logits `[N, targets]` of embeddings `x [N, E]` against unit targets `[T, E]`.
+fn cos_logits(x: &Tensor, targets: &Tensor) -> candle_core::Result<Tensor> {
+    normalize(x)?.matmul(&targets.t()?)? * LOGIT_SCALE
+}
+
+/// The heads' patch loss: cross-entropy of [`cos_logits`] of the dense head on `x [N, F]` over all labels,
+/// each row weighted by its label's `label_weight`, averaged by the weights (dropout on).
+fn patch_loss(
+    heads: &crate::models::household_vl::BackboneHeads,
+    x: &Tensor,
+    targets: Vec<u32>,
+    label_weight: &[f32],
+    labels: &Tensor,
+) -> candle_core::Result<Tensor> {
+    let (n, device) = (targets.len(), x.device());
+    let w: Vec<f32> = targets.iter().map(|&l| label_weight[l as usize]).collect();
+    let w = Tensor::from_vec(w, n, device)?;
+    let y = Tensor::from_vec(targets, (n, 1), device)?;
+    let log_p = candle_nn::ops::log_softmax(
+        &cos_logits(&heads.dense_t(x, HEAD_DROPOUT)?, labels)?,
+        D::Minus1,
+    )?;
+    let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
+    (nll * &w)?.sum_all()? / w.sum_all()?
+}
+
+/// The heads' crop loss: cross-entropy of [`cos_logits`] of the global head on `x [N, F]` over the classes.
+fn crop_loss(
+    heads: &crate::models::household_vl::BackboneHeads,
+    x: &Tensor,
+    targets: Vec<u32>,
+    classes: &Tensor,
+) -> candle_core::Result<Tensor> {
+    let y = Tensor::from_vec(targets, x.dim(0)?, x.device())?;
+    candle_nn::loss::cross_entropy(&cos_logits(&heads.global_t(x, HEAD_DROPOUT)?, classes)?, &y)
 }
 
 /// Sets the heads' feature statistics (`stats`: dense, global) in `vm` and returns the other variables, in
@@ -913,17 +959,8 @@ fn train_heads_tuned(
     );
     let ci = net.config.channels_after(from - 1);
     let f = tc + hc;
-    let copies = |sample: &Sample, index: usize, n: usize| -> Vec<(Vec<f32>, Vec<Option<u16>>)> {
-        let mut rng = SimRng::new(cfg.seed ^ (index as u64).wrapping_mul(0x9E37_79B9), 17);
-        (0..n)
-            .map(|k| {
-                if k == 0 {
-                    (sample.rgb.clone(), sample.patch_labels.clone())
-                } else {
-                    augment(sample, size, grid, None, &mut rng)
-                }
-            })
-            .collect()
+    let copies = |sample: &Sample, index: usize, n: usize| {
+        augmented_copies(sample, index, n, cfg.seed, size, grid)
     };
     // The two cached maps of a copy and the pretrained head map (for the statistics).
     let maps = |rgb: &[f32]| {
@@ -965,23 +1002,16 @@ fn train_heads_tuned(
             )
         })
         .collect();
-    let crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)> = crops
-        .par_iter()
-        .enumerate()
-        .filter_map(|(i, s)| s.class.map(|c| (i, s, c)))
-        .flat_map_iter(|(i, s, c)| {
-            copies(s, frames.len() + i, HEAD_COPIES.1)
-                .into_iter()
-                .map(move |(rgb, _)| (rgb, c))
-        })
-        .map(|(rgb, c)| {
-            let (tap, top_in, head, ..) = maps(&rgb);
-            let tap_mean = pooled_mean(&tap, tc);
-            let mut m = Moments::new(f);
-            m.add(&[&tap_mean, &pooled_mean(&head, hc)]);
-            (tap_mean, top_in, c as u32, m)
-        })
-        .collect();
+    let crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)> =
+        crop_copies(crops, frames.len(), cfg.seed, size, grid)
+            .map(|(rgb, c)| {
+                let (tap, top_in, head, ..) = maps(&rgb);
+                let tap_mean = pooled_mean(&tap, tc);
+                let mut m = Moments::new(f);
+                m.add(&[&tap_mean, &pooled_mean(&head, hc)]);
+                (tap_mean, top_in, c as u32, m)
+            })
+            .collect();
     let dense_stats = frame_rows
         .iter()
         .fold(Moments::new(f), |a, (_, m)| a.merge(m))
@@ -1048,9 +1078,6 @@ fn train_heads_tuned(
     let mut rng = SimRng::new(cfg.seed, 7);
     let steps_per_epoch = frame_rows.len().div_ceil(TUNED_FRAME_BATCH);
     let total = cfg.epochs * steps_per_epoch;
-    let cos_logits = |x: &Tensor, targets: &Tensor| -> candle_core::Result<Tensor> {
-        normalize(x)?.matmul(&targets.t()?)? * LOGIT_SCALE
-    };
     let (hh, hw) = head_dims;
     let mut step = 0;
     for epoch in 0..cfg.epochs {
@@ -1084,7 +1111,6 @@ fn train_heads_tuned(
             let n = ys.len();
             let mut loss = Tensor::zeros((), DType::F32, &device)?;
             if n > 0 {
-                let ws: Vec<f32> = ys.iter().map(|&l| label_weight[l as usize]).collect();
                 let x = Tensor::cat(
                     &[
                         Tensor::from_vec(taps, (n, tc), &device)?,
@@ -1092,14 +1118,7 @@ fn train_heads_tuned(
                     ],
                     1,
                 )?;
-                let y = Tensor::from_vec(ys, (n, 1), &device)?;
-                let w = Tensor::from_vec(ws, n, &device)?;
-                let log_p = candle_nn::ops::log_softmax(
-                    &cos_logits(&heads.dense_t(&x, HEAD_DROPOUT)?, labels)?,
-                    D::Minus1,
-                )?;
-                let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
-                loss = ((nll * &w)?.sum_all()? / w.sum_all()?)?;
+                loss = patch_loss(heads, &x, ys, &label_weight, labels)?;
             }
             if nc > 0 {
                 let tap_means: Vec<f32> = picks
@@ -1114,16 +1133,8 @@ fn train_heads_tuned(
                     &[Tensor::from_vec(tap_means, (nc, tc), &device)?, head_means],
                     1,
                 )?;
-                let y = Tensor::from_vec(
-                    picks.iter().map(|&i| crop_y[i]).collect::<Vec<_>>(),
-                    nc,
-                    &device,
-                )?;
-                loss = (loss
-                    + candle_nn::loss::cross_entropy(
-                        &cos_logits(&heads.global_t(&x, HEAD_DROPOUT)?, &classes)?,
-                        &y,
-                    )?)?;
+                let ys = picks.iter().map(|&i| crop_y[i]).collect();
+                loss = (loss + crop_loss(heads, &x, ys, &classes)?)?;
             }
             let grads = loss.backward()?;
             opt.step(&grads)?;
