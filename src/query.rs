@@ -202,8 +202,10 @@ fn goal_at(map: &LatentMap, cell: usize, score: f32, from_m: (f64, f64)) -> Goal
     }
 }
 
-/// Candidates in order: the best cell, then — after suppressing the cells within `suppress_radius_m` of each
-/// found one — the next best while its score exceeds `threshold`, up to `max_candidates`.
+/// Candidates in order: the best cell with vision-language codes, then — after suppressing the cells within
+/// `suppress_radius_m` of each found one — the next best while its score exceeds `threshold`, up to
+/// `max_candidates`. Only observed cells count, whatever their score: cosine scores may all be negative (the
+/// best of them is still the answer), and an unobserved cell's 0 is no score at all.
 pub fn candidates(
     map: &LatentMap,
     scores: &[f32],
@@ -211,7 +213,22 @@ pub fn candidates(
     from_m: (f64, f64),
 ) -> Vec<Goal> {
     let s = map.grid.size_cells;
-    let mut remaining = scores.to_vec();
+    let observed = |cell: usize| {
+        map.vl
+            .as_ref()
+            .is_some_and(|v| v.count.get(cell).is_some_and(|n| *n > 0))
+    };
+    let mut remaining: Vec<f32> = scores
+        .iter()
+        .enumerate()
+        .map(|(cell, v)| {
+            if observed(cell) {
+                *v
+            } else {
+                f32::NEG_INFINITY
+            }
+        })
+        .collect();
     let mut out = Vec::new();
     while out.len() < cfg.max_candidates.max(1) {
         let Some((best, &score)) = remaining
@@ -221,7 +238,7 @@ pub fn candidates(
         else {
             break;
         };
-        if score <= 0.0 || (!out.is_empty() && score <= cfg.threshold) {
+        if score == f32::NEG_INFINITY || (!out.is_empty() && score <= cfg.threshold) {
             break;
         }
         out.push(goal_at(map, best, score, from_m));
@@ -230,7 +247,7 @@ pub fn candidates(
         for (cell, v) in remaining.iter_mut().enumerate() {
             let (dr, dq) = ((cell / s) as f64 - br as f64, (cell % s) as f64 - bq as f64);
             if (dr * dr + dq * dq).sqrt() <= radius_cells {
-                *v = 0.0;
+                *v = f32::NEG_INFINITY;
             }
         }
     }

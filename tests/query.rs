@@ -95,6 +95,30 @@ fn candidates_suppress_a_radius_and_stop_at_the_threshold() {
     assert_eq!(c[0].position_m, (-1.375, -1.375));
 }
 
+/// Cosine scores may all be negative: the best observed cell is still the answer, unobserved cells (score 0)
+/// never are, and suppressed cells do not come back as 0.
+#[test]
+fn candidates_take_negative_cosines_and_skip_unobserved_cells() {
+    let s = 16;
+    let mut count = vec![1; s * s];
+    count[5 * s + 5] = 0; // unobserved: its 0 must not win over negative scores
+    let map = tiny_vl_map(vec![0.0; s * s], count, 1, s);
+    let mut scores = vec![-0.5f32; s * s];
+    scores[5 * s + 5] = 0.0;
+    scores[2 * s + 2] = -0.1; // best observed
+    scores[12 * s + 12] = -0.2; // second, far away
+    let cfg = QueryConfig {
+        suppress_radius_m: 1.0,
+        threshold: f32::NEG_INFINITY,
+        max_candidates: 2,
+        ..QueryConfig::default()
+    };
+    let c = candidates(&map, &scores, &cfg, (0.0, 0.0));
+    let cells: Vec<_> = c.iter().map(|g| g.cell).collect();
+    assert_eq!(cells, vec![(2, 2), (12, 12)]);
+    assert!((c[0].score + 0.1).abs() < 1e-6);
+}
+
 /// Four frames from the origin facing yaw 0°, 90°, 180°, 270°, each showing one photograph on a wall 3 m away.
 fn synthetic_frames(shared: &std::path::Path) -> Vec<(RgbdFrame, Pose, PathBuf)> {
     let names = ["coffee.png", "chelsea.png", "astronaut.png", "rocket.jpg"];
