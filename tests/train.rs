@@ -235,22 +235,27 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
     }
 }
 
-/// The v3 recipe on a tiny apartment: heads on the frozen EfficientNet-Lite0 (scripts/fetch-efficientnet.sh)
-/// learn (the loss falls), the feature statistics become the heads' standardisation and are not trained, and the
-/// saved heads load into a tower with identical outputs.
-#[test]
-fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
+/// The backbone tests' fixture: the tiny asset folder (kept alive by the guard), EfficientNet-Lite0, a v3 config
+/// with 32-d embeddings (fine-tuned from `tuned_from` if given) and the samples of one training walk.
+fn backbone_fixture(
+    tuned_from: Option<usize>,
+) -> (
+    tempfile::TempDir,
+    std::sync::Arc<lernr::models::efficientnet_lite::EfficientNetLite>,
+    HouseholdVlConfig,
+    Vec<lernr::train::household::Sample>,
+    Vec<lernr::train::household::Sample>,
+) {
     use lernr::models::efficientnet_lite::{EfficientNetLite, DEFAULT_EFFICIENTNET_DIR};
-    use lernr::models::household_vl::BACKBONE_NORM_TENSORS;
-    use lernr::train::household::train_heads;
     let (dir, library) = tiny_library();
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let net =
         std::sync::Arc::new(EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap());
-    let model = HouseholdVlConfig {
+    let mut model = HouseholdVlConfig {
         embed_dim: 32,
         ..HouseholdVlConfig::efficientnet_lite0(16, None)
     };
+    model.backbone.as_mut().unwrap().tuned_from_block = tuned_from;
     let data = DataConfig {
         split: Split::Train,
         first_seed: 1,
@@ -260,6 +265,17 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
         views_per_object: 1,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
+    (dir, net, model, frames, crops)
+}
+
+/// The v3 recipe on a tiny apartment: heads on the frozen EfficientNet-Lite0 (scripts/fetch-efficientnet.sh)
+/// learn (the loss falls), the feature statistics become the heads' standardisation and are not trained, and the
+/// saved heads load into a tower with identical outputs.
+#[test]
+fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
+    use lernr::models::household_vl::BACKBONE_NORM_TENSORS;
+    use lernr::train::household::train_heads;
+    let (dir, net, model, frames, crops) = backbone_fixture(None);
     assert!(!crops.is_empty());
     let device = Device::Cpu;
     let labels = random_unit_labels(32, &device);
@@ -336,27 +352,9 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
 /// outputs differ. A top that would change the tap block's features is refused.
 #[test]
 fn fine_tuning_the_backbone_top_trains_and_round_trips() {
-    use lernr::models::efficientnet_lite::{EfficientNetLite, DEFAULT_EFFICIENTNET_DIR};
     use lernr::models::household_vl::{apply_tuned_top, TUNED_BACKBONE_PREFIX};
     use lernr::train::household::{train_heads, TUNED_FRAME_BATCH};
-    let (dir, library) = tiny_library();
-    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let net =
-        std::sync::Arc::new(EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap());
-    let mut model = HouseholdVlConfig {
-        embed_dim: 32,
-        ..HouseholdVlConfig::efficientnet_lite0(16, None)
-    };
-    model.backbone.as_mut().unwrap().tuned_from_block = Some(15);
-    let data = DataConfig {
-        split: Split::Train,
-        first_seed: 1,
-        scenes: 1,
-        frames_per_scene: 40,
-        frame_stride: 4,
-        views_per_object: 1,
-    };
-    let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
+    let (dir, net, model, frames, crops) = backbone_fixture(Some(15));
     let device = Device::Cpu;
     let labels = random_unit_labels(32, &device);
     let cfg = TrainConfig {

@@ -967,13 +967,12 @@ fn train_heads_tuned(
         let mut fs = net.features(rgb, size, size, &[tap_block, from - 1], false, 1);
         let (top_in, _, th, tw) = fs.taps.remove(1);
         let (tap, ..) = fs.taps.remove(0);
-        let (head, hh, hw) = net.head_from(&top_in, th, tw, from, 1);
-        (tap, top_in, head, hh, hw)
+        let (head, ..) = net.head_from(&top_in, th, tw, from, 1);
+        (tap, top_in, head)
     };
-    let head_dims = {
-        let (_, _, _, hh, hw) = maps(&vec![0.5; 3 * size * size]);
-        (hh, hw)
-    };
+    // The top keeps block `from − 1`'s resolution (stride-1 blocks); "same" padding rounds each stride up.
+    let head_side = size.div_ceil(net.config.stride_after(from - 1));
+    let head_dims = (head_side, head_side);
     let cells = head_dims.0 * head_dims.1;
     let cell = |p: usize| patch_cell(p, grid, head_dims.0, head_dims.1);
     let frame_rows: Vec<(TunedFrame, Moments)> = frames
@@ -981,7 +980,7 @@ fn train_heads_tuned(
         .enumerate()
         .flat_map_iter(|(i, s)| copies(s, i, HEAD_COPIES.0))
         .map(|(rgb, patch_labels)| {
-            let (tap, top_in, head, ..) = maps(&rgb);
+            let (tap, top_in, head) = maps(&rgb);
             let mut m = Moments::new(f);
             let labels: Vec<(usize, u32)> = patch_labels
                 .iter()
@@ -1005,7 +1004,7 @@ fn train_heads_tuned(
     let crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)> =
         crop_copies(crops, frames.len(), cfg.seed, size, grid)
             .map(|(rgb, c)| {
-                let (tap, top_in, head, ..) = maps(&rgb);
+                let (tap, top_in, head) = maps(&rgb);
                 let tap_mean = pooled_mean(&tap, tc);
                 let mut m = Moments::new(f);
                 m.add(&[&tap_mean, &pooled_mean(&head, hc)]);
