@@ -2256,9 +2256,10 @@ fn run_clip(cmd: ClipCommand) -> Result<()> {
 }
 
 /// Training allocates and frees many large tensors per step: keep freed memory in the heap instead of returning
-/// every block over glibc's mmap threshold to the kernel, whose page faults on reuse cost a third of a
-/// fine-tuning step (1.3 → 0.8 s per step with `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_` set; this
-/// call cut a short run's system time from 38 s to 25 s on a loaded machine). Elsewhere a no-op.
+/// it to the kernel, whose page faults on reuse cost a third of a fine-tuning step. Blocks over glibc's mmap
+/// threshold were unmapped at every free (from block 14: 1.3 → 0.8 s per step with `MALLOC_MMAP_THRESHOLD_` set),
+/// and the heap's top was trimmed whenever a step freed more than the trim threshold (from block 12 a step frees
+/// 1.7 GB: with a 1 GiB threshold 125,000 page faults per CPU-second, with trimming off 1,700). Elsewhere a no-op.
 #[cfg(feature = "train")]
 fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
@@ -2266,6 +2267,8 @@ fn keep_freed_memory() {
     unsafe {
         // 32 MiB: glibc's largest mmap threshold (a step's tensors are up to 12 MB).
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        // Never trim (-1): a fine-tuning step from block 12 frees 1.7 GB at its end, and regrowing the heap
+        // page by page cost a third of the step; any finite threshold only moves that to bigger steps.
+        libc::mallopt(libc::M_TRIM_THRESHOLD, -1);
     }
 }
