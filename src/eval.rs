@@ -682,7 +682,13 @@ impl EvalReport {
             self.vl_mode,
             self.score
         );
-        let _ = writeln!(out, "Negatives: {}\n", self.negatives.join(", "));
+        let unused = if self.score == ScoreMode::Cosine {
+            " (unused by the cosine score, which compares cells with the query alone: the two map rows are the \
+             same query; `--score joint` or `pairwise` uses them)"
+        } else {
+            ""
+        };
+        let _ = writeln!(out, "Negatives: {}{unused}\n", self.negatives.join(", "));
         let queries: Vec<&Episode> = self
             .scenes
             .iter()
@@ -980,24 +986,33 @@ pub fn check_previews(
         let [centre_share, centre_box_share] = share_at(&world);
         // The best any view at that spot could do (36 true headings × the searched pitches): what the search
         // could have found.
-        let best = (0..36)
+        // With the heading and pitch of the best centre-region view (logged below).
+        let (best, best_box_view) = (0..36)
             .flat_map(|k| BEST_VIEW_PITCHES_DEG.map(|pitch| (k, pitch)))
             .map(|(k, pitch_deg)| {
                 let yaw = k as f64 * std::f64::consts::TAU / 36.0;
-                share_at(&crate::preview::look_pose(
+                let shares = share_at(&crate::preview::look_pose(
                     world[(0, 3)],
                     world[(1, 3)],
                     world[(2, 3)],
                     yaw,
                     f64::to_radians(pitch_deg),
-                ))
+                ));
+                (shares, (yaw.to_degrees(), pitch_deg))
             })
-            .fold([0.0f64; 2], |a, b| [a[0].max(b[0]), a[1].max(b[1])]);
+            .fold(([0.0f64; 2], (0.0, 0.0)), |(a, view), (b, b_view)| {
+                let view = if b[1] > a[1] { b_view } else { view };
+                ([a[0].max(b[0]), a[1].max(b[1])], view)
+            });
         let yaw_world = crate::geometry::pose::yaw_of(&world);
         tracing::debug!(
-            "preview {} {}: end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}",
+            "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}",
             scene.seed,
             phrase,
+            yaw_world.to_degrees(),
+            leg.heading.pitch_rad.to_degrees(),
+            best_box_view.0,
+            best_box_view.1,
             (world[(0, 3)], world[(2, 3)]),
             to_world(leg.object.centre_m),
             leg.object.cells.len(),
@@ -1008,7 +1023,7 @@ pub fn check_previews(
                 .objects
                 .iter()
                 .filter(|o| o.class == e.class)
-                .map(|o| (o.center, o.elevation_m + o.size_m[1]))
+                .map(|o| (o.center, o.elevation_m, o.elevation_m + o.size_m[1], o.size_m))
                 .collect::<Vec<_>>()
         );
         out.push(PreviewCheck {
