@@ -30,6 +30,17 @@ fn max_abs_diff(p: Tensor, q: Tensor) -> f32 {
 }
 
 /// Random unit-norm label embeddings `[labels, dim]` (stand-ins for MiniLM's).
+/// Every variable of `vm`, by name, as values.
+fn variables(vm: &candle_nn::VarMap) -> Vec<(String, Vec<f32>)> {
+    let data = vm.data().lock().unwrap();
+    let mut all: Vec<(String, Vec<f32>)> = data
+        .iter()
+        .map(|(k, v)| (k.clone(), v.flatten_all().unwrap().to_vec1().unwrap()))
+        .collect();
+    all.sort_by(|a, b| a.0.cmp(&b.0));
+    all
+}
+
 fn random_unit_labels(dim: usize, device: &Device) -> Tensor {
     let labels = Tensor::randn(0f32, 1.0, (label_vocabulary().len(), dim), device).unwrap();
     let norms = labels
@@ -269,8 +280,8 @@ fn backbone_fixture(
 }
 
 /// The v3 recipe on a tiny apartment: heads on the frozen EfficientNet-Lite0 (scripts/fetch-efficientnet.sh)
-/// learn (the loss falls), the feature statistics become the heads' standardisation and are not trained, and the
-/// saved heads load into a tower with identical outputs.
+/// learn (the loss falls), a second run with the seed trains the same heads, the feature statistics become the
+/// heads' standardisation and are not trained, and the saved heads load into a tower with identical outputs.
 #[test]
 fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
     use lernr::models::household_vl::BACKBONE_NORM_TENSORS;
@@ -303,6 +314,23 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
     )
     .unwrap();
     let (patches, crop_copies) = *counted.lock().unwrap();
+    // Seeded through and through (the dropout masks too): the same seed trains the same heads.
+    let (again, _) = train_heads(
+        &frames,
+        &crops,
+        &labels,
+        &model,
+        &cfg,
+        net.clone(),
+        &|_, _| {},
+        &|_, _, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(
+        variables(&vm),
+        variables(&again),
+        "two runs with one seed trained different heads"
+    );
     let labelled: usize = frames
         .iter()
         .map(|f| f.patch_labels.iter().flatten().count())
@@ -347,7 +375,7 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
 }
 
 /// Fine-tuning the backbone's top with the heads (`tuned_from_block`): the loss falls, the top's weights move
-/// away from the pretrained ones, and the saved file — heads plus top, swapped into the pretrained network by
+/// away from the pretrained ones, a second run with the seed trains the same weights, and the saved file — heads plus top, swapped into the pretrained network by
 /// `apply_tuned_top` as `HouseholdVl::load` does — reproduces the trained tower exactly; without the swap the
 /// outputs differ. A top that would change the tap block's features is refused.
 #[test]
@@ -379,6 +407,22 @@ fn fine_tuning_the_backbone_top_trains_and_round_trips() {
         &|_, _, _, l| losses.lock().unwrap().push(l),
     )
     .unwrap();
+    let (again, _) = train_heads(
+        &frames,
+        &crops,
+        &labels,
+        &model,
+        &cfg,
+        net.clone(),
+        &|_, _| {},
+        &|_, _, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(
+        variables(&vm),
+        variables(&again),
+        "two runs with one seed fine-tuned different weights"
+    );
     let losses = losses.into_inner().unwrap();
     // An epoch is one pass over the frame copies (two per frame).
     assert_eq!(

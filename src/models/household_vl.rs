@@ -242,11 +242,11 @@ impl BackboneHeads {
         layers: &[Linear],
         norm: &(Tensor, Tensor),
         x: &Tensor,
-        dropout: f32,
+        dropout: Option<&mut SeededDropout>,
     ) -> candle_core::Result<Tensor> {
         let mut x = x.broadcast_sub(&norm.0)?.broadcast_mul(&norm.1)?;
-        if dropout > 0.0 {
-            x = candle_nn::ops::dropout(&x, dropout)?;
+        if let Some(dropout) = dropout {
+            x = dropout.apply(&x)?;
         }
         for (i, layer) in layers.iter().enumerate() {
             if i > 0 {
@@ -258,14 +258,53 @@ impl BackboneHeads {
     }
 
     /// Patch embeddings `[N, embed]` of per-patch backbone features `[N, F]`, not normalised; `dropout` on the
-    /// standardised input (training; 0 at inference).
-    pub fn dense_t(&self, features: &Tensor, dropout: f32) -> candle_core::Result<Tensor> {
+    /// standardised input (training; `None` at inference).
+    pub fn dense_t(
+        &self,
+        features: &Tensor,
+        dropout: Option<&mut SeededDropout>,
+    ) -> candle_core::Result<Tensor> {
         Self::run(&self.dense, &self.dense_norm, features, dropout)
     }
 
     /// Global embeddings `[B, embed]` of the patch-mean backbone features `[B, F]`, not normalised.
-    pub fn global_t(&self, pooled: &Tensor, dropout: f32) -> candle_core::Result<Tensor> {
+    pub fn global_t(
+        &self,
+        pooled: &Tensor,
+        dropout: Option<&mut SeededDropout>,
+    ) -> candle_core::Result<Tensor> {
         Self::run(&self.global, &self.global_norm, pooled, dropout)
+    }
+}
+
+/// Inverted dropout whose masks come from a seeded generator, so that a seeded training run repeats exactly:
+/// candle's random tensors cannot be seeded on the CPU (`Device::set_seed` fails there), and with
+/// `candle_nn::ops::dropout` two runs of the same recipe trained different weights.
+pub struct SeededDropout {
+    /// Probability of zeroing an element, in [0, 1); kept elements are scaled by `1 / (1 − p)`.
+    p: f32,
+    rng: crate::sim::rng::SimRng,
+}
+
+impl SeededDropout {
+    /// Dropout with probability `p` (in [0, 1)) drawing its masks from `rng`.
+    pub fn new(p: f32, rng: crate::sim::rng::SimRng) -> candle_core::Result<Self> {
+        if !(0.0..1.0).contains(&p) {
+            candle_core::bail!("dropout probability has to be in [0, 1), got {p}");
+        }
+        Ok(Self { p, rng })
+    }
+
+    /// `x` with each element zeroed with probability `p`, the others scaled by `1 / (1 − p)`.
+    pub fn apply(&mut self, x: &Tensor) -> candle_core::Result<Tensor> {
+        if self.p == 0.0 {
+            return Ok(x.clone());
+        }
+        let (p, scale) = (self.p as f64, 1.0 / (1.0 - self.p));
+        let mask: Vec<f32> = (0..x.elem_count())
+            .map(|_| if self.rng.unit() >= p { scale } else { 0.0 })
+            .collect();
+        x * Tensor::from_vec(mask, x.shape(), x.device())?
     }
 }
 
@@ -498,7 +537,8 @@ impl HouseholdImageTower {
 
     /// `(patches [B, embed, grid, grid], global [B, embed])`, not normalised, of RGB `[B, 3, S, S]` in [0, 1]:
     /// either tower (the scratch CNN normalises with the configured statistics; a backbone tower runs its
-    /// frozen backbone, then the heads).
+    /// frozen backbone, then the heads). `train`: batch statistics in the scratch CNN's batch norms; a backbone
+    /// tower's heads run without dropout either way (their trainer applies its own, seeded).
     pub fn forward_rgb_t(
         &self,
         rgb: &Tensor,
@@ -524,13 +564,12 @@ impl HouseholdImageTower {
         let dev = rgb.device();
         let patch_in = Tensor::from_vec(per.concat(), (b * g2, f), dev)?;
         let pooled = Tensor::from_vec(pooled, (b, f), dev)?;
-        let dropout = if train { 0.2 } else { 0.0 };
-        let patches = heads.dense_t(&patch_in, dropout)?;
+        let patches = heads.dense_t(&patch_in, None)?;
         let g = (g2 as f64).sqrt().round() as usize;
         let patches = patches
             .reshape((b, g, g, self.config.embed_dim))?
             .permute((0, 3, 1, 2))?;
-        Ok((patches, heads.global_t(&pooled, dropout)?))
+        Ok((patches, heads.global_t(&pooled, None)?))
     }
 
     /// Normalises `[B, 3, S, S]` RGB in [0, 1] with the configured mean and std.
@@ -1158,6 +1197,39 @@ impl VisionLanguage for HouseholdVl {
 mod tests {
     use super::*;
     use candle_core::{DType, Device};
+
+    #[test]
+    fn seeded_dropout_repeats_with_its_seed_and_keeps_the_mean() {
+        use crate::sim::rng::SimRng;
+        let x = Tensor::ones((100, 100), DType::F32, &Device::Cpu).unwrap();
+        let run = |seed: u64| -> Vec<f32> {
+            let mut d = SeededDropout::new(0.2, SimRng::new(seed, 19)).unwrap();
+            d.apply(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let (a, b, c) = (run(1), run(1), run(2));
+        assert_eq!(a, b, "same seed, same mask");
+        assert_ne!(a, c, "another seed, another mask");
+        // Kept elements scaled by 1 / (1 − 0.2) = 1.25, about a fifth zeroed.
+        assert!(a.iter().all(|&v| v == 0.0 || v == 1.25));
+        let dropped = a.iter().filter(|&&v| v == 0.0).count() as f64 / a.len() as f64;
+        assert!((dropped - 0.2).abs() < 0.02, "dropped {dropped}");
+        let mut none = SeededDropout::new(0.0, SimRng::new(1, 19)).unwrap();
+        assert_eq!(
+            none.apply(&x)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap(),
+            1e4
+        );
+        assert!(SeededDropout::new(1.0, SimRng::new(1, 19)).is_err());
+    }
 
     #[test]
     fn shapes_follow_the_config() {

@@ -14,7 +14,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 
 use crate::error::{Error, Result};
 use crate::imageops::resize_bilinear;
-use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
+use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig, SeededDropout};
 use crate::models::minilm::MiniLmTextTower;
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
@@ -564,6 +564,8 @@ pub const HEAD_PATCH_BATCH: usize = 1024;
 pub const HEAD_CROP_BATCH: usize = 128;
 /// Dropout on the heads' standardised input while training.
 pub const HEAD_DROPOUT: f32 = 0.2;
+/// [`SimRng`] stream of the heads' dropout masks.
+const HEAD_DROPOUT_STREAM: u64 = 19;
 
 /// Running per-feature sums of rows, for the heads' standardisation.
 #[derive(Debug, Clone)]
@@ -729,6 +731,7 @@ pub fn train_heads(
     let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
     let (by_class, present) = crops_by_class(&crop_y);
     let mut rng = SimRng::new(cfg.seed, 7);
+    let mut dropout = SeededDropout::new(HEAD_DROPOUT, SimRng::new(cfg.seed, HEAD_DROPOUT_STREAM))?;
     let steps_per_epoch = patch_y.len().div_ceil(HEAD_PATCH_BATCH);
     let total = cfg.epochs * steps_per_epoch;
     let mut step = 0;
@@ -746,7 +749,7 @@ pub fn train_heads(
                 .collect();
             let ys: Vec<u32> = chunk.iter().map(|&i| patch_y[i]).collect();
             let x = Tensor::from_vec(xs, (chunk.len(), f), &device)?;
-            let mut loss = patch_loss(heads, &x, ys, &label_weight, labels)?;
+            let mut loss = patch_loss(heads, &x, ys, &label_weight, labels, &mut dropout)?;
             if !present.is_empty() {
                 let picks = draw_crops(&mut rng, &by_class, &present, HEAD_CROP_BATCH);
                 let xs: Vec<f32> = picks
@@ -755,7 +758,7 @@ pub fn train_heads(
                     .collect();
                 let ys: Vec<u32> = picks.iter().map(|&i| crop_y[i]).collect();
                 let x = Tensor::from_vec(xs, (picks.len(), f), &device)?;
-                loss = (loss + crop_loss(heads, &x, ys, &classes)?)?;
+                loss = (loss + crop_loss(heads, &x, ys, &classes, &mut dropout)?)?;
             }
             opt.backward_step(&loss)?;
             progress(epoch, step, total, loss.to_scalar::<f32>()?);
@@ -820,13 +823,14 @@ fn patch_loss(
     targets: Vec<u32>,
     label_weight: &[f32],
     labels: &Tensor,
+    dropout: &mut SeededDropout,
 ) -> candle_core::Result<Tensor> {
     let (n, device) = (targets.len(), x.device());
     let w: Vec<f32> = targets.iter().map(|&l| label_weight[l as usize]).collect();
     let w = Tensor::from_vec(w, n, device)?;
     let y = Tensor::from_vec(targets, (n, 1), device)?;
     let log_p = candle_nn::ops::log_softmax(
-        &cos_logits(&heads.dense_t(x, HEAD_DROPOUT)?, labels)?,
+        &cos_logits(&heads.dense_t(x, Some(dropout))?, labels)?,
         D::Minus1,
     )?;
     let nll = log_p.gather(&y, 1)?.squeeze(1)?.neg()?;
@@ -839,9 +843,13 @@ fn crop_loss(
     x: &Tensor,
     targets: Vec<u32>,
     classes: &Tensor,
+    dropout: &mut SeededDropout,
 ) -> candle_core::Result<Tensor> {
     let y = Tensor::from_vec(targets, x.dim(0)?, x.device())?;
-    candle_nn::loss::cross_entropy(&cos_logits(&heads.global_t(x, HEAD_DROPOUT)?, classes)?, &y)
+    candle_nn::loss::cross_entropy(
+        &cos_logits(&heads.global_t(x, Some(dropout))?, classes)?,
+        &y,
+    )
 }
 
 /// Sets the heads' feature statistics (`stats`: dense, global) in `vm` and returns the other variables, in
@@ -1075,6 +1083,7 @@ fn train_heads_tuned(
     let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
     let (by_class, present) = crops_by_class(&crop_y);
     let mut rng = SimRng::new(cfg.seed, 7);
+    let mut dropout = SeededDropout::new(HEAD_DROPOUT, SimRng::new(cfg.seed, HEAD_DROPOUT_STREAM))?;
     let steps_per_epoch = frame_rows.len().div_ceil(TUNED_FRAME_BATCH);
     let total = cfg.epochs * steps_per_epoch;
     let (hh, hw) = head_dims;
@@ -1117,7 +1126,7 @@ fn train_heads_tuned(
                     ],
                     1,
                 )?;
-                loss = patch_loss(heads, &x, ys, &label_weight, labels)?;
+                loss = patch_loss(heads, &x, ys, &label_weight, labels, &mut dropout)?;
             }
             if nc > 0 {
                 let tap_means: Vec<f32> = picks
@@ -1133,7 +1142,7 @@ fn train_heads_tuned(
                     1,
                 )?;
                 let ys = picks.iter().map(|&i| crop_y[i]).collect();
-                loss = (loss + crop_loss(heads, &x, ys, &classes)?)?;
+                loss = (loss + crop_loss(heads, &x, ys, &classes, &mut dropout)?)?;
             }
             let grads = loss.backward()?;
             opt.step(&grads)?;
