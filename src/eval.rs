@@ -985,8 +985,7 @@ pub fn check_previews(
         };
         let [centre_share, centre_box_share] = share_at(&world);
         // The best any view at that spot could do (36 true headings × the searched pitches): what the search
-        // could have found.
-        // With the heading and pitch of the best centre-region view (logged below).
+        // could have found; with the heading and pitch of the best centre-region view, for the debug log.
         let (best, best_box_view) = (0..36)
             .flat_map(|k| BEST_VIEW_PITCHES_DEG.map(|pitch| (k, pitch)))
             .map(|(k, pitch_deg)| {
