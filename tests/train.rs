@@ -30,15 +30,35 @@ fn max_abs_diff(p: Tensor, q: Tensor) -> f32 {
 }
 
 /// Random unit-norm label embeddings `[labels, dim]` (stand-ins for MiniLM's).
-/// Every variable of `vm`, by name, as values.
-fn variables(vm: &candle_nn::VarMap) -> Vec<(String, Vec<f32>)> {
-    let data = vm.data().lock().unwrap();
-    let mut all: Vec<(String, Vec<f32>)> = data
-        .iter()
-        .map(|(k, v)| (k.clone(), v.flatten_all().unwrap().to_vec1().unwrap()))
-        .collect();
-    all.sort_by(|a, b| a.0.cmp(&b.0));
-    all
+/// Trains the heads again with `cfg` and asserts the same weights as `trained` (seeded through and through,
+/// the dropout masks too).
+fn assert_retrains_the_same(
+    trained: &candle_nn::VarMap,
+    (frames, crops, labels): (
+        &[lernr::train::household::Sample],
+        &[lernr::train::household::Sample],
+        &Tensor,
+    ),
+    model: &HouseholdVlConfig,
+    cfg: &TrainConfig,
+    net: std::sync::Arc<lernr::models::efficientnet_lite::EfficientNetLite>,
+) {
+    use lernr::train::household::{train_heads, variable_values};
+    let (again, _) = train_heads(
+        frames,
+        crops,
+        labels,
+        model,
+        cfg,
+        net,
+        &|_, _| {},
+        &|_, _, _, _| {},
+    )
+    .unwrap();
+    assert!(
+        variable_values(trained).unwrap() == variable_values(&again).unwrap(),
+        "two runs with one seed trained different weights"
+    );
 }
 
 fn random_unit_labels(dim: usize, device: &Device) -> Tensor {
@@ -314,23 +334,7 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
     )
     .unwrap();
     let (patches, crop_copies) = *counted.lock().unwrap();
-    // Seeded through and through (the dropout masks too): the same seed trains the same heads.
-    let (again, _) = train_heads(
-        &frames,
-        &crops,
-        &labels,
-        &model,
-        &cfg,
-        net.clone(),
-        &|_, _| {},
-        &|_, _, _, _| {},
-    )
-    .unwrap();
-    assert_eq!(
-        variables(&vm),
-        variables(&again),
-        "two runs with one seed trained different heads"
-    );
+    assert_retrains_the_same(&vm, (&frames, &crops, &labels), &model, &cfg, net.clone());
     let labelled: usize = frames
         .iter()
         .map(|f| f.patch_labels.iter().flatten().count())
@@ -407,22 +411,7 @@ fn fine_tuning_the_backbone_top_trains_and_round_trips() {
         &|_, _, _, l| losses.lock().unwrap().push(l),
     )
     .unwrap();
-    let (again, _) = train_heads(
-        &frames,
-        &crops,
-        &labels,
-        &model,
-        &cfg,
-        net.clone(),
-        &|_, _| {},
-        &|_, _, _, _| {},
-    )
-    .unwrap();
-    assert_eq!(
-        variables(&vm),
-        variables(&again),
-        "two runs with one seed fine-tuned different weights"
-    );
+    assert_retrains_the_same(&vm, (&frames, &crops, &labels), &model, &cfg, net.clone());
     let losses = losses.into_inner().unwrap();
     // An epoch is one pass over the frame copies (two per frame).
     assert_eq!(

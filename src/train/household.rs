@@ -1243,6 +1243,21 @@ pub fn evaluate(
     })
 }
 
+/// Every variable of `vm` by name, in name order, as values: two trainings compare equal exactly when they
+/// trained the same weights.
+pub fn variable_values(vm: &VarMap) -> Result<Vec<(String, Vec<f32>)>> {
+    let data = vm
+        .data()
+        .lock()
+        .map_err(|_| Error::InvalidArgument("the variables' lock is poisoned".into()))?;
+    let mut all = data
+        .iter()
+        .map(|(k, v)| Ok((k.clone(), v.flatten_all()?.to_vec1()?)))
+        .collect::<Result<Vec<(String, Vec<f32>)>>>()?;
+    all.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(all)
+}
+
 /// Saves the trained tower's variables as safetensors.
 pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
     vm.save(path).map_err(|e| Error::Weights {
@@ -1269,13 +1284,7 @@ mod tests {
             )
             .unwrap();
             seeded_init(&vm, seed).unwrap();
-            let data = vm.data().lock().unwrap();
-            let mut all: Vec<(String, Vec<f32>)> = data
-                .iter()
-                .map(|(k, v)| (k.clone(), v.flatten_all().unwrap().to_vec1().unwrap()))
-                .collect();
-            all.sort_by(|a, b| a.0.cmp(&b.0));
-            all
+            variable_values(&vm).unwrap()
         };
         let (a, b, c) = (init(5), init(5), init(6));
         assert_eq!(a, b, "same seed, same weights");
