@@ -302,7 +302,7 @@ impl SeededDropout {
         }
         let (p, scale) = (self.p as f64, 1.0 / (1.0 - self.p));
         let mask: Vec<f32> = (0..x.elem_count())
-            .map(|_| if self.rng.unit() >= p { scale } else { 0.0 })
+            .map(|_| if self.rng.chance(p) { 0.0 } else { scale })
             .collect();
         x * Tensor::from_vec(mask, x.shape(), x.device())?
     }
