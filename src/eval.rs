@@ -754,7 +754,8 @@ impl EvalReport {
             let _ = writeln!(
                 out,
                 "\n## Path previews (successful queries of the six ObjectNav classes)\n\n\
-                 {} previews: paths clear of true obstacles {clean} ({:.0} %), ending within 1 m of the goal cell \
+                 {} previews: paths clear of true obstacles (no path cell's centre in a wall or under a piece of furniture's \
+                 mesh below robot height) {clean} ({:.0} %), ending within 1 m of the goal cell \
                  {near} ({:.0} %), final view sees the target (it covers ≥ 50 % of the \
                  image centre region, the central box of a quarter of each side) {sees} ({:.0} %), the best true view \
                  at the same spot would {could} ({:.0} %); {:.1} renders and {:.1} s per preview on average.\n",
@@ -827,19 +828,41 @@ fn breakdown_table<K: PartialEq>(
     }
 }
 
-/// Whether a world `(x, z)` lies inside an obstacle of the layout: a wall box reaching below `height_m` or
-/// the footprint of an object whose bottom is below it.
-pub fn inside_obstacle(layout: &Layout, xz: [f64; 2], height_m: f64) -> bool {
-    let walls = layout.walls.iter().any(|w| {
+/// What a world `(x, z)` lies inside of, if anything: a wall box reaching below `height_m`
+/// ([`Obstacle::Wall`]), or an object whose mesh stands over the point below that height
+/// ([`Obstacle::Object`]; [`crate::sim::raster::Instance::covers_floor_point`], the first such object in
+/// placement order). Objects missing from `world` count by their box footprint.
+pub fn obstacle_at(
+    layout: &Layout,
+    world: &crate::sim::raster::World,
+    xz: [f64; 2],
+    height_m: f64,
+) -> Option<Obstacle> {
+    let in_wall = layout.walls.iter().any(|w| {
         w.min[1] < height_m
             && (w.min[0]..=w.max[0]).contains(&xz[0])
             && (w.min[2]..=w.max[2]).contains(&xz[1])
     });
-    walls
-        || layout
-            .objects
-            .iter()
-            .any(|o| o.elevation_m < height_m && distance_to_rect(xz, &o.footprint()) == 0.0)
+    if in_wall {
+        return Some(Obstacle::Wall);
+    }
+    layout
+        .objects
+        .iter()
+        .filter(|o| o.elevation_m < height_m && distance_to_rect(xz, &o.footprint()) == 0.0)
+        .find(|o| {
+            world
+                .instance(o.instance_id)
+                .is_none_or(|i| i.covers_floor_point(xz[0], xz[1], height_m))
+        })
+        .map(|o| Obstacle::Object(o.class))
+}
+
+/// A ground-truth obstacle that a point lies inside of ([`obstacle_at`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Obstacle {
+    Wall,
+    Object(ObjectClass),
 }
 
 /// Pitches of the true views that bound what a heading and pitch search could find at a path's end, degrees.
@@ -851,7 +874,7 @@ pub struct PreviewCheck {
     pub seed: u64,
     pub class: ObjectClass,
     pub path_length_m: f64,
-    /// Path cells whose centre is inside a ground-truth obstacle.
+    /// Path cells whose centre is inside a ground-truth obstacle ([`obstacle_at`]: walls, furniture meshes).
     pub cells_in_obstacles: usize,
     /// Distance from the path's end to the goal cell, metres.
     pub end_to_goal_m: f64,
@@ -932,19 +955,22 @@ pub fn check_previews(
             let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
             (w[0], w[2])
         };
-        let cells_in_obstacles = leg
+        let in_obstacles: Vec<((f64, f64), Obstacle)> = leg
             .path
             .points_m
             .iter()
-            .filter(|&&p| {
+            .filter_map(|&p| {
                 let (x, z) = to_world(p);
-                inside_obstacle(
+                obstacle_at(
                     layout,
+                    &sim.world,
                     [x, z],
                     crate::map::NavConfig::default().robot_height_m,
                 )
+                .map(|o| ((x, z), o))
             })
-            .count();
+            .collect();
+        let cells_in_obstacles = in_obstacles.len();
         // The true view at the final pose.
         let final_map = leg.poses_map.last().copied().unwrap_or([0.0; 16]);
         let final_map = Pose::from_row_slice(&final_map);
@@ -1005,7 +1031,7 @@ pub fn check_previews(
             });
         let yaw_world = crate::geometry::pose::yaw_of(&world);
         tracing::debug!(
-            "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}",
+            "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}, path points in obstacles {:?}",
             scene.seed,
             phrase,
             yaw_world.to_degrees(),
@@ -1023,7 +1049,8 @@ pub fn check_previews(
                 .iter()
                 .filter(|o| o.class == e.class)
                 .map(|o| (o.center, o.elevation_m, o.elevation_m + o.size_m[1], o.size_m))
-                .collect::<Vec<_>>()
+                .collect::<Vec<_>>(),
+            in_obstacles
         );
         out.push(PreviewCheck {
             seed: scene.seed,

@@ -231,6 +231,42 @@ fn layouts_are_plausible_for_many_seeds() {
 /// A wall 3 m in front of the camera, seen straight on and at 30°: depth is planar and matches the pinhole
 /// model lernr's map builder uses.
 #[test]
+fn a_mesh_covers_the_floor_under_it_not_the_empty_corner_of_its_box() {
+    // An L of two boxes 0.8 m high: x 0..2, z 0..0.8 and x 0..0.8, z 0.8..2 (model frame), placed at
+    // (10, 0, 20) and turned a quarter about +y; the box of the L holds the empty square x, z 0.8..2.
+    let mut mesh = Mesh::default();
+    mesh.materials.push(Material::colour([0.5, 0.5, 0.5]));
+    mesh.push_box([0.0, 0.0, 0.0], [2.0, 0.8, 0.8], [1.0, 1.0], 0);
+    mesh.push_box([0.0, 0.0, 0.8], [0.8, 0.8, 2.0], [1.0, 1.0], 0);
+    let yaw = std::f64::consts::FRAC_PI_2;
+    let inst = Instance::new(7, std::sync::Arc::new(mesh), yaw, [10.0, 0.0, 20.0]);
+    // Model (x, z) to world: rotated by the yaw about +y (x' = cos·x + sin·z, z' = −sin·x + cos·z).
+    let at = |x: f64, z: f64| {
+        (
+            10.0 + yaw.cos() * x + yaw.sin() * z,
+            20.0 - yaw.sin() * x + yaw.cos() * z,
+        )
+    };
+    let covers = |x: f64, z: f64, below_m: f64| {
+        let (wx, wz) = at(x, z);
+        inst.covers_floor_point(wx, wz, below_m)
+    };
+    assert!(covers(1.5, 0.4, 1.5), "under the first arm");
+    assert!(covers(0.4, 1.5, 1.5), "under the second arm");
+    assert!(covers(0.4, 0.4, 1.5), "under the corner");
+    assert!(
+        !covers(1.5, 1.5, 1.5),
+        "the empty corner of the box is floor"
+    );
+    assert!(!covers(2.5, 0.4, 1.5), "outside");
+    assert!(!covers(1.5, 0.4, 0.0), "nothing of it is below the floor");
+    let world = World {
+        instances: vec![inst.clone()],
+    };
+    assert!(world.instance(7).is_some() && world.instance(8).is_none());
+}
+
+#[test]
 fn depth_matches_the_camera_model_on_a_known_wall() {
     let mut mesh = Mesh::default();
     mesh.materials.push(Material::colour([0.5, 0.5, 0.5]));

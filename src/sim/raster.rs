@@ -109,9 +109,53 @@ pub struct World {
     pub instances: Vec<Instance>,
 }
 
+impl Instance {
+    /// Whether the mesh stands over the floor point `(x, z)` (world, metres) below `below_m`: some triangle
+    /// with a vertex lower than `below_m` covers the point seen from above. This is the object's true
+    /// footprint at that height, tighter than its box (a corner sofa's box holds the empty floor inside its
+    /// L; a table's top covers the floor under it).
+    pub fn covers_floor_point(&self, x: f64, z: f64, below_m: f64) -> bool {
+        let (x, z) = (x as f32, z as f32);
+        if x < self.bounds_min[0]
+            || x > self.bounds_max[0]
+            || z < self.bounds_min[2]
+            || z > self.bounds_max[2]
+            || self.bounds_min[1] >= below_m as f32
+        {
+            return false;
+        }
+        let m = &self.world_from_model;
+        let world = |p: &[f32; 3]| {
+            [
+                m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
+                m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
+                m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
+            ]
+        };
+        self.mesh.triangles.iter().any(|t| {
+            let [a, b, c] = t.map(|i| world(&self.mesh.positions[i as usize]));
+            if a[1].min(b[1]).min(c[1]) >= below_m as f32 {
+                return false;
+            }
+            // Signed areas of the point against each edge in the (x, z) plane: inside when none differ in sign.
+            let side =
+                |p: [f32; 3], q: [f32; 3]| (q[0] - p[0]) * (z - p[2]) - (q[2] - p[2]) * (x - p[0]);
+            let (d0, d1, d2) = (side(a, b), side(b, c), side(c, a));
+            let area = (b[0] - a[0]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[0] - a[0]);
+            area.abs() > 1e-9
+                && !((d0 < 0.0 || d1 < 0.0 || d2 < 0.0) && (d0 > 0.0 || d1 > 0.0 || d2 > 0.0))
+        })
+    }
+}
+
 impl World {
     pub fn triangle_count(&self) -> usize {
         self.instances.iter().map(|i| i.mesh.triangles.len()).sum()
+    }
+
+    /// The instance with this id (furniture: [`crate::sim::layout::PlacedObject::instance_id`]).
+    pub fn instance(&self, id: u16) -> Option<&Instance> {
+        self.instances.iter().find(|i| i.id == id)
     }
 }
 
