@@ -1258,12 +1258,19 @@ pub fn variable_values(vm: &VarMap) -> Result<Vec<(String, Vec<f32>)>> {
     Ok(all)
 }
 
-/// Saves the trained tower's variables as safetensors.
+/// Saves the trained tower's variables as safetensors, atomically ([`crate::fsutil::write_atomic`]: a crash
+/// never leaves a half-written file, and the file gets the usual permissions, not a temporary file's 0600).
 pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
-    vm.save(path).map_err(|e| Error::Weights {
-        path: path.into(),
-        msg: format!("cannot save: {e}"),
-    })
+    let data = vm
+        .data()
+        .lock()
+        .map_err(|_| Error::InvalidArgument("the variables' lock is poisoned".into()))?;
+    let bytes = safetensors::serialize(data.iter().map(|(k, v)| (k, v.as_tensor())), None)
+        .map_err(|e| Error::Weights {
+            path: path.into(),
+            msg: format!("cannot serialise the weights: {e}"),
+        })?;
+    crate::fsutil::write_atomic(path, &bytes)
 }
 
 #[cfg(test)]
