@@ -228,12 +228,11 @@ fn layouts_are_plausible_for_many_seeds() {
     }
 }
 
-/// A wall 3 m in front of the camera, seen straight on and at 30°: depth is planar and matches the pinhole
-/// model lernr's map builder uses.
+/// An L of two boxes 0.8 m high: x 0..2, z 0..0.8 and x 0..0.8, z 0.8..2 (model frame), placed at (10, 0, 20) and
+/// turned a quarter about +y. The preview check's ground truth: its mesh covers both arms, not the empty square
+/// x, z 0.8..2 that its box holds.
 #[test]
 fn a_mesh_covers_the_floor_under_it_not_the_empty_corner_of_its_box() {
-    // An L of two boxes 0.8 m high: x 0..2, z 0..0.8 and x 0..0.8, z 0.8..2 (model frame), placed at
-    // (10, 0, 20) and turned a quarter about +y; the box of the L holds the empty square x, z 0.8..2.
     let mut mesh = Mesh::default();
     mesh.materials.push(Material::colour([0.5, 0.5, 0.5]));
     mesh.push_box([0.0, 0.0, 0.0], [2.0, 0.8, 0.8], [1.0, 1.0], 0);
@@ -266,6 +265,8 @@ fn a_mesh_covers_the_floor_under_it_not_the_empty_corner_of_its_box() {
     assert!(world.instance(7).is_some() && world.instance(8).is_none());
 }
 
+/// A wall 3 m in front of the camera, seen straight on and at 30°: depth is planar and matches the pinhole
+/// model lernr's map builder uses.
 #[test]
 fn depth_matches_the_camera_model_on_a_known_wall() {
     let mut mesh = Mesh::default();

@@ -101,15 +101,17 @@ impl Instance {
             triangle_shade,
         }
     }
-}
 
-/// Everything the camera can see.
-#[derive(Debug, Clone, Default)]
-pub struct World {
-    pub instances: Vec<Instance>,
-}
+    /// A model-frame point in the world frame.
+    fn world_point(&self, p: &[f32; 3]) -> [f32; 3] {
+        let m = &self.world_from_model;
+        [
+            m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
+            m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
+            m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
+        ]
+    }
 
-impl Instance {
     /// Whether the mesh stands over the floor point `(x, z)` (world, metres) below `below_m`: some triangle
     /// with a vertex lower than `below_m` covers the point seen from above. This is the object's true
     /// footprint at that height, tighter than its box (a corner sofa's box holds the empty floor inside its
@@ -124,16 +126,8 @@ impl Instance {
         {
             return false;
         }
-        let m = &self.world_from_model;
-        let world = |p: &[f32; 3]| {
-            [
-                m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
-                m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
-                m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
-            ]
-        };
         self.mesh.triangles.iter().any(|t| {
-            let [a, b, c] = t.map(|i| world(&self.mesh.positions[i as usize]));
+            let [a, b, c] = t.map(|i| self.world_point(&self.mesh.positions[i as usize]));
             if a[1].min(b[1]).min(c[1]) >= below_m as f32 {
                 return false;
             }
@@ -146,6 +140,12 @@ impl Instance {
                 && !((d0 < 0.0 || d1 < 0.0 || d2 < 0.0) && (d0 > 0.0 || d1 > 0.0 || d2 > 0.0))
         })
     }
+}
+
+/// Everything the camera can see.
+#[derive(Debug, Clone, Default)]
+pub struct World {
+    pub instances: Vec<Instance>,
 }
 
 impl World {
