@@ -169,6 +169,7 @@ fn data(split: Split, first_seed: u64, scenes: usize, frames: usize, views: usiz
         frames_per_scene: frames,
         frame_stride: 3,
         views_per_object: views,
+        recolour_prob: 0.0,
     }
 }
 

@@ -449,6 +449,11 @@ enum Command {
         /// sees objects at crop scale too.
         #[arg(long)]
         crop_patches: bool,
+        /// Probability that a piece of furniture of a training apartment is shown in other colours (a random hue
+        /// rotation, saturation and brightness, the same in all its frames), so that shape rather than colour
+        /// decides (0: the shipped recipe).
+        #[arg(long = "recolour", default_value_t = 0.0, value_parser = probability)]
+        recolour_prob: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
@@ -773,6 +778,7 @@ fn run(command: Command) -> Result<()> {
             weight_decay,
             background_swap,
             crop_patches,
+            recolour_prob,
             eval_scenes,
             eval_frames: eval_walk_frames,
             eval_seed,
@@ -839,14 +845,16 @@ fn run(command: Command) -> Result<()> {
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;
             let t0 = std::time::Instant::now();
-            let data = |split, first_seed, scenes, frames, views_per_object| DataConfig {
-                split,
-                first_seed,
-                scenes,
-                frames_per_scene: frames,
-                frame_stride: 3,
-                views_per_object,
-            };
+            let data =
+                |split, first_seed, scenes, frames, views_per_object, recolour_prob| DataConfig {
+                    split,
+                    first_seed,
+                    scenes,
+                    frames_per_scene: frames,
+                    frame_stride: 3,
+                    views_per_object,
+                    recolour_prob,
+                };
             let (eval_frames, eval_crops) = collect_samples(
                 &library,
                 &data(
@@ -855,6 +863,7 @@ fn run(command: Command) -> Result<()> {
                     eval_scenes,
                     eval_walk_frames,
                     eval_views,
+                    0.0,
                 ),
                 &model,
             )?;
@@ -877,7 +886,14 @@ fn run(command: Command) -> Result<()> {
             } else {
                 let (train_frames, train_crops) = collect_samples(
                     &library,
-                    &data(Split::Train, train_scene_seed(0, 0), scenes, frames, views),
+                    &data(
+                        Split::Train,
+                        train_scene_seed(0, 0),
+                        scenes,
+                        frames,
+                        views,
+                        recolour_prob,
+                    ),
                     &model,
                 )?;
                 let epoch_data = |epoch: usize| {
@@ -885,7 +901,7 @@ fn run(command: Command) -> Result<()> {
                     let first = train_scene_seed(epoch, 0);
                     let samples = collect_samples(
                         &library,
-                        &data(Split::Train, first, scenes, frames, views),
+                        &data(Split::Train, first, scenes, frames, views, recolour_prob),
                         &model,
                     )?;
                     eprintln!(

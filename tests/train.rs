@@ -92,6 +92,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         frames_per_scene: 80,
         frame_stride: 4,
         views_per_object: 0,
+        recolour_prob: 0.0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     assert_eq!(frames.len(), 20);
@@ -170,28 +171,87 @@ fn short_training_lowers_the_loss_and_round_trips() {
 }
 
 #[test]
-fn train_vl_rejects_a_background_swap_outside_0_1() {
-    for bad in ["1.5", "-0.1", "half"] {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
-            .args([
-                "train-vl",
-                "-o",
-                "unused.safetensors",
-                &format!("--background-swap={bad}"),
-            ])
-            .output()
-            .expect("run lernr");
-        assert!(
-            !out.status.success(),
-            "--background-swap {bad} was accepted"
-        );
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.contains("--background-swap")
-                && (err.contains("probability") || err.contains("number")),
-            "unclear error for {bad}: {err}"
-        );
+fn train_vl_rejects_probabilities_outside_0_1() {
+    for flag in ["--background-swap", "--recolour"] {
+        for bad in ["1.5", "-0.1", "half"] {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+                .args([
+                    "train-vl",
+                    "-o",
+                    "unused.safetensors",
+                    &format!("{flag}={bad}"),
+                ])
+                .output()
+                .expect("run lernr");
+            assert!(!out.status.success(), "{flag} {bad} was accepted");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                err.contains(flag) && (err.contains("probability") || err.contains("number")),
+                "unclear error for {flag} {bad}: {err}"
+            );
+        }
     }
+}
+
+#[test]
+fn recolouring_changes_the_furniture_colours_not_the_labels() {
+    let (_dir, library) = tiny_library();
+    let model = HouseholdVlConfig {
+        image_size: 64,
+        channels: vec![8, 16, 16, 16],
+        strides: vec![2, 2, 2, 1],
+        embed_dim: 32,
+        ..HouseholdVlConfig::default()
+    };
+    let data = |recolour_prob| DataConfig {
+        split: Split::Train,
+        first_seed: 1,
+        scenes: 1,
+        frames_per_scene: 24,
+        frame_stride: 4,
+        views_per_object: 1,
+        recolour_prob,
+    };
+    let (frames, crops) = collect_samples(&library, &data(0.0), &model).unwrap();
+    let (frames_r, crops_r) = collect_samples(&library, &data(1.0), &model).unwrap();
+    assert_eq!(frames.len(), frames_r.len());
+    assert_eq!(crops.len(), crops_r.len());
+    assert!(!crops.is_empty());
+    for (a, b) in frames.iter().zip(&frames_r) {
+        assert_eq!(a.patch_labels, b.patch_labels);
+    }
+    // Every crop's object is shown in other colours; the pixels change inside its mask.
+    let n = 64 * 64;
+    for (a, b) in crops.iter().zip(&crops_r) {
+        assert_eq!((a.class, &a.object_mask), (b.class, &b.object_mask));
+        let changed = (0..n)
+            .filter(|&i| a.object_mask[i])
+            .filter(|&i| (0..3).any(|c| (a.rgb[c * n + i] - b.rgb[c * n + i]).abs() > 1e-3))
+            .count();
+        assert!(changed > 0, "a {:?} crop kept its colours", a.class);
+    }
+    // Floors, walls and ceilings keep theirs: a patch labelled with a surface is at least half that surface,
+    // so at least half of its 8 × 8 pixels are unchanged.
+    let surfaces = lernr::sim::classes::ObjectClass::ALL.len() as u16;
+    let mut surface_patches = 0;
+    for (a, b) in frames.iter().zip(&frames_r) {
+        for (p, label) in a.patch_labels.iter().enumerate() {
+            if !label.is_some_and(|l| l >= surfaces) {
+                continue;
+            }
+            surface_patches += 1;
+            let (py, px) = (p / 8, p % 8);
+            let same = (0..64)
+                .map(|k| (py * 8 + k / 8) * 64 + px * 8 + k % 8)
+                .filter(|&i| (0..3).all(|c| a.rgb[c * n + i] == b.rgb[c * n + i]))
+                .count();
+            assert!(
+                same >= 32,
+                "a surface patch changed: {same} of 64 pixels kept"
+            );
+        }
+    }
+    assert!(surface_patches > 0);
 }
 
 #[test]
@@ -212,6 +272,7 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         frames_per_scene: 24,
         frame_stride: 4,
         views_per_object: 0,
+        recolour_prob: 0.0,
     };
     let (frames, crops) = collect_samples(&library, &data(0), &model).unwrap();
     let labels = Tensor::eye(label_vocabulary().len(), DType::F32, &Device::Cpu)
@@ -294,6 +355,7 @@ fn backbone_fixture(
         frames_per_scene: 40,
         frame_stride: 4,
         views_per_object: 1,
+        recolour_prob: 0.0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     (dir, net, model, frames, crops)

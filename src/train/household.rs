@@ -54,6 +54,10 @@ pub struct DataConfig {
     /// Extra object-centred views per object (camera on a free cell 0.8–3 m away, looking at it): balance the
     /// classes and show each model from many sides. 0 for evaluation data (walk frames only).
     pub views_per_object: usize,
+    /// Probability that a piece of furniture of a scene is shown in other colours in every frame of it
+    /// ([`furniture_recolouring`]): held-out models differ from the training ones in colour and texture more
+    /// than in shape. 0 for evaluation data.
+    pub recolour_prob: f64,
 }
 
 /// The square window `(x0, y0, side)` around `bbox` (a margin of 20 % of its longer side plus 4 px, clamped to
@@ -126,17 +130,19 @@ pub fn collect_samples(
             .map(|i| (sim.states[i], None))
             .collect();
         poses.extend(object_views(&sim, data.views_per_object, cfg.seed));
+        let recolouring = furniture_recolouring(&sim, data.recolour_prob, cfg.seed);
         type Rendered = (Vec<f32>, Vec<u16>, crate::sim::dataset::FrameLabels);
         let rendered: Vec<Rendered> = poses
             .par_iter()
             .map(|(state, _)| {
                 let pose = state.camera_to_world(sim.config.walk.camera_height_m);
-                let frame = render(
+                let mut frame = render(
                     &sim.world,
                     &pose,
                     &sim.config.intrinsics(),
                     sim.config.max_depth_m,
                 );
+                recolour(&mut frame, &recolouring);
                 let labels = frame_labels(&sim.layout, &frame, grid, [state.x, state.z]);
                 let rgb = crate::sim::scene::to_rgbd(&frame).rgb;
                 (rgb, frame.instance, labels)
@@ -227,6 +233,60 @@ pub fn object_views(
         }
     }
     out
+}
+
+/// A colour transform of linear RGB (row-major 3 × 3, applied as `M · rgb`).
+pub type ColourMatrix = [[f32; 3]; 3];
+
+/// `brightness · (P + saturation · (R(hue) − P))`: rotates hues by `hue_rad` about the grey axis (`R`, Rodrigues'
+/// formula about `(1, 1, 1)/√3`), scales the colour's distance from grey by `saturation`, then its brightness;
+/// `P` projects onto the grey axis, so greys stay grey (scaled by `brightness`).
+pub fn colour_matrix(hue_rad: f64, saturation: f64, brightness: f64) -> ColourMatrix {
+    let (s, c) = hue_rad.sin_cos();
+    let k = 1.0 / 3f64.sqrt();
+    // The cross-product matrix of the unit grey axis.
+    let cross = [[0.0, -k, k], [k, 0.0, -k], [-k, k, 0.0]];
+    std::array::from_fn(|r| {
+        std::array::from_fn(|q| {
+            let identity = if r == q { 1.0 } else { 0.0 };
+            let grey = 1.0 / 3.0;
+            let rotation = c * identity + s * cross[r][q] + (1.0 - c) * grey;
+            (brightness * (grey + saturation * (rotation - grey))) as f32
+        })
+    })
+}
+
+/// Draws, for every piece of furniture of `sim` (indexed by instance id), with probability `prob` a random
+/// [`colour_matrix`]: any hue rotation, saturation 0.3–1.3, brightness 0.75–1.2. Seeded by the scene's `seed`.
+pub fn furniture_recolouring(sim: &Simulation, prob: f64, seed: u64) -> Vec<Option<ColourMatrix>> {
+    let mut rng = SimRng::new(seed, RECOLOUR_STREAM);
+    let ids = sim.layout.objects.iter().map(|o| o.instance_id as usize);
+    let mut table = vec![None; ids.clone().max().map_or(0, |m| m + 1)];
+    for id in ids {
+        // Every object draws the same numbers whether or not it is recoloured: one object's chance does not
+        // shift the others' colours.
+        let recoloured = rng.chance(prob);
+        let m = colour_matrix(
+            rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+            rng.range(0.3, 1.3),
+            rng.range(0.75, 1.2),
+        );
+        table[id] = recoloured.then_some(m);
+    }
+    table
+}
+
+const RECOLOUR_STREAM: u64 = 29;
+
+/// Applies each pixel's instance's colour matrix from `table` (shading is a scalar factor of the material
+/// colour, so this equals rendering recoloured materials); other pixels stay as they are.
+pub fn recolour(frame: &mut crate::sim::raster::RenderedFrame, table: &[Option<ColourMatrix>]) {
+    for (rgb, id) in frame.rgb.iter_mut().zip(&frame.instance) {
+        if let Some(Some(m)) = table.get(*id as usize) {
+            let v = *rgb;
+            *rgb = std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2]);
+        }
+    }
 }
 
 /// L2-normalised MiniLM embeddings of the label prompts (`[labels, 384]`) — rows 0..20 are the object classes.
@@ -1276,6 +1336,51 @@ pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn apply(m: &ColourMatrix, v: [f32; 3]) -> [f32; 3] {
+        std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
+    }
+
+    fn assert_close(a: [f32; 3], b: [f32; 3]) {
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6),
+            "{a:?} vs {b:?}"
+        );
+    }
+
+    #[test]
+    fn colour_matrices_rotate_hues_about_the_grey_axis() {
+        let red = [1.0, 0.0, 0.0];
+        assert_close(
+            apply(&colour_matrix(0.0, 1.0, 1.0), [0.2, 0.5, 0.9]),
+            [0.2, 0.5, 0.9],
+        );
+        // A third of a turn about (1, 1, 1) takes red to green and green to blue.
+        let third = colour_matrix(2.0 * std::f64::consts::FRAC_PI_3, 1.0, 1.0);
+        assert_close(apply(&third, red), [0.0, 1.0, 0.0]);
+        assert_close(apply(&third, [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]);
+        // No saturation: the grey of the same mean, then scaled by the brightness; greys only scale.
+        let m = colour_matrix(1.0, 0.0, 0.9);
+        assert_close(apply(&m, red), [0.3, 0.3, 0.3]);
+        assert_close(apply(&colour_matrix(2.5, 0.7, 0.8), [0.5; 3]), [0.4; 3]);
+    }
+
+    #[test]
+    fn recolouring_changes_only_the_listed_instances() {
+        let mut frame = crate::sim::raster::RenderedFrame {
+            width: 3,
+            height: 1,
+            rgb: vec![[1.0, 0.0, 0.0]; 3],
+            depth_m: vec![1.0; 3],
+            instance: vec![0, 1, 2],
+        };
+        let third = colour_matrix(2.0 * std::f64::consts::FRAC_PI_3, 1.0, 1.0);
+        recolour(&mut frame, &[None, Some(third)]);
+        assert_close(frame.rgb[0], [1.0, 0.0, 0.0]);
+        assert_close(frame.rgb[1], [0.0, 1.0, 0.0]);
+        // Id 2 is past the table's end: unchanged.
+        assert_close(frame.rgb[2], [1.0, 0.0, 0.0]);
+    }
 
     #[test]
     fn seeded_init_is_reproducible_and_kaiming_scaled() {
