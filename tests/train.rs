@@ -22,6 +22,17 @@ fn tiny_library() -> (tempfile::TempDir, AssetLibrary) {
     (dir, library)
 }
 
+/// A four-layer tower on 64-px images (an 8 × 8 grid of 32-d patches): quick to run in tests.
+fn tiny_model() -> HouseholdVlConfig {
+    HouseholdVlConfig {
+        image_size: 64,
+        channels: vec![8, 16, 16, 16],
+        strides: vec![2, 2, 2, 1],
+        embed_dim: 32,
+        ..HouseholdVlConfig::default()
+    }
+}
+
 /// Largest absolute element-wise difference of two tensors.
 fn max_abs_diff(p: Tensor, q: Tensor) -> f32 {
     (p - q)
@@ -77,13 +88,9 @@ fn random_unit_labels(dim: usize, device: &Device) -> Tensor {
 fn short_training_lowers_the_loss_and_round_trips() {
     let (dir, library) = tiny_library();
     let model = HouseholdVlConfig {
-        image_size: 64,
-        channels: vec![8, 16, 16, 16],
-        strides: vec![2, 2, 2, 1],
-        embed_dim: 32,
         global_context: true,
         batch_norm: true,
-        ..HouseholdVlConfig::default()
+        ..tiny_model()
     };
     let data = DataConfig {
         split: Split::Train,
@@ -196,13 +203,7 @@ fn train_vl_rejects_probabilities_outside_0_1() {
 #[test]
 fn recolouring_changes_the_furniture_colours_not_the_labels() {
     let (_dir, library) = tiny_library();
-    let model = HouseholdVlConfig {
-        image_size: 64,
-        channels: vec![8, 16, 16, 16],
-        strides: vec![2, 2, 2, 1],
-        embed_dim: 32,
-        ..HouseholdVlConfig::default()
-    };
+    let model = tiny_model();
     let data = |recolour_prob| DataConfig {
         split: Split::Train,
         first_seed: 1,
