@@ -451,7 +451,7 @@ enum Command {
         crop_patches: bool,
         /// Probability that a piece of furniture of a training apartment is shown in other colours (a random hue
         /// rotation, saturation and brightness, the same in all its frames), so that shape rather than colour
-        /// decides (0: the shipped recipe).
+        /// decides (0: the shipped recipe; 0.5 measured no better, see the model card).
         #[arg(long = "recolour", default_value_t = 0.0, value_parser = probability)]
         recolour_prob: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).

@@ -7,7 +7,7 @@
 //! [`TrainConfig::crop_patches`] the crop's object patches also count in the patch loss). Augmentation: horizontal
 //! flips (labels flipped too), for half of the images RNR-render-like degradation (down to 64 px and back), and
 //! for crops (with [`TrainConfig::background_swap`]) the background outside the object's mask replaced by
-//! another training frame.
+//! another training frame; with [`DataConfig::recolour_prob`] furniture is rendered in other colours.
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -55,8 +55,8 @@ pub struct DataConfig {
     /// classes and show each model from many sides. 0 for evaluation data (walk frames only).
     pub views_per_object: usize,
     /// Probability that a piece of furniture of a scene is shown in other colours in every frame of it
-    /// ([`furniture_recolouring`]): held-out models differ from the training ones in colour and texture more
-    /// than in shape. 0 for evaluation data.
+    /// ([`furniture_recolouring`]), aimed at held-out models that differ from the training ones in colour and
+    /// texture (0.5 measured no better than 0, see the model card). 0 for evaluation data.
     pub recolour_prob: f64,
 }
 
@@ -689,7 +689,7 @@ fn feature_stats(rows: &[f32], f: usize) -> (Vec<f32>, Vec<f32>) {
 }
 
 /// Trains a backbone tower's heads ([`HouseholdVlConfig::backbone`]; the backbone stays frozen). Every sample's
-/// backbone features are computed once per copy ([`HEAD_COPIES`]: the original, then [`augment`]ed ones, each
+/// backbone features are computed once per copy ([`HEAD_COPIES`]: the original, then `augment`ed ones, each
 /// sample with its own seeded generator so the result does not depend on threads), the feature statistics of
 /// the training set become the heads' standardisation, and AdamW trains both heads together for `cfg.epochs`
 /// passes over the labelled patches: per step [`HEAD_PATCH_BATCH`] patches (cross-entropy of `τ · cos` over
