@@ -222,7 +222,9 @@ fn recolouring_changes_the_furniture_colours_not_the_labels() {
         assert_eq!(a.patch_labels, b.patch_labels);
     }
     // Every crop's object is shown in other colours; the pixels change inside its mask.
-    let n = 64 * 64;
+    let (side, grid) = (model.image_size, model.grid());
+    let patch = side / grid;
+    let n = side * side;
     for (a, b) in crops.iter().zip(&crops_r) {
         assert_eq!((a.class, &a.object_mask), (b.class, &b.object_mask));
         let changed = (0..n)
@@ -232,7 +234,7 @@ fn recolouring_changes_the_furniture_colours_not_the_labels() {
         assert!(changed > 0, "a {:?} crop kept its colours", a.class);
     }
     // Floors, walls and ceilings keep theirs: a patch labelled with a surface is at least half that surface,
-    // so at least half of its 8 × 8 pixels are unchanged.
+    // so at least half of its pixels are unchanged.
     let surfaces = lernr::sim::classes::ObjectClass::ALL.len() as u16;
     let mut surface_patches = 0;
     for (a, b) in frames.iter().zip(&frames_r) {
@@ -241,14 +243,15 @@ fn recolouring_changes_the_furniture_colours_not_the_labels() {
                 continue;
             }
             surface_patches += 1;
-            let (py, px) = (p / 8, p % 8);
-            let same = (0..64)
-                .map(|k| (py * 8 + k / 8) * 64 + px * 8 + k % 8)
+            let (py, px) = (p / grid, p % grid);
+            let same = (0..patch * patch)
+                .map(|k| (py * patch + k / patch) * side + px * patch + k % patch)
                 .filter(|&i| (0..3).all(|c| a.rgb[c * n + i] == b.rgb[c * n + i]))
                 .count();
             assert!(
-                same >= 32,
-                "a surface patch changed: {same} of 64 pixels kept"
+                2 * same >= patch * patch,
+                "a surface patch changed: {same} of {} pixels kept",
+                patch * patch
             );
         }
     }

@@ -48,17 +48,10 @@ impl Instance {
             translation[2] as f32,
         ];
         let m = [[c, 0.0, s, t[0]], [0.0, 1.0, 0.0, t[1]], [-s, 0.0, c, t[2]]];
-        let apply = |p: &[f32; 3]| {
-            [
-                m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
-                m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
-                m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
-            ]
-        };
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         for p in &mesh.positions {
-            let w = apply(p);
+            let w = affine(&m, p);
             for k in 0..3 {
                 lo[k] = lo[k].min(w[k]);
                 hi[k] = hi[k].max(w[k]);
@@ -73,9 +66,9 @@ impl Instance {
             .iter()
             .map(|t| {
                 let (a, b, cc) = (
-                    apply(&mesh.positions[t[0] as usize]),
-                    apply(&mesh.positions[t[1] as usize]),
-                    apply(&mesh.positions[t[2] as usize]),
+                    affine(&m, &mesh.positions[t[0] as usize]),
+                    affine(&m, &mesh.positions[t[1] as usize]),
+                    affine(&m, &mesh.positions[t[2] as usize]),
                 );
                 let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
                 let e2 = [cc[0] - a[0], cc[1] - a[1], cc[2] - a[2]];
@@ -102,16 +95,6 @@ impl Instance {
         }
     }
 
-    /// A model-frame point in the world frame.
-    fn world_point(&self, p: &[f32; 3]) -> [f32; 3] {
-        let m = &self.world_from_model;
-        [
-            m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
-            m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
-            m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
-        ]
-    }
-
     /// Whether the mesh stands over the floor point `(x, z)` (world, metres) below `below_m`: some triangle
     /// with a vertex lower than `below_m` covers the point seen from above. This is the object's true
     /// footprint at that height, tighter than its box (a corner sofa's box holds the empty floor inside its
@@ -127,7 +110,8 @@ impl Instance {
             return false;
         }
         self.mesh.triangles.iter().any(|t| {
-            let [a, b, c] = t.map(|i| self.world_point(&self.mesh.positions[i as usize]));
+            let [a, b, c] =
+                t.map(|i| affine(&self.world_from_model, &self.mesh.positions[i as usize]));
             if a[1].min(b[1]).min(c[1]) >= below_m as f32 {
                 return false;
             }
@@ -140,6 +124,11 @@ impl Instance {
                 && !((d0 < 0.0 || d1 < 0.0 || d2 < 0.0) && (d0 > 0.0 || d1 > 0.0 || d2 > 0.0))
         })
     }
+}
+
+/// `m · (p, 1)` for a row-major 3 × 4 affine transform `m`.
+fn affine(m: &[[f32; 4]; 3], p: &[f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3])
 }
 
 /// Everything the camera can see.
@@ -397,13 +386,7 @@ pub fn render(
         let cm = world_to_camera * wm;
         let c: [[f32; 4]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| cm[(r, k)] as f32));
         camera_vertices.clear();
-        camera_vertices.extend(inst.mesh.positions.iter().map(|p| {
-            [
-                c[0][0] * p[0] + c[0][1] * p[1] + c[0][2] * p[2] + c[0][3],
-                c[1][0] * p[0] + c[1][1] * p[1] + c[1][2] * p[2] + c[1][3],
-                c[2][0] * p[0] + c[2][1] * p[1] + c[2][2] * p[2] + c[2][3],
-            ]
-        }));
+        camera_vertices.extend(inst.mesh.positions.iter().map(|p| affine(&c, p)));
         let mesh = &inst.mesh;
         for (ti, tri) in mesh.triangles.iter().enumerate() {
             let v = [tri[0] as usize, tri[1] as usize, tri[2] as usize];

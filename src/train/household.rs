@@ -283,10 +283,14 @@ const RECOLOUR_STREAM: u64 = 29;
 pub fn recolour(frame: &mut crate::sim::raster::RenderedFrame, table: &[Option<ColourMatrix>]) {
     for (rgb, id) in frame.rgb.iter_mut().zip(&frame.instance) {
         if let Some(Some(m)) = table.get(*id as usize) {
-            let v = *rgb;
-            *rgb = std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2]);
+            *rgb = apply_colour(m, *rgb);
         }
     }
+}
+
+/// `m · rgb`.
+fn apply_colour(m: &ColourMatrix, rgb: [f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|r| m[r][0] * rgb[0] + m[r][1] * rgb[1] + m[r][2] * rgb[2])
 }
 
 /// L2-normalised MiniLM embeddings of the label prompts (`[labels, 384]`) — rows 0..20 are the object classes.
@@ -1337,10 +1341,6 @@ pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn apply(m: &ColourMatrix, v: [f32; 3]) -> [f32; 3] {
-        std::array::from_fn(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
-    }
-
     fn assert_close(a: [f32; 3], b: [f32; 3]) {
         assert!(
             a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6),
@@ -1352,17 +1352,20 @@ mod tests {
     fn colour_matrices_rotate_hues_about_the_grey_axis() {
         let red = [1.0, 0.0, 0.0];
         assert_close(
-            apply(&colour_matrix(0.0, 1.0, 1.0), [0.2, 0.5, 0.9]),
+            apply_colour(&colour_matrix(0.0, 1.0, 1.0), [0.2, 0.5, 0.9]),
             [0.2, 0.5, 0.9],
         );
         // A third of a turn about (1, 1, 1) takes red to green and green to blue.
         let third = colour_matrix(2.0 * std::f64::consts::FRAC_PI_3, 1.0, 1.0);
-        assert_close(apply(&third, red), [0.0, 1.0, 0.0]);
-        assert_close(apply(&third, [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]);
+        assert_close(apply_colour(&third, red), [0.0, 1.0, 0.0]);
+        assert_close(apply_colour(&third, [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]);
         // No saturation: the grey of the same mean, then scaled by the brightness; greys only scale.
         let m = colour_matrix(1.0, 0.0, 0.9);
-        assert_close(apply(&m, red), [0.3, 0.3, 0.3]);
-        assert_close(apply(&colour_matrix(2.5, 0.7, 0.8), [0.5; 3]), [0.4; 3]);
+        assert_close(apply_colour(&m, red), [0.3, 0.3, 0.3]);
+        assert_close(
+            apply_colour(&colour_matrix(2.5, 0.7, 0.8), [0.5; 3]),
+            [0.4; 3],
+        );
     }
 
     #[test]
