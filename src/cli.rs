@@ -101,6 +101,10 @@ struct OrientationArgs {
     /// query best (default: look down at the object's height as the map has it).
     #[arg(long)]
     pitch_search: bool,
+    /// Choose the path's end and the final view by distance alone (facing the object's centre at its aim
+    /// height), without predicting on the map how much of the view the object fills.
+    #[arg(long)]
+    no_view_planning: bool,
 }
 
 impl OrientationArgs {
@@ -109,6 +113,7 @@ impl OrientationArgs {
         lernr::preview::GoConfig {
             heading_window_deg: self.heading_window,
             search_pitch: self.pitch_search,
+            view_planning: !self.no_view_planning,
             ..Default::default()
         }
     }
@@ -1447,12 +1452,13 @@ fn go_on_map(
             "heading_score": leg.heading.score,
             "heading_pitch_deg": leg.heading.pitch_rad.to_degrees(),
             "headings_tried": leg.heading.tried.len(),
+            "planned_view_coverage": leg.planned_view.coverage,
             "timings_s": leg.timings,
             "folder": dir,
             "leg": leg,
         }));
         println!(
-            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° pitched {:.0}° at the object ({} map cells, aim {:.2} m above the floor; score {:.3}); {}",
+            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° pitched {:.0}° at the object ({} map cells, aim {:.2} m above the floor, the map predicts it fills {:.0} % of the view's centre; score {:.3}); {}",
             leg.query,
             goal.cell,
             goal.score,
@@ -1463,6 +1469,7 @@ fn go_on_map(
             leg.heading.pitch_rad.to_degrees(),
             leg.object.cells.len(),
             leg.object.aim_height_m,
+            100.0 * leg.planned_view.coverage,
             leg.heading.score,
             dir.join("path.gif").display()
         );

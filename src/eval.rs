@@ -891,6 +891,9 @@ pub struct PreviewCheck {
     pub best_centre_box_share: f64,
     /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
+    /// Share of the centre region the map predicted the object fills from the path's end
+    /// ([`crate::nav::PlannedView::coverage`]).
+    pub predicted_coverage: f64,
     pub heading_deg: f64,
     /// Pitch of the final view, degrees (negative: looking down).
     pub pitch_deg: f64,
@@ -1063,6 +1066,7 @@ pub fn check_previews(
             centre_box_share,
             best_centre_box_share: best[1],
             sees_target: centre_box_share >= 0.5,
+            predicted_coverage: leg.planned_view.coverage,
             heading_deg: yaw_world.to_degrees(),
             pitch_deg: leg.heading.pitch_rad.to_degrees(),
             renders: leg.heading.tried.len() + leg.heading.pitches_tried,

@@ -300,7 +300,10 @@ pub struct ObjectEstimate {
     /// [`OBJECT_SEARCH_RADIUS_M`] of the goal, the 8-connected group of the peak (the cell whose 3 × 3
     /// neighbourhood of such cells scores most). Empty when there is none; the goal cell then stands in.
     pub cells: Vec<(usize, usize)>,
-    /// Score-weighted centroid of the `cells` within [`AIM_REGION_M`] of the peak, map frame `(x, z)`, metres.
+    /// The part of `cells` the view aims at: those within [`AIM_REGION_M`] of the peak, each with its query
+    /// score relative to the highest of them (in (0, 1]).
+    pub aim_cells: Vec<((usize, usize), f64)>,
+    /// Score-weighted centroid of the `aim_cells`, map frame `(x, z)`, metres.
     pub centre_m: (f64, f64),
     /// The cell holding `centre_m`.
     pub centre_cell: (usize, usize),
@@ -368,6 +371,7 @@ impl ObjectEstimate {
         let Some(peak) = peak else {
             return ObjectEstimate {
                 cells: Vec::new(),
+                aim_cells: Vec::new(),
                 centre_m: goal_centre,
                 centre_cell: goal_cell,
                 top_m: None,
@@ -413,8 +417,13 @@ impl ObjectEstimate {
             .grid
             .cell_of(centre_m.0 as f32, centre_m.1 as f32)
             .unwrap_or(goal_cell);
+        let top_weight = region.iter().map(|&c| weight(c)).fold(0.0, f64::max);
         ObjectEstimate {
             cells: members.iter().map(|&c| (c / s, c % s)).collect(),
+            aim_cells: region
+                .iter()
+                .map(|&c| ((c / s, c % s), weight(c) / top_weight))
+                .collect(),
             centre_m,
             centre_cell,
             top_m: Some(top),
@@ -428,6 +437,205 @@ impl ObjectEstimate {
         (self.aim_height_m - camera_height_m)
             .atan2(distance_m.max(1e-3))
             .clamp(-std::f64::consts::FRAC_PI_3, 0.0)
+    }
+}
+
+/// Half-width of the image centre region a planned view should fill, in tangent units of lernr's 90° camera:
+/// the central box with a quarter of each side (±0.25 of the half-width), the region `lernr eval --previews`
+/// checks.
+pub const CENTRE_REGION_HALF_TAN: f64 = 0.25;
+
+/// A ray that meets one of the object's columns more than this far below its top sees what is under the
+/// object's top part (a stand, a cabinet, the floor under a TV on the wall), not the object, metres.
+pub const VIEW_OBJECT_BAND_M: f64 = 0.3;
+
+/// Rays per side cast through the centre region to predict what it shows.
+pub const VIEW_RAYS_PER_SIDE: usize = 5;
+
+/// Reach of those rays, metres.
+pub const VIEW_RAY_RANGE_M: f64 = 4.0;
+
+/// Headings tried around the bearing of the object's centre, degrees.
+pub const VIEW_YAW_OFFSETS_DEG: [f64; 13] = [
+    0.0, -5.0, 5.0, -10.0, 10.0, -15.0, 15.0, -20.0, 20.0, -25.0, 25.0, -30.0, 30.0,
+];
+
+/// Pitches tried around the one that looks at the aim point, degrees (kept within [−60°, 0°]).
+pub const VIEW_PITCH_OFFSETS_DEG: [f64; 5] = [0.0, -7.5, 7.5, -15.0, 15.0];
+
+/// Path ends whose predicted coverage is within this of the best count as equally good views; the distance
+/// rules of [`plan_path`] choose among them.
+pub const VIEW_COVERAGE_SLACK: f64 = 0.05;
+
+/// A view of the object planned on the map (no rendering): where to look from a spot, and how much of the
+/// image centre region the map predicts the object fills.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlannedView {
+    /// lernr's yaw, radians.
+    pub yaw_rad: f64,
+    /// Camera pitch, radians (negative: down), within [−60°, 0°].
+    pub pitch_rad: f64,
+    /// Predicted share of the centre region's rays whose first hit is the object, weighted by the query's
+    /// score of the cell hit ([`ObjectEstimate::aim_cells`]), in [0, 1].
+    pub coverage: f64,
+}
+
+/// Predicts views of an object from the map's 2.5-D geometry: every obstacle cell is a column from the floor
+/// to its obstacle top (walls, and cells without a top, reach the ceiling); a ray ends at the first column or
+/// the floor it meets, and sees the object where it meets one of its columns within [`VIEW_OBJECT_BAND_M`] of
+/// the top. Cheap enough to try every candidate path end and dozens of headings.
+pub struct ViewPlanner<'a> {
+    map: &'a LatentMap,
+    occupancy: &'a Occupancy,
+    object: &'a ObjectEstimate,
+    /// Per cell: the object's weight where it is one of its `aim_cells`, else 0.
+    target: Vec<f64>,
+}
+
+impl<'a> ViewPlanner<'a> {
+    pub fn new(map: &'a LatentMap, occupancy: &'a Occupancy, object: &'a ObjectEstimate) -> Self {
+        let s = occupancy.size_cells;
+        let mut target = vec![0.0; s * s];
+        for &((r, q), w) in &object.aim_cells {
+            target[r * s + q] = w;
+        }
+        ViewPlanner {
+            map,
+            occupancy,
+            object,
+            target,
+        }
+    }
+
+    /// What the ray from the camera at `eye_m` (map frame `(x, z)`, at camera height) along `direction` (map
+    /// frame, unit) hits first: the object's weight, or 0 for anything else or nothing within reach. Walks the
+    /// cells the ray's ground track crosses (Amanatides–Woo), so every column is met at its face or top.
+    fn ray_hit(&self, eye_m: (f64, f64), direction: &nalgebra::Vector3<f64>) -> f64 {
+        let s = self.occupancy.size_cells as i64;
+        let cell_m = self.map.grid.cell_size_m;
+        let floor_y = -self.map.nav_config.camera_height_m;
+        let wall_top_y = floor_y + self.map.nav_config.robot_height_m - WALL_TOP_MARGIN_M;
+        // Grid coordinates (cells, rows ↔ x, columns ↔ z, as GridSpec::cell_of) of the eye and per metre of ray.
+        let half = (s / 2) as f64;
+        let (gr, gq) = (eye_m.0 / cell_m + half, eye_m.1 / cell_m + half);
+        let (dr, dq) = (direction.x / cell_m, direction.z / cell_m);
+        let (mut r, mut q) = (gr.floor() as i64, gq.floor() as i64);
+        let axis = |g: f64, d: f64, cell: i64| -> (i64, f64, f64) {
+            if d > 0.0 {
+                (1, ((cell + 1) as f64 - g) / d, 1.0 / d)
+            } else if d < 0.0 {
+                (-1, (cell as f64 - g) / d, -1.0 / d)
+            } else {
+                (0, f64::INFINITY, f64::INFINITY)
+            }
+        };
+        let (step_r, mut next_r, delta_r) = axis(gr, dr, r);
+        let (step_q, mut next_q, delta_q) = axis(gq, dq, q);
+        let floor_t = if direction.y < 0.0 {
+            floor_y / direction.y
+        } else {
+            f64::INFINITY
+        };
+        let mut entry_t = 0.0;
+        loop {
+            if r < 0 || q < 0 || r >= s || q >= s || entry_t >= VIEW_RAY_RANGE_M {
+                return 0.0;
+            }
+            let exit_t = next_r.min(next_q);
+            let c = (r * s + q) as usize;
+            if self.occupancy.state[c] == CellState::Obstacle {
+                let top_y = self.map.nav.obstacle_top_m[c] as f64;
+                if !top_y.is_finite() || top_y >= wall_top_y {
+                    return 0.0;
+                }
+                // Met at the face where the ray enters below the top, else on the top if it comes down
+                // onto it within the cell.
+                let entry_y = entry_t * direction.y;
+                let hit_y = if entry_y <= top_y {
+                    Some(entry_y)
+                } else if exit_t * direction.y <= top_y {
+                    Some(top_y)
+                } else {
+                    None
+                };
+                if let Some(y) = hit_y {
+                    return if y >= top_y - VIEW_OBJECT_BAND_M {
+                        self.target[c]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            if floor_t <= exit_t {
+                return 0.0;
+            }
+            if next_r < next_q {
+                r += step_r;
+                entry_t = next_r;
+                next_r += delta_r;
+            } else {
+                q += step_q;
+                entry_t = next_q;
+                next_q += delta_q;
+            }
+        }
+    }
+
+    /// Predicted coverage of the centre region from `eye_m` facing `yaw_rad`, pitched by `pitch_rad`.
+    pub fn coverage(&self, eye_m: (f64, f64), yaw_rad: f64, pitch_rad: f64) -> f64 {
+        let pose = crate::geometry::pose::look_pose(eye_m.0, 0.0, eye_m.1, yaw_rad, pitch_rad);
+        let rotation = pose.fixed_view::<3, 3>(0, 0);
+        let n = VIEW_RAYS_PER_SIDE;
+        let tan = |i: usize| CENTRE_REGION_HALF_TAN * ((2 * i + 1) as f64 / n as f64 - 1.0);
+        let mut total = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                let d = (rotation * nalgebra::Vector3::new(tan(i), tan(j), -1.0)).normalize();
+                total += self.ray_hit(eye_m, &d);
+            }
+        }
+        total / (n * n) as f64
+    }
+
+    /// The heading and pitch around the object's bearing and aim point (offsets [`VIEW_YAW_OFFSETS_DEG`] ×
+    /// [`VIEW_PITCH_OFFSETS_DEG`]) with the highest predicted coverage from `eye_m`; ties keep the smaller
+    /// offsets. Without object cells: facing the bearing at the aim pitch, coverage 0.
+    pub fn best_view(&self, eye_m: (f64, f64)) -> PlannedView {
+        let (dx, dz) = (
+            self.object.centre_m.0 - eye_m.0,
+            self.object.centre_m.1 - eye_m.1,
+        );
+        let bearing = (-dx).atan2(-dz);
+        let aim_pitch = self
+            .object
+            .pitch_from(dx.hypot(dz), self.map.nav_config.camera_height_m);
+        let mut best = PlannedView {
+            yaw_rad: bearing,
+            pitch_rad: aim_pitch,
+            coverage: 0.0,
+        };
+        if self.object.aim_cells.is_empty() {
+            return best;
+        }
+        // Smaller offsets first, so that ties keep them.
+        let mut offsets: Vec<(f64, f64)> = VIEW_PITCH_OFFSETS_DEG
+            .iter()
+            .flat_map(|&dp| VIEW_YAW_OFFSETS_DEG.iter().map(move |&dy| (dy, dp)))
+            .collect();
+        offsets.sort_by(|a, b| (a.0.abs() + a.1.abs()).total_cmp(&(b.0.abs() + b.1.abs())));
+        for (k, (dy, dp)) in offsets.into_iter().enumerate() {
+            let yaw = bearing + dy.to_radians();
+            let pitch = (aim_pitch + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0);
+            let coverage = self.coverage(eye_m, yaw, pitch);
+            if k == 0 || coverage > best.coverage + 1e-9 {
+                best = PlannedView {
+                    yaw_rad: yaw,
+                    pitch_rad: pitch,
+                    coverage,
+                };
+            }
+        }
+        best
     }
 }
 
@@ -467,13 +675,17 @@ pub const SIGHT_IGNORE_M: f64 = 0.6;
 /// small object fills the view only from close by; ties: the cheapest to reach), preferring cells
 /// with a line of sight to `object`'s centre past obstacles other than the object
 /// ([`Occupancy::line_of_sight`]) and, first, those also at a [`VIEWING_DISTANCE_M`] from it; else the
-/// reachable cell nearest the goal. The start snaps to the nearest free cell.
+/// reachable cell nearest the goal. With `view_planning` and object cells, only the ends whose best
+/// [`ViewPlanner`] view is within [`VIEW_COVERAGE_SLACK`] of the best end's are considered (where the map shows
+/// the object filling the middle of the view: in front of a TV's face rather than beside it, close to a small
+/// plant). The start snaps to the nearest free cell.
 pub fn plan_path(
     map: &LatentMap,
     occupancy: &Occupancy,
     start_m: (f64, f64),
     goal_cell: (usize, usize),
     object: &ObjectEstimate,
+    view_planning: bool,
 ) -> Result<PlannedPath> {
     let s = occupancy.size_cells;
     let start = map
@@ -510,9 +722,33 @@ pub fn plan_path(
     let viewing_m =
         |c: usize| (VIEWING_DISTANCE_M.0..=VIEWING_DISTANCE_M.1).contains(&to_object_m(c));
     // Nearest the object first (a small object fills the view only from close by), then the cheapest.
+    // With view planning, only the ends whose predicted view of the object is within VIEW_COVERAGE_SLACK of
+    // the best one's.
+    let mut eligible = vec![true; s * s];
+    if view_planning && !object.aim_cells.is_empty() {
+        let planner = ViewPlanner::new(map, occupancy, object);
+        let coverage: Vec<f64> = (0..s * s)
+            .map(|c| {
+                if reachable[c] && dist_m(c) < 1.0 {
+                    planner
+                        .best_view(map.grid.cell_center_m(c / s, c % s))
+                        .coverage
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let best = coverage.iter().copied().fold(0.0, f64::max);
+        if best > 0.0 {
+            eligible = coverage
+                .iter()
+                .map(|&v| v >= best - VIEW_COVERAGE_SLACK)
+                .collect();
+        }
+    }
     let closest = |lo: f64, sight: bool, viewing: bool| {
         (0..s * s)
-            .filter(|&c| reachable[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
+            .filter(|&c| reachable[c] && eligible[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
             .filter(|&c| !viewing || viewing_m(c))
             .filter(|&c| !sight || occupancy.line_of_sight(c, target, ignore_within_m, &ignored))
             .min_by(|&a, &b| {
@@ -826,6 +1062,7 @@ mod tests {
         };
         let object = ObjectEstimate {
             cells: vec![(1, 2), (1, 3)],
+            aim_cells: vec![((1, 3), 1.0)],
             centre_m: (0.0, 0.0),
             centre_cell: (1, 3),
             top_m: Some(0.5),
@@ -842,6 +1079,118 @@ mod tests {
         assert_eq!(at(1, 3), [220, 120, 255]); // its aim cell
         assert_eq!(at(0, 0), [255, 150, 0]); // robot
         assert_eq!(at(0, 3), [235, 235, 225]); // free
+    }
+
+    /// A 12 × 12 map with a 4 × 3 object (rows 4–7, columns 4–6, top 1.0 m), optionally a wall segment in
+    /// rows 5–6 of column 8, and the estimate of that object with all its cells weighing `weight`.
+    fn planner_scene(wall: bool, weight: f64) -> (LatentMap, Occupancy, ObjectEstimate) {
+        let mut rows = vec!["............".to_string(); 12];
+        let object: Vec<(usize, usize)> =
+            (4..8).flat_map(|r| (4..7).map(move |q| (r, q))).collect();
+        let mut tops: Vec<((usize, usize), f64)> = object.iter().map(|&c| (c, 1.0)).collect();
+        if wall {
+            tops.extend([((5, 8), 1.49), ((6, 8), 1.49)]);
+        }
+        for &((r, q), _) in &tops {
+            rows[r].replace_range(q..q + 1, "#");
+        }
+        let rows: Vec<&str> = rows.iter().map(String::as_str).collect();
+        let (map, occ) = map_with_tops(&rows, &tops);
+        let est = ObjectEstimate {
+            cells: object.clone(),
+            aim_cells: object.iter().map(|&c| (c, weight)).collect(),
+            centre_m: (0.0, -0.125),
+            centre_cell: (5, 5),
+            top_m: Some(1.0),
+            aim_height_m: 0.8,
+        };
+        (map, occ, est)
+    }
+
+    #[test]
+    fn view_planner_sees_the_object_ahead_but_not_behind_over_or_through_a_wall() {
+        // Eye between rows 5 and 6 (x = 0) in column 10 (z = 1.125 m); the object's near face at z = 0.25 m,
+        // 0.875 m ahead when facing −z (yaw 0), its far face 1.625 m ahead. A ray sees the object where it
+        // meets the near face within VIEW_OBJECT_BAND_M (0.3 m) of the top, 0.25–0.55 m below the eye, or
+        // passes over the face and comes down on the top before the far face. Pitched 20.5° down, the centre
+        // region's rays meet the face's plane 0.14–0.54 m below the eye, and those above the top reach it
+        // within 1.55 m: all see it.
+        let (map, occ, est) = planner_scene(false, 1.0);
+        let planner = ViewPlanner::new(&map, &occ, &est);
+        let eye = (0.0, 1.125);
+        let down = (-20.5f64).to_radians();
+        assert_eq!(planner.coverage(eye, 0.0, down), 1.0);
+        // Facing away: the rays meet the floor or leave the map.
+        assert_eq!(planner.coverage(eye, std::f64::consts::PI, down), 0.0);
+        // Level: only the lowest row of rays (tangent 0.2 down, 5 of 25) drops below the top (0.25 m under
+        // the eye) over the object, after 1.25 m (its far face is at 1.625 m); the others pass above it.
+        assert_eq!(planner.coverage(eye, 0.0, 0.0), 0.2);
+        // Steeply down (−60°) the rays meet the face more than 0.5 m below the top or the floor before it.
+        assert_eq!(planner.coverage(eye, 0.0, (-60f64).to_radians()), 0.0);
+        // The best of the tried views: facing the bearing at the aim pitch, atan(−0.45 / 1.25) = −19.8° (aim
+        // 0.8 m above the floor, centre 1.25 m away), where only the top row of rays comes down past the far
+        // face; 7.5° steeper, the bottom rows meet the face too low.
+        let best = planner.best_view(eye);
+        assert_eq!(best.yaw_rad, 0.0);
+        assert!((best.pitch_rad - (-0.45f64).atan2(1.25)).abs() < 1e-12);
+        assert_eq!(best.coverage, 0.8);
+        // Cells weigh by the query's scores.
+        let (map, occ, half) = planner_scene(false, 0.5);
+        assert_eq!(
+            ViewPlanner::new(&map, &occ, &half).coverage(eye, 0.0, down),
+            0.5
+        );
+        // A wall (top at robot height) between the eye and the object hides it at any height.
+        let (map, occ, est) = planner_scene(true, 1.0);
+        let planner = ViewPlanner::new(&map, &occ, &est);
+        assert_eq!(planner.coverage(eye, 0.0, down), 0.0);
+        assert_eq!(planner.best_view(eye).coverage, 0.0);
+    }
+
+    #[test]
+    fn view_planning_ends_where_the_map_predicts_a_better_view() {
+        // A small plant (one cell, 0.3 m high) against a low table (0.75 m; the same 8-connected group of
+        // obstacle cells, so it does not block the line of sight), the query scoring the plant, its goal cell
+        // on the table's side.
+        let mut rows = vec!["................"; 16];
+        rows[7] = ".........##.....";
+        rows[8] = "........###.....";
+        rows[9] = ".........##.....";
+        let mut tops = vec![((8, 8), 0.3)];
+        for r in 7..10 {
+            tops.extend([((r, 9), 0.75), ((r, 10), 0.75)]);
+        }
+        let (map, occ) = map_with_tops(&rows, &tops);
+        let mut scores = vec![0.0f32; 256];
+        scores[8 * 16 + 8] = 1.0;
+        for &((r, q), _) in &tops[1..] {
+            scores[r * 16 + q] = 0.01;
+        }
+        let goal = (8, 11);
+        let est = ObjectEstimate::locate(&map, &occ, &scores, goal);
+        assert_eq!(est.cells.len(), 7);
+        let planner = ViewPlanner::new(&map, &occ, &est);
+        let start = map.grid.cell_center_m(1, 1);
+        let end_coverage = |planning: bool| {
+            let path = plan_path(&map, &occ, start, goal, &est, planning).unwrap();
+            let (r, q) = path.end_cell;
+            assert!(path.end_to_goal_m < 1.0);
+            (
+                path.end_cell,
+                planner.best_view(map.grid.cell_center_m(r, q)).coverage,
+            )
+        };
+        let (plain_end, plain) = end_coverage(false);
+        let (planned_end, planned) = end_coverage(true);
+        // By distance alone: the viewing-distance spot nearest the plant, (5, 9), beside the table, which
+        // hides most of the plant (the centre region sees the table's top there).
+        assert_eq!(plain_end, (5, 9));
+        assert!(plain < 0.2, "{plain}");
+        // Planned: a spot on the plant's open side, about twice the predicted view.
+        assert!(
+            planned > plain + 0.15 && planned_end.1 <= 8,
+            "{planned_end:?} {planned}"
+        );
     }
 
     #[test]

@@ -22,15 +22,7 @@ pub const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
 /// map (codes fused from real frames, obstacle cells) can. 360 gives the paper's full-turn search.
 pub const DEFAULT_HEADING_WINDOW_DEG: f64 = 0.0;
 
-/// A camera at `(x, y, z)` turned by `yaw_rad` about +y, then pitched by `pitch_rad` about its own x axis
-/// (positive looks up).
-pub fn look_pose(x: f64, y: f64, z: f64, yaw_rad: f64, pitch_rad: f64) -> crate::geometry::Pose {
-    let mut pose = crate::geometry::pose::yaw_pose(x, y, z, yaw_rad);
-    let pitch = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::x_axis(), pitch_rad);
-    let r = pose.fixed_view::<3, 3>(0, 0) * pitch.matrix();
-    pose.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    pose
-}
+pub use crate::geometry::pose::look_pose;
 
 /// Result of a heading search.
 #[derive(Debug, Clone, Serialize)]
@@ -378,14 +370,19 @@ pub struct GoConfig {
     pub coarse_headings: usize,
     /// Refinement levels of the orientation search.
     pub refine_levels: usize,
-    /// Width of the heading window around the bearing of the object near the goal, degrees (360: a full turn;
-    /// 0: face it without a search); the coarse headings are spread over it in proportion
+    /// Width of the heading window around the bearing of the object near the goal (with
+    /// [`GoConfig::view_planning`]: the planned heading), degrees (360: a full turn; 0: face it without a
+    /// search); the coarse headings are spread over it in proportion
     /// (`coarse_headings · width / 360`, at least 3). A full turn is searched when the path ends on it.
     pub heading_window_deg: f64,
     /// Also try the pitches [`FINAL_PITCHES_DEG`] at the chosen heading and keep the view whose centre
     /// matches the query best (off: look down at the object's aim height, [`crate::nav::ObjectEstimate`]).
     pub search_pitch: bool,
     pub occupancy: crate::nav::OccupancyConfig,
+    /// Plan the path's end and the final view on the map ([`crate::nav::ViewPlanner`]): end where the object
+    /// is predicted to fill the middle of the view, and face the heading and pitch that predict it best (off:
+    /// the nearest end by distance alone, facing the object's centre and looking at its aim height).
+    pub view_planning: bool,
     /// Render the views along the path (off: only the orientation search and the final view).
     pub render_path: bool,
 }
@@ -400,6 +397,7 @@ impl Default for GoConfig {
             heading_window_deg: DEFAULT_HEADING_WINDOW_DEG,
             search_pitch: false,
             occupancy: crate::nav::OccupancyConfig::default(),
+            view_planning: true,
             render_path: true,
         }
     }
@@ -427,6 +425,9 @@ pub struct GoLeg {
     pub views: Vec<Vec<f32>>,
     /// Side of the rendered RGB views, pixels.
     pub view_res: usize,
+    /// The view planned on the map from the path's end ([`crate::nav::ViewPlanner`]; with
+    /// [`GoConfig::view_planning`] the orientation starts from it).
+    pub planned_view: crate::nav::PlannedView,
     pub heading: HeadingSearch,
     /// The final view, facing `heading`.
     #[serde(skip)]
@@ -438,9 +439,10 @@ pub struct GoLeg {
 }
 
 /// Plans from `start_m` to `goal_cell`, renders the views along the path, turns the final view to the object
-/// there ([`crate::nav::ObjectEstimate`] from the map and the query's per-cell `scores`; empty: unweighted),
-/// searches the heading and pitch around it for `query_embedding` as `cfg` says, and computes the final view's
-/// saliency against `negatives`.
+/// there ([`crate::nav::ObjectEstimate`] from the map and the query's per-cell `scores`; empty: unweighted) —
+/// to the heading and pitch planned on the map with [`GoConfig::view_planning`] —, searches the heading and
+/// pitch around it for `query_embedding` as `cfg` says, and computes the final view's saliency against
+/// `negatives`.
 #[allow(clippy::too_many_arguments)]
 pub fn go_to(
     model: &crate::models::RnrModel,
@@ -466,7 +468,14 @@ pub fn go_to(
     let mut timings = GoTimings::default();
     let t = std::time::Instant::now();
     let object = crate::nav::ObjectEstimate::locate(map, occupancy, scores, goal_cell);
-    let path = crate::nav::plan_path(map, occupancy, start_m, goal_cell, &object)?;
+    let path = crate::nav::plan_path(
+        map,
+        occupancy,
+        start_m,
+        goal_cell,
+        &object,
+        cfg.view_planning,
+    )?;
     let mut poses = crate::nav::poses_along(&path.points_m, cfg.step_m);
     timings.planning_s = t.elapsed().as_secs_f64();
 
@@ -486,12 +495,16 @@ pub fn go_to(
     let (ex, ez) = *path.points_m.last().unwrap_or(&start_m);
     let (gx, gz) = object.centre_m;
     let (dx, dz) = (gx - ex, gz - ez);
-    let aim_pitch = object.pitch_from(dx.hypot(dz), map.nav_config.camera_height_m);
-    let (bearing, width) = if dx.hypot(dz) > 1e-6 {
+    let planned = crate::nav::ViewPlanner::new(map, occupancy, &object).best_view((ex, ez));
+    let mut aim_pitch = object.pitch_from(dx.hypot(dz), map.nav_config.camera_height_m);
+    let (mut bearing, width) = if dx.hypot(dz) > 1e-6 {
         ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
     } else {
         (0.0, std::f64::consts::TAU)
     };
+    if cfg.view_planning && planned.coverage > 0.0 {
+        (bearing, aim_pitch) = (planned.yaw_rad, planned.pitch_rad);
+    }
     let coarse = if width >= std::f64::consts::TAU - 1e-9 {
         cfg.coarse_headings
     } else {
@@ -572,6 +585,7 @@ pub fn go_to(
         poses_map: poses.iter().map(pose_to_row_major).collect(),
         views,
         view_res: view_res.max(final_view.rgb_res),
+        planned_view: planned,
         heading,
         final_view: final_view.rgb,
         saliency: sal,

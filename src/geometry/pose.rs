@@ -90,6 +90,16 @@ pub fn yaw_pose(x: f64, y: f64, z: f64, yaw_rad: f64) -> Pose {
     out
 }
 
+/// A camera at `(x, y, z)` turned by `yaw_rad` about +y, then pitched by `pitch_rad` about its own x axis
+/// (positive looks up).
+pub fn look_pose(x: f64, y: f64, z: f64, yaw_rad: f64, pitch_rad: f64) -> Pose {
+    let mut pose = yaw_pose(x, y, z, yaw_rad);
+    let pitch = nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), pitch_rad);
+    let r = pose.fixed_view::<3, 3>(0, 0) * pitch.matrix();
+    pose.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    pose
+}
+
 /// Yaw (radians, about +y) of a camera pose: the heading of its viewing direction (-z axis) projected onto
 /// the horizontal plane. Pitch and roll are discarded.
 pub fn yaw_of(camera_to_world: &Pose) -> f64 {
