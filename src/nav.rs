@@ -721,7 +721,6 @@ pub fn plan_path(
     };
     let viewing_m =
         |c: usize| (VIEWING_DISTANCE_M.0..=VIEWING_DISTANCE_M.1).contains(&to_object_m(c));
-    // Nearest the object first (a small object fills the view only from close by), then the cheapest.
     // With view planning, only the ends whose predicted view of the object is within VIEW_COVERAGE_SLACK of
     // the best one's.
     let mut eligible = vec![true; s * s];
@@ -746,6 +745,7 @@ pub fn plan_path(
                 .collect();
         }
     }
+    // Nearest the object first (a small object fills the view only from close by), then the cheapest.
     let closest = |lo: f64, sight: bool, viewing: bool| {
         (0..s * s)
             .filter(|&c| reachable[c] && eligible[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
