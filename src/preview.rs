@@ -380,8 +380,9 @@ pub struct GoConfig {
     pub search_pitch: bool,
     pub occupancy: crate::nav::OccupancyConfig,
     /// Plan the path's end and the final view on the map ([`crate::nav::ViewPlanner`]): end where the object
-    /// is predicted to fill the middle of the view, and face the heading and pitch that predict it best (off:
-    /// the nearest end by distance alone, facing the object's centre and looking at its aim height).
+    /// is predicted to fill the middle of the view, and face the heading and pitch that predict it best (where
+    /// the map predicts any of it there; off: the nearest end by distance alone, facing the object's centre and
+    /// looking at its aim height).
     pub view_planning: bool,
     /// Render the views along the path (off: only the orientation search and the final view).
     pub render_path: bool,
