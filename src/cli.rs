@@ -1452,7 +1452,7 @@ fn go_on_map(
             "heading_score": leg.heading.score,
             "heading_pitch_deg": leg.heading.pitch_rad.to_degrees(),
             "headings_tried": leg.heading.tried.len(),
-            "planned_view_coverage": leg.planned_view.coverage,
+            "planned_view_coverage": leg.path.end_view.coverage,
             "timings_s": leg.timings,
             "folder": dir,
             "leg": leg,
@@ -1469,7 +1469,7 @@ fn go_on_map(
             leg.heading.pitch_rad.to_degrees(),
             leg.object.cells.len(),
             leg.object.aim_height_m,
-            100.0 * leg.planned_view.coverage,
+            100.0 * leg.path.end_view.coverage,
             leg.heading.score,
             dir.join("path.gif").display()
         );

@@ -892,7 +892,7 @@ pub struct PreviewCheck {
     /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
     /// Share of the centre region the map predicts the object fills in the view planned from the path's end
-    /// ([`crate::nav::PlannedView::coverage`]; the final view faces it unless view planning is off or a
+    /// ([`crate::nav::PlannedPath::end_view`]; the final view faces it unless view planning is off or a
     /// render search turns away).
     pub predicted_coverage: f64,
     pub heading_deg: f64,
@@ -1067,7 +1067,7 @@ pub fn check_previews(
             centre_box_share,
             best_centre_box_share: best[1],
             sees_target: centre_box_share >= 0.5,
-            predicted_coverage: leg.planned_view.coverage,
+            predicted_coverage: leg.path.end_view.coverage,
             heading_deg: yaw_world.to_degrees(),
             pitch_deg: leg.heading.pitch_rad.to_degrees(),
             renders: leg.heading.tried.len() + leg.heading.pitches_tried,

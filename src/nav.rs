@@ -490,6 +490,8 @@ pub struct ViewPlanner<'a> {
     object: &'a ObjectEstimate,
     /// Per cell: the object's weight where it is one of its `aim_cells`, else 0.
     target: Vec<f64>,
+    /// `(yaw, pitch)` offsets of [`ViewPlanner::best_view`], degrees, smaller ones first.
+    offsets_deg: Vec<(f64, f64)>,
 }
 
 impl<'a> ViewPlanner<'a> {
@@ -499,11 +501,18 @@ impl<'a> ViewPlanner<'a> {
         for &((r, q), w) in &object.aim_cells {
             target[r * s + q] = w;
         }
+        // Smaller offsets first, so that ties keep them.
+        let mut offsets_deg: Vec<(f64, f64)> = VIEW_PITCH_OFFSETS_DEG
+            .iter()
+            .flat_map(|&dp| VIEW_YAW_OFFSETS_DEG.iter().map(move |&dy| (dy, dp)))
+            .collect();
+        offsets_deg.sort_by(|a, b| (a.0.abs() + a.1.abs()).total_cmp(&(b.0.abs() + b.1.abs())));
         ViewPlanner {
             map,
             occupancy,
             object,
             target,
+            offsets_deg,
         }
     }
 
@@ -617,13 +626,7 @@ impl<'a> ViewPlanner<'a> {
         if self.object.aim_cells.is_empty() {
             return best;
         }
-        // Smaller offsets first, so that ties keep them.
-        let mut offsets: Vec<(f64, f64)> = VIEW_PITCH_OFFSETS_DEG
-            .iter()
-            .flat_map(|&dp| VIEW_YAW_OFFSETS_DEG.iter().map(move |&dy| (dy, dp)))
-            .collect();
-        offsets.sort_by(|a, b| (a.0.abs() + a.1.abs()).total_cmp(&(b.0.abs() + b.1.abs())));
-        for (k, (dy, dp)) in offsets.into_iter().enumerate() {
+        for (k, &(dy, dp)) in self.offsets_deg.iter().enumerate() {
             let yaw = bearing + dy.to_radians();
             let pitch = (aim_pitch + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0);
             let coverage = self.coverage(eye_m, yaw, pitch);
@@ -651,6 +654,9 @@ pub struct PlannedPath {
     pub end_cell: (usize, usize),
     /// Distance from the path's end to the goal cell, metres.
     pub end_to_goal_m: f64,
+    /// The best view of the object from the path's end ([`ViewPlanner::best_view`]), planned whether or not
+    /// the end was chosen by it.
+    pub end_view: PlannedView,
 }
 
 /// Why no path was found.
@@ -723,25 +729,19 @@ pub fn plan_path(
         |c: usize| (VIEWING_DISTANCE_M.0..=VIEWING_DISTANCE_M.1).contains(&to_object_m(c));
     // With view planning, only the ends whose predicted view of the object is within VIEW_COVERAGE_SLACK of
     // the best one's.
+    let planner = ViewPlanner::new(map, occupancy, object);
+    let view_from = |c: usize| planner.best_view(map.grid.cell_center_m(c / s, c % s));
+    let mut views: Vec<Option<PlannedView>> = vec![None; s * s];
     let mut eligible = vec![true; s * s];
     if view_planning && !object.aim_cells.is_empty() {
-        let planner = ViewPlanner::new(map, occupancy, object);
-        let coverage: Vec<f64> = (0..s * s)
-            .map(|c| {
-                if reachable[c] && dist_m(c) < 1.0 {
-                    planner
-                        .best_view(map.grid.cell_center_m(c / s, c % s))
-                        .coverage
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        let best = coverage.iter().copied().fold(0.0, f64::max);
+        for c in (0..s * s).filter(|&c| reachable[c] && dist_m(c) < 1.0) {
+            views[c] = Some(view_from(c));
+        }
+        let coverage = |c: usize| views[c].map_or(0.0, |v| v.coverage);
+        let best = (0..s * s).map(coverage).fold(0.0, f64::max);
         if best > 0.0 {
-            eligible = coverage
-                .iter()
-                .map(|&v| v >= best - VIEW_COVERAGE_SLACK)
+            eligible = (0..s * s)
+                .map(|c| coverage(c) >= best - VIEW_COVERAGE_SLACK)
                 .collect();
         }
     }
@@ -792,6 +792,7 @@ pub fn plan_path(
         length_m,
         end_cell: (er, eq),
         end_to_goal_m,
+        end_view: views[end].unwrap_or_else(|| view_from(end)),
     })
 }
 
@@ -1059,6 +1060,11 @@ mod tests {
             length_m: 0.0,
             end_cell: (2, 2),
             end_to_goal_m: 0.0,
+            end_view: PlannedView {
+                yaw_rad: 0.0,
+                pitch_rad: 0.0,
+                coverage: 0.0,
+            },
         };
         let object = ObjectEstimate {
             cells: vec![(1, 2), (1, 3)],

@@ -426,9 +426,6 @@ pub struct GoLeg {
     pub views: Vec<Vec<f32>>,
     /// Side of the rendered RGB views, pixels.
     pub view_res: usize,
-    /// The view planned on the map from the path's end ([`crate::nav::ViewPlanner`]; with
-    /// [`GoConfig::view_planning`] the orientation starts from it).
-    pub planned_view: crate::nav::PlannedView,
     pub heading: HeadingSearch,
     /// The final view, facing `heading`.
     #[serde(skip)]
@@ -496,7 +493,7 @@ pub fn go_to(
     let (ex, ez) = *path.points_m.last().unwrap_or(&start_m);
     let (gx, gz) = object.centre_m;
     let (dx, dz) = (gx - ex, gz - ez);
-    let planned = crate::nav::ViewPlanner::new(map, occupancy, &object).best_view((ex, ez));
+    let planned = path.end_view;
     let mut aim_pitch = object.pitch_from(dx.hypot(dz), map.nav_config.camera_height_m);
     let (mut bearing, width) = if dx.hypot(dz) > 1e-6 {
         ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
@@ -586,7 +583,6 @@ pub fn go_to(
         poses_map: poses.iter().map(pose_to_row_major).collect(),
         views,
         view_res: view_res.max(final_view.rgb_res),
-        planned_view: planned,
         heading,
         final_view: final_view.rgb,
         saliency: sal,
