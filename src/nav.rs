@@ -449,6 +449,11 @@ pub const CENTRE_REGION_HALF_TAN: f64 = 0.25;
 /// object's top part (a stand, a cabinet, the floor under a TV on the wall), not the object, metres.
 pub const VIEW_OBJECT_BAND_M: f64 = 0.3;
 
+/// How far the sides of an object's boundary cells (those facing cells that are not obstacles) are pulled in
+/// for the view planner's rays, metres: a cell is an obstacle as soon as part of it is, so on average the
+/// object reaches half way into its boundary cells.
+pub const VIEW_EDGE_INSET_M: f64 = 0.0625;
+
 /// Rays per side cast through the centre region to predict what it shows.
 pub const VIEW_RAYS_PER_SIDE: usize = 5;
 
@@ -492,6 +497,8 @@ pub struct ViewPlanner<'a> {
     target: Vec<f64>,
     /// `(yaw, pitch)` offsets of [`ViewPlanner::best_view`], degrees, smaller ones first.
     offsets_deg: Vec<(f64, f64)>,
+    /// [`VIEW_EDGE_INSET_M`] (a field so that tests can compare with whole-cell columns).
+    edge_inset_m: f64,
 }
 
 impl<'a> ViewPlanner<'a> {
@@ -513,6 +520,7 @@ impl<'a> ViewPlanner<'a> {
             object,
             target,
             offsets_deg,
+            edge_inset_m: VIEW_EDGE_INSET_M,
         }
     }
 
@@ -557,18 +565,9 @@ impl<'a> ViewPlanner<'a> {
                 if !top_y.is_finite() || top_y >= wall_top_y {
                     return 0.0;
                 }
-                // Met at the face where the ray enters below the top, else on the top if it comes down
-                // onto it within the cell.
-                let entry_y = entry_t * direction.y;
-                let hit_y = if entry_y <= top_y {
-                    Some(entry_y)
-                } else if exit_t * direction.y <= top_y {
-                    Some(top_y)
-                } else {
-                    None
-                };
-                if let Some(y) = hit_y {
-                    return if y >= top_y - VIEW_OBJECT_BAND_M {
+                if let Some(t) = self.column_hit(eye_m, direction, (r, q), top_y) {
+                    // What the ray meets more than the band below the top is under the object, not it.
+                    return if t * direction.y >= top_y - VIEW_OBJECT_BAND_M {
                         self.target[c]
                     } else {
                         0.0
@@ -588,6 +587,65 @@ impl<'a> ViewPlanner<'a> {
                 next_q += delta_q;
             }
         }
+    }
+
+    /// Where (ray parameter, metres from the eye) the ray from `eye_m` along `direction` first meets the column
+    /// of obstacle cell `(r, q)`, if it does: a box from the cell's lowest obstacle point (the floor where that
+    /// is unknown) to `top_y`, whose sides facing cells that are not obstacles are pulled in by
+    /// [`VIEW_EDGE_INSET_M`] (the object's edge lies somewhere inside its boundary cells; the wall of columns
+    /// an object's inner cells make stays closed).
+    fn column_hit(
+        &self,
+        eye_m: (f64, f64),
+        direction: &nalgebra::Vector3<f64>,
+        (r, q): (i64, i64),
+        top_y: f64,
+    ) -> Option<f64> {
+        let s = self.occupancy.size_cells as i64;
+        let cell_m = self.map.grid.cell_size_m;
+        let half = (s / 2) as f64;
+        let floor_y = -self.map.nav_config.camera_height_m;
+        let inset = self.edge_inset_m;
+        let solid = |rr: i64, qq: i64| {
+            rr >= 0
+                && qq >= 0
+                && rr < s
+                && qq < s
+                && self.occupancy.state[(rr * s + qq) as usize] == CellState::Obstacle
+        };
+        let side = |lo_neighbour: bool, hi_neighbour: bool, index: i64| {
+            let lo = (index as f64 - half) * cell_m;
+            (
+                lo + if lo_neighbour { 0.0 } else { inset },
+                lo + cell_m - if hi_neighbour { 0.0 } else { inset },
+            )
+        };
+        let (x_lo, x_hi) = side(solid(r - 1, q), solid(r + 1, q), r);
+        let (z_lo, z_hi) = side(solid(r, q - 1), solid(r, q + 1), q);
+        let bottom = self.map.nav.obstacle_bottom_m[(r * s + q) as usize] as f64;
+        let y_lo = if bottom.is_finite() {
+            bottom.max(floor_y)
+        } else {
+            floor_y
+        };
+        let mut t_in = 0.0_f64;
+        let mut t_out = f64::INFINITY;
+        for (origin, d, lo, hi) in [
+            (eye_m.0, direction.x, x_lo, x_hi),
+            (0.0, direction.y, y_lo.min(top_y), top_y),
+            (eye_m.1, direction.z, z_lo, z_hi),
+        ] {
+            if d.abs() < 1e-12 {
+                if origin < lo || origin > hi {
+                    return None;
+                }
+            } else {
+                let (a, b) = ((lo - origin) / d, (hi - origin) / d);
+                t_in = t_in.max(a.min(b));
+                t_out = t_out.min(a.max(b));
+            }
+        }
+        (t_in <= t_out).then_some(t_in)
     }
 
     /// Predicted coverage of the centre region from `eye_m` facing `yaw_rad`, pitched by `pitch_rad`.
@@ -1115,36 +1173,43 @@ mod tests {
 
     #[test]
     fn view_planner_sees_the_object_ahead_but_not_behind_over_or_through_a_wall() {
-        // Eye between rows 5 and 6 (x = 0) in column 10 (z = 1.125 m); the object's near face at z = 0.25 m,
-        // 0.875 m ahead when facing −z (yaw 0), its far face 1.625 m ahead. A ray sees the object where it
-        // meets the near face within VIEW_OBJECT_BAND_M (0.3 m) of the top, 0.25–0.55 m below the eye, or
-        // passes over the face and comes down on the top before the far face. Pitched 20.5° down, the centre
-        // region's rays meet the face's plane 0.14–0.54 m below the eye, and those above the top reach it
-        // within 1.55 m: all see it.
+        // Eye between rows 5 and 6 (x = 0) in column 10 (z = 1.125 m); the object's near face at z = 0.25 m −
+        // 0.0625 m (VIEW_EDGE_INSET_M: its side faces free cells), 0.9375 m ahead when facing −z (yaw 0), its
+        // far face 1.5625 m ahead. A ray sees the object where it meets the near face within
+        // VIEW_OBJECT_BAND_M (0.3 m) of the top, 0.25–0.55 m below the eye, or passes over the face and comes
+        // down on the top before the far face. Pitched 20.5° down, the centre region's rows of rays leave
+        // 31.8°, 26.2°, 20.5°, 14.8° and 9.2° down: they meet the face's plane 0.58, 0.46, 0.35 and (over the
+        // top) 0.25 m below the eye, and the last comes down on the top 1.55 m ahead: all but the lowest row
+        // see it.
         let (map, occ, est) = planner_scene(false, 1.0);
         let planner = ViewPlanner::new(&map, &occ, &est);
         let eye = (0.0, 1.125);
         let down = (-20.5f64).to_radians();
-        assert_eq!(planner.coverage(eye, 0.0, down), 1.0);
+        assert_eq!(planner.coverage(eye, 0.0, down), 0.8);
+        // With whole-cell columns the face is 0.875 m ahead and the lowest row meets it 0.54 m down: all see it.
+        let mut whole = ViewPlanner::new(&map, &occ, &est);
+        whole.edge_inset_m = 0.0;
+        assert_eq!(whole.coverage(eye, 0.0, down), 1.0);
         // Facing away: the rays meet the floor or leave the map.
         assert_eq!(planner.coverage(eye, std::f64::consts::PI, down), 0.0);
         // Level: only the lowest row of rays (tangent 0.2 down, 5 of 25) drops below the top (0.25 m under
-        // the eye) over the object, after 1.25 m (its far face is at 1.625 m); the others pass above it.
+        // the eye) over the object, after 1.25 m (before its far face); the others pass above it.
         assert_eq!(planner.coverage(eye, 0.0, 0.0), 0.2);
         // Steeply down (−60°) the rays meet the face more than 0.5 m below the top or the floor before it.
         assert_eq!(planner.coverage(eye, 0.0, (-60f64).to_radians()), 0.0);
         // The best of the tried views: facing the bearing at the aim pitch, atan(−0.45 / 1.25) = −19.8° (aim
-        // 0.8 m above the floor, centre 1.25 m away), where only the top row of rays comes down past the far
-        // face; 7.5° steeper, the bottom rows meet the face too low.
+        // 0.8 m above the floor, centre 1.25 m away), where the rows leave 31.1°, 25.5°, 19.8°, 14.1° and 8.5°
+        // down: the lowest meets the face 0.57 m down, too low, the top one comes down 1.67 m ahead, past the
+        // far face; 7.5° steeper or shallower two rows miss as well, and ties keep the smaller offset.
         let best = planner.best_view(eye);
         assert_eq!(best.yaw_rad, 0.0);
         assert!((best.pitch_rad - (-0.45f64).atan2(1.25)).abs() < 1e-12);
-        assert_eq!(best.coverage, 0.8);
+        assert_eq!(best.coverage, 0.6);
         // Cells weigh by the query's scores.
         let (map, occ, half) = planner_scene(false, 0.5);
         assert_eq!(
             ViewPlanner::new(&map, &occ, &half).coverage(eye, 0.0, down),
-            0.5
+            0.4
         );
         // A wall (top at robot height) between the eye and the object hides it at any height.
         let (map, occ, est) = planner_scene(true, 1.0);
@@ -1154,27 +1219,80 @@ mod tests {
     }
 
     #[test]
+    fn view_rays_pass_under_hanging_columns_and_beside_an_objects_edge() {
+        // A one-cell object at (6, 6) (x, z ∈ [0, 0.25] m), 1.0 m high (0.25 m below the eye); the eye in
+        // column 10 (z = 1.125 m) looking along −z, falling 0.25 m per metre: past the near face at z = 0.25 m
+        // (0.22 m below the eye, over the top) it comes down on the top at z = 0.125 m, the cell's middle.
+        let build = |rows: &[&str], tops: &[((usize, usize), f64)]| {
+            let mut rows: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
+            for &((r, q), _) in tops {
+                rows[r].replace_range(q..q + 1, "#");
+            }
+            let rows: Vec<&str> = rows.iter().map(String::as_str).collect();
+            map_with_tops(&rows, tops)
+        };
+        let object = ObjectEstimate {
+            cells: vec![(6, 6)],
+            aim_cells: vec![((6, 6), 1.0)],
+            centre_m: (0.125, 0.125),
+            centre_cell: (6, 6),
+            top_m: Some(1.0),
+            aim_height_m: 0.8,
+        };
+        let direction = nalgebra::Vector3::new(0.0, -0.25, -1.0).normalize();
+        let empty = ["............"; 12];
+        let (map, occ) = build(&empty, &[((6, 6), 1.0)]);
+        let planner = ViewPlanner::new(&map, &occ, &object);
+        assert_eq!(planner.ray_hit((0.125, 1.125), &direction), 1.0);
+        // 0.02 m inside the cell's side: the object's edge lies somewhere inside the cell, so the side open
+        // to free cells is pulled in by VIEW_EDGE_INSET_M (0.0625 m) and the ray passes beside it…
+        assert_eq!(planner.ray_hit((0.02, 1.125), &direction), 0.0);
+        // …which a plain cell-sized column would not.
+        let mut whole = ViewPlanner::new(&map, &occ, &object);
+        whole.edge_inset_m = 0.0;
+        assert_eq!(whole.ray_hit((0.02, 1.125), &direction), 1.0);
+        // With an obstacle cell on that side ((5, 6), x ∈ [−0.25, 0]) the side stays where the cell ends.
+        let (map, occ) = build(&empty, &[((6, 6), 1.0), ((5, 6), 1.0)]);
+        let planner = ViewPlanner::new(&map, &occ, &object);
+        assert_eq!(planner.ray_hit((0.02, 1.125), &direction), 1.0);
+
+        // A cabinet hanging 1.2–1.4 m above the floor in (6, 8) (z ∈ [0.5, 0.75] m): the ray crosses that
+        // cell 0.09–0.16 m below the eye (1.09–1.16 m above the floor), under it, and sees the object.
+        let tops = [((6, 6), 1.0), ((6, 8), 1.4)];
+        let (mut map, occ) = build(&empty, &tops);
+        let floor = -map.nav_config.camera_height_m;
+        let planner = ViewPlanner::new(&map, &occ, &object);
+        // A map without obstacle bottoms (from an older lernr) takes the cabinet for a column from the floor:
+        // the ray meets its face 0.24 m below its top.
+        assert_eq!(planner.ray_hit((0.125, 1.125), &direction), 0.0);
+        map.nav.obstacle_bottom_m[6 * 12 + 8] = (floor + 1.2) as f32;
+        map.nav.obstacle_bottom_m[6 * 12 + 6] = (floor + 0.15) as f32;
+        let planner = ViewPlanner::new(&map, &occ, &object);
+        assert_eq!(planner.ray_hit((0.125, 1.125), &direction), 1.0);
+    }
+
+    #[test]
     fn view_planning_ends_where_the_map_predicts_a_better_view() {
-        // A small plant (one cell, 0.3 m high) against a low table (0.75 m; the same 8-connected group of
+        // A small plant (2 × 2 cells, 0.4 m high) against a low table (0.75 m; the same 8-connected group of
         // obstacle cells, so it does not block the line of sight), the query scoring the plant, its goal cell
         // on the table's side.
         let mut rows = vec!["................"; 16];
         rows[7] = ".........##.....";
-        rows[8] = "........###.....";
-        rows[9] = ".........##.....";
-        let mut tops = vec![((8, 8), 0.3)];
+        rows[8] = ".......####.....";
+        rows[9] = ".......####.....";
+        let plant = [(8, 7), (8, 8), (9, 7), (9, 8)];
+        let mut tops: Vec<((usize, usize), f64)> = plant.iter().map(|&c| (c, 0.4)).collect();
         for r in 7..10 {
             tops.extend([((r, 9), 0.75), ((r, 10), 0.75)]);
         }
         let (map, occ) = map_with_tops(&rows, &tops);
         let mut scores = vec![0.0f32; 256];
-        scores[8 * 16 + 8] = 1.0;
-        for &((r, q), _) in &tops[1..] {
-            scores[r * 16 + q] = 0.01;
+        for &((r, q), _) in &tops {
+            scores[r * 16 + q] = if plant.contains(&(r, q)) { 1.0 } else { 0.01 };
         }
         let goal = (8, 11);
         let est = ObjectEstimate::locate(&map, &occ, &scores, goal);
-        assert_eq!(est.cells.len(), 7);
+        assert_eq!(est.cells.len(), 10);
         let planner = ViewPlanner::new(&map, &occ, &est);
         let start = map.grid.cell_center_m(1, 1);
         let end_coverage = |planning: bool| {
@@ -1188,13 +1306,13 @@ mod tests {
         };
         let (plain_end, plain) = end_coverage(false);
         let (planned_end, planned) = end_coverage(true);
-        // By distance alone: the viewing-distance spot nearest the plant, (5, 9), beside the table, which
+        // By distance alone: the viewing-distance spot nearest the plant, (6, 10), beside the table, which
         // hides most of the plant (the centre region sees the table's top there).
-        assert_eq!(plain_end, (5, 9));
-        assert!(plain < 0.2, "{plain}");
-        // Planned: a spot on the plant's open side, about twice the predicted view.
+        assert_eq!(plain_end, (6, 10));
+        assert!(plain < 0.3, "{plain}");
+        // Planned: a spot on the plant's open side, more than twice the predicted view.
         assert!(
-            planned > plain + 0.15 && planned_end.1 <= 8,
+            planned > plain + 0.3 && planned_end.1 <= 8,
             "{planned_end:?} {planned}"
         );
     }

@@ -228,17 +228,19 @@ fn map_file_round_trip() {
     let p = tmp.path().join("m.safetensors");
     let mut m = tiny_map();
     m.nav.obstacle_top_m[9] = -0.65;
+    m.nav.obstacle_bottom_m[9] = -1.05;
     save_map(&m, &p).unwrap();
     assert_eq!(load_map(&p).unwrap(), m);
 
-    // A map written before lernr kept obstacle tops (no `nav_obstacle_top`) loads with none (−∞ everywhere).
+    // A map written before lernr kept obstacle tops and bottoms (no `nav_obstacle_top`, `nav_obstacle_bottom`)
+    // loads with none (−∞ everywhere: tops unknown, obstacles reaching down to the floor).
     let bytes = std::fs::read(&p).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let kept: Vec<(String, safetensors::tensor::TensorView)> = st
         .tensors()
         .into_iter()
-        .filter(|(name, _)| name != "nav_obstacle_top")
+        .filter(|(name, _)| name != "nav_obstacle_top" && name != "nav_obstacle_bottom")
         .collect();
     let old = safetensors::serialize(kept, meta.metadata().clone()).unwrap();
     let old_path = tmp.path().join("old.safetensors");
@@ -247,6 +249,11 @@ fn map_file_round_trip() {
     assert!(loaded
         .nav
         .obstacle_top_m
+        .iter()
+        .all(|t| *t == f32::NEG_INFINITY));
+    assert!(loaded
+        .nav
+        .obstacle_bottom_m
         .iter()
         .all(|t| *t == f32::NEG_INFINITY));
     assert_eq!(loaded.rnr, m.rnr);

@@ -9,6 +9,9 @@
 //!   0 where `nav_point_count` is 0);
 //! * `nav_obstacle_top` f32 `[S, S]`: highest point between floor level and robot height (map-frame y, metres;
 //!   −∞ where there is none). Optional on reading: maps written before it existed load with all −∞;
+//! * `nav_obstacle_bottom` f32 `[S, S]`: lowest point between floor level and robot height (map-frame y,
+//!   metres; +∞ where there is none). Optional on reading: maps written before it existed load with all −∞
+//!   (every obstacle reaches down to the floor);
 //! * `frame_poses` f64 `[N, 4, 4]`: `camera_to_map` of every fused frame;
 //! * `vl` f32 `[D, S, S]` and `vl_count` u32 `[S, S]` (maps built with a vision-language model): mean unit-norm
 //!   vision-language embedding per cell and the samples fused into it.
@@ -141,6 +144,12 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
             f32_bytes(&map.nav.obstacle_top_m),
         ),
         (
+            "nav_obstacle_bottom",
+            Dtype::F32,
+            vec![s, s],
+            f32_bytes(&map.nav.obstacle_bottom_m),
+        ),
+        (
             "frame_poses",
             Dtype::F64,
             vec![map.frame_poses.len(), 4, 4],
@@ -264,6 +273,17 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
         height_max_m: to_f32(read_tensor(&st, path, "nav_height_max", Dtype::F32, &ss)?),
         obstacle_top_m: if st.names().contains(&"nav_obstacle_top") {
             to_f32(read_tensor(&st, path, "nav_obstacle_top", Dtype::F32, &ss)?)
+        } else {
+            vec![f32::NEG_INFINITY; s * s]
+        },
+        obstacle_bottom_m: if st.names().contains(&"nav_obstacle_bottom") {
+            to_f32(read_tensor(
+                &st,
+                path,
+                "nav_obstacle_bottom",
+                Dtype::F32,
+                &ss,
+            )?)
         } else {
             vec![f32::NEG_INFINITY; s * s]
         },

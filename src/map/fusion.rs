@@ -103,6 +103,10 @@ pub struct NavStats {
     /// −∞ where the cell has none (and in maps written before lernr kept it): the top of the furniture there,
     /// which `height_max_m` (polluted by ceiling points seen from afar) is not.
     pub obstacle_top_m: Vec<f32>,
+    /// Lowest obstacle-band point per cell, map-frame `y` in metres; +∞ where the cell has none, −∞ in maps
+    /// written before lernr kept it (read as "from the floor"): above the floor where the object hangs (a TV on
+    /// the wall, a shelf) and the robot saw under it.
+    pub obstacle_bottom_m: Vec<f32>,
 }
 
 impl NavStats {
@@ -114,6 +118,7 @@ impl NavStats {
             height_min_m: vec![0.0; cells],
             height_max_m: vec![0.0; cells],
             obstacle_top_m: vec![f32::NEG_INFINITY; cells],
+            obstacle_bottom_m: vec![f32::INFINITY; cells],
         }
     }
 }
@@ -289,6 +294,7 @@ impl LatentMap {
             } else if y > floor + tol && y < top {
                 nav.obstacle_count[cell] += 1;
                 nav.obstacle_top_m[cell] = nav.obstacle_top_m[cell].max(y);
+                nav.obstacle_bottom_m[cell] = nav.obstacle_bottom_m[cell].min(y);
             }
         }
     }
@@ -542,5 +548,46 @@ impl<'m> MapBuilder<'m> {
     /// The finished map.
     pub fn finish(self) -> LatentMap {
         self.map
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
+        let mut map = LatentMap::new(
+            GridSpec::new(8, 0.25).unwrap(),
+            32,
+            Pose::identity(),
+            NavConfig::default(),
+        )
+        .unwrap();
+        // One pixel looking along −z: a point 1 m ahead at the camera's height, cell (4, 0).
+        let intrinsics = Intrinsics {
+            width: 1,
+            height: 1,
+            fx: 1.0,
+            fy: 1.0,
+            cx: 0.0,
+            cy: 0.0,
+        };
+        let mut camera_to_map = Pose::identity();
+        map.accumulate_nav(&[1.0], &intrinsics, &camera_to_map);
+        // The same cell seen from 0.5 m lower (0.75 m above the floor), and its floor from 1.2 m lower.
+        camera_to_map[(1, 3)] = -0.5;
+        map.accumulate_nav(&[1.0], &intrinsics, &camera_to_map);
+        camera_to_map[(1, 3)] = -1.2;
+        map.accumulate_nav(&[1.0], &intrinsics, &camera_to_map);
+        let cell = 4 * 8;
+        assert_eq!(map.nav.point_count[cell], 3);
+        assert_eq!(map.nav.floor_count[cell], 1);
+        assert_eq!(map.nav.obstacle_count[cell], 2);
+        assert_eq!(map.nav.obstacle_top_m[cell], 0.0);
+        assert_eq!(map.nav.obstacle_bottom_m[cell], -0.5);
+        // Cells without obstacle points: no top, no bottom.
+        assert_eq!(map.nav.obstacle_top_m[cell + 1], f32::NEG_INFINITY);
+        assert_eq!(map.nav.obstacle_bottom_m[cell + 1], f32::INFINITY);
     }
 }
