@@ -1458,7 +1458,7 @@ fn go_on_map(
             "leg": leg,
         }));
         println!(
-            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° pitched {:.0}° at the object ({} map cells, aim {:.2} m above the floor; the view planned on the map has it in {:.0} % of its centre; score {:.3}); {}",
+            "{}: goal cell {:?} (score {:.3}), path {:.1} m ({} views), ends {:.2} m from the goal, facing {:.0}° pitched {:.0}° at the object ({} map cells, aim {:.2} m above the floor; the map expects the planned view to have it in {:.0} % of its centre; score {:.3}); {}",
             leg.query,
             goal.cell,
             goal.score,

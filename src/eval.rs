@@ -891,9 +891,9 @@ pub struct PreviewCheck {
     pub best_centre_box_share: f64,
     /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
-    /// Share of the centre region the map predicts the object fills in the view planned from the path's end
-    /// ([`crate::nav::PlannedPath::end_view`]; the final view faces it unless view planning is off or a
-    /// render search turns away).
+    /// Share of the centre region the map expects the object to fill in the view planned from the path's end
+    /// ([`crate::nav::PlannedPath::end_view`], [`crate::nav::PlannedView::coverage`]; the final view faces it
+    /// unless view planning is off or a render search turns away).
     pub predicted_coverage: f64,
     pub heading_deg: f64,
     /// Pitch of the final view, degrees (negative: looking down).

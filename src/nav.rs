@@ -468,6 +468,12 @@ pub const VIEW_YAW_OFFSETS_DEG: [f64; 13] = [
 /// Pitches tried around the one that looks at the aim point, degrees (kept within [−60°, 0°]).
 pub const VIEW_PITCH_OFFSETS_DEG: [f64; 5] = [0.0, -7.5, 7.5, -15.0, 15.0];
 
+/// How far the view actually taken may be off the planned one in heading and pitch, degrees: the object
+/// estimate and the map's cells are a fraction of a cell off, which close by is several degrees. A view's
+/// predicted coverage is the mean over the 3 × 3 views at these offsets around it, so a view that keeps the
+/// object in the centre when slightly off beats one that only just does.
+pub const VIEW_UNCERTAINTY_DEG: (f64, f64) = (5.0, 7.5);
+
 /// Path ends whose predicted coverage is within this of the best count as equally good views; the distance
 /// rules of [`plan_path`] choose among them.
 pub const VIEW_COVERAGE_SLACK: f64 = 0.05;
@@ -481,14 +487,17 @@ pub struct PlannedView {
     /// Camera pitch, radians (negative: down), within [−60°, 0°].
     pub pitch_rad: f64,
     /// Predicted share of the centre region's rays whose first hit is the object, weighted by the query's
-    /// score of the cell hit ([`ObjectEstimate::aim_cells`]), in [0, 1].
+    /// score of the cell hit ([`ObjectEstimate::aim_cells`]), in [0, 1]: the mean over this view and its
+    /// neighbours [`VIEW_UNCERTAINTY_DEG`] off in heading and pitch ([`ViewPlanner::best_view`]).
     pub coverage: f64,
 }
 
-/// Predicts views of an object from the map's 2.5-D geometry: every obstacle cell is a column from the floor
-/// to its obstacle top (walls, and cells without a top, reach the ceiling); a ray ends at the first column or
-/// the floor it meets, and sees the object where it meets one of its columns within [`VIEW_OBJECT_BAND_M`] of
-/// the top. Cheap enough to try every candidate path end and dozens of headings.
+/// Predicts views of an object from the map's 2.5-D geometry: every obstacle cell is a box from its lowest
+/// obstacle point (the floor in maps without one) to its obstacle top, its sides facing cells that are not
+/// obstacles pulled in by [`VIEW_EDGE_INSET_M`] (walls, and cells without a top, are whole cells up to the
+/// ceiling); a ray ends at the first box or the floor it meets, and sees the object where it meets one of its
+/// boxes within [`VIEW_OBJECT_BAND_M`] of the top. Cheap enough to try every candidate path end and dozens of
+/// headings.
 pub struct ViewPlanner<'a> {
     map: &'a LatentMap,
     occupancy: &'a Occupancy,
@@ -665,8 +674,10 @@ impl<'a> ViewPlanner<'a> {
     }
 
     /// The heading and pitch around the object's bearing and aim point (offsets [`VIEW_YAW_OFFSETS_DEG`] ×
-    /// [`VIEW_PITCH_OFFSETS_DEG`]) with the highest predicted coverage from `eye_m`; ties keep the smaller
-    /// offsets. Without object cells: facing the bearing at the aim pitch, coverage 0.
+    /// [`VIEW_PITCH_OFFSETS_DEG`]) with the highest expected coverage from `eye_m`: the mean of
+    /// [`ViewPlanner::coverage`] over the 3 × 3 views [`VIEW_UNCERTAINTY_DEG`] apart around it (pitches kept
+    /// within [−60°, 0°]); ties keep the smaller offsets. Without object cells: facing the bearing at the aim
+    /// pitch, coverage 0.
     pub fn best_view(&self, eye_m: (f64, f64)) -> PlannedView {
         let (dx, dz) = (
             self.object.centre_m.0 - eye_m.0,
@@ -684,10 +695,32 @@ impl<'a> ViewPlanner<'a> {
         if self.object.aim_cells.is_empty() {
             return best;
         }
+        let view_at = |dy: f64, dp: f64| {
+            (
+                bearing + dy.to_radians(),
+                (aim_pitch + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0),
+            )
+        };
+        // Coverage per offset, each computed once (keys: half degrees).
+        let mut memo: std::collections::HashMap<(i64, i64), f64> = Default::default();
+        let mut raw = |dy: f64, dp: f64| {
+            *memo
+                .entry(((dy * 2.0).round() as i64, (dp * 2.0).round() as i64))
+                .or_insert_with(|| {
+                    let (yaw, pitch) = view_at(dy, dp);
+                    self.coverage(eye_m, yaw, pitch)
+                })
+        };
         for (k, &(dy, dp)) in self.offsets_deg.iter().enumerate() {
-            let yaw = bearing + dy.to_radians();
-            let pitch = (aim_pitch + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0);
-            let coverage = self.coverage(eye_m, yaw, pitch);
+            let (yaw, pitch) = view_at(dy, dp);
+            let (ey, ep) = VIEW_UNCERTAINTY_DEG;
+            let mut sum = 0.0;
+            for ky in [-ey, 0.0, ey] {
+                for kp in [-ep, 0.0, ep] {
+                    sum += raw(dy + ky, dp + kp);
+                }
+            }
+            let coverage = sum / 9.0;
             if k == 0 || coverage > best.coverage + 1e-9 {
                 best = PlannedView {
                     yaw_rad: yaw,
@@ -1200,11 +1233,28 @@ mod tests {
         // The best of the tried views: facing the bearing at the aim pitch, atan(−0.45 / 1.25) = −19.8° (aim
         // 0.8 m above the floor, centre 1.25 m away), where the rows leave 31.1°, 25.5°, 19.8°, 14.1° and 8.5°
         // down: the lowest meets the face 0.57 m down, too low, the top one comes down 1.67 m ahead, past the
-        // far face; 7.5° steeper or shallower two rows miss as well, and ties keep the smaller offset.
+        // far face. 7.5° steeper or shallower two rows miss as well, 5° to either side too, so the expected
+        // coverage (the mean over the view and those eight neighbours) is 0.6 too; ties keep the smaller offset.
         let best = planner.best_view(eye);
         assert_eq!(best.yaw_rad, 0.0);
         assert!((best.pitch_rad - (-0.45f64).atan2(1.25)).abs() < 1e-12);
         assert_eq!(best.coverage, 0.6);
+        // Off to the side and farther, the expected coverage is the mean over the 3 × 3 views around the best.
+        let eye_off = (0.375, 1.375);
+        let best = planner.best_view(eye_off);
+        let (ey, ep) = VIEW_UNCERTAINTY_DEG;
+        let around: Vec<f64> = [-ey, 0.0, ey]
+            .iter()
+            .flat_map(|dy| [-ep, 0.0, ep].map(|dp| (*dy, dp)))
+            .map(|(dy, dp)| {
+                let pitch =
+                    (best.pitch_rad + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0);
+                planner.coverage(eye_off, best.yaw_rad + dy.to_radians(), pitch)
+            })
+            .collect();
+        assert!(best.pitch_rad > -1.0 && best.pitch_rad < -0.15, "{best:?}");
+        assert!((best.coverage - around.iter().sum::<f64>() / 9.0).abs() < 1e-12);
+        assert!(around.iter().any(|&c| c != best.coverage), "{around:?}");
         // Cells weigh by the query's scores.
         let (map, occ, half) = planner_scene(false, 0.5);
         assert_eq!(
