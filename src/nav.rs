@@ -432,12 +432,19 @@ impl ObjectEstimate {
     }
 
     /// Camera pitch that looks from a camera at `camera_height_m` above the floor, `distance_m` away on the
-    /// floor plane, at the aim point, radians (negative: down), within [−60°, 0°].
+    /// floor plane, at the aim point, radians (negative: down), within [−60°, 0°] ([`clamp_pitch`]).
     pub fn pitch_from(&self, distance_m: f64, camera_height_m: f64) -> f64 {
-        (self.aim_height_m - camera_height_m)
-            .atan2(distance_m.max(1e-3))
-            .clamp(-std::f64::consts::FRAC_PI_3, 0.0)
+        clamp_pitch((self.aim_height_m - camera_height_m).atan2(distance_m.max(1e-3)))
     }
+}
+
+/// Steepest pitch a final view looks down, radians (60°): further down a view shows an object's top, not what
+/// it is.
+pub const MAX_LOOK_DOWN_RAD: f64 = std::f64::consts::FRAC_PI_3;
+
+/// `pitch_rad` kept within [−[`MAX_LOOK_DOWN_RAD`], 0].
+pub fn clamp_pitch(pitch_rad: f64) -> f64 {
+    pitch_rad.clamp(-MAX_LOOK_DOWN_RAD, 0.0)
 }
 
 /// Half-width of the image centre region a planned view should fill, in tangent units of lernr's 90° camera:
@@ -612,7 +619,6 @@ impl<'a> ViewPlanner<'a> {
     ) -> Option<f64> {
         let s = self.occupancy.size_cells as i64;
         let cell_m = self.map.grid.cell_size_m;
-        let half = (s / 2) as f64;
         let floor_y = -self.map.nav_config.camera_height_m;
         let inset = self.edge_inset_m;
         let solid = |rr: i64, qq: i64| {
@@ -622,15 +628,15 @@ impl<'a> ViewPlanner<'a> {
                 && qq < s
                 && self.occupancy.state[(rr * s + qq) as usize] == CellState::Obstacle
         };
-        let side = |lo_neighbour: bool, hi_neighbour: bool, index: i64| {
-            let lo = (index as f64 - half) * cell_m;
+        let side = |lo: f64, lo_neighbour: bool, hi_neighbour: bool| {
             (
                 lo + if lo_neighbour { 0.0 } else { inset },
                 lo + cell_m - if hi_neighbour { 0.0 } else { inset },
             )
         };
-        let (x_lo, x_hi) = side(solid(r - 1, q), solid(r + 1, q), r);
-        let (z_lo, z_hi) = side(solid(r, q - 1), solid(r, q + 1), q);
+        let (corner_x, corner_z) = self.map.grid.cell_corner_m(r as usize, q as usize);
+        let (x_lo, x_hi) = side(corner_x, solid(r - 1, q), solid(r + 1, q));
+        let (z_lo, z_hi) = side(corner_z, solid(r, q - 1), solid(r, q + 1));
         let bottom = self.map.nav.obstacle_bottom_m[(r * s + q) as usize] as f64;
         let y_lo = if bottom.is_finite() {
             bottom.max(floor_y)
@@ -698,7 +704,7 @@ impl<'a> ViewPlanner<'a> {
         let view_at = |dy: f64, dp: f64| {
             (
                 bearing + dy.to_radians(),
-                (aim_pitch + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0),
+                clamp_pitch(aim_pitch + dp.to_radians()),
             )
         };
         // Coverage per offset, each computed once (keys: half degrees).
@@ -711,9 +717,9 @@ impl<'a> ViewPlanner<'a> {
                     self.coverage(eye_m, yaw, pitch)
                 })
         };
+        let (ey, ep) = VIEW_UNCERTAINTY_DEG;
         for (k, &(dy, dp)) in self.offsets_deg.iter().enumerate() {
             let (yaw, pitch) = view_at(dy, dp);
-            let (ey, ep) = VIEW_UNCERTAINTY_DEG;
             let mut sum = 0.0;
             for ky in [-ey, 0.0, ey] {
                 for kp in [-ep, 0.0, ep] {
@@ -1247,8 +1253,7 @@ mod tests {
             .iter()
             .flat_map(|dy| [-ep, 0.0, ep].map(|dp| (*dy, dp)))
             .map(|(dy, dp)| {
-                let pitch =
-                    (best.pitch_rad + dp.to_radians()).clamp(-std::f64::consts::FRAC_PI_3, 0.0);
+                let pitch = clamp_pitch(best.pitch_rad + dp.to_radians());
                 planner.coverage(eye_off, best.yaw_rad + dy.to_radians(), pitch)
             })
             .collect();
