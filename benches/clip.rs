@@ -8,7 +8,7 @@ use lernr::geometry::pose::Pose;
 use lernr::geometry::GridSpec;
 use lernr::map::{LatentMap, NavConfig, VlChannels, VlMode};
 use lernr::models::clip::{ClipConfig, ClipModel};
-use lernr::models::vl::VlIdentity;
+use lernr::models::vl::{PatchWeighting, VlIdentity};
 use lernr::query::{score_cells, ScoreMode};
 
 fn benches(c: &mut Criterion) {
@@ -57,6 +57,7 @@ fn benches(c: &mut Criterion) {
         .collect();
     map.vl = Some(VlChannels {
         mode: VlMode::Global,
+        weighting: PatchWeighting::Uniform,
         identity: VlIdentity {
             backend: "bench".into(),
             weights: "none".into(),

@@ -1883,9 +1883,10 @@ fn info(path: &Path, json: bool) -> Result<()> {
     }
     match &map.vl {
         Some(v) => println!(
-            "  language     {:?} {}-d codes from {} {} in {} cells",
+            "  language     {:?} {}-d codes ({:?} patch weighting) from {} {} in {} cells",
             v.mode,
             v.dim(),
+            v.weighting,
             v.identity.backend,
             v.identity.weights.display(),
             v.count.iter().filter(|&&c| c > 0).count()
@@ -1908,6 +1909,7 @@ fn info(path: &Path, json: bool) -> Result<()> {
 #[derive(serde::Serialize)]
 struct VlSummary {
     mode: VlMode,
+    weighting: lernr::models::vl::PatchWeighting,
     identity: lernr::models::vl::VlIdentity,
     observed_cells: usize,
 }
@@ -1961,6 +1963,7 @@ impl MapSummary {
             rnr_weights: map.rnr_weights.clone(),
             vl: map.vl.as_ref().map(|v| VlSummary {
                 mode: v.mode,
+                weighting: v.weighting,
                 identity: v.identity.clone(),
                 observed_cells: v.count.iter().filter(|&&c| c > 0).count(),
             }),

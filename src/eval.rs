@@ -598,6 +598,8 @@ mod tests {
 pub struct EvalReport {
     pub backend: String,
     pub vl_mode: VlMode,
+    /// How the maps weighed the dense patches (the backend's [`VisionLanguage::patch_weighting`]).
+    pub patch_weighting: crate::models::vl::PatchWeighting,
     pub score: ScoreMode,
     pub negatives: Vec<String>,
     pub split: Split,
@@ -652,6 +654,10 @@ impl EvalReport {
         EvalReport {
             backend: backend.to_string(),
             vl_mode: cfg.vl_mode,
+            patch_weighting: scenes
+                .iter()
+                .find_map(|s| s.map.as_ref()?.vl.as_ref().map(|v| v.weighting))
+                .unwrap_or_default(),
             score: cfg.score,
             negatives: cfg.negatives.clone(),
             split: cfg.split,
@@ -671,7 +677,7 @@ impl EvalReport {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "# lernr eval: {} scenes ({} split, seeds {}), {} backend, {:?} VL codes, {:?} score\n",
+            "# lernr eval: {} scenes ({} split, seeds {}), {} backend, {:?} VL codes ({:?} patch weighting), {:?} score\n",
             self.seeds.len(),
             self.split.name(),
             match (self.seeds.first(), self.seeds.last()) {
@@ -680,6 +686,7 @@ impl EvalReport {
             },
             self.backend,
             self.vl_mode,
+            self.patch_weighting,
             self.score
         );
         let unused = if self.score == ScoreMode::Cosine {

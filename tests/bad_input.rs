@@ -260,6 +260,49 @@ fn map_file_round_trip() {
 }
 
 #[test]
+fn map_file_keeps_the_patch_weighting_and_reads_older_maps_as_uniform() {
+    use lernr::map::{VlChannels, VlMode};
+    use lernr::models::vl::{PatchWeighting, VlIdentity};
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("m.safetensors");
+    let mut m = tiny_map();
+    let dim = 4;
+    m.vl = Some(VlChannels {
+        mode: VlMode::Dense,
+        weighting: PatchWeighting::Confidence,
+        identity: VlIdentity {
+            backend: "test".into(),
+            weights: "none".into(),
+            sha256: "0".into(),
+            dim,
+            config_sha256: None,
+        },
+        data: (0..dim * 64).map(|i| i as f32 / 256.0).collect(),
+        count: (0..64).map(|i| i % 3).collect(),
+    });
+    save_map(&m, &p).unwrap();
+    assert_eq!(load_map(&p).unwrap(), m);
+
+    // Maps written before the weighting was recorded have none in their metadata: uniform.
+    let bytes = std::fs::read(&p).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    let text = meta["lernr"].replace(",\"weighting\":\"confidence\"", "");
+    assert_ne!(text, meta["lernr"], "the metadata records the weighting");
+    meta.insert("lernr".into(), text);
+    let old_path = tmp.path().join("old.safetensors");
+    std::fs::write(
+        &old_path,
+        safetensors::serialize(st.tensors(), Some(meta)).unwrap(),
+    )
+    .unwrap();
+    let old = load_map(&old_path).unwrap();
+    assert_eq!(old.vl.as_ref().unwrap().weighting, PatchWeighting::Uniform);
+    assert_eq!(old.vl.unwrap().data, m.vl.unwrap().data);
+}
+
+#[test]
 fn truncated_wrong_shape_and_wrong_version_maps() {
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("m.safetensors");

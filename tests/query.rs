@@ -9,7 +9,7 @@ use common::shared_dir;
 use lernr::geometry::pose::{yaw_pose, Pose};
 use lernr::geometry::{GridSpec, Intrinsics};
 use lernr::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlChannels, VlMode};
-use lernr::models::vl::{ClipVl, VlIdentity};
+use lernr::models::vl::{ClipVl, PatchWeighting, VlIdentity};
 use lernr::models::RnrModel;
 use lernr::query::{candidates, score_cells, QueryConfig, ScoreMode, Searcher};
 use lernr::trajectory::RgbdFrame;
@@ -24,6 +24,7 @@ fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> Late
     .unwrap();
     m.vl = Some(VlChannels {
         mode: VlMode::Global,
+        weighting: PatchWeighting::Uniform,
         identity: VlIdentity {
             backend: "test".into(),
             weights: PathBuf::from("none"),
@@ -231,6 +232,38 @@ fn pictures_are_found_where_they_were_seen() {
 /// image / of each 16 × 16 patch, normalised. It lets the test check the dense splatting geometry exactly.
 struct ColourVl {
     identity: VlIdentity,
+    /// Confidence-weighted fusion: patches more red than blue weigh 0.25, the others 0.75.
+    weighted: bool,
+}
+
+fn colour_vl(weighted: bool) -> ColourVl {
+    ColourVl {
+        identity: VlIdentity {
+            backend: "colour".into(),
+            weights: PathBuf::from("none"),
+            sha256: "c".into(),
+            dim: 4,
+            config_sha256: None,
+        },
+        weighted,
+    }
+}
+
+/// A map with dense codes from `vl` of `frames` (at their poses) in one batch.
+fn dense_map(rnr: &RnrModel, vl: &ColourVl, frames: &[(RgbdFrame, Pose)]) -> LatentMap {
+    let mut b = MapBuilder::new(
+        rnr,
+        Intrinsics::square_90deg(128),
+        &Pose::identity(),
+        GridSpec::default(),
+        NavConfig::default(),
+        FusionMode::Mean,
+    )
+    .unwrap()
+    .with_vision_language(vl, VlMode::Dense)
+    .unwrap();
+    b.add_frames(frames).unwrap();
+    b.finish()
 }
 
 fn colour_embedding(r: f32, g: f32, b: f32) -> Vec<f32> {
@@ -305,21 +338,79 @@ impl lernr::models::vl::VisionLanguage for ColourVl {
             })
             .collect())
     }
+    fn patch_weighting(&self) -> PatchWeighting {
+        if self.weighted {
+            PatchWeighting::Confidence
+        } else {
+            PatchWeighting::Uniform
+        }
+    }
+    fn patch_confidences(
+        &self,
+        dense: &lernr::models::vl::DenseFeatures,
+    ) -> lernr::Result<Vec<f32>> {
+        Ok(dense
+            .data
+            .chunks_exact(4)
+            .map(|e| if e[0] > e[2] { 0.25 } else { 0.75 })
+            .collect())
+    }
+}
+
+#[test]
+fn confidence_weighted_cells_are_the_weighted_mean_of_their_patches() {
+    let Some(shared) = shared_dir() else { return };
+    let rnr = RnrModel::load(shared.join("models/rnr/autoenc_large.ckpt")).unwrap();
+    // The same view twice, a wall 3 m away: once all red (weight 0.25), once all blue (0.75).
+    let n = 128 * 128;
+    let frame = |c: usize| {
+        let mut rgb = vec![0f32; 3 * n];
+        rgb[c * n..(c + 1) * n].fill(1.0);
+        RgbdFrame {
+            width: 128,
+            height: 128,
+            rgb,
+            depth_m: vec![3.0; n],
+        }
+    };
+    let (red, blue) = (
+        colour_embedding(1.0, 0.0, 0.0),
+        colour_embedding(0.0, 0.0, 1.0),
+    );
+    for (weighted, w_red) in [(false, 0.5), (true, 0.25)] {
+        let map = dense_map(
+            &rnr,
+            &colour_vl(weighted),
+            &[(frame(0), Pose::identity()), (frame(2), Pose::identity())],
+        );
+        let channels = map.vl.as_ref().unwrap();
+        let want = if weighted {
+            PatchWeighting::Confidence
+        } else {
+            PatchWeighting::Uniform
+        };
+        assert_eq!(channels.weighting, want);
+        let cells = channels.count.len();
+        let observed: Vec<usize> = (0..cells).filter(|&c| channels.count[c] > 0).collect();
+        assert!(observed.len() > 10, "{} cells observed", observed.len());
+        for &c in &observed {
+            for ch in 0..4 {
+                let expected = w_red * red[ch] + (1.0 - w_red) * blue[ch];
+                let got = channels.data[ch * cells + c];
+                assert!(
+                    (got - expected).abs() < 1e-5,
+                    "{weighted}: cell {c} channel {ch}: {got} against {expected}"
+                );
+            }
+        }
+    }
 }
 
 #[test]
 fn dense_features_land_where_they_were_seen() {
     let Some(shared) = shared_dir() else { return };
     let rnr = RnrModel::load(shared.join("models/rnr/autoenc_large.ckpt")).unwrap();
-    let vl = ColourVl {
-        identity: VlIdentity {
-            backend: "colour".into(),
-            weights: PathBuf::from("none"),
-            sha256: "c".into(),
-            dim: 4,
-            config_sha256: None,
-        },
-    };
+    let vl = colour_vl(false);
     // One frame facing -z whose left half is red and right half blue, a wall 3 m away.
     let n = 128 * 128;
     let mut rgb = vec![0f32; 3 * n];
@@ -335,19 +426,7 @@ fn dense_features_land_where_they_were_seen() {
         rgb,
         depth_m: vec![3.0; n],
     };
-    let mut b = MapBuilder::new(
-        &rnr,
-        Intrinsics::square_90deg(128),
-        &Pose::identity(),
-        GridSpec::default(),
-        NavConfig::default(),
-        FusionMode::Mean,
-    )
-    .unwrap()
-    .with_vision_language(&vl, VlMode::Dense)
-    .unwrap();
-    b.add_frame(frame, Pose::identity()).unwrap();
-    let map = b.finish();
+    let map = dense_map(&rnr, &vl, &[(frame, Pose::identity())]);
     let searcher = Searcher::new(&vl, QueryConfig::default()).unwrap();
     for (colour, want_left) in [([255u8, 0, 0], true), ([0, 0, 255], false)] {
         let img = image::RgbImage::from_pixel(8, 8, image::Rgb(colour));
@@ -386,12 +465,14 @@ fn same_weights_with_another_config_are_refused() {
     };
     let other = ColourVl {
         identity: identity(Some("bbb")),
+        weighted: false,
     };
     let e = search(&other, &map).unwrap_err().to_string();
     assert!(e.contains("another architecture config"), "{e}");
     // The same config, or a map from before configs were recorded: accepted.
     let same = ColourVl {
         identity: identity(Some("aaa")),
+        weighted: false,
     };
     assert!(search(&same, &map).is_ok());
     map.vl.as_mut().unwrap().identity = identity(None);

@@ -18,7 +18,8 @@
 //!
 //! Metadata key `lernr` holds JSON: `format` (`lernr-map/1`), `grid`, `latent_dim`, `map_to_world` (16
 //! row-major numbers), `nav` (height bands), `rnr_weights` (path, sha256, variant), `fusion` (`mean` or
-//! `rnr-compat`), `vl` (`mode` global/dense and the model's `identity`), `frames`, `created_by`.
+//! `rnr-compat`), `vl` (`mode` global/dense, the model's `identity` and the patches' `weighting`, uniform or confidence; absent:
+//! uniform), `frames`, `created_by`.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -31,7 +32,7 @@ use super::fusion::{FusionMode, LatentMap, NavConfig, NavStats, VlChannels, VlMo
 use crate::error::{Error, Result};
 use crate::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
 use crate::geometry::GridSpec;
-use crate::models::vl::VlIdentity;
+use crate::models::vl::{PatchWeighting, VlIdentity};
 use crate::models::WeightsInfo;
 
 /// The format tag of map files.
@@ -57,6 +58,9 @@ struct MapMeta {
 struct VlMeta {
     mode: VlMode,
     identity: VlIdentity,
+    /// Absent in maps written before it was recorded: uniform.
+    #[serde(default)]
+    weighting: PatchWeighting,
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
@@ -81,6 +85,7 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
         vl: map.vl.as_ref().map(|v| VlMeta {
             mode: v.mode,
             identity: v.identity.clone(),
+            weighting: v.weighting,
         }),
         frames: map.frame_poses.len(),
         created_by: format!("lernr {}", env!("CARGO_PKG_VERSION")),
@@ -310,6 +315,7 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
             count: to_u32(read_tensor(&st, path, "vl_count", Dtype::U32, &ss)?),
             mode: v.mode,
             identity: v.identity,
+            weighting: v.weighting,
         }),
         None => None,
     };

@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 use crate::geometry::pose::{map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose};
 use crate::geometry::{GridSpec, Intrinsics};
 use crate::imageops::{resize_bilinear, resize_depth};
-use crate::models::vl::{VisionLanguage, VlIdentity};
+use crate::models::vl::{PatchWeighting, VisionLanguage, VlIdentity};
 use crate::models::{RnrModel, WeightsInfo};
 use crate::trajectory::RgbdFrame;
 
@@ -52,7 +52,10 @@ pub enum VlMode {
 pub struct VlChannels {
     pub mode: VlMode,
     pub identity: VlIdentity,
-    /// `[D, S, S]`: mean of the unit-norm embeddings fused into each cell (not re-normalised; 0 = unobserved).
+    /// How dense patches were weighed ([`VisionLanguage::patch_weighting`]; always uniform for global codes).
+    pub weighting: PatchWeighting,
+    /// `[D, S, S]`: mean of the unit-norm embeddings fused into each cell (weighted as `weighting` says; not
+    /// re-normalised; 0 = unobserved).
     pub data: Vec<f32>,
     /// `[S, S]`: embedding samples (depth points) fused into each cell.
     pub count: Vec<u32>,
@@ -336,6 +339,36 @@ fn merge_frame(
     }
 }
 
+/// [`merge_frame`] for weighted samples: each cell becomes the weighted mean of what it held (weighing
+/// `weight_sums[cell]`) and the frame's samples `value(p, ch)` landing in it (pixel `p` weighing
+/// `weights[p]`); `counts` still count samples.
+fn merge_frame_weighted(
+    hits: &[(usize, usize)],
+    channels: usize,
+    value: impl Fn(usize, usize) -> f32,
+    weights: &[f32],
+    vl: &mut VlChannels,
+    weight_sums: &mut [f32],
+) {
+    let cells = vl.count.len();
+    for group in hits.chunk_by(|a, b| a.0 == b.0) {
+        let cell = group[0].0;
+        let old = weight_sums[cell];
+        let added: f32 = group.iter().map(|&(_, p)| weights[p]).sum();
+        let total = old + added;
+        vl.count[cell] += group.len() as u32;
+        if total <= 0.0 {
+            continue;
+        }
+        for ch in 0..channels {
+            let code = &mut vl.data[ch * cells + cell];
+            let sum: f32 = group.iter().map(|&(_, p)| weights[p] * value(p, ch)).sum();
+            *code = (*code * old + sum) / total;
+        }
+        weight_sums[cell] = total;
+    }
+}
+
 /// Map-frame points of every pixel with a depth reading (RNR-Map's `o + d·depth` in f32, `d = R·d_cam`
 /// summed in order), `None` where depth is 0.
 fn back_project(
@@ -401,6 +434,8 @@ pub struct MapBuilder<'m> {
     intrinsics: Intrinsics,
     map: LatentMap,
     vl: Option<&'m dyn VisionLanguage>,
+    /// `[S, S]`: the weights fused into each cell so far, where the map's dense patches are weighted.
+    vl_weight_sum: Vec<f32>,
 }
 
 impl<'m> MapBuilder<'m> {
@@ -431,6 +466,7 @@ impl<'m> MapBuilder<'m> {
             intrinsics,
             map,
             vl: None,
+            vl_weight_sum: Vec::new(),
         })
     }
 
@@ -446,9 +482,17 @@ impl<'m> MapBuilder<'m> {
             ));
         }
         let cells = self.map.grid.num_cells();
+        let weighting = match mode {
+            VlMode::Dense => vl.patch_weighting(),
+            VlMode::Global => PatchWeighting::Uniform,
+        };
+        if weighting != PatchWeighting::Uniform {
+            self.vl_weight_sum = vec![0.0; cells];
+        }
         self.map.vl = Some(VlChannels {
             mode,
             identity: vl.identity().clone(),
+            weighting,
             data: vec![0.0; vl.dim() * cells],
             count: vec![0; cells],
         });
@@ -527,13 +571,38 @@ impl<'m> MapBuilder<'m> {
                 } else if let Some(dn) = &dense {
                     let up = upsample_dense(&dn[i], lr, lr);
                     let n = lr * lr;
-                    merge_frame(
-                        &hits,
-                        d,
-                        |p, ch| up[ch * n + p],
-                        &mut vlc.data,
-                        &mut vlc.count,
-                    );
+                    if vlc.weighting == PatchWeighting::Uniform {
+                        merge_frame(
+                            &hits,
+                            d,
+                            |p, ch| up[ch * n + p],
+                            &mut vlc.data,
+                            &mut vlc.count,
+                        );
+                    } else {
+                        // Each latent pixel weighs as the patch it lies in.
+                        let vl = self.vl.expect("weighted channels come with their model");
+                        let confidence = vl.patch_confidences(&dn[i])?;
+                        let (gh, gw) = (dn[i].grid_h, dn[i].grid_w);
+                        if confidence.len() != gh * gw {
+                            return Err(Error::InvalidArgument(format!(
+                                "{}: {} patch weights for a {gh} × {gw} patch grid",
+                                vl.identity().backend,
+                                confidence.len()
+                            )));
+                        }
+                        let weights: Vec<f32> = (0..n)
+                            .map(|p| confidence[(p / lr) * gh / lr * gw + (p % lr) * gw / lr])
+                            .collect();
+                        merge_frame_weighted(
+                            &hits,
+                            d,
+                            |p, ch| up[ch * n + p],
+                            &weights,
+                            vlc,
+                            &mut self.vl_weight_sum,
+                        );
+                    }
                 }
             }
         }
@@ -554,6 +623,53 @@ impl<'m> MapBuilder<'m> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weighted_merge_is_the_weighted_mean_over_frames() {
+        let identity = VlIdentity {
+            backend: "test".into(),
+            weights: "none".into(),
+            sha256: "0".into(),
+            dim: 2,
+            config_sha256: None,
+        };
+        let mut vl = VlChannels {
+            mode: VlMode::Dense,
+            weighting: PatchWeighting::Confidence,
+            identity,
+            data: vec![0.0; 2 * 3],
+            count: vec![0; 3],
+        };
+        let mut sums = vec![0.0; 3];
+        // Frame 1: pixels 0 and 1 land in cell 1 (weights 0.25 and 0.75), pixel 2 in cell 2 (weight 0.5).
+        let values = [[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]];
+        let hits = [(1, 0), (1, 1), (2, 2)];
+        merge_frame_weighted(
+            &hits,
+            2,
+            |p, ch| values[p][ch],
+            &[0.25, 0.75, 0.5],
+            &mut vl,
+            &mut sums,
+        );
+        // Cell-major [D, S]: channel 0 of cells 0..3, then channel 1.
+        assert_eq!(vl.data, vec![0.0, 0.25, 0.6, 0.0, 0.75, 0.8]);
+        assert_eq!(
+            (vl.count.clone(), sums.clone()),
+            (vec![0, 2, 1], vec![0.0, 1.0, 0.5])
+        );
+        // Frame 2: one pixel of weight 1 in cell 1 holding (1, 0): (1 · (0.25, 0.75) + 1 · (1, 0)) / 2.
+        merge_frame_weighted(
+            &[(1, 0)],
+            2,
+            |_, ch| [1.0, 0.0][ch],
+            &[1.0],
+            &mut vl,
+            &mut sums,
+        );
+        assert_eq!((vl.data[1], vl.data[4]), (0.625, 0.375));
+        assert_eq!((vl.count[1], sums[1]), (3, 2.0));
+    }
 
     #[test]
     fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {

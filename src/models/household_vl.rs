@@ -26,7 +26,7 @@ use std::sync::Arc;
 use super::efficientnet_lite::EfficientNetLite;
 use super::kernels::{normalize_pixels, ConvKernel};
 use super::minilm::MiniLmTextTower;
-use super::vl::{DenseFeatures, VisionLanguage, VlIdentity};
+use super::vl::{max_label_probability, DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
 use crate::error::{Error, Result};
 use crate::imageops::resize_bilinear;
 
@@ -1010,6 +1010,9 @@ pub struct HouseholdVl {
     pub text: MiniLmTextTower,
     fast: FastTower,
     identity: VlIdentity,
+    /// Text embeddings of the labels the heads were trained on ([`crate::sim::dataset::label_vocabulary`]),
+    /// computed on first use by [`VisionLanguage::patch_confidences`].
+    labels: std::sync::OnceLock<Vec<Vec<f32>>>,
 }
 
 impl HouseholdVl {
@@ -1059,6 +1062,7 @@ impl HouseholdVl {
             text,
             fast,
             identity,
+            labels: std::sync::OnceLock::new(),
         })
     }
 
@@ -1190,6 +1194,43 @@ impl VisionLanguage for HouseholdVl {
         width: usize,
     ) -> Result<Vec<DenseFeatures>> {
         Ok(self.embed_frames_both(frames, height, width)?.0)
+    }
+
+    /// The backbone towers (v3 and later): confidence-weighted (10 eval apartments, v5, `lernr eval --seed
+    /// 7000`: success 0.720 → 0.726, DTS 0.99 → 0.90 m; `--seed 8000`: 0.692 → 0.698, 1.14 → 1.13 m). The
+    /// from-scratch CNN (v2, not measured with it): uniform.
+    fn patch_weighting(&self) -> PatchWeighting {
+        if self.tower.config.backbone.is_some() {
+            PatchWeighting::Confidence
+        } else {
+            PatchWeighting::Uniform
+        }
+    }
+
+    /// How sure the heads are of each patch: the probability of its most likely training label (the 20 object
+    /// classes and the three surfaces, as the heads were trained: "a chair", "the floor") under the softmax of
+    /// [`HOUSEHOLD_LOGIT_SCALE`] · cosine ([`max_label_probability`]), for the backbone towers; 1 for v2.
+    fn patch_confidences(&self, dense: &DenseFeatures) -> Result<Vec<f32>> {
+        if self.patch_weighting() == PatchWeighting::Uniform {
+            return Ok(vec![1.0; dense.grid_h * dense.grid_w]);
+        }
+        let labels = match self.labels.get() {
+            Some(l) => l,
+            None => {
+                let prompts: Vec<String> = crate::sim::dataset::label_vocabulary()
+                    .iter()
+                    .map(|l| crate::sim::dataset::label_prompt(l))
+                    .collect();
+                let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+                let embedded = self.text.embed_texts(&refs)?;
+                self.labels.get_or_init(|| embedded)
+            }
+        };
+        Ok(max_label_probability(
+            &dense.data,
+            labels,
+            HOUSEHOLD_LOGIT_SCALE,
+        ))
     }
 }
 

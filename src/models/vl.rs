@@ -36,6 +36,20 @@ pub struct DenseFeatures {
     pub data: Vec<f32>,
 }
 
+/// How a map weighs the dense patches fused into a cell (recorded in map metadata).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PatchWeighting {
+    /// Every patch counts the same: a cell holds the plain mean (CLIP, Le-RNR-Map; maps written before the
+    /// weighting was recorded).
+    #[default]
+    Uniform,
+    /// Each patch counts by the model's confidence in it ([`VisionLanguage::patch_confidences`]): a cell is
+    /// the confidence-weighted mean, so glimpses the model cannot tell apart (far, oblique, half an object)
+    /// weigh less than clear views.
+    Confidence,
+}
+
 /// A model that embeds images and texts into one space. Every embedding it returns is L2-normalised.
 pub trait VisionLanguage: Send + Sync {
     /// Embedding size.
@@ -72,6 +86,33 @@ pub trait VisionLanguage: Send + Sync {
         height: usize,
         width: usize,
     ) -> Result<Vec<DenseFeatures>>;
+    /// How maps built with this model weigh its dense patches (uniformly by default).
+    fn patch_weighting(&self) -> PatchWeighting {
+        PatchWeighting::Uniform
+    }
+    /// Weight of each patch of `dense` (row-major over its grid) in map fusion, in (0, 1]: the model's
+    /// confidence where [`VisionLanguage::patch_weighting`] is [`PatchWeighting::Confidence`], else 1.
+    fn patch_confidences(&self, dense: &DenseFeatures) -> Result<Vec<f32>> {
+        Ok(vec![1.0; dense.grid_h * dense.grid_w])
+    }
+}
+
+/// The probability of the most likely of `labels` (unit-norm text embeddings) for each unit-norm row of
+/// `patches` (`[n, D]`), under the softmax of `scale` · cosine over the labels: in [1 / labels, 1], 1 where a
+/// patch matches one label and no other.
+pub fn max_label_probability(patches: &[f32], labels: &[Vec<f32>], scale: f32) -> Vec<f32> {
+    let d = labels.first().map_or(1, Vec::len);
+    patches
+        .chunks_exact(d)
+        .map(|patch| {
+            let logits: Vec<f32> = labels
+                .iter()
+                .map(|t| scale * t.iter().zip(patch).map(|(a, b)| a * b).sum::<f32>())
+                .collect();
+            let max = logits.iter().fold(f32::NEG_INFINITY, |m, &l| m.max(l));
+            1.0 / logits.iter().map(|&l| (l - max).exp()).sum::<f32>()
+        })
+        .collect()
 }
 
 /// CLIP as a [`VisionLanguage`] backend: global embeddings with OpenAI's preprocessing (as Le-RNR-Map), dense
@@ -312,5 +353,28 @@ impl VlSource {
                 "the map was built with an unknown vision-language backend '{other}'"
             ))),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::max_label_probability;
+
+    #[test]
+    fn max_label_probability_by_hand() {
+        // Two orthogonal labels at scale 20: a patch on one of them, one half way between, one on neither.
+        let labels = vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]];
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let patches = [1.0, 0.0, 0.0, h, h, 0.0, 0.0, 0.0, 1.0];
+        let p = max_label_probability(&patches, &labels, 20.0);
+        assert!(
+            (p[0] - 1.0 / (1.0 + (-20.0f32).exp())).abs() < 1e-7,
+            "{p:?}"
+        );
+        assert!((p[1] - 0.5).abs() < 1e-6, "{p:?}");
+        assert!((p[2] - 0.5).abs() < 1e-6, "{p:?}");
+        // A patch leaning towards the second label: e^(20·0.8) / (e^(20·0.8) + e^(20·0.6)).
+        let p = max_label_probability(&[0.6, 0.8, 0.0], &labels, 20.0);
+        assert!((p[0] - 1.0 / (1.0 + (-4.0f32).exp())).abs() < 1e-6, "{p:?}");
     }
 }
