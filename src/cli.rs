@@ -46,10 +46,20 @@ enum FusionArg {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum VlModeArg {
+    /// The model's own (`VisionLanguage::default_vl_mode`): dense for the household model, global for CLIP.
+    Auto,
     /// One embedding per frame into every cell it sees (Le-RNR-Map).
     Global,
     /// Per-pixel dense (MaskCLIP) features.
     Dense,
+}
+
+fn resolve_vl_mode(arg: VlModeArg, vl: &dyn VisionLanguage) -> VlMode {
+    match arg {
+        VlModeArg::Auto => vl.default_vl_mode(),
+        VlModeArg::Global => VlMode::Global,
+        VlModeArg::Dense => VlMode::Dense,
+    }
 }
 
 /// `--negatives auto`: the backend's own default negatives ([`VisionLanguage::default_negatives`]).
@@ -203,7 +213,7 @@ enum Command {
         #[command(flatten)]
         clip: ClipArgs,
         /// How vision-language codes enter the map.
-        #[arg(long, value_enum, default_value_t = VlModeArg::Global)]
+        #[arg(long, value_enum, default_value_t = VlModeArg::Auto)]
         vl_mode: VlModeArg,
         /// Build RNR-Map codes only (no language search).
         #[arg(long)]
@@ -601,10 +611,6 @@ fn run(command: Command) -> Result<()> {
             } else {
                 Some(load_vl(&clip.source())?)
             };
-            let mode = match vl_mode {
-                VlModeArg::Global => VlMode::Global,
-                VlModeArg::Dense => VlMode::Dense,
-            };
             build(
                 &trajectory,
                 &output,
@@ -613,7 +619,7 @@ fn run(command: Command) -> Result<()> {
                 nav,
                 fusion,
                 batch,
-                vl.as_deref().map(|v| (v, mode)),
+                vl.as_deref().map(|v| (v, resolve_vl_mode(vl_mode, v))),
             )
         }
         Command::Query {
@@ -724,12 +730,9 @@ fn run(command: Command) -> Result<()> {
                 first_seed: seed,
                 split,
                 frames,
-                vl_mode: match vl_mode {
-                    VlModeArg::Global => VlMode::Global,
-                    VlModeArg::Dense => VlMode::Dense,
-                },
+                // Both resolved with the model in run_eval.
+                vl_mode: VlMode::Dense,
                 negatives: lernr::query::split_list(&negatives),
-                // Resolved with the model in run_eval.
                 score: ScoreMode::Joint,
                 grid: GridSpec::new(128, 0.25)?,
                 batch: 8,
@@ -739,7 +742,7 @@ fn run(command: Command) -> Result<()> {
                 ..orientation.go_config()
             });
             run_eval(
-                &cfg, score, weights, &clip, parallel, previews, assets, &output,
+                &cfg, vl_mode, score, weights, &clip, parallel, previews, assets, &output,
             )
         }
         Command::Render {
@@ -1505,6 +1508,7 @@ fn go_on_map(
 #[allow(clippy::too_many_arguments)]
 fn run_eval(
     cfg: &lernr::eval::EvalConfig,
+    vl_mode: VlModeArg,
     score: ScoreArg,
     weights: Option<PathBuf>,
     clip: &ClipArgs,
@@ -1527,6 +1531,7 @@ fn run_eval(
     let model = RnrModel::load(&resolve_weights(weights)?)?;
     let vl = load_vl(&clip.source())?;
     let cfg = &lernr::eval::EvalConfig {
+        vl_mode: resolve_vl_mode(vl_mode, vl.as_ref()),
         negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
         score: resolve_score(score, vl.as_ref()),
         ..cfg.clone()

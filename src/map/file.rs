@@ -18,8 +18,8 @@
 //!
 //! Metadata key `lernr` holds JSON: `format` (`lernr-map/1`), `grid`, `latent_dim`, `map_to_world` (16
 //! row-major numbers), `nav` (height bands), `rnr_weights` (path, sha256, variant), `fusion` (`mean` or
-//! `rnr-compat`), `vl` (`mode` global/dense, the model's `identity` and the patches' `weighting`, uniform or confidence; absent:
-//! uniform), `frames`, `created_by`.
+//! `rnr-compat`), `vl` (`mode` global/dense, the model's `identity` and the patches' `weighting`, `uniform` or
+//! `confidence`; absent: uniform), `frames`, `created_by`.
 
 use std::collections::HashMap;
 use std::path::Path;

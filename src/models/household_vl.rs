@@ -1196,6 +1196,12 @@ impl VisionLanguage for HouseholdVl {
         Ok(self.embed_frames_both(frames, height, width)?.0)
     }
 
+    /// Dense: its patch embeddings find objects on maps far better than its global ones splatted per frame
+    /// (10 eval apartments, v5, `lernr eval --seed 7000`: success 0.72 against 0.50).
+    fn default_vl_mode(&self) -> crate::map::VlMode {
+        crate::map::VlMode::Dense
+    }
+
     /// The backbone towers (v3 and later): confidence-weighted (10 eval apartments, v5, `lernr eval --seed
     /// 7000`: success 0.720 → 0.726, DTS 0.99 → 0.90 m; `--seed 8000`: 0.692 → 0.698, 1.14 → 1.13 m). The
     /// from-scratch CNN (v2, not measured with it): uniform.

@@ -86,6 +86,11 @@ pub trait VisionLanguage: Send + Sync {
         height: usize,
         width: usize,
     ) -> Result<Vec<DenseFeatures>>;
+    /// How `lernr build` fuses this model's codes when no mode is asked for: Le-RNR-Map's global embeddings
+    /// by default.
+    fn default_vl_mode(&self) -> crate::map::VlMode {
+        crate::map::VlMode::Global
+    }
     /// How maps built with this model weigh its dense patches (uniformly by default).
     fn patch_weighting(&self) -> PatchWeighting {
         PatchWeighting::Uniform
@@ -98,8 +103,8 @@ pub trait VisionLanguage: Send + Sync {
 }
 
 /// The probability of the most likely of `labels` (unit-norm text embeddings) for each unit-norm row of
-/// `patches` (`[n, D]`), under the softmax of `scale` · cosine over the labels: in [1 / labels, 1], 1 where a
-/// patch matches one label and no other.
+/// `patches` (`[n, D]`), under the softmax of `scale` · cosine over the labels (at least one): in
+/// [1 / labels, 1], near 1 where a patch matches one label far better than the others.
 pub fn max_label_probability(patches: &[f32], labels: &[Vec<f32>], scale: f32) -> Vec<f32> {
     let d = labels.first().map_or(1, Vec::len);
     patches
