@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 use crate::geometry::pose::{map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose};
 use crate::geometry::{GridSpec, Intrinsics};
 use crate::imageops::{resize_bilinear, resize_depth};
-use crate::models::vl::{PatchWeighting, VisionLanguage, VlIdentity};
+use crate::models::vl::{DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
 use crate::models::{RnrModel, WeightsInfo};
 use crate::trajectory::RgbdFrame;
 
@@ -339,6 +339,23 @@ fn merge_frame(
     }
 }
 
+/// The weight of each of the `lr × lr` latent pixels of a frame: [`VisionLanguage::patch_confidences`] of
+/// the patch it lies in.
+fn pixel_weights(vl: &dyn VisionLanguage, dense: &DenseFeatures, lr: usize) -> Result<Vec<f32>> {
+    let confidence = vl.patch_confidences(dense)?;
+    let (gh, gw) = (dense.grid_h, dense.grid_w);
+    if confidence.len() != gh * gw {
+        return Err(Error::InvalidArgument(format!(
+            "{}: {} patch weights for a {gh} × {gw} patch grid",
+            vl.identity().backend,
+            confidence.len()
+        )));
+    }
+    Ok((0..lr * lr)
+        .map(|p| confidence[(p / lr) * gh / lr * gw + (p % lr) * gw / lr])
+        .collect())
+}
+
 /// [`merge_frame`] for weighted samples: each cell becomes the weighted mean of what it held (weighing
 /// `weight_sums[cell]`) and the frame's samples `value(p, ch)` landing in it (pixel `p` weighing
 /// `weights[p]`); `counts` still count samples.
@@ -396,11 +413,7 @@ fn back_project(
 
 /// Dense features `[gh, gw, D]` bilinearly upsampled (`align_corners = False`) to `[D, out_h·out_w]` and
 /// re-normalised per pixel.
-pub fn upsample_dense(
-    dense: &crate::models::vl::DenseFeatures,
-    out_h: usize,
-    out_w: usize,
-) -> Vec<f32> {
+pub fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) -> Vec<f32> {
     let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
     let mut planar = vec![0f32; d * gh * gw];
     for p in 0..gh * gw {
@@ -550,6 +563,16 @@ impl<'m> MapBuilder<'m> {
             (Some(vl), Some(VlMode::Dense)) => (None, Some(vl.dense_frames(&rgbs, h, w)?)),
             _ => (None, None),
         };
+        // Per frame, each latent pixel's weight: that of the patch it lies in (weighted maps only).
+        let pixel_weights = match (self.vl, &dense, &self.map.vl) {
+            (Some(vl), Some(dense), Some(vlc)) if vlc.weighting != PatchWeighting::Uniform => Some(
+                dense
+                    .iter()
+                    .map(|dn| pixel_weights(vl, dn, lr))
+                    .collect::<Result<Vec<_>>>()?,
+            ),
+            _ => None,
+        };
         for (i, (f, camera_to_world)) in frames.iter().enumerate() {
             let camera_to_map = world_to_map * camera_to_world;
             let depth_latent = resize_depth(&f.depth_m, h, w, lr, lr);
@@ -571,36 +594,22 @@ impl<'m> MapBuilder<'m> {
                 } else if let Some(dn) = &dense {
                     let up = upsample_dense(&dn[i], lr, lr);
                     let n = lr * lr;
-                    if vlc.weighting == PatchWeighting::Uniform {
+                    if let Some(weights) = &pixel_weights {
+                        merge_frame_weighted(
+                            &hits,
+                            d,
+                            |p, ch| up[ch * n + p],
+                            &weights[i],
+                            vlc,
+                            &mut self.vl_weight_sum,
+                        );
+                    } else {
                         merge_frame(
                             &hits,
                             d,
                             |p, ch| up[ch * n + p],
                             &mut vlc.data,
                             &mut vlc.count,
-                        );
-                    } else {
-                        // Each latent pixel weighs as the patch it lies in.
-                        let vl = self.vl.expect("weighted channels come with their model");
-                        let confidence = vl.patch_confidences(&dn[i])?;
-                        let (gh, gw) = (dn[i].grid_h, dn[i].grid_w);
-                        if confidence.len() != gh * gw {
-                            return Err(Error::InvalidArgument(format!(
-                                "{}: {} patch weights for a {gh} × {gw} patch grid",
-                                vl.identity().backend,
-                                confidence.len()
-                            )));
-                        }
-                        let weights: Vec<f32> = (0..n)
-                            .map(|p| confidence[(p / lr) * gh / lr * gw + (p % lr) * gw / lr])
-                            .collect();
-                        merge_frame_weighted(
-                            &hits,
-                            d,
-                            |p, ch| up[ch * n + p],
-                            &weights,
-                            vlc,
-                            &mut self.vl_weight_sum,
                         );
                     }
                 }

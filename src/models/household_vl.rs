@@ -1010,7 +1010,7 @@ pub struct HouseholdVl {
     pub text: MiniLmTextTower,
     fast: FastTower,
     identity: VlIdentity,
-    /// Text embeddings of the labels the heads were trained on ([`crate::sim::dataset::label_vocabulary`]),
+    /// Text embeddings of the labels the heads were trained on ([`crate::sim::dataset::label_prompts`]),
     /// computed on first use by [`VisionLanguage::patch_confidences`].
     labels: std::sync::OnceLock<Vec<Vec<f32>>>,
 }
@@ -1223,10 +1223,7 @@ impl VisionLanguage for HouseholdVl {
         let labels = match self.labels.get() {
             Some(l) => l,
             None => {
-                let prompts: Vec<String> = crate::sim::dataset::label_vocabulary()
-                    .iter()
-                    .map(|l| crate::sim::dataset::label_prompt(l))
-                    .collect();
+                let prompts = crate::sim::dataset::label_prompts();
                 let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
                 let embedded = self.text.embed_texts(&refs)?;
                 self.labels.get_or_init(|| embedded)

@@ -40,6 +40,12 @@ pub fn label_prompt(label: &str) -> String {
     }
 }
 
+/// [`label_prompt`] of every label of [`label_vocabulary`], in its order: what the household heads were
+/// trained against.
+pub fn label_prompts() -> Vec<String> {
+    label_vocabulary().iter().map(|l| label_prompt(l)).collect()
+}
+
 /// The label index of an instance id of `layout` (None for no hit).
 pub fn label_of(layout: &Layout, id: u16) -> Option<u16> {
     let n = ObjectClass::ALL.len() as u16;

@@ -18,7 +18,9 @@ use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig, Seeded
 use crate::models::minilm::MiniLmTextTower;
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
-use crate::sim::dataset::{frame_labels, label_prompt, label_vocabulary, MIN_PATCH_PURITY};
+use crate::sim::dataset::{
+    frame_labels, label_prompt, label_prompts, label_vocabulary, MIN_PATCH_PURITY,
+};
 use crate::sim::raster::render;
 use crate::sim::rng::SimRng;
 use crate::sim::scene::{prepare, SimConfig, Simulation};
@@ -295,8 +297,7 @@ fn apply_colour(m: &ColourMatrix, rgb: [f32; 3]) -> [f32; 3] {
 
 /// L2-normalised MiniLM embeddings of the label prompts (`[labels, 384]`) — rows 0..20 are the object classes.
 pub fn label_embeddings(text: &MiniLmTextTower, device: &Device) -> Result<Tensor> {
-    let prompts: Vec<String> = label_vocabulary().iter().map(|l| label_prompt(l)).collect();
-    prompt_embeddings(text, &prompts, device)
+    prompt_embeddings(text, &label_prompts(), device)
 }
 
 /// As [`label_embeddings`] with every object class named by its [`ObjectClass::synonym`] instead (surfaces
