@@ -170,6 +170,7 @@ fn data(split: Split, first_seed: u64, scenes: usize, frames: usize, views: usiz
         frame_stride: 3,
         views_per_object: views,
         recolour_prob: 0.0,
+        furniture_stretch: 1.0,
     }
 }
 

@@ -469,6 +469,11 @@ enum Command {
         /// decides (0: the shipped recipe; 0.5 measured no better, see the model card).
         #[arg(long = "recolour", default_value_t = 0.0, value_parser = probability)]
         recolour_prob: f64,
+        /// Largest per-axis scale factor of the training furniture against its catalogue size: width, height
+        /// and depth of every piece each scaled by a factor drawn log-uniformly in [1/s, s], so the model sees
+        /// other proportions than the catalogue's (1: catalogue sizes; evaluation scenes always use them).
+        #[arg(long, default_value_t = 1.0)]
+        stretch: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
@@ -787,6 +792,7 @@ fn run(command: Command) -> Result<()> {
             background_swap,
             crop_patches,
             recolour_prob,
+            stretch,
             eval_scenes,
             eval_frames: eval_walk_frames,
             eval_seed,
@@ -853,15 +859,17 @@ fn run(command: Command) -> Result<()> {
             let device = candle_core::Device::Cpu;
             let labels = label_embeddings(&text, &device)?;
             let t0 = std::time::Instant::now();
+            // Augmentations (recolouring, stretching) apply to the training data only.
             let data =
-                |split, first_seed, scenes, frames, views_per_object, recolour_prob| DataConfig {
+                |split, first_seed, scenes, frames, views_per_object, train: bool| DataConfig {
                     split,
                     first_seed,
                     scenes,
                     frames_per_scene: frames,
                     frame_stride: 3,
                     views_per_object,
-                    recolour_prob,
+                    recolour_prob: if train { recolour_prob } else { 0.0 },
+                    furniture_stretch: if train { stretch } else { 1.0 },
                 };
             let (eval_frames, eval_crops) = collect_samples(
                 &library,
@@ -871,7 +879,7 @@ fn run(command: Command) -> Result<()> {
                     eval_scenes,
                     eval_walk_frames,
                     eval_views,
-                    0.0,
+                    false,
                 ),
                 &model,
             )?;
@@ -900,7 +908,7 @@ fn run(command: Command) -> Result<()> {
                         scenes,
                         frames,
                         views,
-                        recolour_prob,
+                        true,
                     ),
                     &model,
                 )?;
@@ -909,7 +917,7 @@ fn run(command: Command) -> Result<()> {
                     let first = train_scene_seed(epoch, 0);
                     let samples = collect_samples(
                         &library,
-                        &data(Split::Train, first, scenes, frames, views, recolour_prob),
+                        &data(Split::Train, first, scenes, frames, views, true),
                         &model,
                     )?;
                     eprintln!(

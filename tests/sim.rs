@@ -9,7 +9,7 @@ use lernr::geometry::pose::yaw_pose;
 use lernr::geometry::Intrinsics;
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::classes::{classify, ObjectClass, Split, Vocabulary};
-use lernr::sim::layout::{RoomKind, FURNITURE_GAP_M};
+use lernr::sim::layout::{LayoutOptions, RoomKind, FURNITURE_GAP_M};
 use lernr::sim::mesh::{load_furniture_mesh, Material, Mesh, TextureCache};
 use lernr::sim::nav::NavGrid;
 use lernr::sim::raster::{render, Instance, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
@@ -345,7 +345,11 @@ fn real_furniture_back_projects_into_its_boxes() {
 }
 
 fn check_instances_in_boxes(library: &AssetLibrary, seed: u64, split: Split) {
-    let sim = prepare(library, &config(seed, split, 120)).unwrap();
+    check_config_in_boxes(library, &config(seed, split, 120));
+}
+
+fn check_config_in_boxes(library: &AssetLibrary, config: &SimConfig) {
+    let sim = prepare(library, config).unwrap();
     let intr = sim.config.intrinsics();
     let tol = 0.01;
     let mut object_pixels = 0usize;
@@ -386,6 +390,82 @@ fn check_instances_in_boxes(library: &AssetLibrary, seed: u64, split: Split) {
     assert!(
         object_pixels > 1000,
         "the walk sees furniture ({object_pixels} pixels)"
+    );
+}
+
+/// Training-data stretching: every piece scaled per axis within [1/s, s], its box and footprint the stretched
+/// size, its pixels inside that box; the default keeps catalogue sizes; bad factors are refused.
+#[test]
+fn stretched_furniture_stays_in_its_stretched_boxes() {
+    let (_dir, library) = tiny_library();
+    let catalogue = |sim: &lernr::sim::scene::Simulation, o: &lernr::sim::layout::PlacedObject| {
+        let e = &sim.vocabulary.models[o.model].entry;
+        [e.width_cm / 100.0, e.height_cm / 100.0, e.depth_cm / 100.0]
+    };
+    let plain = prepare(&library, &config(3, Split::Train, 10)).unwrap();
+    assert!(!plain.layout.objects.is_empty());
+    for o in &plain.layout.objects {
+        assert_eq!(o.stretch, [1.0; 3]);
+        assert_eq!(o.size_m, catalogue(&plain, o));
+    }
+    let s = 1.3;
+    let mut stretched_cfg = config(3, Split::Train, 120);
+    stretched_cfg.layout = LayoutOptions {
+        furniture_stretch: s,
+    };
+    let stretched = prepare(&library, &stretched_cfg).unwrap();
+    let mut changed = 0;
+    for o in &stretched.layout.objects {
+        let want = catalogue(&stretched, o);
+        for k in 0..3 {
+            assert!(
+                o.stretch[k] >= 1.0 / s && o.stretch[k] <= s,
+                "{:?}: stretch {:?}",
+                o.class,
+                o.stretch
+            );
+            assert!((o.size_m[k] - want[k] * o.stretch[k]).abs() < 1e-12);
+        }
+        changed += usize::from(o.stretch != [1.0; 3]);
+    }
+    assert!(changed > 0, "the stretch draws factors other than 1");
+    check_config_in_boxes(&library, &stretched_cfg);
+    for bad in [0.9, 2.5, f64::NAN] {
+        let mut c = config(3, Split::Train, 10);
+        c.layout.furniture_stretch = bad;
+        match prepare(&library, &c) {
+            Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains("stretch"), "{m}"),
+            Err(e) => panic!("stretch {bad}: wrong error {e}"),
+            Ok(_) => panic!("stretch {bad} accepted"),
+        }
+    }
+}
+
+/// A stretched instance scales the mesh in its own frame, then turns it: with yaw 90° the model's x runs along
+/// world −z. Unit stretch is exactly the unstretched transform.
+#[test]
+fn stretch_scales_in_the_model_frame_before_the_turn() {
+    let mut mesh = Mesh::default();
+    mesh.materials.push(Material::colour([0.5, 0.5, 0.5]));
+    mesh.push_box([-0.5, 0.0, -0.5], [0.5, 1.0, 0.5], [1.0, 1.0], 0);
+    let mesh = std::sync::Arc::new(mesh);
+    let yaw = std::f64::consts::FRAC_PI_2;
+    let t = [3.0, 0.2, -1.0];
+    let plain = Instance::new(1, mesh.clone(), yaw, t);
+    let unit = Instance::stretched(1, mesh.clone(), [1.0; 3], yaw, t);
+    assert_eq!(plain.world_from_model, unit.world_from_model);
+    assert_eq!(plain.triangle_shade, unit.triangle_shade);
+    let inst = Instance::stretched(1, mesh, [2.0, 1.5, 0.5], yaw, t);
+    let extent: Vec<f32> = (0..3)
+        .map(|k| inst.bounds_max[k] - inst.bounds_min[k])
+        .collect();
+    let want = [0.5, 1.5, 2.0];
+    for k in 0..3 {
+        assert!((extent[k] - want[k]).abs() < 1e-5, "extent {extent:?}");
+    }
+    assert!(
+        (inst.bounds_min[1] - 0.2).abs() < 1e-6,
+        "the bottom stays on its elevation"
     );
 }
 

@@ -100,6 +100,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         frame_stride: 4,
         views_per_object: 0,
         recolour_prob: 0.0,
+        furniture_stretch: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     assert_eq!(frames.len(), 20);
@@ -212,6 +213,7 @@ fn recolouring_changes_the_furniture_colours_not_the_labels() {
         frame_stride: 4,
         views_per_object: 1,
         recolour_prob,
+        furniture_stretch: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data(0.0), &model).unwrap();
     let (frames_r, crops_r) = collect_samples(&library, &data(1.0), &model).unwrap();
@@ -277,6 +279,7 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         frame_stride: 4,
         views_per_object: 0,
         recolour_prob: 0.0,
+        furniture_stretch: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data(0), &model).unwrap();
     let labels = Tensor::eye(label_vocabulary().len(), DType::F32, &Device::Cpu)
@@ -360,6 +363,7 @@ fn backbone_fixture(
         frame_stride: 4,
         views_per_object: 1,
         recolour_prob: 0.0,
+        furniture_stretch: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     (dir, net, model, frames, crops)

@@ -182,8 +182,11 @@ pub struct PlacedObject {
     pub center: [f64; 2],
     /// Height of its bottom above the floor, metres.
     pub elevation_m: f64,
-    /// Model-frame size: width (x), height (y), depth (z), metres.
+    /// Model-frame size: width (x), height (y), depth (z), metres (the catalogue size times `stretch`).
     pub size_m: [f64; 3],
+    /// Per-axis factor (x, y, z) the catalogue model is scaled by; 1 everywhere unless the layout was
+    /// generated with a [`LayoutOptions::furniture_stretch`] (training-data augmentation).
+    pub stretch: [f64; 3],
     /// Quarter turns about +y (0: facing +z, 1: facing +x, 2: facing -z, 3: facing -x).
     pub yaw_quarters: u8,
     /// The object it stands on, if any.
@@ -543,6 +546,9 @@ struct Placer<'a> {
     split: Split,
     layout: Layout,
     rng: SimRng,
+    /// Draws the furniture stretches (its own stream: with no stretch the layout stream is untouched).
+    stretch_rng: SimRng,
+    options: LayoutOptions,
 }
 
 impl Placer<'_> {
@@ -617,6 +623,17 @@ impl Placer<'_> {
             .all(|o| !o.footprint().inflate(FURNITURE_GAP_M).intersects(rect))
     }
 
+    /// Per-axis factors for the next model tried: each log-uniform in `[1/s, s]` for
+    /// `s = options.furniture_stretch`; exactly 1 (and no draw) when `s` is 1.
+    fn draw_stretch(&mut self) -> [f64; 3] {
+        let s = self.options.furniture_stretch;
+        if s <= 1.0 {
+            return [1.0; 3];
+        }
+        let ln = s.ln();
+        std::array::from_fn(|_| self.stretch_rng.range(-ln, ln).exp())
+    }
+
     /// Tries to place one piece of `class`; returns its index in `layout.objects`.
     fn place(&mut self, room: usize, class: ObjectClass, spot: Spot) -> Option<usize> {
         let mut pool: Vec<(usize, [f64; 3], f64)> = self
@@ -635,7 +652,9 @@ impl Placer<'_> {
             return None;
         }
         self.rng.shuffle(&mut pool);
-        for (model, size, elevation) in pool.into_iter().take(6) {
+        for (model, catalogue_size, elevation) in pool.into_iter().take(6) {
+            let stretch = self.draw_stretch();
+            let size: [f64; 3] = std::array::from_fn(|k| catalogue_size[k] * stretch[k]);
             for _ in 0..12 {
                 let Some((center, quarters, elev, on)) = self.propose(room, size, elevation, spot)
                 else {
@@ -654,6 +673,7 @@ impl Placer<'_> {
                     center,
                     elevation_m: elev,
                     size_m: size,
+                    stretch,
                     yaw_quarters: quarters,
                     on,
                 };
@@ -985,9 +1005,36 @@ impl Placer<'_> {
     }
 }
 
+/// Variations of [`generate`] beyond the seed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LayoutOptions {
+    /// Largest per-axis scale factor of a piece of furniture against its catalogue size: each of width,
+    /// height and depth is scaled by a factor drawn log-uniformly in `[1/s, s]` (its own random stream). 1:
+    /// catalogue sizes (the default, and what evaluation scenes use); > 1 gives training data models of other
+    /// proportions than the catalogue's.
+    pub furniture_stretch: f64,
+}
+
+impl Default for LayoutOptions {
+    fn default() -> Self {
+        Self {
+            furniture_stretch: 1.0,
+        }
+    }
+}
+
+/// Stream of [`SimRng`] the furniture stretches are drawn from.
+const STRETCH_STREAM: u64 = 3;
+
 /// Generates a furnished apartment for `seed` with models of `split`. Pieces that fit nowhere are left out;
-/// the same inputs give the same layout.
-pub fn generate(seed: u64, split: Split, vocab: &Vocabulary, palette: &TexturePalette) -> Layout {
+/// the same inputs give the same layout. With default `options` every model keeps its catalogue size.
+pub fn generate(
+    seed: u64,
+    split: Split,
+    vocab: &Vocabulary,
+    palette: &TexturePalette,
+    options: &LayoutOptions,
+) -> Layout {
     let mut rng = SimRng::new(seed, 1);
     let layout = floor_plan(seed, split, palette, &mut rng);
     let mut placer = Placer {
@@ -995,6 +1042,8 @@ pub fn generate(seed: u64, split: Split, vocab: &Vocabulary, palette: &TexturePa
         split,
         layout,
         rng,
+        stretch_rng: SimRng::new(seed, STRETCH_STREAM),
+        options: *options,
     };
     for room in 0..placer.layout.rooms.len() {
         placer.furnish(room);

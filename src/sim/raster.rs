@@ -41,13 +41,30 @@ pub struct Instance {
 impl Instance {
     /// Places `mesh` rotated by `yaw_rad` about +y (front +z → (sin, 0, cos)) and translated.
     pub fn new(id: u16, mesh: Arc<Mesh>, yaw_rad: f64, translation: [f64; 3]) -> Self {
+        Self::stretched(id, mesh, [1.0; 3], yaw_rad, translation)
+    }
+
+    /// Like [`Instance::new`], with the mesh first scaled by `scale` along its own x, y, z axes (about its
+    /// origin; 1 keeps a size). With `[1, 1, 1]` the transform is exactly [`Instance::new`]'s.
+    pub fn stretched(
+        id: u16,
+        mesh: Arc<Mesh>,
+        scale: [f64; 3],
+        yaw_rad: f64,
+        translation: [f64; 3],
+    ) -> Self {
         let (s, c) = (yaw_rad.sin() as f32, yaw_rad.cos() as f32);
         let t = [
             translation[0] as f32,
             translation[1] as f32,
             translation[2] as f32,
         ];
-        let m = [[c, 0.0, s, t[0]], [0.0, 1.0, 0.0, t[1]], [-s, 0.0, c, t[2]]];
+        let [kx, ky, kz] = [scale[0] as f32, scale[1] as f32, scale[2] as f32];
+        let m = [
+            [c * kx, 0.0, s * kz, t[0]],
+            [0.0, ky, 0.0, t[1]],
+            [-s * kx, 0.0, c * kz, t[2]],
+        ];
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         for p in &mesh.positions {

@@ -14,7 +14,7 @@ use crate::trajectory::{RgbdFrame, TrajectoryWriter};
 
 use super::catalog::AssetLibrary;
 use super::classes::{ObjectClass, Split, Vocabulary};
-use super::layout::{generate, Layout, Rect, TexturePalette};
+use super::layout::{generate, Layout, LayoutOptions, Rect, TexturePalette};
 use super::mesh::TextureCache;
 use super::nav::NavGrid;
 use super::raster::{render, RenderedFrame, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
@@ -37,6 +37,8 @@ pub struct SimConfig {
     /// Square image side, pixels (90° horizontal field of view).
     pub size_px: u32,
     pub max_depth_m: f32,
+    /// Layout variations (default: catalogue-sized furniture).
+    pub layout: LayoutOptions,
 }
 
 impl Default for SimConfig {
@@ -47,6 +49,7 @@ impl Default for SimConfig {
             walk: WalkConfig::default(),
             size_px: 128,
             max_depth_m: DEFAULT_MAX_DEPTH_M,
+            layout: LayoutOptions::default(),
         }
     }
 }
@@ -78,6 +81,12 @@ impl SimConfig {
             return Err(Error::InvalidArgument(
                 "step must be > 0 m and turn in (0, 180] degrees".into(),
             ));
+        }
+        let stretch = self.layout.furniture_stretch;
+        if !(stretch.is_finite() && (1.0..=2.0).contains(&stretch)) {
+            return Err(Error::InvalidArgument(format!(
+                "furniture stretch must be in [1, 2] (1: catalogue sizes), got {stretch}"
+            )));
         }
         Ok(())
     }
@@ -113,7 +122,13 @@ pub fn prepare(library: &AssetLibrary, config: &SimConfig) -> Result<Simulation>
             })
             .collect(),
     };
-    let layout = generate(config.seed, config.split, &vocabulary, &palette);
+    let layout = generate(
+        config.seed,
+        config.split,
+        &vocabulary,
+        &palette,
+        &config.layout,
+    );
     let grid = NavGrid::from_layout(&layout);
     let states = exploration_walk(&layout, &grid, config.seed, &config.walk);
     if states.is_empty() {

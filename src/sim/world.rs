@@ -103,9 +103,10 @@ pub fn build_world(
                 m
             }
         };
-        instances.push(Instance::new(
+        instances.push(Instance::stretched(
             object.instance_id,
             mesh,
+            object.stretch,
             object.yaw_rad(),
             [object.center[0], object.elevation_m, object.center[1]],
         ));

@@ -7,7 +7,8 @@
 //! [`TrainConfig::crop_patches`] the crop's object patches also count in the patch loss). Augmentation: horizontal
 //! flips (labels flipped too), for half of the images RNR-render-like degradation (down to 64 px and back), and
 //! for crops (with [`TrainConfig::background_swap`]) the background outside the object's mask replaced by
-//! another training frame; with [`DataConfig::recolour_prob`] furniture is rendered in other colours.
+//! another training frame; with [`DataConfig::recolour_prob`] furniture is rendered in other colours, with
+//! [`DataConfig::furniture_stretch`] in other proportions.
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -21,6 +22,7 @@ use crate::sim::classes::{ObjectClass, Split};
 use crate::sim::dataset::{
     frame_labels, label_prompt, label_prompts, label_vocabulary, MIN_PATCH_PURITY,
 };
+use crate::sim::layout::LayoutOptions;
 use crate::sim::raster::render;
 use crate::sim::rng::SimRng;
 use crate::sim::scene::{prepare, SimConfig, Simulation};
@@ -60,6 +62,10 @@ pub struct DataConfig {
     /// ([`furniture_recolouring`]), aimed at held-out models that differ from the training ones in colour and
     /// texture (0.5 measured no better than 0, see the model card). 0 for evaluation data.
     pub recolour_prob: f64,
+    /// Largest per-axis scale factor of the furniture against its catalogue size
+    /// ([`LayoutOptions::furniture_stretch`]): models of other proportions than the training catalogue's,
+    /// aimed at held-out models of other shapes. 1 (catalogue sizes) for evaluation data.
+    pub furniture_stretch: f64,
 }
 
 /// The square window `(x0, y0, side)` around `bbox` (a margin of 20 % of its longer side plus 4 px, clamped to
@@ -123,6 +129,9 @@ pub fn collect_samples(
             seed: data.first_seed + s as u64,
             split: data.split,
             size_px: size as u32,
+            layout: LayoutOptions {
+                furniture_stretch: data.furniture_stretch,
+            },
             ..SimConfig::default()
         };
         cfg.walk.frames = data.frames_per_scene;
