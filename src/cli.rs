@@ -472,7 +472,7 @@ enum Command {
         /// Largest per-axis scale factor of the training furniture against its catalogue size: width, height
         /// and depth of every piece each scaled by a factor drawn log-uniformly in [1/s, s], so the model sees
         /// other proportions than the catalogue's (1: catalogue sizes; evaluation scenes always use them).
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = stretch_factor)]
         stretch: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
@@ -547,6 +547,22 @@ fn probability(s: &str) -> std::result::Result<f64, String> {
         Ok(p)
     } else {
         Err(format!("{p} is not a probability in [0, 1]"))
+    }
+}
+
+/// A furniture stretch factor for `train-vl --stretch`: in [1, MAX_FURNITURE_STRETCH].
+#[cfg(feature = "train")]
+fn stretch_factor(s: &str) -> std::result::Result<f64, String> {
+    use lernr::sim::layout::MAX_FURNITURE_STRETCH;
+    let v: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if (1.0..=MAX_FURNITURE_STRETCH).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{v} is not a stretch factor in [1, {MAX_FURNITURE_STRETCH}] (1: catalogue sizes)"
+        ))
     }
 }
 

@@ -202,6 +202,22 @@ fn train_vl_rejects_probabilities_outside_0_1() {
 }
 
 #[test]
+fn train_vl_rejects_stretch_factors_outside_1_2() {
+    for bad in ["0.5", "2.5", "NaN", "long"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+            .args(["train-vl", "-o", "unused.safetensors", "--stretch", bad])
+            .output()
+            .expect("run lernr");
+        assert!(!out.status.success(), "--stretch {bad} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("--stretch") && (err.contains("stretch factor") || err.contains("number")),
+            "unclear error for --stretch {bad}: {err}"
+        );
+    }
+}
+
+#[test]
 fn recolouring_changes_the_furniture_colours_not_the_labels() {
     let (_dir, library) = tiny_library();
     let model = tiny_model();

@@ -1010,8 +1010,8 @@ impl Placer<'_> {
 pub struct LayoutOptions {
     /// Largest per-axis scale factor of a piece of furniture against its catalogue size: each of width,
     /// height and depth is scaled by a factor drawn log-uniformly in `[1/s, s]` (its own random stream). 1:
-    /// catalogue sizes (the default, and what evaluation scenes use); > 1 gives training data models of other
-    /// proportions than the catalogue's.
+    /// catalogue sizes (the default, and what evaluation scenes use); > 1 (up to [`MAX_FURNITURE_STRETCH`])
+    /// gives training data models of other proportions than the catalogue's.
     pub furniture_stretch: f64,
 }
 
@@ -1022,6 +1022,9 @@ impl Default for LayoutOptions {
         }
     }
 }
+
+/// The largest [`LayoutOptions::furniture_stretch`] accepted.
+pub const MAX_FURNITURE_STRETCH: f64 = 2.0;
 
 /// Stream of [`SimRng`] the furniture stretches are drawn from.
 const STRETCH_STREAM: u64 = 3;

@@ -14,7 +14,7 @@ use crate::trajectory::{RgbdFrame, TrajectoryWriter};
 
 use super::catalog::AssetLibrary;
 use super::classes::{ObjectClass, Split, Vocabulary};
-use super::layout::{generate, Layout, LayoutOptions, Rect, TexturePalette};
+use super::layout::{generate, Layout, LayoutOptions, Rect, TexturePalette, MAX_FURNITURE_STRETCH};
 use super::mesh::TextureCache;
 use super::nav::NavGrid;
 use super::raster::{render, RenderedFrame, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
@@ -83,9 +83,9 @@ impl SimConfig {
             ));
         }
         let stretch = self.layout.furniture_stretch;
-        if !(stretch.is_finite() && (1.0..=2.0).contains(&stretch)) {
+        if !(1.0..=MAX_FURNITURE_STRETCH).contains(&stretch) {
             return Err(Error::InvalidArgument(format!(
-                "furniture stretch must be in [1, 2] (1: catalogue sizes), got {stretch}"
+                "furniture stretch must be in [1, {MAX_FURNITURE_STRETCH}] (1: catalogue sizes), got {stretch}"
             )));
         }
         Ok(())
