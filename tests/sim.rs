@@ -417,14 +417,14 @@ fn stretched_furniture_stays_in_its_stretched_boxes() {
     let mut changed = 0;
     for o in &stretched.layout.objects {
         let want = catalogue(&stretched, o);
-        for k in 0..3 {
+        for ((size, catalogue_size), stretch) in o.size_m.iter().zip(want).zip(o.stretch) {
             assert!(
-                o.stretch[k] >= 1.0 / s && o.stretch[k] <= s,
+                stretch >= 1.0 / s && stretch <= s,
                 "{:?}: stretch {:?}",
                 o.class,
                 o.stretch
             );
-            assert!((o.size_m[k] - want[k] * o.stretch[k]).abs() < 1e-12);
+            assert!((size - catalogue_size * stretch).abs() < 1e-12);
         }
         changed += usize::from(o.stretch != [1.0; 3]);
     }
