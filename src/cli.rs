@@ -534,6 +534,10 @@ enum Command {
         /// Asset folder (as for `sim`).
         #[arg(long)]
         assets: Option<PathBuf>,
+        /// Also list every model: class, split, catalogue id, name and size, and the models left out with
+        /// the reason.
+        #[arg(long)]
+        models: bool,
     },
 }
 
@@ -1106,7 +1110,7 @@ fn run(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Classes { assets } => {
+        Command::Classes { assets, models } => {
             let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
             let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
             let vocab = lernr::sim::classes::Vocabulary::new(&library.furniture);
@@ -1118,6 +1122,33 @@ fn run(command: Command) -> Result<()> {
             println!("{:<16} {:>5} {:>5}", "class", "train", "eval");
             for (class, train, eval) in vocab.counts() {
                 println!("{:<16} {train:>5} {eval:>5}", class.name());
+            }
+            println!(
+                "{} models left out (their size is another class's; `--models` lists them)",
+                vocab.left_out.len()
+            );
+            if models {
+                let line = |m: &lernr::sim::classes::ClassModel| {
+                    let e = &m.entry;
+                    format!(
+                        "{:<16} {:<5} {:<44} {:<28} {:>4.0} x {:>4.0} x {:>4.0} cm",
+                        m.class.name(),
+                        m.split.name(),
+                        e.id,
+                        e.name,
+                        e.width_cm,
+                        e.depth_cm,
+                        e.height_cm
+                    )
+                };
+                println!("\n{:<16} {:<5} {:<44} {:<28} width x depth x height", "class", "split", "id", "name");
+                for m in &vocab.models {
+                    println!("{}", line(m));
+                }
+                println!("\nleft out:");
+                for (m, reason) in &vocab.left_out {
+                    println!("{}  ({reason})", line(m));
+                }
             }
             Ok(())
         }

@@ -7,8 +7,8 @@ use std::path::Path;
 
 use lernr::geometry::pose::yaw_pose;
 use lernr::geometry::Intrinsics;
-use lernr::sim::catalog::AssetLibrary;
-use lernr::sim::classes::{classify, ObjectClass, Split, Vocabulary};
+use lernr::sim::catalog::{AssetLibrary, FurnitureEntry};
+use lernr::sim::classes::{classify, misfit, ObjectClass, Split, Vocabulary};
 use lernr::sim::layout::{LayoutOptions, RoomKind, FURNITURE_GAP_M};
 use lernr::sim::mesh::{load_furniture_mesh, Material, Mesh, TextureCache};
 use lernr::sim::nav::NavGrid;
@@ -84,6 +84,75 @@ fn catalogue_entries_classes_and_splits() {
     assert_eq!(ids(&vocab), ids(&again));
     assert_eq!(vocab.models_of(ObjectClass::Chair, Split::Eval).len(), 1);
     assert_eq!(vocab.models_of(ObjectClass::Chair, Split::Train).len(), 2);
+}
+
+/// A catalogue entry of the given name and size (centimetres) for the class rules.
+fn entry(id: &str, name: &str, width_cm: f64, depth_cm: f64, height_cm: f64) -> FurnitureEntry {
+    FurnitureEntry {
+        library: "Test".into(),
+        id: id.into(),
+        name: name.into(),
+        category: "Living room".into(),
+        tags: Vec::new(),
+        model_path: Default::default(),
+        width_cm,
+        height_cm,
+        depth_cm,
+        elevation_cm: 0.0,
+        model_rotation: None,
+        door_or_window: false,
+        creator: "Tester".into(),
+        license: "CC0".into(),
+    }
+}
+
+#[test]
+fn models_shaped_like_another_class_are_left_out_without_moving_any_split() {
+    use ObjectClass::*;
+    // Each rule on both sides of its boundary (the sizes of real catalogue models).
+    let fits = |class, name: &str, w, d, h| misfit(class, &entry("T#x", name, w, d, h)).is_none();
+    assert!(fits(Couch, "Sofa", 200.0, 86.5, 88.0));
+    assert!(!fits(Couch, "Opened convertible sofa BZ", 158.3, 190.1, 47.8));
+    assert!(fits(Bed, "Bed 90x190", 108.0, 208.0, 70.0));
+    assert!(!fits(Bed, "Day bed", 208.0, 97.0, 70.0));
+    assert!(fits(Nightstand, "Bedside table", 48.55, 48.1, 45.4));
+    assert!(!fits(Nightstand, "Dresser", 170.0, 50.0, 64.7));
+    assert!(fits(DiningTable, "Table", 150.0, 65.0, 75.0));
+    assert!(!fits(DiningTable, "Children table", 63.0, 48.0, 45.0));
+    assert!(!fits(DiningTable, "Dressing table", 85.7, 46.5, 135.9));
+    assert!(fits(CoffeeTable, "Coffee table", 143.9, 64.1, 51.1));
+    assert!(!fits(CoffeeTable, "Glass table", 161.8, 97.6, 75.0));
+    assert!(fits(Chair, "Chair", 40.0, 42.0, 90.0));
+
+    // Nine sofas and a tenth model named a sofa: the splits of the nine are the same whether the tenth fits
+    // (a sofa 85 cm tall) or is left out (an opened sofa bed, 48 cm tall).
+    let sofas: Vec<FurnitureEntry> = (0..9)
+        .map(|i| entry(&format!("T#sofa{i}"), "Sofa", 200.0, 90.0, 85.0))
+        .collect();
+    let with = |tenth_height_cm| {
+        let mut all = sofas.clone();
+        all.push(entry("T#tenth", "Convertible sofa", 158.0, 190.0, tenth_height_cm));
+        Vocabulary::new(&all)
+    };
+    let (kept, left) = (with(85.0), with(47.8));
+    assert!(kept.left_out.is_empty());
+    assert_eq!(kept.models.len(), 10);
+    assert_eq!(left.models.len(), 9);
+    assert_eq!(left.left_out.len(), 1);
+    let (model, reason) = &left.left_out[0];
+    assert_eq!((model.entry.id.as_str(), model.class), ("T#tenth", Couch));
+    assert!(reason.contains("sofa bed"), "{reason}");
+    let tenth_split = kept.models.iter().find(|m| m.entry.id == "T#tenth").map(|m| m.split);
+    assert_eq!(Some(model.split), tenth_split);
+    let splits = |v: &Vocabulary| {
+        v.models
+            .iter()
+            .filter(|m| m.entry.id != "T#tenth")
+            .map(|m| (m.entry.id.clone(), m.split))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(splits(&kept), splits(&left));
+    assert!(left.models.iter().any(|m| m.split == Split::Eval));
 }
 
 #[test]

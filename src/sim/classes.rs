@@ -327,6 +327,40 @@ pub fn classify(entry: &FurnitureEntry) -> Option<ObjectClass> {
     None
 }
 
+/// A couch lower than this is an opened sofa bed ([`misfit`]), centimetres.
+pub const MIN_COUCH_HEIGHT_CM: f64 = 60.0;
+/// Wider than this, a "chest" or "dresser" is a chest of drawers, not a bedside table, centimetres.
+pub const MAX_NIGHTSTAND_WIDTH_CM: f64 = 80.0;
+/// Dining tables stand this tall (lower: a child's or a living-room table; higher: a dressing table with its
+/// mirror), centimetres.
+pub const DINING_TABLE_HEIGHT_CM: std::ops::RangeInclusive<f64> = 60.0..=100.0;
+/// Coffee tables are lower than this (a "glass table" 75 cm tall is a dining table), centimetres.
+pub const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
+
+/// Why a model that [`classify`] gives `class` is still left out of scenes, or `None` when it fits: its
+/// shape is another class's (or none of the vocabulary's), so its label would teach and test the wrong thing.
+/// Catalogue names are loose — "Glass table" is a coffee table in one library and a dining table 75 cm tall
+/// in another, "Opened convertible sofa" a mattress on the floor — so the rules look at the catalogue size.
+pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str> {
+    use ObjectClass::*;
+    match class {
+        Couch if entry.height_cm < MIN_COUCH_HEIGHT_CM => {
+            Some("an opened sofa bed (under 60 cm tall): a bed's shape")
+        }
+        Bed if has_word(&entry.name.to_lowercase(), "day") => Some("a day bed: a sofa's shape"),
+        Nightstand if entry.width_cm > MAX_NIGHTSTAND_WIDTH_CM => {
+            Some("a chest of drawers (over 80 cm wide), not a bedside table")
+        }
+        DiningTable if !DINING_TABLE_HEIGHT_CM.contains(&entry.height_cm) => {
+            Some("not at dining height (60-100 cm): a child's or living-room table, or a dressing table")
+        }
+        CoffeeTable if entry.height_cm > MAX_COFFEE_TABLE_HEIGHT_CM => {
+            Some("at dining height (over 60 cm tall), not a coffee table")
+        }
+        _ => None,
+    }
+}
+
 /// The split a model belongs to: models of one class sorted by the SHA-256 of their catalogue id; every third
 /// (positions 1, 4, 7, …) is held out for `eval`, so each class with two or more models has both splits and
 /// the split never changes when other classes gain models.
@@ -363,16 +397,19 @@ pub struct ClassModel {
 #[derive(Debug, Clone, Default)]
 pub struct Vocabulary {
     pub models: Vec<ClassModel>,
+    /// Models [`classify`] gives a class but [`misfit`] leaves out of scenes, with the reason. They still
+    /// take their place in their class's split order, so leaving them out changes no other model's split.
+    pub left_out: Vec<(ClassModel, &'static str)>,
 }
 
 impl Vocabulary {
-    /// Classifies every entry and splits each class.
+    /// Classifies every entry, splits each class and sets the [`misfit`]s aside.
     pub fn new(furniture: &[FurnitureEntry]) -> Self {
         let classified: Vec<(ObjectClass, &FurnitureEntry)> = furniture
             .iter()
             .filter_map(|e| classify(e).map(|c| (c, e)))
             .collect();
-        let mut models = Vec::new();
+        let (mut models, mut left_out) = (Vec::new(), Vec::new());
         for class in ObjectClass::ALL {
             let members: Vec<&FurnitureEntry> = classified
                 .iter()
@@ -381,15 +418,19 @@ impl Vocabulary {
                 .collect();
             for entry in &members {
                 if let Some(split) = split_of(&members, &entry.id) {
-                    models.push(ClassModel {
+                    let model = ClassModel {
                         class,
                         split,
                         entry: (*entry).clone(),
-                    });
+                    };
+                    match misfit(class, entry) {
+                        None => models.push(model),
+                        Some(reason) => left_out.push((model, reason)),
+                    }
                 }
             }
         }
-        Self { models }
+        Self { models, left_out }
     }
 
     /// The models of a class in a split (empty when the class has no model there: scenes then leave it out,
