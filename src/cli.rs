@@ -1124,7 +1124,7 @@ fn run(command: Command) -> Result<()> {
                 println!("{:<16} {train:>5} {eval:>5}", class.name());
             }
             println!(
-                "{} models left out (their size is another class's; `--models` lists them)",
+                "{} models left out (shaped like another class; `--models` lists them and why)",
                 vocab.left_out.len()
             );
             if models {
