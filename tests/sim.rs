@@ -122,8 +122,6 @@ fn models_shaped_like_another_class_are_left_out_without_moving_any_split() {
     assert!(!fits(DiningTable, "Dressing table", 85.7, 46.5, 135.9));
     assert!(fits(CoffeeTable, "Coffee table", 143.9, 64.1, 51.1));
     assert!(!fits(CoffeeTable, "Glass table", 161.8, 97.6, 75.0));
-    assert!(fits(TvStand, "TV stand", 135.1, 46.5, 52.6));
-    assert!(!fits(TvStand, "TV unit", 100.0, 52.0, 93.0));
     assert!(fits(Chair, "Chair", 40.0, 42.0, 90.0));
 
     // Nine sofas and a tenth model named a sofa: the splits of the nine are the same whether the tenth fits

@@ -340,8 +340,7 @@ pub const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
 /// Why a model that [`classify`] gives `class` is still left out of scenes, or `None` when it fits: its
 /// shape is another class's (or none of the vocabulary's), so its label would teach and test the wrong thing.
 /// Catalogue names are loose — "Glass table" is a coffee table in one library and a dining table 75 cm tall
-/// in another, "Opened convertible sofa" a mattress on the floor — so the rules look at the catalogue size
-/// (and, for the one "TV unit" that carries its own television, the name).
+/// in another, "Opened convertible sofa" a mattress on the floor — so the rules look at the catalogue size.
 pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str> {
     use ObjectClass::*;
     match class {
@@ -357,11 +356,6 @@ pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str
         }
         CoffeeTable if entry.height_cm > MAX_COFFEE_TABLE_HEIGHT_CM => {
             Some("at dining height (over 60 cm tall), not a coffee table")
-        }
-        // Sweet Home 3D's own "TV unit" is a stand with a television on it: its screen would be labelled a
-        // stand, and the scene's TV would stand on top of it.
-        TvStand if entry.name.eq_ignore_ascii_case("tv unit") => {
-            Some("a stand with its own television: a TV and a stand in one model")
         }
         _ => None,
     }
