@@ -534,8 +534,8 @@ enum Command {
         /// Asset folder (as for `sim`).
         #[arg(long)]
         assets: Option<PathBuf>,
-        /// Also list every model: class, split, catalogue id, name and size, and the models left out with
-        /// the reason.
+        /// Also list every model: class, split, catalogue id, name and size, and the held-out models left out
+        /// of eval scenes with the reason.
         #[arg(long)]
         models: bool,
     },
@@ -1124,7 +1124,7 @@ fn run(command: Command) -> Result<()> {
                 println!("{:<16} {train:>5} {eval:>5}", class.name());
             }
             println!(
-                "{} models left out (shaped like another class; `--models` lists them and why)",
+                "{} held-out models left out of eval scenes (shaped like another class; `--models` lists them and why)",
                 vocab.left_out.len()
             );
             if models {
@@ -1141,11 +1141,14 @@ fn run(command: Command) -> Result<()> {
                         e.height_cm
                     )
                 };
-                println!("\n{:<16} {:<5} {:<44} {:<28} width x depth x height", "class", "split", "id", "name");
+                println!(
+                    "\n{:<16} {:<5} {:<44} {:<28} width x depth x height",
+                    "class", "split", "id", "name"
+                );
                 for m in &vocab.models {
                     println!("{}", line(m));
                 }
-                println!("\nleft out:");
+                println!("\nheld-out models left out of eval scenes:");
                 for (m, reason) in &vocab.left_out {
                     println!("{}  ({reason})", line(m));
                 }

@@ -107,12 +107,18 @@ fn entry(id: &str, name: &str, width_cm: f64, depth_cm: f64, height_cm: f64) -> 
 }
 
 #[test]
-fn models_shaped_like_another_class_are_left_out_without_moving_any_split() {
+fn held_out_models_shaped_like_another_class_are_left_out_without_moving_any_split() {
     use ObjectClass::*;
     // Each rule on both sides of its boundary (the sizes of real catalogue models).
     let fits = |class, name: &str, w, d, h| misfit(class, &entry("T#x", name, w, d, h)).is_none();
     assert!(fits(Couch, "Sofa", 200.0, 86.5, 88.0));
-    assert!(!fits(Couch, "Opened convertible sofa BZ", 158.3, 190.1, 47.8));
+    assert!(!fits(
+        Couch,
+        "Opened convertible sofa BZ",
+        158.3,
+        190.1,
+        47.8
+    ));
     assert!(fits(Bed, "Bed 90x190", 108.0, 208.0, 70.0));
     assert!(!fits(Bed, "Day bed", 208.0, 97.0, 70.0));
     assert!(fits(Nightstand, "Bedside table", 48.55, 48.1, 45.4));
@@ -124,35 +130,60 @@ fn models_shaped_like_another_class_are_left_out_without_moving_any_split() {
     assert!(!fits(CoffeeTable, "Glass table", 161.8, 97.6, 75.0));
     assert!(fits(Chair, "Chair", 40.0, 42.0, 90.0));
 
-    // Nine sofas and a tenth model named a sofa: the splits of the nine are the same whether the tenth fits
-    // (a sofa 85 cm tall) or is left out (an opened sofa bed, 48 cm tall).
+    // Nine sofas and six more models named sofas: the nine keep their splits whether the six fit (sofas 85 cm
+    // tall) or not (opened sofa beds, 48 cm tall); then the held-out ones are left out and the training ones
+    // kept.
     let sofas: Vec<FurnitureEntry> = (0..9)
         .map(|i| entry(&format!("T#sofa{i}"), "Sofa", 200.0, 90.0, 85.0))
         .collect();
-    let with = |tenth_height_cm| {
+    let with = |height_cm| {
         let mut all = sofas.clone();
-        all.push(entry("T#tenth", "Convertible sofa", 158.0, 190.0, tenth_height_cm));
+        all.extend((0..6).map(|i| {
+            entry(
+                &format!("T#open{i}"),
+                "Convertible sofa",
+                158.0,
+                190.0,
+                height_cm,
+            )
+        }));
         Vocabulary::new(&all)
     };
-    let (kept, left) = (with(85.0), with(47.8));
-    assert!(kept.left_out.is_empty());
-    assert_eq!(kept.models.len(), 10);
-    assert_eq!(left.models.len(), 9);
-    assert_eq!(left.left_out.len(), 1);
-    let (model, reason) = &left.left_out[0];
-    assert_eq!((model.entry.id.as_str(), model.class), ("T#tenth", Couch));
-    assert!(reason.contains("sofa bed"), "{reason}");
-    let tenth_split = kept.models.iter().find(|m| m.entry.id == "T#tenth").map(|m| m.split);
-    assert_eq!(Some(model.split), tenth_split);
-    let splits = |v: &Vocabulary| {
+    let (fitting, opened) = (with(85.0), with(47.8));
+    assert!(fitting.left_out.is_empty());
+    assert_eq!(fitting.models.len(), 15);
+    let split_in = |v: &Vocabulary, id: &str| {
         v.models
             .iter()
-            .filter(|m| m.entry.id != "T#tenth")
-            .map(|m| (m.entry.id.clone(), m.split))
-            .collect::<Vec<_>>()
+            .chain(v.left_out.iter().map(|(m, _)| m))
+            .find(|m| m.entry.id == id)
+            .map(|m| m.split)
     };
-    assert_eq!(splits(&kept), splits(&left));
-    assert!(left.models.iter().any(|m| m.split == Split::Eval));
+    let mut held_out = 0;
+    for i in 0..6 {
+        let id = format!("T#open{i}");
+        let split = split_in(&fitting, &id);
+        assert_eq!(split, split_in(&opened, &id), "{id}");
+        let left = opened.left_out.iter().find(|(m, _)| m.entry.id == id);
+        if split == Some(Split::Eval) {
+            held_out += 1;
+            let (model, reason) = left.expect("a held-out misfit is left out");
+            assert_eq!(model.class, Couch);
+            assert!(reason.contains("sofa bed"), "{reason}");
+        } else {
+            assert!(left.is_none(), "{id}: training keeps its misfits");
+        }
+    }
+    assert!(
+        (1..6).contains(&held_out),
+        "both splits are tested: {held_out} held out"
+    );
+    assert_eq!(opened.left_out.len(), held_out);
+    assert_eq!(opened.models.len(), 15 - held_out);
+    for i in 0..9 {
+        let id = format!("T#sofa{i}");
+        assert_eq!(split_in(&fitting, &id), split_in(&opened, &id), "{id}");
+    }
 }
 
 #[test]

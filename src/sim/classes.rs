@@ -337,9 +337,9 @@ pub const DINING_TABLE_HEIGHT_CM: std::ops::RangeInclusive<f64> = 60.0..=100.0;
 /// Coffee tables are lower than this (a "glass table" 75 cm tall is a dining table), centimetres.
 pub const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
 
-/// Why a model that [`classify`] gives `class` is still left out of scenes, or `None` when it fits: its
-/// shape is another class's (or none of the vocabulary's), so its label would teach and test the wrong thing.
-/// Catalogue names are loose — "Glass table" is a coffee table in one library and a dining table 75 cm tall
+/// Why a held-out model that [`classify`] gives `class` is still left out of `eval` scenes
+/// ([`Vocabulary::left_out`]), or `None` when it fits: its shape is another class's (or none of the
+/// vocabulary's), so its label would test the wrong thing. Catalogue names are loose — "Glass table" is a coffee table in one library and a dining table 75 cm tall
 /// in another, "Opened convertible sofa" a mattress on the floor — so the rules look at the catalogue size.
 pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str> {
     use ObjectClass::*;
@@ -351,9 +351,9 @@ pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str
         Nightstand if entry.width_cm > MAX_NIGHTSTAND_WIDTH_CM => {
             Some("a chest of drawers (over 80 cm wide), not a bedside table")
         }
-        DiningTable if !DINING_TABLE_HEIGHT_CM.contains(&entry.height_cm) => {
-            Some("not at dining height (60-100 cm): a child's or living-room table, or a dressing table")
-        }
+        DiningTable if !DINING_TABLE_HEIGHT_CM.contains(&entry.height_cm) => Some(
+            "not at dining height (60-100 cm): a child's or living-room table, or a dressing table",
+        ),
         CoffeeTable if entry.height_cm > MAX_COFFEE_TABLE_HEIGHT_CM => {
             Some("at dining height (over 60 cm tall), not a coffee table")
         }
@@ -397,13 +397,16 @@ pub struct ClassModel {
 #[derive(Debug, Clone, Default)]
 pub struct Vocabulary {
     pub models: Vec<ClassModel>,
-    /// Models [`classify`] gives a class but [`misfit`] leaves out of scenes, with the reason. They still
-    /// take their place in their class's split order, so leaving them out changes no other model's split.
+    /// Held-out models [`classify`] gives a class but [`misfit`] leaves out of `eval` scenes, with the reason,
+    /// so the evaluation's ground truth names what a model looks like. They still take their place in their
+    /// class's split order, so leaving them out changes no other model's split. Training keeps its misfits:
+    /// a loose label there is a modelling choice, and leaving them out too was measured to lose held-out
+    /// accuracy (`models/household-vl.md`).
     pub left_out: Vec<(ClassModel, &'static str)>,
 }
 
 impl Vocabulary {
-    /// Classifies every entry, splits each class and sets the [`misfit`]s aside.
+    /// Classifies every entry, splits each class and sets the held-out [`misfit`]s aside.
     pub fn new(furniture: &[FurnitureEntry]) -> Self {
         let classified: Vec<(ObjectClass, &FurnitureEntry)> = furniture
             .iter()
@@ -424,8 +427,8 @@ impl Vocabulary {
                         entry: (*entry).clone(),
                     };
                     match misfit(class, entry) {
-                        None => models.push(model),
-                        Some(reason) => left_out.push((model, reason)),
+                        Some(reason) if split == Split::Eval => left_out.push((model, reason)),
+                        _ => models.push(model),
                     }
                 }
             }
