@@ -339,8 +339,9 @@ pub const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
 
 /// Why a held-out model that [`classify`] gives `class` is still left out of `eval` scenes
 /// ([`Vocabulary::left_out`]), or `None` when it fits: its shape is another class's (or none of the
-/// vocabulary's), so its label would test the wrong thing. Catalogue names are loose — "Glass table" is a coffee table in one library and a dining table 75 cm tall
-/// in another, "Opened convertible sofa" a mattress on the floor — so the rules look at the catalogue size.
+/// vocabulary's), so its label would test the wrong thing. Catalogue names are loose — "Glass table" is a
+/// coffee table in one library and a dining table 75 cm tall in another, "Opened convertible sofa" a mattress
+/// on the floor — so the rules look at the catalogue size.
 pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str> {
     use ObjectClass::*;
     match class {
