@@ -541,33 +541,41 @@ enum Command {
     },
 }
 
+/// A number in `range` (clap value parsers); `what` names it in the error ("a probability").
+#[cfg(feature = "train")]
+fn number_in(
+    s: &str,
+    range: std::ops::RangeInclusive<f64>,
+    what: &str,
+) -> std::result::Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{v} is not {what} in [{}, {}]",
+            range.start(),
+            range.end()
+        ))
+    }
+}
+
 /// A probability in [0, 1] (clap value parser).
 #[cfg(feature = "train")]
 fn probability(s: &str) -> std::result::Result<f64, String> {
-    let p: f64 = s
-        .parse()
-        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
-    if (0.0..=1.0).contains(&p) {
-        Ok(p)
-    } else {
-        Err(format!("{p} is not a probability in [0, 1]"))
-    }
+    number_in(s, 0.0..=1.0, "a probability")
 }
 
 /// A furniture stretch factor for `train-vl --stretch`: in [1, MAX_FURNITURE_STRETCH].
 #[cfg(feature = "train")]
 fn stretch_factor(s: &str) -> std::result::Result<f64, String> {
-    use lernr::sim::layout::MAX_FURNITURE_STRETCH;
-    let v: f64 = s
-        .parse()
-        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
-    if (1.0..=MAX_FURNITURE_STRETCH).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!(
-            "{v} is not a stretch factor in [1, {MAX_FURNITURE_STRETCH}] (1: catalogue sizes)"
-        ))
-    }
+    number_in(
+        s,
+        1.0..=lernr::sim::layout::MAX_FURNITURE_STRETCH,
+        "a stretch factor",
+    )
 }
 
 /// Entry point: runs the command and reports errors with their causes.

@@ -342,22 +342,26 @@ pub const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
 /// vocabulary's), so its label would test the wrong thing. Catalogue names are loose — "Glass table" is a
 /// coffee table in one library and a dining table 75 cm tall in another, "Opened convertible sofa" a mattress
 /// on the floor — so the rules look at the catalogue size.
-pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<&'static str> {
+pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<String> {
     use ObjectClass::*;
     match class {
-        Couch if entry.height_cm < MIN_COUCH_HEIGHT_CM => {
-            Some("an opened sofa bed (under 60 cm tall): a bed's shape")
+        Couch if entry.height_cm < MIN_COUCH_HEIGHT_CM => Some(format!(
+            "an opened sofa bed (under {MIN_COUCH_HEIGHT_CM} cm tall): a bed's shape"
+        )),
+        Bed if has_word(&entry.name.to_lowercase(), "day") => {
+            Some("a day bed: a sofa's shape".into())
         }
-        Bed if has_word(&entry.name.to_lowercase(), "day") => Some("a day bed: a sofa's shape"),
-        Nightstand if entry.width_cm > MAX_NIGHTSTAND_WIDTH_CM => {
-            Some("a chest of drawers (over 80 cm wide), not a bedside table")
-        }
-        DiningTable if !DINING_TABLE_HEIGHT_CM.contains(&entry.height_cm) => Some(
-            "not at dining height (60-100 cm): a child's or living-room table, or a dressing table",
-        ),
-        CoffeeTable if entry.height_cm > MAX_COFFEE_TABLE_HEIGHT_CM => {
-            Some("at dining height (over 60 cm tall), not a coffee table")
-        }
+        Nightstand if entry.width_cm > MAX_NIGHTSTAND_WIDTH_CM => Some(format!(
+            "a chest of drawers (over {MAX_NIGHTSTAND_WIDTH_CM} cm wide), not a bedside table"
+        )),
+        DiningTable if !DINING_TABLE_HEIGHT_CM.contains(&entry.height_cm) => Some(format!(
+            "not at dining height ({}-{} cm): a child's or living-room table, or a dressing table",
+            DINING_TABLE_HEIGHT_CM.start(),
+            DINING_TABLE_HEIGHT_CM.end()
+        )),
+        CoffeeTable if entry.height_cm > MAX_COFFEE_TABLE_HEIGHT_CM => Some(format!(
+            "at dining height (over {MAX_COFFEE_TABLE_HEIGHT_CM} cm tall), not a coffee table"
+        )),
         _ => None,
     }
 }
@@ -403,7 +407,7 @@ pub struct Vocabulary {
     /// class's split order, so leaving them out changes no other model's split. Training keeps its misfits:
     /// a loose label there is a modelling choice, and leaving them out too was measured to lose held-out
     /// accuracy (`models/household-vl.md`).
-    pub left_out: Vec<(ClassModel, &'static str)>,
+    pub left_out: Vec<(ClassModel, String)>,
 }
 
 impl Vocabulary {
