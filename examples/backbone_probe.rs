@@ -171,6 +171,7 @@ fn data(split: Split, first_seed: u64, scenes: usize, frames: usize, views: usiz
         views_per_object: views,
         recolour_prob: 0.0,
         furniture_stretch: 1.0,
+        model_share: 1.0,
     }
 }
 

@@ -474,6 +474,12 @@ enum Command {
         /// other proportions than the catalogue's (1: catalogue sizes; evaluation scenes always use them).
         #[arg(long, default_value_t = 1.0, value_parser = stretch_factor)]
         stretch: f64,
+        /// Share of each class's training models the training apartments draw from, in (0, 1]: the first
+        /// ⌈share · n⌉ (at least one) of the class's n models (1: all of them, the shipped recipe; an ablation
+        /// of how held-out accuracy grows with the number of distinct models per class; evaluation scenes
+        /// always draw from all).
+        #[arg(long, default_value_t = 1.0, value_parser = model_share)]
+        model_share: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
         eval_scenes: usize,
@@ -576,6 +582,16 @@ fn stretch_factor(s: &str) -> std::result::Result<f64, String> {
         1.0..=lernr::sim::layout::MAX_FURNITURE_STRETCH,
         "a stretch factor",
     )
+}
+
+/// A share of each class's models for `train-vl --model-share`: in (0, 1].
+#[cfg(feature = "train")]
+fn model_share(s: &str) -> std::result::Result<f64, String> {
+    let v = number_in(s, 0.0..=1.0, "a share of the models")?;
+    if v == 0.0 {
+        return Err("a share of 0 keeps no model: give a share in (0, 1]".into());
+    }
+    Ok(v)
 }
 
 /// Entry point: runs the command and reports errors with their causes.
@@ -821,6 +837,7 @@ fn run(command: Command) -> Result<()> {
             crop_patches,
             recolour_prob,
             stretch,
+            model_share,
             eval_scenes,
             eval_frames: eval_walk_frames,
             eval_seed,
@@ -898,6 +915,7 @@ fn run(command: Command) -> Result<()> {
                     views_per_object,
                     recolour_prob: if train { recolour_prob } else { 0.0 },
                     furniture_stretch: if train { stretch } else { 1.0 },
+                    model_share: if train { model_share } else { 1.0 },
                 };
             let (eval_frames, eval_crops) = collect_samples(
                 &library,

@@ -512,6 +512,7 @@ fn stretched_furniture_stays_in_its_stretched_boxes() {
     let mut stretched_cfg = config(3, Split::Train, 120);
     stretched_cfg.layout = LayoutOptions {
         furniture_stretch: s,
+        ..LayoutOptions::default()
     };
     let stretched = prepare(&library, &stretched_cfg).unwrap();
     let mut changed = 0;
@@ -537,6 +538,72 @@ fn stretched_furniture_stays_in_its_stretched_boxes() {
             Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains("stretch"), "{m}"),
             Err(e) => panic!("stretch {bad}: wrong error {e}"),
             Ok(_) => panic!("stretch {bad} accepted"),
+        }
+    }
+}
+
+/// The training ablation `model_share`: scenes draw only from the first ⌈share · n⌉ (at least one) models of
+/// each class; share 1 is the default layout exactly; shares outside (0, 1] are refused.
+#[test]
+fn a_model_share_keeps_scenes_to_the_first_models_of_each_class() {
+    use lernr::sim::layout::models_kept;
+    for (n, share, want) in [
+        (0, 0.5, 0),
+        (1, 0.25, 1),
+        (3, 0.5, 2),
+        (4, 0.25, 1),
+        (5, 0.5, 3),
+        (10, 1.0, 10),
+    ] {
+        assert_eq!(models_kept(n, share), want, "{n} models, share {share}");
+    }
+    let (_dir, library) = tiny_library();
+    let mut full = config(3, Split::Train, 10);
+    full.layout.model_share = 1.0;
+    let (plain, full) = (
+        prepare(&library, &config(3, Split::Train, 10)).unwrap(),
+        prepare(&library, &full).unwrap(),
+    );
+    let models = |sim: &lernr::sim::scene::Simulation| -> Vec<usize> {
+        sim.layout.objects.iter().map(|o| o.model).collect()
+    };
+    assert_eq!(
+        models(&plain),
+        models(&full),
+        "share 1 is the default layout"
+    );
+    let vocab = &plain.vocabulary;
+    let mut narrowed = 0;
+    for seed in 0..6 {
+        let mut c = config(seed, Split::Train, 10);
+        c.layout.model_share = 0.5;
+        let sim = prepare(&library, &c).unwrap();
+        for o in &sim.layout.objects {
+            let class_models: Vec<usize> = (0..vocab.models.len())
+                .filter(|&i| {
+                    vocab.models[i].class == o.class && vocab.models[i].split == Split::Train
+                })
+                .collect();
+            let kept = models_kept(class_models.len(), 0.5);
+            let rank = class_models.iter().position(|&i| i == o.model).unwrap();
+            assert!(
+                rank < kept,
+                "{:?}: model {} of {} drawn, {kept} kept",
+                o.class,
+                rank,
+                class_models.len()
+            );
+            narrowed += usize::from(kept < class_models.len());
+        }
+    }
+    assert!(narrowed > 0, "some placed class has models left out");
+    for bad in [0.0, -0.5, 1.5, f64::NAN] {
+        let mut c = config(3, Split::Train, 10);
+        c.layout.model_share = bad;
+        match prepare(&library, &c) {
+            Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains("share"), "{m}"),
+            Err(e) => panic!("share {bad}: wrong error {e}"),
+            Ok(_) => panic!("share {bad} accepted"),
         }
     }
 }

@@ -101,6 +101,7 @@ fn short_training_lowers_the_loss_and_round_trips() {
         views_per_object: 0,
         recolour_prob: 0.0,
         furniture_stretch: 1.0,
+        model_share: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     assert_eq!(frames.len(), 20);
@@ -230,6 +231,7 @@ fn recolouring_changes_the_furniture_colours_not_the_labels() {
         views_per_object: 1,
         recolour_prob,
         furniture_stretch: 1.0,
+        model_share: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data(0.0), &model).unwrap();
     let (frames_r, crops_r) = collect_samples(&library, &data(1.0), &model).unwrap();
@@ -296,6 +298,7 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
         views_per_object: 0,
         recolour_prob: 0.0,
         furniture_stretch: 1.0,
+        model_share: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data(0), &model).unwrap();
     let labels = Tensor::eye(label_vocabulary().len(), DType::F32, &Device::Cpu)
@@ -380,6 +383,7 @@ fn backbone_fixture(
         views_per_object: 1,
         recolour_prob: 0.0,
         furniture_stretch: 1.0,
+        model_share: 1.0,
     };
     let (frames, crops) = collect_samples(&library, &data, &model).unwrap();
     (dir, net, model, frames, crops)

@@ -561,13 +561,14 @@ impl Placer<'_> {
     /// Models of a class in the scene's split. Sinks are matched to the room: kitchen sinks in kitchens,
     /// washbasins and vanities in bathrooms (by catalogue category), when the split has such models.
     fn candidates(&self, room: usize, class: ObjectClass) -> Vec<(usize, &ClassModel)> {
-        let all: Vec<(usize, &ClassModel)> = self
+        let mut all: Vec<(usize, &ClassModel)> = self
             .vocab
             .models
             .iter()
             .enumerate()
             .filter(|(_, m)| m.class == class && m.split == self.split)
             .collect();
+        all.truncate(models_kept(all.len(), self.options.model_share));
         let wanted = match (class, self.layout.rooms[room].kind) {
             (ObjectClass::Sink, RoomKind::Kitchen) => "kitchen",
             (ObjectClass::Sink, RoomKind::Bathroom) => "bathroom",
@@ -1013,14 +1014,29 @@ pub struct LayoutOptions {
     /// catalogue sizes (the default, and what evaluation scenes use); > 1 (up to [`MAX_FURNITURE_STRETCH`])
     /// gives training data models of other proportions than the catalogue's.
     pub furniture_stretch: f64,
+    /// Share of each class's models of the split that scenes draw from, in (0, 1]: the first
+    /// `max(1, ⌈share · n⌉)` of the class's `n` models in catalogue order (1: all of them, the default and what
+    /// evaluation scenes use). An ablation of training data: how held-out accuracy grows with the number of
+    /// distinct models per class.
+    pub model_share: f64,
 }
 
 impl Default for LayoutOptions {
     fn default() -> Self {
         Self {
             furniture_stretch: 1.0,
+            model_share: 1.0,
         }
     }
+}
+
+/// The number of a class's `n` models that scenes draw from with [`LayoutOptions::model_share`] `share`:
+/// `max(1, ⌈share · n⌉)`, at most `n`.
+pub fn models_kept(n: usize, share: f64) -> usize {
+    if n == 0 {
+        return 0;
+    }
+    ((share * n as f64).ceil() as usize).clamp(1, n)
 }
 
 /// The largest [`LayoutOptions::furniture_stretch`] accepted.

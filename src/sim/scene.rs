@@ -88,6 +88,12 @@ impl SimConfig {
                 "furniture stretch must be in [1, {MAX_FURNITURE_STRETCH}] (1: catalogue sizes), got {stretch}"
             )));
         }
+        let share = self.layout.model_share;
+        if !(share > 0.0 && share <= 1.0) {
+            return Err(Error::InvalidArgument(format!(
+                "the share of each class's models must be in (0, 1] (1: all of them), got {share}"
+            )));
+        }
         Ok(())
     }
 }

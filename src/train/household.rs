@@ -66,6 +66,10 @@ pub struct DataConfig {
     /// ([`LayoutOptions::furniture_stretch`]): models of other proportions than the training catalogue's,
     /// aimed at held-out models of other shapes. 1 (catalogue sizes) for evaluation data.
     pub furniture_stretch: f64,
+    /// Share of each class's models the apartments draw from ([`LayoutOptions::model_share`]; 1: all, the
+    /// shipped recipe and what evaluation data uses): the ablation of how many distinct models per class
+    /// training needs.
+    pub model_share: f64,
 }
 
 /// The square window `(x0, y0, side)` around `bbox` (a margin of 20 % of its longer side plus 4 px, clamped to
@@ -131,6 +135,7 @@ pub fn collect_samples(
             size_px: size as u32,
             layout: LayoutOptions {
                 furniture_stretch: data.furniture_stretch,
+                model_share: data.model_share,
             },
             ..SimConfig::default()
         };
