@@ -478,7 +478,7 @@ enum Command {
         /// ⌈share · n⌉ (at least one) of the class's n models (1: all of them, the shipped recipe; an ablation
         /// of how held-out accuracy grows with the number of distinct models per class; evaluation scenes
         /// always draw from all).
-        #[arg(long, default_value_t = 1.0, value_parser = model_share)]
+        #[arg(long, default_value_t = 1.0, value_parser = model_share, allow_negative_numbers = true)]
         model_share: f64,
         /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
         #[arg(long, default_value_t = 8)]
@@ -587,11 +587,10 @@ fn stretch_factor(s: &str) -> std::result::Result<f64, String> {
 /// A share of each class's models for `train-vl --model-share`: in (0, 1].
 #[cfg(feature = "train")]
 fn model_share(s: &str) -> std::result::Result<f64, String> {
-    let v = number_in(s, 0.0..=1.0, "a share of the models")?;
-    if v == 0.0 {
-        return Err("a share of 0 keeps no model: give a share in (0, 1]".into());
-    }
-    Ok(v)
+    number_in(s, 0.0..=1.0, "a share of the models")
+        .ok()
+        .filter(|&v| v > 0.0)
+        .ok_or_else(|| format!("{s} is not a share of the models in (0, 1] (1: all of them)"))
 }
 
 /// Entry point: runs the command and reports errors with their causes.

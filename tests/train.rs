@@ -219,6 +219,22 @@ fn train_vl_rejects_stretch_factors_outside_1_2() {
 }
 
 #[test]
+fn train_vl_rejects_model_shares_outside_0_1() {
+    for bad in ["0", "-0.5", "1.5", "NaN", "half"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+            .args(["train-vl", "-o", "unused.safetensors", "--model-share", bad])
+            .output()
+            .expect("run lernr");
+        assert!(!out.status.success(), "--model-share {bad} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("--model-share") && (err.contains("share") || err.contains("number")),
+            "unclear error for --model-share {bad}: {err}"
+        );
+    }
+}
+
+#[test]
 fn recolouring_changes_the_furniture_colours_not_the_labels() {
     let (_dir, library) = tiny_library();
     let model = tiny_model();
