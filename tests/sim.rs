@@ -531,15 +531,9 @@ fn stretched_furniture_stays_in_its_stretched_boxes() {
     }
     assert!(changed > 0, "the stretch draws factors other than 1");
     check_config_in_boxes(&library, &stretched_cfg);
-    for bad in [0.9, 2.5, f64::NAN] {
-        let mut c = config(3, Split::Train, 10);
-        c.layout.furniture_stretch = bad;
-        match prepare(&library, &c) {
-            Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains("stretch"), "{m}"),
-            Err(e) => panic!("stretch {bad}: wrong error {e}"),
-            Ok(_) => panic!("stretch {bad} accepted"),
-        }
-    }
+    assert_layout_refused(&library, "stretch", &[0.9, 2.5, f64::NAN], |o, v| {
+        o.furniture_stretch = v
+    });
 }
 
 /// The training ablation `model_share`: scenes draw only from the first ⌈share · n⌉ (at least one) models of
@@ -597,13 +591,26 @@ fn a_model_share_keeps_scenes_to_the_first_models_of_each_class() {
         }
     }
     assert!(narrowed > 0, "some placed class has models left out");
-    for bad in [0.0, -0.5, 1.5, f64::NAN] {
+    assert_layout_refused(&library, "share", &[0.0, -0.5, 1.5, f64::NAN], |o, v| {
+        o.model_share = v
+    });
+}
+
+/// `prepare` refuses every layout option `set` gives a value of `bad`, with an invalid-argument error naming
+/// `what`.
+fn assert_layout_refused(
+    library: &AssetLibrary,
+    what: &str,
+    bad: &[f64],
+    set: impl Fn(&mut LayoutOptions, f64),
+) {
+    for &value in bad {
         let mut c = config(3, Split::Train, 10);
-        c.layout.model_share = bad;
-        match prepare(&library, &c) {
-            Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains("share"), "{m}"),
-            Err(e) => panic!("share {bad}: wrong error {e}"),
-            Ok(_) => panic!("share {bad} accepted"),
+        set(&mut c.layout, value);
+        match prepare(library, &c) {
+            Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains(what), "{m}"),
+            Err(e) => panic!("{what} {value}: wrong error {e}"),
+            Ok(_) => panic!("{what} {value} accepted"),
         }
     }
 }

@@ -179,59 +179,51 @@ fn short_training_lowers_the_loss_and_round_trips() {
     );
 }
 
+/// `lernr train-vl FLAG=VALUE` fails for every value of `bad`, naming the flag and `what` (or "number") in its
+/// error.
+fn assert_train_vl_rejects(flag: &str, bad: &[&str], what: &str) {
+    for value in bad {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+            .args([
+                "train-vl",
+                "-o",
+                "unused.safetensors",
+                &format!("{flag}={value}"),
+            ])
+            .output()
+            .expect("run lernr");
+        assert!(!out.status.success(), "{flag} {value} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(flag) && (err.contains(what) || err.contains("number")),
+            "unclear error for {flag} {value}: {err}"
+        );
+    }
+}
+
 #[test]
 fn train_vl_rejects_probabilities_outside_0_1() {
     for flag in ["--background-swap", "--recolour"] {
-        for bad in ["1.5", "-0.1", "half"] {
-            let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
-                .args([
-                    "train-vl",
-                    "-o",
-                    "unused.safetensors",
-                    &format!("{flag}={bad}"),
-                ])
-                .output()
-                .expect("run lernr");
-            assert!(!out.status.success(), "{flag} {bad} was accepted");
-            let err = String::from_utf8_lossy(&out.stderr);
-            assert!(
-                err.contains(flag) && (err.contains("probability") || err.contains("number")),
-                "unclear error for {flag} {bad}: {err}"
-            );
-        }
+        assert_train_vl_rejects(flag, &["1.5", "-0.1", "half"], "probability");
     }
 }
 
 #[test]
 fn train_vl_rejects_stretch_factors_outside_1_2() {
-    for bad in ["0.5", "2.5", "NaN", "long"] {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
-            .args(["train-vl", "-o", "unused.safetensors", "--stretch", bad])
-            .output()
-            .expect("run lernr");
-        assert!(!out.status.success(), "--stretch {bad} was accepted");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.contains("--stretch") && (err.contains("stretch factor") || err.contains("number")),
-            "unclear error for --stretch {bad}: {err}"
-        );
-    }
+    assert_train_vl_rejects(
+        "--stretch",
+        &["0.5", "2.5", "NaN", "long"],
+        "stretch factor",
+    );
 }
 
 #[test]
 fn train_vl_rejects_model_shares_outside_0_1() {
-    for bad in ["0", "-0.5", "1.5", "NaN", "half"] {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
-            .args(["train-vl", "-o", "unused.safetensors", "--model-share", bad])
-            .output()
-            .expect("run lernr");
-        assert!(!out.status.success(), "--model-share {bad} was accepted");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            err.contains("--model-share") && (err.contains("share") || err.contains("number")),
-            "unclear error for --model-share {bad}: {err}"
-        );
-    }
+    assert_train_vl_rejects(
+        "--model-share",
+        &["0", "-0.5", "1.5", "NaN", "half"],
+        "share",
+    );
 }
 
 #[test]
