@@ -537,7 +537,7 @@ fn stretched_furniture_stays_in_its_stretched_boxes() {
 }
 
 /// The training ablation `model_share`: scenes draw only from the first ⌈share · n⌉ (at least one) models of
-/// each class; share 1 is the default layout exactly; shares outside (0, 1] are refused.
+/// each class (with all of them, the default, scenes do draw later ones); shares outside (0, 1] are refused.
 #[test]
 fn a_model_share_keeps_scenes_to_the_first_models_of_each_class() {
     use lernr::sim::layout::models_kept;
@@ -552,45 +552,40 @@ fn a_model_share_keeps_scenes_to_the_first_models_of_each_class() {
         assert_eq!(models_kept(n, share), want, "{n} models, share {share}");
     }
     let (_dir, library) = tiny_library();
-    let mut full = config(3, Split::Train, 10);
-    full.layout.model_share = 1.0;
-    let (plain, full) = (
-        prepare(&library, &config(3, Split::Train, 10)).unwrap(),
-        prepare(&library, &full).unwrap(),
-    );
-    let models = |sim: &lernr::sim::scene::Simulation| -> Vec<usize> {
-        sim.layout.objects.iter().map(|o| o.model).collect()
-    };
-    assert_eq!(
-        models(&plain),
-        models(&full),
-        "share 1 is the default layout"
-    );
-    let vocab = &plain.vocabulary;
-    let mut narrowed = 0;
-    for seed in 0..6 {
-        let mut c = config(seed, Split::Train, 10);
-        c.layout.model_share = 0.5;
-        let sim = prepare(&library, &c).unwrap();
-        for o in &sim.layout.objects {
-            let class_models: Vec<usize> = (0..vocab.models.len())
-                .filter(|&i| {
-                    vocab.models[i].class == o.class && vocab.models[i].split == Split::Train
-                })
-                .collect();
-            let kept = models_kept(class_models.len(), 0.5);
-            let rank = class_models.iter().position(|&i| i == o.model).unwrap();
-            assert!(
-                rank < kept,
-                "{:?}: model {} of {} drawn, {kept} kept",
-                o.class,
-                rank,
-                class_models.len()
-            );
-            narrowed += usize::from(kept < class_models.len());
+    // For every placed object over a few seeds at `share`: (its model's rank among its class's training
+    // models, how many of them share 0.5 keeps, how many there are).
+    let ranks = |share: f64| -> Vec<(ObjectClass, usize, usize, usize)> {
+        let mut out = Vec::new();
+        for seed in 0..6 {
+            let mut c = config(seed, Split::Train, 10);
+            c.layout.model_share = share;
+            let sim = prepare(&library, &c).unwrap();
+            let vocab = &sim.vocabulary;
+            for o in &sim.layout.objects {
+                let class_models: Vec<usize> = (0..vocab.models.len())
+                    .filter(|&i| {
+                        vocab.models[i].class == o.class && vocab.models[i].split == Split::Train
+                    })
+                    .collect();
+                let rank = class_models.iter().position(|&i| i == o.model).unwrap();
+                let n = class_models.len();
+                out.push((o.class, rank, models_kept(n, 0.5), n));
+            }
         }
+        out
+    };
+    // With every model (the default) some placed piece is one that share 0.5 leaves out, so the check below
+    // can fail.
+    assert!(
+        ranks(1.0).iter().any(|&(_, rank, kept, _)| rank >= kept),
+        "with share 1 some piece is beyond the first half of its class's models"
+    );
+    for (class, rank, kept, n) in ranks(0.5) {
+        assert!(
+            rank < kept,
+            "{class:?}: model {rank} of {n} drawn, {kept} kept"
+        );
     }
-    assert!(narrowed > 0, "some placed class has models left out");
     assert_layout_refused(&library, "share", &[0.0, -0.5, 1.5, f64::NAN], |o, v| {
         o.model_share = v
     });
