@@ -421,6 +421,11 @@ enum Command {
         /// against the simulator (about 2 s per query).
         #[arg(long)]
         previews: bool,
+        /// With --previews: also find, from true renders, the best view from any end the path could have
+        /// taken (every reachable map cell within 1 m of the goal cell, facing each object of the class): an
+        /// upper bound of what planning could see (a few thousand renders per preview, ~10 s each).
+        #[arg(long, requires = "previews")]
+        preview_bound: bool,
         #[command(flatten)]
         orientation: OrientationArgs,
         /// Asset folder (as for `sim`).
@@ -769,6 +774,7 @@ fn run(command: Command) -> Result<()> {
             score,
             parallel,
             previews,
+            preview_bound,
             orientation,
             assets,
             output,
@@ -790,7 +796,16 @@ fn run(command: Command) -> Result<()> {
                 ..orientation.go_config()
             });
             run_eval(
-                &cfg, vl_mode, score, weights, &clip, parallel, previews, assets, &output,
+                &cfg,
+                vl_mode,
+                score,
+                weights,
+                &clip,
+                parallel,
+                previews,
+                preview_bound,
+                assets,
+                &output,
             )
         }
         Command::Render {
@@ -1597,6 +1612,7 @@ fn run_eval(
     clip: &ClipArgs,
     parallel: usize,
     previews: Option<lernr::preview::GoConfig>,
+    preview_bound: bool,
     assets: Option<PathBuf>,
     output: &Path,
 ) -> Result<()> {
@@ -1659,8 +1675,16 @@ fn run_eval(
     if let Some(go_cfg) = &previews {
         let bar = progress(report.scenes.len() as u64, "previews");
         for scene in &report.scenes {
-            let checks = check_previews(&library, &model, vl.as_ref(), cfg, go_cfg, scene)
-                .with_context(|| format!("previews of scene {}", scene.seed))?;
+            let checks = check_previews(
+                &library,
+                &model,
+                vl.as_ref(),
+                cfg,
+                go_cfg,
+                scene,
+                preview_bound,
+            )
+            .with_context(|| format!("previews of scene {}", scene.seed))?;
             report.previews.extend(checks);
             bar.inc(1);
         }

@@ -774,11 +774,21 @@ impl EvalReport {
                 p.iter().map(|c| c.renders as f64).sum::<f64>() / n,
                 p.iter().map(|c| c.seconds).sum::<f64>() / n,
             );
-            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | pitch (°) | centre region covered | best true view | middle half covered | best true view |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+            let bounds: Vec<f64> = p.iter().filter_map(|c| c.best_end_box_share).collect();
+            if bounds.len() == p.len() {
+                let could = bounds.iter().filter(|&&b| b >= 0.5).count();
+                let _ = writeln!(
+                    out,
+                    "The best true view from any end the path could have taken (map cells the start reaches within 1 m \
+                     of the goal cell, facing each object of the class) would see the target in {could} ({:.0} %).\n",
+                    100.0 * could as f64 / n
+                );
+            }
+            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | pitch (°) | centre region covered | best true view | best end | middle half covered | best true view |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
             for c in p {
                 let _ = writeln!(
                     out,
-                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {} | {:.2} | {:.2} |",
                     c.seed,
                     c.class.phrase(),
                     c.path_length_m,
@@ -788,6 +798,8 @@ impl EvalReport {
                     c.pitch_deg,
                     c.centre_box_share,
                     c.best_centre_box_share,
+                    c.best_end_box_share
+                        .map_or_else(|| "–".to_string(), |b| format!("{b:.2}")),
                     c.centre_share,
                     c.best_centre_share
                 );
@@ -875,6 +887,13 @@ pub enum Obstacle {
 /// Pitches of the true views that bound what a heading and pitch search could find at a path's end, degrees.
 pub const BEST_VIEW_PITCHES_DEG: [f64; 5] = [0.0, -15.0, -30.0, -45.0, -60.0];
 
+/// Headings tried around each object's bearing for [`PreviewCheck::best_end_box_share`], degrees.
+pub const BOUND_YAW_OFFSETS_DEG: [f64; 9] = [-20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0];
+
+/// Objects of the class farther than this from a candidate end are not tried for
+/// [`PreviewCheck::best_end_box_share`], metres (the centre box holds little of them from there).
+pub const BOUND_REACH_M: f64 = 3.0;
+
 /// One path preview checked against the simulator's ground truth.
 #[derive(Debug, Clone, Serialize)]
 pub struct PreviewCheck {
@@ -898,6 +917,12 @@ pub struct PreviewCheck {
     pub best_centre_box_share: f64,
     /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
+    /// With the bound on ([`check_previews`]): the largest `centre_box_share` of true views from any end the
+    /// path could have taken ([`crate::nav::end_candidates`]: map cells the start reaches, within 1 m of the
+    /// goal cell, their centre outside true obstacles), facing each object of the class within
+    /// [`BOUND_REACH_M`] (headings [`BOUND_YAW_OFFSETS_DEG`] around its bearing) at [`BEST_VIEW_PITCHES_DEG`]
+    /// and at the pitches to its middle and top: what a perfect choice of end and view could reach.
+    pub best_end_box_share: Option<f64>,
     /// Share of the centre region the map expects the object to fill in the view planned from the path's end
     /// ([`crate::nav::PlannedPath::end_view`], [`crate::nav::PlannedView::coverage`]; the final view faces it
     /// unless view planning is off or a render search turns away).
@@ -912,7 +937,8 @@ pub struct PreviewCheck {
 /// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose to
 /// the object the map shows near the goal, turns to it as `go_cfg` says (set `render_path: false` to skip the
 /// path renders), and checks the path and the final view against the simulator (`RUST_LOG=lernr::eval=debug`
-/// logs the object estimate against the true objects).
+/// logs the object estimate against the true objects). With `bound`, also what the best end and view could
+/// have seen ([`PreviewCheck::best_end_box_share`]; a few thousand true renders per preview).
 pub fn check_previews(
     library: &AssetLibrary,
     model: &RnrModel,
@@ -920,6 +946,7 @@ pub fn check_previews(
     cfg: &EvalConfig,
     go_cfg: &crate::preview::GoConfig,
     scene: &SceneResult,
+    bound: bool,
 ) -> Result<Vec<PreviewCheck>> {
     let (Some(map), Some(layout)) = (&scene.map, &scene.layout) else {
         return Ok(Vec::new());
@@ -1040,6 +1067,66 @@ pub fn check_previews(
                 let view = if b[1] > a[1] { b_view } else { view };
                 ([a[0].max(b[0]), a[1].max(b[1])], view)
             });
+        // The bound: every end the planner may choose, facing each object of the class near it.
+        let best_end_box_share = if bound {
+            let s = map.grid.size_cells;
+            let start_cell = crate::nav::start_cell(map, &occupancy, start)?;
+            let ends: Vec<(f64, f64)> =
+                crate::nav::end_candidates(&occupancy, start_cell, goal_cell)
+                    .into_iter()
+                    .map(|c| to_world(map.grid.cell_center_m(c / s, c % s)))
+                    .filter(|&(x, z)| {
+                        obstacle_at(
+                            layout,
+                            &sim.world,
+                            [x, z],
+                            crate::map::NavConfig::default().robot_height_m,
+                        )
+                        .is_none()
+                    })
+                    .collect();
+            let eye_y = world[(1, 3)];
+            let floor_y = eye_y - sim.config.walk.camera_height_m;
+            let views: Vec<(f64, f64, f64, f64)> = ends
+                .iter()
+                .flat_map(|&(x, z)| {
+                    layout
+                        .objects
+                        .iter()
+                        .filter(move |o| {
+                            o.class == e.class
+                                && (o.center[0] - x).hypot(o.center[1] - z) <= BOUND_REACH_M
+                        })
+                        .flat_map(move |o| {
+                            let (dx, dz) = (o.center[0] - x, o.center[1] - z);
+                            let bearing = (-dx).atan2(-dz);
+                            let along = dx.hypot(dz).max(1e-3);
+                            let middle = floor_y + o.elevation_m + 0.5 * o.size_m[1];
+                            let top = floor_y + o.elevation_m + o.size_m[1];
+                            let aims = [middle, top]
+                                .map(|y| crate::nav::clamp_pitch((y - eye_y).atan2(along)));
+                            BOUND_YAW_OFFSETS_DEG.iter().flat_map(move |&dy| {
+                                BEST_VIEW_PITCHES_DEG
+                                    .iter()
+                                    .map(|p| p.to_radians())
+                                    .chain(aims)
+                                    .map(move |pitch| (x, z, bearing + dy.to_radians(), pitch))
+                            })
+                        })
+                })
+                .collect();
+            Some(
+                views
+                    .par_iter()
+                    .map(|&(x, z, yaw, pitch)| {
+                        share_at(&crate::preview::look_pose(x, eye_y, z, yaw, pitch))[1]
+                    })
+                    .reduce(|| 0.0, f64::max)
+                    .max(best[1]),
+            )
+        } else {
+            None
+        };
         let yaw_world = crate::geometry::pose::yaw_of(&world);
         tracing::debug!(
             "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}, path points in obstacles {:?}",
@@ -1063,6 +1150,24 @@ pub fn check_previews(
                 .collect::<Vec<_>>(),
             in_obstacles
         );
+        tracing::debug!(
+            "preview {} {}: aim cells (world x, z, weight) {:?}, planned view coverage {:.2}",
+            scene.seed,
+            phrase,
+            leg.object
+                .aim_cells
+                .iter()
+                .map(|&((r, q), w)| {
+                    let (x, z) = to_world(map.grid.cell_center_m(r, q));
+                    (
+                        (x * 100.0).round() / 100.0,
+                        (z * 100.0).round() / 100.0,
+                        (w * 100.0).round() / 100.0,
+                    )
+                })
+                .collect::<Vec<_>>(),
+            leg.path.end_view.coverage
+        );
         out.push(PreviewCheck {
             seed: scene.seed,
             class: e.class,
@@ -1074,6 +1179,7 @@ pub fn check_previews(
             centre_box_share,
             best_centre_box_share: best[1],
             sees_target: centre_box_share >= 0.5,
+            best_end_box_share,
             predicted_coverage: leg.path.end_view.coverage,
             heading_deg: yaw_world.to_degrees(),
             pitch_deg: leg.heading.pitch_rad.to_degrees(),

@@ -773,6 +773,52 @@ pub const VIEWING_DISTANCE_M: (f64, f64) = (0.75, 1.75);
 /// not block the line of sight, metres.
 pub const SIGHT_IGNORE_M: f64 = 0.6;
 
+/// The cell (row-major index) a path from the map-frame position `start_m` (metres) starts in: the traversable
+/// cell nearest it. Errors when `start_m` is outside the map or the map has no traversable cell.
+pub fn start_cell(map: &LatentMap, occupancy: &Occupancy, start_m: (f64, f64)) -> Result<usize> {
+    let s = occupancy.size_cells;
+    let (r, q) = map
+        .grid
+        .cell_of(start_m.0 as f32, start_m.1 as f32)
+        .ok_or_else(|| {
+            unreachable(format!(
+                "the start ({:.2}, {:.2}) m is outside the map",
+                start_m.0, start_m.1
+            ))
+        })?;
+    occupancy
+        .nearest(r * s + q, &occupancy.traversable)
+        .ok_or_else(|| unreachable("the map has no traversable cell".into()))
+}
+
+/// Farthest a path may end from its goal cell, metres (the "reach within 1 m of the goal").
+pub const END_WITHIN_M: f64 = 1.0;
+
+/// The cells (row-major indices) [`plan_path`] may end in: reachable from `start` (a cell index, see
+/// [`start_cell`]) and less than [`END_WITHIN_M`] from `goal_cell`.
+pub fn end_candidates(
+    occupancy: &Occupancy,
+    start: usize,
+    goal_cell: (usize, usize),
+) -> Vec<usize> {
+    occupancy
+        .costs_from(start)
+        .iter()
+        .enumerate()
+        .filter(|&(c, cost)| {
+            cost.is_finite() && goal_distance_m(occupancy, c, goal_cell) < END_WITHIN_M
+        })
+        .map(|(c, _)| c)
+        .collect()
+}
+
+/// Distance between the centres of cell `c` (row-major index) and `goal_cell`, metres.
+fn goal_distance_m(occupancy: &Occupancy, c: usize, goal_cell: (usize, usize)) -> f64 {
+    let s = occupancy.size_cells;
+    ((c / s) as f64 - goal_cell.0 as f64).hypot((c % s) as f64 - goal_cell.1 as f64)
+        * occupancy.cell_size_m
+}
+
 /// Plans from a map-frame position to a free cell reachable from it near `goal_cell`: among the cells between
 /// [`STANDOFF_M`] − 0.25 m and 1 m from the goal (else any within 1 m) the one nearest `object`'s centre (a
 /// small object fills the view only from close by; ties: the cheapest to reach), preferring cells
@@ -791,26 +837,11 @@ pub fn plan_path(
     view_planning: bool,
 ) -> Result<PlannedPath> {
     let s = occupancy.size_cells;
-    let start = map
-        .grid
-        .cell_of(start_m.0 as f32, start_m.1 as f32)
-        .ok_or_else(|| {
-            unreachable(format!(
-                "the start ({:.2}, {:.2}) m is outside the map",
-                start_m.0, start_m.1
-            ))
-        })?;
-    let start = start.0 * s + start.1;
-    let start = occupancy
-        .nearest(start, &occupancy.traversable)
-        .ok_or_else(|| unreachable("the map has no traversable cell".into()))?;
+    let start = start_cell(map, occupancy, start_m)?;
     let costs = occupancy.costs_from(start);
     let reachable: Vec<bool> = costs.iter().map(|c| c.is_finite()).collect();
     let goal = goal_cell.0 * s + goal_cell.1;
-    let cell_m = occupancy.cell_size_m;
-    let dist_m = |c: usize| {
-        ((c / s) as f64 - goal_cell.0 as f64).hypot((c % s) as f64 - goal_cell.1 as f64) * cell_m
-    };
+    let dist_m = |c: usize| goal_distance_m(occupancy, c, goal_cell);
     let target = object.centre_cell.0 * s + object.centre_cell.1;
     let ignored: Vec<usize> = object.cells.iter().map(|&(r, q)| r * s + q).collect();
     let ignore_within_m = if ignored.is_empty() {
@@ -831,7 +862,7 @@ pub fn plan_path(
     let mut views: Vec<Option<PlannedView>> = vec![None; s * s];
     let mut eligible = vec![true; s * s];
     if view_planning && !object.aim_cells.is_empty() {
-        for c in (0..s * s).filter(|&c| reachable[c] && dist_m(c) < 1.0) {
+        for c in (0..s * s).filter(|&c| reachable[c] && dist_m(c) < END_WITHIN_M) {
             views[c] = Some(view_from(c));
         }
         let coverage = |c: usize| views[c].map_or(0.0, |v| v.coverage);
@@ -845,7 +876,7 @@ pub fn plan_path(
     // Nearest the object first (a small object fills the view only from close by), then the cheapest.
     let closest = |lo: f64, sight: bool, viewing: bool| {
         (0..s * s)
-            .filter(|&c| reachable[c] && eligible[c] && dist_m(c) >= lo && dist_m(c) < 1.0)
+            .filter(|&c| reachable[c] && eligible[c] && dist_m(c) >= lo && dist_m(c) < END_WITHIN_M)
             .filter(|&c| !viewing || viewing_m(c))
             .filter(|&c| !sight || occupancy.line_of_sight(c, target, ignore_within_m, &ignored))
             .min_by(|&a, &b| {
@@ -1406,6 +1437,21 @@ mod tests {
         let costs = occ.costs_from(0);
         assert!(costs[4].is_infinite() && costs[24].is_infinite());
         assert!(occ.shortest_path(0, 24).is_none());
+    }
+
+    #[test]
+    fn end_candidates_are_the_reachable_cells_within_a_metre_of_the_goal() {
+        // The goal (2, 4) is beyond a wall from the left third; 1 m is 4 cells of 0.25 m.
+        let occ = grid(&["...#....."; 9]);
+        let s = 9;
+        let ends = end_candidates(&occ, 4 * s + 8, (2, 4));
+        let within = |c: usize| ((c / s) as f64 - 2.0).hypot((c % s) as f64 - 4.0) < 4.0;
+        let expected: Vec<usize> = (0..s * s).filter(|&c| c % s > 3 && within(c)).collect();
+        assert_eq!(ends, expected);
+        // From the left of the wall only the cells near the goal on that side.
+        let expected: Vec<usize> = (0..s * s).filter(|&c| c % s < 3 && within(c)).collect();
+        assert_eq!(expected.len(), 6 + 5); // columns 2 and 1
+        assert_eq!(end_candidates(&occ, 0, (2, 4)), expected);
     }
 
     #[test]
