@@ -921,7 +921,8 @@ pub struct PreviewCheck {
     /// path could have taken ([`crate::nav::end_candidates`]: map cells the start reaches, within 1 m of the
     /// goal cell, their centre outside true obstacles), facing each object of the class within
     /// [`BOUND_REACH_M`] (headings [`BOUND_YAW_OFFSETS_DEG`] around its bearing) at [`BEST_VIEW_PITCHES_DEG`]
-    /// and at the pitches to its middle and top: what a perfect choice of end and view could reach.
+    /// and at the pitches to its middle and top (and at least `best_centre_box_share` and `centre_box_share`):
+    /// what a perfect choice of end and view could reach.
     pub best_end_box_share: Option<f64>,
     /// Share of the centre region the map expects the object to fill in the view planned from the path's end
     /// ([`crate::nav::PlannedPath::end_view`], [`crate::nav::PlannedView::coverage`]; the final view faces it
@@ -1122,7 +1123,8 @@ pub fn check_previews(
                         share_at(&crate::preview::look_pose(x, eye_y, z, yaw, pitch))[1]
                     })
                     .reduce(|| 0.0, f64::max)
-                    .max(best[1]),
+                    .max(best[1])
+                    .max(centre_box_share),
             )
         } else {
             None

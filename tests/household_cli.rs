@@ -143,6 +143,62 @@ fn household_backend_end_to_end() {
     assert_eq!(e1, e2, "eval is deterministic");
     assert!(e1.contains("oracle labels") && e1.contains("N = 5"), "{e1}");
 
+    // eval --previews --preview-bound (a longer walk, which finds an object to preview): the bound over every
+    // allowed end is at least what the path's own end could see, and what it did see.
+    let bound_dir = tmp.path().join("e-bound");
+    lernr(&[
+        "eval",
+        "--scenes",
+        "1",
+        "--seed",
+        "2",
+        "--frames",
+        "60",
+        "--assets",
+        &a,
+        "--weights",
+        &s(&weights),
+        "--previews",
+        "--preview-bound",
+        "-o",
+        &s(&bound_dir),
+    ]);
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(bound_dir.join("results.json")).unwrap())
+            .unwrap();
+    let previews = results["previews"].as_array().unwrap();
+    // This walk finds one ObjectNav-class object (deterministic), so the checks below are not vacuous.
+    assert!(!previews.is_empty(), "{results}");
+    for p in previews {
+        let bound = p["best_end_box_share"].as_f64().unwrap();
+        assert!(bound >= p["best_centre_box_share"].as_f64().unwrap(), "{p}");
+        assert!(
+            bound >= p["centre_box_share"].as_f64().unwrap() - 1e-12,
+            "{p}"
+        );
+    }
+    let md = std::fs::read_to_string(bound_dir.join("results.md")).unwrap();
+    assert!(
+        md.contains("from any end the path could have taken"),
+        "{md}"
+    );
+    // The bound needs the previews.
+    let bad = Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args([
+            "eval",
+            "--preview-bound",
+            "-o",
+            &s(&tmp.path().join("e-bad")),
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("--previews"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+
     // ask, with the local LLM when fetched.
     if model_dir(
         "LERNR_LLM_DIR",
