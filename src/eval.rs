@@ -932,6 +932,7 @@ pub struct PreviewCheck {
     /// Pitch of the final view, degrees (negative: looking down).
     pub pitch_deg: f64,
     pub renders: usize,
+    /// Time to plan, turn and check this preview, seconds (the bound's renders not included).
     pub seconds: f64,
 }
 
@@ -1068,6 +1069,8 @@ pub fn check_previews(
                 let view = if b[1] > a[1] { b_view } else { view };
                 ([a[0].max(b[0]), a[1].max(b[1])], view)
             });
+        // The preview's own time, without the bound's renders.
+        let seconds = t.elapsed().as_secs_f64();
         // The bound: every end the planner may choose, facing each object of the class near it.
         let best_end_box_share = if bound {
             let s = map.grid.size_cells;
@@ -1186,7 +1189,7 @@ pub fn check_previews(
             heading_deg: yaw_world.to_degrees(),
             pitch_deg: leg.heading.pitch_rad.to_degrees(),
             renders: leg.heading.tried.len() + leg.heading.pitches_tried,
-            seconds: t.elapsed().as_secs_f64(),
+            seconds,
         });
     }
     Ok(out)

@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{lernr, model_dir, shared_dir};
+use common::{lernr, lernr_refuses, model_dir, shared_dir};
 
 fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()
@@ -100,21 +100,20 @@ fn household_backend_end_to_end() {
     let aim = leg["leg"]["object"]["aim_height_m"].as_f64().unwrap();
     assert!((0.0..1.5).contains(&aim), "{aim}");
     // A negative window is refused.
-    let bad = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(["go", &s(&map), "bed", "--res", "16", "--heading-window=-5"])
-        .args([
+    lernr_refuses(
+        &[
+            "go",
+            &s(&map),
+            "bed",
+            "--res",
+            "16",
+            "--heading-window=-5",
             "-o",
             &s(&tmp.path().join("go-bad")),
             "--weights",
             &s(&weights),
-        ])
-        .output()
-        .unwrap();
-    assert!(!bad.status.success());
-    assert!(
-        String::from_utf8_lossy(&bad.stderr).contains("heading window"),
-        "{}",
-        String::from_utf8_lossy(&bad.stderr)
+        ],
+        "heading window",
     );
 
     // eval: same command, same table.
@@ -183,20 +182,14 @@ fn household_backend_end_to_end() {
         "{md}"
     );
     // The bound needs the previews.
-    let bad = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args([
+    lernr_refuses(
+        &[
             "eval",
             "--preview-bound",
             "-o",
             &s(&tmp.path().join("e-bad")),
-        ])
-        .output()
-        .unwrap();
-    assert!(!bad.status.success());
-    assert!(
-        String::from_utf8_lossy(&bad.stderr).contains("--previews"),
-        "{}",
-        String::from_utf8_lossy(&bad.stderr)
+        ],
+        "--previews",
     );
 
     // ask, with the local LLM when fetched.

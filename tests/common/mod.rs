@@ -21,6 +21,17 @@ pub fn lernr(args: &[&str]) -> std::process::Output {
     out
 }
 
+/// Runs the `lernr` binary with `args` and asserts that it fails with an error that contains `says`.
+pub fn lernr_refuses(args: &[&str], says: &str) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lernr"))
+        .args(args)
+        .output()
+        .expect("run lernr");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "lernr {args:?} succeeded");
+    assert!(stderr.contains(says), "lernr {args:?}: {stderr}");
+}
+
 /// `../shared` beside the checkout (or `$LERNR_SHARED`). Returns `None` (the caller skips) when it is
 /// missing outside CI; under CI (`CI=true`) a missing folder fails the test.
 pub fn shared_dir() -> Option<PathBuf> {
