@@ -21,7 +21,7 @@ use crate::models::RnrModel;
 use crate::query::{QueryConfig, ScoreMode, Searcher};
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
-use crate::sim::layout::{Layout, Rect};
+use crate::sim::layout::{Layout, PlacedObject, Rect};
 use crate::sim::raster::{render_all, RenderedFrame, ID_FLOOR, ID_NONE};
 use crate::sim::rng::SimRng;
 use crate::sim::scene::{prepare, to_rgbd, SimConfig, Simulation};
@@ -894,6 +894,45 @@ pub const BOUND_YAW_OFFSETS_DEG: [f64; 9] = [-20.0, -15.0, -10.0, -5.0, 0.0, 5.0
 /// [`PreviewCheck::best_end_box_share`], metres (the centre box holds little of them from there).
 pub const BOUND_REACH_M: f64 = 3.0;
 
+/// The views [`PreviewCheck::best_end_box_share`] tries from `eye` (world `(x, z)`, metres; the camera `eye_y`
+/// and the floor `floor_y` high): toward each of `objects` within [`BOUND_REACH_M`], the headings
+/// [`BOUND_YAW_OFFSETS_DEG`] around its bearing, each at [`BEST_VIEW_PITCHES_DEG`] and at the pitches to its middle
+/// and top (kept within [−60°, 0°]); `(yaw, pitch)` in radians.
+fn bound_views(
+    objects: &[&PlacedObject],
+    eye: (f64, f64),
+    eye_y: f64,
+    floor_y: f64,
+) -> Vec<(f64, f64)> {
+    let mut views = Vec::new();
+    for o in objects {
+        let (dx, dz) = (o.center[0] - eye.0, o.center[1] - eye.1);
+        let along = dx.hypot(dz);
+        if along > BOUND_REACH_M {
+            continue;
+        }
+        let bearing = (-dx).atan2(-dz);
+        let pitch_to = |y: f64| crate::nav::clamp_pitch((y - eye_y).atan2(along.max(1e-3)));
+        let bottom = floor_y + o.elevation_m;
+        let pitches: Vec<f64> = BEST_VIEW_PITCHES_DEG
+            .iter()
+            .map(|p| p.to_radians())
+            .chain([
+                pitch_to(bottom + 0.5 * o.size_m[1]),
+                pitch_to(bottom + o.size_m[1]),
+            ])
+            .collect();
+        for dy in BOUND_YAW_OFFSETS_DEG {
+            views.extend(
+                pitches
+                    .iter()
+                    .map(|&pitch| (bearing + dy.to_radians(), pitch)),
+            );
+        }
+    }
+    views
+}
+
 /// One path preview checked against the simulator's ground truth.
 #[derive(Debug, Clone, Serialize)]
 pub struct PreviewCheck {
@@ -1091,38 +1130,23 @@ pub fn check_previews(
                     .collect();
             let eye_y = world[(1, 3)];
             let floor_y = eye_y - sim.config.walk.camera_height_m;
-            let views: Vec<(f64, f64, f64, f64)> = ends
+            let targets: Vec<&PlacedObject> = layout
+                .objects
                 .iter()
-                .flat_map(|&(x, z)| {
-                    layout
-                        .objects
-                        .iter()
-                        .filter(move |o| {
-                            o.class == e.class
-                                && (o.center[0] - x).hypot(o.center[1] - z) <= BOUND_REACH_M
-                        })
-                        .flat_map(move |o| {
-                            let (dx, dz) = (o.center[0] - x, o.center[1] - z);
-                            let bearing = (-dx).atan2(-dz);
-                            let along = dx.hypot(dz).max(1e-3);
-                            let middle = floor_y + o.elevation_m + 0.5 * o.size_m[1];
-                            let top = floor_y + o.elevation_m + o.size_m[1];
-                            let aims = [middle, top]
-                                .map(|y| crate::nav::clamp_pitch((y - eye_y).atan2(along)));
-                            BOUND_YAW_OFFSETS_DEG.iter().flat_map(move |&dy| {
-                                BEST_VIEW_PITCHES_DEG
-                                    .iter()
-                                    .map(|p| p.to_radians())
-                                    .chain(aims)
-                                    .map(move |pitch| (x, z, bearing + dy.to_radians(), pitch))
-                            })
-                        })
+                .filter(|o| o.class == e.class)
+                .collect();
+            let views: Vec<((f64, f64), (f64, f64))> = ends
+                .iter()
+                .flat_map(|&eye| {
+                    bound_views(&targets, eye, eye_y, floor_y)
+                        .into_iter()
+                        .map(move |view| (eye, view))
                 })
                 .collect();
             Some(
                 views
                     .par_iter()
-                    .map(|&(x, z, yaw, pitch)| {
+                    .map(|&((x, z), (yaw, pitch))| {
                         share_at(&crate::preview::look_pose(x, eye_y, z, yaw, pitch))[1]
                     })
                     .reduce(|| 0.0, f64::max)

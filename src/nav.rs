@@ -801,14 +801,22 @@ pub fn end_candidates(
     start: usize,
     goal_cell: (usize, usize),
 ) -> Vec<usize> {
-    occupancy
-        .costs_from(start)
+    allowed_ends(occupancy, &occupancy.costs_from(start), goal_cell)
         .iter()
         .enumerate()
-        .filter(|&(c, cost)| {
+        .filter_map(|(c, &allowed)| allowed.then_some(c))
+        .collect()
+}
+
+/// Per cell: whether a path may end there — reachable (`costs` from the start finite) and less than
+/// [`END_WITHIN_M`] from `goal_cell`.
+fn allowed_ends(occupancy: &Occupancy, costs: &[f64], goal_cell: (usize, usize)) -> Vec<bool> {
+    costs
+        .iter()
+        .enumerate()
+        .map(|(c, cost)| {
             cost.is_finite() && goal_distance_m(occupancy, c, goal_cell) < END_WITHIN_M
         })
-        .map(|(c, _)| c)
         .collect()
 }
 
@@ -840,6 +848,7 @@ pub fn plan_path(
     let start = start_cell(map, occupancy, start_m)?;
     let costs = occupancy.costs_from(start);
     let reachable: Vec<bool> = costs.iter().map(|c| c.is_finite()).collect();
+    let allowed = allowed_ends(occupancy, &costs, goal_cell);
     let goal = goal_cell.0 * s + goal_cell.1;
     let dist_m = |c: usize| goal_distance_m(occupancy, c, goal_cell);
     let target = object.centre_cell.0 * s + object.centre_cell.1;
@@ -862,7 +871,7 @@ pub fn plan_path(
     let mut views: Vec<Option<PlannedView>> = vec![None; s * s];
     let mut eligible = vec![true; s * s];
     if view_planning && !object.aim_cells.is_empty() {
-        for c in (0..s * s).filter(|&c| reachable[c] && dist_m(c) < END_WITHIN_M) {
+        for c in (0..s * s).filter(|&c| allowed[c]) {
             views[c] = Some(view_from(c));
         }
         let coverage = |c: usize| views[c].map_or(0.0, |v| v.coverage);
@@ -876,7 +885,7 @@ pub fn plan_path(
     // Nearest the object first (a small object fills the view only from close by), then the cheapest.
     let closest = |lo: f64, sight: bool, viewing: bool| {
         (0..s * s)
-            .filter(|&c| reachable[c] && eligible[c] && dist_m(c) >= lo && dist_m(c) < END_WITHIN_M)
+            .filter(|&c| allowed[c] && eligible[c] && dist_m(c) >= lo)
             .filter(|&c| !viewing || viewing_m(c))
             .filter(|&c| !sight || occupancy.line_of_sight(c, target, ignore_within_m, &ignored))
             .min_by(|&a, &b| {

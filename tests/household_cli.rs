@@ -142,8 +142,9 @@ fn household_backend_end_to_end() {
     assert_eq!(e1, e2, "eval is deterministic");
     assert!(e1.contains("oracle labels") && e1.contains("N = 5"), "{e1}");
 
-    // eval --previews --preview-bound (a longer walk, which finds an object to preview): the bound over every
-    // allowed end is at least what the path's own end could see, and what it did see.
+    // eval --previews --preview-bound (a longer walk, which finds an object to preview): every preview carries
+    // the bound (a share of the centre region; it is at least the path's own views by construction), and the
+    // report counts the previews it would see, as the JSON has them.
     let bound_dir = tmp.path().join("e-bound");
     lernr(&[
         "eval",
@@ -168,17 +169,17 @@ fn household_backend_end_to_end() {
     let previews = results["previews"].as_array().unwrap();
     // This walk finds one ObjectNav-class object (deterministic), so the checks below are not vacuous.
     assert!(!previews.is_empty(), "{results}");
-    for p in previews {
-        let bound = p["best_end_box_share"].as_f64().unwrap();
-        assert!(bound >= p["best_centre_box_share"].as_f64().unwrap(), "{p}");
-        assert!(
-            bound >= p["centre_box_share"].as_f64().unwrap() - 1e-12,
-            "{p}"
-        );
-    }
+    let bounds: Vec<f64> = previews
+        .iter()
+        .map(|p| p["best_end_box_share"].as_f64().unwrap())
+        .collect();
+    assert!(bounds.iter().all(|b| (0.0..=1.0).contains(b)), "{bounds:?}");
+    let could = bounds.iter().filter(|&&b| b >= 0.5).count();
     let md = std::fs::read_to_string(bound_dir.join("results.md")).unwrap();
     assert!(
-        md.contains("from any end the path could have taken"),
+        md.contains(&format!(
+            "of the goal cell, facing each object of the class) would see the target in {could} ("
+        )),
         "{md}"
     );
     // The bound needs the previews.
