@@ -11,6 +11,10 @@
 //! A frame may also name `"instance"`: a 16-bit PNG of object instance ids (simulated trajectories; see
 //! `sim::raster` for the ids).
 //! RGB: 8-bit PNG or JPEG. Depth: 16-bit PNG, `depth_scale` units per metre, 0 = no reading, planar (along -z).
+//! Either may instead be a NumPy `.npy` file of float32 (little- or big-endian, C order), for frames that
+//! must not be quantised (renders, other datasets' float depth, parity tests): RGB `[H, W, 3]` in [0, 1],
+//! depth `[H, W]` in metres (`depth_scale` does not apply), where 0, NaN and ±∞ are "no reading" (ROS's
+//! REP 118 convention) and negative values are refused. [`TrajectoryWriter::lossless`] writes such frames.
 //! Camera axes x right, y up, looking along -z; world y is up. Paths are relative to the folder.
 
 use std::path::{Path, PathBuf};
@@ -187,68 +191,27 @@ impl Trajectory {
                 self.len()
             ))
         })?;
-        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let (w, h) = (
+            self.intrinsics.width as usize,
+            self.intrinsics.height as usize,
+        );
         let frame_err = |path: &Path, msg: String| Error::Frame {
             index,
             path: path.to_path_buf(),
             msg,
         };
-        let rgb_img = image::open(&rec.rgb_path)
-            .map_err(|e| frame_err(&rec.rgb_path, format!("cannot decode RGB image: {e}")))?;
-        let rgb_img = match rgb_img {
-            image::DynamicImage::ImageRgb8(i) => i,
-            image::DynamicImage::ImageRgba8(i) => image::DynamicImage::ImageRgba8(i).to_rgb8(),
-            other => {
-                return Err(frame_err(
-                    &rec.rgb_path,
-                    format!("expected an 8-bit RGB image, got {:?}", other.color()),
-                ))
-            }
-        };
-        if rgb_img.dimensions() != (w, h) {
-            return Err(frame_err(
-                &rec.rgb_path,
-                format!(
-                    "RGB is {}x{}, the intrinsics say {w}x{h}",
-                    rgb_img.width(),
-                    rgb_img.height()
-                ),
-            ));
+        let rgb = if is_npy(&rec.rgb_path) {
+            load_rgb_npy(&rec.rgb_path, w, h)
+        } else {
+            load_rgb_image(&rec.rgb_path, w, h)
         }
-        let depth_img = image::open(&rec.depth_path)
-            .map_err(|e| frame_err(&rec.depth_path, format!("cannot decode depth image: {e}")))?;
-        let depth_img = match depth_img {
-            image::DynamicImage::ImageLuma16(i) => i,
-            other => {
-                return Err(frame_err(
-                    &rec.depth_path,
-                    format!(
-                        "depth must be a 16-bit single-channel PNG, got {:?}",
-                        other.color()
-                    ),
-                ))
-            }
-        };
-        if depth_img.dimensions() != (w, h) {
-            return Err(frame_err(
-                &rec.depth_path,
-                format!(
-                    "depth is {}x{}, the intrinsics say {w}x{h}",
-                    depth_img.width(),
-                    depth_img.height()
-                ),
-            ));
+        .map_err(|msg| frame_err(&rec.rgb_path, msg))?;
+        let depth_m = if is_npy(&rec.depth_path) {
+            load_depth_npy(&rec.depth_path, w, h)
+        } else {
+            load_depth_png(&rec.depth_path, w, h, self.depth_scale as f32)
         }
-        let (w, h) = (w as usize, h as usize);
-        let n = w * h;
-        let mut rgb = vec![0f32; 3 * n];
-        for (i, px) in rgb_img.pixels().enumerate() {
-            for c in 0..3 {
-                rgb[c * n + i] = px[c] as f32 / 255.0;
-            }
-        }
-        let scale = self.depth_scale as f32;
-        let depth_m = depth_img.pixels().map(|p| p[0] as f32 / scale).collect();
+        .map_err(|msg| frame_err(&rec.depth_path, msg))?;
         Ok(RgbdFrame {
             width: w,
             height: h,
@@ -256,6 +219,148 @@ impl Trajectory {
             depth_m,
         })
     }
+}
+
+fn is_npy(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("npy"))
+}
+
+/// An 8-bit RGB(A) PNG or JPEG of `w × h` as `[3, H, W]` in [0, 1].
+fn load_rgb_image(path: &Path, w: usize, h: usize) -> std::result::Result<Vec<f32>, String> {
+    let img = image::open(path).map_err(|e| format!("cannot decode RGB image: {e}"))?;
+    let img = match img {
+        image::DynamicImage::ImageRgb8(i) => i,
+        image::DynamicImage::ImageRgba8(i) => image::DynamicImage::ImageRgba8(i).to_rgb8(),
+        other => {
+            return Err(format!(
+                "expected an 8-bit RGB image, got {:?}",
+                other.color()
+            ))
+        }
+    };
+    check_size("RGB", (img.width() as usize, img.height() as usize), w, h)?;
+    let n = w * h;
+    let mut rgb = vec![0f32; 3 * n];
+    for (i, px) in img.pixels().enumerate() {
+        for c in 0..3 {
+            rgb[c * n + i] = px[c] as f32 / 255.0;
+        }
+    }
+    Ok(rgb)
+}
+
+/// A 16-bit single-channel depth PNG of `w × h` in `depth_scale` units per metre, as metres.
+fn load_depth_png(
+    path: &Path,
+    w: usize,
+    h: usize,
+    depth_scale: f32,
+) -> std::result::Result<Vec<f32>, String> {
+    let img = image::open(path).map_err(|e| format!("cannot decode depth image: {e}"))?;
+    let img = match img {
+        image::DynamicImage::ImageLuma16(i) => i,
+        other => {
+            return Err(format!(
+                "depth must be a 16-bit single-channel PNG, got {:?}",
+                other.color()
+            ))
+        }
+    };
+    check_size("depth", (img.width() as usize, img.height() as usize), w, h)?;
+    Ok(img.pixels().map(|p| p[0] as f32 / depth_scale).collect())
+}
+
+/// A float32 `[H, W, 3]` `.npy` as `[3, H, W]`; every value must be finite.
+fn load_rgb_npy(path: &Path, w: usize, h: usize) -> std::result::Result<Vec<f32>, String> {
+    let hwc = read_npy_f32(path, "RGB", &[h, w, 3])?;
+    if let Some(i) = hwc.iter().position(|v| !v.is_finite()) {
+        return Err(format!(
+            "RGB value at row {}, column {} is not finite",
+            i / 3 / w,
+            i / 3 % w
+        ));
+    }
+    let n = w * h;
+    Ok((0..3 * n).map(|k| hwc[(k % n) * 3 + k / n]).collect())
+}
+
+/// A float32 `[H, W]` `.npy` of metres; 0, NaN and ±∞ become 0 (no reading), negative values are refused.
+fn load_depth_npy(path: &Path, w: usize, h: usize) -> std::result::Result<Vec<f32>, String> {
+    let mut depth = read_npy_f32(path, "depth", &[h, w])?;
+    for (i, d) in depth.iter_mut().enumerate() {
+        if !d.is_finite() {
+            *d = 0.0;
+        } else if *d < 0.0 {
+            return Err(format!(
+                "depth at row {}, column {} is {d} m; depth must be >= 0 (0, NaN or inf = no reading)",
+                i / w,
+                i % w
+            ));
+        }
+    }
+    Ok(depth)
+}
+
+fn check_size(
+    what: &str,
+    (got_w, got_h): (usize, usize),
+    w: usize,
+    h: usize,
+) -> std::result::Result<(), String> {
+    if (got_w, got_h) != (w, h) {
+        return Err(format!(
+            "{what} is {got_w}x{got_h}, the intrinsics say {w}x{h}"
+        ));
+    }
+    Ok(())
+}
+
+/// Reads a float32 `.npy` array of exactly `shape` (C order). The header is checked before the data is read, so
+/// a file claiming a huge array is refused without allocating it.
+fn read_npy_f32(path: &Path, what: &str, shape: &[usize]) -> std::result::Result<Vec<f32>, String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let npy = npyz::NpyFile::new(std::io::BufReader::new(file))
+        .map_err(|e| format!("not a NumPy .npy file: {e}"))?;
+    let got: Vec<u64> = npy.shape().to_vec();
+    if got.len() != shape.len() || got.iter().zip(shape).any(|(&g, &s)| g != s as u64) {
+        return Err(format!(
+            "{what} array has shape {got:?}, expected {shape:?} (height, width{})",
+            if shape.len() == 3 { ", 3" } else { "" }
+        ));
+    }
+    if npy.order() != npyz::Order::C {
+        return Err(format!(
+            "{what} array is in Fortran order; save it in C order (numpy's default)"
+        ));
+    }
+    let dtype = npy.dtype();
+    let is_f32 = matches!(&dtype, npyz::DType::Plain(t) if t.type_char() == npyz::TypeChar::Float && t.size_field() == 4);
+    if !is_f32 {
+        return Err(format!(
+            "{what} array has dtype {}, expected float32",
+            dtype.descr()
+        ));
+    }
+    npy.into_vec::<f32>()
+        .map_err(|e| format!("cannot read the {what} array: {e}"))
+}
+
+/// Writes `data` as a little-endian float32 `.npy` of `shape` (C order).
+fn write_npy_f32(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
+    use npyz::WriterBuilder;
+    let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    let shape: Vec<u64> = shape.iter().map(|&s| s as u64).collect();
+    let write = || -> std::io::Result<()> {
+        let mut writer = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(&shape)
+            .writer(std::io::BufWriter::new(file))
+            .begin_nd()?;
+        writer.extend(data.iter().copied())?;
+        writer.finish()
+    };
+    write().map_err(|e| Error::io(path, e))
 }
 
 /// Loads a 16-bit instance-id PNG as row-major ids.
@@ -266,11 +371,22 @@ pub fn load_instance_png(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
     Ok((w as usize, h as usize, img.into_raw()))
 }
 
+/// How [`TrajectoryWriter`] stores a frame's images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FrameEncoding {
+    /// 8-bit RGB PNG, 16-bit depth PNG in `depth_scale` units (what cameras record; quantised).
+    #[default]
+    Png,
+    /// float32 `.npy`: RGB `[H, W, 3]`, depth `[H, W]` in metres (exact).
+    Float32Npy,
+}
+
 /// Writes a `lernr-trajectory/1` folder frame by frame; `finish` writes `trajectory.json` atomically.
 pub struct TrajectoryWriter {
     root: PathBuf,
     intrinsics: Intrinsics,
     depth_scale: f64,
+    encoding: FrameEncoding,
     frames: Vec<FrameJson>,
 }
 
@@ -292,11 +408,19 @@ impl TrajectoryWriter {
             root,
             intrinsics,
             depth_scale,
+            encoding: FrameEncoding::Png,
             frames: Vec::new(),
         })
     }
 
-    /// Writes one frame's PNGs (RGB 8-bit, depth 16-bit in `depth_scale` units) and records its pose.
+    /// Stores the frames that follow as float32 `.npy` files instead of PNGs, so they load back bit for bit.
+    pub fn lossless(mut self) -> Self {
+        self.encoding = FrameEncoding::Float32Npy;
+        self
+    }
+
+    /// Writes one frame's images (by default PNGs: RGB 8-bit, depth 16-bit in `depth_scale` units; see
+    /// [`TrajectoryWriter::lossless`]) and records its pose.
     pub fn push(&mut self, frame: &RgbdFrame, camera_to_world: &Pose) -> Result<()> {
         self.push_with_instance(frame, camera_to_world, None)
     }
@@ -322,21 +446,29 @@ impl TrajectoryWriter {
             )));
         }
         let i = self.frames.len();
-        let rgb = format!("rgb/{i:06}.png");
-        let depth = format!("depth/{i:06}.png");
-        crate::imageops::save_rgb_png(
-            &self.root.join(&rgb),
-            &frame.rgb,
-            frame.height,
-            frame.width,
-        )?;
-        crate::imageops::save_depth_png(
-            &self.root.join(&depth),
-            &frame.depth_m,
-            frame.height,
-            frame.width,
-            self.depth_scale,
-        )?;
+        let (h, w) = (frame.height, frame.width);
+        let (rgb, depth) = match self.encoding {
+            FrameEncoding::Png => {
+                let (rgb, depth) = (format!("rgb/{i:06}.png"), format!("depth/{i:06}.png"));
+                crate::imageops::save_rgb_png(&self.root.join(&rgb), &frame.rgb, h, w)?;
+                crate::imageops::save_depth_png(
+                    &self.root.join(&depth),
+                    &frame.depth_m,
+                    h,
+                    w,
+                    self.depth_scale,
+                )?;
+                (rgb, depth)
+            }
+            FrameEncoding::Float32Npy => {
+                let (rgb, depth) = (format!("rgb/{i:06}.npy"), format!("depth/{i:06}.npy"));
+                let n = h * w;
+                let hwc: Vec<f32> = (0..3 * n).map(|k| frame.rgb[(k % 3) * n + k / 3]).collect();
+                write_npy_f32(&self.root.join(&rgb), &hwc, &[h, w, 3])?;
+                write_npy_f32(&self.root.join(&depth), &frame.depth_m, &[h, w])?;
+                (rgb, depth)
+            }
+        };
         let instance = match instance {
             None => None,
             Some(ids) => {

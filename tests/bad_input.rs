@@ -129,6 +129,158 @@ fn size_mismatch_and_8bit_depth() {
     assert!(e.contains("frame 1") && e.contains("16-bit"), "{e}");
 }
 
+/// A lossless (float32 `.npy`) trajectory of 8 × 6 frames whose values are not on any 8- or 16-bit grid.
+fn lossless_trajectory(dir: &Path) -> RgbdFrame {
+    let (w, h) = (8, 6);
+    let frame = RgbdFrame {
+        width: w,
+        height: h,
+        rgb: (0..3 * w * h).map(|i| (i as f32 * 0.013).fract()).collect(),
+        depth_m: (0..w * h).map(|i| 0.5 + i as f32 * 0.0371).collect(),
+    };
+    let intr = Intrinsics {
+        width: w as u32,
+        height: h as u32,
+        fx: 4.0,
+        fy: 4.0,
+        cx: 4.0,
+        cy: 3.0,
+    };
+    let mut writer = TrajectoryWriter::create(dir, intr, 1000.0)
+        .unwrap()
+        .lossless();
+    writer.push(&frame, &Pose::identity()).unwrap();
+    writer.finish().unwrap();
+    frame
+}
+
+/// Writes a C-order `.npy` by hand (NumPy format 1.0): `descr` such as `<f4`, the shape, and raw data bytes.
+fn write_npy(path: &Path, descr: &str, shape: &[usize], data: &[u8]) {
+    let shape_text = match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    bytes.extend_from_slice(data);
+    std::fs::write(path, bytes).unwrap();
+}
+
+fn f32_bytes(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Float32 `.npy` frames load back bit for bit (RGB `[H, W, 3]` ↔ `[3, H, W]`), and a hand-written NumPy
+/// file means what NumPy means: row-major `[H, W, 3]`, NaN and ∞ depth as no reading.
+#[test]
+fn lossless_frames_round_trip_and_follow_numpy_layout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frame = lossless_trajectory(tmp.path());
+    assert!(tmp.path().join("rgb/000000.npy").is_file());
+    let t = Trajectory::open(tmp.path()).unwrap();
+    assert_eq!(t.load_frame(0).unwrap(), frame);
+
+    // Pixel (row 1, column 2) red = 0.25, green = 0.5, blue = 0.75; depth NaN at (0, 0), +inf at (0, 1).
+    let (w, h) = (8, 6);
+    let mut hwc = vec![0f32; h * w * 3];
+    hwc[(w + 2) * 3..(w + 2) * 3 + 3].copy_from_slice(&[0.25, 0.5, 0.75]);
+    write_npy(
+        &tmp.path().join("rgb/000000.npy"),
+        "<f4",
+        &[h, w, 3],
+        &f32_bytes(&hwc),
+    );
+    let mut depth = vec![1.5f32; h * w];
+    depth[0] = f32::NAN;
+    depth[1] = f32::INFINITY;
+    write_npy(
+        &tmp.path().join("depth/000000.npy"),
+        "<f4",
+        &[h, w],
+        &f32_bytes(&depth),
+    );
+    let f = t.load_frame(0).unwrap();
+    let n = w * h;
+    let px = w + 2;
+    assert_eq!(
+        [f.rgb[px], f.rgb[n + px], f.rgb[2 * n + px]],
+        [0.25, 0.5, 0.75]
+    );
+    assert_eq!(f.rgb.iter().filter(|&&v| v != 0.0).count(), 3);
+    assert_eq!(&f.depth_m[..3], &[0.0, 0.0, 1.5]);
+    // Big-endian float32 reads the same.
+    let be: Vec<u8> = depth.iter().flat_map(|v| v.to_be_bytes()).collect();
+    write_npy(&tmp.path().join("depth/000000.npy"), ">f4", &[h, w], &be);
+    assert_eq!(&t.load_frame(0).unwrap().depth_m[..3], &[0.0, 0.0, 1.5]);
+}
+
+/// Bad `.npy` frames are refused naming the frame, the file and what was expected; a header claiming a huge
+/// array is refused from its shape, before the data is read.
+#[test]
+fn bad_npy_frames_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    lossless_trajectory(tmp.path());
+    let t = Trajectory::open(tmp.path()).unwrap();
+    let depth_path = tmp.path().join("depth/000000.npy");
+    let err = |t: &Trajectory| t.load_frame(0).unwrap_err().to_string();
+
+    write_npy(&depth_path, "<f4", &[8, 6], &f32_bytes(&[1.0; 48]));
+    let e = err(&t);
+    assert!(
+        e.contains("frame 0")
+            && e.contains("000000.npy")
+            && e.contains("[8, 6]")
+            && e.contains("[6, 8]"),
+        "{e}"
+    );
+    write_npy(&depth_path, "<f8", &[6, 8], &[0u8; 8 * 48]);
+    let e = err(&t);
+    assert!(e.contains("float32") && e.contains("f8"), "{e}");
+    let mut negative = vec![1.0f32; 48];
+    negative[8 + 3] = -0.5;
+    write_npy(&depth_path, "<f4", &[6, 8], &f32_bytes(&negative));
+    let e = err(&t);
+    assert!(e.contains("row 1, column 3") && e.contains("-0.5"), "{e}");
+    // A header claiming 10^12 elements with no data behind it: refused from the shape, without allocating.
+    write_npy(&depth_path, "<f4", &[1_000_000, 1_000_000], &[]);
+    let e = err(&t);
+    assert!(e.contains("[1000000, 1000000]"), "{e}");
+    // Truncated data of the right shape.
+    write_npy(&depth_path, "<f4", &[6, 8], &f32_bytes(&[1.0; 10]));
+    let e = err(&t);
+    assert!(e.contains("cannot read the depth array"), "{e}");
+    std::fs::write(&depth_path, b"not numpy").unwrap();
+    let e = err(&t);
+    assert!(e.contains("not a NumPy .npy file"), "{e}");
+    let mut rgb = vec![0.5f32; 6 * 8 * 3];
+    rgb[5] = f32::NAN;
+    write_npy(
+        &tmp.path().join("rgb/000000.npy"),
+        "<f4",
+        &[6, 8, 3],
+        &f32_bytes(&rgb),
+    );
+    let e = err(&t);
+    assert!(
+        e.contains("RGB value at row 0, column 1 is not finite"),
+        "{e}"
+    );
+}
+
 #[test]
 fn bad_intrinsics_and_depth_scale() {
     let tmp = tempfile::tempdir().unwrap();
