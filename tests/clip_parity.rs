@@ -118,7 +118,23 @@ fn raw_images_through_our_preprocessing() {
         .iter()
         .map(|p| preprocess_image(&image::open(p).unwrap().to_rgb8(), 224))
         .collect();
-    let d_pix = max_abs_diff(&pixels.concat(), c.fx.get("pixel_values"));
+    // Against OpenAI's preprocessing (PIL bicubic, torchvision's sizes and crop): at most one 8-bit grey level
+    // apart (Pillow's fixed-point rounding), in a tiny share of values.
+    let ours = pixels.concat();
+    let theirs = c.fx.get("pixel_values");
+    let d_pix = max_abs_diff(&ours, theirs);
+    let one_level = 1.0 / 255.0 / lernr::models::clip_io::CLIP_STD.iter().fold(1f32, |m, &s| m.min(s));
+    let differing = ours
+        .iter()
+        .zip(theirs)
+        .filter(|(a, b)| (*a - *b).abs() > 1e-5)
+        .count();
+    eprintln!(
+        "preprocessing against OpenAI's: max|diff| {d_pix:.4} (one grey level = {one_level:.4}), {differing} of {} values differ",
+        ours.len()
+    );
+    assert!(d_pix <= one_level + 1e-5, "pixels differ by {d_pix}");
+    assert!(differing * 1000 <= ours.len(), "{differing} values differ");
     let emb = flat(
         &c.model
             .embed_pixels(&stack_pixels(&pixels, 224, 224).unwrap())

@@ -70,19 +70,18 @@ impl ClipTokenizer {
 }
 
 /// OpenAI's CLIP preprocessing of an RGB image to pixel values `[3, size, size]`: Pillow-style bicubic resize
-/// of the short side to `size`, centre crop, `/255`, CLIP mean/std.
+/// of the short side to `size` (the long side truncated, as torchvision), centre crop, `/255`, CLIP mean/std.
 pub fn preprocess_image(img: &image::RgbImage, size: u32) -> Vec<f32> {
     let (w, h) = img.dimensions();
+    // torchvision's `Resize(size)`: the long side is `int(size · long / short)`, truncated, not rounded
+    // (451 × 300 → 336 × 224, not 337).
+    let long_side = |long: u32, short: u32| {
+        ((long as u64 * size as u64 / short as u64) as u32).max(size)
+    };
     let (nw, nh) = if w <= h {
-        (
-            size,
-            ((h as f64 * size as f64 / w as f64).round() as u32).max(size),
-        )
+        (size, long_side(h, w))
     } else {
-        (
-            ((w as f64 * size as f64 / h as f64).round() as u32).max(size),
-            size,
-        )
+        (long_side(w, h), size)
     };
     let resized = if (nw, nh) == (w, h) {
         img.clone()
