@@ -127,3 +127,89 @@ fn padding_in_a_batch_changes_nothing_and_synonyms_are_close() {
     );
     assert!(tower.embed_texts(&[]).is_err());
 }
+
+/// BERT's uncased WordPiece written independently from its definition (Devlin et al., Google's
+/// `tokenization.py`): lower-case, split on whitespace and around punctuation, then greedy longest-match-first
+/// subwords with `##` continuations, `[UNK]` for words that do not split; ids are line numbers of `vocab.txt`
+/// (the tokenizer under test reads `tokenizer.json` instead). ASCII input only.
+fn reference_wordpiece(vocab_txt: &str, text: &str) -> Vec<u32> {
+    let vocab: std::collections::HashMap<&str, u32> = vocab_txt
+        .lines()
+        .enumerate()
+        .map(|(i, w)| (w, i as u32))
+        .collect();
+    let mut words: Vec<String> = Vec::new();
+    for chunk in text.to_lowercase().split_whitespace() {
+        let mut word = String::new();
+        for ch in chunk.chars() {
+            if ch.is_ascii_punctuation() {
+                if !word.is_empty() {
+                    words.push(std::mem::take(&mut word));
+                }
+                words.push(ch.to_string());
+            } else {
+                word.push(ch);
+            }
+        }
+        if !word.is_empty() {
+            words.push(word);
+        }
+    }
+    let mut ids = vec![vocab["[CLS]"]];
+    for word in &words {
+        let mut pieces = Vec::new();
+        let mut start = 0;
+        while start < word.len() {
+            let piece = (start + 1..=word.len()).rev().find_map(|end| {
+                let sub = &word[start..end];
+                let key = if start == 0 {
+                    sub.to_string()
+                } else {
+                    format!("##{sub}")
+                };
+                vocab.get(key.as_str()).map(|&id| (id, end))
+            });
+            match piece {
+                Some((id, end)) => {
+                    pieces.push(id);
+                    start = end;
+                }
+                None => {
+                    pieces = vec![vocab["[UNK]"]];
+                    break;
+                }
+            }
+        }
+        ids.extend(pieces);
+    }
+    ids.push(vocab["[SEP]"]);
+    ids
+}
+
+/// The tokenizer gives the token ids BERT's uncased vocabulary defines: the ids Hugging Face's BERT
+/// documentation prints for "Hello, my dog is cute", and those of an independent WordPiece over `vocab.txt` for
+/// household phrases with capitals, punctuation, subwords and digits.
+#[test]
+fn token_ids_match_an_independent_wordpiece() {
+    let Some(dir) = minilm_dir() else { return };
+    let tower = MiniLmTextTower::load(&dir).unwrap();
+    assert_eq!(
+        tower.tokenizer.encode("Hello, my dog is cute").unwrap(),
+        vec![101, 7592, 1010, 2026, 3899, 2003, 10140, 102]
+    );
+    let vocab = std::fs::read_to_string(dir.join("vocab.txt")).unwrap();
+    for text in [
+        "a couch",
+        "Where can I wash my hands?",
+        "a refrigerator, a bathtub and a TV-stand.",
+        "the potted plant next to the armchair",
+        "2 nightstands; 1 wardrobe!",
+        "xqzvlk glorptastic",
+    ] {
+        let want = reference_wordpiece(&vocab, text);
+        let got = tower.tokenizer.encode(text).unwrap();
+        assert_eq!(got, want, "{text}");
+    }
+    // Subwords are really exercised: "bathtub" is not one token of the vocabulary.
+    assert!(reference_wordpiece(&vocab, "bathtub").len() > 3);
+}
