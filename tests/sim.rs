@@ -428,17 +428,15 @@ fn instance_pixels_back_project_into_their_objects() {
     check_instances_in_boxes(&library, 3, Split::Eval);
 }
 
-/// The same check on the real Sweet Home 3D furniture, when fetched (scripts/fetch-assets.sh); skipped otherwise.
+/// The same check on the real Sweet Home 3D furniture (scripts/fetch-assets.sh; CI fetches it and fails
+/// without it, see `common::real_assets_dir`).
 #[test]
 fn real_furniture_back_projects_into_its_boxes() {
-    let dir = lernr::sim::catalog::default_assets_dir();
-    let Ok(library) = AssetLibrary::open(&dir) else {
-        eprintln!(
-            "skipping: no assets in {} (run scripts/fetch-assets.sh)",
-            dir.display()
-        );
+    let Some(dir) = common::real_assets_dir() else {
         return;
     };
+    let library = AssetLibrary::open(&dir)
+        .unwrap_or_else(|e| panic!("the real furniture in {} does not load: {e}", dir.display()));
     for (seed, split) in [(0, Split::Train), (1, Split::Eval)] {
         check_instances_in_boxes(&library, seed, split);
     }

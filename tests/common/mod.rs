@@ -70,6 +70,28 @@ pub fn model_dir(env_var: &str, default: &str, marker: &str, fetch_hint: &str) -
     None
 }
 
+/// The real Sweet Home 3D furniture that `scripts/fetch-assets.sh` unpacks (`$LERNR_ASSETS`, else the default
+/// cache folder). Returns `None` (the caller skips, saying so) when it is missing outside CI; under CI
+/// (`CI=true`, where `.ci/run` fetches it) a missing folder fails the test, so the real-furniture tests never
+/// skip silently there.
+pub fn real_assets_dir() -> Option<PathBuf> {
+    let dir = lernr::sim::catalog::default_assets_dir();
+    if dir.join(".complete").is_file() {
+        return Some(dir);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!(
+            "no furniture in {}: .ci/run must fetch it (scripts/fetch-assets.sh)",
+            dir.display()
+        );
+    }
+    eprintln!(
+        "skipping: no furniture in {} (run scripts/fetch-assets.sh)",
+        dir.display()
+    );
+    None
+}
+
 /// A fixture's tensors as f32 vectors with shapes.
 pub struct Fixture {
     pub tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
