@@ -1,11 +1,14 @@
 //! The OpenAI-compatible chat backend against a tiny HTTP server started on 127.0.0.1: the request it sends,
-//! the answer it parses, HTTP errors and timeouts.
+//! the answer it parses, HTTP errors and timeouts. The local LLM's stop rules, when it is fetched.
+
+mod common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpListener;
 use std::time::Duration;
 
-use lernr::affordance::{parse_answer, OpenAiChat};
+use lernr::affordance::{chatml_prompt, parse_answer, OpenAiChat};
+use lernr::models::llm::LocalLlm;
 
 /// Serves one connection with `status` and `body`; returns the address and a handle yielding the request
 /// (head + body) it received.
@@ -113,5 +116,42 @@ fn http_errors_and_timeouts_are_reported() {
     assert!(
         err.contains("request failed") || err.contains("cannot read"),
         "{err}"
+    );
+}
+
+/// The local LLM (`$LERNR_LLM_DIR`, else models/llm; scripts/fetch-llm.sh): 0 tokens give no text, 1 token a
+/// strict prefix of the greedy 32-token answer; the newline stop ends a multi-line answer right after its first
+/// line's newline.
+#[test]
+fn local_llm_stops_at_the_token_cap_and_at_the_first_newline() {
+    let file = "SmolLM2-135M-Instruct.Q4_1.gguf";
+    let Some(dir) = common::model_dir("LERNR_LLM_DIR", "models/llm", file, "scripts/fetch-llm.sh")
+    else {
+        return;
+    };
+    let mut llm = LocalLlm::load(&dir.join(file)).unwrap();
+    let prompt = chatml_prompt("Where can I sleep tonight?");
+    assert_eq!(llm.complete(&prompt, 0, false).unwrap(), "");
+    let one = llm.complete(&prompt, 1, false).unwrap();
+    let long = llm.complete(&prompt, 32, false).unwrap();
+    eprintln!("1 token: {one:?}; 32 tokens: {long:?}");
+    assert!(
+        !one.is_empty() && one.len() < long.len() && long.starts_with(&one),
+        "{one:?} / {long:?}"
+    );
+
+    // Plain text, no chat turn: a list the model goes on with, line after line.
+    let prompt = "The rooms of a house:\n1. Kitchen\n2.";
+    let free = llm.complete(prompt, 32, false).unwrap();
+    let stopped = llm.complete(prompt, 32, true).unwrap();
+    eprintln!("free: {free:?}; newline stop: {stopped:?}");
+    // The answer has a newline after some text (else this test would check nothing)...
+    let lead = free.len() - free.trim_start().len();
+    let newline = lead + free.trim_start().find('\n').expect("a multi-line answer");
+    assert!(!free[newline..].trim().is_empty(), "{free:?}");
+    // ...and the newline stop returns it up to that newline's token: one line, no text after it.
+    assert!(
+        free.starts_with(&stopped) && stopped.len() > newline && !stopped.trim().contains('\n'),
+        "{stopped:?} / {free:?}"
     );
 }

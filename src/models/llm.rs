@@ -123,43 +123,152 @@ impl LocalLlm {
             .tokenizer
             .encode(prompt, false)
             .map_err(|e| Error::InvalidArgument(format!("cannot tokenize the prompt: {e}")))?;
-        let mut tokens: Vec<u32> = enc.get_ids().to_vec();
+        let tokens: Vec<u32> = enc.get_ids().to_vec();
         if tokens.is_empty() {
             return Err(Error::InvalidArgument("the prompt is empty".into()));
         }
         let device = Device::Cpu;
-        let mut generated: Vec<u32> = Vec::new();
         let mut pos = 0;
-        let mut input = tokens.clone();
-        for _ in 0..max_tokens {
-            let x = Tensor::new(input.as_slice(), &device)?.unsqueeze(0)?;
-            let logits = self.weights.forward(&x, pos)?.squeeze(0)?;
-            let logits = if logits.rank() == 2 {
-                logits.get(logits.dim(0)? - 1)?
-            } else {
-                logits
-            };
-            pos += input.len();
-            let next = logits.argmax(0)?.to_scalar::<u32>()?;
-            if self.stop_ids.contains(&next) {
-                break;
-            }
-            generated.push(next);
-            tokens.push(next);
-            input = vec![next];
-            if stop_at_newline {
-                let text = self.decode(&generated)?;
-                if text.trim_start().contains('\n') {
-                    break;
-                }
-            }
-        }
+        let weights = &mut self.weights;
+        let tokenizer = &self.tokenizer;
+        let generated = generate(
+            max_tokens,
+            &self.stop_ids,
+            stop_at_newline,
+            |last| {
+                // The prompt first, then the token kept last (the cache holds the rest).
+                let input = match last {
+                    None => tokens.clone(),
+                    Some(t) => vec![t],
+                };
+                let x = Tensor::new(input.as_slice(), &device)?.unsqueeze(0)?;
+                let logits = weights.forward(&x, pos)?.squeeze(0)?;
+                let logits = if logits.rank() == 2 {
+                    logits.get(logits.dim(0)? - 1)?
+                } else {
+                    logits
+                };
+                pos += input.len();
+                Ok(logits.argmax(0)?.to_scalar::<u32>()?)
+            },
+            |ids| decode(tokenizer, ids),
+        )?;
         self.decode(&generated)
     }
 
     fn decode(&self, ids: &[u32]) -> Result<String> {
-        self.tokenizer
-            .decode(ids, true)
-            .map_err(|e| Error::InvalidArgument(format!("cannot decode tokens: {e}")))
+        decode(&self.tokenizer, ids)
+    }
+}
+
+fn decode(tokenizer: &tokenizers::Tokenizer, ids: &[u32]) -> Result<String> {
+    tokenizer
+        .decode(ids, true)
+        .map_err(|e| Error::InvalidArgument(format!("cannot decode tokens: {e}")))
+}
+
+/// Greedy decoding's stopping rules, apart from the model: asks `next_token` (given the token kept last, None
+/// for the first) for at most `max_tokens` tokens; a token of `stop_ids` ends the answer and is not kept; with
+/// `stop_at_newline`, the answer ends after the token that brings a newline to the `decode`d text once some
+/// text is there (that token is kept). Returns the kept tokens.
+fn generate(
+    max_tokens: usize,
+    stop_ids: &[u32],
+    stop_at_newline: bool,
+    mut next_token: impl FnMut(Option<u32>) -> Result<u32>,
+    decode: impl Fn(&[u32]) -> Result<String>,
+) -> Result<Vec<u32>> {
+    let mut generated: Vec<u32> = Vec::new();
+    for _ in 0..max_tokens {
+        let next = next_token(generated.last().copied())?;
+        if stop_ids.contains(&next) {
+            break;
+        }
+        generated.push(next);
+        if stop_at_newline && decode(&generated)?.trim_start().contains('\n') {
+            break;
+        }
+    }
+    Ok(generated)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fake tokenizer: each id's text, concatenated.
+    fn text_of(ids: &[u32]) -> Result<String> {
+        Ok(ids
+            .iter()
+            .map(|&i| match i {
+                1 => "\n",
+                2 => "kitchen",
+                3 => ",",
+                4 => " oven",
+                5 => "\n",
+                6 => "bathroom",
+                _ => "?",
+            })
+            .collect())
+    }
+
+    /// A fake model that answers `stream` in order and records what it was given each call.
+    fn model<'a>(
+        stream: &'a [u32],
+        seen: &'a mut Vec<Option<u32>>,
+    ) -> impl FnMut(Option<u32>) -> Result<u32> + 'a {
+        move |last| {
+            seen.push(last);
+            Ok(stream[seen.len() - 1])
+        }
+    }
+
+    /// An end token ends the answer without being kept, whichever of the stop ids it is, and the model is not
+    /// asked again; each call gets the token kept last.
+    #[test]
+    fn generation_stops_before_an_end_token() {
+        let mut seen = Vec::new();
+        let out = generate(
+            10,
+            &[99, 98],
+            false,
+            model(&[2, 3, 98, 4], &mut seen),
+            text_of,
+        );
+        assert_eq!(out.unwrap(), vec![2, 3]);
+        assert_eq!(seen, vec![None, Some(2), Some(3)]);
+        let mut seen = Vec::new();
+        let out = generate(10, &[99, 98], true, model(&[99, 2], &mut seen), text_of);
+        assert!(out.unwrap().is_empty());
+        assert_eq!(seen.len(), 1);
+    }
+
+    /// With the newline stop, a leading newline does not stop, the first newline after text does (its token
+    /// kept); without it the newline is ordinary text.
+    #[test]
+    fn generation_stops_after_the_first_newline_after_text() {
+        let stream = [1, 2, 3, 4, 5, 6, 2, 2];
+        let mut seen = Vec::new();
+        let out = generate(8, &[99], true, model(&stream, &mut seen), text_of).unwrap();
+        assert_eq!(out, vec![1, 2, 3, 4, 5]);
+        assert_eq!(text_of(&out).unwrap(), "\nkitchen, oven\n");
+        assert_eq!(seen.len(), 5);
+        let mut seen = Vec::new();
+        let out = generate(6, &[99], false, model(&stream, &mut seen), text_of).unwrap();
+        assert_eq!(out, vec![1, 2, 3, 4, 5, 6]);
+    }
+
+    /// At most `max_tokens` tokens are asked for and kept; 0 asks the model nothing.
+    #[test]
+    fn generation_keeps_at_most_max_tokens() {
+        let stream = [2; 10];
+        let mut seen = Vec::new();
+        let out = generate(3, &[99], true, model(&stream, &mut seen), text_of).unwrap();
+        assert_eq!(out, vec![2, 2, 2]);
+        assert_eq!(seen.len(), 3);
+        let mut seen = Vec::new();
+        let out = generate(0, &[99], false, model(&stream, &mut seen), text_of).unwrap();
+        assert!(out.is_empty());
+        assert!(seen.is_empty());
     }
 }
