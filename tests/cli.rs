@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{lernr, shared_dir, Fixture};
+use common::{lernr, lernr_refuses, shared_dir, Fixture};
 use lernr::geometry::pose::rigid_inverse;
 use lernr::geometry::{GridSpec, Intrinsics};
 use lernr::map::{load_map, FusionMode, MapBuilder, NavConfig};
@@ -284,11 +284,12 @@ fn query_and_clip_commands() {
         "a rocket",
     ]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("cosine"));
-    let out = Command::new(env!("CARGO_BIN_EXE_lernr"))
-        .args(["query", "nothing.safetensors", ""])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
+    // The empty query is refused as such, on a map that answers other queries (built above).
+    let map = tmp.path().join("map-global.safetensors");
+    lernr_refuses(
+        &["query", &s(&map), "", "--tokenizer", &s(&tok)],
+        "the query is empty",
+    );
 }
 
 /// `lernr sim` → `lernr build` on the tiny generated asset set; `lernr classes`; bad simulator input.
