@@ -29,7 +29,8 @@ pub enum CellState {
 /// Occupancy thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct OccupancyConfig {
-    /// Robot radius, metres: cells closer than this to an obstacle cell are not traversable.
+    /// Robot radius, metres: entering a cell whose gap to an obstacle cell is below this costs
+    /// [`NEAR_OBSTACLE_COST`] times the step (a cost, not a wall; the cell stays traversable).
     pub robot_radius_m: f64,
     /// A cell is an obstacle when at least this many of its depth points are between floor and robot height…
     pub min_obstacle_points: u32,
