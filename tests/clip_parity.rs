@@ -123,7 +123,11 @@ fn raw_images_through_our_preprocessing() {
     let ours = pixels.concat();
     let theirs = c.fx.get("pixel_values");
     let d_pix = max_abs_diff(&ours, theirs);
-    let one_level = 1.0 / 255.0 / lernr::models::clip_io::CLIP_STD.iter().fold(1f32, |m, &s| m.min(s));
+    let one_level = 1.0
+        / 255.0
+        / lernr::models::clip_io::CLIP_STD
+            .iter()
+            .fold(1f32, |m, &s| m.min(s));
     let differing = ours
         .iter()
         .zip(theirs)

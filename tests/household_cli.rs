@@ -59,10 +59,30 @@ fn household_backend_end_to_end() {
     let info = String::from_utf8_lossy(&lernr(&["info", &s(&map)]).stdout).to_string();
     assert!(info.contains("household"), "{info}");
 
-    // query: the recorded backend is found without flags.
+    // query: the recorded backend is found without flags; each candidate is an observed cell, at that cell's
+    // centre in the map frame (0.25 m cells, the map centred on the first camera).
     let out = lernr(&["query", &s(&map), "bed", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(v.to_string().contains("candidates"), "{v}");
+    let loaded = lernr::map::load_map(&map).unwrap();
+    let size = loaded.grid.size_cells;
+    let candidates = v[0]["candidates"].as_array().unwrap();
+    assert!(!candidates.is_empty(), "{v}");
+    for c in candidates {
+        let (r, q) = (
+            c["cell"][0].as_u64().unwrap() as usize,
+            c["cell"][1].as_u64().unwrap() as usize,
+        );
+        assert!(loaded.vl.as_ref().unwrap().count[r * size + q] > 0, "{c}");
+        let centre = |i: usize| (i as f64 + 0.5 - size as f64 / 2.0) * 0.25;
+        assert!(
+            (c["position_m"][0].as_f64().unwrap() - centre(r)).abs() < 1e-9,
+            "{c}"
+        );
+        assert!(
+            (c["position_m"][1].as_f64().unwrap() - centre(q)).abs() < 1e-9,
+            "{c}"
+        );
+    }
 
     // go: path GIF, top-down, saliency, summary (tiny renders to stay quick).
     let go = tmp.path().join("go");
@@ -91,14 +111,90 @@ fn household_backend_end_to_end() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(go.join("summary.json")).unwrap()).unwrap();
     let leg = &summary["legs"][0];
-    assert!(leg["path_length_m"].as_f64().unwrap() >= 0.0);
+    // The path: 8-connected steps between cell centres, its length their sum, ending where it says it does.
+    let points: Vec<(f64, f64)> = leg["leg"]["path"]["points_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
+        .collect();
+    let steps: Vec<f64> = points
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .collect();
+    assert!(
+        steps
+            .iter()
+            .all(|d| (d - 0.25).abs() < 1e-9 || (d - 0.25 * 2f64.sqrt()).abs() < 1e-9),
+        "{steps:?}"
+    );
+    let length = leg["path_length_m"].as_f64().unwrap();
+    assert!(
+        (length - steps.iter().sum::<f64>()).abs() < 1e-6,
+        "{length} vs {steps:?}"
+    );
     // The paper's full turn: 12 coarse headings + 2 per refinement level, then the pitch.
     assert_eq!(leg["headings_tried"].as_u64().unwrap(), 12 + 2 * 4);
-    // Looking down at the object found near the goal (or level), never steeper than 60°.
-    let pitch = leg["heading_pitch_deg"].as_f64().unwrap();
-    assert!((-60.0..=0.0).contains(&pitch), "{pitch}");
-    let aim = leg["leg"]["object"]["aim_height_m"].as_f64().unwrap();
-    assert!((0.0..1.5).contains(&aim), "{aim}");
+    // The final view was rendered from the path's end at the heading and pitch the summary reports
+    // (forward = (−sin yaw · cos pitch, sin pitch, −cos yaw · cos pitch) in the map frame).
+    let last: Vec<f64> = leg["leg"]["poses_map"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let end = points.last().unwrap();
+    assert!(
+        (last[3] - end.0).abs() < 1e-9 && (last[11] - end.1).abs() < 1e-9,
+        "{last:?}"
+    );
+    let (yaw, pitch) = (
+        leg["heading_yaw_deg"].as_f64().unwrap().to_radians(),
+        leg["heading_pitch_deg"].as_f64().unwrap().to_radians(),
+    );
+    let forward = [-last[2], -last[6], -last[10]];
+    let want = [
+        -yaw.sin() * pitch.cos(),
+        pitch.sin(),
+        -yaw.cos() * pitch.cos(),
+    ];
+    for (f, w) in forward.iter().zip(want) {
+        assert!(
+            (f - w).abs() < 1e-6,
+            "forward {forward:?}, expected {want:?}"
+        );
+    }
+    // The pitch is the planned view's when the map expected to see the object from there, else the one
+    // that looks at the object's aim point from the path's end; the aim point lies on the object.
+    let object = &leg["leg"]["object"];
+    let aim = object["aim_height_m"].as_f64().unwrap();
+    let top = object["top_m"].as_f64().unwrap_or(aim);
+    assert!(
+        aim <= top + 1e-9 && aim >= top / 2.0 - 1e-9,
+        "aim {aim}, top {top}"
+    );
+    let planned = &leg["leg"]["path"]["end_view"];
+    let want_pitch = if planned["coverage"].as_f64().unwrap() > 0.0 {
+        planned["pitch_rad"].as_f64().unwrap()
+    } else {
+        let (cx, cz) = (
+            object["centre_m"][0].as_f64().unwrap(),
+            object["centre_m"][1].as_f64().unwrap(),
+        );
+        let camera_height = lernr::map::NavConfig::default().camera_height_m;
+        (aim - camera_height)
+            .atan2((cx - end.0).hypot(cz - end.1))
+            .max(-std::f64::consts::FRAC_PI_3)
+            .min(0.0)
+    };
+    assert!(
+        (pitch - want_pitch).abs() < 1e-9,
+        "pitch {pitch} vs {want_pitch}"
+    );
     // A negative window is refused.
     lernr_refuses(
         &[
@@ -140,7 +236,21 @@ fn household_backend_end_to_end() {
         run_eval(&tmp.path().join("e2")),
     );
     assert_eq!(e1, e2, "eval is deterministic");
-    assert!(e1.contains("oracle labels") && e1.contains("N = 5"), "{e1}");
+    // The oracle (ground-truth instance ids splatted into the map) finds every class the walk saw.
+    let results: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(tmp.path().join("e1").join("results.json")).unwrap(),
+    )
+    .unwrap();
+    let oracle: Vec<&serde_json::Value> = results["scenes"][0]["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["method"] == "oracle" && e["class_observed"] == true)
+        .collect();
+    assert!(!oracle.is_empty(), "{results}");
+    for e in &oracle {
+        assert_eq!(e["score"]["success"], true, "the oracle missed: {e}");
+    }
 
     // eval --previews --preview-bound (a longer walk, which finds an object to preview): every preview carries
     // the bound (a share of the centre region; it is at least the path's own views by construction), and the
@@ -169,11 +279,16 @@ fn household_backend_end_to_end() {
     let previews = results["previews"].as_array().unwrap();
     // This walk finds one ObjectNav-class object (deterministic), so the checks below are not vacuous.
     assert!(!previews.is_empty(), "{results}");
+    // Against the simulator's ground truth: no path point inside a wall or under furniture, and the path
+    // ends within 1 m of its goal.
+    for p in previews {
+        assert_eq!(p["cells_in_obstacles"], 0, "{p}");
+        assert!(p["end_to_goal_m"].as_f64().unwrap() < 1.0, "{p}");
+    }
     let bounds: Vec<f64> = previews
         .iter()
         .map(|p| p["best_end_box_share"].as_f64().unwrap())
         .collect();
-    assert!(bounds.iter().all(|b| (0.0..=1.0).contains(b)), "{bounds:?}");
     let could = bounds.iter().filter(|&&b| b >= 0.5).count();
     let md = std::fs::read_to_string(bound_dir.join("results.md")).unwrap();
     assert!(
@@ -226,6 +341,22 @@ fn household_backend_end_to_end() {
         };
         let ranked = searched(&[]);
         assert!(!ranked.is_empty());
+        // Relevance is the MiniLM cosine of the target (prompted as the household model's queries are) with
+        // the request, and the targets come in its order.
+        let minilm = lernr::models::minilm::MiniLmTextTower::load(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/minilm"),
+        )
+        .unwrap();
+        let request = minilm.embed_texts(&["where can I take a bath?"]).unwrap();
+        for (target, relevance) in &ranked {
+            let prompt = lernr::models::household_vl::query_prompt(target);
+            let t = minilm.embed_texts(&[prompt.as_str()]).unwrap();
+            let cosine: f32 = t[0].iter().zip(&request[0]).map(|(a, b)| a * b).sum();
+            assert!(
+                (cosine as f64 - relevance).abs() < 1e-4,
+                "{target}: relevance {relevance}, cosine {cosine}"
+            );
+        }
         assert!(
             ranked.windows(2).all(|w| w[0].1 >= w[1].1),
             "not ordered by relevance: {ranked:?}"

@@ -80,22 +80,42 @@ fn cell_scores_by_hand() {
 fn scores_of_cells_that_are_not_unit_norm() {
     // 2 x 2 grid, D = 2, channel-major: cell 0 = (0.3, 0.4) (norm 0.5), cell 1 = (3, 0) (norm 3), cells 2, 3
     // unobserved.
-    let map = tiny_vl_map(vec![0.3, 3.0, 0.0, 0.0, 0.4, 0.0, 0.0, 0.0], vec![1, 1, 0, 0], 2, 2);
+    let map = tiny_vl_map(
+        vec![0.3, 3.0, 0.0, 0.0, 0.4, 0.0, 0.0, 0.0],
+        vec![1, 1, 0, 0],
+        2,
+        2,
+    );
     let vl = map.vl.as_ref().unwrap();
     let (q, negs) = (vec![1.0f32, 0.0], vec![vec![0.0f32, 1.0]]);
     let score = |mode| score_cells(vl, &q, &negs, mode, lernr::query::JOINT_SCALE).unwrap();
     // joint, raw: softmax(100 · [0.3, 0.4])₀ = 1 / (1 + e^10) (normalised it would be 1 / (1 + e^20))
     let joint = score(ScoreMode::Joint);
-    assert!((joint[0] - 1.0 / (1.0 + 10f32.exp())).abs() < 1e-9, "{}", joint[0]);
+    assert!(
+        (joint[0] - 1.0 / (1.0 + 10f32.exp())).abs() < 1e-9,
+        "{}",
+        joint[0]
+    );
     assert!((joint[1] - 1.0).abs() < 1e-6);
     // pairwise on cosines (0.6, 0.8): σ(10 · (0.6 − 0.8)) = σ(−2) (raw it would be σ(−1))
     let pair = score(ScoreMode::Pairwise);
-    assert!((pair[0] - 1.0 / (1.0 + 2f32.exp())).abs() < 1e-6, "{}", pair[0]);
+    assert!(
+        (pair[0] - 1.0 / (1.0 + 2f32.exp())).abs() < 1e-6,
+        "{}",
+        pair[0]
+    );
     assert!((pair[1] - 1.0 / (1.0 + (-10f32).exp())).abs() < 1e-6);
     // cosine: 0.3 / 0.5 and 3 / 3
     let cos = score(ScoreMode::Cosine);
-    assert!((cos[0] - 0.6).abs() < 1e-6 && (cos[1] - 1.0).abs() < 1e-6, "{cos:?}");
-    assert_eq!((joint[2], pair[3], cos[2]), (0.0, 0.0, 0.0), "unobserved cells score 0");
+    assert!(
+        (cos[0] - 0.6).abs() < 1e-6 && (cos[1] - 1.0).abs() < 1e-6,
+        "{cos:?}"
+    );
+    assert_eq!(
+        (joint[2], pair[3], cos[2]),
+        (0.0, 0.0, 0.0),
+        "unobserved cells score 0"
+    );
 }
 
 #[test]
