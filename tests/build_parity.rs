@@ -9,35 +9,22 @@ mod common;
 use std::path::Path;
 
 use common::{lernr, max_abs_diff, shared_dir, Fixture};
-use lernr::geometry::pose::rigid_inverse;
-use lernr::geometry::Intrinsics;
 use lernr::map::load_map;
-use lernr::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
+use lernr::trajectory::Trajectory;
 
-/// Frames `0..frames` of a fixture (`[N, 3, R, R]` RGB, depth / 10) as a lossless trajectory folder.
+/// Frames `0..frames` of a fixture as a lossless trajectory folder, checked to load back exactly.
 fn write_fixture_frames(fx: &Fixture, res: usize, frames: usize, dir: &Path) {
+    common::write_fixture_trajectory(fx, res, frames, dir, true);
     let n = res * res;
-    let (rgb, depth) = (fx.get("rgb"), fx.get("depth"));
-    let mut w = TrajectoryWriter::create(dir, Intrinsics::square_90deg(res as u32), 1000.0)
-        .unwrap()
-        .lossless();
-    for t in 0..frames {
-        let frame = RgbdFrame {
-            width: res,
-            height: res,
-            rgb: rgb[t * 3 * n..(t + 1) * 3 * n].to_vec(),
-            depth_m: depth[t * n..(t + 1) * n].iter().map(|d| d * 10.0).collect(),
-        };
-        w.push(&frame, &rigid_inverse(&fx.matrix("Rt", t))).unwrap();
-    }
-    w.finish().unwrap();
-    // The folder gives back exactly these frames.
     let traj = Trajectory::open(dir).unwrap();
     let first = traj.load_frame(0).unwrap();
-    assert_eq!(first.rgb, rgb[..3 * n], "RGB .npy round trip");
+    assert_eq!(first.rgb, fx.get("rgb")[..3 * n], "RGB .npy round trip");
     assert_eq!(
         first.depth_m,
-        depth[..n].iter().map(|d| d * 10.0).collect::<Vec<_>>(),
+        fx.get("depth")[..n]
+            .iter()
+            .map(|d| d * 10.0)
+            .collect::<Vec<_>>(),
         "depth .npy round trip"
     );
 }

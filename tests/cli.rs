@@ -7,28 +7,10 @@ use std::path::Path;
 use std::process::Command;
 
 use common::{lernr, lernr_refuses, shared_dir, Fixture};
-use lernr::geometry::pose::rigid_inverse;
-use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::geometry::GridSpec;
 use lernr::map::{load_map, FusionMode, MapBuilder, NavConfig};
 use lernr::models::RnrModel;
-use lernr::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
-
-/// Writes the large fixture's four frames (PNG RGB, 16-bit millimetre depth) as a trajectory folder.
-fn write_fixture_trajectory(fx: &Fixture, dir: &Path) {
-    let n = 128 * 128;
-    let (rgb, depth) = (fx.get("rgb"), fx.get("depth"));
-    let mut w = TrajectoryWriter::create(dir, Intrinsics::square_90deg(128), 1000.0).unwrap();
-    for t in 0..4 {
-        let frame = RgbdFrame {
-            width: 128,
-            height: 128,
-            rgb: rgb[t * 3 * n..(t + 1) * 3 * n].to_vec(),
-            depth_m: depth[t * n..(t + 1) * n].iter().map(|d| d * 10.0).collect(),
-        };
-        w.push(&frame, &rigid_inverse(&fx.matrix("Rt", t))).unwrap();
-    }
-    w.finish().unwrap();
-}
+use lernr::trajectory::Trajectory;
 
 #[test]
 fn build_render_info_through_the_cli() {
@@ -37,7 +19,7 @@ fn build_render_info_through_the_cli() {
     let weights = shared.join("models/rnr/autoenc_large.ckpt");
     let tmp = tempfile::tempdir().unwrap();
     let traj_dir = tmp.path().join("traj");
-    write_fixture_trajectory(&fx, &traj_dir);
+    common::write_fixture_trajectory(&fx, 128, 4, &traj_dir, false);
     let map_path = tmp.path().join("map.safetensors");
     lernr(&[
         "build",
@@ -149,7 +131,7 @@ fn query_and_clip_commands() {
     let tok = shared.join("models/clip/tokenizer.json");
     let tmp = tempfile::tempdir().unwrap();
     let traj_dir = tmp.path().join("traj");
-    write_fixture_trajectory(&fx, &traj_dir);
+    common::write_fixture_trajectory(&fx, 128, 4, &traj_dir, false);
     let s = |p: &Path| p.to_str().unwrap().to_string();
     for mode in ["global", "dense"] {
         let map = tmp.path().join(format!("map-{mode}.safetensors"));

@@ -6,12 +6,9 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::{lernr, lernr_refuses, shared_dir, Fixture};
-use lernr::geometry::pose::rigid_inverse;
-use lernr::geometry::Intrinsics;
 use lernr::map::load_map;
 use lernr::models::checkpoint::load_tensors;
 use lernr::models::RnrModel;
-use lernr::trajectory::{RgbdFrame, TrajectoryWriter};
 
 fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()
@@ -35,22 +32,10 @@ fn inputs() -> Option<Inputs> {
     })
 }
 
-/// Writes the large fixture's four 128² frames as a trajectory folder (as tests/cli.rs does).
+/// Writes the large fixture's four 128² frames as a (PNG) trajectory folder.
 fn write_fixture_trajectory(shared: &Path, dir: &Path) {
     let fx = Fixture::load(&shared.join("fixtures/rnr/large.safetensors"));
-    let n = 128 * 128;
-    let (rgb, depth) = (fx.get("rgb"), fx.get("depth"));
-    let mut w = TrajectoryWriter::create(dir, Intrinsics::square_90deg(128), 1000.0).unwrap();
-    for t in 0..4 {
-        let frame = RgbdFrame {
-            width: 128,
-            height: 128,
-            rgb: rgb[t * 3 * n..(t + 1) * 3 * n].to_vec(),
-            depth_m: depth[t * n..(t + 1) * n].iter().map(|d| d * 10.0).collect(),
-        };
-        w.push(&frame, &rigid_inverse(&fx.matrix("Rt", t))).unwrap();
-    }
-    w.finish().unwrap();
+    common::write_fixture_trajectory(&fx, 128, 4, dir, false);
 }
 
 /// Builds a queryable map (CLIP-tiny, global codes) of the fixture trajectory under `dir`.

@@ -30,6 +30,12 @@ fn distance_to_box(xz: [f64; 2], min: [f64; 2], max: [f64; 2]) -> f64 {
     dx.hypot(dz)
 }
 
+/// The RNR weights and the real furniture, when they and the household model's networks are there.
+fn inputs() -> Option<(std::path::PathBuf, std::path::PathBuf)> {
+    let (shared, assets) = (shared_dir()?, real_assets_dir()?);
+    models_present().then(|| (shared.join("models/rnr/autoenc_large.ckpt"), assets))
+}
+
 fn models_present() -> bool {
     model_dir(
         "LERNR_MINILM",
@@ -100,13 +106,9 @@ const WELL_SEEN_PIXELS: usize = 5000;
 /// truth.
 #[test]
 fn the_default_model_finds_what_the_walk_saw_in_a_real_apartment() {
-    let (Some(shared), Some(assets)) = (shared_dir(), real_assets_dir()) else {
+    let Some((weights, assets)) = inputs() else {
         return;
     };
-    if !models_present() {
-        return;
-    }
-    let weights = shared.join("models/rnr/autoenc_large.ckpt");
     let tmp = tempfile::tempdir().unwrap();
     let sim = tmp.path().join("sim");
     lernr(&[
@@ -209,13 +211,9 @@ fn the_default_model_finds_what_the_walk_saw_in_a_real_apartment() {
 /// every class the walk saw, and every path preview stays clear of true obstacles and ends within 1 m of its goal.
 #[test]
 fn eval_oracle_succeeds_and_previews_stay_clear_on_a_real_apartment() {
-    let (Some(shared), Some(assets)) = (shared_dir(), real_assets_dir()) else {
+    let Some((weights, assets)) = inputs() else {
         return;
     };
-    if !models_present() {
-        return;
-    }
-    let weights = shared.join("models/rnr/autoenc_large.ckpt");
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("eval");
     lernr(&[

@@ -75,9 +75,8 @@ pub fn preprocess_image(img: &image::RgbImage, size: u32) -> Vec<f32> {
     let (w, h) = img.dimensions();
     // torchvision's `Resize(size)`: the long side is `int(size · long / short)`, truncated, not rounded
     // (451 × 300 → 336 × 224, not 337).
-    let long_side = |long: u32, short: u32| {
-        ((long as u64 * size as u64 / short as u64) as u32).max(size)
-    };
+    let long_side =
+        |long: u32, short: u32| ((long as u64 * size as u64 / short as u64) as u32).max(size);
     let (nw, nh) = if w <= h {
         (size, long_side(h, w))
     } else {

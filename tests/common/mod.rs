@@ -148,3 +148,41 @@ pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 pub mod tiny_assets;
+
+/// Writes frames `0..frames` of an RNR fixture (`rgb` `[N, 3, R, R]`, `depth` = metres / 10, `Rt` world-to-camera)
+/// as a trajectory folder with square 90° intrinsics of `res`: PNGs (8-bit RGB, millimetre depth: quantised), or
+/// with `lossless` float32 `.npy` frames that load back bit for bit.
+pub fn write_fixture_trajectory(
+    fx: &Fixture,
+    res: usize,
+    frames: usize,
+    dir: &std::path::Path,
+    lossless: bool,
+) {
+    use lernr::trajectory::{RgbdFrame, TrajectoryWriter};
+    let n = res * res;
+    let (rgb, depth) = (fx.get("rgb"), fx.get("depth"));
+    let mut w = TrajectoryWriter::create(
+        dir,
+        lernr::geometry::Intrinsics::square_90deg(res as u32),
+        1000.0,
+    )
+    .unwrap();
+    if lossless {
+        w = w.lossless();
+    }
+    for t in 0..frames {
+        let frame = RgbdFrame {
+            width: res,
+            height: res,
+            rgb: rgb[t * 3 * n..(t + 1) * 3 * n].to_vec(),
+            depth_m: depth[t * n..(t + 1) * n].iter().map(|d| d * 10.0).collect(),
+        };
+        w.push(
+            &frame,
+            &lernr::geometry::pose::rigid_inverse(&fx.matrix("Rt", t)),
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
