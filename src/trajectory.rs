@@ -271,14 +271,16 @@ fn load_depth_png(
     Ok(img.pixels().map(|p| p[0] as f32 / depth_scale).collect())
 }
 
-/// A float32 `[H, W, 3]` `.npy` as `[3, H, W]`; every value must be finite.
+/// A float32 `[H, W, 3]` `.npy` as `[3, H, W]`; every value must be in [0, 1] (not 0–255).
 fn load_rgb_npy(path: &Path, w: usize, h: usize) -> std::result::Result<Vec<f32>, String> {
     let hwc = read_npy_f32(path, "RGB", &[h, w, 3])?;
-    if let Some(i) = hwc.iter().position(|v| !v.is_finite()) {
+    if let Some(i) = hwc.iter().position(|v| !(0.0..=1.0).contains(v)) {
         return Err(format!(
-            "RGB value at row {}, column {} is not finite",
+            "RGB value {} at row {}, column {}, channel {} is outside [0, 1] (float RGB is in [0, 1], not 0-255)",
+            hwc[i],
             i / 3 / w,
-            i / 3 % w
+            i / 3 % w,
+            i % 3
         ));
     }
     let n = w * h;

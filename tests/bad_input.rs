@@ -276,7 +276,19 @@ fn bad_npy_frames_are_refused() {
     );
     let e = err(&t);
     assert!(
-        e.contains("RGB value at row 0, column 1 is not finite"),
+        e.contains("RGB value NaN at row 0, column 1, channel 2 is outside [0, 1]"),
+        "{e}"
+    );
+    rgb[5] = 255.0;
+    write_npy(
+        &tmp.path().join("rgb/000000.npy"),
+        "<f4",
+        &[6, 8, 3],
+        &f32_bytes(&rgb),
+    );
+    let e = err(&t);
+    assert!(
+        e.contains("RGB value 255 at row 0, column 1, channel 2"),
         "{e}"
     );
 }

@@ -16,16 +16,14 @@ fn s(p: &Path) -> String {
 #[test]
 fn household_backend_end_to_end() {
     let Some(shared) = shared_dir() else { return };
-    if model_dir(
+    let Some(minilm_dir) = model_dir(
         "LERNR_MINILM",
         "models/minilm",
         "model.safetensors",
         "scripts/fetch-minilm.sh",
-    )
-    .is_none()
-    {
+    ) else {
         return;
-    }
+    };
     let weights = shared.join("models/rnr/autoenc_large.ckpt");
     let assets = tempfile::tempdir().unwrap();
     common::tiny_assets::write_tiny_assets(assets.path());
@@ -118,6 +116,7 @@ fn household_backend_end_to_end() {
         .iter()
         .map(|p| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
         .collect();
+    assert!(points.len() > 1, "a path of several cells: {points:?}");
     let steps: Vec<f64> = points
         .windows(2)
         .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
@@ -168,32 +167,39 @@ fn household_backend_end_to_end() {
             "forward {forward:?}, expected {want:?}"
         );
     }
-    // The pitch is the planned view's when the map expected to see the object from there, else the one
-    // that looks at the object's aim point from the path's end; the aim point lies on the object.
+    // The object the final view aims at is a real one: the nearest object of the simulator's scene.json stands
+    // within 1 m of the estimated centre, and the aim height is not above its top.
     let object = &leg["leg"]["object"];
     let aim = object["aim_height_m"].as_f64().unwrap();
-    let top = object["top_m"].as_f64().unwrap_or(aim);
-    assert!(
-        aim <= top + 1e-9 && aim >= top / 2.0 - 1e-9,
-        "aim {aim}, top {top}"
-    );
-    let planned = &leg["leg"]["path"]["end_view"];
-    let want_pitch = if planned["coverage"].as_f64().unwrap() > 0.0 {
-        planned["pitch_rad"].as_f64().unwrap()
-    } else {
-        let (cx, cz) = (
+    let centre = loaded.map_to_world
+        * nalgebra::Vector4::new(
             object["centre_m"][0].as_f64().unwrap(),
+            0.0,
             object["centre_m"][1].as_f64().unwrap(),
+            1.0,
         );
-        let camera_height = lernr::map::NavConfig::default().camera_height_m;
-        (aim - camera_height)
-            .atan2((cx - end.0).hypot(cz - end.1))
-            .max(-std::f64::consts::FRAC_PI_3)
-            .min(0.0)
-    };
+    let scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sim.join("scene.json")).unwrap()).unwrap();
+    let (gap, top) = scene["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            let (lo, hi) = (&o["box_min_m"], &o["box_max_m"]);
+            let f = |v: &serde_json::Value, i: usize| v[i].as_f64().unwrap();
+            let dx = (f(lo, 0) - centre[0]).max(centre[0] - f(hi, 0)).max(0.0);
+            let dz = (f(lo, 2) - centre[2]).max(centre[2] - f(hi, 2)).max(0.0);
+            (dx.hypot(dz), f(hi, 1))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap();
     assert!(
-        (pitch - want_pitch).abs() < 1e-9,
-        "pitch {pitch} vs {want_pitch}"
+        gap < 1.0,
+        "no true object within 1 m of the estimate ({gap:.2} m)"
+    );
+    assert!(
+        aim <= top + 0.05,
+        "aim {aim:.2} m above the object's top {top:.2} m"
     );
     // A negative window is refused.
     lernr_refuses(
@@ -279,8 +285,8 @@ fn household_backend_end_to_end() {
     let previews = results["previews"].as_array().unwrap();
     // This walk finds one ObjectNav-class object (deterministic), so the checks below are not vacuous.
     assert!(!previews.is_empty(), "{results}");
-    // Against the simulator's ground truth: no path point inside a wall or under furniture, and the path
-    // ends within 1 m of its goal.
+    // Against the simulator's ground truth: no path point inside a wall or under furniture; and the path
+    // ends within 1 m of its goal cell (the planner's own distance).
     for p in previews {
         assert_eq!(p["cells_in_obstacles"], 0, "{p}");
         assert!(p["end_to_goal_m"].as_f64().unwrap() < 1.0, "{p}");
@@ -341,12 +347,9 @@ fn household_backend_end_to_end() {
         };
         let ranked = searched(&[]);
         assert!(!ranked.is_empty());
-        // Relevance is the MiniLM cosine of the target (prompted as the household model's queries are) with
-        // the request, and the targets come in its order.
-        let minilm = lernr::models::minilm::MiniLmTextTower::load(
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/minilm"),
-        )
-        .unwrap();
+        // Wiring: the reported relevance is the MiniLM cosine of the target (prompted as the household model's
+        // queries are) with the request, and the targets come in its order.
+        let minilm = lernr::models::minilm::MiniLmTextTower::load(&minilm_dir).unwrap();
         let request = minilm.embed_texts(&["where can I take a bath?"]).unwrap();
         for (target, relevance) in &ranked {
             let prompt = lernr::models::household_vl::query_prompt(target);

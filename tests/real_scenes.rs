@@ -194,6 +194,20 @@ fn the_default_model_finds_what_the_walk_saw_in_a_real_apartment() {
     };
     config.walk.frames = FRAMES;
     let truth = prepare(&library, &config).unwrap();
+    // The same apartment as `lernr sim` wrote: its objects' boxes as in scene.json.
+    let objects = scene["objects"].as_array().unwrap();
+    assert_eq!(truth.layout.objects.len(), objects.len());
+    for (o, j) in truth.layout.objects.iter().zip(objects) {
+        let f = o.footprint();
+        assert!(
+            (f.min[0] - j["box_min_m"][0].as_f64().unwrap()).abs() < 1e-9,
+            "{j}"
+        );
+        assert!(
+            (f.max[1] - j["box_max_m"][2].as_f64().unwrap()).abs() < 1e-9,
+            "{j}"
+        );
+    }
     for p in points {
         let (x, z) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
         let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
@@ -208,7 +222,8 @@ fn the_default_model_finds_what_the_walk_saw_in_a_real_apartment() {
 }
 
 /// `lernr eval` on the same apartment: the oracle (ground-truth instance ids splatted into the map) succeeds on
-/// every class the walk saw, and every path preview stays clear of true obstacles and ends within 1 m of its goal.
+/// every class the walk saw, and every path preview stays clear of true obstacles (and ends within 1 m of its goal
+/// cell, the planner's own distance).
 #[test]
 fn eval_oracle_succeeds_and_previews_stay_clear_on_a_real_apartment() {
     let Some((weights, assets)) = inputs() else {

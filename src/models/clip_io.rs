@@ -75,6 +75,7 @@ pub fn preprocess_image(img: &image::RgbImage, size: u32) -> Vec<f32> {
     let (w, h) = img.dimensions();
     // torchvision's `Resize(size)`: the long side is `int(size · long / short)`, truncated, not rounded
     // (451 × 300 → 336 × 224, not 337).
+    // (`.max(size)` only guards the arithmetic: long ≥ short already makes it at least `size`.)
     let long_side =
         |long: u32, short: u32| ((long as u64 * size as u64 / short as u64) as u32).max(size);
     let (nw, nh) = if w <= h {
@@ -87,8 +88,9 @@ pub fn preprocess_image(img: &image::RgbImage, size: u32) -> Vec<f32> {
     } else {
         crate::imageops::resize_bicubic_pil(img, nw, nh)
     };
-    let top = ((nh - size) as f64 / 2.0).round() as u32;
-    let left = ((nw - size) as f64 / 2.0).round() as u32;
+    // torchvision's `CenterCrop`: `int(round((h - size) / 2))` with Python's round, halves to even.
+    let top = ((nh - size) as f64 / 2.0).round_ties_even() as u32;
+    let left = ((nw - size) as f64 / 2.0).round_ties_even() as u32;
     let n = (size * size) as usize;
     let mut out = vec![0f32; 3 * n];
     for y in 0..size {
