@@ -1475,13 +1475,16 @@ mod tests {
         }
     }
 
+    /// A cell `(row, column)` and its (floor, obstacle) depth point counts.
+    type CellCounts = ((usize, usize), (u32, u32));
+
     /// A `size`-cell square map of `cell_m` cells whose every cell has `default` (floor, obstacle) depth
     /// points, but those listed in `counts`.
     fn map_with_counts(
         size: usize,
         cell_m: f64,
         default: (u32, u32),
-        counts: &[((usize, usize), (u32, u32))],
+        counts: &[CellCounts],
     ) -> LatentMap {
         let mut map = LatentMap::new(
             crate::geometry::GridSpec::new(size, cell_m).unwrap(),
@@ -1776,9 +1779,9 @@ mod tests {
                         reference[c]
                     );
                 }
-                for goal in 0..s * s {
+                for (goal, &optimum) in reference.iter().enumerate() {
                     let path = occ.shortest_path(start, goal);
-                    if reference[goal].is_infinite() {
+                    if optimum.is_infinite() {
                         assert!(path.is_none(), "{start} → {goal}: {path:?}");
                         unreachable += 1;
                         continue;
@@ -1795,16 +1798,15 @@ mod tests {
                         })
                         .sum();
                     assert!(
-                        (cost - reference[goal]).abs() < 1e-9,
-                        "{start} → {goal}: {cost} vs optimum {}: {path:?}",
-                        reference[goal]
+                        (cost - optimum).abs() < 1e-9,
+                        "{start} → {goal}: {cost} vs optimum {optimum}: {path:?}",
                     );
                     let (dr, dq) = (
                         (start / s).abs_diff(goal / s) as f64,
                         (start % s).abs_diff(goal % s) as f64,
                     );
                     let octile = dr.max(dq) + (2f64.sqrt() - 1.0) * dr.min(dq);
-                    detours += (reference[goal] > octile + 1e-9) as usize;
+                    detours += (optimum > octile + 1e-9) as usize;
                     reachable += 1;
                 }
             }
