@@ -4,12 +4,12 @@
 //! * `score_128x128x512_4neg`: scoring a 128 × 128 map of 512-d codes against a query and 4 negatives.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use lernr::geometry::pose::Pose;
-use lernr::geometry::GridSpec;
+use lernr::core::geometry::pose::Pose;
+use lernr::core::geometry::GridSpec;
 use lernr::map::{LatentMap, NavConfig, VlChannels, VlMode};
 use lernr::models::clip::{ClipConfig, ClipModel};
-use lernr::models::vl::{PatchWeighting, VlIdentity};
 use lernr::query::{score_cells, ScoreMode};
+use lernr::vl::{PatchWeighting, VlIdentity};
 
 fn benches(c: &mut Criterion) {
     let cfg = ClipConfig::vit_b32();
@@ -30,7 +30,7 @@ fn benches(c: &mut Criterion) {
     let shared = std::env::var_os("LERNR_SHARED")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    let tok = lernr::models::clip_io::ClipTokenizer::from_file(
+    let tok = lernr::models::clip::preprocess::ClipTokenizer::from_file(
         &shared.join("models/clip/tokenizer.json"),
         77,
     )

@@ -3,7 +3,7 @@
 //! (committed) and models/minilm (scripts/fetch-minilm.sh); skipped without MiniLM.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
 
 fn bench(c: &mut Criterion) {

@@ -8,12 +8,12 @@
 use std::path::PathBuf;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use lernr::geometry::pose::{rigid_inverse, Pose};
-use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::core::geometry::pose::{rigid_inverse, Pose};
+use lernr::core::geometry::{GridSpec, Intrinsics};
+use lernr::core::trajectory::RgbdFrame;
+use lernr::map::render::render_view;
 use lernr::map::{FusionMode, LatentMap, MapBuilder, NavConfig};
 use lernr::models::RnrModel;
-use lernr::render::render_view;
-use lernr::trajectory::RgbdFrame;
 
 fn shared() -> PathBuf {
     std::env::var_os("LERNR_SHARED")

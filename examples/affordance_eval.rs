@@ -3,8 +3,8 @@
 //!
 //! `cargo run --release --example affordance_eval -- [models/llm/SmolLM2-135M-Instruct.Q4_1.gguf]`
 
-use lernr::affordance::{acceptable, chatml_prompt, parse_answer, EVAL_REQUESTS};
 use lernr::models::llm::LocalLlm;
+use lernr::query::affordance::{acceptable, chatml_prompt, parse_answer, EVAL_REQUESTS};
 
 fn main() -> lernr::Result<()> {
     let path = std::env::args()

@@ -6,16 +6,16 @@
 //!
 //! `cargo run --release --example affordance_scenes -- [SCENES] [ASSETS] [RNR_WEIGHTS]`
 
-use lernr::affordance::{
-    chatml_prompt, match_vocabulary, parse_answer, search_order, EVAL_REQUESTS,
-};
-use lernr::eval::{class_footprints, evaluate_scene, score_goal, EvalConfig};
-use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
 use lernr::models::llm::{LocalLlm, DEFAULT_LLM_PATH};
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
-use lernr::models::vl::VisionLanguage;
+use lernr::query::affordance::{
+    chatml_prompt, match_vocabulary, parse_answer, search_order, EVAL_REQUESTS,
+};
 use lernr::query::{QueryConfig, Searcher};
 use lernr::sim::classes::{ObjectClass, Split};
+use lernr::tasks::eval::{class_footprints, evaluate_scene, score_goal, EvalConfig};
+use lernr::vl::VisionLanguage;
 
 fn main() -> lernr::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -66,7 +66,7 @@ fn main() -> lernr::Result<()> {
         vl_mode: lernr::map::VlMode::Dense,
         negatives: vl.default_negatives(),
         score: vl.default_text_score(),
-        grid: lernr::geometry::GridSpec::new(128, 0.25)?,
+        grid: lernr::core::geometry::GridSpec::new(128, 0.25)?,
         batch: 8,
     };
     let searcher = Searcher::new(

@@ -4,9 +4,9 @@
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{Optimizer, VarBuilder, VarMap};
 use lernr::models::efficientnet_lite::EfficientNetLite;
-use lernr::models::household_vl::HouseholdVlConfig;
+use lernr::models::household::HouseholdVlConfig;
 use lernr::sim::classes::Split;
-use lernr::train::household::*;
+use lernr::tasks::train::household::*;
 use rayon::prelude::*;
 
 fn feats(net: &EfficientNetLite, rgb: &[f32]) -> Vec<f32> {
@@ -16,7 +16,7 @@ fn feats(net: &EfficientNetLite, rgb: &[f32]) -> Vec<f32> {
         .unwrap_or(128);
     let big;
     let rgb = if size != 128 {
-        big = lernr::imageops::resize_bilinear(rgb, 3, 128, 128, size, size);
+        big = lernr::core::image::resize_bilinear(rgb, 3, 128, 128, size, size);
         &big[..]
     } else {
         rgb
@@ -127,7 +127,7 @@ fn dense_probe(
             ..Default::default()
         },
     )?;
-    let mut rng = lernr::sim::rng::SimRng::new(0, 1);
+    let mut rng = lernr::core::rng::SimRng::new(0, 1);
     let n = train.len();
     for epoch in 0..12 {
         for ids in shuffled_batches(n, 512, &mut rng, &dev)? {
@@ -179,7 +179,7 @@ fn data(split: Split, first_seed: u64, scenes: usize, frames: usize, views: usiz
 fn shuffled_batches(
     n: usize,
     batch: usize,
-    rng: &mut lernr::sim::rng::SimRng,
+    rng: &mut lernr::core::rng::SimRng,
     dev: &Device,
 ) -> anyhow::Result<Vec<Tensor>> {
     let mut idx: Vec<u32> = (0..n as u32).collect();
@@ -272,8 +272,8 @@ fn main() -> anyhow::Result<()> {
         r
     };
     let blur = |rgb: &[f32]| -> Vec<f32> {
-        let s = lernr::imageops::resize_bilinear(rgb, 3, 128, 128, 64, 64);
-        lernr::imageops::resize_bilinear(&s, 3, 64, 64, 128, 128)
+        let s = lernr::core::image::resize_bilinear(rgb, 3, 128, 128, 64, 64);
+        lernr::core::image::resize_bilinear(&s, 3, 64, 64, 128, 128)
     };
     let train: Vec<(Vec<f32>, u32)> = train_crops
         .par_iter()
@@ -349,7 +349,7 @@ fn main() -> anyhow::Result<()> {
                 },
             )?;
             let n = train.len();
-            let mut rng = lernr::sim::rng::SimRng::new(0, 1);
+            let mut rng = lernr::core::rng::SimRng::new(0, 1);
             for epoch in 0..30 {
                 for ids in shuffled_batches(n, 128, &mut rng, &dev)? {
                     let loss = candle_nn::loss::cross_entropy(

@@ -4,9 +4,9 @@
 //!
 //! `cargo run --release --example fixture_trajectory -- FIXTURE.safetensors OUT_DIR`
 
-use lernr::geometry::pose::{rigid_inverse, Pose};
-use lernr::geometry::Intrinsics;
-use lernr::trajectory::{RgbdFrame, TrajectoryWriter};
+use lernr::core::geometry::pose::{rigid_inverse, Pose};
+use lernr::core::geometry::Intrinsics;
+use lernr::core::trajectory::{RgbdFrame, TrajectoryWriter};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();

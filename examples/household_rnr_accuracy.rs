@@ -5,16 +5,16 @@
 //! `cargo run --release --features train --example household_rnr_accuracy -- ASSETS RNR_WEIGHTS [SCENES] [FRAMES]`
 
 use candle_core::Device;
-use lernr::geometry::pose::{rigid_inverse, Pose};
-use lernr::imageops::resize_bilinear;
+use lernr::core::geometry::pose::{rigid_inverse, Pose};
+use lernr::core::image::resize_bilinear;
 use lernr::map::{FusionMode, MapBuilder, NavConfig};
-use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
 use lernr::models::RnrModel;
 use lernr::sim::classes::{ObjectClass, Split};
 use lernr::sim::dataset::frame_labels;
 use lernr::sim::scene::{prepare, to_rgbd, SimConfig};
-use lernr::train::household::{crop_resized, evaluate, label_embeddings, Sample};
+use lernr::tasks::train::household::{crop_resized, evaluate, label_embeddings, Sample};
 
 fn main() -> lernr::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -55,7 +55,7 @@ fn main() -> lernr::Result<()> {
             &model,
             cfg.intrinsics(),
             &poses[0],
-            lernr::geometry::GridSpec::new(128, 0.25)?,
+            lernr::core::geometry::GridSpec::new(128, 0.25)?,
             NavConfig::default(),
             FusionMode::Mean,
         )?;
@@ -74,7 +74,8 @@ fn main() -> lernr::Result<()> {
             let st = sim.states[i];
             let fl = frame_labels(&sim.layout, frame, grid, [st.x, st.z]);
             let truth = to_rgbd(frame).rgb;
-            let view = lernr::render::render_view(&model, &map, &(world_to_map * poses[i]), 64)?;
+            let view =
+                lernr::map::render::render_view(&model, &map, &(world_to_map * poses[i]), 64)?;
             let up = resize_bilinear(&view.rgb, 3, view.rgb_res, view.rgb_res, size, size);
             for (rgb, frames_out, crops_out) in [
                 (&truth, &mut true_frames, &mut true_crops),

@@ -6,7 +6,7 @@
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
-use lernr::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
+use lernr::models::household::{HouseholdImageTower, HouseholdVlConfig};
 
 fn main() -> anyhow::Result<()> {
     let batch: usize = std::env::args()

@@ -3,13 +3,13 @@
 //!
 //! `cargo run --release --example readme_figure -- TRAJ_DIR WEIGHTS OUT.png [x,z,yaw_deg ...]`
 
-use lernr::geometry::pose::PoseArg;
-use lernr::geometry::GridSpec;
-use lernr::imageops::rgb_to_image;
+use lernr::core::geometry::pose::PoseArg;
+use lernr::core::geometry::GridSpec;
+use lernr::core::image::rgb_to_image;
+use lernr::core::trajectory::Trajectory;
+use lernr::map::render::render_view;
 use lernr::map::{FusionMode, MapBuilder, NavConfig};
 use lernr::models::RnrModel;
-use lernr::render::render_view;
-use lernr::trajectory::Trajectory;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -46,12 +46,12 @@ fn main() -> anyhow::Result<()> {
         mid.push(rgb_to_image(&view.rgb, view.rgb_res, view.rgb_res));
         bottom.push(image::RgbImage::from_fn(64, 64, |x, y| {
             let d = view.depth_m[(y * 64 + x) as usize] / model.config.far_m as f32;
-            image::Rgb(lernr::viz::colormap(1.0 - d))
+            image::Rgb(lernr::core::draw::colormap(1.0 - d))
         }));
     }
     let cols = poses.len();
     let all: Vec<_> = top.into_iter().chain(mid).chain(bottom).collect();
-    lernr::viz::contact_sheet(&all, cols, 128, 4).save(&args[3])?;
+    lernr::core::draw::contact_sheet(&all, cols, 128, 4).save(&args[3])?;
     println!("wrote {}", args[3]);
     Ok(())
 }

@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release --example sim_gallery -- ASSETS SEED eval|train OUT.png`
 
-use lernr::geometry::pose::yaw_pose;
+use lernr::core::geometry::pose::yaw_pose;
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::raster::render;
 use lernr::sim::scene::{prepare, SimConfig};
@@ -38,9 +38,9 @@ fn main() -> anyhow::Result<()> {
                 (c[2] * 255.0) as u8,
             ])
         });
-        lernr::viz::draw_text(&mut img, 2, 2, &o.class.phrase(), 1, [255, 255, 0]);
+        lernr::core::draw::draw_text(&mut img, 2, 2, &o.class.phrase(), 1, [255, 255, 0]);
         tiles.push(img);
     }
-    lernr::viz::contact_sheet(&tiles, 8, 128, 3).save(&args[4])?;
+    lernr::core::draw::contact_sheet(&tiles, 8, 128, 3).save(&args[4])?;
     Ok(())
 }

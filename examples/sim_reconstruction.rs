@@ -5,15 +5,15 @@
 //!
 //! `cargo run --release --example sim_reconstruction -- ASSETS WEIGHTS SEED FRAMES OUT.png`
 
-use lernr::geometry::pose::yaw_pose;
-use lernr::geometry::GridSpec;
-use lernr::imageops::rgb_to_image;
+use lernr::core::geometry::pose::yaw_pose;
+use lernr::core::geometry::GridSpec;
+use lernr::core::image::rgb_to_image;
+use lernr::core::rng::SimRng;
+use lernr::map::render::render_view;
 use lernr::map::{FusionMode, MapBuilder, NavConfig};
 use lernr::models::RnrModel;
-use lernr::render::render_view;
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::raster::render;
-use lernr::sim::rng::SimRng;
 use lernr::sim::scene::{prepare, to_rgbd, SimConfig};
 
 fn main() -> anyhow::Result<()> {
@@ -76,7 +76,7 @@ fn main() -> anyhow::Result<()> {
         ));
     }
     let (mut top, mut mid, mut bottom) = (vec![], vec![], vec![]);
-    let world_to_map = lernr::geometry::pose::rigid_inverse(&map.map_to_world);
+    let world_to_map = lernr::core::geometry::pose::rigid_inverse(&map.map_to_world);
     for pose in &poses {
         let truth = to_rgbd(&render(
             &sim.world,
@@ -89,11 +89,11 @@ fn main() -> anyhow::Result<()> {
         mid.push(rgb_to_image(&view.rgb, view.rgb_res, view.rgb_res));
         bottom.push(image::RgbImage::from_fn(64, 64, |x, y| {
             let d = view.depth_m[(y * 64 + x) as usize] / model.config.far_m as f32;
-            image::Rgb(lernr::viz::colormap(1.0 - d))
+            image::Rgb(lernr::core::draw::colormap(1.0 - d))
         }));
     }
     let all: Vec<_> = top.into_iter().chain(mid).chain(bottom).collect();
-    lernr::viz::contact_sheet(&all, poses.len(), 128, 4).save(&args[5])?;
+    lernr::core::draw::contact_sheet(&all, poses.len(), 128, 4).save(&args[5])?;
     println!("wrote {}", args[5]);
     Ok(())
 }

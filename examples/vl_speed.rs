@@ -7,9 +7,9 @@
 
 use std::time::Instant;
 
-use lernr::models::household_vl::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
-use lernr::models::vl::VisionLanguage;
+use lernr::vl::VisionLanguage;
 
 fn median_ms(mut times: Vec<f64>) -> (f64, f64, f64) {
     times.sort_by(f64::total_cmp);

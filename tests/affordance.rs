@@ -7,8 +7,8 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpListener;
 use std::time::Duration;
 
-use lernr::affordance::{chatml_prompt, parse_answer, OpenAiChat};
 use lernr::models::llm::LocalLlm;
+use lernr::query::affordance::{chatml_prompt, parse_answer, OpenAiChat};
 
 /// Serves one connection with `status` and `body`; returns the address and a handle yielding the request
 /// (head + body) it received.

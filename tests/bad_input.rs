@@ -4,11 +4,11 @@ mod common;
 
 use std::path::Path;
 
-use lernr::geometry::pose::Pose;
-use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::core::geometry::pose::Pose;
+use lernr::core::geometry::{GridSpec, Intrinsics};
+use lernr::core::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
 use lernr::map::{load_map, save_map, LatentMap, NavConfig};
 use lernr::models::RnrModel;
-use lernr::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
 use lernr::Error;
 
 fn small_frame(w: usize, h: usize) -> RgbdFrame {
@@ -105,7 +105,7 @@ fn bad_poses() {
     let mut nan = Pose::identity();
     nan[(0, 3)] = f64::NAN;
     assert!(
-        matches!(lernr::geometry::pose::validate_rigid(&nan), Err(Error::Pose(m)) if m.contains("non-finite"))
+        matches!(lernr::core::geometry::pose::validate_rigid(&nan), Err(Error::Pose(m)) if m.contains("non-finite"))
     );
 }
 
@@ -325,7 +325,7 @@ fn truncated_and_wrong_shape_checkpoints() {
 
     // A converted checkpoint with one tensor of the wrong shape.
     let good = tmp.path().join("good.safetensors");
-    lernr::models::checkpoint::convert_to_safetensors(
+    lernr::models::rnr::checkpoint::convert_to_safetensors(
         &shared.join("models/rnr/autoenc_large.ckpt"),
         &good,
     )
@@ -426,7 +426,7 @@ fn map_file_round_trip() {
 #[test]
 fn map_file_keeps_the_patch_weighting_and_reads_older_maps_as_uniform() {
     use lernr::map::{VlChannels, VlMode};
-    use lernr::models::vl::{PatchWeighting, VlIdentity};
+    use lernr::vl::{PatchWeighting, VlIdentity};
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("m.safetensors");
     let mut m = tiny_map();

@@ -9,8 +9,8 @@ mod common;
 use std::path::Path;
 
 use common::{lernr, max_abs_diff, shared_dir, Fixture};
+use lernr::core::trajectory::Trajectory;
 use lernr::map::load_map;
-use lernr::trajectory::Trajectory;
 
 /// Frames `0..frames` of a fixture as a lossless trajectory folder, checked to load back exactly.
 fn write_fixture_frames(fx: &Fixture, res: usize, frames: usize, dir: &Path) {

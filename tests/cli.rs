@@ -7,10 +7,10 @@ use std::path::Path;
 use std::process::Command;
 
 use common::{lernr, lernr_refuses, shared_dir, Fixture};
-use lernr::geometry::GridSpec;
+use lernr::core::geometry::GridSpec;
+use lernr::core::trajectory::Trajectory;
 use lernr::map::{load_map, FusionMode, MapBuilder, NavConfig};
 use lernr::models::RnrModel;
-use lernr::trajectory::Trajectory;
 
 #[test]
 fn build_render_info_through_the_cli() {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use common::{lernr, lernr_refuses, shared_dir, Fixture};
 use lernr::map::load_map;
-use lernr::models::checkpoint::load_tensors;
+use lernr::models::rnr::checkpoint::load_tensors;
 use lernr::models::RnrModel;
 
 fn s(p: &Path) -> String {

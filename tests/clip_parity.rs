@@ -5,8 +5,8 @@ mod common;
 
 use candle_core::{Device, Tensor};
 use common::{max_abs_diff, shared_dir, Fixture};
+use lernr::models::clip::preprocess::{preprocess_image, stack_pixels, ClipTokenizer};
 use lernr::models::clip::{ClipConfig, ClipModel};
-use lernr::models::clip_io::{preprocess_image, stack_pixels, ClipTokenizer};
 
 struct Clip {
     model: ClipModel,
@@ -125,7 +125,7 @@ fn raw_images_through_our_preprocessing() {
     let d_pix = max_abs_diff(&ours, theirs);
     let one_level = 1.0
         / 255.0
-        / lernr::models::clip_io::CLIP_STD
+        / lernr::models::clip::preprocess::CLIP_STD
             .iter()
             .fold(1f32, |m, &s| m.min(s));
     let differing = ours

@@ -34,7 +34,7 @@ fn imagenet_classes_of_real_photographs() {
         let path = PathBuf::from(&shared).join("fixtures/images").join(file);
         let im = image::open(&path).unwrap().to_rgb8();
         let im = image::imageops::resize(&im, 224, 224, image::imageops::FilterType::Triangle);
-        let rgb = lernr::imageops::image_to_rgb(&im);
+        let rgb = lernr::core::image::image_to_rgb(&im);
         let logits = net.classify(&rgb, 224, 224).unwrap();
         let best = top5(&logits);
         println!("{file}: {best:?}");
@@ -48,7 +48,7 @@ fn imagenet_classes_of_real_photographs() {
 #[test]
 fn backbone_tower_inference_matches_the_candle_heads() {
     use candle_core::{DType, Device, Tensor};
-    use lernr::models::household_vl::{
+    use lernr::models::household::{
         HouseholdImageTower, HouseholdVl, HouseholdVlConfig, BACKBONE_NORM_TENSORS,
     };
     use std::sync::Arc;

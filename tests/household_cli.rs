@@ -352,7 +352,7 @@ fn household_backend_end_to_end() {
         let minilm = lernr::models::minilm::MiniLmTextTower::load(&minilm_dir).unwrap();
         let request = minilm.embed_texts(&["where can I take a bath?"]).unwrap();
         for (target, relevance) in &ranked {
-            let prompt = lernr::models::household_vl::query_prompt(target);
+            let prompt = lernr::models::household::query_prompt(target);
             let t = minilm.embed_texts(&[prompt.as_str()]).unwrap();
             let cosine: f32 = t[0].iter().zip(&request[0]).map(|(a, b)| a * b).sum();
             assert!(

@@ -6,13 +6,13 @@ mod common;
 use std::path::PathBuf;
 
 use common::shared_dir;
-use lernr::geometry::pose::{yaw_pose, Pose};
-use lernr::geometry::{GridSpec, Intrinsics};
+use lernr::core::geometry::pose::{yaw_pose, Pose};
+use lernr::core::geometry::{GridSpec, Intrinsics};
+use lernr::core::trajectory::RgbdFrame;
 use lernr::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlChannels, VlMode};
-use lernr::models::vl::{ClipVl, PatchWeighting, VlIdentity};
 use lernr::models::RnrModel;
 use lernr::query::{candidates, score_cells, QueryConfig, ScoreMode, Searcher};
-use lernr::trajectory::RgbdFrame;
+use lernr::vl::{ClipVl, PatchWeighting, VlIdentity};
 
 fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> LatentMap {
     let mut m = LatentMap::new(
@@ -316,7 +316,7 @@ fn colour_embedding(r: f32, g: f32, b: f32) -> Vec<f32> {
     v.iter().map(|x| x / n).collect()
 }
 
-impl lernr::models::vl::VisionLanguage for ColourVl {
+impl lernr::vl::VisionLanguage for ColourVl {
     fn dim(&self) -> usize {
         4
     }
@@ -354,7 +354,7 @@ impl lernr::models::vl::VisionLanguage for ColourVl {
         frames: &[&[f32]],
         h: usize,
         w: usize,
-    ) -> lernr::Result<Vec<lernr::models::vl::DenseFeatures>> {
+    ) -> lernr::Result<Vec<lernr::vl::DenseFeatures>> {
         let (gh, gw) = (h / 16, w / 16);
         Ok(frames
             .iter()
@@ -373,7 +373,7 @@ impl lernr::models::vl::VisionLanguage for ColourVl {
                         data.extend(colour_embedding(m[0], m[1], m[2]));
                     }
                 }
-                lernr::models::vl::DenseFeatures {
+                lernr::vl::DenseFeatures {
                     grid_h: gh,
                     grid_w: gw,
                     dim: 4,
@@ -389,10 +389,7 @@ impl lernr::models::vl::VisionLanguage for ColourVl {
             PatchWeighting::Uniform
         }
     }
-    fn patch_confidences(
-        &self,
-        dense: &lernr::models::vl::DenseFeatures,
-    ) -> lernr::Result<Vec<f32>> {
+    fn patch_confidences(&self, dense: &lernr::vl::DenseFeatures) -> lernr::Result<Vec<f32>> {
         Ok(dense
             .data
             .chunks_exact(4)

@@ -8,11 +8,11 @@ mod common;
 use std::path::Path;
 
 use common::{lernr, model_dir, real_assets_dir, shared_dir};
-use lernr::eval::obstacle_at;
 use lernr::map::{load_map, NavConfig};
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::classes::Split;
 use lernr::sim::scene::{prepare, SimConfig};
+use lernr::tasks::eval::obstacle_at;
 
 fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()

@@ -5,12 +5,12 @@ mod common;
 
 use candle_core::{Device, Tensor};
 use common::{max_abs_diff, shared_dir, Fixture};
-use lernr::geometry::pose::{rigid_inverse, Pose};
-use lernr::geometry::{GridSpec, Intrinsics};
-use lernr::imageops::resize_depth;
+use lernr::core::geometry::pose::{rigid_inverse, Pose};
+use lernr::core::geometry::{GridSpec, Intrinsics};
+use lernr::core::image::resize_depth;
+use lernr::map::render::render_view;
 use lernr::map::{FusionMode, LatentMap, NavConfig};
 use lernr::models::RnrModel;
-use lernr::render::render_view;
 
 struct Case {
     model: RnrModel,

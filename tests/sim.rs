@@ -5,8 +5,9 @@ mod common;
 
 use std::path::Path;
 
-use lernr::geometry::pose::yaw_pose;
-use lernr::geometry::Intrinsics;
+use lernr::core::geometry::pose::yaw_pose;
+use lernr::core::geometry::Intrinsics;
+use lernr::core::trajectory::{load_instance_png, Trajectory};
 use lernr::sim::catalog::{AssetLibrary, FurnitureEntry};
 use lernr::sim::classes::{classify, misfit, ObjectClass, Split, Vocabulary};
 use lernr::sim::layout::{LayoutOptions, RoomKind, FURNITURE_GAP_M};
@@ -14,7 +15,6 @@ use lernr::sim::mesh::{load_furniture_mesh, Material, Mesh, TextureCache};
 use lernr::sim::nav::NavGrid;
 use lernr::sim::raster::{render, Instance, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
 use lernr::sim::scene::{prepare, write_simulation, SimConfig};
-use lernr::trajectory::{load_instance_png, Trajectory};
 
 fn tiny_library() -> (tempfile::TempDir, AssetLibrary) {
     let dir = tempfile::tempdir().unwrap();

@@ -6,11 +6,11 @@ mod common;
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::VarBuilder;
-use lernr::models::household_vl::{HouseholdImageTower, HouseholdVlConfig};
+use lernr::models::household::{HouseholdImageTower, HouseholdVlConfig};
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::classes::Split;
 use lernr::sim::dataset::label_vocabulary;
-use lernr::train::household::{
+use lernr::tasks::train::household::{
     collect_samples, evaluate, planned_steps, save, train, DataConfig, TrainConfig,
 };
 
@@ -46,15 +46,15 @@ fn max_abs_diff(p: Tensor, q: Tensor) -> f32 {
 fn assert_retrains_the_same(
     trained: &candle_nn::VarMap,
     (frames, crops, labels): (
-        &[lernr::train::household::Sample],
-        &[lernr::train::household::Sample],
+        &[lernr::tasks::train::household::Sample],
+        &[lernr::tasks::train::household::Sample],
         &Tensor,
     ),
     model: &HouseholdVlConfig,
     cfg: &TrainConfig,
     net: std::sync::Arc<lernr::models::efficientnet_lite::EfficientNetLite>,
 ) {
-    use lernr::train::household::{train_heads, variable_values};
+    use lernr::tasks::train::household::{train_heads, variable_values};
     let (again, _) = train_heads(
         frames,
         crops,
@@ -299,7 +299,7 @@ fn fresh_scenes_feed_every_epoch_after_the_first() {
     };
     let data = |epoch: usize| DataConfig {
         split: Split::Train,
-        first_seed: lernr::train::household::train_scene_seed(epoch, 0),
+        first_seed: lernr::tasks::train::household::train_scene_seed(epoch, 0),
         scenes: 1,
         frames_per_scene: 24,
         frame_stride: 4,
@@ -369,8 +369,8 @@ fn backbone_fixture(
     tempfile::TempDir,
     std::sync::Arc<lernr::models::efficientnet_lite::EfficientNetLite>,
     HouseholdVlConfig,
-    Vec<lernr::train::household::Sample>,
-    Vec<lernr::train::household::Sample>,
+    Vec<lernr::tasks::train::household::Sample>,
+    Vec<lernr::tasks::train::household::Sample>,
 ) {
     use lernr::models::efficientnet_lite::{EfficientNetLite, DEFAULT_EFFICIENTNET_DIR};
     let (dir, library) = tiny_library();
@@ -402,8 +402,8 @@ fn backbone_fixture(
 /// heads' standardisation and are not trained, and the saved heads load into a tower with identical outputs.
 #[test]
 fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
-    use lernr::models::household_vl::BACKBONE_NORM_TENSORS;
-    use lernr::train::household::train_heads;
+    use lernr::models::household::BACKBONE_NORM_TENSORS;
+    use lernr::tasks::train::household::train_heads;
     let (dir, net, model, frames, crops) = backbone_fixture(None);
     assert!(!crops.is_empty());
     let device = Device::Cpu;
@@ -482,8 +482,8 @@ fn head_training_on_the_frozen_backbone_lowers_the_loss_and_round_trips() {
 /// outputs differ. A top that would change the tap block's features is refused.
 #[test]
 fn fine_tuning_the_backbone_top_trains_and_round_trips() {
-    use lernr::models::household_vl::{apply_tuned_top, TUNED_BACKBONE_PREFIX};
-    use lernr::train::household::{train_heads, TUNED_FRAME_BATCH};
+    use lernr::models::household::{apply_tuned_top, TUNED_BACKBONE_PREFIX};
+    use lernr::tasks::train::household::{train_heads, TUNED_FRAME_BATCH};
     let (dir, net, model, frames, crops) = backbone_fixture(Some(15));
     let device = Device::Cpu;
     let labels = random_unit_labels(32, &device);

@@ -29,11 +29,11 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
 use super::fusion::{FusionMode, LatentMap, NavConfig, NavStats, VlChannels, VlMode};
-use crate::error::{Error, Result};
-use crate::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
-use crate::geometry::GridSpec;
-use crate::models::vl::{PatchWeighting, VlIdentity};
+use crate::core::error::{Error, Result};
+use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
+use crate::core::geometry::GridSpec;
 use crate::models::WeightsInfo;
+use crate::vl::{PatchWeighting, VlIdentity};
 
 /// The format tag of map files.
 pub const MAP_FORMAT: &str = "lernr-map/1";
@@ -183,7 +183,7 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
         serde_json::to_string(&meta).map_err(|e| bad(e.to_string()))?,
     );
     let bytes = safetensors::serialize(views, Some(md)).map_err(|e| bad(e.to_string()))?;
-    crate::fsutil::write_atomic(path, &bytes)
+    crate::core::fsutil::write_atomic(path, &bytes)
 }
 
 fn read_tensor<'a>(

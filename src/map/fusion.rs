@@ -13,13 +13,15 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
-use crate::geometry::pose::{map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose};
-use crate::geometry::{GridSpec, Intrinsics};
-use crate::imageops::{resize_bilinear, resize_depth};
-use crate::models::vl::{DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
+use crate::core::error::{Error, Result};
+use crate::core::geometry::pose::{
+    map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose,
+};
+use crate::core::geometry::{GridSpec, Intrinsics};
+use crate::core::image::{resize_bilinear, resize_depth};
+use crate::core::trajectory::RgbdFrame;
 use crate::models::{RnrModel, WeightsInfo};
-use crate::trajectory::RgbdFrame;
+use crate::vl::{DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
 
 /// How frames are merged into the grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -422,7 +424,7 @@ pub fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) -> Vec<
         }
     }
     let mut up = resize_bilinear(&planar, d, gh, gw, out_h, out_w);
-    crate::models::kernels::normalize_pixels(&mut up, out_h * out_w);
+    crate::kernels::normalize_pixels(&mut up, out_h * out_w);
     up
 }
 

@@ -2,6 +2,7 @@
 
 pub mod file;
 pub mod fusion;
+pub mod render;
 
 pub use file::{load_map, save_map, MAP_FORMAT};
 pub use fusion::{FusionMode, LatentMap, MapBuilder, NavConfig, NavStats, VlChannels, VlMode};

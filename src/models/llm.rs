@@ -10,7 +10,7 @@ use candle_core::quantized::gguf_file;
 use candle_core::quantized::tokenizer::TokenizerFromGguf;
 use candle_core::{Device, Tensor};
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
 /// GGUF files smaller than this are dequantized to f32 at load (see [`LocalLlm::load`]).
 pub const SMALL_MODEL_BYTES: u64 = 300_000_000;

@@ -10,10 +10,9 @@ use candle_core::{Device, Module, Tensor, D};
 use candle_nn::{embedding, layer_norm, Embedding, LayerNorm, VarBuilder};
 use serde::Deserialize;
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
-use super::clip::ClipActivation;
-use super::linear::{FastLinear, WeightLayout};
+use crate::kernels::linear::{Activation, FastLinear, WeightLayout};
 
 /// sentence-transformers' `max_seq_length` for all-MiniLM-L6-v2: longer texts are truncated.
 pub const MINILM_MAX_TOKENS: usize = 256;
@@ -114,9 +113,7 @@ impl BertLayer {
         let x = self
             .attention_ln
             .forward(&(x + self.attention_out.forward(&y)?)?)?;
-        let inner = self
-            .intermediate
-            .forward_act(&x, Some(ClipActivation::Gelu))?;
+        let inner = self.intermediate.forward_act(&x, Some(Activation::Gelu))?;
         self.output_ln
             .forward(&(&x + self.output.forward(&inner)?)?)
     }
@@ -168,7 +165,7 @@ impl MiniLm {
                 msg: "file not found (run scripts/setup.sh, which unpacks all-MiniLM-L6-v2 into models/minilm)".into(),
             });
         }
-        let vb = super::checkpoint::mmap_var_builder(&weights)?;
+        let vb = super::weights::mmap_var_builder(&weights)?;
         Self::new(vb, &config).map_err(|e| Error::Weights {
             path: weights,
             msg: format!("not a BERT model of this configuration: {e}"),

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
 /// The furniture catalogue file name inside a library folder.
 pub const FURNITURE_CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use super::classes::{ClassModel, ObjectClass, Split, Vocabulary};
 use super::nav::NavGrid;
-use super::rng::SimRng;
+use crate::core::rng::SimRng;
 
 /// Floor-to-ceiling height, metres.
 pub const WALL_HEIGHT_M: f64 = 2.6;

@@ -12,7 +12,6 @@ pub mod layout;
 pub mod mesh;
 pub mod nav;
 pub mod raster;
-pub mod rng;
 pub mod scene;
 pub mod walk;
 pub mod world;

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use nalgebra::{Matrix4, Vector3};
 use rayon::prelude::*;
 
-use crate::geometry::{Intrinsics, Pose};
+use crate::core::geometry::{Intrinsics, Pose};
 
 use super::mesh::Mesh;
 
@@ -375,7 +375,7 @@ pub fn render(
     let mut depth = vec![f32::INFINITY; w * h];
     let mut rgb = vec![[0.0f32; 3]; w * h];
     let mut instance = vec![ID_NONE; w * h];
-    let world_to_camera: Matrix4<f64> = crate::geometry::pose::rigid_inverse(camera_to_world);
+    let world_to_camera: Matrix4<f64> = crate::core::geometry::pose::rigid_inverse(camera_to_world);
     let mut target = Target {
         width: w,
         height: h,

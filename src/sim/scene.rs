@@ -8,9 +8,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::error::{Error, Result};
-use crate::geometry::Intrinsics;
-use crate::trajectory::{RgbdFrame, TrajectoryWriter};
+use crate::core::error::{Error, Result};
+use crate::core::geometry::Intrinsics;
+use crate::core::trajectory::{RgbdFrame, TrajectoryWriter};
 
 use super::catalog::AssetLibrary;
 use super::classes::{ObjectClass, Split, Vocabulary};
@@ -255,15 +255,15 @@ pub fn write_simulation(
     let json = scene_json(sim);
     let text =
         serde_json::to_string_pretty(&json).map_err(|e| Error::InvalidArgument(e.to_string()))?;
-    crate::fsutil::write_atomic(&dir.join("scene.json"), text.as_bytes())?;
+    crate::core::fsutil::write_atomic(&dir.join("scene.json"), text.as_bytes())?;
     let sheet_path = dir.join("frames.png");
     frames_sheet(&sheet_frames, sim.config.max_depth_m)
         .save(&sheet_path)
-        .map_err(|e| crate::imageops::image_error(&sheet_path, e))?;
+        .map_err(|e| crate::core::image::image_error(&sheet_path, e))?;
     let png = dir.join("scene.png");
     scene_picture(sim)
         .save(&png)
-        .map_err(|e| crate::imageops::image_error(&png, e))?;
+        .map_err(|e| crate::core::image::image_error(&png, e))?;
     let frames = sim.states.len();
     Ok(SimReport {
         frames,
@@ -431,7 +431,7 @@ fn scene_json(sim: &Simulation) -> SceneJson<'_> {
             origin_m: [0.0, 0.0],
             cells: sim.grid.rows_text(),
         },
-        trajectory: crate::trajectory::TRAJECTORY_FILE,
+        trajectory: crate::core::trajectory::TRAJECTORY_FILE,
         agent_states: &sim.states,
         attributions,
         textures,
@@ -502,7 +502,9 @@ pub fn frames_sheet(frames: &[RenderedFrame], max_depth: f32) -> image::RgbImage
             if d <= 0.0 {
                 image::Rgb([0, 0, 0])
             } else {
-                image::Rgb(crate::viz::colormap(1.0 - (d / max_depth).clamp(0.0, 1.0)))
+                image::Rgb(crate::core::draw::colormap(
+                    1.0 - (d / max_depth).clamp(0.0, 1.0),
+                ))
             }
         }));
     }
@@ -511,7 +513,7 @@ pub fn frames_sheet(frames: &[RenderedFrame], max_depth: f32) -> image::RgbImage
             image::Rgb(instance_colour(f.instance[(y * w + x) as usize]))
         }));
     }
-    crate::viz::contact_sheet(&tiles, count, w.max(128), 4)
+    crate::core::draw::contact_sheet(&tiles, count, w.max(128), 4)
 }
 
 /// Pixels per metre of `scene.png`.
@@ -627,20 +629,20 @@ pub fn scene_picture(sim: &Simulation) -> image::RgbImage {
     for o in &objects {
         let label = o.class.phrase();
         let c = o.footprint().center();
-        let tw = crate::viz::text_width(&label, 1) as f64;
+        let tw = crate::core::draw::text_width(&label, 1) as f64;
         let x = (PICTURE_MARGIN_PX + c[0] * PICTURE_PX_PER_M - tw / 2.0).round() as i64;
         let y = (PICTURE_MARGIN_PX + c[1] * PICTURE_PX_PER_M + 16.0 - 3.0).round() as i64
             + if o.on.is_some() { 9 } else { 0 };
         for (dx, dy) in [(-1, 0), (1, 0), (0, -1), (0, 1)] {
-            crate::viz::draw_text(&mut img, x + dx, y + dy, &label, 1, [255, 255, 255]);
+            crate::core::draw::draw_text(&mut img, x + dx, y + dy, &label, 1, [255, 255, 255]);
         }
-        crate::viz::draw_text(&mut img, x, y, &label, 1, [0, 0, 0]);
+        crate::core::draw::draw_text(&mut img, x, y, &label, 1, [0, 0, 0]);
     }
     for room in &layout.rooms {
         let label = room.name.to_uppercase();
         let x = (PICTURE_MARGIN_PX + room.rect.min[0] * PICTURE_PX_PER_M + 8.0) as i64;
         let y = (PICTURE_MARGIN_PX + room.rect.min[1] * PICTURE_PX_PER_M + 16.0 + 8.0) as i64;
-        crate::viz::draw_text(&mut img, x, y, &label, 1, [70, 70, 160]);
+        crate::core::draw::draw_text(&mut img, x, y, &label, 1, [70, 70, 160]);
     }
     let title = format!(
         "seed {}  split {}  {:.1} x {:.1} m  {} objects  {} frames",
@@ -651,6 +653,6 @@ pub fn scene_picture(sim: &Simulation) -> image::RgbImage {
         layout.objects.len(),
         sim.states.len()
     );
-    crate::viz::draw_text(&mut img, PICTURE_MARGIN_PX as i64, 8, &title, 2, [0, 0, 0]);
+    crate::core::draw::draw_text(&mut img, PICTURE_MARGIN_PX as i64, 8, &title, 2, [0, 0, 0]);
     img
 }

@@ -4,11 +4,11 @@
 
 use serde::Serialize;
 
-use crate::geometry::pose::{yaw_pose, Pose};
+use crate::core::geometry::pose::{yaw_pose, Pose};
 
 use super::layout::{Layout, RoomKind};
 use super::nav::NavGrid;
-use super::rng::SimRng;
+use crate::core::rng::SimRng;
 
 /// Walk settings.
 #[derive(Debug, Clone, Copy, Serialize)]

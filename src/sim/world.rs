@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use crate::error::Result;
+use crate::core::error::Result;
 
 use super::catalog::AssetLibrary;
 use super::classes::Vocabulary;

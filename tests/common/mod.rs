@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use lernr::geometry::pose::Pose;
+use lernr::core::geometry::pose::Pose;
 
 /// Runs the `lernr` binary with `args` and asserts that it succeeds (printing its output when not).
 pub fn lernr(args: &[&str]) -> std::process::Output {
@@ -159,12 +159,12 @@ pub fn write_fixture_trajectory(
     dir: &std::path::Path,
     lossless: bool,
 ) {
-    use lernr::trajectory::{RgbdFrame, TrajectoryWriter};
+    use lernr::core::trajectory::{RgbdFrame, TrajectoryWriter};
     let n = res * res;
     let (rgb, depth) = (fx.get("rgb"), fx.get("depth"));
     let mut w = TrajectoryWriter::create(
         dir,
-        lernr::geometry::Intrinsics::square_90deg(res as u32),
+        lernr::core::geometry::Intrinsics::square_90deg(res as u32),
         1000.0,
     )
     .unwrap();
@@ -180,7 +180,7 @@ pub fn write_fixture_trajectory(
         };
         w.push(
             &frame,
-            &lernr::geometry::pose::rigid_inverse(&fx.matrix("Rt", t)),
+            &lernr::core::geometry::pose::rigid_inverse(&fx.matrix("Rt", t)),
         )
         .unwrap();
     }

@@ -285,7 +285,7 @@ pub fn order_by_relevance(
 /// The order `lernr ask` searches in: the request and the targets embedded by `vl`'s text model, then
 /// [`order_by_relevance`], or with `answer_order` [`score_targets`]'s order of the answer.
 pub fn search_order(
-    vl: &dyn crate::models::vl::VisionLanguage,
+    vl: &dyn crate::vl::VisionLanguage,
     request: &str,
     matched: &[(String, Option<(String, f32)>)],
     answer_order: bool,

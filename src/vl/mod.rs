@@ -4,9 +4,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::clip::{normalize_rows, ClipConfig, ClipModel};
-use super::clip_io::{normalize_frame, preprocess_image, stack_pixels, ClipTokenizer};
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
+use crate::models::clip::preprocess::{
+    normalize_frame, preprocess_image, stack_pixels, ClipTokenizer,
+};
+use crate::models::clip::{normalize_rows, ClipConfig, ClipModel};
 
 /// Which model produced vision-language codes, recorded in map metadata; querying a map with another model
 /// is refused.
@@ -158,7 +160,7 @@ impl ClipVl {
         }
         let identity = VlIdentity {
             backend: "clip".into(),
-            sha256: crate::fsutil::sha256_file(&weights)?,
+            sha256: crate::core::fsutil::sha256_file(&weights)?,
             weights,
             dim: config.projection_dim,
             config_sha256: None,
@@ -202,7 +204,7 @@ impl VisionLanguage for ClipVl {
             .iter()
             .map(|f| {
                 preprocess_image(
-                    &crate::imageops::rgb_to_image(f, height, width),
+                    &crate::core::image::rgb_to_image(f, height, width),
                     size as u32,
                 )
             })
@@ -278,12 +280,12 @@ pub enum VlSource {
 }
 
 impl VlSource {
-    /// The household model from its default folders ([`super::household_vl::DEFAULT_HOUSEHOLD_DIR`],
-    /// [`super::minilm::DEFAULT_MINILM_DIR`]).
+    /// The household model from its default folders ([`crate::models::household::DEFAULT_HOUSEHOLD_DIR`],
+    /// [`crate::models::minilm::DEFAULT_MINILM_DIR`]).
     pub fn household_default() -> Self {
         VlSource::Household {
-            dir: super::household_vl::DEFAULT_HOUSEHOLD_DIR.into(),
-            minilm_dir: super::minilm::DEFAULT_MINILM_DIR.into(),
+            dir: crate::models::household::DEFAULT_HOUSEHOLD_DIR.into(),
+            minilm_dir: crate::models::minilm::DEFAULT_MINILM_DIR.into(),
         }
     }
 
@@ -299,9 +301,9 @@ impl VlSource {
     /// `models/clip/tokenizer.json`.
     pub fn load(&self) -> Result<Box<dyn VisionLanguage>> {
         Ok(match self {
-            VlSource::Household { dir, minilm_dir } => {
-                Box::new(super::household_vl::HouseholdVl::load(dir, minilm_dir)?)
-            }
+            VlSource::Household { dir, minilm_dir } => Box::new(
+                crate::models::household::HouseholdVl::load(dir, minilm_dir)?,
+            ),
             VlSource::Clip {
                 dir,
                 tokenizer,
@@ -346,7 +348,7 @@ impl VlSource {
                 dir,
                 minilm_dir: match preferred {
                     Some(VlSource::Household { minilm_dir, .. }) => minilm_dir.clone(),
-                    _ => super::minilm::DEFAULT_MINILM_DIR.into(),
+                    _ => crate::models::minilm::DEFAULT_MINILM_DIR.into(),
                 },
             }),
             "clip" => Ok(VlSource::Clip {

@@ -13,18 +13,18 @@
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::geometry::pose::{rigid_inverse, Pose};
-use crate::geometry::GridSpec;
+use crate::core::geometry::pose::{rigid_inverse, Pose};
+use crate::core::geometry::GridSpec;
+use crate::core::rng::SimRng;
 use crate::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlMode};
-use crate::models::vl::VisionLanguage;
 use crate::models::RnrModel;
 use crate::query::{QueryConfig, ScoreMode, Searcher};
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
 use crate::sim::layout::{Layout, PlacedObject, Rect};
 use crate::sim::raster::{render_all, RenderedFrame, ID_FLOOR, ID_NONE};
-use crate::sim::rng::SimRng;
 use crate::sim::scene::{prepare, to_rgbd, SimConfig, Simulation};
+use crate::vl::VisionLanguage;
 use crate::Result;
 
 /// Dilation of the ground-truth footprints, metres (official `object_boundary`).
@@ -490,7 +490,7 @@ pub fn episode_picture(
             let base = if map.rnr_count[cell] == 0 {
                 [45, 45, 45]
             } else {
-                crate::viz::colormap(scores.get(cell).copied().unwrap_or(0.0) / max)
+                crate::core::draw::colormap(scores.get(cell).copied().unwrap_or(0.0) / max)
             };
             for dy in 0..sub {
                 for dx in 0..sub {
@@ -529,9 +529,9 @@ pub fn episode_picture(
         } else {
             [230, 30, 30]
         };
-        crate::viz::draw_star(&mut img, fx, fy, 7.0, colour);
+        crate::core::draw::draw_star(&mut img, fx, fy, 7.0, colour);
     }
-    crate::viz::draw_text(&mut img, 4, 4, title, 2, [0, 0, 0]);
+    crate::core::draw::draw_text(&mut img, 4, 4, title, 2, [0, 0, 0]);
     img
 }
 
@@ -665,7 +665,7 @@ mod tests {
         use crate::sim::raster::ID_WALL;
         // Map: 16 × 16 cells of 0.5 m; map (x, z) → world (10 + z, 5 − x) (a quarter turn, then a shift).
         let map_to_world =
-            crate::geometry::pose::yaw_pose(10.0, 0.0, 5.0, std::f64::consts::FRAC_PI_2);
+            crate::core::geometry::pose::yaw_pose(10.0, 0.0, 5.0, std::f64::consts::FRAC_PI_2);
         let map = LatentMap::new(
             GridSpec::new(16, 0.5).unwrap(),
             8,
@@ -914,7 +914,7 @@ pub struct EvalReport {
     pub backend: String,
     pub vl_mode: VlMode,
     /// How the maps weighed the dense patches (the backend's [`VisionLanguage::patch_weighting`]).
-    pub patch_weighting: crate::models::vl::PatchWeighting,
+    pub patch_weighting: crate::vl::PatchWeighting,
     pub score: ScoreMode,
     pub negatives: Vec<String>,
     pub split: Split,
@@ -1227,7 +1227,7 @@ fn bound_views(
             continue;
         }
         let bearing = (-dx).atan2(-dz);
-        let pitch_to = |y: f64| crate::nav::clamp_pitch((y - eye_y).atan2(along.max(1e-3)));
+        let pitch_to = |y: f64| crate::planning::clamp_pitch((y - eye_y).atan2(along.max(1e-3)));
         let bottom = floor_y + o.elevation_m;
         let pitches: Vec<f64> = BEST_VIEW_PITCHES_DEG
             .iter()
@@ -1272,14 +1272,14 @@ pub struct PreviewCheck {
     /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
     /// With the bound on ([`check_previews`]): the largest `centre_box_share` of true views from any end the
-    /// path could have taken ([`crate::nav::end_candidates`]: map cells the start reaches, within 1 m of the
+    /// path could have taken ([`crate::planning::end_candidates`]: map cells the start reaches, within 1 m of the
     /// goal cell, their centre outside true obstacles), facing each object of the class within
     /// [`BOUND_REACH_M`] (headings [`BOUND_YAW_OFFSETS_DEG`] around its bearing) at [`BEST_VIEW_PITCHES_DEG`]
     /// and at the pitches to its middle and top (and at least `best_centre_box_share` and `centre_box_share`):
     /// what a perfect choice of end and view could reach.
     pub best_end_box_share: Option<f64>,
     /// Share of the centre region the map expects the object to fill in the view planned from the path's end
-    /// ([`crate::nav::PlannedPath::end_view`], [`crate::nav::PlannedView::coverage`]; the final view faces it
+    /// ([`crate::planning::PlannedPath::end_view`], [`crate::planning::PlannedView::coverage`]; the final view faces it
     /// unless view planning is off or a render search turns away).
     pub predicted_coverage: f64,
     pub heading_deg: f64,
@@ -1292,7 +1292,7 @@ pub struct PreviewCheck {
 
 /// For each successful map query of the six ObjectNav classes in `scene`: plans from the walk's last pose to
 /// the object the map shows near the goal, turns to it as `go_cfg` says (set `render_path: false` to skip the
-/// path renders), and checks the path and the final view against the simulator (`RUST_LOG=lernr::eval=debug`
+/// path renders), and checks the path and the final view against the simulator (`RUST_LOG=lernr::tasks::eval=debug`
 /// logs the object estimate against the true objects). With `bound`, also what the best end and view could
 /// have seen ([`PreviewCheck::best_end_box_share`]; a few thousand true renders per preview).
 pub fn check_previews(
@@ -1300,7 +1300,7 @@ pub fn check_previews(
     model: &RnrModel,
     vl: &dyn VisionLanguage,
     cfg: &EvalConfig,
-    go_cfg: &crate::preview::GoConfig,
+    go_cfg: &crate::tasks::go::GoConfig,
     scene: &SceneResult,
     bound: bool,
 ) -> Result<Vec<PreviewCheck>> {
@@ -1314,7 +1314,7 @@ pub fn check_previews(
     };
     sim_cfg.walk.frames = cfg.frames;
     let sim = prepare(library, &sim_cfg)?;
-    let occupancy = crate::nav::Occupancy::from_map(map, go_cfg.occupancy);
+    let occupancy = crate::planning::Occupancy::from_map(map, go_cfg.occupancy);
     let negatives =
         vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
     let start = map
@@ -1341,7 +1341,7 @@ pub fn check_previews(
             .iter()
             .find(|(c, _)| *c == e.class)
             .map_or(&[][..], |(_, s)| s.as_slice());
-        let leg = crate::preview::go_to(
+        let leg = crate::tasks::go::go_to(
             model, map, &occupancy, vl, &phrase, &q, &negatives, scores, start, goal_cell, go_cfg,
         )?;
         // Map-frame (x, z) on the floor plane to world (x, z).
@@ -1410,7 +1410,7 @@ pub fn check_previews(
             .flat_map(|k| BEST_VIEW_PITCHES_DEG.map(|pitch| (k, pitch)))
             .map(|(k, pitch_deg)| {
                 let yaw = k as f64 * std::f64::consts::TAU / 36.0;
-                let shares = share_at(&crate::preview::look_pose(
+                let shares = share_at(&crate::tasks::go::look_pose(
                     world[(0, 3)],
                     world[(1, 3)],
                     world[(2, 3)],
@@ -1428,9 +1428,9 @@ pub fn check_previews(
         // The bound: every end the planner may choose, facing each object of the class near it.
         let best_end_box_share = if bound {
             let s = map.grid.size_cells;
-            let start_cell = crate::nav::start_cell(map, &occupancy, start)?;
+            let start_cell = crate::planning::start_cell(map, &occupancy, start)?;
             let ends: Vec<(f64, f64)> =
-                crate::nav::end_candidates(&occupancy, start_cell, goal_cell)
+                crate::planning::end_candidates(&occupancy, start_cell, goal_cell)
                     .into_iter()
                     .map(|c| to_world(map.grid.cell_center_m(c / s, c % s)))
                     .filter(|&(x, z)| {
@@ -1462,7 +1462,7 @@ pub fn check_previews(
                 views
                     .par_iter()
                     .map(|&((x, z), (yaw, pitch))| {
-                        share_at(&crate::preview::look_pose(x, eye_y, z, yaw, pitch))[1]
+                        share_at(&crate::tasks::go::look_pose(x, eye_y, z, yaw, pitch))[1]
                     })
                     .reduce(|| 0.0, f64::max)
                     .max(best[1])
@@ -1471,7 +1471,7 @@ pub fn check_previews(
         } else {
             None
         };
-        let yaw_world = crate::geometry::pose::yaw_of(&world);
+        let yaw_world = crate::core::geometry::pose::yaw_of(&world);
         tracing::debug!(
             "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}, path points in obstacles {:?}",
             scene.seed,

@@ -6,10 +6,15 @@ use std::path::{Path, PathBuf};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use super::checkpoint::{load_tensors, WeightsInfo};
-use super::rnr_decoder::{NerfMlp, RenderHead};
-use super::rnr_encoder::RnrEncoder;
-use crate::error::{Error, Result};
+use self::checkpoint::{load_tensors, WeightsInfo};
+use self::decoder::{NerfMlp, RenderHead};
+use self::encoder::RnrEncoder;
+use crate::core::error::{Error, Result};
+
+pub mod checkpoint;
+pub mod decoder;
+pub mod encoder;
+pub mod layers;
 
 /// Which published RNR-Map autoencoder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

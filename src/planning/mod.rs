@@ -2,7 +2,7 @@
 //! ([`crate::map::NavStats`]), clearance for the robot's radius, 8-connected A* and camera poses along a path.
 //!
 //! Conventions: cells `(row, column)` of the map grid (rows ↔ map x, columns ↔ map z, see
-//! [`crate::geometry::GridSpec`]); positions in the map frame, metres; yaw as lernr's (the camera looks along
+//! [`crate::core::geometry::GridSpec`]); positions in the map frame, metres; yaw as lernr's (the camera looks along
 //! `(-sin yaw, 0, -cos yaw)`).
 
 use std::cmp::Reverse;
@@ -10,7 +10,7 @@ use std::collections::BinaryHeap;
 
 use serde::Serialize;
 
-use crate::geometry::pose::{yaw_pose, Pose};
+use crate::core::geometry::pose::{yaw_pose, Pose};
 use crate::map::LatentMap;
 use crate::{Error, Result};
 
@@ -666,7 +666,8 @@ impl<'a> ViewPlanner<'a> {
 
     /// Predicted coverage of the centre region from `eye_m` facing `yaw_rad`, pitched by `pitch_rad`.
     pub fn coverage(&self, eye_m: (f64, f64), yaw_rad: f64, pitch_rad: f64) -> f64 {
-        let pose = crate::geometry::pose::look_pose(eye_m.0, 0.0, eye_m.1, yaw_rad, pitch_rad);
+        let pose =
+            crate::core::geometry::pose::look_pose(eye_m.0, 0.0, eye_m.1, yaw_rad, pitch_rad);
         let rotation = pose.fixed_view::<3, 3>(0, 0);
         let n = VIEW_RAYS_PER_SIDE;
         let tan = |i: usize| CENTRE_REGION_HALF_TAN * ((2 * i + 1) as f64 / n as f64 - 1.0);
@@ -1113,7 +1114,7 @@ mod tests {
     /// above the floor, metres), with its occupancy.
     fn map_with_tops(rows: &[&str], tops: &[((usize, usize), f64)]) -> (LatentMap, Occupancy) {
         let mut map = LatentMap::new(
-            crate::geometry::GridSpec::new(rows.len(), 0.25).unwrap(),
+            crate::core::geometry::GridSpec::new(rows.len(), 0.25).unwrap(),
             32,
             Pose::identity(),
             crate::map::NavConfig::default(),
@@ -1487,7 +1488,7 @@ mod tests {
         counts: &[CellCounts],
     ) -> LatentMap {
         let mut map = LatentMap::new(
-            crate::geometry::GridSpec::new(size, cell_m).unwrap(),
+            crate::core::geometry::GridSpec::new(size, cell_m).unwrap(),
             32,
             Pose::identity(),
             crate::map::NavConfig::default(),

@@ -2,11 +2,11 @@
 
 use candle_core::{Device, Tensor};
 
-use crate::error::{Error, Result};
-use crate::geometry::pose::{validate_rigid, Pose};
-use crate::geometry::Intrinsics;
+use crate::core::error::{Error, Result};
+use crate::core::geometry::pose::{validate_rigid, Pose};
+use crate::core::geometry::Intrinsics;
 use crate::map::LatentMap;
-use crate::models::rnr_decoder::{march_rays, CellLatents, Ray};
+use crate::models::rnr::decoder::{march_rays, CellLatents, Ray};
 use crate::models::RnrModel;
 
 /// A rendered view.

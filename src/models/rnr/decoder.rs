@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use super::layers::{
     Blur, EqualConv2d, EqualConvTranspose2d, FusedLeakyRelu, LRELU_GAIN, LRELU_SLOPE,
 };
-use super::rnr::{RnrConfig, RnrVariant};
+use super::{RnrConfig, RnrVariant};
 
 /// Demodulation / input-normalisation epsilon of `ModulationLinear`.
 const MOD_EPS: f32 = 1e-8;
@@ -36,7 +36,7 @@ fn sgemm(
     c: &mut [f32],
     accumulate: bool,
 ) {
-    super::kernels::sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, 1)
+    crate::kernels::sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, 1)
 }
 
 /// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.

@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::pose::{yaw_pose, Pose};
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
 /// Size and resolution of the grid. Default: RNR-Map's 128 × 128 cells of 0.25 m (32 m × 32 m).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

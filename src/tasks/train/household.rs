@@ -13,9 +13,10 @@
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 
-use crate::error::{Error, Result};
-use crate::imageops::resize_bilinear;
-use crate::models::household_vl::{HouseholdImageTower, HouseholdVlConfig, SeededDropout};
+use crate::core::error::{Error, Result};
+use crate::core::image::resize_bilinear;
+use crate::core::rng::SimRng;
+use crate::models::household::{HouseholdImageTower, HouseholdVlConfig, SeededDropout};
 use crate::models::minilm::MiniLmTextTower;
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::{ObjectClass, Split};
@@ -24,13 +25,12 @@ use crate::sim::dataset::{
 };
 use crate::sim::layout::LayoutOptions;
 use crate::sim::raster::render;
-use crate::sim::rng::SimRng;
 use crate::sim::scene::{prepare, SimConfig, Simulation};
 use crate::sim::walk::AgentState;
 use rayon::prelude::*;
 
 /// Logit scale of the cosine losses (the one the model is queried with).
-pub const LOGIT_SCALE: f64 = crate::models::household_vl::HOUSEHOLD_LOGIT_SCALE as f64;
+pub const LOGIT_SCALE: f64 = crate::models::household::HOUSEHOLD_LOGIT_SCALE as f64;
 
 /// One training or evaluation image: `[3, S, S]` RGB in [0, 1] and its targets.
 #[derive(Debug, Clone)]
@@ -370,7 +370,7 @@ pub struct TrainConfig {
     pub learning_rate: f64,
     /// AdamW's decoupled weight decay (the shipped recipe: 0.05).
     pub weight_decay: f64,
-    /// Learning rate of fine-tuned backbone blocks ([`crate::models::household_vl::BackboneConfig::tuned_from_block`];
+    /// Learning rate of fine-tuned backbone blocks ([`crate::models::household::BackboneConfig::tuned_from_block`];
     /// no weight decay: they start from pretrained values, not from zero).
     pub backbone_learning_rate: f64,
     /// Probability that a crop's background (every pixel outside its object mask) is replaced by a random
@@ -725,7 +725,7 @@ pub fn train_heads(
     features_done: &dyn Fn(usize, usize),
     progress: &dyn Fn(usize, usize, usize, f32),
 ) -> Result<(VarMap, HouseholdImageTower)> {
-    use crate::models::household_vl::{backbone_patch_features, pooled_features};
+    use crate::models::household::{backbone_patch_features, pooled_features};
     let device = labels.device().clone();
     let (size, grid) = (model.image_size, model.grid());
     let f = model.backbone_feature_dim();
@@ -897,7 +897,7 @@ fn cos_logits(x: &Tensor, targets: &Tensor) -> candle_core::Result<Tensor> {
 /// The heads' patch loss: cross-entropy of [`cos_logits`] of the dense head on `x [N, F]` over all labels,
 /// each row weighted by its label's `label_weight`, averaged by the weights (dropout on).
 fn patch_loss(
-    heads: &crate::models::household_vl::BackboneHeads,
+    heads: &crate::models::household::BackboneHeads,
     x: &Tensor,
     targets: Vec<u32>,
     label_weight: &[f32],
@@ -918,7 +918,7 @@ fn patch_loss(
 
 /// The heads' crop loss: cross-entropy of [`cos_logits`] of the global head on `x [N, F]` over the classes.
 fn crop_loss(
-    heads: &crate::models::household_vl::BackboneHeads,
+    heads: &crate::models::household::BackboneHeads,
     x: &Tensor,
     targets: Vec<u32>,
     classes: &Tensor,
@@ -938,7 +938,7 @@ fn set_norms_and_trainable(
     stats: &[(Vec<f32>, Vec<f32>); 2],
     device: &Device,
 ) -> Result<Vec<candle_core::Var>> {
-    use crate::models::household_vl::BACKBONE_NORM_TENSORS;
+    use crate::models::household::BACKBONE_NORM_TENSORS;
     let data = vm
         .data()
         .lock()
@@ -1029,7 +1029,7 @@ fn train_heads_tuned(
     progress: &dyn Fn(usize, usize, usize, f32),
 ) -> Result<(VarMap, HouseholdImageTower)> {
     use crate::models::efficientnet_lite::{EfficientNetLite, TunedTop};
-    use crate::models::household_vl::{patch_cell, TUNED_BACKBONE_PREFIX};
+    use crate::models::household::{patch_cell, TUNED_BACKBONE_PREFIX};
     EfficientNetLite::check_tunable(&net.config, from)?;
     let tap_block = model.backbone.as_ref().map_or(10, |b| b.tap_block);
     if from <= tap_block {
@@ -1337,7 +1337,7 @@ pub fn variable_values(vm: &VarMap) -> Result<Vec<(String, Vec<f32>)>> {
     Ok(all)
 }
 
-/// Saves the trained tower's variables as safetensors, atomically ([`crate::fsutil::write_atomic`]: a crash
+/// Saves the trained tower's variables as safetensors, atomically ([`crate::core::fsutil::write_atomic`]: a crash
 /// never leaves a half-written file, and the file gets the usual permissions, not a temporary file's 0600).
 pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
     let data = vm
@@ -1349,7 +1349,7 @@ pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
             path: path.into(),
             msg: format!("cannot serialise the weights: {e}"),
         })?;
-    crate::fsutil::write_atomic(path, &bytes)
+    crate::core::fsutil::write_atomic(path, &bytes)
 }
 
 #[cfg(test)]

@@ -24,11 +24,11 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 use super::efficientnet_lite::EfficientNetLite;
-use super::kernels::{normalize_pixels, ConvKernel};
 use super::minilm::MiniLmTextTower;
-use super::vl::{max_label_probability, DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
-use crate::error::{Error, Result};
-use crate::imageops::resize_bilinear;
+use crate::core::error::{Error, Result};
+use crate::core::image::resize_bilinear;
+use crate::kernels::{normalize_pixels, ConvKernel};
+use crate::vl::{max_label_probability, DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
 
 /// Where lernr's trained image tower lives (committed): `image_tower.safetensors` + `config.json`.
 pub const DEFAULT_HOUSEHOLD_DIR: &str = "models/household-vl";
@@ -283,12 +283,12 @@ impl BackboneHeads {
 pub struct SeededDropout {
     /// Probability of zeroing an element, in [0, 1); kept elements are scaled by `1 / (1 − p)`.
     p: f32,
-    rng: crate::sim::rng::SimRng,
+    rng: crate::core::rng::SimRng,
 }
 
 impl SeededDropout {
     /// Dropout with probability `p` (in [0, 1)) drawing its masks from `rng`.
-    pub fn new(p: f32, rng: crate::sim::rng::SimRng) -> candle_core::Result<Self> {
+    pub fn new(p: f32, rng: crate::core::rng::SimRng) -> candle_core::Result<Self> {
         if !(0.0..1.0).contains(&p) {
             candle_core::bail!("dropout probability has to be in [0, 1), got {p}");
         }
@@ -684,7 +684,7 @@ impl FastScratch {
         let (e, n) = (config.embed_dim, h * w);
         // Patch embeddings: [embed, channels] · [channels, patches], written transposed with the bias.
         let mut by_embed = vec![0f32; e * n];
-        super::kernels::sgemm(
+        crate::kernels::sgemm(
             e,
             n,
             c,
@@ -738,7 +738,7 @@ impl FastScratch {
 }
 
 /// [`BackboneHeads`] on plain buffers: `(weight [in, out] row-major (in-major, for
-/// [`super::kernels::rows_matmul`]), bias)` per layer, the feature statistics.
+/// [`crate::kernels::rows_matmul`]), bias)` per layer, the feature statistics.
 #[derive(Debug, Clone)]
 struct FastHeads {
     dense: Vec<(Vec<f32>, Vec<f32>)>,
@@ -755,7 +755,7 @@ impl FastHeads {
                 .map(|l| {
                     let (out, inp) = l.weight().dims2()?;
                     Ok((
-                        super::kernels::in_major(&flat(l.weight())?, out, inp),
+                        crate::kernels::in_major(&flat(l.weight())?, out, inp),
                         match l.bias() {
                             Some(b) => flat(b)?,
                             None => vec![0f32; out],
@@ -807,9 +807,9 @@ impl FastHeads {
         // The two halves of the first layer side by side (each a single-threaded GEMM).
         // (In-major weights: the tap half is their first `tc` rows, the head half the rest.)
         let mut tap_half =
-            || super::kernels::rows_matmul(&tap_std, tc, &w0[..tc * out], out, &mut by_patch, 1);
+            || crate::kernels::rows_matmul(&tap_std, tc, &w0[..tc * out], out, &mut by_patch, 1);
         let mut head_half =
-            || super::kernels::rows_matmul(&head_std, hc, &w0[tc * out..], out, &mut by_cell, 1);
+            || crate::kernels::rows_matmul(&head_std, hc, &w0[tc * out..], out, &mut by_cell, 1);
         if threads > 1 {
             rayon::join(tap_half, head_half);
         } else {
@@ -852,8 +852,8 @@ impl FastHeads {
                 cur.iter_mut().for_each(|v| *v = v.max(0.0));
             }
             let out = b.len();
-            let mut y = super::kernels::bias_rows(b, n);
-            super::kernels::rows_matmul(&cur, width, w, out, &mut y, threads);
+            let mut y = crate::kernels::bias_rows(b, n);
+            crate::kernels::rows_matmul(&cur, width, w, out, &mut y, threads);
             (cur, width) = (y, out);
         }
         cur
@@ -970,7 +970,7 @@ pub fn load_backbone(household_dir: &Path, backbone: &BackboneConfig) -> Result<
     let dir = backbone_dir(household_dir);
     let net = EfficientNetLite::load(&dir)?;
     if let Some(want) = &backbone.sha256 {
-        let got = crate::fsutil::sha256_file(&net.weights)?;
+        let got = crate::core::fsutil::sha256_file(&net.weights)?;
         if &got != want {
             return Err(Error::Weights {
                 path: net.weights.clone(),
@@ -1028,7 +1028,7 @@ impl HouseholdVl {
             });
         }
         let config = HouseholdVlConfig::from_json_file(&dir.join("config.json"))?;
-        let vb = super::checkpoint::mmap_var_builder(&weights)?;
+        let vb = super::weights::mmap_var_builder(&weights)?;
         let mut tower =
             HouseholdImageTower::new(vb.clone(), &config).map_err(|e| Error::Weights {
                 path: weights.clone(),
@@ -1051,7 +1051,7 @@ impl HouseholdVl {
     ) -> Result<Self> {
         let identity = VlIdentity {
             backend: "household".into(),
-            sha256: crate::fsutil::sha256_file(&weights)?,
+            sha256: crate::core::fsutil::sha256_file(&weights)?,
             weights,
             dim: tower.config.embed_dim,
             config_sha256: Some(tower.config.sha256()?),
@@ -1171,7 +1171,7 @@ impl VisionLanguage for HouseholdVl {
             .iter()
             .map(|im| {
                 let im = image::imageops::resize(im, s, s, image::imageops::FilterType::Triangle);
-                crate::imageops::image_to_rgb(&im)
+                crate::core::image::image_to_rgb(&im)
             })
             .collect();
         let refs: Vec<&[f32]> = pixels.iter().map(Vec::as_slice).collect();
@@ -1244,7 +1244,7 @@ mod tests {
 
     #[test]
     fn seeded_dropout_repeats_with_its_seed_and_keeps_the_mean() {
-        use crate::sim::rng::SimRng;
+        use crate::core::rng::SimRng;
         let x = Tensor::ones((100, 100), DType::F32, &Device::Cpu).unwrap();
         let run = |seed: u64| -> Vec<f32> {
             let mut d = SeededDropout::new(0.2, SimRng::new(seed, 19)).unwrap();

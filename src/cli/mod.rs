@@ -6,14 +6,14 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use lernr::geometry::pose::{yaw_of, PoseArg};
-use lernr::geometry::GridSpec;
+use lernr::core::geometry::pose::{yaw_of, PoseArg};
+use lernr::core::geometry::GridSpec;
+use lernr::core::trajectory::Trajectory;
+use lernr::map::render::render_view;
 use lernr::map::{load_map, save_map, FusionMode, LatentMap, MapBuilder, NavConfig, VlMode};
-use lernr::models::vl::{VisionLanguage, VlSource};
 use lernr::models::RnrModel;
 use lernr::query::{QueryConfig, QueryResult, ScoreMode, Searcher};
-use lernr::render::render_view;
-use lernr::trajectory::Trajectory;
+use lernr::vl::{VisionLanguage, VlSource};
 use rayon::prelude::*;
 
 /// Environment variable naming the default RNR-Map weights file.
@@ -105,7 +105,7 @@ fn resolve_score(arg: ScoreArg, vl: &dyn VisionLanguage) -> ScoreMode {
 struct OrientationArgs {
     /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces it (no
     /// search), 360 is the paper's full turn.
-    #[arg(long, default_value_t = lernr::preview::DEFAULT_HEADING_WINDOW_DEG)]
+    #[arg(long, default_value_t = lernr::tasks::go::DEFAULT_HEADING_WINDOW_DEG)]
     heading_window: f64,
     /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches the
     /// query best (default: look down at the object's height as the map has it).
@@ -119,8 +119,8 @@ struct OrientationArgs {
 
 impl OrientationArgs {
     /// The default go settings with these orientation flags.
-    fn go_config(self) -> lernr::preview::GoConfig {
-        lernr::preview::GoConfig {
+    fn go_config(self) -> lernr::tasks::go::GoConfig {
+        lernr::tasks::go::GoConfig {
             heading_window_deg: self.heading_window,
             search_pitch: self.pitch_search,
             view_planning: !self.no_view_planning,
@@ -729,7 +729,7 @@ fn run(command: Command) -> Result<()> {
             &clip,
             &negatives,
             weights,
-            &lernr::preview::GoConfig {
+            &lernr::tasks::go::GoConfig {
                 render_res: res,
                 ..orientation.go_config()
             },
@@ -779,7 +779,7 @@ fn run(command: Command) -> Result<()> {
             assets,
             output,
         } => {
-            let cfg = lernr::eval::EvalConfig {
+            let cfg = lernr::tasks::eval::EvalConfig {
                 scenes,
                 first_seed: seed,
                 split,
@@ -791,7 +791,7 @@ fn run(command: Command) -> Result<()> {
                 grid: GridSpec::new(128, 0.25)?,
                 batch: 8,
             };
-            let previews = previews.then_some(lernr::preview::GoConfig {
+            let previews = previews.then_some(lernr::tasks::go::GoConfig {
                 render_path: false,
                 ..orientation.go_config()
             });
@@ -869,12 +869,12 @@ fn run(command: Command) -> Result<()> {
             assets,
         } => {
             use lernr::sim::classes::Split;
-            use lernr::train::household::*;
+            use lernr::tasks::train::household::*;
             keep_freed_memory();
             let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
             let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
             let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
-            use lernr::models::household_vl::HouseholdVlConfig;
+            use lernr::models::household::HouseholdVlConfig;
             let config_path = output.with_file_name("config.json");
             let weights_dir = output
                 .parent()
@@ -885,9 +885,9 @@ fn run(command: Command) -> Result<()> {
             let (model, backbone_net) = match (&model_config, &backbone) {
                 (None, Some(_)) => {
                     let net = lernr::models::efficientnet_lite::EfficientNetLite::load(
-                        &lernr::models::household_vl::backbone_dir(&weights_dir),
+                        &lernr::models::household::backbone_dir(&weights_dir),
                     )?;
-                    let sha = lernr::fsutil::sha256_file(&net.weights)?;
+                    let sha = lernr::core::fsutil::sha256_file(&net.weights)?;
                     let mut model = HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha));
                     if let (Some(b), Some(from)) = (model.backbone.as_mut(), tune_from) {
                         lernr::models::efficientnet_lite::EfficientNetLite::check_tunable(
@@ -908,7 +908,7 @@ fn run(command: Command) -> Result<()> {
                     };
                     let net = match &model.backbone {
                         Some(b) => Some(std::sync::Arc::new(
-                            lernr::models::household_vl::load_backbone(&weights_dir, b)?,
+                            lernr::models::household::load_backbone(&weights_dir, b)?,
                         )),
                         None => None,
                     };
@@ -944,9 +944,9 @@ fn run(command: Command) -> Result<()> {
                 &model,
             )?;
             let (tower, train_counts, train_seconds) = if evaluate_only {
-                let vb = lernr::models::checkpoint::mmap_var_builder(&output)?;
+                let vb = lernr::models::weights::mmap_var_builder(&output)?;
                 let mut tower =
-                    lernr::models::household_vl::HouseholdImageTower::new(vb.clone(), &model)
+                    lernr::models::household::HouseholdImageTower::new(vb.clone(), &model)
                         .with_context(|| {
                             format!(
                                 "{} is not an image tower of the configured architecture",
@@ -955,7 +955,7 @@ fn run(command: Command) -> Result<()> {
                         })?;
                 if let (Some(net), Some(b)) = (&backbone_net, &model.backbone) {
                     let mut net = (**net).clone();
-                    lernr::models::household_vl::apply_tuned_top(&mut net, b, &vb, &output)?;
+                    lernr::models::household::apply_tuned_top(&mut net, b, &vb, &output)?;
                     tower = tower.with_backbone(std::sync::Arc::new(net));
                 }
                 (tower, (0, 0), 0.0)
@@ -1080,9 +1080,8 @@ fn run(command: Command) -> Result<()> {
                                     candle_core::DType::F32,
                                     &device,
                                 );
-                                let tower = lernr::models::household_vl::HouseholdImageTower::new(
-                                    vb, &model,
-                                )?;
+                                let tower =
+                                    lernr::models::household::HouseholdImageTower::new(vb, &model)?;
                                 let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
                                 println!(
                                 "epoch {epoch} eval: crop top-1 {:.3}, patch accuracy {:.3} (object patches \
@@ -1196,7 +1195,7 @@ fn run(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Convert { checkpoint, output } => {
-            let n = lernr::models::checkpoint::convert_to_safetensors(&checkpoint, &output)?;
+            let n = lernr::models::rnr::checkpoint::convert_to_safetensors(&checkpoint, &output)?;
             println!("wrote {n} tensors to {}", output.display());
             Ok(())
         }
@@ -1221,7 +1220,7 @@ fn run_ask(
     preview: Option<(Option<PathBuf>, usize)>,
     json: bool,
 ) -> Result<()> {
-    use lernr::affordance::*;
+    use lernr::query::affordance::*;
     let map = load_map(map_path)?;
     let vl = vl_for_map(&map, clip)?;
     let t0 = Instant::now();
@@ -1292,7 +1291,7 @@ fn run_ask(
                 .with_context(|| format!("cannot create {}", dir.display()))?;
             let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
             let observed = &map.vl.as_ref().map(|v| v.count.clone()).unwrap_or_default();
-            let img = lernr::viz::score_heatmap(
+            let img = lernr::core::draw::score_heatmap(
                 &map,
                 &r.scores,
                 observed,
@@ -1352,7 +1351,7 @@ fn run_ask(
                     1,
                     negatives,
                     weights,
-                    &lernr::preview::GoConfig {
+                    &lernr::tasks::go::GoConfig {
                         render_res: res,
                         ..Default::default()
                     },
@@ -1385,7 +1384,7 @@ fn run_go(
     clip: &ClipArgs,
     negatives: &str,
     weights: Option<PathBuf>,
-    go_cfg: &lernr::preview::GoConfig,
+    go_cfg: &lernr::tasks::go::GoConfig,
     output: &Path,
 ) -> Result<()> {
     let started = Instant::now();
@@ -1419,11 +1418,11 @@ fn go_on_map(
     candidates: usize,
     negatives: &str,
     weights: Option<PathBuf>,
-    go_cfg: &lernr::preview::GoConfig,
+    go_cfg: &lernr::tasks::go::GoConfig,
     output: &Path,
 ) -> Result<()> {
-    use lernr::nav::{occupancy_picture, Occupancy};
-    use lernr::preview::*;
+    use lernr::planning::{occupancy_picture, Occupancy};
+    use lernr::tasks::go::*;
     let model = RnrModel::load(&weights_for_map(map, weights)?)?;
     let items = lernr::query::split_list(query);
     if items.is_empty() {
@@ -1522,7 +1521,7 @@ fn go_on_map(
             let p = leg.poses_map[k];
             let robot = map.grid.cell_of(p[3] as f32, p[11] as f32);
             let td = occupancy_picture(&occupancy, &[(&leg.path, Some(&leg.object))], robot, 6);
-            let img = lernr::imageops::rgb_to_image(view, leg.view_res, leg.view_res);
+            let img = lernr::core::image::rgb_to_image(view, leg.view_res, leg.view_res);
             save(&img, &dir.join(format!("frames/{k:03}.png")))?;
             let caption = if k + 1 == leg.views.len() {
                 format!("{}: facing it", leg.query)
@@ -1605,18 +1604,18 @@ fn go_on_map(
 
 #[allow(clippy::too_many_arguments)]
 fn run_eval(
-    cfg: &lernr::eval::EvalConfig,
+    cfg: &lernr::tasks::eval::EvalConfig,
     vl_mode: VlModeArg,
     score: ScoreArg,
     weights: Option<PathBuf>,
     clip: &ClipArgs,
     parallel: usize,
-    previews: Option<lernr::preview::GoConfig>,
+    previews: Option<lernr::tasks::go::GoConfig>,
     preview_bound: bool,
     assets: Option<PathBuf>,
     output: &Path,
 ) -> Result<()> {
-    use lernr::eval::*;
+    use lernr::tasks::eval::*;
     if cfg.scenes == 0 || cfg.frames == 0 {
         bail!("--scenes and --frames must be at least 1");
     }
@@ -1629,7 +1628,7 @@ fn run_eval(
     let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
     let model = RnrModel::load(&resolve_weights(weights)?)?;
     let vl = load_vl(&clip.source())?;
-    let cfg = &lernr::eval::EvalConfig {
+    let cfg = &lernr::tasks::eval::EvalConfig {
         vl_mode: resolve_vl_mode(vl_mode, vl.as_ref()),
         negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
         score: resolve_score(score, vl.as_ref()),
@@ -1906,7 +1905,7 @@ fn render(
         "rendered {res}x{res} rays in {:.2} s",
         started.elapsed().as_secs_f64()
     );
-    lernr::imageops::save_rgb_png(output, &view.rgb, view.rgb_res, view.rgb_res)?;
+    lernr::core::image::save_rgb_png(output, &view.rgb, view.rgb_res, view.rgb_res)?;
     println!(
         "wrote {} ({}x{} RGB)",
         output.display(),
@@ -1914,11 +1913,11 @@ fn render(
         view.rgb_res
     );
     if let Some(p) = depth {
-        lernr::imageops::save_depth_png(p, &view.depth_m, view.rays_res, view.rays_res, 1000.0)?;
+        lernr::core::image::save_depth_png(p, &view.depth_m, view.rays_res, view.rays_res, 1000.0)?;
         println!("wrote {} (16-bit depth, millimetres)", p.display());
     }
     if let Some(p) = preview {
-        lernr::imageops::save_depth_preview_png(
+        lernr::core::image::save_depth_preview_png(
             p,
             &view.depth_m,
             view.rays_res,
@@ -1939,10 +1938,10 @@ fn render(
 
 fn write_raw(
     path: &Path,
-    view: &lernr::render::RenderedView,
-    camera_to_map: &lernr::geometry::Pose,
+    view: &lernr::map::render::RenderedView,
+    camera_to_map: &lernr::core::geometry::Pose,
 ) -> Result<()> {
-    let pose: Vec<f32> = lernr::geometry::pose::pose_to_row_major(camera_to_map)
+    let pose: Vec<f32> = lernr::core::geometry::pose::pose_to_row_major(camera_to_map)
         .iter()
         .map(|v| *v as f32)
         .collect();
@@ -2021,8 +2020,8 @@ fn info(path: &Path, json: bool) -> Result<()> {
 #[derive(serde::Serialize)]
 struct VlSummary {
     mode: VlMode,
-    weighting: lernr::models::vl::PatchWeighting,
-    identity: lernr::models::vl::VlIdentity,
+    weighting: lernr::vl::PatchWeighting,
+    identity: lernr::vl::VlIdentity,
     observed_cells: usize,
 }
 
@@ -2079,7 +2078,7 @@ impl MapSummary {
                 identity: v.identity.clone(),
                 observed_cells: v.count.iter().filter(|&&c| c > 0).count(),
             }),
-            map_to_world: lernr::geometry::pose::pose_to_row_major(&map.map_to_world),
+            map_to_world: lernr::core::geometry::pose::pose_to_row_major(&map.map_to_world),
             last_pose_x_z_yaw_deg: last,
         }
     }
@@ -2098,7 +2097,7 @@ impl ClipArgs {
                 dir: self
                     .household
                     .clone()
-                    .unwrap_or_else(|| lernr::models::household_vl::DEFAULT_HOUSEHOLD_DIR.into()),
+                    .unwrap_or_else(|| lernr::models::household::DEFAULT_HOUSEHOLD_DIR.into()),
                 minilm_dir: self.minilm.clone(),
             },
         }
@@ -2190,7 +2189,7 @@ fn run_query(
         let observed = &map.vl.as_ref().expect("checked by the searcher").count;
         for (i, r) in results.iter().enumerate() {
             let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
-            let img = lernr::viz::score_heatmap(
+            let img = lernr::core::draw::score_heatmap(
                 &map,
                 &r.scores,
                 observed,
@@ -2266,7 +2265,7 @@ fn write_f32_tensors(path: &Path, items: &[(&str, Vec<usize>, Vec<f32>)]) -> Res
             ))
         })
         .collect::<Result<Vec<_>>>()?;
-    lernr::fsutil::write_atomic(path, &safetensors::serialize(views, None)?)?;
+    lernr::core::fsutil::write_atomic(path, &safetensors::serialize(views, None)?)?;
     println!("wrote {}", path.display());
     Ok(())
 }

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::rnr::RnrVariant;
-use crate::error::{Error, Result};
+use super::RnrVariant;
+use crate::core::error::{Error, Result};
 
 /// Where a model's weights came from, recorded in map metadata.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,7 +57,7 @@ pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo
     if tensors.is_empty() {
         return Err(wrap("holds no tensors".into()));
     }
-    let sha256 = crate::fsutil::sha256_file(path)?;
+    let sha256 = crate::core::fsutil::sha256_file(path)?;
     let tensors_sha256 = tensors_fingerprint(&tensors).map_err(|e| wrap(e.to_string()))?;
     Ok((
         tensors,
@@ -129,22 +129,6 @@ pub fn convert_to_safetensors(input: &Path, output: &Path) -> Result<usize> {
         path: output.into(),
         msg: e.to_string(),
     })?;
-    crate::fsutil::write_atomic(output, &bytes)?;
+    crate::core::fsutil::write_atomic(output, &bytes)?;
     Ok(names.len())
-}
-
-/// A memory-mapped f32 `VarBuilder` over one safetensors file (models load their tensors from it by name).
-pub fn mmap_var_builder(weights: &Path) -> Result<candle_nn::VarBuilder<'static>> {
-    // SAFETY: read-only memory map; lernr never writes weights files while reading them.
-    unsafe {
-        candle_nn::VarBuilder::from_mmaped_safetensors(
-            &[weights],
-            candle_core::DType::F32,
-            &candle_core::Device::Cpu,
-        )
-    }
-    .map_err(|e| crate::Error::Weights {
-        path: weights.into(),
-        msg: format!("cannot read safetensors: {e}"),
-    })
 }

@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, flushed to disk, then renamed over it.
 /// A crash never leaves a half-written file at `path`.

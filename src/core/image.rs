@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
 /// Source taps of PyTorch's bilinear resize (`align_corners = False`, no antialiasing) along one axis:
 /// for each output index, `(i0, i1, w0, w1)`.
@@ -140,7 +140,7 @@ pub fn save_depth_preview_png(
 ) -> Result<()> {
     let img = image::RgbImage::from_fn(width as u32, height as u32, |x, y| {
         let t = (depth_m[y as usize * width + x as usize] / max_depth_m).clamp(0.0, 1.0);
-        image::Rgb(crate::viz::colormap(1.0 - t))
+        image::Rgb(crate::core::draw::colormap(1.0 - t))
     });
     img.save(path).map_err(|e| image_error(path, e))
 }

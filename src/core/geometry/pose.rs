@@ -2,7 +2,7 @@
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
 /// A 4 × 4 rigid transform in metres (f64). By convention a `camera_to_world` pose maps camera-frame points
 /// into the world frame.

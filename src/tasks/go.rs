@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::models::vl::{DenseFeatures, VisionLanguage};
+use crate::vl::{DenseFeatures, VisionLanguage};
 use crate::{Error, Result};
 
 /// Camera pitches tried at the best heading with [`GoConfig::search_pitch`], degrees (negative: looking down).
@@ -15,14 +15,14 @@ use crate::{Error, Result};
 pub const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
 
 /// Default width of the heading window, degrees, centred on the bearing of the object found near the goal
-/// ([`crate::nav::ObjectEstimate`]) from the path's end: 0, face it (renders only make the final view).
+/// ([`crate::planning::ObjectEstimate`]) from the path's end: 0, face it (renders only make the final view).
 /// Measured with `lernr eval --previews` on validation apartments 8000–8001 when the robot still faced the goal
 /// cell: facing it saw the target in 3 of 8 previews, a render search over a 60° window in 1 of 8 (and over
 /// 120° in 1 of 7 on 7000–7001) — the household model on the blurry RNR renders cannot steer the heading, the
 /// map (codes fused from real frames, obstacle cells) can. 360 gives the paper's full-turn search.
 pub const DEFAULT_HEADING_WINDOW_DEG: f64 = 0.0;
 
-pub use crate::geometry::pose::look_pose;
+pub use crate::core::geometry::pose::look_pose;
 
 /// Result of a heading search.
 #[derive(Debug, Clone, Serialize)]
@@ -30,7 +30,7 @@ pub struct HeadingSearch {
     /// Best heading, lernr's yaw in radians, in (-π, π].
     pub yaw_rad: f64,
     /// Camera pitch of the final view, radians (0 level, negative looking down): down at the object's aim
-    /// height ([`crate::nav::ObjectEstimate::pitch_from`]), or with [`GoConfig::search_pitch`] the best of that
+    /// height ([`crate::planning::ObjectEstimate::pitch_from`]), or with [`GoConfig::search_pitch`] the best of that
     /// and [`FINAL_PITCHES_DEG`] at the best heading.
     pub pitch_rad: f64,
     /// Renders spent on the pitch (after the headings in `tried`).
@@ -216,7 +216,7 @@ pub fn saliency_picture(
     gw: usize,
     out_px: u32,
 ) -> image::RgbImage {
-    let view = crate::imageops::rgb_to_image(rgb, res, res);
+    let view = crate::core::image::rgb_to_image(rgb, res, res);
     let view =
         image::imageops::resize(&view, out_px, out_px, image::imageops::FilterType::Triangle);
     let n = out_px as usize;
@@ -224,7 +224,7 @@ pub fn saliency_picture(
     let mut overlay = view.clone();
     for (i, p) in overlay.pixels_mut().enumerate() {
         let s = up[i].clamp(0.0, 1.0);
-        let c = crate::viz::colormap(s);
+        let c = crate::core::draw::colormap(s);
         let a = 0.25 + 0.5 * s;
         for k in 0..3 {
             p[k] = (p[k] as f32 * (1.0 - a) + c[k] as f32 * a).round() as u8;
@@ -256,7 +256,7 @@ pub fn preview_frame(
         image::RgbImage::from_pixel(h + 8 + td.width(), h + header, image::Rgb([255, 255, 255]));
     image::imageops::overlay(&mut out, &v, 0, header as i64);
     image::imageops::overlay(&mut out, &td, h as i64 + 8, header as i64);
-    crate::viz::draw_text(&mut out, 2, 3, caption, 2, [0, 0, 0]);
+    crate::core::draw::draw_text(&mut out, 2, 3, caption, 2, [0, 0, 0]);
     out
 }
 
@@ -322,7 +322,7 @@ mod tests {
         let forward = -p.fixed_view::<3, 1>(0, 2).into_owned();
         assert!((forward.y + 0.5).abs() < 1e-9 && (forward.z + 0.75f64.sqrt()).abs() < 1e-9);
         assert_eq!(p[(0, 3)], 1.0);
-        assert!((crate::geometry::pose::yaw_of(&p)).abs() < 1e-9);
+        assert!((crate::core::geometry::pose::yaw_of(&p)).abs() < 1e-9);
     }
 
     #[test]
@@ -376,10 +376,10 @@ pub struct GoConfig {
     /// (`coarse_headings · width / 360`, at least 3). A full turn is searched when the path ends on it.
     pub heading_window_deg: f64,
     /// Also try the pitches [`FINAL_PITCHES_DEG`] at the chosen heading and keep the view whose centre
-    /// matches the query best (off: look down at the object's aim height, [`crate::nav::ObjectEstimate`]).
+    /// matches the query best (off: look down at the object's aim height, [`crate::planning::ObjectEstimate`]).
     pub search_pitch: bool,
-    pub occupancy: crate::nav::OccupancyConfig,
-    /// Plan the path's end and the final view on the map ([`crate::nav::ViewPlanner`]): end where the object
+    pub occupancy: crate::planning::OccupancyConfig,
+    /// Plan the path's end and the final view on the map ([`crate::planning::ViewPlanner`]): end where the object
     /// is predicted to fill the middle of the view, and face the heading and pitch that predict it best (where
     /// the map predicts any of it there; off: the nearest end by distance alone, facing the object's centre and
     /// looking at its aim height).
@@ -397,7 +397,7 @@ impl Default for GoConfig {
             refine_levels: 4,
             heading_window_deg: DEFAULT_HEADING_WINDOW_DEG,
             search_pitch: false,
-            occupancy: crate::nav::OccupancyConfig::default(),
+            occupancy: crate::planning::OccupancyConfig::default(),
             view_planning: true,
             render_path: true,
         }
@@ -417,9 +417,9 @@ pub struct GoTimings {
 #[derive(Debug, Clone, Serialize)]
 pub struct GoLeg {
     pub query: String,
-    pub path: crate::nav::PlannedPath,
+    pub path: crate::planning::PlannedPath,
     /// The object the final view looks at.
-    pub object: crate::nav::ObjectEstimate,
+    pub object: crate::planning::ObjectEstimate,
     /// `camera_to_map` poses of the rendered views (row-major 4 × 4), the last one turned to `heading`.
     pub poses_map: Vec<[f64; 16]>,
     #[serde(skip)]
@@ -437,7 +437,7 @@ pub struct GoLeg {
 }
 
 /// Plans from `start_m` to `goal_cell`, renders the views along the path, turns the final view to the object
-/// there ([`crate::nav::ObjectEstimate`] from the map and the query's per-cell `scores`; empty: unweighted) —
+/// there ([`crate::planning::ObjectEstimate`] from the map and the query's per-cell `scores`; empty: unweighted) —
 /// to the heading and pitch planned on the map with [`GoConfig::view_planning`] —, searches the heading and
 /// pitch around it for `query_embedding` as `cfg` says, and computes the final view's saliency against
 /// `negatives`.
@@ -445,7 +445,7 @@ pub struct GoLeg {
 pub fn go_to(
     model: &crate::models::RnrModel,
     map: &crate::map::LatentMap,
-    occupancy: &crate::nav::Occupancy,
+    occupancy: &crate::planning::Occupancy,
     vl: &dyn VisionLanguage,
     query: &str,
     query_embedding: &[f32],
@@ -455,8 +455,8 @@ pub fn go_to(
     goal_cell: (usize, usize),
     cfg: &GoConfig,
 ) -> Result<GoLeg> {
-    use crate::geometry::pose::pose_to_row_major;
-    use crate::render::{render_view, RenderedView};
+    use crate::core::geometry::pose::pose_to_row_major;
+    use crate::map::render::{render_view, RenderedView};
     if !(cfg.heading_window_deg.is_finite() && cfg.heading_window_deg >= 0.0) {
         return Err(Error::InvalidArgument(format!(
             "the heading window must be 0 (face the object) or a positive number of degrees, got {}",
@@ -465,8 +465,8 @@ pub fn go_to(
     }
     let mut timings = GoTimings::default();
     let t = std::time::Instant::now();
-    let object = crate::nav::ObjectEstimate::locate(map, occupancy, scores, goal_cell);
-    let path = crate::nav::plan_path(
+    let object = crate::planning::ObjectEstimate::locate(map, occupancy, scores, goal_cell);
+    let path = crate::planning::plan_path(
         map,
         occupancy,
         start_m,
@@ -474,7 +474,7 @@ pub fn go_to(
         &object,
         cfg.view_planning,
     )?;
-    let mut poses = crate::nav::poses_along(&path.points_m, cfg.step_m);
+    let mut poses = crate::planning::poses_along(&path.points_m, cfg.step_m);
     timings.planning_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();
@@ -509,12 +509,13 @@ pub fn go_to(
         ((cfg.coarse_headings as f64 * width / std::f64::consts::TAU).round() as usize).max(3)
     };
     // Every view scored, with its render and dense features: the best becomes the final view (no re-render).
-    let view_score = |pose: &crate::geometry::Pose| -> Result<(f32, RenderedView, DenseFeatures)> {
-        let v = render_view(model, map, pose, cfg.render_res)?;
-        let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
-        let s = centre_saliency(&dense, query_embedding, negatives, vl.logit_scale());
-        Ok((s, v, dense))
-    };
+    let view_score =
+        |pose: &crate::core::geometry::Pose| -> Result<(f32, RenderedView, DenseFeatures)> {
+            let v = render_view(model, map, pose, cfg.render_res)?;
+            let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
+            let s = centre_saliency(&dense, query_embedding, negatives, vl.logit_scale());
+            Ok((s, v, dense))
+        };
     let mut level_views: Vec<(f64, RenderedView, DenseFeatures)> = Vec::new();
     let mut score_heading = |yaw: f64| -> Result<f32> {
         let (s, v, dense) = view_score(&look_pose(ex, 0.0, ez, yaw, aim_pitch))?;

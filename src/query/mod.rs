@@ -11,10 +11,12 @@
 
 use serde::Serialize;
 
-use crate::error::{Error, Result};
-use crate::geometry::pose::{pose_to_row_major, Pose};
+use crate::core::error::{Error, Result};
+use crate::core::geometry::pose::{pose_to_row_major, Pose};
 use crate::map::{LatentMap, VlChannels};
-use crate::models::vl::VisionLanguage;
+use crate::vl::VisionLanguage;
+
+pub mod affordance;
 
 /// Le-RNR-Map's default negative prompts.
 pub const DEFAULT_NEGATIVES: &str = "stuff, things, objects, textures";
@@ -126,7 +128,7 @@ pub fn score_cells(
     }
     // sims[k, cell] = Σ_c prompts[k, c] · vl[c, cell]
     let mut sims = vec![0f32; k * cells];
-    crate::models::kernels::sgemm(
+    crate::kernels::sgemm(
         k,
         cells,
         d,

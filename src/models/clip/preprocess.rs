@@ -5,8 +5,8 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 
-use super::clip::{CLIP_EOT, CLIP_SOT};
-use crate::error::{Error, Result};
+use super::{CLIP_EOT, CLIP_SOT};
+use crate::core::error::{Error, Result};
 
 /// OpenAI CLIP's per-channel normalisation.
 pub const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
@@ -86,7 +86,7 @@ pub fn preprocess_image(img: &image::RgbImage, size: u32) -> Vec<f32> {
     let resized = if (nw, nh) == (w, h) {
         img.clone()
     } else {
-        crate::imageops::resize_bicubic_pil(img, nw, nh)
+        crate::core::image::resize_bicubic_pil(img, nw, nh)
     };
     // torchvision's `CenterCrop`: `int(round((h - size) / 2))` with Python's round, halves to even.
     let top = ((nh - size) as f64 / 2.0).round_ties_even() as u32;
@@ -114,7 +114,7 @@ pub fn normalize_frame(
     out_h: usize,
     out_w: usize,
 ) -> Vec<f32> {
-    let mut v = crate::imageops::resize_bilinear(rgb, 3, height, width, out_h, out_w);
+    let mut v = crate::core::image::resize_bilinear(rgb, 3, height, width, out_h, out_w);
     let n = out_h * out_w;
     for c in 0..3 {
         for x in &mut v[c * n..(c + 1) * n] {

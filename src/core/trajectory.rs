@@ -21,9 +21,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
-use crate::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
-use crate::geometry::Intrinsics;
+use crate::core::error::{Error, Result};
+use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
+use crate::core::geometry::Intrinsics;
 
 /// The format tag of `trajectory.json`.
 pub const TRAJECTORY_FORMAT: &str = "lernr-trajectory/1";
@@ -367,7 +367,7 @@ fn write_npy_f32(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
 
 /// Loads a 16-bit instance-id PNG as row-major ids.
 pub fn load_instance_png(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
-    let img = image::open(path).map_err(|e| crate::imageops::image_error(path, e))?;
+    let img = image::open(path).map_err(|e| crate::core::image::image_error(path, e))?;
     let img = img.into_luma16();
     let (w, h) = img.dimensions();
     Ok((w as usize, h as usize, img.into_raw()))
@@ -435,7 +435,7 @@ impl TrajectoryWriter {
         instance: Option<&[u16]>,
     ) -> Result<()> {
         frame.validate()?;
-        crate::geometry::pose::validate_rigid(camera_to_world)?;
+        crate::core::geometry::pose::validate_rigid(camera_to_world)?;
         if (frame.width, frame.height)
             != (
                 self.intrinsics.width as usize,
@@ -452,8 +452,8 @@ impl TrajectoryWriter {
         let (rgb, depth) = match self.encoding {
             FrameEncoding::Png => {
                 let (rgb, depth) = (format!("rgb/{i:06}.png"), format!("depth/{i:06}.png"));
-                crate::imageops::save_rgb_png(&self.root.join(&rgb), &frame.rgb, h, w)?;
-                crate::imageops::save_depth_png(
+                crate::core::image::save_rgb_png(&self.root.join(&rgb), &frame.rgb, h, w)?;
+                crate::core::image::save_depth_png(
                     &self.root.join(&depth),
                     &frame.depth_m,
                     h,
@@ -521,7 +521,7 @@ impl TrajectoryWriter {
             path: path.clone(),
             msg: e.to_string(),
         })?;
-        crate::fsutil::write_atomic(&path, text.as_bytes())?;
+        crate::core::fsutil::write_atomic(&path, text.as_bytes())?;
         Ok(path)
     }
 }

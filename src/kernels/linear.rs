@@ -2,8 +2,17 @@
 
 use candle_core::Tensor;
 use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
 
-use super::clip::ClipActivation;
+/// Activation applied after a linear layer (CLIP's and MiniLM's MLPs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// `x · σ(1.702 x)` (OpenAI CLIP).
+    QuickGelu,
+    /// Exact GELU.
+    Gelu,
+}
 
 /// How a [`FastLinear`] keeps its weights, chosen by the model for its typical row counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -11,8 +20,8 @@ pub(crate) enum WeightLayout {
     /// `[in, out]`: the GEMM reads the rhs row by row, which packs faster (measured: ViT-B/32 batch 8,
     /// 66 → 53 ms per image).
     InMajor,
-    /// `[in, out]` cut into contiguous 32-column panels ([`super::kernels::pack_column_panels`]): register
-    /// tiles of 4 rows stream each panel once ([`super::kernels::few_rows_matmul`]), whatever the row count.
+    /// `[in, out]` cut into contiguous 32-column panels ([`super::pack_column_panels`]): register
+    /// tiles of 4 rows stream each panel once ([`super::few_rows_matmul`]), whatever the row count.
     /// For text towers, whose inputs are a few tokens: a short MiniLM phrase's forward pass 3.7 ms against
     /// 4.8 ms with per-output dot products over `[out, in]` rows (`cargo bench --bench minilm`, 2 cores).
     Panels,
@@ -41,7 +50,7 @@ impl FastLinear {
         let w = vb.get((out_dim, in_dim), "weight")?;
         let weight = match layout {
             WeightLayout::InMajor => w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?,
-            WeightLayout::Panels => super::kernels::pack_column_panels(
+            WeightLayout::Panels => super::pack_column_panels(
                 &w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?,
                 in_dim,
                 out_dim,
@@ -79,11 +88,11 @@ impl FastLinear {
         }
         if parts[..parts.len() - 1]
             .iter()
-            .any(|p| !p.out_dim.is_multiple_of(super::kernels::PANEL_COLUMNS))
+            .any(|p| !p.out_dim.is_multiple_of(super::PANEL_COLUMNS))
         {
             candle_core::bail!(
                 "stacked panel layers need output sizes that are multiples of {}",
-                super::kernels::PANEL_COLUMNS
+                super::PANEL_COLUMNS
             );
         }
         let weight = parts
@@ -112,7 +121,7 @@ impl FastLinear {
     pub(crate) fn forward_act(
         &self,
         x: &Tensor,
-        act: Option<ClipActivation>,
+        act: Option<Activation>,
     ) -> candle_core::Result<Tensor> {
         use rayon::prelude::*;
         let dims = x.dims().to_vec();
@@ -125,7 +134,7 @@ impl FastLinear {
         let mut out = vec![0f32; m * n];
         if self.layout == WeightLayout::Panels {
             // Register tiles over groups of panels; bias and activation in the same task.
-            let pc = super::kernels::PANEL_COLUMNS;
+            let pc = super::PANEL_COLUMNS;
             // One equal share of the panels per thread (3 tasks of 4 on 2 threads measured slower).
             let per_task = n.div_ceil(pc).div_ceil(rayon::current_num_threads()).max(1);
             let bias = self.bias.as_deref();
@@ -138,7 +147,7 @@ impl FastLinear {
                     let mut tile = vec![0f32; m * pc];
                     for (j, panel) in panels.chunks_exact(k * pc).enumerate() {
                         let o0 = (task * per_task + j) * pc;
-                        super::kernels::few_rows_matmul(&xs, k, panel, &mut tile);
+                        super::few_rows_matmul(&xs, k, panel, &mut tile);
                         for row in tile.chunks_mut(pc) {
                             for (l, v) in row.iter_mut().enumerate().take(n.saturating_sub(o0)) {
                                 *v = activate(*v + bias.map_or(0.0, |b| b[o0 + l]), act);
@@ -160,7 +169,7 @@ impl FastLinear {
                 }
             }
         } else {
-            super::kernels::sgemm(
+            super::sgemm(
                 m,
                 n,
                 k,
@@ -189,11 +198,11 @@ impl FastLinear {
 
 /// `act(y)`.
 #[inline]
-fn activate(y: f32, act: Option<ClipActivation>) -> f32 {
+fn activate(y: f32, act: Option<Activation>) -> f32 {
     match act {
         None => y,
-        Some(ClipActivation::QuickGelu) => y / (1.0 + (-1.702 * y).exp()),
-        Some(ClipActivation::Gelu) => 0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2)),
+        Some(Activation::QuickGelu) => y / (1.0 + (-1.702 * y).exp()),
+        Some(Activation::Gelu) => 0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2)),
     }
 }
 
@@ -224,8 +233,8 @@ fn erf(x: f32) -> f32 {
 
 #[cfg(test)]
 mod tests {
+    use super::Activation;
     use super::{FastLinear, WeightLayout};
-    use crate::models::clip::ClipActivation;
     use candle_core::{Device, Tensor};
     use candle_nn::VarBuilder;
 
@@ -257,7 +266,7 @@ mod tests {
                 .map(|i| ((i * 31) % 13) as f32 / 13.0 - 0.3)
                 .collect();
             let x = Tensor::from_vec(x, (rows, inp), &Device::Cpu).unwrap();
-            for act in [None, Some(ClipActivation::Gelu)] {
+            for act in [None, Some(Activation::Gelu)] {
                 let run = |l: &FastLinear| -> Vec<f32> {
                     let y = l.forward_act(&x, act).unwrap();
                     y.flatten_all().unwrap().to_vec1().unwrap()

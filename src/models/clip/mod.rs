@@ -17,19 +17,11 @@ use candle_core::{DType, Device, Module, Tensor, D};
 use candle_nn::{layer_norm, LayerNorm, VarBuilder};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
+use crate::core::error::{Error, Result};
 
-use super::linear::{FastLinear, WeightLayout};
+pub mod preprocess;
 
-/// Activation of the MLPs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ClipActivation {
-    /// `x · σ(1.702 x)` (OpenAI CLIP).
-    QuickGelu,
-    /// Exact GELU.
-    Gelu,
-}
+use crate::kernels::linear::{Activation, FastLinear, WeightLayout};
 
 /// One transformer tower.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,7 +45,7 @@ pub struct ClipConfig {
     /// Text context length (77).
     pub max_position_embeddings: usize,
     pub vocab_size: usize,
-    pub activation: ClipActivation,
+    pub activation: Activation,
     pub layer_norm_eps: f64,
 }
 
@@ -78,7 +70,7 @@ impl ClipConfig {
             patch_size: 32,
             max_position_embeddings: 77,
             vocab_size: 49408,
-            activation: ClipActivation::QuickGelu,
+            activation: Activation::QuickGelu,
             layer_norm_eps: 1e-5,
         }
     }
@@ -129,8 +121,8 @@ impl ClipConfig {
             .and_then(|a| a.as_str())
             .unwrap_or("quick_gelu");
         let activation = match act {
-            "quick_gelu" => ClipActivation::QuickGelu,
-            "gelu" => ClipActivation::Gelu,
+            "quick_gelu" => Activation::QuickGelu,
+            "gelu" => Activation::Gelu,
             other => {
                 return Err(bad(format!(
                     "unsupported hidden_act '{other}' (expected quick_gelu or gelu)"
@@ -221,14 +213,14 @@ impl Attention {
 struct Mlp {
     fc1: FastLinear,
     fc2: FastLinear,
-    act: ClipActivation,
+    act: Activation,
 }
 
 impl Mlp {
     fn new(
         vb: VarBuilder,
         c: &ClipTowerConfig,
-        act: ClipActivation,
+        act: Activation,
         layout: WeightLayout,
     ) -> candle_core::Result<Self> {
         let (h, i) = (c.hidden_size, c.intermediate_size);
@@ -350,7 +342,7 @@ impl VisionTower {
                 .contiguous()?
                 .flatten_all()?
                 .to_vec1::<f32>()?;
-            let resized = crate::imageops::resize_bicubic_torch(
+            let resized = crate::core::image::resize_bicubic_torch(
                 &data, self.width, self.grid, self.grid, gh, gw,
             );
             Tensor::from_vec(resized, (self.width, gh * gw), pixels.device())?.t()?
@@ -460,13 +452,7 @@ impl ClipModel {
                 msg: "file not found".into(),
             });
         }
-        // SAFETY: the file is memory-mapped read-only; lernr never writes weights files while reading them.
-        let vb =
-            unsafe { VarBuilder::from_mmaped_safetensors(&[weights], DType::F32, &Device::Cpu) }
-                .map_err(|e| Error::Weights {
-                    path: weights.into(),
-                    msg: format!("cannot read safetensors: {e}"),
-                })?;
+        let vb = crate::models::weights::mmap_var_builder(weights)?;
         Self::new(vb, config).map_err(|e| Error::Weights {
             path: weights.into(),
             msg: format!("not a CLIP model of this configuration: {e}"),

@@ -9,7 +9,7 @@
 //! out  = conv1x1((main + skip) / √2) + b                          conv_out
 //! ```
 //! with `lrelu(x) = leaky_relu(x, 0.2)·√2` and `blur` the `[1,3,3,1]⊗[1,3,3,1]/64` FIR. The convolutions run as
-//! SIMD GEMMs on planar buffers ([`super::kernels`]); frames of a batch run in parallel.
+//! SIMD GEMMs on planar buffers ([`crate::kernels`]); frames of a batch run in parallel.
 //! [`RnrEncoder::forward`] returns the raw output; [`RnrEncoder::encode`] L2-normalises every pixel latent over
 //! channels as `embed_obs` does.
 
@@ -17,10 +17,10 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use super::kernels::{
+use super::RnrConfig;
+use crate::kernels::{
     bias_leaky_relu, blur_separable, normalize_pixels, separable_factor, ConvKernel, WinogradKernel,
 };
-use super::rnr::RnrConfig;
 
 /// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
 #[derive(Debug, Clone)]

@@ -1,5 +1,7 @@
 //! Hand-fused CPU kernels for the hot paths: strided SGEMM (the `gemm` crate candle itself uses), shifted-GEMM
-//! convolutions and separable blurs on planar `[C, H, W]` f32 buffers.
+//! convolutions and separable blurs on planar `[C, H, W]` f32 buffers, and the fused linear layer ([`linear`]).
+
+pub mod linear;
 
 /// Row-major `c[m×n] (+)= a[m×k] · B`, where `a` has row stride `a_rs` (column stride 1), `B[k×n]` is read
 /// from `b` with strides `b_rs` (between its k rows) and `b_cs` (between its n columns), and `c` has row

@@ -1,0 +1,9 @@
+//! The bottom layer: errors, file helpers, the seeded rng, geometry, images and drawing, the trajectory format.
+
+pub mod draw;
+pub mod error;
+pub mod fsutil;
+pub mod geometry;
+pub mod image;
+pub mod rng;
+pub mod trajectory;
