@@ -3,8 +3,9 @@
 //! (committed) and models/minilm (scripts/fetch-minilm.sh); skipped without MiniLM.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::DEFAULT_HOUSEHOLD_DIR;
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
+use lernr::vl::HouseholdVl;
 
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -6,7 +6,7 @@
 //!
 //! `cargo run --release --example affordance_scenes -- [SCENES] [ASSETS] [RNR_WEIGHTS]`
 
-use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::DEFAULT_HOUSEHOLD_DIR;
 use lernr::models::llm::{LocalLlm, DEFAULT_LLM_PATH};
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
 use lernr::query::affordance::{
@@ -15,6 +15,7 @@ use lernr::query::affordance::{
 use lernr::query::{QueryConfig, Searcher};
 use lernr::sim::classes::{ObjectClass, Split};
 use lernr::tasks::eval::{class_footprints, evaluate_scene, score_goal, EvalConfig};
+use lernr::vl::HouseholdVl;
 use lernr::vl::VisionLanguage;
 
 fn main() -> lernr::Result<()> {

@@ -8,13 +8,14 @@ use candle_core::Device;
 use lernr::core::geometry::pose::{rigid_inverse, Pose};
 use lernr::core::image::resize_bilinear;
 use lernr::map::{FusionMode, MapBuilder, NavConfig};
-use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::DEFAULT_HOUSEHOLD_DIR;
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
 use lernr::models::RnrModel;
 use lernr::sim::classes::{ObjectClass, Split};
 use lernr::sim::dataset::frame_labels;
 use lernr::sim::scene::{prepare, to_rgbd, SimConfig};
 use lernr::tasks::train::household::{crop_resized, evaluate, label_embeddings, Sample};
+use lernr::vl::HouseholdVl;
 
 fn main() -> lernr::Result<()> {
     let args: Vec<String> = std::env::args().collect();

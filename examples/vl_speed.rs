@@ -7,8 +7,9 @@
 
 use std::time::Instant;
 
-use lernr::models::household::{HouseholdVl, DEFAULT_HOUSEHOLD_DIR};
+use lernr::models::household::DEFAULT_HOUSEHOLD_DIR;
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
+use lernr::vl::HouseholdVl;
 use lernr::vl::VisionLanguage;
 
 fn median_ms(mut times: Vec<f64>) -> (f64, f64, f64) {

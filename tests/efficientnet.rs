@@ -48,9 +48,8 @@ fn imagenet_classes_of_real_photographs() {
 #[test]
 fn backbone_tower_inference_matches_the_candle_heads() {
     use candle_core::{DType, Device, Tensor};
-    use lernr::models::household::{
-        HouseholdImageTower, HouseholdVl, HouseholdVlConfig, BACKBONE_NORM_TENSORS,
-    };
+    use lernr::models::household::{HouseholdImageTower, HouseholdVlConfig, BACKBONE_NORM_TENSORS};
+    use lernr::vl::HouseholdVl;
     use std::sync::Arc;
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let net = Arc::new(EfficientNetLite::load(&root.join(DEFAULT_EFFICIENTNET_DIR)).unwrap());

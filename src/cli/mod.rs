@@ -1291,7 +1291,7 @@ fn run_ask(
                 .with_context(|| format!("cannot create {}", dir.display()))?;
             let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
             let observed = &map.vl.as_ref().map(|v| v.count.clone()).unwrap_or_default();
-            let img = lernr::core::draw::score_heatmap(
+            let img = lernr::map::picture::score_heatmap(
                 &map,
                 &r.scores,
                 observed,
@@ -2189,7 +2189,7 @@ fn run_query(
         let observed = &map.vl.as_ref().expect("checked by the searcher").count;
         for (i, r) in results.iter().enumerate() {
             let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
-            let img = lernr::core::draw::score_heatmap(
+            let img = lernr::map::picture::score_heatmap(
                 &map,
                 &r.scores,
                 observed,

@@ -5,5 +5,7 @@ pub mod error;
 pub mod fsutil;
 pub mod geometry;
 pub mod image;
+pub mod labels;
 pub mod rng;
+pub mod text;
 pub mod trajectory;

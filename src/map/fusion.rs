@@ -21,6 +21,7 @@ use crate::core::geometry::{GridSpec, Intrinsics};
 use crate::core::image::{resize_bilinear, resize_depth};
 use crate::core::trajectory::RgbdFrame;
 use crate::models::{RnrModel, WeightsInfo};
+pub use crate::vl::VlMode;
 use crate::vl::{DenseFeatures, PatchWeighting, VisionLanguage, VlIdentity};
 
 /// How frames are merged into the grid.
@@ -35,18 +36,6 @@ pub enum FusionMode {
     /// previous map, never-observed cells get a pseudo-count of 1 (`N[N == 0] = 1`), so a cell first seen
     /// later is damped by `n / (n + 1)`. For reproducing the original's maps.
     RnrCompat,
-}
-
-/// How vision-language codes enter the map.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum VlMode {
-    /// Le-RNR-Map's method: one embedding per frame, splatted into every cell the frame's depth points hit,
-    /// weighted by the number of points.
-    Global,
-    /// Each latent pixel's dense (patch) feature, bilinearly upsampled from the patch grid and re-normalised,
-    /// splatted like the RNR latents: a cell holds what was seen there.
-    Dense,
 }
 
 /// Vision-language channels of a map, with their own counts.

@@ -2,6 +2,7 @@
 
 pub mod file;
 pub mod fusion;
+pub mod picture;
 pub mod render;
 
 pub use file::{load_map, save_map, MAP_FORMAT};

@@ -18,10 +18,9 @@ use crate::vl::VisionLanguage;
 
 pub mod affordance;
 
-/// Le-RNR-Map's default negative prompts.
-pub const DEFAULT_NEGATIVES: &str = "stuff, things, objects, textures";
-/// Inverse temperature of the joint softmax (Le-RNR-Map).
-pub const JOINT_SCALE: f32 = 100.0;
+pub use crate::core::text::split_list;
+pub use crate::vl::{ScoreMode, DEFAULT_NEGATIVES, JOINT_SCALE};
+
 /// Inverse temperature of the pairwise softmax (LERF).
 pub const PAIRWISE_SCALE: f32 = 10.0;
 /// Le-RNR-Map's suppression radius around a found candidate: its 500 nearest cells ≈ 3.15 m.
@@ -36,15 +35,6 @@ pub fn default_threshold(mode: ScoreMode) -> f32 {
         ScoreMode::Cosine => f32::NEG_INFINITY,
         _ => DEFAULT_THRESHOLD,
     }
-}
-
-/// How cell scores are computed from similarities.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ScoreMode {
-    Joint,
-    Pairwise,
-    Cosine,
 }
 
 /// Query settings.
@@ -70,14 +60,6 @@ impl Default for QueryConfig {
             max_candidates: 10,
         }
     }
-}
-
-/// Splits a comma-separated list, trimming items and dropping empty ones.
-pub fn split_list(text: &str) -> Vec<String> {
-    text.split(',')
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .collect()
 }
 
 /// Joint score from similarities `[s_query, s_neg_1, …]` at inverse temperature `scale` (the model's logit

@@ -11,6 +11,7 @@ use super::classes::ObjectClass;
 use super::layout::{Layout, RoomKind};
 use super::raster::{RenderedFrame, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
 use super::scene::Simulation;
+pub use crate::core::labels::{label_prompt, label_prompts, label_vocabulary, SURFACES};
 
 /// Share of a patch's pixels its majority label must cover.
 pub const MIN_PATCH_PURITY: f32 = 0.5;
@@ -18,33 +19,6 @@ pub const MIN_PATCH_PURITY: f32 = 0.5;
 pub const MIN_CAPTION_SHARE: f32 = 0.02;
 /// Pixels an object must cover to give an evaluation crop.
 pub const MIN_CROP_PIXELS: usize = 400;
-
-/// Building surfaces, labelled after the object classes.
-pub const SURFACES: [&str; 3] = ["floor", "wall", "ceiling"];
-
-/// Every label: object class phrases (in [`ObjectClass::ALL`] order), then [`SURFACES`].
-pub fn label_vocabulary() -> Vec<String> {
-    ObjectClass::ALL
-        .iter()
-        .map(|c| c.phrase())
-        .chain(SURFACES.iter().map(|s| s.to_string()))
-        .collect()
-}
-
-/// The prompt a label's text embedding is computed from ("a chair", "the floor").
-pub fn label_prompt(label: &str) -> String {
-    if SURFACES.contains(&label) {
-        format!("the {label}")
-    } else {
-        format!("a {label}")
-    }
-}
-
-/// [`label_prompt`] of every label of [`label_vocabulary`], in its order: what the household heads were
-/// trained against.
-pub fn label_prompts() -> Vec<String> {
-    label_vocabulary().iter().map(|l| label_prompt(l)).collect()
-}
 
 /// The label index of an instance id of `layout` (None for no hit).
 pub fn label_of(layout: &Layout, id: u16) -> Option<u16> {

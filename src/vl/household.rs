@@ -1,0 +1,255 @@
+//! lernr's household vision-language model as a backend: the trained image tower
+//! ([`crate::models::household`]) for pictures and frozen all-MiniLM-L6-v2 ([`crate::models::minilm`]) for texts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use super::{
+    max_label_probability, DenseFeatures, PatchWeighting, ScoreMode, VisionLanguage, VlIdentity,
+    VlMode,
+};
+use crate::core::error::{Error, Result};
+use crate::core::image::resize_bilinear;
+use crate::kernels::normalize_pixels;
+use crate::models::household::{
+    apply_tuned_top, load_backbone, query_prompt, FastTower, HouseholdImageTower,
+    HouseholdVlConfig, HOUSEHOLD_LOGIT_SCALE, HOUSEHOLD_NEGATIVES,
+};
+use crate::models::minilm::MiniLmTextTower;
+
+/// lernr's household vision-language model as a [`VisionLanguage`] backend: the trained image tower for
+/// pictures (dense 8 × 8 patch features and a global embedding from one pass) and frozen all-MiniLM-L6-v2 for
+/// texts. A stand-in for CLIP that is trained on simulated apartments only.
+pub struct HouseholdVl {
+    pub tower: HouseholdImageTower,
+    pub text: MiniLmTextTower,
+    fast: FastTower,
+    identity: VlIdentity,
+    /// Text embeddings of the labels the heads were trained on ([`crate::core::labels::label_prompts`]),
+    /// computed on first use by [`VisionLanguage::patch_confidences`].
+    labels: std::sync::OnceLock<Vec<Vec<f32>>>,
+}
+
+impl HouseholdVl {
+    /// Loads `dir/image_tower.safetensors` + `dir/config.json` and MiniLM from `minilm_dir`.
+    pub fn load(dir: &Path, minilm_dir: &Path) -> Result<Self> {
+        let weights = dir.join("image_tower.safetensors");
+        if !weights.is_file() {
+            return Err(Error::Weights {
+                path: weights,
+                msg: "file not found (the household model ships in models/household-vl; `lernr train-vl` \
+                      rebuilds it)"
+                    .into(),
+            });
+        }
+        let config = HouseholdVlConfig::from_json_file(&dir.join("config.json"))?;
+        let vb = crate::models::weights::mmap_var_builder(&weights)?;
+        let mut tower =
+            HouseholdImageTower::new(vb.clone(), &config).map_err(|e| Error::Weights {
+                path: weights.clone(),
+                msg: format!("not a household image tower of this configuration: {e}"),
+            })?;
+        if let Some(backbone) = &config.backbone {
+            let mut net = load_backbone(dir, backbone)?;
+            apply_tuned_top(&mut net, backbone, &vb, &weights)?;
+            tower = tower.with_backbone(Arc::new(net));
+        }
+        let text = MiniLmTextTower::load(minilm_dir)?;
+        Self::from_parts(tower, text, weights)
+    }
+
+    /// A backend from loaded parts; `weights` names the image tower's file (hashed for the identity).
+    pub fn from_parts(
+        tower: HouseholdImageTower,
+        text: MiniLmTextTower,
+        weights: PathBuf,
+    ) -> Result<Self> {
+        let identity = VlIdentity {
+            backend: "household".into(),
+            sha256: crate::core::fsutil::sha256_file(&weights)?,
+            weights,
+            dim: tower.config.embed_dim,
+            config_sha256: Some(tower.config.sha256()?),
+        };
+        let fast = FastTower::new(&tower)?;
+        Ok(Self {
+            tower,
+            text,
+            fast,
+            identity,
+            labels: std::sync::OnceLock::new(),
+        })
+    }
+
+    /// Unit-norm `(dense, global)` of frames `[3, H, W]` in [0, 1] (resized to the tower's input).
+    pub fn embed_frames_both(
+        &self,
+        frames: &[&[f32]],
+        height: usize,
+        width: usize,
+    ) -> Result<(Vec<DenseFeatures>, Vec<Vec<f32>>)> {
+        let s = self.tower.config.image_size;
+        for (i, f) in frames.iter().enumerate() {
+            if f.len() != 3 * height * width {
+                return Err(Error::InvalidArgument(format!(
+                    "frame {i} has {} values, expected 3 × {height} × {width}",
+                    f.len()
+                )));
+            }
+        }
+        let (g, d) = (self.tower.config.grid(), self.tower.config.embed_dim);
+        let embed_one = |f: &&[f32], threads: usize| {
+            let resized;
+            let px: &[f32] = if height == s && width == s {
+                f
+            } else {
+                resized = resize_bilinear(f, 3, height, width, s, s);
+                &resized
+            };
+            let (mut patches, mut global) =
+                self.fast.forward_frame(&self.tower.config, px, threads);
+            // Unit norm per patch row and for the global vector (each a [C = d, N = 1] buffer).
+            patches
+                .chunks_mut(d)
+                .for_each(|row| normalize_pixels(row, 1));
+            normalize_pixels(&mut global, 1);
+            (
+                DenseFeatures {
+                    grid_h: g,
+                    grid_w: g,
+                    dim: d,
+                    data: patches,
+                },
+                global,
+            )
+        };
+        // Frames in parallel, or one frame with parallel GEMMs — for the from-scratch CNN; the backbone's
+        // many small layers run faster on one thread than split (examples/vl_speed medians: 5.2 against 7.1 ms
+        // on 2 cores; splitting only layers above 2M or 8M multiply-adds: 9.1 and 7.1 ms).
+        let single_frame_threads = if self.tower.config.backbone.is_some() {
+            1
+        } else {
+            rayon::current_num_threads()
+        };
+        let out: Vec<(DenseFeatures, Vec<f32>)> = if frames.len() == 1 {
+            vec![embed_one(&frames[0], single_frame_threads)]
+        } else {
+            frames.par_iter().map(|f| embed_one(f, 1)).collect()
+        };
+        Ok(out.into_iter().unzip())
+    }
+}
+
+impl VisionLanguage for HouseholdVl {
+    fn dim(&self) -> usize {
+        self.tower.config.embed_dim
+    }
+
+    fn identity(&self) -> &VlIdentity {
+        &self.identity
+    }
+
+    fn logit_scale(&self) -> f32 {
+        HOUSEHOLD_LOGIT_SCALE
+    }
+
+    /// The building surfaces it was trained on: Le-RNR-Map's "stuff, things, objects, textures" mean little
+    /// to a model that never saw those words (10 eval apartments, dense, v2 weights: success 0.45 → 0.51, DTS
+    /// 2.15 → 1.82 m).
+    fn default_negatives(&self) -> Vec<String> {
+        HOUSEHOLD_NEGATIVES.iter().map(|s| s.to_string()).collect()
+    }
+
+    /// The from-scratch CNN (v2): the joint softmax with the surfaces as negatives. The backbone towers (v3):
+    /// plain cosine — their patch embeddings rank objects better alone than against floor, wall and ceiling
+    /// (10 eval apartments, `lernr eval --scenes 10 --seed 7000`: success 0.51 → 0.67, DTS 1.78 → 1.27 m).
+    fn default_text_score(&self) -> ScoreMode {
+        if self.tower.config.backbone.is_some() {
+            ScoreMode::Cosine
+        } else {
+            ScoreMode::Joint
+        }
+    }
+
+    fn embed_frames(
+        &self,
+        frames: &[&[f32]],
+        height: usize,
+        width: usize,
+    ) -> Result<Vec<Vec<f32>>> {
+        Ok(self.embed_frames_both(frames, height, width)?.1)
+    }
+
+    fn embed_images(&self, images: &[image::RgbImage]) -> Result<Vec<Vec<f32>>> {
+        let s = self.tower.config.image_size as u32;
+        let pixels: Vec<Vec<f32>> = images
+            .iter()
+            .map(|im| {
+                let im = image::imageops::resize(im, s, s, image::imageops::FilterType::Triangle);
+                crate::core::image::image_to_rgb(&im)
+            })
+            .collect();
+        let refs: Vec<&[f32]> = pixels.iter().map(Vec::as_slice).collect();
+        self.embed_frames(&refs, s as usize, s as usize)
+    }
+
+    fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {
+        if let Some(i) = texts.iter().position(|t| t.trim().is_empty()) {
+            return Err(Error::InvalidArgument(format!("text {i} is empty")));
+        }
+        let prompts: Vec<String> = texts.iter().map(|t| query_prompt(t)).collect();
+        let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+        self.text.embed_texts(&refs)
+    }
+
+    fn dense_frames(
+        &self,
+        frames: &[&[f32]],
+        height: usize,
+        width: usize,
+    ) -> Result<Vec<DenseFeatures>> {
+        Ok(self.embed_frames_both(frames, height, width)?.0)
+    }
+
+    /// Dense: its patch embeddings find objects on maps far better than its global ones splatted per frame
+    /// (10 eval apartments, v5, `lernr eval --seed 7000`: success 0.72 against 0.50).
+    fn default_vl_mode(&self) -> VlMode {
+        VlMode::Dense
+    }
+
+    /// The backbone towers (v3 and later): confidence-weighted (10 eval apartments, v5, `lernr eval --seed
+    /// 7000`: success 0.720 → 0.726, DTS 0.99 → 0.90 m; `--seed 8000`: 0.692 → 0.698, 1.14 → 1.13 m). The
+    /// from-scratch CNN (v2, not measured with it): uniform.
+    fn patch_weighting(&self) -> PatchWeighting {
+        if self.tower.config.backbone.is_some() {
+            PatchWeighting::Confidence
+        } else {
+            PatchWeighting::Uniform
+        }
+    }
+
+    /// How sure the heads are of each patch: the probability of its most likely training label (the 20 object
+    /// classes and the three surfaces, as the heads were trained: "a chair", "the floor") under the softmax of
+    /// [`HOUSEHOLD_LOGIT_SCALE`] · cosine ([`max_label_probability`]), for the backbone towers; 1 for v2.
+    fn patch_confidences(&self, dense: &DenseFeatures) -> Result<Vec<f32>> {
+        if self.patch_weighting() == PatchWeighting::Uniform {
+            return Ok(vec![1.0; dense.grid_h * dense.grid_w]);
+        }
+        let labels = match self.labels.get() {
+            Some(l) => l,
+            None => {
+                let prompts = crate::core::labels::label_prompts();
+                let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+                let embedded = self.text.embed_texts(&refs)?;
+                self.labels.get_or_init(|| embedded)
+            }
+        };
+        Ok(max_label_probability(
+            &dense.data,
+            labels,
+            HOUSEHOLD_LOGIT_SCALE,
+        ))
+    }
+}
