@@ -1,0 +1,231 @@
+//! What several commands share: model and weight flags, "auto" values resolved with the model, progress bars.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::ValueEnum;
+use indicatif::{ProgressBar, ProgressStyle};
+use lernr::map::{LatentMap, VlMode};
+use lernr::query::ScoreMode;
+use lernr::vl::{VisionLanguage, VlSource};
+
+/// Environment variable naming the default RNR-Map weights file.
+pub(super) const WEIGHTS_ENV: &str = "LERNR_RNR_WEIGHTS";
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(super) enum FusionArg {
+    /// Exact per-cell mean of all pixel latents (default).
+    Mean,
+    /// RNR-Map's embed_obs arithmetic, pseudo-count quirk included.
+    RnrCompat,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(super) enum VlModeArg {
+    /// The model's own (`VisionLanguage::default_vl_mode`): dense for the household model, global for CLIP.
+    Auto,
+    /// One embedding per frame into every cell it sees (Le-RNR-Map).
+    Global,
+    /// Per-pixel dense (MaskCLIP) features.
+    Dense,
+}
+
+pub(super) fn resolve_vl_mode(arg: VlModeArg, vl: &dyn VisionLanguage) -> VlMode {
+    match arg {
+        VlModeArg::Auto => vl.default_vl_mode(),
+        VlModeArg::Global => VlMode::Global,
+        VlModeArg::Dense => VlMode::Dense,
+    }
+}
+
+/// `--negatives auto`: the backend's own default negatives ([`VisionLanguage::default_negatives`]).
+pub(super) const AUTO_NEGATIVES: &str = "auto";
+
+/// The negatives to use: the backend's defaults for `auto`, else the list given.
+pub(super) fn resolve_negatives(given: &[String], vl: &dyn VisionLanguage) -> Vec<String> {
+    if given.len() == 1 && given[0] == AUTO_NEGATIVES {
+        vl.default_negatives()
+    } else {
+        given.to_vec()
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(super) enum ScoreArg {
+    /// The model's own (`VisionLanguage::default_text_score`: CLIP and household v2 joint, household v3 cosine).
+    Auto,
+    Joint,
+    Pairwise,
+    /// Plain cosine with the query (negatives unused).
+    Cosine,
+}
+
+/// The score mode an argument asks for, `auto` resolved with the model.
+pub(super) fn resolve_score(arg: ScoreArg, vl: &dyn VisionLanguage) -> ScoreMode {
+    match arg {
+        ScoreArg::Auto => vl.default_text_score(),
+        ScoreArg::Joint => ScoreMode::Joint,
+        ScoreArg::Pairwise => ScoreMode::Pairwise,
+        ScoreArg::Cosine => ScoreMode::Cosine,
+    }
+}
+
+/// How `go` and `eval --previews` turn the final view towards the object.
+#[derive(clap::Args, Clone, Copy)]
+pub(super) struct OrientationArgs {
+    /// Orientation search window around the bearing of the object found on the map, degrees: 0 faces it (no
+    /// search), 360 is the paper's full turn.
+    #[arg(long, default_value_t = lernr::tasks::go::DEFAULT_HEADING_WINDOW_DEG)]
+    heading_window: f64,
+    /// Also try the pitches 0°, −20°, −40° at the chosen heading and keep the view whose centre matches the
+    /// query best (default: look down at the object's height as the map has it).
+    #[arg(long)]
+    pitch_search: bool,
+    /// Choose the path's end and the final view by distance alone (facing the object's centre at its aim
+    /// height), without predicting on the map how much of the view the object fills.
+    #[arg(long)]
+    no_view_planning: bool,
+}
+
+impl OrientationArgs {
+    /// The default go settings with these orientation flags.
+    pub(super) fn go_config(self) -> lernr::tasks::go::GoConfig {
+        lernr::tasks::go::GoConfig {
+            heading_window_deg: self.heading_window,
+            search_pitch: self.pitch_search,
+            view_planning: !self.no_view_planning,
+            ..Default::default()
+        }
+    }
+}
+
+/// Which vision-language model: lernr's household model by default, CLIP with --clip.
+#[derive(clap::Args, Clone)]
+pub(super) struct ClipArgs {
+    /// CLIP model folder (model.safetensors, config.json, tokenizer.json) — Hugging Face CLIPModel layout.
+    /// Without it, lernr's household model is used.
+    #[arg(long = "clip")]
+    pub(super) clip_dir: Option<PathBuf>,
+    /// Household model folder (image_tower.safetensors, config.json); default models/household-vl, or the
+    /// folder recorded in the map.
+    #[arg(long)]
+    pub(super) household: Option<PathBuf>,
+    /// all-MiniLM-L6-v2 folder (the household model's text tower).
+    #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
+    pub(super) minilm: PathBuf,
+    /// CLIP tokenizer.json, when the model folder has none.
+    #[arg(long)]
+    pub(super) tokenizer: Option<PathBuf>,
+    /// Input side for dense features (a multiple of the patch size; default the model's image size).
+    #[arg(long)]
+    pub(super) dense_size: Option<usize>,
+}
+
+impl ClipArgs {
+    /// CLIP when --clip is given, else the household model.
+    pub(super) fn source(&self) -> VlSource {
+        match &self.clip_dir {
+            Some(dir) => VlSource::Clip {
+                dir: dir.clone(),
+                tokenizer: self.tokenizer.clone(),
+                dense_size: self.dense_size,
+            },
+            None => VlSource::Household {
+                dir: self
+                    .household
+                    .clone()
+                    .unwrap_or_else(|| lernr::models::household::DEFAULT_HOUSEHOLD_DIR.into()),
+                minilm_dir: self.minilm.clone(),
+            },
+        }
+    }
+
+    /// What the flags ask for, if anything (otherwise the map's record decides).
+    pub(super) fn preferred(&self) -> Option<VlSource> {
+        let default_minilm = Path::new(lernr::models::minilm::DEFAULT_MINILM_DIR);
+        (self.clip_dir.is_some() || self.household.is_some() || self.minilm != default_minilm)
+            .then(|| self.source())
+    }
+}
+
+pub(super) fn load_vl(source: &VlSource) -> Result<Box<dyn VisionLanguage>> {
+    source.load().with_context(|| match source {
+        VlSource::Clip { dir, .. } => format!("loading CLIP from {}", dir.display()),
+        VlSource::Household { dir, minilm_dir } => format!(
+            "loading the household model from {} and {} (pass --clip DIR for CLIP)",
+            dir.display(),
+            minilm_dir.display()
+        ),
+    })
+}
+
+/// The backend that built the map: the flags' model if of the same backend, else the recorded one.
+pub(super) fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn VisionLanguage>> {
+    let Some(v) = &map.vl else {
+        bail!("the map has no vision-language channels: rebuild it without --no-vl");
+    };
+    let mut source = VlSource::for_identity(&v.identity, args.preferred().as_ref())?;
+    // --tokenizer / --dense-size apply to the recorded CLIP folder too.
+    if let VlSource::Clip {
+        tokenizer,
+        dense_size,
+        ..
+    } = &mut source
+    {
+        if args.tokenizer.is_some() {
+            tokenizer.clone_from(&args.tokenizer);
+        }
+        if args.dense_size.is_some() {
+            *dense_size = args.dense_size;
+        }
+    }
+    load_vl(&source)
+}
+
+/// The RNR weights for a map: the flag, those recorded in the map if present, then the default search.
+pub(super) fn weights_for_map(map: &LatentMap, flag: Option<PathBuf>) -> Result<PathBuf> {
+    match flag {
+        Some(w) => Ok(w),
+        None => match &map.rnr_weights {
+            Some(w) if w.path.is_file() => Ok(w.path.clone()),
+            _ => resolve_weights(None),
+        },
+    }
+}
+
+/// The weights to use: the flag, then $LERNR_RNR_WEIGHTS, then models/rnr/autoenc_large.{safetensors,ckpt}.
+pub(super) fn resolve_weights(flag: Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = flag {
+        return Ok(p);
+    }
+    if let Some(p) = std::env::var_os(WEIGHTS_ENV) {
+        return Ok(PathBuf::from(p));
+    }
+    for candidate in [
+        "models/rnr/autoenc_large.safetensors",
+        "models/rnr/autoenc_large.ckpt",
+    ] {
+        if Path::new(candidate).is_file() {
+            return Ok(PathBuf::from(candidate));
+        }
+    }
+    bail!(
+        "no RNR-Map weights found: pass --weights, set {WEIGHTS_ENV}, or run scripts/setup.sh to place \
+         autoenc_large.ckpt in models/rnr/ (download it from the pretrained/ folder of github.com/rllab-snu/RNR-Map)"
+    )
+}
+
+pub(super) fn progress(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+pub(super) fn str_refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}

@@ -1,0 +1,145 @@
+//! `lernr sim` (a simulated apartment walk) and `lernr classes` (the simulator's object classes).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+
+use super::common::*;
+
+#[derive(clap::Args)]
+pub(super) struct SimArgs {
+    /// Layout and walk seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Furniture models to use: train, or the held-out eval models.
+    #[arg(long, default_value = "train")]
+    split: lernr::sim::classes::Split,
+    /// Output folder.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Number of frames of the walk.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Image side in pixels (90° field of view).
+    #[arg(long, default_value_t = 128)]
+    size: u32,
+    /// Asset folder from scripts/fetch-assets.sh; default: $LERNR_ASSETS, then ~/.cache/lernr/sweethome3d.
+    #[arg(long)]
+    assets: Option<PathBuf>,
+}
+
+pub(super) fn run(args: SimArgs) -> Result<()> {
+    let SimArgs {
+        seed,
+        split,
+        output,
+        frames,
+        size,
+        assets,
+    } = args;
+    simulate(seed, split, &output, frames, size, assets)
+}
+
+fn simulate(
+    seed: u64,
+    split: lernr::sim::classes::Split,
+    output: &Path,
+    frames: usize,
+    size: u32,
+    assets: Option<PathBuf>,
+) -> Result<()> {
+    use lernr::sim::scene::{prepare, write_simulation, SimConfig};
+    let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+    let mut config = SimConfig {
+        seed,
+        split,
+        size_px: size,
+        ..SimConfig::default()
+    };
+    config.walk.frames = frames;
+    let t0 = std::time::Instant::now();
+    let sim = prepare(&library, &config)?;
+    tracing::info!(
+        "seed {seed}: {:.1} x {:.1} m, {} rooms, {} objects, {} triangles, prepared in {:.2} s",
+        sim.layout.size_m[0],
+        sim.layout.size_m[1],
+        sim.layout.rooms.len(),
+        sim.layout.objects.len(),
+        sim.world.triangle_count(),
+        t0.elapsed().as_secs_f64()
+    );
+    let bar = progress(sim.states.len() as u64, "rendering");
+    let report = write_simulation(&sim, output, &|done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    println!(
+        "wrote {} frames ({}x{}) of a {:.1} x {:.1} m apartment with {} objects to {} ({:.0} frames/s rendering)",
+        report.frames,
+        size,
+        size,
+        sim.layout.size_m[0],
+        sim.layout.size_m[1],
+        sim.layout.objects.len(),
+        output.display(),
+        report.frames_per_second
+    );
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub(super) struct ClassesArgs {
+    /// Asset folder (as for `sim`).
+    #[arg(long)]
+    assets: Option<PathBuf>,
+    /// Also list every model: class, split, catalogue id, name and size, and the held-out models left out
+    /// of eval scenes with the reason.
+    #[arg(long)]
+    models: bool,
+}
+
+pub(super) fn run_classes(args: ClassesArgs) -> Result<()> {
+    let ClassesArgs { assets, models } = args;
+    let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+    let vocab = lernr::sim::classes::Vocabulary::new(&library.furniture);
+    println!(
+        "{} catalogue models in {}",
+        library.furniture.len(),
+        dir.display()
+    );
+    println!("{:<16} {:>5} {:>5}", "class", "train", "eval");
+    for (class, train, eval) in vocab.counts() {
+        println!("{:<16} {train:>5} {eval:>5}", class.name());
+    }
+    println!(
+        "{} held-out models left out of eval scenes (shaped like another class; `--models` lists them and why)",
+        vocab.left_out.len()
+    );
+    if models {
+        let line = |m: &lernr::sim::classes::ClassModel| {
+            let e = &m.entry;
+            format!(
+                "{:<16} {:<5} {:<44} {:<28} {:>4.0} x {:>4.0} x {:>4.0} cm",
+                m.class.name(),
+                m.split.name(),
+                e.id,
+                e.name,
+                e.width_cm,
+                e.depth_cm,
+                e.height_cm
+            )
+        };
+        println!(
+            "\n{:<16} {:<5} {:<44} {:<28} width x depth x height",
+            "class", "split", "id", "name"
+        );
+        for m in &vocab.models {
+            println!("{}", line(m));
+        }
+        println!("\nheld-out models left out of eval scenes:");
+        for (m, reason) in &vocab.left_out {
+            println!("{}  ({reason})", line(m));
+        }
+    }
+    Ok(())
+}

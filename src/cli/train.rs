@@ -1,0 +1,486 @@
+//! `lernr train-vl`: train the household image tower (cargo feature `train`).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+
+use super::common::*;
+
+#[derive(clap::Args)]
+pub(super) struct TrainVlArgs {
+    /// Output weights (safetensors).
+    #[arg(short, long)]
+    output: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of training scenes (seeds 1000, 1001, …).
+    #[arg(long, default_value_t = 12)]
+    scenes: usize,
+    /// Walk length per training scene; every third frame is used.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Object-centred views per object and training scene (class balance, many sides of each model).
+    #[arg(long, default_value_t = 3)]
+    views: usize,
+    #[arg(long, default_value_t = 4)]
+    epochs: usize,
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[arg(long, default_value_t = 2e-3)]
+    lr: f64,
+    /// AdamW's decoupled weight decay (0.05: the shipped recipe).
+    #[arg(long, default_value_t = 0.05)]
+    weight_decay: f64,
+    /// Probability that an object crop's background is replaced by a random training frame (0: the shipped
+    /// recipe; 0.5 measured worse, see the model card).
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    background_swap: f64,
+    /// Also train the dense head on the object crops (the object's patches labelled with its class), so it
+    /// sees objects at crop scale too.
+    #[arg(long)]
+    crop_patches: bool,
+    /// Probability that a piece of furniture of a training apartment is shown in other colours (a random hue
+    /// rotation, saturation and brightness, the same in all its frames), so that shape rather than colour
+    /// decides (0: the shipped recipe; 0.5 measured no better, see the model card).
+    #[arg(long = "recolour", default_value_t = 0.0, value_parser = probability)]
+    recolour_prob: f64,
+    /// Largest per-axis scale factor of the training furniture against its catalogue size: width, height
+    /// and depth of every piece each scaled by a factor drawn log-uniformly in [1/s, s], so the model sees
+    /// other proportions than the catalogue's (1: catalogue sizes; evaluation scenes always use them).
+    #[arg(long, default_value_t = 1.0, value_parser = stretch_factor)]
+    stretch: f64,
+    /// Share of each class's training models the training apartments draw from, in (0, 1]: the first
+    /// ⌈share · n⌉ (at least one) of the class's n models (1: all of them, the shipped recipe; an ablation
+    /// of how held-out accuracy grows with the number of distinct models per class; evaluation scenes
+    /// always draw from all).
+    #[arg(long, default_value_t = 1.0, value_parser = model_share, allow_negative_numbers = true)]
+    model_share: f64,
+    /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
+    #[arg(long, default_value_t = 8)]
+    eval_scenes: usize,
+    /// Walk length per evaluation scene; every third frame is used.
+    #[arg(long, default_value_t = 300)]
+    eval_frames: usize,
+    /// First layout seed of the evaluation scenes.
+    #[arg(long, default_value_t = 5000)]
+    eval_seed: u64,
+    /// Split of the evaluation scenes' furniture: `eval` (held-out models) or `train` (the training
+    /// models in other apartments, e.g. `--eval-seed 1100`: the generalisation gap).
+    #[arg(long, default_value = "eval")]
+    eval_split: lernr::sim::classes::Split,
+    /// Object-centred views per object in the evaluation scenes too (crops of every class present), on
+    /// top of the walk frames.
+    #[arg(long, default_value_t = 0)]
+    eval_views: usize,
+    /// Render new training apartments for every epoch after the first (same count, walks and views;
+    /// layout seeds `train_scene_seed`) instead of showing the first epoch's images again.
+    #[arg(long)]
+    fresh_scenes: bool,
+    /// Evaluate the weights at --output instead of training them.
+    #[arg(long)]
+    evaluate_only: bool,
+    /// After every epoch: evaluate on the evaluation scenes (printed) and keep that epoch's weights as
+    /// `OUTPUT.epochK.safetensors` (learning curves; `--evaluate-only` on a kept file scores it on other
+    /// scenes).
+    #[arg(long)]
+    epoch_evals: bool,
+    /// The tower's architecture (a household VL `config.json`); default: the shipped architecture when
+    /// training, the `config.json` beside --output when evaluating. Training writes it beside --output.
+    #[arg(long)]
+    model_config: Option<PathBuf>,
+    /// Train heads on a frozen pretrained backbone instead of the from-scratch CNN (v3; `efficientnet-lite0`,
+    /// fetched by scripts/fetch-efficientnet.sh): the backbone's features are computed once per augmented
+    /// copy, then `--epochs` passes over the labelled patches train both heads.
+    #[arg(long, value_parser = ["efficientnet-lite0"], conflicts_with = "model_config")]
+    backbone: Option<String>,
+    /// With --backbone: hidden width of the heads' MLP (0: linear heads).
+    #[arg(long, default_value_t = 512, requires = "backbone")]
+    head_hidden: usize,
+    /// With --backbone: fine-tune the backbone's blocks from this one on (stride-1 blocks after the tap:
+    /// 12–15 for EfficientNet-Lite0) and its head convolution together with the heads; their weights are
+    /// saved with the heads.
+    #[arg(long, requires = "backbone")]
+    tune_from: Option<usize>,
+    /// Learning rate of the fine-tuned backbone blocks (--tune-from).
+    #[arg(long, default_value_t = 1e-4)]
+    backbone_lr: f64,
+    /// MiniLM folder.
+    #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
+    minilm: PathBuf,
+    #[arg(long)]
+    assets: Option<PathBuf>,
+}
+
+pub(super) fn run(args: TrainVlArgs) -> Result<()> {
+    let TrainVlArgs {
+        output,
+        seed,
+        scenes,
+        frames,
+        views,
+        epochs,
+        batch,
+        lr,
+        weight_decay,
+        background_swap,
+        crop_patches,
+        recolour_prob,
+        stretch,
+        model_share,
+        eval_scenes,
+        eval_frames: eval_walk_frames,
+        eval_seed,
+        eval_split,
+        eval_views,
+        fresh_scenes,
+        evaluate_only,
+        epoch_evals,
+        model_config,
+        backbone,
+        head_hidden,
+        tune_from,
+        backbone_lr,
+        minilm,
+        assets,
+    } = args;
+    use lernr::sim::classes::Split;
+    use lernr::tasks::train::household::*;
+    keep_freed_memory();
+    let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
+    let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
+    use lernr::models::household::HouseholdVlConfig;
+    let config_path = output.with_file_name("config.json");
+    let weights_dir = output
+        .parent()
+        .map(std::path::Path::to_path_buf)
+        .unwrap_or_default();
+    // With --backbone the backbone is loaded once and its file hashed once (the hash goes into the
+    // config); a config naming a backbone loads it through the checked path.
+    let (model, backbone_net) = match (&model_config, &backbone) {
+        (None, Some(_)) => {
+            let net = lernr::models::efficientnet_lite::EfficientNetLite::load(
+                &lernr::models::household::backbone_dir(&weights_dir),
+            )?;
+            let sha = lernr::core::fsutil::sha256_file(&net.weights)?;
+            let mut model = HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha));
+            if let (Some(b), Some(from)) = (model.backbone.as_mut(), tune_from) {
+                lernr::models::efficientnet_lite::EfficientNetLite::check_tunable(
+                    &net.config,
+                    from,
+                )?;
+                b.tuned_from_block = Some(from);
+            }
+            (model, Some(std::sync::Arc::new(net)))
+        }
+        _ => {
+            let model = match &model_config {
+                Some(path) => HouseholdVlConfig::from_json_file(path)?,
+                None if evaluate_only && config_path.is_file() => {
+                    HouseholdVlConfig::from_json_file(&config_path)?
+                }
+                None => HouseholdVlConfig::default(),
+            };
+            let net = match &model.backbone {
+                Some(b) => Some(std::sync::Arc::new(
+                    lernr::models::household::load_backbone(&weights_dir, b)?,
+                )),
+                None => None,
+            };
+            (model, net)
+        }
+    };
+    let device = candle_core::Device::Cpu;
+    let labels = label_embeddings(&text, &device)?;
+    let t0 = std::time::Instant::now();
+    // Augmentations (recolouring, stretching) apply to the training data only.
+    let data = |split, first_seed, scenes, frames, views_per_object, train: bool| DataConfig {
+        split,
+        first_seed,
+        scenes,
+        frames_per_scene: frames,
+        frame_stride: 3,
+        views_per_object,
+        recolour_prob: if train { recolour_prob } else { 0.0 },
+        furniture_stretch: if train { stretch } else { 1.0 },
+        model_share: if train { model_share } else { 1.0 },
+    };
+    let (eval_frames, eval_crops) = collect_samples(
+        &library,
+        &data(
+            eval_split,
+            eval_seed,
+            eval_scenes,
+            eval_walk_frames,
+            eval_views,
+            false,
+        ),
+        &model,
+    )?;
+    let (tower, train_counts, train_seconds) = if evaluate_only {
+        let vb = lernr::models::weights::mmap_var_builder(&output)?;
+        let mut tower = lernr::models::household::HouseholdImageTower::new(vb.clone(), &model)
+            .with_context(|| {
+                format!(
+                    "{} is not an image tower of the configured architecture",
+                    output.display()
+                )
+            })?;
+        if let (Some(net), Some(b)) = (&backbone_net, &model.backbone) {
+            let mut net = (**net).clone();
+            lernr::models::household::apply_tuned_top(&mut net, b, &vb, &output)?;
+            tower = tower.with_backbone(std::sync::Arc::new(net));
+        }
+        (tower, (0, 0), 0.0)
+    } else {
+        let (train_frames, train_crops) = collect_samples(
+            &library,
+            &data(
+                Split::Train,
+                train_scene_seed(0, 0),
+                scenes,
+                frames,
+                views,
+                true,
+            ),
+            &model,
+        )?;
+        let epoch_data = |epoch: usize| {
+            let t = std::time::Instant::now();
+            let first = train_scene_seed(epoch, 0);
+            let samples = collect_samples(
+                &library,
+                &data(Split::Train, first, scenes, frames, views, true),
+                &model,
+            )?;
+            eprintln!(
+                "epoch {epoch} data: {} frames + {} crops from scenes {first}…{} ({:.1} s)",
+                samples.0.len(),
+                samples.1.len(),
+                first + scenes as u64 - 1,
+                t.elapsed().as_secs_f64()
+            );
+            Ok(samples)
+        };
+        let fresh_data: Option<EpochData> = fresh_scenes.then_some(&epoch_data);
+        println!(
+            "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
+            train_frames.len(),
+            train_crops.len(),
+            eval_frames.len(),
+            eval_crops.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        let cfg = TrainConfig {
+            seed,
+            epochs,
+            batch,
+            learning_rate: lr,
+            weight_decay,
+            backbone_learning_rate: backbone_lr,
+            background_swap,
+            crop_patches,
+        };
+        if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        std::fs::write(&config_path, serde_json::to_string_pretty(&model)? + "\n")
+            .with_context(|| format!("cannot write {}", config_path.display()))?;
+        if let Some(net) = &backbone_net {
+            let t1 = std::time::Instant::now();
+            let bar = progress(0, "training heads");
+            let (vm, tower) = train_heads(
+                &train_frames,
+                &train_crops,
+                &labels,
+                &model,
+                &cfg,
+                net.clone(),
+                &|patches, crops| {
+                    eprintln!(
+                        "backbone features: {patches} labelled patches, {crops} crop copies ({:.0} s)",
+                        t1.elapsed().as_secs_f64()
+                    )
+                },
+                &|epoch, step, total, loss| {
+                    bar.set_length(total as u64);
+                    bar.inc(1);
+                    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                    if bar.is_hidden() && step % 100 == 0 {
+                        eprintln!(
+                            "step {step}/{total} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                            t1.elapsed().as_secs_f64()
+                        );
+                    }
+                },
+            )?;
+            bar.finish_and_clear();
+            let secs = t1.elapsed().as_secs_f64();
+            println!("trained the heads in {secs:.0} s (features included)");
+            save(&vm, &output)?;
+            (tower, (train_frames.len(), train_crops.len()), secs)
+        } else {
+            let steps = planned_steps(&train_frames, &train_crops, &cfg);
+            let bar = progress(steps as u64, "training");
+            let t1 = std::time::Instant::now();
+            let (vm, tower) = train(
+                &train_frames,
+                &train_crops,
+                fresh_data,
+                &labels,
+                &model,
+                &cfg,
+                &|epoch, step, loss| {
+                    bar.inc(1);
+                    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+                    if bar.is_hidden() && step % 50 == 0 {
+                        eprintln!(
+                            "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                            t1.elapsed().as_secs_f64()
+                        );
+                    }
+                },
+                &|epoch, vars| {
+                    save(vars, &output)?;
+                    eprintln!("epoch {epoch} done, saved {}", output.display());
+                    if epoch_evals {
+                        let kept = output.with_extension(format!("epoch{epoch}.safetensors"));
+                        save(vars, &kept)?;
+                        let vb = candle_nn::VarBuilder::from_varmap(
+                            vars,
+                            candle_core::DType::F32,
+                            &device,
+                        );
+                        let tower = lernr::models::household::HouseholdImageTower::new(vb, &model)?;
+                        let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
+                        println!(
+                        "epoch {epoch} eval: crop top-1 {:.3}, patch accuracy {:.3} (object patches \
+                         {:.3}); weights kept as {}",
+                        acc.crop_top1,
+                        acc.patch,
+                        acc.object_patch,
+                        kept.display()
+                    );
+                    }
+                    Ok(())
+                },
+            )?;
+            bar.finish_and_clear();
+            let secs = t1.elapsed().as_secs_f64();
+            println!("trained {steps} steps in {secs:.0} s");
+            save(&vm, &output)?;
+            (tower, (train_frames.len(), train_crops.len()), secs)
+        }
+    };
+    let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
+    let syn = evaluate(
+        &tower,
+        &eval_frames,
+        &eval_crops,
+        &synonym_embeddings(&text, &device)?,
+    )?;
+    let report = serde_json::json!({ "class_names": &acc, "synonyms": &syn,
+        "train_frames": train_counts.0, "train_crops": train_counts.1,
+        "eval_frames": eval_frames.len(), "eval_crops": eval_crops.len(),
+        "eval_scenes": eval_scenes, "eval_views_per_object": eval_views,
+        "train_seconds": train_seconds });
+    let report_path = if evaluate_only {
+        output.with_extension(format!(
+            "eval-{}{eval_seed}-{eval_scenes}x{eval_views}.json",
+            eval_split.name()
+        ))
+    } else {
+        output.with_extension("eval.json")
+    };
+    std::fs::write(&report_path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("cannot write {}", report_path.display()))?;
+    for (what, acc) in [("class names", &acc), ("synonyms", &syn)] {
+        println!(
+            "eval ({what}): crop top-1 {:.3}, patch accuracy {:.3} (object patches {:.3})",
+            acc.crop_top1, acc.patch, acc.object_patch
+        );
+    }
+    for (k, ((name, cc, ct, pc, pt), (_, sc, _, spc, _))) in
+        acc.per_class.iter().zip(&syn.per_class).enumerate()
+    {
+        // The class this one's crops are most often mistaken for.
+        let confused = acc
+            .crop_confusion
+            .get(k)
+            .and_then(|row| {
+                row.iter()
+                    .enumerate()
+                    .filter(|&(j, &n)| j != k && n > 0)
+                    .max_by_key(|&(j, &n)| (n, std::cmp::Reverse(j)))
+            })
+            .map(|(j, n)| format!(", most often taken for {} ({n})", acc.per_class[j].0))
+            .unwrap_or_default();
+        println!("  {name:<16} crops {cc:>4}/{ct:<4} (synonym {sc:>4}) patches {pc:>5}/{pt:<5} (synonym {spc:>5}){confused}");
+    }
+    Ok(())
+}
+
+/// A number in `range` (clap value parsers); `what` names it in the error ("a probability").
+#[cfg(feature = "train")]
+fn number_in(
+    s: &str,
+    range: std::ops::RangeInclusive<f64>,
+    what: &str,
+) -> std::result::Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{v} is not {what} in [{}, {}]",
+            range.start(),
+            range.end()
+        ))
+    }
+}
+
+/// A probability in [0, 1] (clap value parser).
+#[cfg(feature = "train")]
+fn probability(s: &str) -> std::result::Result<f64, String> {
+    number_in(s, 0.0..=1.0, "a probability")
+}
+
+/// A furniture stretch factor for `train-vl --stretch`: in [1, MAX_FURNITURE_STRETCH].
+#[cfg(feature = "train")]
+fn stretch_factor(s: &str) -> std::result::Result<f64, String> {
+    number_in(
+        s,
+        1.0..=lernr::sim::layout::MAX_FURNITURE_STRETCH,
+        "a stretch factor",
+    )
+}
+
+/// A share of each class's models for `train-vl --model-share`: in (0, 1].
+#[cfg(feature = "train")]
+fn model_share(s: &str) -> std::result::Result<f64, String> {
+    number_in(s, 0.0..=1.0, "a share of the models")
+        .ok()
+        .filter(|&v| v > 0.0)
+        .ok_or_else(|| format!("{s} is not a share of the models in (0, 1] (1: all of them)"))
+}
+
+/// Training allocates and frees many large tensors per step: keep freed memory in the heap instead of returning
+/// it to the kernel, whose page faults on reuse cost a third of a fine-tuning step. Blocks over glibc's mmap
+/// threshold were unmapped at every free (from block 14: 1.3 → 0.8 s per step with `MALLOC_MMAP_THRESHOLD_` set),
+/// and the heap's top was trimmed whenever a step freed more than the trim threshold (from block 12 a step frees
+/// 1.7 GB: with a 1 GiB threshold 125,000 page faults per CPU-second, with trimming off 1,700). Elsewhere a no-op.
+#[cfg(feature = "train")]
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; called before the training allocates.
+    unsafe {
+        // 32 MiB: glibc's largest mmap threshold (a step's tensors are up to 12 MB).
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        // Never trim (-1): a fine-tuning step from block 12 frees 1.7 GB at its end, and regrowing the heap
+        // page by page cost a third of the step; any finite threshold only moves that to bigger steps.
+        libc::mallopt(libc::M_TRIM_THRESHOLD, -1);
+    }
+}
