@@ -601,7 +601,7 @@ fn assert_layout_refused(
         let mut c = config(3, Split::Train, 10);
         set(&mut c.layout, value);
         match prepare(library, &c) {
-            Err(lernr::Error::InvalidArgument(m)) => assert!(m.contains(what), "{m}"),
+            Err(lernr::Error::Config(m)) => assert!(m.contains(what), "{m}"),
             Err(e) => panic!("{what} {value}: wrong error {e}"),
             Ok(_) => panic!("{what} {value} accepted"),
         }

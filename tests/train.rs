@@ -574,5 +574,5 @@ fn fine_tuning_the_backbone_top_trains_and_round_trips() {
         &|_, _| {},
         &|_, _, _, _| {},
     );
-    assert!(matches!(refused, Err(lernr::Error::InvalidArgument(m)) if m.contains("tap block")));
+    assert!(matches!(refused, Err(lernr::Error::Config(m)) if m.contains("tap block")));
 }

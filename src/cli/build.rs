@@ -108,7 +108,7 @@ fn build(
         bail!("--batch must be at least 1");
     }
     let traj = Trajectory::open(trajectory)?;
-    let weights = resolve_weights(weights)?;
+    let weights = lernr::models::rnr::find_weights(weights)?;
     let model = RnrModel::load(&weights)?;
     tracing::info!(
         "{} frames, {:?} model from {}",
@@ -128,7 +128,7 @@ fn build(
     if let Some((vl, mode)) = vl {
         builder = builder.with_vision_language(vl, mode)?;
     }
-    let bar = progress(traj.len() as u64, "building");
+    let bar = progress(traj.len() as u64, "building", "frames");
     let indices: Vec<usize> = (0..traj.len()).collect();
     for chunk in indices.chunks(batch) {
         let frames = chunk

@@ -9,9 +9,6 @@ use lernr::map::{LatentMap, VlMode};
 use lernr::query::ScoreMode;
 use lernr::vl::{VisionLanguage, VlSource};
 
-/// Environment variable naming the default RNR-Map weights file.
-pub(super) const WEIGHTS_ENV: &str = "LERNR_RNR_WEIGHTS";
-
 #[derive(Clone, Copy, ValueEnum)]
 pub(super) enum FusionArg {
     /// Exact per-cell mean of all pixel latents (default).
@@ -41,13 +38,11 @@ pub(super) fn resolve_vl_mode(arg: VlModeArg, vl: &dyn VisionLanguage) -> VlMode
 /// `--negatives auto`: the backend's own default negatives ([`VisionLanguage::default_negatives`]).
 pub(super) const AUTO_NEGATIVES: &str = "auto";
 
-/// The negatives to use: the backend's defaults for `auto`, else the list given.
-pub(super) fn resolve_negatives(given: &[String], vl: &dyn VisionLanguage) -> Vec<String> {
-    if given.len() == 1 && given[0] == AUTO_NEGATIVES {
-        vl.default_negatives()
-    } else {
-        given.to_vec()
-    }
+/// What `--negatives TEXT` asks for: `None` for `auto` (the model's own, which
+/// [`lernr::query::QueryConfig::for_model`] decides), else the comma-separated list (possibly empty).
+pub(super) fn negatives_arg(text: &str) -> Option<Vec<String>> {
+    let given = lernr::query::split_list(text);
+    (!(given.len() == 1 && given[0] == AUTO_NEGATIVES)).then_some(given)
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -60,13 +55,16 @@ pub(super) enum ScoreArg {
     Cosine,
 }
 
-/// The score mode an argument asks for, `auto` resolved with the model.
-pub(super) fn resolve_score(arg: ScoreArg, vl: &dyn VisionLanguage) -> ScoreMode {
-    match arg {
-        ScoreArg::Auto => vl.default_text_score(),
-        ScoreArg::Joint => ScoreMode::Joint,
-        ScoreArg::Pairwise => ScoreMode::Pairwise,
-        ScoreArg::Cosine => ScoreMode::Cosine,
+impl ScoreArg {
+    /// The score mode asked for: `None` for `auto` (the model's own, which
+    /// [`lernr::query::QueryConfig::for_model`] decides).
+    pub(super) fn mode(self) -> Option<ScoreMode> {
+        match self {
+            ScoreArg::Auto => None,
+            ScoreArg::Joint => Some(ScoreMode::Joint),
+            ScoreArg::Pairwise => Some(ScoreMode::Pairwise),
+            ScoreArg::Cosine => Some(ScoreMode::Cosine),
+        }
     }
 }
 
@@ -182,50 +180,16 @@ pub(super) fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn Vis
     load_vl(&source)
 }
 
-/// The RNR weights for a map: the flag, those recorded in the map if present, then the default search.
-pub(super) fn weights_for_map(map: &LatentMap, flag: Option<PathBuf>) -> Result<PathBuf> {
-    match flag {
-        Some(w) => Ok(w),
-        None => match &map.rnr_weights {
-            Some(w) if w.path.is_file() => Ok(w.path.clone()),
-            _ => resolve_weights(None),
-        },
-    }
-}
-
-/// The weights to use: the flag, then $LERNR_RNR_WEIGHTS, then models/rnr/autoenc_large.{safetensors,ckpt}.
-pub(super) fn resolve_weights(flag: Option<PathBuf>) -> Result<PathBuf> {
-    if let Some(p) = flag {
-        return Ok(p);
-    }
-    if let Some(p) = std::env::var_os(WEIGHTS_ENV) {
-        return Ok(PathBuf::from(p));
-    }
-    for candidate in [
-        "models/rnr/autoenc_large.safetensors",
-        "models/rnr/autoenc_large.ckpt",
-    ] {
-        if Path::new(candidate).is_file() {
-            return Ok(PathBuf::from(candidate));
-        }
-    }
-    bail!(
-        "no RNR-Map weights found: pass --weights, set {WEIGHTS_ENV}, or run scripts/setup.sh to place \
-         autoenc_large.ckpt in models/rnr/ (download it from the pretrained/ folder of github.com/rllab-snu/RNR-Map)"
-    )
-}
-
-pub(super) fn progress(len: u64, what: &str) -> ProgressBar {
+/// A progress bar on stderr: "`what` [=====>   ] pos/len `unit`, rate, eta".
+pub(super) fn progress(len: u64, what: &str, unit: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(&format!(
+            "{{msg}} [{{bar:40}}] {{pos}}/{{len}} {unit}, {{per_sec}}, eta {{eta}}"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     bar.set_message(what.to_string());
     bar
-}
-
-pub(super) fn str_refs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
 }

@@ -6,7 +6,9 @@ use anyhow::{bail, Context, Result};
 
 use super::common::*;
 use lernr::map::load_map;
-use lernr::query::{QueryConfig, QueryResult, ScoreMode, Searcher};
+use lernr::map::LatentMap;
+use lernr::query::{QueryConfig, QueryResult, Searcher};
+use lernr::vl::VisionLanguage;
 
 #[derive(clap::Args)]
 pub(super) struct QueryArgs {
@@ -56,23 +58,23 @@ pub(super) fn run(args: QueryArgs) -> Result<()> {
         output,
         json,
     } = args;
+    let map_path = &map;
+    let map = load_map(map_path)?;
+    let vl = vl_for_map(&map, &clip)?;
+    let defaults = QueryConfig::for_model(vl.as_ref(), negatives_arg(&negatives), score.mode());
     let cfg = QueryConfig {
-        negatives: lernr::query::split_list(&negatives),
-        // Resolved with the map's model in run_query.
-        mode: ScoreMode::Joint,
         suppress_radius_m: radius,
-        // Resolved with the score mode in run_query.
-        threshold: lernr::query::DEFAULT_THRESHOLD,
+        threshold: threshold.unwrap_or(defaults.threshold),
         max_candidates: candidates.max(1),
+        ..defaults
     };
     run_query(
+        map_path,
         &map,
+        vl.as_ref(),
         query.as_deref(),
         image.as_deref(),
-        &clip,
         cfg,
-        score,
-        threshold,
         output.as_deref(),
         json,
     )
@@ -80,31 +82,17 @@ pub(super) fn run(args: QueryArgs) -> Result<()> {
 
 #[allow(clippy::too_many_arguments)]
 fn run_query(
-    map_path: &Path,
+    _map_path: &Path,
+    map: &LatentMap,
+    vl: &dyn VisionLanguage,
     query: Option<&str>,
     image: Option<&Path>,
-    clip: &ClipArgs,
     cfg: QueryConfig,
-    score: ScoreArg,
-    threshold: Option<f32>,
     output: Option<&Path>,
     json: bool,
 ) -> Result<()> {
-    let map = load_map(map_path)?;
-    let vl = vl_for_map(&map, clip)?;
-    let mode = resolve_score(score, vl.as_ref());
-    let cfg = QueryConfig {
-        negatives: resolve_negatives(&cfg.negatives, vl.as_ref()),
-        mode,
-        threshold: threshold.unwrap_or_else(|| lernr::query::default_threshold(mode)),
-        ..cfg
-    };
-    let searcher = Searcher::new(vl.as_ref(), cfg)?;
-    let start = map
-        .frame_poses
-        .last()
-        .map(|p| (p[(0, 3)], p[(2, 3)]))
-        .unwrap_or((0.0, 0.0));
+    let searcher = Searcher::new(vl, cfg)?;
+    let start = lernr::planning::start_position_m(map, None)?;
     let results: Vec<QueryResult> = match (image, query) {
         (Some(img_path), label) => {
             let img = image::open(img_path)

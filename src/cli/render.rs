@@ -6,7 +6,6 @@ use std::time::Instant;
 use anyhow::Result;
 
 use super::clip::write_f32_tensors;
-use super::common::*;
 use lernr::core::geometry::pose::PoseArg;
 use lernr::map::load_map;
 use lernr::map::render::render_view;
@@ -75,13 +74,7 @@ fn render(
     weights: Option<PathBuf>,
 ) -> Result<()> {
     let map = load_map(map_path)?;
-    let weights = match weights {
-        Some(w) => w,
-        None => match &map.rnr_weights {
-            Some(w) if w.path.is_file() => w.path.clone(),
-            _ => resolve_weights(None)?,
-        },
-    };
+    let weights = lernr::map::weights_for_map(&map, weights)?;
     let model = RnrModel::load(&weights)?;
     let camera_to_map = PoseArg::parse(pose)?.camera_to_map(&map.map_to_world);
     let started = Instant::now();

@@ -69,7 +69,7 @@ fn simulate(
         sim.world.triangle_count(),
         t0.elapsed().as_secs_f64()
     );
-    let bar = progress(sim.states.len() as u64, "rendering");
+    let bar = progress(sim.states.len() as u64, "rendering", "frames");
     let report = write_simulation(&sim, output, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     println!(

@@ -289,7 +289,7 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
             .with_context(|| format!("cannot write {}", config_path.display()))?;
         if let Some(net) = &backbone_net {
             let t1 = std::time::Instant::now();
-            let bar = progress(0, "training heads");
+            let bar = progress(0, "training heads", "steps");
             let (vm, tower) = train_heads(
                 &train_frames,
                 &train_crops,
@@ -322,7 +322,7 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
             (tower, (train_frames.len(), train_crops.len()), secs)
         } else {
             let steps = planned_steps(&train_frames, &train_crops, &cfg);
-            let bar = progress(steps as u64, "training");
+            let bar = progress(steps as u64, "training", "steps");
             let t1 = std::time::Instant::now();
             let (vm, tower) = train(
                 &train_frames,

@@ -34,9 +34,58 @@ pub enum Error {
     /// A pose is not a finite rigid transform, or a pose argument could not be parsed.
     #[error("invalid pose: {0}")]
     Pose(String),
-    /// A caller-supplied argument is out of range.
-    #[error("invalid argument: {0}")]
-    InvalidArgument(String),
+    /// A setting (a config struct's field, a grid, intrinsics, a search window) is out of range or
+    /// inconsistent with another.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// Data handed to a function has the wrong size or content (a frame buffer, an empty text, embeddings of
+    /// another width).
+    #[error("invalid input: {0}")]
+    Input(String),
+    /// A picture could not be decoded or encoded.
+    #[error("image {}: {msg}", path.display())]
+    Image { path: PathBuf, msg: String },
+    /// A map and a model do not belong together (other RNR weights, another vision-language model).
+    #[error("the map and the model do not match: {0}")]
+    ModelMismatch(String),
+    /// A query needs vision-language channels the map does not have.
+    #[error(
+        "the map has no vision-language channels: lernr build adds them unless --no-vl is given"
+    )]
+    NoVlChannels,
+    /// A search needs a start, and the map has no frame to start from.
+    #[error(
+        "the map has no frames, so there is no robot position to start from: give a start pose"
+    )]
+    MapHasNoFrames,
+    /// No RNR-Map weights were given and none were found where lernr looks.
+    #[error(
+        "no RNR-Map weights found: pass --weights, set {env}, or run scripts/setup.sh to place \
+         autoenc_large.ckpt in models/rnr/ (download it from the pretrained/ folder of github.com/rllab-snu/RNR-Map)"
+    )]
+    WeightsNotFound { env: &'static str },
+    /// A path cannot be planned (start outside the map, no traversable cell, goal unreachable).
+    #[error("no path: {0}")]
+    Unreachable(String),
+    /// A text could not be tokenized or token ids decoded.
+    #[error("tokenizer: {0}")]
+    Tokenizer(String),
+    /// The language model (local or an OpenAI-compatible server) failed.
+    #[error("LLM: {0}")]
+    Llm(String),
+    /// Training could not run (no labelled data, a broken variable store).
+    #[error("training: {0}")]
+    Training(String),
+    /// A value could not be written as JSON.
+    #[error("cannot serialise {0}")]
+    Serialization(String),
+    /// Another error, with what lernr was doing when it happened ("planning to \"bed\" candidate 2").
+    #[error("{context}")]
+    Context {
+        context: String,
+        #[source]
+        source: Box<Error>,
+    },
     /// An error inside a tensor operation.
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),
@@ -46,6 +95,14 @@ pub enum Error {
 pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {
+    /// This error, saying what lernr was doing when it happened.
+    pub fn context(self, context: impl Into<String>) -> Self {
+        Error::Context {
+            context: context.into(),
+            source: Box::new(self),
+        }
+    }
+
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),

@@ -260,7 +260,10 @@ pub fn resize_bicubic_pil(img: &image::RgbImage, out_w: u32, out_h: u32) -> imag
 pub(crate) fn image_error(path: &Path, e: image::ImageError) -> Error {
     match e {
         image::ImageError::IoError(source) => Error::io(path, source),
-        other => Error::InvalidArgument(format!("{}: {other}", path.display())),
+        other => Error::Image {
+            path: path.into(),
+            msg: other.to_string(),
+        },
     }
 }
 

@@ -63,7 +63,7 @@ impl RgbdFrame {
     pub fn validate(&self) -> Result<()> {
         let n = self.width * self.height;
         if n == 0 || self.rgb.len() != 3 * n || self.depth_m.len() != n {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Input(format!(
                 "frame of {}x{} needs {} RGB and {} depth values, got {} and {}",
                 self.width,
                 self.height,
@@ -74,7 +74,7 @@ impl RgbdFrame {
             )));
         }
         if self.depth_m.iter().any(|d| !d.is_finite() || *d < 0.0) {
-            return Err(Error::InvalidArgument(
+            return Err(Error::Input(
                 "depth must be finite and >= 0 metres (0 = no reading)".into(),
             ));
         }
@@ -186,7 +186,7 @@ impl Trajectory {
     /// that depth is a 16-bit single-channel PNG.
     pub fn load_frame(&self, index: usize) -> Result<RgbdFrame> {
         let rec = self.frames.get(index).ok_or_else(|| {
-            Error::InvalidArgument(format!(
+            Error::Input(format!(
                 "frame {index} out of range (trajectory has {})",
                 self.len()
             ))
@@ -397,7 +397,7 @@ impl TrajectoryWriter {
     pub fn create(dir: impl AsRef<Path>, intrinsics: Intrinsics, depth_scale: f64) -> Result<Self> {
         intrinsics.validate()?;
         if !(depth_scale.is_finite() && depth_scale > 0.0) {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "depth_scale must be > 0, got {depth_scale}"
             )));
         }
@@ -442,7 +442,7 @@ impl TrajectoryWriter {
                 self.intrinsics.height as usize,
             )
         {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Input(format!(
                 "frame is {}x{}, the trajectory's intrinsics are {}x{}",
                 frame.width, frame.height, self.intrinsics.width, self.intrinsics.height
             )));
@@ -475,7 +475,7 @@ impl TrajectoryWriter {
             None => None,
             Some(ids) => {
                 if ids.len() != frame.width * frame.height {
-                    return Err(Error::InvalidArgument(format!(
+                    return Err(Error::Input(format!(
                         "instance image has {} ids, the frame {} pixels",
                         ids.len(),
                         frame.width * frame.height

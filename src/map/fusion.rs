@@ -219,7 +219,7 @@ impl LatentMap {
         let n = (intrinsics.width * intrinsics.height) as usize;
         let c = self.latent_dim;
         if latents.len() != c * n || depth_m.len() != n {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Input(format!(
                 "splat needs {c}x{n} latents and {n} depths, got {} and {}",
                 latents.len(),
                 depth_m.len()
@@ -336,7 +336,7 @@ fn pixel_weights(vl: &dyn VisionLanguage, dense: &DenseFeatures, lr: usize) -> R
     let confidence = vl.patch_confidences(dense)?;
     let (gh, gw) = (dense.grid_h, dense.grid_w);
     if confidence.len() != gh * gw {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::Input(format!(
             "{}: {} patch weights for a {gh} × {gw} patch grid",
             vl.identity().backend,
             confidence.len()
@@ -481,7 +481,7 @@ impl<'m> MapBuilder<'m> {
         mode: VlMode,
     ) -> Result<Self> {
         if !self.map.frame_poses.is_empty() {
-            return Err(Error::InvalidArgument(
+            return Err(Error::Config(
                 "add the vision-language model before the first frame".into(),
             ));
         }
@@ -518,7 +518,7 @@ impl<'m> MapBuilder<'m> {
         let res = cfg.img_res;
         for (i, (f, pose)) in frames.iter().enumerate() {
             f.validate()
-                .map_err(|e| Error::InvalidArgument(format!("frame {} of the batch: {e}", i)))?;
+                .map_err(|e| Error::Input(format!("frame {} of the batch: {e}", i)))?;
             validate_rigid(pose)?;
             if (f.width, f.height)
                 != (
@@ -526,7 +526,7 @@ impl<'m> MapBuilder<'m> {
                     self.intrinsics.height as usize,
                 )
             {
-                return Err(Error::InvalidArgument(format!(
+                return Err(Error::Input(format!(
                     "frame {i} of the batch is {}x{}, the intrinsics say {}x{}",
                     f.width, f.height, self.intrinsics.width, self.intrinsics.height
                 )));

@@ -48,13 +48,13 @@ pub fn render_view(
 ) -> Result<RenderedView> {
     validate_rigid(camera_to_map)?;
     if rays_res == 0 || rays_res > 1024 {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::Config(format!(
             "render resolution must be in 1..=1024, got {rays_res}"
         )));
     }
     if let Some(w) = &map.rnr_weights {
         if w.tensors_sha256 != model.weights.tensors_sha256 {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::ModelMismatch(format!(
                 "the map was built with RNR weights {} (tensors sha256 {}), but the decoder loaded {} \
                  (tensors sha256 {}): render with the weights that built the map",
                 w.path.display(),
@@ -65,7 +65,7 @@ pub fn render_view(
         }
     }
     if map.latent_dim != model.config.latent_dim {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::ModelMismatch(format!(
             "map has {}-d codes, the decoder expects {}",
             map.latent_dim, model.config.latent_dim
         )));

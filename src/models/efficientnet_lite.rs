@@ -727,7 +727,7 @@ impl EfficientNetLite {
     /// (stride 1) and expand (ratio > 1).
     pub fn check_tunable(config: &EfficientNetLiteConfig, from_block: usize) -> Result<()> {
         let n = config.blocks.len();
-        let bad = |why: String| Err(Error::InvalidArgument(why));
+        let bad = |why: String| Err(Error::Config(why));
         if from_block >= n {
             return bad(format!(
                 "cannot fine-tune from block {from_block}: the network has blocks 0–{}",

@@ -122,10 +122,10 @@ impl LocalLlm {
         let enc = self
             .tokenizer
             .encode(prompt, false)
-            .map_err(|e| Error::InvalidArgument(format!("cannot tokenize the prompt: {e}")))?;
+            .map_err(|e| Error::Tokenizer(format!("cannot tokenize the prompt: {e}")))?;
         let tokens: Vec<u32> = enc.get_ids().to_vec();
         if tokens.is_empty() {
-            return Err(Error::InvalidArgument("the prompt is empty".into()));
+            return Err(Error::Input("the prompt is empty".into()));
         }
         let device = Device::Cpu;
         let mut pos = 0;
@@ -164,7 +164,7 @@ impl LocalLlm {
 fn decode(tokenizer: &tokenizers::Tokenizer, ids: &[u32]) -> Result<String> {
     tokenizer
         .decode(ids, true)
-        .map_err(|e| Error::InvalidArgument(format!("cannot decode tokens: {e}")))
+        .map_err(|e| Error::Tokenizer(format!("cannot decode tokens: {e}")))
 }
 
 /// Greedy decoding's stopping rules, apart from the model: asks `next_token` (given the token kept last, None

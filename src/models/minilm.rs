@@ -176,12 +176,12 @@ impl MiniLm {
     /// rows are padded internally and masked out of attention and pooling).
     pub fn embed_token_ids(&self, ids: &[Vec<u32>]) -> Result<Tensor> {
         if ids.is_empty() || ids.iter().any(|r| r.is_empty()) {
-            return Err(Error::InvalidArgument("no tokens to embed".into()));
+            return Err(Error::Input("no tokens to embed".into()));
         }
         let b = ids.len();
         let t = ids.iter().map(Vec::len).max().unwrap_or(0);
         if t > self.config.max_position_embeddings {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Input(format!(
                 "{t} tokens exceed the model's {} positions",
                 self.config.max_position_embeddings
             )));
@@ -257,7 +257,7 @@ impl MiniLmTokenizer {
         let enc = self
             .inner
             .encode(text, true)
-            .map_err(|e| Error::InvalidArgument(format!("cannot tokenize '{text}': {e}")))?;
+            .map_err(|e| Error::Tokenizer(format!("cannot tokenize '{text}': {e}")))?;
         Ok(enc.get_ids().to_vec())
     }
 }
@@ -284,7 +284,7 @@ impl MiniLmTextTower {
     /// L2-normalised 384-d embeddings of texts, in order.
     pub fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {
         if texts.is_empty() {
-            return Err(Error::InvalidArgument("no texts to embed".into()));
+            return Err(Error::Input("no texts to embed".into()));
         }
         let ids: Vec<Vec<u32>> = texts
             .iter()

@@ -760,7 +760,7 @@ pub struct PlannedPath {
 
 /// Why no path was found.
 fn unreachable(msg: String) -> Error {
-    Error::InvalidArgument(msg)
+    Error::Unreachable(msg)
 }
 
 /// How far from the goal cell a path should stop, metres: close enough to count as reached (< 1 m), far
@@ -791,6 +791,17 @@ pub fn start_cell(map: &LatentMap, occupancy: &Occupancy, start_m: (f64, f64)) -
     occupancy
         .nearest(r * s + q, &occupancy.traversable)
         .ok_or_else(|| unreachable("the map has no traversable cell".into()))
+}
+
+/// Where a search starts, map frame (x, z) metres: `from` (a `camera_to_map` pose) when given, else the robot's
+/// last pose on the map (its last frame) — the one place this is decided, for `go`, `ask`, `query` and `eval`.
+/// A map without frames and no `from` is [`Error::MapHasNoFrames`].
+pub fn start_position_m(map: &LatentMap, from: Option<&Pose>) -> Result<(f64, f64)> {
+    let pose = match from {
+        Some(p) => p,
+        None => map.frame_poses.last().ok_or(Error::MapHasNoFrames)?,
+    };
+    Ok((pose[(0, 3)], pose[(2, 3)]))
 }
 
 /// Farthest a path may end from its goal cell, metres (the "reach within 1 m of the goal").

@@ -148,7 +148,7 @@ impl OpenAiChat {
         if let Some(key) = &self.api_key {
             req = req.header("Authorization", &format!("Bearer {key}"));
         }
-        let err = |msg: String| Error::InvalidArgument(format!("chat completions at {url}: {msg}"));
+        let err = |msg: String| Error::Llm(format!("chat completions at {url}: {msg}"));
         let mut resp = req
             .send(body.to_string().as_bytes())
             .map_err(|e| err(format!("request failed: {e}")))?;
@@ -187,7 +187,7 @@ impl AffordanceLlm {
     /// The raw answer to a request.
     pub fn answer(&mut self, request: &str) -> Result<String> {
         if request.trim().is_empty() {
-            return Err(Error::InvalidArgument("the request is empty".into()));
+            return Err(Error::Input("the request is empty".into()));
         }
         match self {
             AffordanceLlm::Local(llm) => llm.complete(&chatml_prompt(request), 32, true),
@@ -256,7 +256,7 @@ pub fn score_targets(
     let refs: Vec<&str> = out.iter().map(|t| t.target.as_str()).collect();
     let embeddings = embed(&refs)?;
     if embeddings.len() != out.len() {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::Input(format!(
             "{} target embeddings for {} targets",
             embeddings.len(),
             out.len()

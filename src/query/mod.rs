@@ -50,6 +50,35 @@ pub struct QueryConfig {
     pub max_candidates: usize,
 }
 
+impl QueryConfig {
+    /// The settings for queries with `vl`, the one place where "the model's own" is decided: `negatives` and
+    /// `mode` as given, or where `None` the model's ([`VisionLanguage::default_negatives`],
+    /// [`VisionLanguage::default_text_score`]); the stopping score that goes with the mode
+    /// ([`default_threshold`]); Le-RNR-Map's suppression radius; one candidate.
+    ///
+    /// ```
+    /// # use lernr::query::{QueryConfig, ScoreMode};
+    /// # fn demo(vl: &dyn lernr::vl::VisionLanguage) {
+    /// let cfg = QueryConfig { max_candidates: 3, ..QueryConfig::for_model(vl, None, Some(ScoreMode::Cosine)) };
+    /// assert_eq!(cfg.threshold, f32::NEG_INFINITY); // cosines are not probabilities: no stopping score
+    /// # }
+    /// ```
+    pub fn for_model(
+        vl: &dyn VisionLanguage,
+        negatives: Option<Vec<String>>,
+        mode: Option<ScoreMode>,
+    ) -> Self {
+        let mode = mode.unwrap_or_else(|| vl.default_text_score());
+        QueryConfig {
+            negatives: negatives.unwrap_or_else(|| vl.default_negatives()),
+            mode,
+            suppress_radius_m: DEFAULT_SUPPRESS_RADIUS_M,
+            threshold: default_threshold(mode),
+            max_candidates: 1,
+        }
+    }
+}
+
 impl Default for QueryConfig {
     fn default() -> Self {
         QueryConfig {
@@ -92,12 +121,12 @@ pub fn score_cells(
 ) -> Result<Vec<f32>> {
     let d = vl.dim();
     if negatives.is_empty() && mode != ScoreMode::Cosine {
-        return Err(Error::InvalidArgument(
+        return Err(Error::Config(
             "at least one negative prompt is needed (scores are relative to them)".into(),
         ));
     }
     if query.len() != d || negatives.iter().any(|n| n.len() != d) {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::Input(format!(
             "query and negatives must be {d}-d embeddings"
         )));
     }
@@ -266,27 +295,30 @@ pub struct Searcher<'a> {
 impl<'a> Searcher<'a> {
     /// Embeds the negative prompts once.
     pub fn new(vl: &'a dyn VisionLanguage, cfg: QueryConfig) -> Result<Self> {
-        if cfg.negatives.is_empty() {
-            return Err(Error::InvalidArgument(
-                "at least one negative prompt is needed".into(),
+        if cfg.negatives.is_empty() && cfg.mode != ScoreMode::Cosine {
+            return Err(Error::Config(
+                "at least one negative prompt is needed (the joint and pairwise scores are relative to them)"
+                    .into(),
             ));
         }
         let refs: Vec<&str> = cfg.negatives.iter().map(|s| s.as_str()).collect();
-        let negatives = vl.embed_texts(&refs)?;
+        let negatives = if refs.is_empty() {
+            Vec::new() // cosine: compares cells with the query alone
+        } else {
+            vl.embed_texts(&refs)?
+        };
         Ok(Searcher { vl, cfg, negatives })
     }
 
     fn channels<'m>(&self, map: &'m LatentMap) -> Result<&'m VlChannels> {
-        let vlc = map.vl.as_ref().ok_or_else(|| {
-            Error::InvalidArgument("the map has no vision-language channels: lernr build adds them unless --no-vl is given".into())
-        })?;
+        let vlc = map.vl.as_ref().ok_or_else(|| Error::NoVlChannels)?;
         let (have, want) = (&vlc.identity, self.vl.identity());
         let configs_differ = matches!(
             (&have.config_sha256, &want.config_sha256),
             (Some(a), Some(b)) if a != b
         );
         if configs_differ && have.backend == want.backend && have.sha256 == want.sha256 {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::ModelMismatch(format!(
                 "the map's vision-language codes come from the same {} weights ({}) with another architecture \
                  config (config sha256 {} vs {}): query with the config that built the map",
                 want.backend,
@@ -296,7 +328,7 @@ impl<'a> Searcher<'a> {
             )));
         }
         if have.backend != want.backend || have.sha256 != want.sha256 {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::ModelMismatch(format!(
                 "the map's vision-language codes come from {} {} (sha256 {}), the query model is {} {} (sha256 {}): query with the model that built the map",
                 have.backend,
                 have.weights.display(),
@@ -337,7 +369,7 @@ impl<'a> Searcher<'a> {
         from_m: (f64, f64),
     ) -> Result<QueryResult> {
         if text.trim().is_empty() {
-            return Err(Error::InvalidArgument("the query is empty".into()));
+            return Err(Error::Input("the query is empty".into()));
         }
         self.channels(map)?;
         let e = self.vl.embed_texts(&[text.trim()])?.remove(0);
@@ -367,7 +399,7 @@ impl<'a> Searcher<'a> {
     ) -> Result<Vec<QueryResult>> {
         let items = split_list(text);
         if items.is_empty() {
-            return Err(Error::InvalidArgument("the query is empty".into()));
+            return Err(Error::Input("the query is empty".into()));
         }
         let mut from = start_m;
         let mut out = Vec::with_capacity(items.len());

@@ -61,36 +61,36 @@ impl SimConfig {
 
     pub fn validate(&self) -> Result<()> {
         if self.size_px < 8 || self.size_px > 2048 {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "image size must be 8..=2048 px, got {}",
                 self.size_px
             )));
         }
         if self.walk.frames == 0 {
-            return Err(Error::InvalidArgument(
+            return Err(Error::Config(
                 "a simulation needs at least one frame".into(),
             ));
         }
         if !(self.max_depth_m > 0.0 && self.max_depth_m.is_finite()) {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "max depth must be > 0 m, got {}",
                 self.max_depth_m
             )));
         }
         if !(self.walk.step_m > 0.0 && self.walk.turn_deg > 0.0 && self.walk.turn_deg <= 180.0) {
-            return Err(Error::InvalidArgument(
+            return Err(Error::Config(
                 "step must be > 0 m and turn in (0, 180] degrees".into(),
             ));
         }
         let stretch = self.layout.furniture_stretch;
         if !(1.0..=MAX_FURNITURE_STRETCH).contains(&stretch) {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "furniture stretch must be in [1, {MAX_FURNITURE_STRETCH}] (1: catalogue sizes), got {stretch}"
             )));
         }
         let share = self.layout.model_share;
         if !(share > 0.0 && share <= 1.0) {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "the share of each class's models must be in (0, 1] (1: all of them), got {share}"
             )));
         }
@@ -138,7 +138,7 @@ pub fn prepare(library: &AssetLibrary, config: &SimConfig) -> Result<Simulation>
     let grid = NavGrid::from_layout(&layout);
     let states = exploration_walk(&layout, &grid, config.seed, &config.walk);
     if states.is_empty() {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::Config(format!(
             "seed {}: the apartment has no navigable cell",
             config.seed
         )));
@@ -254,7 +254,7 @@ pub fn write_simulation(
     writer.finish()?;
     let json = scene_json(sim);
     let text =
-        serde_json::to_string_pretty(&json).map_err(|e| Error::InvalidArgument(e.to_string()))?;
+        serde_json::to_string_pretty(&json).map_err(|e| Error::Serialization(e.to_string()))?;
     crate::core::fsutil::write_atomic(&dir.join("scene.json"), text.as_bytes())?;
     let sheet_path = dir.join("frames.png");
     frames_sheet(&sheet_frames, sim.config.max_depth_m)

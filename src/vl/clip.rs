@@ -41,7 +41,7 @@ impl ClipVl {
         let tokenizer = ClipTokenizer::from_file(&tok_path, config.max_position_embeddings)?;
         let dense_size = dense_size.unwrap_or(config.image_size);
         if dense_size == 0 || !dense_size.is_multiple_of(config.patch_size) {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "dense input size {dense_size} must be a positive multiple of the patch size {}",
                 config.patch_size
             )));
@@ -111,7 +111,7 @@ impl VisionLanguage for ClipVl {
 
     fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {
         if let Some(i) = texts.iter().position(|t| t.trim().is_empty()) {
-            return Err(Error::InvalidArgument(format!("text {i} is empty")));
+            return Err(Error::Input(format!("text {i} is empty")));
         }
         let ids = texts
             .iter()

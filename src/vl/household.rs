@@ -93,7 +93,7 @@ impl HouseholdVl {
         let s = self.tower.config.image_size;
         for (i, f) in frames.iter().enumerate() {
             if f.len() != 3 * height * width {
-                return Err(Error::InvalidArgument(format!(
+                return Err(Error::Input(format!(
                     "frame {i} has {} values, expected 3 × {height} × {width}",
                     f.len()
                 )));
@@ -197,7 +197,7 @@ impl VisionLanguage for HouseholdVl {
 
     fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {
         if let Some(i) = texts.iter().position(|t| t.trim().is_empty()) {
-            return Err(Error::InvalidArgument(format!("text {i} is empty")));
+            return Err(Error::Input(format!("text {i} is empty")));
         }
         let prompts: Vec<String> = texts.iter().map(|t| query_prompt(t)).collect();
         let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();

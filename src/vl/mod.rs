@@ -213,7 +213,7 @@ impl VlSource {
             if p.backend() == identity.backend {
                 return Ok(p.clone());
             }
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::ModelMismatch(format!(
                 "the map's vision-language codes come from the {} backend ({}), not {}: query with the model \
                  that built the map",
                 identity.backend,
@@ -239,7 +239,7 @@ impl VlSource {
                 tokenizer: None,
                 dense_size: None,
             }),
-            other => Err(Error::InvalidArgument(format!(
+            other => Err(Error::ModelMismatch(format!(
                 "the map was built with an unknown vision-language backend '{other}'"
             ))),
         }

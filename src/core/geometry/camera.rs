@@ -46,7 +46,7 @@ impl Intrinsics {
         if ok {
             Ok(())
         } else {
-            Err(Error::InvalidArgument(format!(
+            Err(Error::Config(format!(
                 "intrinsics must have positive width/height and finite, positive fx/fy, got {self:?}"
             )))
         }

@@ -41,13 +41,13 @@ impl GridSpec {
     /// Checks the size is even and positive and the cell size positive and finite.
     pub fn validate(&self) -> Result<()> {
         if self.size_cells == 0 || !self.size_cells.is_multiple_of(2) || self.size_cells > 16384 {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "grid size must be an even number of cells in 2..=16384, got {}",
                 self.size_cells
             )));
         }
         if !(self.cell_size_m.is_finite() && self.cell_size_m > 0.0) {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Config(format!(
                 "cell size must be a positive number of metres, got {}",
                 self.cell_size_m
             )));

@@ -492,7 +492,7 @@ impl ClipModel {
     /// text, end token, then anything). Only positions up to the batch's last end token are computed.
     pub fn embed_token_ids(&self, ids: &[Vec<u32>]) -> Result<Tensor> {
         if ids.is_empty() {
-            return Err(Error::InvalidArgument("no texts to embed".into()));
+            return Err(Error::Input("no texts to embed".into()));
         }
         let ctx = self.config.max_position_embeddings;
         let eot: Vec<usize> = ids
@@ -504,12 +504,12 @@ impl ClipModel {
                 row.iter()
                     .position(|&t| t == max)
                     .filter(|_| !row.is_empty())
-                    .ok_or_else(|| Error::InvalidArgument(format!("text {i} has no tokens")))
+                    .ok_or_else(|| Error::Input(format!("text {i} has no tokens")))
             })
             .collect::<Result<_>>()?;
         let len = eot.iter().max().copied().unwrap_or(0) + 1;
         if len > ctx {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Input(format!(
                 "token sequence of {len} exceeds the context of {ctx}"
             )));
         }

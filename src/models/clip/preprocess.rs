@@ -46,7 +46,7 @@ impl ClipTokenizer {
         let enc = self
             .inner
             .encode(text, true)
-            .map_err(|e| Error::InvalidArgument(format!("cannot tokenize '{text}': {e}")))?;
+            .map_err(|e| Error::Tokenizer(format!("cannot tokenize '{text}': {e}")))?;
         let mut ids = enc.get_ids().to_vec();
         if ids.first() != Some(&CLIP_SOT) {
             ids.insert(0, CLIP_SOT);

@@ -587,17 +587,42 @@ impl HouseholdVlConfig {
     pub fn sha256(&self) -> Result<String> {
         use sha2::Digest;
         let json = serde_json::to_vec(self)
-            .map_err(|e| Error::InvalidArgument(format!("household VL config: {e}")))?;
+            .map_err(|e| Error::Serialization(format!("household VL config: {e}")))?;
         Ok(format!("{:x}", sha2::Sha256::digest(&json)))
     }
 
     /// Reads a config JSON file.
     pub fn from_json_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| Error::Weights {
+        let config: Self = serde_json::from_str(&text).map_err(|e| Error::Weights {
             path: path.into(),
             msg: format!("not a household VL config: {e}"),
-        })
+        })?;
+        config.validate().map_err(|e| Error::Weights {
+            path: path.into(),
+            msg: e.to_string(),
+        })?;
+        Ok(config)
+    }
+
+    /// Checks what [`HouseholdImageTower::new`] needs of the config (a known backbone, or as many strides as
+    /// channel widths), so that a bad config file reads as one and not as a failed tensor operation.
+    pub fn validate(&self) -> Result<()> {
+        match &self.backbone {
+            Some(b) if b.name != "efficientnet-lite0" => Err(Error::Config(format!(
+                "household VL config: unknown backbone {:?} (known: efficientnet-lite0)",
+                b.name
+            ))),
+            Some(_) => Ok(()),
+            None if self.channels.len() != self.strides.len() || self.channels.is_empty() => {
+                Err(Error::Config(format!(
+                    "household VL config: channels ({}) and strides ({}) must have the same, non-zero length",
+                    self.channels.len(),
+                    self.strides.len()
+                )))
+            }
+            None => Ok(()),
+        }
     }
 }
 

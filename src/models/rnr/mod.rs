@@ -12,6 +12,32 @@ use self::encoder::RnrEncoder;
 use crate::core::error::{Error, Result};
 
 pub mod checkpoint;
+
+/// Environment variable naming the default RNR-Map weights file.
+pub const WEIGHTS_ENV: &str = "LERNR_RNR_WEIGHTS";
+
+/// Where lernr looks for the RNR-Map weights when none are named, after [`WEIGHTS_ENV`], relative to the
+/// working directory (`scripts/setup.sh` puts them there).
+pub const DEFAULT_WEIGHTS: [&str; 2] = [
+    "models/rnr/autoenc_large.safetensors",
+    "models/rnr/autoenc_large.ckpt",
+];
+
+/// The RNR-Map weights to load: `given`, else `$LERNR_RNR_WEIGHTS`, else the first of [`DEFAULT_WEIGHTS`]
+/// that exists; [`Error::WeightsNotFound`] when there are none.
+pub fn find_weights(given: Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = given {
+        return Ok(p);
+    }
+    if let Some(p) = std::env::var_os(WEIGHTS_ENV) {
+        return Ok(PathBuf::from(p));
+    }
+    DEFAULT_WEIGHTS
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.is_file())
+        .ok_or(Error::WeightsNotFound { env: WEIGHTS_ENV })
+}
 pub mod decoder;
 pub mod encoder;
 pub mod layers;

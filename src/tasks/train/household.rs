@@ -459,7 +459,7 @@ pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
     let data = vm
         .data()
         .lock()
-        .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+        .map_err(|_| Error::Training("variable map poisoned".into()))?;
     let mut names: Vec<&String> = data.keys().filter(|n| !n.starts_with("bn")).collect();
     names.sort();
     let mut rng = SimRng::new(seed, 13);
@@ -730,9 +730,7 @@ pub fn train_heads(
     let (size, grid) = (model.image_size, model.grid());
     let f = model.backbone_feature_dim();
     let Some(backbone) = &model.backbone else {
-        return Err(Error::InvalidArgument(
-            "train_heads needs a backbone config".into(),
-        ));
+        return Err(Error::Config("train_heads needs a backbone config".into()));
     };
     if let Some(from) = backbone.tuned_from_block {
         return train_heads_tuned(
@@ -781,9 +779,7 @@ pub fn train_heads(
     let crop_y: Vec<u32> = crop_rows.iter().map(|c| c.1).collect();
     features_done(patch_y.len(), crop_y.len());
     if patch_y.is_empty() {
-        return Err(Error::InvalidArgument(
-            "no labelled patches to train on".into(),
-        ));
+        return Err(Error::Training("no labelled patches to train on".into()));
     }
 
     let vm = VarMap::new();
@@ -805,7 +801,7 @@ pub fn train_heads(
     )?;
     let heads = tower
         .heads()
-        .ok_or_else(|| Error::InvalidArgument("backbone tower without heads".into()))?;
+        .ok_or_else(|| Error::Training("backbone tower without heads".into()))?;
     let label_weight = label_weights(patch_y.iter().copied(), labels.dim(0)?);
     let classes = labels.narrow(0, 0, ObjectClass::ALL.len())?;
     let (by_class, present) = crops_by_class(&crop_y);
@@ -942,7 +938,7 @@ fn set_norms_and_trainable(
     let data = vm
         .data()
         .lock()
-        .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+        .map_err(|_| Error::Training("variable map poisoned".into()))?;
     for (k, name) in BACKBONE_NORM_TENSORS.iter().enumerate() {
         let (mean, inv) = &stats[k / 2];
         let values = if k % 2 == 0 { mean } else { inv };
@@ -1033,7 +1029,7 @@ fn train_heads_tuned(
     EfficientNetLite::check_tunable(&net.config, from)?;
     let tap_block = model.backbone.as_ref().map_or(10, |b| b.tap_block);
     if from <= tap_block {
-        return Err(Error::InvalidArgument(format!(
+        return Err(Error::Config(format!(
             "fine-tuning from block {from} would change the tap block {tap_block}'s features: tune from a \
              later block"
         )));
@@ -1111,9 +1107,7 @@ fn train_heads_tuned(
     let n_patches: usize = frame_rows.iter().map(|t| t.labels.len()).sum();
     features_done(n_patches, crop_y.len());
     if n_patches == 0 {
-        return Err(Error::InvalidArgument(
-            "no labelled patches to train on".into(),
-        ));
+        return Err(Error::Training("no labelled patches to train on".into()));
     }
 
     let vm = VarMap::new();
@@ -1127,7 +1121,7 @@ fn train_heads_tuned(
         let data = vm
             .data()
             .lock()
-            .map_err(|_| Error::InvalidArgument("variable map poisoned".into()))?;
+            .map_err(|_| Error::Training("variable map poisoned".into()))?;
         let mut vars = Vec::new();
         for (name, shape, values) in net.top_tensors(from) {
             let var = &data[&format!("{TUNED_BACKBONE_PREFIX}.{name}")];
@@ -1154,7 +1148,7 @@ fn train_heads_tuned(
     )?;
     let heads = tower
         .heads()
-        .ok_or_else(|| Error::InvalidArgument("backbone tower without heads".into()))?;
+        .ok_or_else(|| Error::Training("backbone tower without heads".into()))?;
     let label_weight = label_weights(
         frame_rows.iter().flat_map(|t| t.labels.iter().map(|l| l.1)),
         labels.dim(0)?,
@@ -1328,7 +1322,7 @@ pub fn variable_values(vm: &VarMap) -> Result<Vec<(String, Vec<f32>)>> {
     let data = vm
         .data()
         .lock()
-        .map_err(|_| Error::InvalidArgument("the variables' lock is poisoned".into()))?;
+        .map_err(|_| Error::Training("the variables' lock is poisoned".into()))?;
     let mut all = data
         .iter()
         .map(|(k, v)| Ok((k.clone(), v.flatten_all()?.to_vec1()?)))
@@ -1343,7 +1337,7 @@ pub fn save(vm: &VarMap, path: &std::path::Path) -> Result<()> {
     let data = vm
         .data()
         .lock()
-        .map_err(|_| Error::InvalidArgument("the variables' lock is poisoned".into()))?;
+        .map_err(|_| Error::Training("the variables' lock is poisoned".into()))?;
     let bytes = safetensors::serialize(data.iter().map(|(k, v)| (k, v.as_tensor())), None)
         .map_err(|e| Error::Weights {
             path: path.into(),
