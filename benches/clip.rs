@@ -6,7 +6,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use lernr::core::geometry::pose::Pose;
 use lernr::core::geometry::GridSpec;
-use lernr::map::{LatentMap, NavConfig, VlChannels, VlMode};
+use lernr::map::{HeightConfig, LatentMap, VlChannels, VlMode};
 use lernr::models::clip::{ClipConfig, ClipModel};
 use lernr::query::{score_cells, ScoreMode};
 use lernr::vl::{PatchWeighting, VlIdentity};
@@ -49,7 +49,7 @@ fn benches(c: &mut Criterion) {
         GridSpec::default(),
         32,
         Pose::identity(),
-        NavConfig::default(),
+        HeightConfig::default(),
     )
     .unwrap();
     let data: Vec<f32> = (0..d * s * s)

@@ -12,7 +12,7 @@ use lernr::core::geometry::pose::{rigid_inverse, Pose};
 use lernr::core::geometry::{GridSpec, Intrinsics};
 use lernr::core::trajectory::RgbdFrame;
 use lernr::map::render::render_view;
-use lernr::map::{FusionMode, LatentMap, MapBuilder, NavConfig};
+use lernr::map::{FusionMode, HeightConfig, LatentMap, MapBuilder};
 use lernr::models::RnrModel;
 
 fn shared() -> PathBuf {
@@ -58,7 +58,7 @@ fn benches(c: &mut Criterion) {
             intr,
             &frames[0].1,
             GridSpec::default(),
-            NavConfig::default(),
+            HeightConfig::default(),
             FusionMode::Mean,
         )
         .unwrap()

@@ -7,7 +7,7 @@
 use candle_core::Device;
 use lernr::core::geometry::pose::{rigid_inverse, Pose};
 use lernr::core::image::resize_bilinear;
-use lernr::map::{FusionMode, MapBuilder, NavConfig};
+use lernr::map::{FusionMode, HeightConfig, MapBuilder};
 use lernr::models::household::DEFAULT_HOUSEHOLD_DIR;
 use lernr::models::minilm::DEFAULT_MINILM_DIR;
 use lernr::models::RnrModel;
@@ -57,7 +57,7 @@ fn main() -> lernr::Result<()> {
             cfg.intrinsics(),
             &poses[0],
             lernr::core::geometry::GridSpec::new(128, 0.25)?,
-            NavConfig::default(),
+            HeightConfig::default(),
             FusionMode::Mean,
         )?;
         for (chunk, pchunk) in rendered.chunks(8).zip(poses.chunks(8)) {

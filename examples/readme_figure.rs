@@ -8,7 +8,7 @@ use lernr::core::geometry::GridSpec;
 use lernr::core::image::rgb_to_image;
 use lernr::core::trajectory::Trajectory;
 use lernr::map::render::render_view;
-use lernr::map::{FusionMode, MapBuilder, NavConfig};
+use lernr::map::{FusionMode, HeightConfig, MapBuilder};
 use lernr::models::RnrModel;
 
 fn main() -> anyhow::Result<()> {
@@ -26,7 +26,7 @@ fn main() -> anyhow::Result<()> {
         traj.intrinsics,
         &frames[0].1,
         GridSpec::default(),
-        NavConfig::default(),
+        HeightConfig::default(),
         FusionMode::Mean,
     )?;
     builder.add_frames(&frames)?;

@@ -10,7 +10,7 @@ use lernr::core::geometry::GridSpec;
 use lernr::core::image::rgb_to_image;
 use lernr::core::rng::SimRng;
 use lernr::map::render::render_view;
-use lernr::map::{FusionMode, MapBuilder, NavConfig};
+use lernr::map::{FusionMode, HeightConfig, MapBuilder};
 use lernr::models::RnrModel;
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::raster::render;
@@ -44,7 +44,7 @@ fn main() -> anyhow::Result<()> {
         config.intrinsics(),
         &frames[0].1,
         GridSpec::default(),
-        NavConfig::default(),
+        HeightConfig::default(),
         FusionMode::Mean,
     )?;
     builder.add_frames(&frames)?;

@@ -7,7 +7,7 @@ use std::path::Path;
 use lernr::core::geometry::pose::Pose;
 use lernr::core::geometry::{GridSpec, Intrinsics};
 use lernr::core::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
-use lernr::map::{load_map, save_map, LatentMap, NavConfig};
+use lernr::map::{load_map, save_map, HeightConfig, LatentMap};
 use lernr::models::RnrModel;
 use lernr::Error;
 
@@ -377,7 +377,7 @@ fn tiny_map() -> LatentMap {
         GridSpec::new(8, 0.25).unwrap(),
         32,
         Pose::identity(),
-        NavConfig::default(),
+        HeightConfig::default(),
     )
     .unwrap();
     m.rnr[5] = 0.5;
@@ -391,8 +391,8 @@ fn map_file_round_trip() {
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("m.safetensors");
     let mut m = tiny_map();
-    m.nav.obstacle_top_m[9] = -0.65;
-    m.nav.obstacle_bottom_m[9] = -1.05;
+    m.heights.obstacle_top_m[9] = -0.65;
+    m.heights.obstacle_bottom_m[9] = -1.05;
     save_map(&m, &p).unwrap();
     assert_eq!(load_map(&p).unwrap(), m);
 
@@ -411,12 +411,12 @@ fn map_file_round_trip() {
     std::fs::write(&old_path, old).unwrap();
     let loaded = load_map(&old_path).unwrap();
     assert!(loaded
-        .nav
+        .heights
         .obstacle_top_m
         .iter()
         .all(|t| *t == f32::NEG_INFINITY));
     assert!(loaded
-        .nav
+        .heights
         .obstacle_bottom_m
         .iter()
         .all(|t| *t == f32::NEG_INFINITY));

@@ -9,7 +9,7 @@ use std::process::Command;
 use common::{lernr, lernr_refuses, shared_dir, Fixture};
 use lernr::core::geometry::GridSpec;
 use lernr::core::trajectory::Trajectory;
-use lernr::map::{load_map, FusionMode, MapBuilder, NavConfig};
+use lernr::map::{load_map, FusionMode, HeightConfig, MapBuilder};
 use lernr::models::RnrModel;
 
 #[test]
@@ -42,7 +42,7 @@ fn build_render_info_through_the_cli() {
         traj.intrinsics,
         &frames[0].1,
         GridSpec::default(),
-        NavConfig::default(),
+        HeightConfig::default(),
         FusionMode::Mean,
     )
     .unwrap();
@@ -51,7 +51,7 @@ fn build_render_info_through_the_cli() {
     let got = load_map(&map_path).unwrap();
     assert_eq!(got.rnr_count, want.rnr_count, "rnr_count differs");
     assert_eq!(got.rnr, want.rnr, "rnr differs");
-    assert_eq!(got.nav, want.nav);
+    assert_eq!(got.heights, want.heights);
     assert_eq!(got.frame_poses.len(), 4);
     assert!(got.observed_cells() > 200);
     // render: PNG of the right size, depth PNG, raw tensors

@@ -365,7 +365,7 @@ fn convert_gives_bit_identical_weights() {
     );
     assert!(map_conv.rnr == map_ckpt.rnr, "map codes differ");
     assert_eq!(map_conv.rnr_count, map_ckpt.rnr_count);
-    assert_eq!(map_conv.nav, map_ckpt.nav);
+    assert_eq!(map_conv.heights, map_ckpt.heights);
     let (a, b) = (
         map_conv.rnr_weights.as_ref().unwrap(),
         map_ckpt.rnr_weights.as_ref().unwrap(),

@@ -9,7 +9,7 @@ use common::shared_dir;
 use lernr::core::geometry::pose::{yaw_pose, Pose};
 use lernr::core::geometry::{GridSpec, Intrinsics};
 use lernr::core::trajectory::RgbdFrame;
-use lernr::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlChannels, VlMode};
+use lernr::map::{FusionMode, HeightConfig, LatentMap, MapBuilder, VlChannels, VlMode};
 use lernr::models::RnrModel;
 use lernr::query::{candidates, score_cells, QueryConfig, ScoreMode, Searcher};
 use lernr::vl::{ClipVl, PatchWeighting, VlIdentity};
@@ -19,7 +19,7 @@ fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> Late
         GridSpec::new(size, 0.25).unwrap(),
         32,
         Pose::identity(),
-        NavConfig::default(),
+        HeightConfig::default(),
     )
     .unwrap();
     m.vl = Some(VlChannels {
@@ -215,7 +215,7 @@ fn pictures_are_found_where_they_were_seen() {
             Intrinsics::square_90deg(128),
             &frames[0].1,
             GridSpec::default(),
-            NavConfig::default(),
+            HeightConfig::default(),
             FusionMode::Mean,
         )
         .unwrap()
@@ -300,7 +300,7 @@ fn dense_map(rnr: &RnrModel, vl: &ColourVl, frames: &[(RgbdFrame, Pose)]) -> Lat
         Intrinsics::square_90deg(128),
         &Pose::identity(),
         GridSpec::default(),
-        NavConfig::default(),
+        HeightConfig::default(),
         FusionMode::Mean,
     )
     .unwrap()

@@ -8,7 +8,7 @@ mod common;
 use std::path::Path;
 
 use common::{lernr, model_dir, real_assets_dir, shared_dir};
-use lernr::map::{load_map, NavConfig};
+use lernr::map::{load_map, HeightConfig};
 use lernr::sim::catalog::AssetLibrary;
 use lernr::sim::classes::Split;
 use lernr::sim::scene::{prepare, SimConfig};
@@ -215,7 +215,7 @@ fn the_default_model_finds_what_the_walk_saw_in_a_real_apartment() {
             &truth.layout,
             &truth.world,
             [w[0], w[2]],
-            NavConfig::default().robot_height_m,
+            HeightConfig::default().robot_height_m,
         );
         assert!(hit.is_none(), "path point ({x:.2}, {z:.2}) lies in {hit:?}");
     }

@@ -9,7 +9,7 @@ use lernr::core::geometry::pose::{rigid_inverse, Pose};
 use lernr::core::geometry::{GridSpec, Intrinsics};
 use lernr::core::image::resize_depth;
 use lernr::map::render::render_view;
-use lernr::map::{FusionMode, LatentMap, NavConfig};
+use lernr::map::{FusionMode, HeightConfig, LatentMap};
 use lernr::models::RnrModel;
 
 struct Case {
@@ -72,7 +72,7 @@ fn fuse_fixture(c: &Case, fusion: FusionMode, mut after_frame: impl FnMut(usize,
         GridSpec::default(),
         cfg.latent_dim,
         Pose::identity(),
-        NavConfig::default(),
+        HeightConfig::default(),
     )
     .unwrap();
     map.fusion = fusion;
@@ -172,7 +172,7 @@ fn check_render(c: &Case) {
         GridSpec::default(),
         cfg.latent_dim,
         Pose::identity(),
-        NavConfig::default(),
+        HeightConfig::default(),
     )
     .unwrap();
     map.rnr = c.fx.get("map_after_2").to_vec();

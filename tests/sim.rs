@@ -12,9 +12,9 @@ use lernr::sim::catalog::{AssetLibrary, FurnitureEntry};
 use lernr::sim::classes::{classify, misfit, ObjectClass, Split, Vocabulary};
 use lernr::sim::layout::{LayoutOptions, RoomKind, FURNITURE_GAP_M};
 use lernr::sim::mesh::{load_furniture_mesh, Material, Mesh, TextureCache};
-use lernr::sim::nav::NavGrid;
 use lernr::sim::raster::{render, Instance, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
 use lernr::sim::scene::{prepare, write_simulation, SimConfig};
+use lernr::sim::walkable::WalkableGrid;
 
 fn tiny_library() -> (tempfile::TempDir, AssetLibrary) {
     let dir = tempfile::tempdir().unwrap();
@@ -319,7 +319,7 @@ fn layouts_are_plausible_for_many_seeds() {
                     }
                 }
             }
-            let grid = NavGrid::from_layout(layout);
+            let grid = WalkableGrid::from_layout(layout);
             assert!(
                 grid.all_rooms_reachable(layout),
                 "seed {seed}: a room is cut off"

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use super::common::*;
 use lernr::core::geometry::GridSpec;
 use lernr::core::trajectory::Trajectory;
-use lernr::map::{save_map, FusionMode, MapBuilder, NavConfig, VlMode};
+use lernr::map::{save_map, FusionMode, HeightConfig, MapBuilder, VlMode};
 use lernr::models::RnrModel;
 use lernr::vl::VisionLanguage;
 
@@ -67,10 +67,10 @@ pub(super) fn run(args: BuildArgs) -> Result<()> {
         no_vl,
     } = args;
     let grid = GridSpec::new(grid_size, cell_size)?;
-    let nav = NavConfig {
+    let nav = HeightConfig {
         camera_height_m: camera_height,
         robot_height_m: robot_height,
-        ..NavConfig::default()
+        ..HeightConfig::default()
     };
     let fusion = match fusion {
         FusionArg::Mean => FusionMode::Mean,
@@ -99,7 +99,7 @@ fn build(
     output: &Path,
     weights: Option<PathBuf>,
     grid: GridSpec,
-    nav: NavConfig,
+    nav: HeightConfig,
     fusion: FusionMode,
     batch: usize,
     vl: Option<(&dyn VisionLanguage, VlMode)>,

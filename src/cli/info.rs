@@ -147,7 +147,12 @@ impl MapSummary {
             observed_cells: observed,
             observed_area_m2: observed as f64 * map.grid.cell_size_m * map.grid.cell_size_m,
             observed_extent_m: extent,
-            obstacle_cells: map.nav.obstacle_count.iter().filter(|&&c| c > 0).count(),
+            obstacle_cells: map
+                .heights
+                .obstacle_count
+                .iter()
+                .filter(|&&c| c > 0)
+                .count(),
             fusion: map.fusion,
             rnr_weights: map.rnr_weights.clone(),
             vl: map.vl.as_ref().map(|v| VlSummary {

@@ -4,6 +4,7 @@ pub mod draw;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;
+pub mod grid_search;
 pub mod image;
 pub mod labels;
 pub mod rng;

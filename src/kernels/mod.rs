@@ -727,22 +727,29 @@ mod tests {
     }
 }
 
-/// Which SIMD the small hand-written kernels below use, detected once at run time (the binary itself targets
-/// the x86-64 baseline).
+/// Which SIMD lernr's hand-written kernels use (here and in [`crate::models::efficientnet_lite`]): the one
+/// dispatch point, detected once at run time (the binary itself targets the x86-64 baseline; the GEMMs of the
+/// `gemm` crate dispatch on their own).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Simd {
+pub enum Simd {
+    /// AVX-512F with FMA (the kernels compiled for it use both).
     Avx512,
+    /// AVX2 with FMA.
     Avx2Fma,
+    /// Plain x86-64 (SSE2) or another architecture.
     Baseline,
 }
 
-fn simd() -> Simd {
+/// The [`Simd`] level of this CPU, detected on first use.
+pub fn simd() -> Simd {
     use std::sync::OnceLock;
     static LEVEL: OnceLock<Simd> = OnceLock::new();
     *LEVEL.get_or_init(|| {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 return Simd::Avx512;
             }
             if std::arch::is_x86_feature_detected!("avx2")

@@ -28,7 +28,7 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
-use super::fusion::{FusionMode, LatentMap, NavConfig, NavStats, VlChannels, VlMode};
+use super::fusion::{FusionMode, HeightConfig, HeightStats, LatentMap, VlChannels, VlMode};
 use crate::core::error::{Error, Result};
 use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
 use crate::core::geometry::GridSpec;
@@ -45,7 +45,7 @@ struct MapMeta {
     grid: GridSpec,
     latent_dim: usize,
     map_to_world: Vec<f64>,
-    nav: NavConfig,
+    nav: HeightConfig,
     rnr_weights: Option<WeightsInfo>,
     fusion: FusionMode,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -79,7 +79,7 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
         grid: map.grid,
         latent_dim: map.latent_dim,
         map_to_world: pose_to_row_major(&map.map_to_world).to_vec(),
-        nav: map.nav_config,
+        nav: map.height_config,
         rnr_weights: map.rnr_weights.clone(),
         fusion: map.fusion,
         vl: map.vl.as_ref().map(|v| VlMeta {
@@ -116,43 +116,43 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
             "nav_point_count",
             Dtype::U32,
             vec![s, s],
-            u32_bytes(&map.nav.point_count),
+            u32_bytes(&map.heights.point_count),
         ),
         (
             "nav_floor_count",
             Dtype::U32,
             vec![s, s],
-            u32_bytes(&map.nav.floor_count),
+            u32_bytes(&map.heights.floor_count),
         ),
         (
             "nav_obstacle_count",
             Dtype::U32,
             vec![s, s],
-            u32_bytes(&map.nav.obstacle_count),
+            u32_bytes(&map.heights.obstacle_count),
         ),
         (
             "nav_height_min",
             Dtype::F32,
             vec![s, s],
-            f32_bytes(&map.nav.height_min_m),
+            f32_bytes(&map.heights.height_min_m),
         ),
         (
             "nav_height_max",
             Dtype::F32,
             vec![s, s],
-            f32_bytes(&map.nav.height_max_m),
+            f32_bytes(&map.heights.height_max_m),
         ),
         (
             "nav_obstacle_top",
             Dtype::F32,
             vec![s, s],
-            f32_bytes(&map.nav.obstacle_top_m),
+            f32_bytes(&map.heights.obstacle_top_m),
         ),
         (
             "nav_obstacle_bottom",
             Dtype::F32,
             vec![s, s],
-            f32_bytes(&map.nav.obstacle_bottom_m),
+            f32_bytes(&map.heights.obstacle_bottom_m),
         ),
         (
             "frame_poses",
@@ -264,7 +264,7 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
         &[meta.latent_dim, s, s],
     )?);
     let rnr_count = to_u32(read_tensor(&st, path, "rnr_count", Dtype::U32, &ss)?);
-    let nav = NavStats {
+    let nav = HeightStats {
         point_count: to_u32(read_tensor(&st, path, "nav_point_count", Dtype::U32, &ss)?),
         floor_count: to_u32(read_tensor(&st, path, "nav_floor_count", Dtype::U32, &ss)?),
         obstacle_count: to_u32(read_tensor(
@@ -325,8 +325,8 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
         latent_dim: meta.latent_dim,
         rnr,
         rnr_count,
-        nav,
-        nav_config: meta.nav,
+        heights: nav,
+        height_config: meta.nav,
         map_to_world,
         frame_poses,
         rnr_weights: meta.rnr_weights,

@@ -59,9 +59,9 @@ impl VlChannels {
     }
 }
 
-/// Height bands used for the navigation statistics, metres.
+/// Height bands of the per-cell height statistics ([`HeightStats`]), metres: what counts as floor and as obstacle.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct NavConfig {
+pub struct HeightConfig {
     /// Camera height above the floor (Habitat's agent: 1.25 m). The floor is at `y = -camera_height_m` in the
     /// map frame.
     pub camera_height_m: f64,
@@ -71,9 +71,9 @@ pub struct NavConfig {
     pub robot_height_m: f64,
 }
 
-impl Default for NavConfig {
+impl Default for HeightConfig {
     fn default() -> Self {
-        NavConfig {
+        HeightConfig {
             camera_height_m: 1.25,
             floor_tolerance_m: 0.1,
             robot_height_m: 1.5,
@@ -81,9 +81,9 @@ impl Default for NavConfig {
     }
 }
 
-/// Per-cell navigation statistics, each `[S, S]` row-major (index `r·S + q`).
+/// Per-cell height statistics of the depth points (what the planner reads occupancy from), each `[S, S]` row-major (index `r·S + q`).
 #[derive(Debug, Clone, PartialEq)]
-pub struct NavStats {
+pub struct HeightStats {
     /// Depth points (full resolution) that fell into the cell.
     pub point_count: Vec<u32>,
     /// Of those, points at floor level.
@@ -103,9 +103,9 @@ pub struct NavStats {
     pub obstacle_bottom_m: Vec<f32>,
 }
 
-impl NavStats {
+impl HeightStats {
     fn new(cells: usize) -> Self {
-        NavStats {
+        HeightStats {
             point_count: vec![0; cells],
             floor_count: vec![0; cells],
             obstacle_count: vec![0; cells],
@@ -127,8 +127,8 @@ pub struct LatentMap {
     pub rnr: Vec<f32>,
     /// `[S, S]`: pixel latents fused into each cell.
     pub rnr_count: Vec<u32>,
-    pub nav: NavStats,
-    pub nav_config: NavConfig,
+    pub heights: HeightStats,
+    pub height_config: HeightConfig,
     /// The map frame in world coordinates (first camera, yaw only).
     pub map_to_world: Pose,
     /// `camera_to_map` of every fused frame, in order.
@@ -147,7 +147,7 @@ impl LatentMap {
         grid: GridSpec,
         latent_dim: usize,
         map_to_world: Pose,
-        nav_config: NavConfig,
+        height_config: HeightConfig,
     ) -> Result<Self> {
         grid.validate()?;
         validate_rigid(&map_to_world)?;
@@ -157,8 +157,8 @@ impl LatentMap {
             latent_dim,
             rnr: vec![0.0; latent_dim * cells],
             rnr_count: vec![0; cells],
-            nav: NavStats::new(cells),
-            nav_config,
+            heights: HeightStats::new(cells),
+            height_config,
             map_to_world,
             frame_poses: Vec::new(),
             rnr_weights: None,
@@ -256,15 +256,15 @@ impl LatentMap {
     }
 
     /// Adds one frame's full-resolution depth to the navigation statistics.
-    pub fn accumulate_nav(
+    pub fn accumulate_heights(
         &mut self,
         depth_m: &[f32],
         intrinsics: &Intrinsics,
         camera_to_map: &Pose,
     ) {
-        let floor = -self.nav_config.camera_height_m as f32;
-        let tol = self.nav_config.floor_tolerance_m as f32;
-        let top = floor + self.nav_config.robot_height_m as f32;
+        let floor = -self.height_config.camera_height_m as f32;
+        let tol = self.height_config.floor_tolerance_m as f32;
+        let top = floor + self.height_config.robot_height_m as f32;
         for pt in back_project(intrinsics, camera_to_map, depth_m)
             .into_iter()
             .flatten()
@@ -274,7 +274,7 @@ impl LatentMap {
             };
             let cell = r * self.grid.size_cells + q;
             let y = pt[1];
-            let nav = &mut self.nav;
+            let nav = &mut self.heights;
             if nav.point_count[cell] == 0 {
                 nav.height_min_m[cell] = y;
                 nav.height_max_m[cell] = y;
@@ -449,13 +449,13 @@ impl<'m> MapBuilder<'m> {
         intrinsics: Intrinsics,
         first_camera_to_world: &Pose,
         grid: GridSpec,
-        nav_config: NavConfig,
+        height_config: HeightConfig,
         fusion: FusionMode,
     ) -> Result<Self> {
         intrinsics.validate()?;
         validate_rigid(first_camera_to_world)?;
         let map_to_world = map_frame_from_first_camera(first_camera_to_world);
-        let mut map = LatentMap::new(grid, model.config.latent_dim, map_to_world, nav_config)?;
+        let mut map = LatentMap::new(grid, model.config.latent_dim, map_to_world, height_config)?;
         map.rnr_weights = Some(model.weights.clone());
         map.fusion = fusion;
         if (grid.cell_size_m - model.config.trained_cell_size_m).abs() > 1e-9 {
@@ -576,7 +576,7 @@ impl<'m> MapBuilder<'m> {
                 &camera_to_map,
             );
             self.map
-                .accumulate_nav(&f.depth_m, &self.intrinsics, &camera_to_map);
+                .accumulate_heights(&f.depth_m, &self.intrinsics, &camera_to_map);
             if let Some(vlc) = self.map.vl.as_mut() {
                 let d = vlc.dim();
                 if let Some(g) = &globals {
@@ -677,7 +677,7 @@ mod tests {
             GridSpec::new(8, 0.25).unwrap(),
             32,
             Pose::identity(),
-            NavConfig::default(),
+            HeightConfig::default(),
         )
         .unwrap();
         // One pixel looking along −z: a point 1 m ahead at the camera's height, cell (4, 0).
@@ -690,20 +690,20 @@ mod tests {
             cy: 0.0,
         };
         let mut camera_to_map = Pose::identity();
-        map.accumulate_nav(&[1.0], &intrinsics, &camera_to_map);
+        map.accumulate_heights(&[1.0], &intrinsics, &camera_to_map);
         // The same cell seen from 0.5 m lower (0.75 m above the floor), and its floor from 1.2 m lower.
         camera_to_map[(1, 3)] = -0.5;
-        map.accumulate_nav(&[1.0], &intrinsics, &camera_to_map);
+        map.accumulate_heights(&[1.0], &intrinsics, &camera_to_map);
         camera_to_map[(1, 3)] = -1.2;
-        map.accumulate_nav(&[1.0], &intrinsics, &camera_to_map);
+        map.accumulate_heights(&[1.0], &intrinsics, &camera_to_map);
         let cell = 4 * 8;
-        assert_eq!(map.nav.point_count[cell], 3);
-        assert_eq!(map.nav.floor_count[cell], 1);
-        assert_eq!(map.nav.obstacle_count[cell], 2);
-        assert_eq!(map.nav.obstacle_top_m[cell], 0.0);
-        assert_eq!(map.nav.obstacle_bottom_m[cell], -0.5);
+        assert_eq!(map.heights.point_count[cell], 3);
+        assert_eq!(map.heights.floor_count[cell], 1);
+        assert_eq!(map.heights.obstacle_count[cell], 2);
+        assert_eq!(map.heights.obstacle_top_m[cell], 0.0);
+        assert_eq!(map.heights.obstacle_bottom_m[cell], -0.5);
         // Cells without obstacle points: no top, no bottom.
-        assert_eq!(map.nav.obstacle_top_m[cell + 1], f32::NEG_INFINITY);
-        assert_eq!(map.nav.obstacle_bottom_m[cell + 1], f32::INFINITY);
+        assert_eq!(map.heights.obstacle_top_m[cell + 1], f32::NEG_INFINITY);
+        assert_eq!(map.heights.obstacle_bottom_m[cell + 1], f32::INFINITY);
     }
 }

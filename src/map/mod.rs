@@ -6,7 +6,9 @@ pub mod picture;
 pub mod render;
 
 pub use file::{load_map, save_map, MAP_FORMAT};
-pub use fusion::{FusionMode, LatentMap, MapBuilder, NavConfig, NavStats, VlChannels, VlMode};
+pub use fusion::{
+    FusionMode, HeightConfig, HeightStats, LatentMap, MapBuilder, VlChannels, VlMode,
+};
 
 use std::path::PathBuf;
 

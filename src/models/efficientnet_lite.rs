@@ -112,8 +112,8 @@ struct DepthwiseRun<'a> {
     relu6: bool,
 }
 
-/// The instruction set the depthwise loop runs with, detected once per call: fused multiply-adds with
-/// AVX-512 or AVX2 where the CPU has them (the default build targets plain x86-64).
+/// The instruction set the depthwise loop runs with: fused multiply-adds with AVX-512 or AVX2 where the CPU has
+/// them (the default build targets plain x86-64).
 #[derive(Clone, Copy)]
 enum DepthwiseKernel {
     Plain,
@@ -124,17 +124,15 @@ enum DepthwiseKernel {
 }
 
 impl DepthwiseKernel {
+    /// The kernel for [`crate::kernels::simd`]'s level (the one SIMD dispatch point).
     fn best() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
-                return Self::Avx512Fma;
-            }
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                return Self::Avx2Fma;
-            }
+        match crate::kernels::simd() {
+            #[cfg(target_arch = "x86_64")]
+            crate::kernels::Simd::Avx512 => Self::Avx512Fma,
+            #[cfg(target_arch = "x86_64")]
+            crate::kernels::Simd::Avx2Fma => Self::Avx2Fma,
+            _ => Self::Plain,
         }
-        Self::Plain
     }
 
     /// Output row `oy` (`[ow, channels]`) of the convolution.

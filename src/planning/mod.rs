@@ -1,16 +1,14 @@
 //! Navigation on a built map: free, obstacle and unknown cells from the per-cell height statistics
-//! ([`crate::map::NavStats`]), clearance for the robot's radius, 8-connected A* and camera poses along a path.
+//! ([`crate::map::HeightStats`]), clearance for the robot's radius, 8-connected A* and camera poses along a path.
 //!
 //! Conventions: cells `(row, column)` of the map grid (rows ↔ map x, columns ↔ map z, see
 //! [`crate::core::geometry::GridSpec`]); positions in the map frame, metres; yaw as lernr's (the camera looks along
 //! `(-sin yaw, 0, -cos yaw)`).
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
 use serde::Serialize;
 
 use crate::core::geometry::pose::{yaw_pose, Pose};
+use crate::core::grid_search::{octile_distance, GridSearch, Priority, MOVES_8};
 use crate::map::LatentMap;
 use crate::{Error, Result};
 
@@ -97,7 +95,7 @@ impl Occupancy {
     /// Classifies every cell of `map` from its navigation statistics.
     pub fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
         let s = map.grid.size_cells;
-        let nav = &map.nav;
+        let nav = &map.heights;
         let state: Vec<CellState> = (0..s * s)
             .map(|c| {
                 let (f, o) = (nav.floor_count[c], nav.obstacle_count[c]);
@@ -146,17 +144,7 @@ impl Occupancy {
     fn neighbours(&self, cell: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let s = self.size_cells as i64;
         let (r, q) = ((cell as i64) / s, (cell as i64) % s);
-        const STEPS: [(i64, i64); 8] = [
-            (-1, 0),
-            (1, 0),
-            (0, -1),
-            (0, 1),
-            (-1, -1),
-            (-1, 1),
-            (1, -1),
-            (1, 1),
-        ];
-        STEPS.iter().filter_map(move |&(dr, dq)| {
+        MOVES_8.iter().filter_map(move |&(dr, dq)| {
             let (rr, qq) = (r + dr, q + dq);
             if rr < 0 || qq < 0 || rr >= s || qq >= s {
                 return None;
@@ -189,31 +177,30 @@ impl Occupancy {
         })
     }
 
+    /// The grid search over this occupancy's moves ([`Occupancy::neighbours`]), priorities in millicells.
+    fn search(
+        &self,
+    ) -> GridSearch<impl Fn(usize, &mut dyn FnMut(usize, f64)) + '_, impl Fn(f64, f64) -> bool>
+    {
+        GridSearch {
+            cells: self.traversable.len(),
+            neighbours: move |c: usize, push: &mut dyn FnMut(usize, f64)| {
+                for (nb, step) in self.neighbours(c) {
+                    push(nb, step);
+                }
+            },
+            improves: |new: f64, old: f64| new + 1e-9 < old,
+            priority: Priority::Millicells,
+        }
+    }
+
     /// Path cost (cells, with the clearance penalty) from `start` to every cell (infinite where unreachable):
     /// Dijkstra over the same moves as [`Occupancy::shortest_path`].
     pub fn costs_from(&self, start: usize) -> Vec<f64> {
-        let n = self.traversable.len();
-        let mut cost = vec![f64::INFINITY; n];
         if !self.traversable.get(start).copied().unwrap_or(false) {
-            return cost;
+            return vec![f64::INFINITY; self.traversable.len()];
         }
-        let key = |f: f64| (f * 1000.0).round() as u64;
-        let mut open = BinaryHeap::new();
-        cost[start] = 0.0;
-        open.push(Reverse((0u64, start)));
-        while let Some(Reverse((k, c))) = open.pop() {
-            if k > key(cost[c]) {
-                continue;
-            }
-            for (nb, step) in self.neighbours(c) {
-                let g = cost[c] + step;
-                if g + 1e-9 < cost[nb] {
-                    cost[nb] = g;
-                    open.push(Reverse((key(g), nb)));
-                }
-            }
-        }
-        cost
+        self.search().costs_from(start)
     }
 
     /// The traversable cell nearest `cell` (Euclidean, in cells) among those `allowed`.
@@ -234,41 +221,9 @@ impl Occupancy {
             return None;
         }
         let s = self.size_cells;
-        let h = |c: usize| {
-            let (dr, dq) = (
-                ((c / s) as f64 - (goal / s) as f64).abs(),
-                ((c % s) as f64 - (goal % s) as f64).abs(),
-            );
-            dr.max(dq) + (std::f64::consts::SQRT_2 - 1.0) * dr.min(dq)
-        };
-        let mut best = vec![f64::INFINITY; n];
-        let mut parent = vec![usize::MAX; n];
-        let mut open = BinaryHeap::new();
-        best[start] = 0.0;
-        // Keys in millicells keep the heap ordering total and deterministic.
-        let key = |f: f64| (f * 1000.0).round() as u64;
-        open.push(Reverse((key(h(start)), start)));
-        while let Some(Reverse((_, c))) = open.pop() {
-            if c == goal {
-                let mut path = vec![goal];
-                let mut k = goal;
-                while k != start {
-                    k = parent[k];
-                    path.push(k);
-                }
-                path.reverse();
-                return Some(path);
-            }
-            for (nb, cost) in self.neighbours(c) {
-                let g = best[c] + cost;
-                if g + 1e-9 < best[nb] {
-                    best[nb] = g;
-                    parent[nb] = c;
-                    open.push(Reverse((key(g + h(nb)), nb)));
-                }
-            }
-        }
-        None
+        self.search().astar(start, goal, |c| {
+            octile_distance((c / s, c % s), (goal / s, goal % s))
+        })
     }
 }
 
@@ -325,9 +280,9 @@ impl ObjectEstimate {
         goal_cell: (usize, usize),
     ) -> Self {
         let s = occupancy.size_cells;
-        let floor = -map.nav_config.camera_height_m;
-        let wall_top = map.nav_config.robot_height_m - WALL_TOP_MARGIN_M;
-        let top_of = |c: usize| map.nav.obstacle_top_m[c] as f64 - floor;
+        let floor = -map.height_config.camera_height_m;
+        let wall_top = map.height_config.robot_height_m - WALL_TOP_MARGIN_M;
+        let top_of = |c: usize| map.heights.obstacle_top_m[c] as f64 - floor;
         let weight = |c: usize| scores.get(c).map_or(1.0, |&v| (v as f64).max(1e-6));
         let radius = OBJECT_SEARCH_RADIUS_M / occupancy.cell_size_m;
         let (gr, gq) = (goal_cell.0 as f64, goal_cell.1 as f64);
@@ -547,8 +502,8 @@ impl<'a> ViewPlanner<'a> {
     fn ray_hit(&self, eye_m: (f64, f64), direction: &nalgebra::Vector3<f64>) -> f64 {
         let s = self.occupancy.size_cells as i64;
         let cell_m = self.map.grid.cell_size_m;
-        let floor_y = -self.map.nav_config.camera_height_m;
-        let wall_top_y = floor_y + self.map.nav_config.robot_height_m - WALL_TOP_MARGIN_M;
+        let floor_y = -self.map.height_config.camera_height_m;
+        let wall_top_y = floor_y + self.map.height_config.robot_height_m - WALL_TOP_MARGIN_M;
         // Grid coordinates (cells, rows ↔ x, columns ↔ z, as GridSpec::cell_of) of the eye and per metre of ray.
         let half = (s / 2) as f64;
         let (gr, gq) = (eye_m.0 / cell_m + half, eye_m.1 / cell_m + half);
@@ -578,7 +533,7 @@ impl<'a> ViewPlanner<'a> {
             let exit_t = next_r.min(next_q);
             let c = (r * s + q) as usize;
             if self.occupancy.state[c] == CellState::Obstacle {
-                let top_y = self.map.nav.obstacle_top_m[c] as f64;
+                let top_y = self.map.heights.obstacle_top_m[c] as f64;
                 if !top_y.is_finite() || top_y >= wall_top_y {
                     return 0.0;
                 }
@@ -620,7 +575,7 @@ impl<'a> ViewPlanner<'a> {
     ) -> Option<f64> {
         let s = self.occupancy.size_cells as i64;
         let cell_m = self.map.grid.cell_size_m;
-        let floor_y = -self.map.nav_config.camera_height_m;
+        let floor_y = -self.map.height_config.camera_height_m;
         let inset = self.edge_inset_m;
         let solid = |rr: i64, qq: i64| {
             rr >= 0
@@ -638,7 +593,7 @@ impl<'a> ViewPlanner<'a> {
         let (corner_x, corner_z) = self.map.grid.cell_corner_m(r as usize, q as usize);
         let (x_lo, x_hi) = side(corner_x, solid(r - 1, q), solid(r + 1, q));
         let (z_lo, z_hi) = side(corner_z, solid(r, q - 1), solid(r, q + 1));
-        let bottom = self.map.nav.obstacle_bottom_m[(r * s + q) as usize] as f64;
+        let bottom = self.map.heights.obstacle_bottom_m[(r * s + q) as usize] as f64;
         let y_lo = if bottom.is_finite() {
             bottom.max(floor_y)
         } else {
@@ -694,7 +649,7 @@ impl<'a> ViewPlanner<'a> {
         let bearing = (-dx).atan2(-dz);
         let aim_pitch = self
             .object
-            .pitch_from(dx.hypot(dz), self.map.nav_config.camera_height_m);
+            .pitch_from(dx.hypot(dz), self.map.height_config.camera_height_m);
         let mut best = PlannedView {
             yaw_rad: bearing,
             pitch_rad: aim_pitch,
@@ -1128,12 +1083,12 @@ mod tests {
             crate::core::geometry::GridSpec::new(rows.len(), 0.25).unwrap(),
             32,
             Pose::identity(),
-            crate::map::NavConfig::default(),
+            crate::map::HeightConfig::default(),
         )
         .unwrap();
-        let floor = -map.nav_config.camera_height_m;
+        let floor = -map.height_config.camera_height_m;
         for &((r, q), top) in tops {
-            map.nav.obstacle_top_m[r * rows.len() + q] = (floor + top) as f32;
+            map.heights.obstacle_top_m[r * rows.len() + q] = (floor + top) as f32;
         }
         (map, grid(rows))
     }
@@ -1368,13 +1323,13 @@ mod tests {
         // cell 0.09–0.16 m below the eye (1.09–1.16 m above the floor), under it, and sees the object.
         let tops = [((6, 6), 1.0), ((6, 8), 1.4)];
         let (mut map, occ) = build(&empty, &tops);
-        let floor = -map.nav_config.camera_height_m;
+        let floor = -map.height_config.camera_height_m;
         let planner = ViewPlanner::new(&map, &occ, &object);
         // A map without obstacle bottoms (from an older lernr) takes the cabinet for a column from the floor:
         // the ray meets its face 0.24 m below its top.
         assert_eq!(planner.ray_hit((0.125, 1.125), &direction), 0.0);
-        map.nav.obstacle_bottom_m[6 * 12 + 8] = (floor + 1.2) as f32;
-        map.nav.obstacle_bottom_m[6 * 12 + 6] = (floor + 0.15) as f32;
+        map.heights.obstacle_bottom_m[6 * 12 + 8] = (floor + 1.2) as f32;
+        map.heights.obstacle_bottom_m[6 * 12 + 6] = (floor + 0.15) as f32;
         let planner = ViewPlanner::new(&map, &occ, &object);
         assert_eq!(planner.ray_hit((0.125, 1.125), &direction), 1.0);
     }
@@ -1502,13 +1457,13 @@ mod tests {
             crate::core::geometry::GridSpec::new(size, cell_m).unwrap(),
             32,
             Pose::identity(),
-            crate::map::NavConfig::default(),
+            crate::map::HeightConfig::default(),
         )
         .unwrap();
         let mut set = |c: usize, (f, o): (u32, u32)| {
-            map.nav.floor_count[c] = f;
-            map.nav.obstacle_count[c] = o;
-            map.nav.point_count[c] = f + o;
+            map.heights.floor_count[c] = f;
+            map.heights.obstacle_count[c] = o;
+            map.heights.point_count[c] = f + o;
         };
         for c in 0..size * size {
             set(c, default);

@@ -8,7 +8,7 @@
 use serde::Serialize;
 
 use super::classes::{ClassModel, ObjectClass, Split, Vocabulary};
-use super::nav::NavGrid;
+use super::walkable::WalkableGrid;
 use crate::core::rng::SimRng;
 
 /// Floor-to-ceiling height, metres.
@@ -680,7 +680,9 @@ impl Placer<'_> {
                 };
                 self.layout.objects.push(object);
                 let blocks = on.is_none() && elev < OVERHEAD_CLEARANCE_M;
-                if blocks && !NavGrid::from_layout(&self.layout).all_rooms_reachable(&self.layout) {
+                if blocks
+                    && !WalkableGrid::from_layout(&self.layout).all_rooms_reachable(&self.layout)
+                {
                     self.layout.objects.pop();
                     continue;
                 }

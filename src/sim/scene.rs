@@ -9,16 +9,16 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::core::error::{Error, Result};
-use crate::core::geometry::Intrinsics;
+use crate::core::geometry::{Intrinsics, Pose};
 use crate::core::trajectory::{RgbdFrame, TrajectoryWriter};
 
 use super::catalog::AssetLibrary;
 use super::classes::{ObjectClass, Split, Vocabulary};
 use super::layout::{generate, Layout, LayoutOptions, Rect, TexturePalette, MAX_FURNITURE_STRETCH};
 use super::mesh::TextureCache;
-use super::nav::NavGrid;
 use super::raster::{render, RenderedFrame, World, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
 use super::walk::{exploration_walk, AgentState, WalkConfig};
+use super::walkable::WalkableGrid;
 use super::world::{build_world, MeshCache};
 
 /// The format tag of `scene.json`.
@@ -103,11 +103,30 @@ pub struct Simulation {
     pub config: SimConfig,
     pub vocabulary: Vocabulary,
     pub layout: Layout,
-    pub grid: NavGrid,
+    pub grid: WalkableGrid,
     pub states: Vec<AgentState>,
     pub world: World,
     /// Catalogue textures used on floors and walls: (id, name, creator, licence).
     pub texture_credits: Vec<[String; 4]>,
+}
+
+impl Simulation {
+    /// What the robot's RGB-D camera sees along the walk: every frame rendered, with its `camera_to_world`
+    /// pose (the input of [`crate::map::MapBuilder::add_frames`]).
+    pub fn camera_frames(&self) -> Vec<(RgbdFrame, Pose)> {
+        let poses: Vec<Pose> = self
+            .states
+            .iter()
+            .map(|s| s.camera_to_world(self.config.walk.camera_height_m))
+            .collect();
+        let rendered = crate::sim::raster::render_all(
+            &self.world,
+            &poses,
+            &self.config.intrinsics(),
+            self.config.max_depth_m,
+        );
+        rendered.par_iter().map(to_rgbd).zip(poses).collect()
+    }
 }
 
 /// Lays out the apartment, plans the walk and loads the meshes.
@@ -135,7 +154,7 @@ pub fn prepare(library: &AssetLibrary, config: &SimConfig) -> Result<Simulation>
         &palette,
         &config.layout,
     );
-    let grid = NavGrid::from_layout(&layout);
+    let grid = WalkableGrid::from_layout(&layout);
     let states = exploration_walk(&layout, &grid, config.seed, &config.walk);
     if states.is_empty() {
         return Err(Error::Config(format!(

@@ -7,7 +7,7 @@ use serde::Serialize;
 use crate::core::geometry::pose::{yaw_pose, Pose};
 
 use super::layout::{Layout, RoomKind};
-use super::nav::NavGrid;
+use super::walkable::WalkableGrid;
 use crate::core::rng::SimRng;
 
 /// Walk settings.
@@ -59,7 +59,7 @@ fn wrap(a: f64) -> f64 {
 /// `seed`. Returns fewer states only if the grid has no free cell.
 pub fn exploration_walk(
     layout: &Layout,
-    grid: &NavGrid,
+    grid: &WalkableGrid,
     seed: u64,
     cfg: &WalkConfig,
 ) -> Vec<AgentState> {

@@ -495,7 +495,7 @@ pub fn go_to(
     let (gx, gz) = object.centre_m;
     let (dx, dz) = (gx - ex, gz - ez);
     let planned = path.end_view;
-    let mut aim_pitch = object.pitch_from(dx.hypot(dz), map.nav_config.camera_height_m);
+    let mut aim_pitch = object.pitch_from(dx.hypot(dz), map.height_config.camera_height_m);
     let (mut bearing, width) = if dx.hypot(dz) > 1e-6 {
         ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
     } else {

@@ -24,7 +24,7 @@ use serde::Serialize;
 use crate::core::geometry::pose::{rigid_inverse, Pose};
 use crate::core::geometry::GridSpec;
 use crate::core::rng::SimRng;
-use crate::map::{FusionMode, LatentMap, MapBuilder, NavConfig, VlMode};
+use crate::map::{FusionMode, HeightConfig, LatentMap, MapBuilder, VlMode};
 use crate::models::RnrModel;
 use crate::query::{QueryConfig, ScoreMode, Searcher};
 use crate::sim::catalog::AssetLibrary;
@@ -299,9 +299,9 @@ pub fn evaluate_scene(
         sim.config.intrinsics(),
         &poses[0],
         cfg.grid,
-        NavConfig {
+        HeightConfig {
             camera_height_m: sim.config.walk.camera_height_m,
-            ..NavConfig::default()
+            ..HeightConfig::default()
         },
         FusionMode::Mean,
     )?

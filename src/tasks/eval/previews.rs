@@ -212,7 +212,7 @@ pub fn check_previews(
                     layout,
                     &sim.world,
                     [x, z],
-                    crate::map::NavConfig::default().robot_height_m,
+                    crate::map::HeightConfig::default().robot_height_m,
                 )
                 .map(|o| ((x, z), o))
             })
@@ -291,7 +291,7 @@ pub fn check_previews(
                             layout,
                             &sim.world,
                             [x, z],
-                            crate::map::NavConfig::default().robot_height_m,
+                            crate::map::HeightConfig::default().robot_height_m,
                         )
                         .is_none()
                     })

@@ -134,7 +134,7 @@ fn oracle_counts_the_instance_pixels_and_its_cell_lands_on_the_object() {
         GridSpec::new(16, 0.5).unwrap(),
         8,
         map_to_world,
-        NavConfig::default(),
+        HeightConfig::default(),
     )
     .unwrap();
     // Cell (8, 5) has centre map (0.25, −1.25), world (8.75, 4.75): the chair's centre; cell (0, 0)
@@ -157,7 +157,7 @@ fn oracle_counts_the_instance_pixels_and_its_cell_lands_on_the_object() {
             walls: Vec::new(),
             objects: vec![chair, table],
         },
-        grid: crate::sim::nav::NavGrid {
+        grid: crate::sim::walkable::WalkableGrid {
             cell_m: 0.25,
             robot_radius_m: 0.2,
             rows: 0,

@@ -1,10 +1,11 @@
-//! The navigable grid of a layout and shortest paths on it.
+//! The walkable grid of a layout (where the simulated robot may stand) and shortest paths on it.
 
-use std::collections::{BinaryHeap, VecDeque};
+use std::collections::VecDeque;
 
 use serde::Serialize;
 
 use super::layout::{Layout, OVERHEAD_CLEARANCE_M};
+use crate::core::grid_search::{octile_distance, GridSearch, Priority, MOVES_8};
 
 /// Grid cell size, metres.
 pub const NAV_CELL_M: f64 = 0.1;
@@ -14,7 +15,7 @@ pub const ROBOT_RADIUS_M: f64 = 0.2;
 /// Free space for the robot on the floor: `rows` along z, `cols` along x, cell (r, c) centred at
 /// `((c + 0.5) * cell_m, (r + 0.5) * cell_m)` in world (x, z).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct NavGrid {
+pub struct WalkableGrid {
     pub cell_m: f64,
     pub robot_radius_m: f64,
     pub rows: usize,
@@ -24,7 +25,7 @@ pub struct NavGrid {
     pub free: Vec<bool>,
 }
 
-impl NavGrid {
+impl WalkableGrid {
     /// Builds the grid: walls and floor-standing furniture (below [`OVERHEAD_CLEARANCE_M`]) are obstacles,
     /// grown by the robot radius; the outside is not navigable.
     pub fn from_layout(layout: &Layout) -> Self {
@@ -69,7 +70,7 @@ impl NavGrid {
                 }
             }
         }
-        NavGrid {
+        WalkableGrid {
             cell_m: cell,
             robot_radius_m: r,
             rows,
@@ -191,7 +192,8 @@ impl NavGrid {
         true
     }
 
-    /// Shortest 8-connected path of free cells (A*, no corner cutting), start and goal included.
+    /// Shortest 8-connected path of free cells (A*, no corner cutting), start and goal included
+    /// ([`crate::core::grid_search`], exact priorities: the recorded walks depend on them).
     pub fn shortest_path(
         &self,
         start: (usize, usize),
@@ -200,66 +202,38 @@ impl NavGrid {
         if !self.is_free(start.0, start.1) || !self.is_free(goal.0, goal.1) {
             return None;
         }
-        let n = self.free.len();
-        let idx = |r: usize, c: usize| r * self.cols + c;
-        let h = |r: usize, c: usize| {
-            let dr = (r as f64 - goal.0 as f64).abs();
-            let dc = (c as f64 - goal.1 as f64).abs();
-            dr.max(dc) + (std::f64::consts::SQRT_2 - 1.0) * dr.min(dc)
+        let cols = self.cols;
+        let search = GridSearch {
+            cells: self.free.len(),
+            neighbours: |i: usize, push: &mut dyn FnMut(usize, f64)| {
+                let (r, c) = (i / cols, i % cols);
+                for (dr, dc) in MOVES_8 {
+                    let (nr, nc) = (r as i64 + dr, c as i64 + dc);
+                    if nr < 0 || nc < 0 {
+                        continue;
+                    }
+                    let (nr, nc) = (nr as usize, nc as usize);
+                    if !self.is_free(nr, nc) {
+                        continue;
+                    }
+                    if dr != 0 && dc != 0 && (!self.is_free(r, nc) || !self.is_free(nr, c)) {
+                        continue;
+                    }
+                    let step = if dr != 0 && dc != 0 {
+                        std::f64::consts::SQRT_2
+                    } else {
+                        1.0
+                    };
+                    push(nr * cols + nc, step);
+                }
+            },
+            improves: |new: f64, old: f64| new < old - 1e-12,
+            priority: Priority::Exact,
         };
-        let mut cost = vec![f64::INFINITY; n];
-        let mut parent = vec![usize::MAX; n];
-        let mut heap = BinaryHeap::new();
-        cost[idx(start.0, start.1)] = 0.0;
-        heap.push(Node(-h(start.0, start.1), idx(start.0, start.1)));
-        while let Some(Node(_, i)) = heap.pop() {
-            let (r, c) = (i / self.cols, i % self.cols);
-            if (r, c) == goal {
-                let mut path = vec![(r, c)];
-                let mut j = i;
-                while parent[j] != usize::MAX {
-                    j = parent[j];
-                    path.push((j / self.cols, j % self.cols));
-                }
-                path.reverse();
-                return Some(path);
-            }
-            for (dr, dc) in [
-                (-1i64, 0i64),
-                (1, 0),
-                (0, -1),
-                (0, 1),
-                (-1, -1),
-                (-1, 1),
-                (1, -1),
-                (1, 1),
-            ] {
-                let (nr, nc) = (r as i64 + dr, c as i64 + dc);
-                if nr < 0 || nc < 0 {
-                    continue;
-                }
-                let (nr, nc) = (nr as usize, nc as usize);
-                if !self.is_free(nr, nc) {
-                    continue;
-                }
-                if dr != 0 && dc != 0 && (!self.is_free(r, nc) || !self.is_free(nr, c)) {
-                    continue;
-                }
-                let step = if dr != 0 && dc != 0 {
-                    std::f64::consts::SQRT_2
-                } else {
-                    1.0
-                };
-                let nc_cost = cost[i] + step;
-                let j = idx(nr, nc);
-                if nc_cost < cost[j] - 1e-12 {
-                    cost[j] = nc_cost;
-                    parent[j] = i;
-                    heap.push(Node(-(nc_cost + h(nr, nc)), j));
-                }
-            }
-        }
-        None
+        let path = search.astar(start.0 * cols + start.1, goal.0 * cols + goal.1, |i| {
+            octile_distance((i / cols, i % cols), goal)
+        })?;
+        Some(path.into_iter().map(|i| (i / cols, i % cols)).collect())
     }
 
     /// Rows as text, `#` blocked and `.` free (for `scene.json`).
@@ -277,22 +251,5 @@ impl NavGrid {
                     .collect()
             })
             .collect()
-    }
-}
-
-/// Heap entry ordered by priority (higher first), ties by index for determinism.
-#[derive(Debug, PartialEq)]
-struct Node(f64, usize);
-impl Eq for Node {}
-impl PartialOrd for Node {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl Ord for Node {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        self.0
-            .total_cmp(&other.0)
-            .then_with(|| other.1.cmp(&self.1))
     }
 }
