@@ -44,7 +44,7 @@
 //!     println!("couch at {:?} m (map frame), score {:.2}", goal.position_m, goal.score);
 //! }
 //! let view = render_view(&model, &map, &map.frame_poses[0], 64)?; // any camera_to_map pose
-//! println!("rendered {0}x{0} RGB + depth", view.res);
+//! println!("rendered {0}x{0} rays of RGB and depth", view.rays_res);
 //! # Ok(())
 //! # }
 //! ```

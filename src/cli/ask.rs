@@ -52,7 +52,7 @@ pub(super) struct AskArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Rays per side of the --preview renders.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = lernr::map::render::DEFAULT_RAYS_RES)]
     res: usize,
     /// Print JSON.
     #[arg(long)]

@@ -4,13 +4,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use rayon::prelude::*;
 
 use super::common::*;
 use lernr::core::geometry::GridSpec;
 use lernr::core::trajectory::Trajectory;
-use lernr::map::{save_map, FusionMode, HeightConfig, MapBuilder, VlMode};
+use lernr::map::{save_map, FusionMode, HeightConfig, VlMode};
 use lernr::models::RnrModel;
+use lernr::tasks::build::{build_map, BuildConfig, DEFAULT_BATCH};
 use lernr::vl::VisionLanguage;
 
 #[derive(clap::Args)]
@@ -24,22 +24,22 @@ pub(super) struct BuildArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Grid cells per side.
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = GridSpec::default().size_cells)]
     grid_size: usize,
     /// Cell size in metres (the decoder was trained with 0.25).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = GridSpec::default().cell_size_m)]
     cell_size: f64,
     /// Frames encoded per batch.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = DEFAULT_BATCH)]
     batch: usize,
     /// How frames are merged into cells.
     #[arg(long, value_enum, default_value_t = FusionArg::Mean)]
     fusion: FusionArg,
     /// Camera height above the floor, metres (navigation statistics).
-    #[arg(long, default_value_t = 1.25)]
+    #[arg(long, default_value_t = HeightConfig::default().camera_height_m)]
     camera_height: f64,
     /// Robot height, metres: points between floor and this height are obstacles.
-    #[arg(long, default_value_t = 1.5)]
+    #[arg(long, default_value_t = HeightConfig::default().robot_height_m)]
     robot_height: f64,
     #[command(flatten)]
     clip: ClipArgs,
@@ -117,29 +117,17 @@ fn build(
         weights.display()
     );
     let started = Instant::now();
-    let mut builder = MapBuilder::new(
-        &model,
-        traj.intrinsics,
-        &traj.frames[0].camera_to_world,
-        grid,
-        nav,
-        fusion,
-    )?;
-    if let Some((vl, mode)) = vl {
-        builder = builder.with_vision_language(vl, mode)?;
-    }
     let bar = progress(traj.len() as u64, "building", "frames");
-    let indices: Vec<usize> = (0..traj.len()).collect();
-    for chunk in indices.chunks(batch) {
-        let frames = chunk
-            .par_iter()
-            .map(|&i| Ok((traj.load_frame(i)?, traj.frames[i].camera_to_world)))
-            .collect::<lernr::Result<Vec<_>>>()?;
-        builder.add_frames(&frames)?;
-        bar.inc(chunk.len() as u64);
-    }
+    let cfg = BuildConfig {
+        grid,
+        heights: nav,
+        fusion,
+        batch,
+    };
+    let map = build_map(&traj, &model, vl, &cfg, &|done, _| {
+        bar.set_position(done as u64)
+    })?;
     bar.finish_and_clear();
-    let map = builder.finish();
     save_map(&map, output).with_context(|| format!("writing {}", output.display()))?;
     let secs = started.elapsed().as_secs_f64();
     println!(

@@ -13,15 +13,15 @@ use lernr::tasks::eval::{evaluate, EvalConfig, EvalProgress, EvalRun};
 #[derive(clap::Args)]
 pub(super) struct EvalArgs {
     /// Number of scenes (seeds SEED, SEED + 1, …).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = lernr::tasks::eval::DEFAULT_EVAL_SCENES)]
     scenes: usize,
-    #[arg(long, default_value_t = 7000)]
+    #[arg(long, default_value_t = lernr::tasks::eval::DEFAULT_EVAL_FIRST_SEED)]
     seed: u64,
     /// Furniture models: eval (held out from training) or train.
     #[arg(long, default_value = "eval")]
     split: lernr::sim::classes::Split,
     /// Walk length per scene.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = lernr::tasks::eval::DEFAULT_EVAL_FRAMES)]
     frames: usize,
     /// RNR-Map weights (as for build).
     #[arg(long)]
@@ -37,7 +37,7 @@ pub(super) struct EvalArgs {
     #[arg(long, value_enum, default_value_t = ScoreArg::Auto)]
     score: ScoreArg,
     /// Scenes evaluated at the same time (memory: ~0.5 GB each).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = lernr::tasks::eval::DEFAULT_PARALLEL_SCENES)]
     parallel: usize,
     /// Also plan paths to the successful ObjectNav-class goals, search the final heading and check both
     /// against the simulator (about 2 s per query).

@@ -33,7 +33,7 @@ pub(super) struct GoArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Rays per side of each render.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = lernr::map::render::DEFAULT_RAYS_RES)]
     res: usize,
     #[command(flatten)]
     orientation: OrientationArgs,

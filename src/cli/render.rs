@@ -32,7 +32,7 @@ pub(super) struct RenderArgs {
     #[arg(long)]
     raw: Option<PathBuf>,
     /// Rays per side (64 is RNR-Map's render resolution for the large model).
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = lernr::map::render::DEFAULT_RAYS_RES)]
     res: usize,
     /// RNR-Map weights; default: those recorded in the map, then the default search.
     #[arg(long)]

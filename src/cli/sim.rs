@@ -18,10 +18,10 @@ pub(super) struct SimArgs {
     #[arg(short, long)]
     output: PathBuf,
     /// Number of frames of the walk.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = lernr::sim::walk::WalkConfig::default().frames)]
     frames: usize,
     /// Image side in pixels (90° field of view).
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = lernr::sim::scene::SimConfig::default().size_px)]
     size: u32,
     /// Asset folder from scripts/fetch-assets.sh; default: $LERNR_ASSETS, then ~/.cache/lernr/sweethome3d.
     #[arg(long)]

@@ -5,35 +5,36 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 
 use super::common::*;
+use lernr::tasks::train::TrainRecipe;
 
 #[derive(clap::Args)]
 pub(super) struct TrainVlArgs {
     /// Output weights (safetensors).
     #[arg(short, long)]
     output: PathBuf,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainRecipe::default().seed)]
     seed: u64,
     /// Number of training scenes (seeds 1000, 1001, …).
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = TrainRecipe::default().scenes)]
     scenes: usize,
     /// Walk length per training scene; every third frame is used.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = TrainRecipe::default().frames)]
     frames: usize,
     /// Object-centred views per object and training scene (class balance, many sides of each model).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = TrainRecipe::default().views)]
     views: usize,
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = TrainRecipe::default().epochs)]
     epochs: usize,
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = TrainRecipe::default().batch)]
     batch: usize,
-    #[arg(long, default_value_t = 2e-3)]
+    #[arg(long, default_value_t = TrainRecipe::default().learning_rate)]
     lr: f64,
     /// AdamW's decoupled weight decay (0.05: the shipped recipe).
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = TrainRecipe::default().weight_decay)]
     weight_decay: f64,
     /// Probability that an object crop's background is replaced by a random training frame (0: the shipped
     /// recipe; 0.5 measured worse, see the model card).
-    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    #[arg(long, default_value_t = TrainRecipe::default().background_swap, value_parser = probability)]
     background_swap: f64,
     /// Also train the dense head on the object crops (the object's patches labelled with its class), so it
     /// sees objects at crop scale too.
@@ -42,18 +43,18 @@ pub(super) struct TrainVlArgs {
     /// Probability that a piece of furniture of a training apartment is shown in other colours (a random hue
     /// rotation, saturation and brightness, the same in all its frames), so that shape rather than colour
     /// decides (0: the shipped recipe; 0.5 measured no better, see the model card).
-    #[arg(long = "recolour", default_value_t = 0.0, value_parser = probability)]
+    #[arg(long = "recolour", default_value_t = TrainRecipe::default().recolour_prob, value_parser = probability)]
     recolour_prob: f64,
     /// Largest per-axis scale factor of the training furniture against its catalogue size: width, height
     /// and depth of every piece each scaled by a factor drawn log-uniformly in [1/s, s], so the model sees
     /// other proportions than the catalogue's (1: catalogue sizes; evaluation scenes always use them).
-    #[arg(long, default_value_t = 1.0, value_parser = stretch_factor)]
+    #[arg(long, default_value_t = TrainRecipe::default().furniture_stretch, value_parser = stretch_factor)]
     stretch: f64,
     /// Share of each class's training models the training apartments draw from, in (0, 1]: the first
     /// ⌈share · n⌉ (at least one) of the class's n models (1: all of them, the shipped recipe; an ablation
     /// of how held-out accuracy grows with the number of distinct models per class; evaluation scenes
     /// always draw from all).
-    #[arg(long, default_value_t = 1.0, value_parser = model_share, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = TrainRecipe::default().model_share, value_parser = model_share, allow_negative_numbers = true)]
     model_share: f64,
     /// Evaluation scenes (seeds --eval-seed, --eval-seed + 1, …).
     #[arg(long, default_value_t = 8)]
@@ -94,7 +95,7 @@ pub(super) struct TrainVlArgs {
     #[arg(long, value_parser = ["efficientnet-lite0"], conflicts_with = "model_config")]
     backbone: Option<String>,
     /// With --backbone: hidden width of the heads' MLP (0: linear heads).
-    #[arg(long, default_value_t = 512, requires = "backbone")]
+    #[arg(long, default_value_t = TrainRecipe::default().head_hidden, requires = "backbone")]
     head_hidden: usize,
     /// With --backbone: fine-tune the backbone's blocks from this one on (stride-1 blocks after the tap:
     /// 12–15 for EfficientNet-Lite0) and its head convolution together with the heads; their weights are
@@ -102,8 +103,11 @@ pub(super) struct TrainVlArgs {
     #[arg(long, requires = "backbone")]
     tune_from: Option<usize>,
     /// Learning rate of the fine-tuned backbone blocks (--tune-from).
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = TrainRecipe::default().backbone_learning_rate)]
     backbone_lr: f64,
+    /// Write the recipe these flags describe (`recipe.json` beside --output, as training does) and stop.
+    #[arg(long, conflicts_with = "evaluate_only")]
+    recipe_only: bool,
     /// MiniLM folder.
     #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
     minilm: PathBuf,
@@ -140,9 +144,43 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
         head_hidden,
         tune_from,
         backbone_lr,
+        recipe_only,
         minilm,
         assets,
     } = args;
+    let recipe = TrainRecipe {
+        seed,
+        scenes,
+        frames,
+        views,
+        epochs,
+        batch,
+        learning_rate: lr,
+        weight_decay,
+        background_swap,
+        crop_patches,
+        recolour_prob,
+        furniture_stretch: stretch,
+        model_share,
+        fresh_scenes,
+        backbone: backbone.clone(),
+        head_hidden,
+        tune_from,
+        backbone_learning_rate: backbone_lr,
+    };
+    let weights_dir = output
+        .parent()
+        .map(std::path::Path::to_path_buf)
+        .unwrap_or_default();
+    if recipe_only {
+        if !weights_dir.as_os_str().is_empty() {
+            std::fs::create_dir_all(&weights_dir)
+                .with_context(|| format!("cannot create {}", weights_dir.display()))?;
+        }
+        let path = recipe.write(&weights_dir)?;
+        println!("wrote {}", path.display());
+        return Ok(());
+    }
     use lernr::sim::classes::Split;
     use lernr::tasks::train::household::*;
     keep_freed_memory();
@@ -151,10 +189,6 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
     let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
     use lernr::models::household::HouseholdVlConfig;
     let config_path = output.with_file_name("config.json");
-    let weights_dir = output
-        .parent()
-        .map(std::path::Path::to_path_buf)
-        .unwrap_or_default();
     // With --backbone the backbone is loaded once and its file hashed once (the hash goes into the
     // config); a config naming a backbone loads it through the checked path.
     let (model, backbone_net) = match (&model_config, &backbone) {
@@ -287,6 +321,7 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
         }
         std::fs::write(&config_path, serde_json::to_string_pretty(&model)? + "\n")
             .with_context(|| format!("cannot write {}", config_path.display()))?;
+        recipe.write(&weights_dir)?;
         if let Some(net) = &backbone_net {
             let t1 = std::time::Instant::now();
             let bar = progress(0, "training heads", "steps");

@@ -22,6 +22,10 @@ pub struct RenderedView {
     pub rays_res: usize,
 }
 
+/// Rays per side of a render by default: RNR-Map's render resolution for the large model (its RGB is 64 px,
+/// the small model's 128).
+pub const DEFAULT_RAYS_RES: usize = 64;
+
 /// Rays of a square 90°-HFOV camera (the camera RNR-Map renders with) at `camera_to_map`.
 pub fn camera_rays(camera_to_map: &Pose, rays_res: usize) -> Vec<Ray> {
     let r: [[f32; 3]; 3] =

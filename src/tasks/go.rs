@@ -393,7 +393,7 @@ impl Default for GoConfig {
     fn default() -> Self {
         GoConfig {
             step_m: 0.25,
-            render_res: 64,
+            render_res: crate::map::render::DEFAULT_RAYS_RES,
             coarse_headings: 12,
             refine_levels: 4,
             heading_window_deg: DEFAULT_HEADING_WINDOW_DEG,

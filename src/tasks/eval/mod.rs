@@ -430,6 +430,13 @@ pub fn evaluate_scene(
     })
 }
 
+/// `lernr eval`'s defaults: scenes, the first layout seed (the test apartments; 8000 is the validation set),
+/// walk length, scenes at a time.
+pub const DEFAULT_EVAL_SCENES: usize = 10;
+pub const DEFAULT_EVAL_FIRST_SEED: u64 = 7000;
+pub const DEFAULT_EVAL_FRAMES: usize = 500;
+pub const DEFAULT_PARALLEL_SCENES: usize = 2;
+
 /// Frames per encoder batch of an evaluation's map builds.
 pub const DEFAULT_EVAL_BATCH: usize = 8;
 

@@ -6,3 +6,121 @@
 //! justifies leaving burn.
 
 pub mod household;
+
+use serde::{Deserialize, Serialize};
+
+/// File name of a training recipe, written beside the weights it produced (with `config.json`).
+pub const RECIPE_FILE: &str = "recipe.json";
+
+/// Everything that decides what `lernr train-vl` trains: the data (apartments, views, augmentations), the
+/// tower (scratch CNN or heads on a backbone) and the optimisation. `Default` is `lernr train-vl`'s defaults (the
+/// command line takes its defaults from here); training writes the recipe it used beside the weights
+/// ([`RECIPE_FILE`]), so that a model card's recipe is a file: `models/household-vl/recipe.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainRecipe {
+    /// Seed of the initialisation, the batches and the augmentations.
+    pub seed: u64,
+    /// Training apartments (layout seeds [`household::train_scene_seed`]).
+    pub scenes: usize,
+    /// Walk length per training apartment; every third frame is used.
+    pub frames: usize,
+    /// Object-centred views per object and training apartment.
+    pub views: usize,
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    /// AdamW's decoupled weight decay.
+    pub weight_decay: f64,
+    /// Probability that an object crop's background is replaced by a random training frame.
+    pub background_swap: f64,
+    /// Also train the dense head on the object crops.
+    pub crop_patches: bool,
+    /// Probability that a piece of furniture is shown in other colours.
+    pub recolour_prob: f64,
+    /// Largest per-axis scale factor of the training furniture against its catalogue size (1: catalogue sizes).
+    pub furniture_stretch: f64,
+    /// Share of each class's training models the apartments draw from, in (0, 1].
+    pub model_share: f64,
+    /// New training apartments for every epoch after the first.
+    pub fresh_scenes: bool,
+    /// The frozen pretrained backbone the heads read (`efficientnet-lite0`), or none (the from-scratch CNN).
+    pub backbone: Option<String>,
+    /// With a backbone: hidden width of the heads' MLP (0: linear heads).
+    pub head_hidden: usize,
+    /// With a backbone: fine-tune its blocks from this one on.
+    pub tune_from: Option<usize>,
+    /// Learning rate of the fine-tuned backbone blocks.
+    pub backbone_learning_rate: f64,
+}
+
+impl Default for TrainRecipe {
+    fn default() -> Self {
+        TrainRecipe {
+            seed: 0,
+            scenes: 12,
+            frames: 300,
+            views: 3,
+            epochs: 4,
+            batch: 16,
+            learning_rate: 2e-3,
+            weight_decay: 0.05,
+            background_swap: 0.0,
+            crop_patches: false,
+            recolour_prob: 0.0,
+            furniture_stretch: 1.0,
+            model_share: 1.0,
+            fresh_scenes: false,
+            backbone: None,
+            head_hidden: 512,
+            tune_from: None,
+            backbone_learning_rate: 1e-4,
+        }
+    }
+}
+
+impl TrainRecipe {
+    /// Writes the recipe as `dir/recipe.json`.
+    pub fn write(&self, dir: &std::path::Path) -> crate::Result<std::path::PathBuf> {
+        let path = dir.join(RECIPE_FILE);
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| crate::Error::Serialization(format!("the training recipe: {e}")))?;
+        crate::core::fsutil::write_atomic(&path, (text + "\n").as_bytes())?;
+        Ok(path)
+    }
+
+    /// Reads `path` (a [`RECIPE_FILE`]).
+    pub fn read(path: &std::path::Path) -> crate::Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
+        serde_json::from_str(&text).map_err(|e| crate::Error::Weights {
+            path: path.into(),
+            msg: format!("not a training recipe: {e}"),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recipe_file_reads_back_as_written() {
+        let dir = std::env::temp_dir().join(format!("lernr-recipe-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let recipe = TrainRecipe {
+            scenes: 40,
+            epochs: 2,
+            backbone: Some("efficientnet-lite0".into()),
+            tune_from: Some(14),
+            ..TrainRecipe::default()
+        };
+        let path = recipe.write(&dir).unwrap();
+        assert_eq!(path, dir.join(RECIPE_FILE));
+        assert_eq!(TrainRecipe::read(&path).unwrap(), recipe);
+        std::fs::write(&path, "{\"seed\": 1}").unwrap();
+        assert!(matches!(
+            TrainRecipe::read(&path),
+            Err(crate::Error::Weights { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
