@@ -16,7 +16,7 @@ use crate::models::efficientnet_lite::EfficientNetLite;
 #[derive(Debug, Clone)]
 pub(crate) struct FastScratch {
     /// Per 3 × 3 convolution: kernel, bias, stride.
-    convs: Vec<(ConvKernel, Vec<f32>, usize)>,
+    pub(super) convs: Vec<(ConvKernel, Vec<f32>, usize)>,
     /// `[embed, channels]` row-major.
     patch_weight: Vec<f32>,
     patch_bias: Vec<f32>,
@@ -170,10 +170,10 @@ impl FastScratch {
 /// [`crate::kernels::rows_matmul`]), bias)` per layer, the feature statistics.
 #[derive(Debug, Clone)]
 pub(crate) struct FastHeads {
-    dense: Vec<(Vec<f32>, Vec<f32>)>,
-    global: Vec<(Vec<f32>, Vec<f32>)>,
-    dense_norm: (Vec<f32>, Vec<f32>),
-    global_norm: (Vec<f32>, Vec<f32>),
+    pub(super) dense: Vec<(Vec<f32>, Vec<f32>)>,
+    pub(super) global: Vec<(Vec<f32>, Vec<f32>)>,
+    pub(super) dense_norm: (Vec<f32>, Vec<f32>),
+    pub(super) global_norm: (Vec<f32>, Vec<f32>),
 }
 
 impl FastHeads {
