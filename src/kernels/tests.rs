@@ -1,0 +1,159 @@
+//! Tests of the kernels module.
+
+use super::*;
+
+#[test]
+fn bias_rows_repeat_the_bias_and_rows_matmul_adds_to_them() {
+    for rows in [0, 1, 2, 5, 8] {
+        let y = bias_rows(&[1.0, 2.0, 3.0], rows);
+        assert_eq!(y, [1.0, 2.0, 3.0].repeat(rows));
+    }
+    // x [2, 2] · w with w = [[1, 2, 3], [4, 5, 6]] in-major ([in = 2, out = 3]), from `in_major` of the
+    // [out, in] layout.
+    let w = in_major(&[1.0, 4.0, 2.0, 5.0, 3.0, 6.0], 3, 2);
+    assert_eq!(w, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    let mut y = bias_rows(&[0.5, 0.5, 0.5], 2);
+    rows_matmul(&[1.0, 0.0, 1.0, 1.0], 2, &w, 3, &mut y, 1);
+    assert_eq!(y, [1.5, 2.5, 3.5, 5.5, 7.5, 9.5]);
+}
+
+/// Naive PyTorch-style conv2d for reference.
+#[allow(clippy::too_many_arguments)]
+fn conv_ref(
+    x: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    wt: &[f32],
+    o: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+) -> (Vec<f32>, usize, usize) {
+    let oh = (h + 2 * pad - k) / stride + 1;
+    let ow = (w + 2 * pad - k) / stride + 1;
+    let mut out = vec![0f32; o * oh * ow];
+    for oc in 0..o {
+        for y in 0..oh {
+            for xx in 0..ow {
+                let mut acc = 0f32;
+                for ic in 0..c {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let iy = (y * stride + ky) as isize - pad as isize;
+                            let ix = (xx * stride + kx) as isize - pad as isize;
+                            if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                                acc += x[(ic * h + iy as usize) * w + ix as usize]
+                                    * wt[((oc * c + ic) * k + ky) * k + kx];
+                            }
+                        }
+                    }
+                }
+                out[(oc * oh + y) * ow + xx] = acc;
+            }
+        }
+    }
+    (out, oh, ow)
+}
+
+#[test]
+fn shifted_gemm_conv_matches_reference() {
+    for (c, o, k, stride, pad, h, w) in [
+        (3, 5, 3, 1, 1, 7, 6),
+        (70, 4, 3, 1, 1, 5, 5),
+        (70, 3, 3, 2, 0, 9, 9),
+        (70, 3, 3, 2, 0, 8, 7),
+        (2, 3, 3, 2, 0, 8, 8),
+        (70, 6, 1, 1, 0, 4, 3),
+    ] {
+        let x: Vec<f32> = (0..c * h * w)
+            .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+            .collect();
+        let wt: Vec<f32> = (0..o * c * k * k)
+            .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+            .collect();
+        let (want, oh, ow) = conv_ref(&x, c, h, w, &wt, o, k, stride, pad);
+        let (got, gh, gw) = ConvKernel::new(&wt, o, c, k).forward(&x, h, w, stride, pad, 1);
+        assert_eq!((gh, gw), (oh, ow));
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-4, "c={c} stride={stride}: {a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn winograd_matches_reference() {
+    let (c, o, h, w) = (20, 7, 10, 6);
+    let x: Vec<f32> = (0..c * h * w)
+        .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+        .collect();
+    let wt: Vec<f32> = (0..o * c * 9)
+        .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+        .collect();
+    let (want, _, _) = conv_ref(&x, c, h, w, &wt, o, 3, 1, 1);
+    for threads in [1, 2] {
+        let got = WinogradKernel::new(&wt, o, c).forward(&x, h, w, threads);
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn separable_blur_matches_2d() {
+    let k1 = [1.0f32, 3.0, 3.0, 1.0];
+    let k2: Vec<f32> = (0..16).map(|i| k1[i / 4] * k1[i % 4] / 64.0).collect();
+    let f = separable_factor(&k2, 4).unwrap();
+    assert!((f[0] - 0.125).abs() < 1e-7 && (f[1] - 0.375).abs() < 1e-7);
+    let (h, w) = (6, 5);
+    let x: Vec<f32> = (0..h * w).map(|i| (i as f32).sin()).collect();
+    let (full, oh, ow) = blur_separable(&x, 1, h, w, &f, 2, 1);
+    let (sub, sh, sw) = blur_separable(&x, 1, h, w, &f, 2, 2);
+    assert_eq!((oh, ow, sh, sw), (7, 6, 4, 3));
+    let (want, _, _) = conv_ref(&x, 1, h, w, &k2, 1, 4, 1, 2);
+    for i in 0..oh * ow {
+        assert!((full[i] - want[i]).abs() < 1e-5);
+    }
+    for y in 0..sh {
+        for xx in 0..sw {
+            assert!((sub[y * sw + xx] - full[2 * y * ow + 2 * xx]).abs() < 1e-6);
+        }
+    }
+}
+
+#[test]
+fn few_rows_matmul_matches_a_plain_sum() {
+    // A partial panel, row groups of 4 plus a remainder, several panels.
+    for (k, n) in [(5usize, 32usize), (37, 70), (384, 130)] {
+        let w: Vec<f32> = (0..k * n)
+            .map(|i| ((i * 7) % 11) as f32 / 11.0 - 0.5)
+            .collect();
+        let panels = super::pack_column_panels(&w, k, n);
+        let pc = super::PANEL_COLUMNS;
+        assert_eq!(panels.len(), n.div_ceil(pc) * k * pc);
+        for m in 1..=9 {
+            let xs: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 13) % 17) as f32 / 17.0 - 0.4)
+                .collect();
+            for (p, panel) in panels.chunks(k * pc).enumerate() {
+                let mut out = vec![f32::NAN; m * pc];
+                super::few_rows_matmul(&xs, k, panel, &mut out);
+                for r in 0..m {
+                    for j in 0..pc {
+                        let o = p * pc + j;
+                        let want: f32 = if o < n {
+                            (0..k).map(|c| xs[r * k + c] * w[c * n + o]).sum()
+                        } else {
+                            0.0
+                        };
+                        let got = out[r * pc + j];
+                        assert!(
+                            (got - want).abs() < 1e-4,
+                            "k {k} n {n} m {m} row {r} col {o}: {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
