@@ -1,0 +1,172 @@
+//! `lernr go` as a pipeline: every leg of a query, and the pictures of the plan.
+
+#[allow(unused_imports)]
+use super::*;
+use crate::vl::VisionLanguage;
+use crate::{Error, Result};
+
+/// What [`go`] found and planned: one leg per candidate of a single item, or one per item, chained.
+#[derive(Debug, Clone)]
+pub struct GoPlan {
+    /// The items searched, in order ("chair, couch" → two).
+    pub items: Vec<String>,
+    /// Where the first leg starts, map frame (x, z) metres.
+    pub start_m: (f64, f64),
+    /// The occupancy every leg was planned on.
+    pub occupancy: crate::planning::Occupancy,
+    /// Each leg with the goal it went to.
+    pub legs: Vec<(crate::query::Goal, GoLeg)>,
+}
+
+/// `lernr go` as a pipeline: searches `query` (comma-separated items visited one after another) on `map`
+/// from `start_m` ([`crate::planning::start_position_m`]) and plans a leg to each goal with [`go_to`] — to each
+/// of the first `candidates` goals of a single item (ambiguous queries), or to the best goal of every item,
+/// each leg starting where the last one ended. `query_cfg` scores the cells and gives the negatives of the
+/// saliency ([`crate::query::QueryConfig::for_model`]; its `max_candidates` is set from `candidates`).
+/// `progress(done, total)` is called after each leg.
+#[allow(clippy::too_many_arguments)]
+pub fn go(
+    model: &crate::models::RnrModel,
+    map: &crate::map::LatentMap,
+    vl: &dyn VisionLanguage,
+    query: &str,
+    start_m: (f64, f64),
+    candidates: usize,
+    query_cfg: &crate::query::QueryConfig,
+    cfg: &GoConfig,
+    progress: &dyn Fn(usize, usize),
+) -> Result<GoPlan> {
+    let items = crate::core::text::split_list(query);
+    if items.is_empty() {
+        return Err(Error::Input("the query is empty".into()));
+    }
+    if items.len() > 1 && candidates > 1 {
+        return Err(Error::Config(format!(
+            "--candidates applies to a single item; \"{query}\" has {}",
+            items.len()
+        )));
+    }
+    let query_cfg = crate::query::QueryConfig {
+        max_candidates: candidates.max(1),
+        ..query_cfg.clone()
+    };
+    let searcher = crate::query::Searcher::new(vl, query_cfg.clone())?;
+    let negative_refs: Vec<&str> = query_cfg.negatives.iter().map(String::as_str).collect();
+    let negative_embeddings = vl.embed_texts(&negative_refs)?;
+    let occupancy = crate::planning::Occupancy::from_map(map, cfg.occupancy);
+    let total = if items.len() == 1 {
+        candidates.max(1)
+    } else {
+        items.len()
+    };
+    let mut legs = Vec::new();
+    let mut from_m = start_m;
+    for item in &items {
+        let result = searcher.search_text(map, item, from_m)?;
+        if result.candidates.is_empty() {
+            return Err(Error::Input(format!(
+                "nothing on the map matches \"{item}\" (no observed cell)"
+            )));
+        }
+        let embedding = vl.embed_texts(&[item.as_str()])?.remove(0);
+        let targets: Vec<_> = if items.len() == 1 {
+            result.candidates.clone()
+        } else {
+            result.candidates[..1].to_vec()
+        };
+        for (k, goal) in targets.iter().enumerate() {
+            let leg = go_to(
+                model,
+                map,
+                &occupancy,
+                vl,
+                item,
+                &embedding,
+                &negative_embeddings,
+                &result.scores,
+                from_m,
+                goal.cell,
+                cfg,
+            )
+            .map_err(|e| e.context(format!("planning to \"{item}\" candidate {}", k + 1)))?;
+            if items.len() > 1 {
+                from_m = *leg.path.points_m.last().unwrap_or(&from_m);
+            }
+            legs.push((goal.clone(), leg));
+            progress(legs.len(), total.max(legs.len()));
+        }
+    }
+    Ok(GoPlan {
+        items,
+        start_m,
+        occupancy,
+        legs,
+    })
+}
+
+impl GoPlan {
+    /// The top-down picture of the occupancy with every leg's path and object.
+    pub fn topdown(&self) -> image::RgbImage {
+        let marks: Vec<_> = self
+            .legs
+            .iter()
+            .map(|(_, leg)| (&leg.path, Some(&leg.object)))
+            .collect();
+        crate::planning::occupancy_picture(&self.occupancy, &marks, None, 6)
+    }
+
+    /// Where leg `i`'s files go, relative to the output folder: the folder itself for a single leg, else
+    /// `candidate-K` (candidates of one item) or `leg-K` (items).
+    pub fn leg_folder(&self, i: usize) -> Option<String> {
+        if self.legs.len() == 1 {
+            None
+        } else if self.items.len() == 1 {
+            Some(format!("candidate-{}", i + 1))
+        } else {
+            Some(format!("leg-{}", i + 1))
+        }
+    }
+
+    /// Leg `i`'s rendered views as pictures (RGB), and as the frames of its GIF: each view beside the top-down
+    /// picture with the robot's cell, captioned with the distance walked (`step_m` apart) or "facing it".
+    pub fn leg_frames(
+        &self,
+        map: &crate::map::LatentMap,
+        i: usize,
+        step_m: f64,
+    ) -> (Vec<image::RgbImage>, Vec<image::RgbImage>) {
+        let leg = &self.legs[i].1;
+        let (mut views, mut frames) = (Vec::new(), Vec::new());
+        for (k, view) in leg.views.iter().enumerate() {
+            let p = leg.poses_map[k];
+            let robot = map.grid.cell_of(p[3] as f32, p[11] as f32);
+            let td = crate::planning::occupancy_picture(
+                &self.occupancy,
+                &[(&leg.path, Some(&leg.object))],
+                robot,
+                6,
+            );
+            let img = crate::core::image::rgb_to_image(view, leg.view_res, leg.view_res);
+            let caption = if k + 1 == leg.views.len() {
+                format!("{}: facing it", leg.query)
+            } else {
+                format!(
+                    "{}: {:.1} of {:.1} m",
+                    leg.query,
+                    (k as f64 * step_m).min(leg.path.length_m),
+                    leg.path.length_m
+                )
+            };
+            frames.push(preview_frame(&img, &td, &caption));
+            views.push(img);
+        }
+        (views, frames)
+    }
+
+    /// Leg `i`'s final view with its saliency overlaid, `out_px` wide.
+    pub fn leg_saliency_picture(&self, i: usize, out_px: u32) -> image::RgbImage {
+        let leg = &self.legs[i].1;
+        let (gh, gw) = leg.saliency_grid;
+        saliency_picture(&leg.final_view, leg.view_res, &leg.saliency, gh, gw, out_px)
+    }
+}
