@@ -1,0 +1,336 @@
+//! The NeRF MLP of the decoder on fused buffers: modulated linear layers, positional encoding.
+
+use candle_nn::VarBuilder;
+use rayon::prelude::*;
+
+#[allow(unused_imports)]
+use super::*;
+use crate::models::rnr::layers::{LRELU_GAIN, LRELU_SLOPE};
+use crate::models::rnr::RnrConfig;
+
+/// Demodulation / input-normalisation epsilon of `ModulationLinear`.
+pub(super) const MOD_EPS: f32 = 1e-8;
+/// Samples per work unit of the fused MLP (a multiple of the samples per ray keeps rays whole).
+pub(super) const RAYS_PER_CHUNK: usize = 8;
+
+/// Row-major `c (+)= a · B` for the decoder's single-threaded chunks (`a` rows contiguous).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn sgemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    b_rs: usize,
+    b_cs: usize,
+    c: &mut [f32],
+    accumulate: bool,
+) {
+    crate::kernels::sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, 1)
+}
+
+/// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.
+#[derive(Debug, Clone)]
+pub(super) struct ModLinear {
+    in_ch: usize,
+    out_ch: usize,
+    /// `[out, in]`, times `1/sqrt(in)`, rows unit-norm when demodulated.
+    weight: Vec<f32>,
+    /// Modulation `EqualLinear(z_dim → in)`: `[in, z_dim]` times `1/sqrt(z_dim)`, and its bias `[in]`.
+    mod_weight: Vec<f32>,
+    mod_bias: Vec<f32>,
+    /// Activation bias (when `activate`) or output bias.
+    bias: Vec<f32>,
+    demodulate: bool,
+    activate: bool,
+}
+
+impl ModLinear {
+    fn new(
+        vb: VarBuilder,
+        in_ch: usize,
+        out_ch: usize,
+        z_dim: usize,
+        demodulate: bool,
+        activate: bool,
+    ) -> candle_core::Result<Self> {
+        let scale = 1.0 / (in_ch as f64).sqrt();
+        let mut weight = (vb.get((out_ch, in_ch), "weight")? * scale)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        if demodulate {
+            for row in weight.chunks_mut(in_ch) {
+                let d = 1.0 / (row.iter().map(|v| v * v).sum::<f32>() + MOD_EPS).sqrt();
+                row.iter_mut().for_each(|v| *v *= d);
+            }
+        }
+        let mvb = vb.pp("modulation");
+        let mod_weight = (mvb.get((in_ch, z_dim), "weight")? * (1.0 / (z_dim as f64).sqrt()))?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let mod_bias = mvb.get(in_ch, "bias")?.to_vec1::<f32>()?;
+        let bias = if activate {
+            vb.pp("activate").get(out_ch, "bias")?.to_vec1::<f32>()?
+        } else {
+            vb.get((1, out_ch), "bias")?
+                .flatten_all()?
+                .to_vec1::<f32>()?
+        };
+        Ok(ModLinear {
+            in_ch,
+            out_ch,
+            weight,
+            mod_weight,
+            mod_bias,
+            bias,
+            demodulate,
+            activate,
+        })
+    }
+
+    /// `out[n×out] = layer(input[n×in], z[n×z_dim])`; `gamma` is scratch of `n×in`.
+    fn forward(
+        &self,
+        n: usize,
+        z: &[f32],
+        z_dim: usize,
+        input: &mut [f32],
+        gamma: &mut [f32],
+        out: &mut [f32],
+    ) {
+        let (ic, oc) = (self.in_ch, self.out_ch);
+        let gamma = &mut gamma[..n * ic];
+        for row in gamma.chunks_exact_mut(ic) {
+            row.copy_from_slice(&self.mod_bias);
+        }
+        // gamma += z · mod_weightᵀ
+        sgemm(n, ic, z_dim, z, &self.mod_weight, 1, z_dim, gamma, true);
+        let input = &mut input[..n * ic];
+        for (x, g) in input.chunks_exact_mut(ic).zip(gamma.chunks_exact(ic)) {
+            let mut ss = 0f32;
+            for (xv, gv) in x.iter_mut().zip(g) {
+                *xv *= gv;
+                ss += *xv * *xv;
+            }
+            if self.demodulate {
+                let d = 1.0 / (ss + MOD_EPS).sqrt();
+                x.iter_mut().for_each(|v| *v *= d);
+            }
+        }
+        let out = &mut out[..n * oc];
+        sgemm(n, oc, ic, input, &self.weight, 1, ic, out, false);
+        let (slope, gain) = (LRELU_SLOPE as f32, LRELU_GAIN as f32);
+        for row in out.chunks_exact_mut(oc) {
+            for (v, b) in row.iter_mut().zip(&self.bias) {
+                let y = *v + b;
+                *v = if self.activate {
+                    if y >= 0.0 {
+                        y * gain
+                    } else {
+                        y * slope * gain
+                    }
+                } else {
+                    y
+                };
+            }
+        }
+    }
+}
+
+/// NeRF positional encoding `[x, sin(f₀x), cos(f₀x), sin(f₁x), cos(f₁x), …]` (frequencies `2^k`, no π).
+pub(super) fn positional_encoding(x: &[f32; 3], freqs: &[f32], out: &mut [f32]) {
+    out[..3].copy_from_slice(x);
+    for (k, f) in freqs.iter().enumerate() {
+        let base = 3 + 6 * k;
+        for c in 0..3 {
+            let (s, co) = (x[c] * f).sin_cos();
+            out[base + c] = s;
+            out[base + 3 + c] = co;
+        }
+    }
+}
+
+/// Scratch buffers of one chunk of samples.
+pub(super) struct MlpScratch {
+    pe_coord: Vec<f32>,
+    pe_dir: Vec<f32>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+    gamma: Vec<f32>,
+}
+
+/// The modulated NeRF MLP (`generator.local_generator.*`).
+#[derive(Debug, Clone)]
+pub struct NerfMlp {
+    layers: Vec<ModLinear>,
+    fc_alpha: ModLinear,
+    fc_feat: ModLinear,
+    fc_viewdir: ModLinear,
+    fc_out: ModLinear,
+    coord_freqs: Vec<f32>,
+    dir_freqs: Vec<f32>,
+    skip_layer: usize,
+    pub(super) z_dim: usize,
+    channels: usize,
+}
+
+impl NerfMlp {
+    /// Loads the MLP (prefix `generator.local_generator`).
+    pub fn new(vb: VarBuilder, cfg: &RnrConfig) -> candle_core::Result<Self> {
+        let (z, ch) = (cfg.latent_dim, cfg.mlp_channels);
+        let pe_coord = 3 + 6 * cfg.omega_coord;
+        let pe_dir = 3 + 6 * cfg.omega_dir;
+        let mut layers = Vec::with_capacity(cfg.mlp_layers);
+        for i in 0..cfg.mlp_layers {
+            let in_ch = if i == 0 {
+                pe_coord
+            } else if i == cfg.mlp_skip_layer {
+                ch + pe_coord
+            } else {
+                ch
+            };
+            layers.push(ModLinear::new(
+                vb.pp(format!("layers.{i}")),
+                in_ch,
+                ch,
+                z,
+                true,
+                true,
+            )?);
+        }
+        let coord_freqs = vb
+            .pp("from_coords")
+            .get(cfg.omega_coord, "freqs")?
+            .to_vec1::<f32>()?;
+        let dir_freqs = vb
+            .pp("from_dirs")
+            .get(cfg.omega_dir, "freqs")?
+            .to_vec1::<f32>()?;
+        Ok(NerfMlp {
+            layers,
+            fc_alpha: ModLinear::new(vb.pp("fc_alpha"), ch, 1, z, false, false)?,
+            fc_feat: ModLinear::new(vb.pp("fc_feat"), ch, ch, z, true, true)?,
+            fc_viewdir: ModLinear::new(vb.pp("fc_viewdir"), ch + pe_dir, ch, z, true, true)?,
+            fc_out: ModLinear::new(vb.pp("fc_out"), ch, ch, z, false, false)?,
+            coord_freqs,
+            dir_freqs,
+            skip_layer: cfg.mlp_skip_layer,
+            z_dim: z,
+            channels: ch,
+        })
+    }
+
+    /// Feature width of the radiance field output.
+    pub fn feature_dim(&self) -> usize {
+        self.channels
+    }
+
+    pub(super) fn scratch(&self, n: usize) -> MlpScratch {
+        let pe_c = 3 + 6 * self.coord_freqs.len();
+        let pe_d = 3 + 6 * self.dir_freqs.len();
+        let widest = self.channels + pe_c.max(pe_d);
+        MlpScratch {
+            pe_coord: vec![0.0; n * pe_c],
+            pe_dir: vec![0.0; n * pe_d],
+            a: vec![0.0; n * widest],
+            b: vec![0.0; n * widest],
+            gamma: vec![0.0; n * widest],
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    /// Runs `n` samples: latents `z [n×32]`, MLP-space coordinates `[n×3]` (local x, global y, local z) and
+    /// unit view directions `[n×3]`; writes features `[n×128]` and raw density logits `[n]`.
+    pub(super) fn forward_into(
+        &self,
+        n: usize,
+        z: &[f32],
+        coords: &[[f32; 3]],
+        dirs: &[[f32; 3]],
+        s: &mut MlpScratch,
+        feat: &mut [f32],
+        alpha: &mut [f32],
+    ) {
+        let pe_c = 3 + 6 * self.coord_freqs.len();
+        let pe_d = 3 + 6 * self.dir_freqs.len();
+        for i in 0..n {
+            positional_encoding(
+                &coords[i],
+                &self.coord_freqs,
+                &mut s.pe_coord[i * pe_c..(i + 1) * pe_c],
+            );
+            positional_encoding(
+                &dirs[i],
+                &self.dir_freqs,
+                &mut s.pe_dir[i * pe_d..(i + 1) * pe_d],
+            );
+        }
+        let ch = self.channels;
+        let zd = self.z_dim;
+        // `s.a` holds the current layer input, `s.b` its output.
+        s.a[..n * pe_c].copy_from_slice(&s.pe_coord[..n * pe_c]);
+        for (li, layer) in self.layers.iter().enumerate() {
+            if li == self.skip_layer {
+                // input = cat[h, PE(coords)]
+                let w = ch + pe_c;
+                for i in (0..n).rev() {
+                    s.a.copy_within(i * ch..(i + 1) * ch, i * w);
+                }
+                for i in 0..n {
+                    s.a[i * w + ch..(i + 1) * w]
+                        .copy_from_slice(&s.pe_coord[i * pe_c..(i + 1) * pe_c]);
+                }
+            }
+            layer.forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+            std::mem::swap(&mut s.a, &mut s.b);
+        }
+        // Density head reads h without changing it: copy h into b as its (modulated) input.
+        s.b[..n * ch].copy_from_slice(&s.a[..n * ch]);
+        self.fc_alpha
+            .forward(n, z, zd, &mut s.b, &mut s.gamma, &mut alpha[..n]);
+        self.fc_feat
+            .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+        // input = cat[h, PE(dirs)]
+        let w = ch + pe_d;
+        for i in 0..n {
+            s.a[i * w..i * w + ch].copy_from_slice(&s.b[i * ch..(i + 1) * ch]);
+            s.a[i * w + ch..(i + 1) * w].copy_from_slice(&s.pe_dir[i * pe_d..(i + 1) * pe_d]);
+        }
+        self.fc_viewdir
+            .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+        self.fc_out.forward(n, z, zd, &mut s.b, &mut s.gamma, feat);
+    }
+
+    /// Runs the MLP on arbitrary samples (a direct probe, parallel over chunks). Returns features `[n×128]`
+    /// and raw density logits `[n]` (before softplus).
+    pub fn forward(
+        &self,
+        z: &[f32],
+        coords: &[[f32; 3]],
+        dirs: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let n = coords.len();
+        let ch = self.channels;
+        let chunk = 512;
+        let mut feat = vec![0f32; n * ch];
+        let mut alpha = vec![0f32; n];
+        feat.par_chunks_mut(chunk * ch)
+            .zip(alpha.par_chunks_mut(chunk))
+            .enumerate()
+            .for_each(|(ci, (f, a))| {
+                let m = a.len();
+                let start = ci * chunk;
+                let mut s = self.scratch(m);
+                self.forward_into(
+                    m,
+                    &z[start * self.z_dim..(start + m) * self.z_dim],
+                    &coords[start..start + m],
+                    &dirs[start..start + m],
+                    &mut s,
+                    f,
+                    a,
+                );
+            });
+        (feat, alpha)
+    }
+}

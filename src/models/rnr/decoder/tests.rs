@@ -1,0 +1,42 @@
+//! Tests of the decoder module.
+
+use super::*;
+
+#[test]
+fn sgemm_matches_naive() {
+    let (m, n, k) = (5, 7, 3);
+    let a: Vec<f32> = (0..m * k).map(|v| v as f32 * 0.5 - 3.0).collect();
+    let w: Vec<f32> = (0..n * k).map(|v| (v as f32).sin()).collect(); // [n, k]
+    let mut c = vec![1f32; m * n];
+    sgemm(m, n, k, &a, &w, 1, k, &mut c, true);
+    for i in 0..m {
+        for j in 0..n {
+            let want: f32 = 1.0 + (0..k).map(|q| a[i * k + q] * w[j * k + q]).sum::<f32>();
+            assert!((c[i * n + j] - want).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn local_coordinates_and_lookup_follow_gsn() {
+    // cell 64 of 128 starts at normalised 0: its centre is local 0, its edges ±1.
+    assert!((local_coordinate(0.5 / 64.0, 128.0)).abs() < 1e-6);
+    assert!((local_coordinate(0.25 / 64.0, 128.0) + 0.5).abs() < 1e-6);
+    let data: Vec<f32> = (0..4 * 4).map(|v| v as f32).collect();
+    let grid = CellLatents {
+        size_cells: 4,
+        channels: 1,
+        data: &data,
+        half_extent_m: 1.0,
+    };
+    let mut out = [0f32];
+    // centre of cell (row 1, col 2): normalised row = (1.5/4)*2-1, col = (2.5/4)*2-1
+    sample_latent(&grid, -0.25, 0.25, &mut out);
+    assert!((out[0] - 6.0).abs() < 1e-6);
+    // half-way between columns 2 and 3 of row 0
+    sample_latent(&grid, -0.75, 0.5, &mut out);
+    assert!((out[0] - 2.5).abs() < 1e-6);
+    // beyond the last column: zero padding halves the value
+    sample_latent(&grid, -0.75, 1.0, &mut out);
+    assert!((out[0] - 1.5).abs() < 1e-6);
+}
