@@ -26,6 +26,12 @@ pub const MOVES_8: [(i64, i64); 8] = [
 
 /// Octile distance between two cells `(row, column)`, in cells: the length of the shortest 8-connected path
 /// on an empty grid (an admissible, consistent A* heuristic for step costs 1 and √2).
+///
+/// ```
+/// use lernr::core::grid_search::octile_distance;
+/// assert_eq!(octile_distance((0, 0), (0, 3)), 3.0); // three straight steps
+/// assert_eq!(octile_distance((0, 0), (2, 3)), 1.0 + 2.0 * 2f64.sqrt()); // two diagonals and one straight
+/// ```
 pub fn octile_distance(a: (usize, usize), b: (usize, usize)) -> f64 {
     let dr = (a.0 as f64 - b.0 as f64).abs();
     let dq = (a.1 as f64 - b.1 as f64).abs();

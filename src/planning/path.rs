@@ -62,6 +62,20 @@ pub fn start_cell(map: &LatentMap, occupancy: &Occupancy, start_m: (f64, f64)) -
 /// Where a search starts, map frame (x, z) metres: `from` (a `camera_to_map` pose) when given, else the robot's
 /// last pose on the map (its last frame) — the one place this is decided, for `go`, `ask`, `query` and `eval`.
 /// A map without frames and no `from` is [`Error::MapHasNoFrames`].
+///
+/// ```
+/// use lernr::{start_position_m, Error, GridSpec, HeightConfig, LatentMap, Pose};
+/// let mut map = LatentMap::new(GridSpec::default(), 32, Pose::identity(), HeightConfig::default()).unwrap();
+/// assert!(matches!(start_position_m(&map, None), Err(Error::MapHasNoFrames)));
+/// let mut robot = Pose::identity();
+/// robot[(0, 3)] = 1.5; // x
+/// robot[(2, 3)] = -2.0; // z
+/// map.frame_poses.push(robot);
+/// assert_eq!(start_position_m(&map, None).unwrap(), (1.5, -2.0)); // the last frame
+/// let mut elsewhere = Pose::identity();
+/// elsewhere[(0, 3)] = 0.25;
+/// assert_eq!(start_position_m(&map, Some(&elsewhere)).unwrap(), (0.25, 0.0));
+/// ```
 pub fn start_position_m(map: &LatentMap, from: Option<&Pose>) -> Result<(f64, f64)> {
     let pose = match from {
         Some(p) => p,

@@ -67,6 +67,14 @@ impl GridSpec {
 
     /// The cell containing map-frame point `(x, z)`, or `None` outside the grid. Uses RNR-Map's f32
     /// arithmetic (`floor((x / half_extent) · S/2 + S/2)`) so that cell assignments match it exactly.
+    ///
+    /// ```
+    /// let grid = lernr::GridSpec::default(); // 128 cells of 0.25 m: 32 m across, the map origin in the middle
+    /// assert_eq!(grid.cell_of(0.0, 0.0), Some((64, 64)));
+    /// assert_eq!(grid.cell_of(-0.1, 0.3), Some((63, 65))); // rows follow x, columns z
+    /// assert_eq!(grid.cell_center_m(63, 65), (-0.125, 0.375));
+    /// assert_eq!(grid.cell_of(16.0, 0.0), None); // outside the grid
+    /// ```
     #[inline]
     pub fn cell_of(&self, x: f32, z: f32) -> Option<(usize, usize)> {
         let half = self.half_extent_m() as f32;
