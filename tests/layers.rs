@@ -40,21 +40,32 @@ fn an_upward_import_is_named_with_its_file_and_line() {
         "core/draw.rs",
         "//! Drawing.\n\n// crate::map::LatentMap in a comment is no import\nuse crate::map::LatentMap;\n",
     );
-    write(dir.path(), "map/mod.rs", "use crate::core::draw;\npub struct LatentMap;\n");
+    write(
+        dir.path(),
+        "map/mod.rs",
+        "use crate::core::draw;\npub struct LatentMap;\n",
+    );
     let (ok, out) = check(dir.path());
     assert!(!ok, "an import from core to map must fail:\n{out}");
     assert!(
         out.contains("src/core/draw.rs:4: imports `crate::map::LatentMap` ('map', a layer above) from layer 'core'"),
         "{out}"
     );
-    assert!(!out.contains("draw.rs:3"), "comments are not imports:\n{out}");
+    assert!(
+        !out.contains("draw.rs:3"),
+        "comments are not imports:\n{out}"
+    );
 }
 
 #[test]
 fn folders_of_one_layer_may_not_import_each_other() {
     let dir = tempfile::tempdir().unwrap();
     write(dir.path(), "lib.rs", "pub mod map;\npub mod sim;\n");
-    write(dir.path(), "map/mod.rs", "use crate::sim::Scene;\npub struct LatentMap;\n");
+    write(
+        dir.path(),
+        "map/mod.rs",
+        "use crate::sim::Scene;\npub struct LatentMap;\n",
+    );
     write(dir.path(), "sim/mod.rs", "pub struct Scene;\n");
     let (ok, out) = check(dir.path());
     assert!(!ok, "{out}");
@@ -69,8 +80,16 @@ fn a_ring_between_sub_folders_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     write(dir.path(), "lib.rs", "pub mod models;\n");
     write(dir.path(), "models/mod.rs", "pub mod rnr;\npub mod clip;\n");
-    write(dir.path(), "models/rnr/mod.rs", "use crate::models::clip::Tokenizer;\npub struct Rnr;\n");
-    write(dir.path(), "models/clip/mod.rs", "use super::rnr::Rnr;\npub struct Tokenizer;\n");
+    write(
+        dir.path(),
+        "models/rnr/mod.rs",
+        "use crate::models::clip::Tokenizer;\npub struct Rnr;\n",
+    );
+    write(
+        dir.path(),
+        "models/clip/mod.rs",
+        "use super::rnr::Rnr;\npub struct Tokenizer;\n",
+    );
     let (ok, out) = check(dir.path());
     assert!(!ok, "{out}");
     assert!(out.contains("import ring between folders"), "{out}");

@@ -131,12 +131,12 @@ pub fn draw_text(
 }
 
 /// Width in pixels of `text` drawn by [`draw_text`].
-pub fn text_width(text: &str, scale: u32) -> u32 {
+pub(crate) fn text_width(text: &str, scale: u32) -> u32 {
     (text.chars().count() as u32 * 6).saturating_sub(1) * scale
 }
 
 /// A filled five-pointed star of outer radius `r` at `(cx, cy)` with a dark outline.
-pub fn draw_star(img: &mut image::RgbImage, cx: f32, cy: f32, r: f32, color: [u8; 3]) {
+pub(crate) fn draw_star(img: &mut image::RgbImage, cx: f32, cy: f32, r: f32, color: [u8; 3]) {
     let pts: Vec<(f32, f32)> = (0..10)
         .map(|i| {
             let a = std::f32::consts::PI * (i as f32) / 5.0 - std::f32::consts::FRAC_PI_2;

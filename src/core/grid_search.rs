@@ -13,7 +13,7 @@ use std::collections::BinaryHeap;
 
 /// The eight moves of an 8-connected grid `(row, column)` in the order both searches try them: the four
 /// sides, then the four diagonals.
-pub const MOVES_8: [(i64, i64); 8] = [
+pub(crate) const MOVES_8: [(i64, i64); 8] = [
     (-1, 0),
     (1, 0),
     (0, -1),
@@ -32,7 +32,7 @@ pub const MOVES_8: [(i64, i64); 8] = [
 /// assert_eq!(octile_distance((0, 0), (0, 3)), 3.0); // three straight steps
 /// assert_eq!(octile_distance((0, 0), (2, 3)), 1.0 + 2.0 * 2f64.sqrt()); // two diagonals and one straight
 /// ```
-pub fn octile_distance(a: (usize, usize), b: (usize, usize)) -> f64 {
+pub(crate) fn octile_distance(a: (usize, usize), b: (usize, usize)) -> f64 {
     let dr = (a.0 as f64 - b.0 as f64).abs();
     let dq = (a.1 as f64 - b.1 as f64).abs();
     dr.max(dq) + (std::f64::consts::SQRT_2 - 1.0) * dr.min(dq)
@@ -57,7 +57,7 @@ impl Priority {
 }
 
 /// How a search walks a grid of `cells` cells: the moves from a cell, and when a new cost improves an old one.
-pub struct GridSearch<N, I> {
+pub(crate) struct GridSearch<N, I> {
     /// Number of cells (indices `0..cells`).
     pub cells: usize,
     /// `neighbours(cell, push)` calls `push(next, step_cost)` for every move from `cell`, in a fixed order.
@@ -76,7 +76,7 @@ where
     /// Shortest path from `start` to `goal` (cells, both included) by A* with `heuristic(cell)` (admissible:
     /// never above the true remaining cost); `None` when `goal` cannot be reached. `start` and `goal` must be
     /// cells the caller may stand on.
-    pub fn astar(
+    pub(crate) fn astar(
         &self,
         start: usize,
         goal: usize,
@@ -111,7 +111,7 @@ where
     }
 
     /// Cost of the cheapest path from `start` to every cell (Dijkstra; infinite where unreachable).
-    pub fn costs_from(&self, start: usize) -> Vec<f64> {
+    pub(crate) fn costs_from(&self, start: usize) -> Vec<f64> {
         let mut cost = vec![f64::INFINITY; self.cells];
         let mut open = BinaryHeap::new();
         cost[start] = 0.0;

@@ -147,7 +147,7 @@ pub fn save_depth_preview_png(
 
 /// PyTorch's `interpolate(mode="bicubic", align_corners=False)` of a planar `[C, H, W]` image (A = −0.75,
 /// border-clamped taps), as used to resize CLIP's positional embeddings.
-pub fn resize_bicubic_torch(
+pub(crate) fn resize_bicubic_torch(
     data: &[f32],
     channels: usize,
     h: usize,
@@ -197,7 +197,7 @@ pub fn resize_bicubic_torch(
 /// Pillow's `Image.resize(..., BICUBIC)` of an 8-bit RGB image: separable bicubic (a = −0.5) with the support
 /// widened by the downscaling factor (antialiasing), horizontal pass then vertical, rounded to 8 bits after each
 /// pass as Pillow does. Returns the resized image.
-pub fn resize_bicubic_pil(img: &image::RgbImage, out_w: u32, out_h: u32) -> image::RgbImage {
+pub(crate) fn resize_bicubic_pil(img: &image::RgbImage, out_w: u32, out_h: u32) -> image::RgbImage {
     fn kernel(x: f64) -> f64 {
         const A: f64 = -0.5;
         let x = x.abs();

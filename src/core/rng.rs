@@ -31,7 +31,7 @@ impl SimRng {
     }
 
     /// True with probability p.
-    pub fn chance(&mut self, p: f64) -> bool {
+    pub(crate) fn chance(&mut self, p: f64) -> bool {
         self.unit() < p
     }
 

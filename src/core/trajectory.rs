@@ -26,9 +26,9 @@ use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
 use crate::core::geometry::Intrinsics;
 
 /// The format tag of `trajectory.json`.
-pub const TRAJECTORY_FORMAT: &str = "lernr-trajectory/1";
+pub(crate) const TRAJECTORY_FORMAT: &str = "lernr-trajectory/1";
 /// The file name inside a trajectory folder.
-pub const TRAJECTORY_FILE: &str = "trajectory.json";
+pub(crate) const TRAJECTORY_FILE: &str = "trajectory.json";
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct TrajectoryJson {
@@ -60,7 +60,7 @@ pub struct RgbdFrame {
 
 impl RgbdFrame {
     /// Checks buffer sizes and that depth is finite and non-negative.
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         let n = self.width * self.height;
         if n == 0 || self.rgb.len() != 3 * n || self.depth_m.len() != n {
             return Err(Error::Input(format!(
@@ -375,7 +375,7 @@ pub fn load_instance_png(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
 
 /// How [`TrajectoryWriter`] stores a frame's images.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum FrameEncoding {
+pub(crate) enum FrameEncoding {
     /// 8-bit RGB PNG, 16-bit depth PNG in `depth_scale` units (what cameras record; quantised).
     #[default]
     Png,
@@ -428,7 +428,7 @@ impl TrajectoryWriter {
     }
 
     /// [`TrajectoryWriter::push`] plus a row-major instance-id image (written as `instance/NNNNNN.png`).
-    pub fn push_with_instance(
+    pub(crate) fn push_with_instance(
         &mut self,
         frame: &RgbdFrame,
         camera_to_world: &Pose,

@@ -5,7 +5,7 @@ use super::*;
 
 /// A `k × k` convolution (cross-correlation, as PyTorch) with weights `[out, in, k, k]` reorganised per tap.
 #[derive(Debug, Clone)]
-pub struct ConvKernel {
+pub(crate) struct ConvKernel {
     pub in_ch: usize,
     pub out_ch: usize,
     pub k: usize,
@@ -175,7 +175,7 @@ impl ConvKernel {
 /// `[out, in] × [in, tiles]` instead of 9 of `[out, in] × [in, pixels]`, 2.25× fewer multiply-adds. Tiles are
 /// processed in cache-sized blocks in parallel. Needs even output sizes.
 #[derive(Debug, Clone)]
-pub struct WinogradKernel {
+pub(crate) struct WinogradKernel {
     pub in_ch: usize,
     pub out_ch: usize,
     /// `[16][out, in]`: `G g Gᵀ` of every filter, by transform position.

@@ -7,7 +7,7 @@ use super::*;
 /// from `b` with strides `b_rs` (between its k rows) and `b_cs` (between its n columns), and `c` has row
 /// stride `n`. `threads` > 1 splits the product over rayon's pool.
 #[allow(clippy::too_many_arguments)]
-pub fn sgemm(
+pub(crate) fn sgemm(
     m: usize,
     n: usize,
     k: usize,
@@ -61,7 +61,7 @@ pub fn sgemm(
 }
 
 /// Below this many multiply-adds a layer runs on one thread (splitting costs more than it saves).
-pub const PARALLEL_MIN_MACS: usize = 1 << 18;
+pub(crate) const PARALLEL_MIN_MACS: usize = 1 << 18;
 
 /// `y [n, out] += x [n, in] · w` (fill `y` with zeros, or with [`bias_rows`], first) for in-major weights
 /// `w [in, out]` (row-major; [`in_major`] turns an `[out, in]` layer into it): a 1 × 1 convolution of an
@@ -70,7 +70,7 @@ pub const PARALLEL_MIN_MACS: usize = 1 << 18;
 /// threading costs more than it saves on these small products). In-major weights are what the GEMM reads
 /// without re-packing them for every block of rows (out-major ones cost a third of a 128 × 128 EfficientNet
 /// pass in packing).
-pub fn rows_matmul(
+pub(crate) fn rows_matmul(
     x: &[f32],
     in_ch: usize,
     w_in_major: &[f32],
@@ -98,7 +98,7 @@ pub fn rows_matmul(
 
 /// `rows` copies of `bias` one after the other (`[rows, bias.len()]` row-major): the start of a
 /// [`rows_matmul`] with bias.
-pub fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
+pub(crate) fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
     let total = rows * bias.len();
     let mut y = Vec::with_capacity(total);
     if rows > 0 {
@@ -113,7 +113,7 @@ pub fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
 }
 
 /// `[out, in]` row-major weights (PyTorch's layout) as `[in, out]` row-major, for [`rows_matmul`].
-pub fn in_major(w: &[f32], out_ch: usize, in_ch: usize) -> Vec<f32> {
+pub(crate) fn in_major(w: &[f32], out_ch: usize, in_ch: usize) -> Vec<f32> {
     assert_eq!(w.len(), out_ch * in_ch, "in_major: shape does not match");
     let mut t = vec![0f32; w.len()];
     for o in 0..out_ch {
@@ -126,7 +126,7 @@ pub fn in_major(w: &[f32], out_ch: usize, in_ch: usize) -> Vec<f32> {
 
 /// Zero-pads a planar image `[C, H, W]` by `pad` on every side into `[C, H + 2p, Wp]` with `Wp ≥ W + 2p`
 /// (extra columns zero), plus `slack` trailing zeros so shifted views may run past the last plane.
-pub fn pad_planar(
+pub(crate) fn pad_planar(
     x: &[f32],
     c: usize,
     h: usize,

@@ -8,9 +8,9 @@ mod simd;
 #[cfg(test)]
 mod tests;
 
-pub use conv::*;
-pub use matmul::*;
-pub use planar::*;
-pub use simd::*;
+pub(crate) use conv::*;
+pub(crate) use matmul::*;
+pub(crate) use planar::*;
+pub(crate) use simd::*;
 
 pub mod linear;

@@ -6,7 +6,7 @@ use super::*;
 /// Separable FIR blur of every plane of `[C, H, W]` with zero padding `pad`: `out = conv(x, outer(k, k))`,
 /// output `[C, H + 2p - len + 1, W + 2p - len + 1]`. `row_stride` > 1 computes only every `row_stride`-th
 /// output row and column (blur followed by subsampling). Planes run in parallel.
-pub fn blur_separable(
+pub(crate) fn blur_separable(
     x: &[f32],
     c: usize,
     h: usize,
@@ -53,7 +53,7 @@ pub fn blur_separable(
 
 /// Factors a rank-1 `len × len` FIR kernel into its 1-D factor (`K = outer(f, f)`), or `None` if it is not
 /// symmetric separable. The kernel is flipped first (upfirdn2d convolves).
-pub fn separable_factor(kernel: &[f32], len: usize) -> Option<Vec<f32>> {
+pub(crate) fn separable_factor(kernel: &[f32], len: usize) -> Option<Vec<f32>> {
     let flipped: Vec<f32> = (0..len * len).map(|i| kernel[len * len - 1 - i]).collect();
     let total: f32 = flipped.iter().sum();
     if total <= 0.0 {
@@ -68,7 +68,7 @@ pub fn separable_factor(kernel: &[f32], len: usize) -> Option<Vec<f32>> {
 
 /// L2-normalises every pixel of a planar `[C, N]` buffer over its C channels, in place (eps 1e-12, as
 /// `F.normalize`).
-pub fn normalize_pixels(planar: &mut [f32], n: usize) {
+pub(crate) fn normalize_pixels(planar: &mut [f32], n: usize) {
     let mut norm = vec![0f32; n];
     for plane in planar.chunks_exact(n) {
         for (acc, v) in norm.iter_mut().zip(plane) {
@@ -84,7 +84,7 @@ pub fn normalize_pixels(planar: &mut [f32], n: usize) {
 }
 
 /// `leaky_relu(x + bias[c], 0.2) · √2` on planar `[C, N]`, in place.
-pub fn bias_leaky_relu(x: &mut [f32], bias: &[f32], n: usize) {
+pub(crate) fn bias_leaky_relu(x: &mut [f32], bias: &[f32], n: usize) {
     use rayon::prelude::*;
     let gain = std::f32::consts::SQRT_2;
     x.par_chunks_mut(n)

@@ -7,7 +7,7 @@ use super::*;
 /// dispatch point, detected once at run time (the binary itself targets the x86-64 baseline; the GEMMs of the
 /// `gemm` crate dispatch on their own).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Simd {
+pub(crate) enum Simd {
     /// AVX-512F with FMA (the kernels compiled for it use both).
     Avx512,
     /// AVX2 with FMA.
@@ -17,7 +17,7 @@ pub enum Simd {
 }
 
 /// The [`Simd`] level of this CPU, detected on first use.
-pub fn simd() -> Simd {
+pub(crate) fn simd() -> Simd {
     use std::sync::OnceLock;
     static LEVEL: OnceLock<Simd> = OnceLock::new();
     *LEVEL.get_or_init(|| {
@@ -40,12 +40,12 @@ pub fn simd() -> Simd {
 
 /// Columns per weight panel of [`few_rows_matmul`]: a tile of 4 rows × 32 columns is 16 eight-lane accumulators
 /// (LLVM keeps 256-bit vectors on these CPUs), all in registers.
-pub const PANEL_COLUMNS: usize = 32;
+pub(crate) const PANEL_COLUMNS: usize = 32;
 
 /// In-major weights `w` (`[k, n]` row-major) as column panels for [`few_rows_matmul`]: panel `p` holds columns
 /// `32 p .. 32 p + 32` as a contiguous `[k, 32]` block (the last one zero-padded), so a panel is streamed front to
 /// back instead of 128 bytes per `n`-wide row.
-pub fn pack_column_panels(w: &[f32], k: usize, n: usize) -> Vec<f32> {
+pub(crate) fn pack_column_panels(w: &[f32], k: usize, n: usize) -> Vec<f32> {
     assert_eq!(w.len(), k * n, "pack_column_panels: weights are not [k, n]");
     let panels = n.div_ceil(PANEL_COLUMNS);
     let mut out = vec![0f32; panels * k * PANEL_COLUMNS];
@@ -63,7 +63,7 @@ pub fn pack_column_panels(w: &[f32], k: usize, n: usize) -> Vec<f32> {
 /// (`[k, 32]`): `out` is `[m, 32]` row-major (padded columns come out 0). Weight-streaming: each panel row is
 /// loaded once for up to four input rows, every output lane its own accumulator (no horizontal sums, no dependency
 /// chain per output). Meant for the few rows of a short text.
-pub fn few_rows_matmul(xs: &[f32], k: usize, panel: &[f32], out: &mut [f32]) {
+pub(crate) fn few_rows_matmul(xs: &[f32], k: usize, panel: &[f32], out: &mut [f32]) {
     let m = xs.len() / k.max(1);
     assert!(
         xs.len() == m * k && panel.len() == k * PANEL_COLUMNS && out.len() == m * PANEL_COLUMNS,

@@ -85,7 +85,7 @@ pub fn render_view(
 }
 
 /// Renders from a cell-major latent grid (see [`render_view`]).
-pub fn render_rays_grid(
+pub(crate) fn render_rays_grid(
     model: &RnrModel,
     grid: &CellLatents,
     camera_to_map: &Pose,

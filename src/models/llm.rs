@@ -13,7 +13,7 @@ use candle_core::{Device, Tensor};
 use crate::core::error::{Error, Result};
 
 /// GGUF files smaller than this are dequantized to f32 at load (see [`LocalLlm::load`]).
-pub const SMALL_MODEL_BYTES: u64 = 300_000_000;
+pub(crate) const SMALL_MODEL_BYTES: u64 = 300_000_000;
 /// Where `scripts/fetch-llm.sh` puts SmolLM2-135M-Instruct.
 pub const DEFAULT_LLM_PATH: &str = "models/llm/SmolLM2-135M-Instruct.Q4_1.gguf";
 

@@ -15,7 +15,7 @@ use crate::core::error::{Error, Result};
 use crate::kernels::linear::{Activation, FastLinear, WeightLayout};
 
 /// sentence-transformers' `max_seq_length` for all-MiniLM-L6-v2: longer texts are truncated.
-pub const MINILM_MAX_TOKENS: usize = 256;
+pub(crate) const MINILM_MAX_TOKENS: usize = 256;
 /// Where `scripts/setup.sh` puts the model.
 pub const DEFAULT_MINILM_DIR: &str = "models/minilm";
 
@@ -220,7 +220,7 @@ impl MiniLm {
 }
 
 /// The WordPiece tokenizer of a MiniLM folder (`tokenizer.json`), unpadded, truncated to
-/// [`MINILM_MAX_TOKENS`].
+/// `MINILM_MAX_TOKENS`.
 #[derive(Debug, Clone)]
 pub struct MiniLmTokenizer {
     inner: tokenizers::Tokenizer,

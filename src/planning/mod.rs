@@ -16,5 +16,5 @@ mod views;
 pub use object::*;
 pub use occupancy::*;
 pub use path::*;
-pub use picture::*;
+pub(crate) use picture::*;
 pub use views::*;

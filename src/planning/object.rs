@@ -7,34 +7,34 @@ use crate::map::LatentMap;
 
 /// Obstacle cells within this distance of the goal cell are searched for the object it stands for, metres
 /// (a goal counts as found within 1 m of the object).
-pub const OBJECT_SEARCH_RADIUS_M: f64 = 1.25;
+pub(crate) const OBJECT_SEARCH_RADIUS_M: f64 = 1.25;
 
 /// The view aims at the object's cells within this distance of its best-scoring part, metres.
-pub const AIM_REGION_M: f64 = 0.75;
+pub(crate) const AIM_REGION_M: f64 = 0.75;
 
 /// The peak's neighbourhood score is discounted by a Gaussian of its distance to the goal cell with this
 /// scale, metres: the goal cell is the query's best evidence of where the object is.
-pub const PEAK_DISTANCE_SCALE_M: f64 = 0.75;
+pub(crate) const PEAK_DISTANCE_SCALE_M: f64 = 0.75;
 
 /// Obstacle cells whose top comes this close to robot height (the top of the obstacle band) are walls or tall
 /// furniture, not an object to look at, metres. Small: a TV on its stand reaches 1.44 m.
-pub const WALL_TOP_MARGIN_M: f64 = 0.03;
+pub(crate) const WALL_TOP_MARGIN_M: f64 = 0.03;
 
 /// The view aims this far below the object's top (but not below its middle), metres: at the seat of a chair,
 /// the mattress of a bed, the screen of a TV.
-pub const AIM_BELOW_TOP_M: f64 = 0.2;
+pub(crate) const AIM_BELOW_TOP_M: f64 = 0.2;
 
 /// Height above the floor the view aims at when the map shows no object near the goal, metres.
-pub const DEFAULT_AIM_HEIGHT_M: f64 = 0.5;
+pub(crate) const DEFAULT_AIM_HEIGHT_M: f64 = 0.5;
 
 /// Where the object behind a goal cell is, from the map's occupancy, obstacle tops and the query's scores.
 #[derive(Debug, Clone, Serialize)]
 pub struct ObjectEstimate {
     /// The object's obstacle cells `(row, column)`: among the non-wall obstacle cells within
-    /// [`OBJECT_SEARCH_RADIUS_M`] of the goal, the 8-connected group of the peak (the cell whose 3 × 3
+    /// `OBJECT_SEARCH_RADIUS_M` of the goal, the 8-connected group of the peak (the cell whose 3 × 3
     /// neighbourhood of such cells scores most). Empty when there is none; the goal cell then stands in.
     pub cells: Vec<(usize, usize)>,
-    /// The part of `cells` the view aims at: those within [`AIM_REGION_M`] of the peak, each with its query
+    /// The part of `cells` the view aims at: those within `AIM_REGION_M` of the peak, each with its query
     /// score relative to the highest of them (in (0, 1]).
     pub aim_cells: Vec<((usize, usize), f64)>,
     /// Score-weighted centroid of the `aim_cells`, map frame `(x, z)`, metres.
@@ -51,7 +51,7 @@ pub struct ObjectEstimate {
 impl ObjectEstimate {
     /// Estimates the object near `goal_cell`. `scores` are the query's per-cell scores (`[S·S]`, higher is
     /// better; empty: all cells weigh the same).
-    pub fn locate(
+    pub(crate) fn locate(
         map: &LatentMap,
         occupancy: &Occupancy,
         scores: &[f32],
@@ -167,16 +167,16 @@ impl ObjectEstimate {
 
     /// Camera pitch that looks from a camera at `camera_height_m` above the floor, `distance_m` away on the
     /// floor plane, at the aim point, radians (negative: down), within [−60°, 0°] ([`clamp_pitch`]).
-    pub fn pitch_from(&self, distance_m: f64, camera_height_m: f64) -> f64 {
+    pub(crate) fn pitch_from(&self, distance_m: f64, camera_height_m: f64) -> f64 {
         clamp_pitch((self.aim_height_m - camera_height_m).atan2(distance_m.max(1e-3)))
     }
 }
 
 /// Steepest pitch a final view looks down, radians (60°): further down a view shows an object's top, not what
 /// it is.
-pub const MAX_LOOK_DOWN_RAD: f64 = std::f64::consts::FRAC_PI_3;
+pub(crate) const MAX_LOOK_DOWN_RAD: f64 = std::f64::consts::FRAC_PI_3;
 
 /// `pitch_rad` kept within [−[`MAX_LOOK_DOWN_RAD`], 0].
-pub fn clamp_pitch(pitch_rad: f64) -> f64 {
+pub(crate) fn clamp_pitch(pitch_rad: f64) -> f64 {
     pitch_rad.clamp(-MAX_LOOK_DOWN_RAD, 0.0)
 }

@@ -21,7 +21,7 @@ pub enum CellState {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct OccupancyConfig {
     /// Robot radius, metres: entering a cell whose gap to an obstacle cell is below this costs
-    /// [`NEAR_OBSTACLE_COST`] times the step (a cost, not a wall; the cell stays traversable).
+    /// `NEAR_OBSTACLE_COST` times the step (a cost, not a wall; the cell stays traversable).
     pub robot_radius_m: f64,
     /// A cell is an obstacle when at least this many of its depth points are between floor and robot height…
     pub min_obstacle_points: u32,
@@ -42,7 +42,7 @@ impl Default for OccupancyConfig {
 /// Extra cost factor of entering a cell closer than the robot radius to an obstacle. Clearance is a cost,
 /// not a wall: at 0.25 m cells a hard 0.2 m margin closes doorways that run diagonally through the grid (the
 /// map frame is the first camera's, not the building's).
-pub const NEAR_OBSTACLE_COST: f64 = 4.0;
+pub(crate) const NEAR_OBSTACLE_COST: f64 = 4.0;
 
 /// The planning grid of a map.
 #[derive(Debug, Clone)]
@@ -52,7 +52,7 @@ pub struct Occupancy {
     pub state: Vec<CellState>,
     /// Free cells: paths only use these.
     pub traversable: Vec<bool>,
-    /// Cells within the robot radius of an obstacle (costlier, see [`NEAR_OBSTACLE_COST`]).
+    /// Cells within the robot radius of an obstacle (costlier, see `NEAR_OBSTACLE_COST`).
     pub near_obstacle: Vec<bool>,
     pub config: OccupancyConfig,
 }
@@ -61,7 +61,7 @@ impl Occupancy {
     /// Whether the straight segment between the centres of cells `from` and `to` (row-major indices) crosses
     /// no obstacle cell but `to`, those within `ignore_within_m` of it and those listed in `ignored` (the object
     /// looked at; sampled every quarter cell).
-    pub fn line_of_sight(
+    pub(crate) fn line_of_sight(
         &self,
         from: usize,
         to: usize,
@@ -86,7 +86,7 @@ impl Occupancy {
     }
 
     /// Classifies every cell of `map` from its navigation statistics.
-    pub fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
+    pub(crate) fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
         let s = map.grid.size_cells;
         let nav = &map.heights;
         let state: Vec<CellState> = (0..s * s)
@@ -189,7 +189,7 @@ impl Occupancy {
 
     /// Path cost (cells, with the clearance penalty) from `start` to every cell (infinite where unreachable):
     /// Dijkstra over the same moves as [`Occupancy::shortest_path`].
-    pub fn costs_from(&self, start: usize) -> Vec<f64> {
+    pub(crate) fn costs_from(&self, start: usize) -> Vec<f64> {
         if !self.traversable.get(start).copied().unwrap_or(false) {
             return vec![f64::INFINITY; self.traversable.len()];
         }
@@ -208,7 +208,7 @@ impl Occupancy {
     }
 
     /// Shortest 8-connected path (cells, start first) by A* with the octile heuristic; None if unreachable.
-    pub fn shortest_path(&self, start: usize, goal: usize) -> Option<Vec<usize>> {
+    pub(crate) fn shortest_path(&self, start: usize, goal: usize) -> Option<Vec<usize>> {
         let n = self.traversable.len();
         if start >= n || goal >= n || !self.traversable[start] || !self.traversable[goal] {
             return None;

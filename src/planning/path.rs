@@ -19,7 +19,7 @@ pub struct PlannedPath {
     pub end_cell: (usize, usize),
     /// Distance from the path's end to the goal cell, metres.
     pub end_to_goal_m: f64,
-    /// The best view of the object from the path's end ([`ViewPlanner::best_view`]), planned whether or not
+    /// The best view of the object from the path's end (`ViewPlanner::best_view`), planned whether or not
     /// the end was chosen by it.
     pub end_view: PlannedView,
 }
@@ -31,19 +31,23 @@ pub(super) fn unreachable(msg: String) -> Error {
 
 /// How far from the goal cell a path should stop, metres: close enough to count as reached (< 1 m), far
 /// enough to see the object rather than stand in it.
-pub const STANDOFF_M: f64 = 0.75;
+pub(crate) const STANDOFF_M: f64 = 0.75;
 
 /// Distances from the object's centre a path end should keep to frame the object, metres: the camera at
 /// 1.25 m looks down at it within the 90° field of view without standing over it.
-pub const VIEWING_DISTANCE_M: (f64, f64) = (0.75, 1.75);
+pub(crate) const VIEWING_DISTANCE_M: (f64, f64) = (0.75, 1.75);
 
 /// Without object cells on the map, obstacle cells this close to the goal are taken for the object itself and do
 /// not block the line of sight, metres.
-pub const SIGHT_IGNORE_M: f64 = 0.6;
+pub(crate) const SIGHT_IGNORE_M: f64 = 0.6;
 
 /// The cell (row-major index) a path from the map-frame position `start_m` (metres) starts in: the traversable
 /// cell nearest it. Errors when `start_m` is outside the map or the map has no traversable cell.
-pub fn start_cell(map: &LatentMap, occupancy: &Occupancy, start_m: (f64, f64)) -> Result<usize> {
+pub(crate) fn start_cell(
+    map: &LatentMap,
+    occupancy: &Occupancy,
+    start_m: (f64, f64),
+) -> Result<usize> {
     let s = occupancy.size_cells;
     let (r, q) = map
         .grid
@@ -85,11 +89,11 @@ pub fn start_position_m(map: &LatentMap, from: Option<&Pose>) -> Result<(f64, f6
 }
 
 /// Farthest a path may end from its goal cell, metres (the "reach within 1 m of the goal").
-pub const END_WITHIN_M: f64 = 1.0;
+pub(crate) const END_WITHIN_M: f64 = 1.0;
 
 /// The cells (row-major indices) [`plan_path`] may end in: reachable from `start` (a cell index, see
 /// [`start_cell`]) and less than [`END_WITHIN_M`] from `goal_cell`.
-pub fn end_candidates(
+pub(crate) fn end_candidates(
     occupancy: &Occupancy,
     start: usize,
     goal_cell: (usize, usize),
@@ -133,7 +137,7 @@ pub(super) fn goal_distance_m(occupancy: &Occupancy, c: usize, goal_cell: (usize
 /// [`ViewPlanner`] view is within [`VIEW_COVERAGE_SLACK`] of the best end's are considered (where the map shows
 /// the object filling the middle of the view: in front of a TV's face rather than beside it, close to a small
 /// plant). The start snaps to the nearest free cell.
-pub fn plan_path(
+pub(crate) fn plan_path(
     map: &LatentMap,
     occupancy: &Occupancy,
     start_m: (f64, f64),
@@ -233,7 +237,7 @@ pub fn plan_path(
 /// Camera poses (`camera_to_map`) every `step_m` along a polyline at camera height `height_m` above the
 /// floor (the map frame's origin is the first camera, so the floor is at `-height_m`; cameras at y = 0),
 /// each facing along the path; the last keeps the final direction. Always includes both ends.
-pub fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
+pub(crate) fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
     if points_m.is_empty() {
         return Vec::new();
     }

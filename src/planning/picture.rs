@@ -5,7 +5,7 @@ use super::*;
 /// Top-down picture of the occupancy (free light, near obstacles darker, obstacles dark, unknown grey) with
 /// paths (blue), their starts (green) and ends (red), the objects they go to (purple, the aim point's cell
 /// brighter) and an optional robot position (orange), `px` pixels per cell, cropped to the known cells.
-pub fn occupancy_picture(
+pub(crate) fn occupancy_picture(
     occupancy: &Occupancy,
     legs: &[(&PlannedPath, Option<&ObjectEstimate>)],
     robot: Option<(usize, usize)>,

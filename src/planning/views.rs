@@ -8,40 +8,40 @@ use crate::map::LatentMap;
 /// Half-width of the image centre region a planned view should fill, in tangent units of lernr's 90° camera:
 /// the central box with a quarter of each side (±0.25 of the half-width), the region `lernr eval --previews`
 /// checks.
-pub const CENTRE_REGION_HALF_TAN: f64 = 0.25;
+pub(crate) const CENTRE_REGION_HALF_TAN: f64 = 0.25;
 
 /// A ray that meets one of the object's columns more than this far below its top sees what is under the
 /// object's top part (a stand, a cabinet, the floor under a TV on the wall), not the object, metres.
-pub const VIEW_OBJECT_BAND_M: f64 = 0.3;
+pub(crate) const VIEW_OBJECT_BAND_M: f64 = 0.3;
 
 /// How far the sides of an object's boundary cells (those facing cells that are not obstacles) are pulled in
 /// for the view planner's rays, metres: a cell is an obstacle as soon as part of it is, so on average the
 /// object reaches half way into its boundary cells.
-pub const VIEW_EDGE_INSET_M: f64 = 0.0625;
+pub(crate) const VIEW_EDGE_INSET_M: f64 = 0.0625;
 
 /// Rays per side cast through the centre region to predict what it shows.
-pub const VIEW_RAYS_PER_SIDE: usize = 5;
+pub(crate) const VIEW_RAYS_PER_SIDE: usize = 5;
 
 /// Reach of those rays, metres.
-pub const VIEW_RAY_RANGE_M: f64 = 4.0;
+pub(crate) const VIEW_RAY_RANGE_M: f64 = 4.0;
 
 /// Headings tried around the bearing of the object's centre, degrees.
-pub const VIEW_YAW_OFFSETS_DEG: [f64; 13] = [
+pub(crate) const VIEW_YAW_OFFSETS_DEG: [f64; 13] = [
     0.0, -5.0, 5.0, -10.0, 10.0, -15.0, 15.0, -20.0, 20.0, -25.0, 25.0, -30.0, 30.0,
 ];
 
 /// Pitches tried around the one that looks at the aim point, degrees (kept within [−60°, 0°]).
-pub const VIEW_PITCH_OFFSETS_DEG: [f64; 5] = [0.0, -7.5, 7.5, -15.0, 15.0];
+pub(crate) const VIEW_PITCH_OFFSETS_DEG: [f64; 5] = [0.0, -7.5, 7.5, -15.0, 15.0];
 
 /// How far the view actually taken may be off the planned one in heading and pitch, degrees: the object
 /// estimate and the map's cells are a fraction of a cell off, which close by is several degrees. A view's
 /// predicted coverage is the mean over the 3 × 3 views at these offsets around it, so a view that keeps the
 /// object in the centre when slightly off beats one that only just does.
-pub const VIEW_UNCERTAINTY_DEG: (f64, f64) = (5.0, 7.5);
+pub(crate) const VIEW_UNCERTAINTY_DEG: (f64, f64) = (5.0, 7.5);
 
 /// Path ends whose predicted coverage is within this of the best count as equally good views; the distance
 /// rules of [`plan_path`] choose among them.
-pub const VIEW_COVERAGE_SLACK: f64 = 0.05;
+pub(crate) const VIEW_COVERAGE_SLACK: f64 = 0.05;
 
 /// A view of the object planned on the map (no rendering): where to look from a spot, and how much of the
 /// image centre region the map predicts the object fills.
@@ -53,7 +53,7 @@ pub struct PlannedView {
     pub pitch_rad: f64,
     /// Predicted share of the centre region's rays whose first hit is the object, weighted by the query's
     /// score of the cell hit ([`ObjectEstimate::aim_cells`]), in [0, 1]: the mean over this view and its
-    /// neighbours [`VIEW_UNCERTAINTY_DEG`] off in heading and pitch ([`ViewPlanner::best_view`]).
+    /// neighbours `VIEW_UNCERTAINTY_DEG` off in heading and pitch (`ViewPlanner::best_view`).
     pub coverage: f64,
 }
 
@@ -63,7 +63,7 @@ pub struct PlannedView {
 /// ceiling); a ray ends at the first box or the floor it meets, and sees the object where it meets one of its
 /// boxes within [`VIEW_OBJECT_BAND_M`] of the top. Cheap enough to try every candidate path end and dozens of
 /// headings.
-pub struct ViewPlanner<'a> {
+pub(crate) struct ViewPlanner<'a> {
     map: &'a LatentMap,
     occupancy: &'a Occupancy,
     object: &'a ObjectEstimate,
@@ -243,7 +243,7 @@ impl<'a> ViewPlanner<'a> {
     /// [`ViewPlanner::coverage`] over the 3 × 3 views [`VIEW_UNCERTAINTY_DEG`] apart around it (pitches kept
     /// within [−60°, 0°]); ties keep the smaller offsets. Without object cells: facing the bearing at the aim
     /// pitch, coverage 0.
-    pub fn best_view(&self, eye_m: (f64, f64)) -> PlannedView {
+    pub(crate) fn best_view(&self, eye_m: (f64, f64)) -> PlannedView {
         let (dx, dz) = (
             self.object.centre_m.0 - eye_m.0,
             self.object.centre_m.1 - eye_m.1,

@@ -22,15 +22,15 @@ pub use crate::core::text::split_list;
 pub use crate::vl::{ScoreMode, DEFAULT_NEGATIVES, JOINT_SCALE};
 
 /// Inverse temperature of the pairwise softmax (LERF).
-pub const PAIRWISE_SCALE: f32 = 10.0;
+pub(crate) const PAIRWISE_SCALE: f32 = 10.0;
 /// Le-RNR-Map's suppression radius around a found candidate: its 500 nearest cells ≈ 3.15 m.
 pub const DEFAULT_SUPPRESS_RADIUS_M: f64 = 3.15;
 /// Le-RNR-Map's stopping score for further candidates.
-pub const DEFAULT_THRESHOLD: f32 = 0.6;
+pub(crate) const DEFAULT_THRESHOLD: f32 = 0.6;
 
 /// The stopping score for further candidates by default: Le-RNR-Map's [`DEFAULT_THRESHOLD`] for the softmax
 /// scores (probabilities), none for cosine (not a probability: up to `max_candidates` are reported).
-pub fn default_threshold(mode: ScoreMode) -> f32 {
+pub(crate) fn default_threshold(mode: ScoreMode) -> f32 {
     match mode {
         ScoreMode::Cosine => f32::NEG_INFINITY,
         _ => DEFAULT_THRESHOLD,
@@ -54,7 +54,7 @@ impl QueryConfig {
     /// The settings for queries with `vl`, the one place where "the model's own" is decided: `negatives` and
     /// `mode` as given, or where `None` the model's ([`VisionLanguage::default_negatives`],
     /// [`VisionLanguage::default_text_score`]); the stopping score that goes with the mode
-    /// ([`default_threshold`]); Le-RNR-Map's suppression radius; one candidate.
+    /// (`default_threshold`); Le-RNR-Map's suppression radius; one candidate.
     ///
     /// ```
     /// # use lernr::query::{QueryConfig, ScoreMode};
@@ -93,7 +93,7 @@ impl Default for QueryConfig {
 
 /// Joint score from similarities `[s_query, s_neg_1, …]` at inverse temperature `scale` (the model's logit
 /// scale: [`JOINT_SCALE`] for CLIP).
-pub fn joint_score(sims: &[f32], scale: f32) -> f32 {
+pub(crate) fn joint_score(sims: &[f32], scale: f32) -> f32 {
     let max = sims
         .iter()
         .fold(f32::NEG_INFINITY, |m, &s| m.max(scale * s));
@@ -102,7 +102,7 @@ pub fn joint_score(sims: &[f32], scale: f32) -> f32 {
 }
 
 /// Pairwise (LERF) score from cosines `[c_query, c_neg_1, …]`: `min_j σ(10 (c_q − c_j))`.
-pub fn pairwise_score(cosines: &[f32]) -> f32 {
+pub(crate) fn pairwise_score(cosines: &[f32]) -> f32 {
     cosines[1..]
         .iter()
         .map(|&cn| 1.0 / (1.0 + (-PAIRWISE_SCALE * (cosines[0] - cn)).exp()))

@@ -15,14 +15,14 @@ use serde::Serialize;
 use crate::core::error::{Error, Result};
 
 /// The furniture catalogue file name inside a library folder.
-pub const FURNITURE_CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
+pub(crate) const FURNITURE_CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
 /// Where the default furniture catalogue (models in the jar) lies under `ROOT/sweethome3d`.
-pub const DEFAULT_FURNITURE_CATALOG_PATH: &str =
+pub(crate) const DEFAULT_FURNITURE_CATALOG_PATH: &str =
     "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
 /// The library name given to the jar's default furniture.
-pub const DEFAULT_LIBRARY: &str = "SweetHome3D-default";
+pub(crate) const DEFAULT_LIBRARY: &str = "SweetHome3D-default";
 /// Where the default texture catalogue lies under `ROOT/sweethome3d`.
-pub const TEXTURES_CATALOG_PATH: &str =
+pub(crate) const TEXTURES_CATALOG_PATH: &str =
     "com/eteks/sweethome3d/io/DefaultTexturesCatalog.properties";
 
 /// One piece of furniture of a catalogue.
@@ -90,7 +90,7 @@ pub fn default_assets_dir() -> PathBuf {
 
 /// Parses Java properties text (`key=value`, `key: value`, `#`/`!` comments, `\` line continuations,
 /// `\uXXXX` and `\t`-style escapes). Later keys override earlier ones.
-pub fn parse_properties(text: &str) -> BTreeMap<String, String> {
+pub(crate) fn parse_properties(text: &str) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
     let mut logical = String::new();
     for line in text.lines() {
@@ -161,7 +161,7 @@ fn unescape(s: &str) -> String {
 }
 
 /// Reads a properties file as ISO-8859-1 (each byte one code point).
-pub fn read_properties(path: &Path) -> Result<BTreeMap<String, String>> {
+pub(crate) fn read_properties(path: &Path) -> Result<BTreeMap<String, String>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let text: String = bytes.iter().map(|&b| b as char).collect();
     Ok(parse_properties(&text))
@@ -206,7 +206,7 @@ fn catalogue_path(dir: &Path, value: &str) -> PathBuf {
 }
 
 /// Reads one furniture library folder (its `PluginFurnitureCatalog.properties`).
-pub fn read_furniture_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
+pub(crate) fn read_furniture_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
     let library = dir
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -215,7 +215,7 @@ pub fn read_furniture_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
 }
 
 /// Reads a furniture catalogue file whose model paths are relative to `model_root`.
-pub fn read_furniture_catalog(
+pub(crate) fn read_furniture_catalog(
     path: &Path,
     model_root: &Path,
     library: &str,
@@ -293,7 +293,7 @@ pub fn read_furniture_catalog(
 }
 
 /// Reads the default texture catalogue under `jar_root`.
-pub fn read_texture_catalog(jar_root: &Path) -> Result<Vec<TextureEntry>> {
+pub(crate) fn read_texture_catalog(jar_root: &Path) -> Result<Vec<TextureEntry>> {
     let path = jar_root.join(TEXTURES_CATALOG_PATH);
     let props = read_properties(&path)?;
     let license = props.get("license").cloned().unwrap_or_default();

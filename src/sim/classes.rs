@@ -203,14 +203,14 @@ pub fn classify(entry: &FurnitureEntry) -> Option<ObjectClass> {
 }
 
 /// A couch lower than this is an opened sofa bed ([`misfit`]), centimetres.
-pub const MIN_COUCH_HEIGHT_CM: f64 = 60.0;
+pub(crate) const MIN_COUCH_HEIGHT_CM: f64 = 60.0;
 /// Wider than this, a "chest" or "dresser" is a chest of drawers, not a bedside table, centimetres.
-pub const MAX_NIGHTSTAND_WIDTH_CM: f64 = 80.0;
+pub(crate) const MAX_NIGHTSTAND_WIDTH_CM: f64 = 80.0;
 /// Dining tables stand this tall (lower: a child's or a living-room table; higher: a dressing table with its
 /// mirror), centimetres.
-pub const DINING_TABLE_HEIGHT_CM: std::ops::RangeInclusive<f64> = 60.0..=100.0;
+pub(crate) const DINING_TABLE_HEIGHT_CM: std::ops::RangeInclusive<f64> = 60.0..=100.0;
 /// Coffee tables are lower than this (a "glass table" 75 cm tall is a dining table), centimetres.
-pub const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
+pub(crate) const MAX_COFFEE_TABLE_HEIGHT_CM: f64 = 60.0;
 
 /// Why a held-out model that [`classify`] gives `class` is still left out of `eval` scenes
 /// ([`Vocabulary::left_out`]), or `None` when it fits: its shape is another class's (or none of the
@@ -244,7 +244,7 @@ pub fn misfit(class: ObjectClass, entry: &FurnitureEntry) -> Option<String> {
 /// The split a model belongs to: models of one class sorted by the SHA-256 of their catalogue id; every third
 /// (positions 1, 4, 7, …) is held out for `eval`, so each class with two or more models has both splits and
 /// the split never changes when other classes gain models.
-pub fn split_of(class_models: &[&FurnitureEntry], id: &str) -> Option<Split> {
+pub(crate) fn split_of(class_models: &[&FurnitureEntry], id: &str) -> Option<Split> {
     let mut keyed: Vec<(String, &str)> = class_models
         .iter()
         .map(|e| (hex_sha256(&e.id), e.id.as_str()))

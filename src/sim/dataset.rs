@@ -16,9 +16,9 @@ pub use crate::core::labels::{label_prompt, label_prompts, label_vocabulary, SUR
 /// Share of a patch's pixels its majority label must cover.
 pub const MIN_PATCH_PURITY: f32 = 0.5;
 /// Share of a frame an object must cover to be named in the caption.
-pub const MIN_CAPTION_SHARE: f32 = 0.02;
+pub(crate) const MIN_CAPTION_SHARE: f32 = 0.02;
 /// Pixels an object must cover to give an evaluation crop.
-pub const MIN_CROP_PIXELS: usize = 400;
+pub(crate) const MIN_CROP_PIXELS: usize = 400;
 
 /// The label index of an instance id of `layout` (None for no hit).
 pub fn label_of(layout: &Layout, id: u16) -> Option<u16> {
@@ -55,7 +55,7 @@ pub struct FrameLabels {
     pub grid: usize,
     /// Row-major `grid × grid` label indices (None: no clear majority).
     pub patch_labels: Vec<Option<u16>>,
-    /// Object classes covering at least [`MIN_CAPTION_SHARE`] of the frame, most pixels first.
+    /// Object classes covering at least `MIN_CAPTION_SHARE` of the frame, most pixels first.
     pub visible_classes: Vec<ObjectClass>,
     /// The room the camera stands in.
     pub room: Option<RoomKind>,

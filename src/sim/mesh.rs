@@ -11,9 +11,9 @@ use super::catalog::FurnitureEntry;
 
 /// Textures are downsampled to at most this many pixels a side on load: the camera sees them at 128 × 128, so
 /// bigger ones only alias and cost cache.
-pub const MAX_TEXTURE_SIDE_PX: u32 = 256;
+pub(crate) const MAX_TEXTURE_SIDE_PX: u32 = 256;
 /// Materials more transparent than this (MTL `d` below it, e.g. window glass) are not drawn.
-pub const MIN_OPACITY: f32 = 0.5;
+pub(crate) const MIN_OPACITY: f32 = 0.5;
 
 /// An RGB texture, sampled with wrap-around (repeat) and bilinear filtering.
 #[derive(Debug, Clone)]
@@ -25,7 +25,7 @@ pub struct Texture {
 }
 
 impl Texture {
-    /// Loads a PNG/JPEG, downsampled to [`MAX_TEXTURE_SIDE_PX`].
+    /// Loads a PNG/JPEG, downsampled to `MAX_TEXTURE_SIDE_PX`.
     pub fn load(path: &Path) -> Result<Self> {
         let img = image::open(path).map_err(|e| Error::Assets {
             path: path.to_path_buf(),
@@ -42,7 +42,7 @@ impl Texture {
         Ok(Self::from_rgb8(&rgb))
     }
 
-    pub fn from_rgb8(rgb: &image::RgbImage) -> Self {
+    pub(crate) fn from_rgb8(rgb: &image::RgbImage) -> Self {
         let texels = rgb
             .pixels()
             .map(|p| {
@@ -78,7 +78,7 @@ impl Texture {
 
     /// Bilinear sample at OBJ texture coordinates (u right, v up; repeats outside [0, 1]).
     #[inline]
-    pub fn sample(&self, u: f32, v: f32) -> [f32; 3] {
+    pub(crate) fn sample(&self, u: f32, v: f32) -> [f32; 3] {
         let w = self.width as f32;
         let h = self.height as f32;
         let x = u * w - 0.5;
@@ -121,7 +121,7 @@ impl Material {
     }
 
     /// Representative colour (texture mean or diffuse).
-    pub fn mean_colour(&self) -> [f32; 3] {
+    pub(crate) fn mean_colour(&self) -> [f32; 3] {
         match &self.texture {
             Some(t) => t.mean(),
             None => self.diffuse,
@@ -159,7 +159,7 @@ impl Mesh {
     }
 
     /// Appends a quad `a b c d` (counter-clockwise seen from its front) with per-corner UVs.
-    pub fn push_quad(&mut self, corners: [[f32; 3]; 4], uvs: [[f32; 2]; 4], material: u16) {
+    pub(crate) fn push_quad(&mut self, corners: [[f32; 3]; 4], uvs: [[f32; 2]; 4], material: u16) {
         let base = self.positions.len() as u32;
         self.positions.extend_from_slice(&corners);
         self.uvs.extend_from_slice(&uvs);
@@ -338,7 +338,7 @@ fn builtin_mtl() -> Vec<u8> {
 }
 
 /// Grey used where a model names no material.
-pub const DEFAULT_DIFFUSE: [f32; 3] = [0.75, 0.75, 0.75];
+pub(crate) const DEFAULT_DIFFUSE: [f32; 3] = [0.75, 0.75, 0.75];
 
 /// Loads a catalogue model the way Sweet Home 3D shows it: `modelRotation` first, then the bounding box
 /// scaled to width × height × depth (cm → m), centred on x and z with its bottom at y = 0 (elevation is applied

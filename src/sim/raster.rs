@@ -12,7 +12,7 @@ use crate::core::geometry::{Intrinsics, Pose};
 use super::mesh::Mesh;
 
 /// Near clipping distance, metres.
-pub const NEAR_M: f32 = 0.02;
+pub(crate) const NEAR_M: f32 = 0.02;
 /// Instance ids of the building; furniture uses 1, 2, … in placement order.
 pub const ID_FLOOR: u16 = 65533;
 pub const ID_CEILING: u16 = 65534;

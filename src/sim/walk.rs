@@ -57,7 +57,7 @@ fn wrap(a: f64) -> f64 {
 
 /// Plans an exploration walk of `cfg.frames` states on `grid`, starting in the hallway. Deterministic in
 /// `seed`. Returns fewer states only if the grid has no free cell.
-pub fn exploration_walk(
+pub(crate) fn exploration_walk(
     layout: &Layout,
     grid: &WalkableGrid,
     seed: u64,

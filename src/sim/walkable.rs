@@ -8,9 +8,9 @@ use super::layout::{Layout, OVERHEAD_CLEARANCE_M};
 use crate::core::grid_search::{octile_distance, GridSearch, Priority, MOVES_8};
 
 /// Grid cell size, metres.
-pub const NAV_CELL_M: f64 = 0.1;
+pub(crate) const NAV_CELL_M: f64 = 0.1;
 /// Robot radius: a cell is navigable when nothing solid is within this distance of its centre, metres.
-pub const ROBOT_RADIUS_M: f64 = 0.2;
+pub(crate) const ROBOT_RADIUS_M: f64 = 0.2;
 
 /// Free space for the robot on the floor: `rows` along z, `cols` along x, cell (r, c) centred at
 /// `((c + 0.5) * cell_m, (r + 0.5) * cell_m)` in world (x, z).
@@ -26,7 +26,7 @@ pub struct WalkableGrid {
 }
 
 impl WalkableGrid {
-    /// Builds the grid: walls and floor-standing furniture (below [`OVERHEAD_CLEARANCE_M`]) are obstacles,
+    /// Builds the grid: walls and floor-standing furniture (below `OVERHEAD_CLEARANCE_M`) are obstacles,
     /// grown by the robot radius; the outside is not navigable.
     pub fn from_layout(layout: &Layout) -> Self {
         let cell = NAV_CELL_M;
@@ -101,7 +101,7 @@ impl WalkableGrid {
     }
 
     /// Cells reachable from `start` (4-connected), as a mask.
-    pub fn reachable_from(&self, start: (usize, usize)) -> Vec<bool> {
+    pub(crate) fn reachable_from(&self, start: (usize, usize)) -> Vec<bool> {
         let mut seen = vec![false; self.free.len()];
         if !self.is_free(start.0, start.1) {
             return seen;
@@ -126,7 +126,7 @@ impl WalkableGrid {
     }
 
     /// The free cell nearest to world (x, z) (breadth-first over the grid).
-    pub fn nearest_free(&self, x: f64, z: f64) -> Option<(usize, usize)> {
+    pub(crate) fn nearest_free(&self, x: f64, z: f64) -> Option<(usize, usize)> {
         let (r0, c0) = self.cell_of(
             x.clamp(0.0, self.cols as f64 * self.cell_m - 1e-6),
             z.clamp(0.0, self.rows as f64 * self.cell_m - 1e-6),
@@ -194,7 +194,7 @@ impl WalkableGrid {
 
     /// Shortest 8-connected path of free cells (A*, no corner cutting), start and goal included
     /// ([`crate::core::grid_search`], exact priorities: the recorded walks depend on them).
-    pub fn shortest_path(
+    pub(crate) fn shortest_path(
         &self,
         start: (usize, usize),
         goal: (usize, usize),
@@ -237,7 +237,7 @@ impl WalkableGrid {
     }
 
     /// Rows as text, `#` blocked and `.` free (for `scene.json`).
-    pub fn rows_text(&self) -> Vec<String> {
+    pub(crate) fn rows_text(&self) -> Vec<String> {
         (0..self.rows)
             .map(|r| {
                 (0..self.cols)

@@ -36,10 +36,10 @@ fn material_for(
 }
 
 /// Loaded furniture meshes, one per vocabulary model used.
-pub type MeshCache = BTreeMap<usize, Arc<Mesh>>;
+pub(crate) type MeshCache = BTreeMap<usize, Arc<Mesh>>;
 
 /// Builds the world of a layout. Meshes are loaded once per model (kept in `meshes` for reuse).
-pub fn build_world(
+pub(crate) fn build_world(
     layout: &Layout,
     vocab: &Vocabulary,
     library: &AssetLibrary,

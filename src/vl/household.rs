@@ -232,7 +232,7 @@ impl VisionLanguage for HouseholdVl {
 
     /// How sure the heads are of each patch: the probability of its most likely training label (the 20 object
     /// classes and the three surfaces, as the heads were trained: "a chair", "the floor") under the softmax of
-    /// [`HOUSEHOLD_LOGIT_SCALE`] · cosine ([`max_label_probability`]), for the backbone towers; 1 for v2.
+    /// `HOUSEHOLD_LOGIT_SCALE` · cosine (`max_label_probability`), for the backbone towers; 1 for v2.
     fn patch_confidences(&self, dense: &DenseFeatures) -> Result<Vec<f32>> {
         if self.patch_weighting() == PatchWeighting::Uniform {
             return Ok(vec![1.0; dense.grid_h * dense.grid_w]);

@@ -134,7 +134,7 @@ pub trait VisionLanguage: Send + Sync {
 /// The probability of the most likely of `labels` (unit-norm text embeddings) for each unit-norm row of
 /// `patches` (`[n, D]`), under the softmax of `scale` · cosine over the labels (at least one): in
 /// [1 / labels, 1], near 1 where a patch matches one label far better than the others.
-pub fn max_label_probability(patches: &[f32], labels: &[Vec<f32>], scale: f32) -> Vec<f32> {
+pub(crate) fn max_label_probability(patches: &[f32], labels: &[Vec<f32>], scale: f32) -> Vec<f32> {
     let d = labels.first().map_or(1, Vec::len);
     patches
         .chunks_exact(d)

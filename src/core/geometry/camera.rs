@@ -35,7 +35,7 @@ impl Intrinsics {
     }
 
     /// Checks sizes and focal lengths are positive and finite.
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         let ok = self.width > 0
             && self.height > 0
             && [self.fx, self.fy, self.cx, self.cy]

@@ -39,7 +39,7 @@ impl GridSpec {
     }
 
     /// Checks the size is even and positive and the cell size positive and finite.
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         if self.size_cells == 0 || !self.size_cells.is_multiple_of(2) || self.size_cells > 16384 {
             return Err(Error::Config(format!(
                 "grid size must be an even number of cells in 2..=16384, got {}",
@@ -94,7 +94,7 @@ impl GridSpec {
     }
 
     /// Map-frame `(x, z)` of a cell's centre, metres.
-    pub fn cell_center_m(&self, row: usize, col: usize) -> (f64, f64) {
+    pub(crate) fn cell_center_m(&self, row: usize, col: usize) -> (f64, f64) {
         let s2 = (self.size_cells / 2) as f64;
         (
             (row as f64 + 0.5 - s2) * self.cell_size_m,
@@ -114,7 +114,13 @@ impl GridSpec {
     /// The 3-D goal pose (camera_to_world) of a cell, by the Le-RNR-Map appendix:
     /// `R_t3D = R_origin⁻¹ · R_t2D`, where `R_origin⁻¹ = map_to_world` and `R_t2D` is a yaw-only pose at the
     /// cell centre on the map plane (y = 0, the first camera's height) heading `yaw_rad`.
-    pub fn goal_pose(&self, row: usize, col: usize, yaw_rad: f64, map_to_world: &Pose) -> Pose {
+    pub(crate) fn goal_pose(
+        &self,
+        row: usize,
+        col: usize,
+        yaw_rad: f64,
+        map_to_world: &Pose,
+    ) -> Pose {
         let (x, z) = self.cell_center_m(row, col);
         map_to_world * yaw_pose(x, 0.0, z, yaw_rad)
     }

@@ -9,10 +9,10 @@ use crate::core::error::{Error, Result};
 pub type Pose = Matrix4<f64>;
 
 /// Tolerance on `RᵀR = I`, `det R = 1` and the last row when checking a pose is rigid.
-pub const RIGID_TOLERANCE: f64 = 1e-4;
+pub(crate) const RIGID_TOLERANCE: f64 = 1e-4;
 
 /// Builds a pose from 16 row-major numbers.
-pub fn pose_from_row_major(values: &[f64]) -> Result<Pose> {
+pub(crate) fn pose_from_row_major(values: &[f64]) -> Result<Pose> {
     if values.len() != 16 {
         return Err(Error::Pose(format!(
             "expected 16 numbers (a row-major 4x4 matrix), got {}",
@@ -75,7 +75,7 @@ pub fn rigid_inverse(pose: &Pose) -> Pose {
 
 /// Rotation about +y by `yaw_rad` (right-handed): a camera with this rotation looks along
 /// `(-sin yaw, 0, -cos yaw)`.
-pub fn yaw_rotation(yaw_rad: f64) -> Matrix3<f64> {
+pub(crate) fn yaw_rotation(yaw_rad: f64) -> Matrix3<f64> {
     let (s, c) = yaw_rad.sin_cos();
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }

@@ -30,7 +30,7 @@ pub enum FusionMode {
 pub struct VlChannels {
     pub mode: VlMode,
     pub identity: VlIdentity,
-    /// How dense patches were weighed ([`VisionLanguage::patch_weighting`]; always uniform for global codes).
+    /// How dense patches were weighed (`VisionLanguage::patch_weighting`; always uniform for global codes).
     pub weighting: PatchWeighting,
     /// `[D, S, S]`: mean of the unit-norm embeddings fused into each cell (weighted as `weighting` says; not
     /// re-normalised; 0 = unobserved).
@@ -160,7 +160,7 @@ impl LatentMap {
     }
 
     /// The codes laid out cell-major, `[S, S, C]`, for lookups.
-    pub fn rnr_cell_major(&self) -> Vec<f32> {
+    pub(crate) fn rnr_cell_major(&self) -> Vec<f32> {
         let cells = self.grid.num_cells();
         let c = self.latent_dim;
         let mut out = vec![0f32; cells * c];
@@ -174,7 +174,7 @@ impl LatentMap {
 
     /// The cells hit by the latent pixels of a frame: `(cell, pixel)` sorted by cell, skipping pixels without
     /// depth and points outside the grid.
-    pub fn frame_hits(
+    pub(crate) fn frame_hits(
         &self,
         depth_m: &[f32],
         intrinsics: &Intrinsics,
@@ -243,7 +243,7 @@ impl LatentMap {
     }
 
     /// Adds one frame's full-resolution depth to the navigation statistics.
-    pub fn accumulate_heights(
+    pub(crate) fn accumulate_heights(
         &mut self,
         depth_m: &[f32],
         intrinsics: &Intrinsics,

@@ -123,7 +123,7 @@ pub(super) fn back_project(
 
 /// Dense features `[gh, gw, D]` bilinearly upsampled (`align_corners = False`) to `[D, out_h·out_w]` and
 /// re-normalised per pixel.
-pub fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) -> Vec<f32> {
+pub(crate) fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) -> Vec<f32> {
     let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
     let mut planar = vec![0f32; d * gh * gw];
     for p in 0..gh * gw {

@@ -62,12 +62,12 @@ impl EfficientNetLiteConfig {
     }
 
     /// Channels after block `i`.
-    pub fn channels_after(&self, block: usize) -> usize {
+    pub(crate) fn channels_after(&self, block: usize) -> usize {
         self.blocks[block].out_channels
     }
 
     /// Total stride after block `i` (the stem halves the input).
-    pub fn stride_after(&self, block: usize) -> usize {
+    pub(crate) fn stride_after(&self, block: usize) -> usize {
         2 * self.blocks[..=block]
             .iter()
             .map(|b| b.stride)

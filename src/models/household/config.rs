@@ -8,9 +8,9 @@ use super::*;
 /// Where lernr's trained image tower lives (committed): `image_tower.safetensors` + `config.json`.
 pub const DEFAULT_HOUSEHOLD_DIR: &str = "models/household-vl";
 /// Inverse temperature of the cosine softmaxes the model is trained with (and queried with).
-pub const HOUSEHOLD_LOGIT_SCALE: f32 = 20.0;
+pub(crate) const HOUSEHOLD_LOGIT_SCALE: f32 = 20.0;
 /// Default negative prompts of queries with this model.
-pub const HOUSEHOLD_NEGATIVES: [&str; 3] = ["the floor", "the wall", "the ceiling"];
+pub(crate) const HOUSEHOLD_NEGATIVES: [&str; 3] = ["the floor", "the wall", "the ceiling"];
 
 /// Hyper-parameters of the image tower.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,7 +37,7 @@ pub struct HouseholdVlConfig {
     pub batch_norm: bool,
     /// Centre-weighted global pooling: the global embedding's input is the mean of the last features weighted
     /// by a Gaussian of this standard deviation, in patches, around the grid's centre
-    /// ([`HouseholdVlConfig::pooling_weights`]), instead of their plain mean — an object crop's class is the
+    /// (`HouseholdVlConfig::pooling_weights`), instead of their plain mean — an object crop's class is the
     /// object in its middle, not its neighbours at the edges. Absent in older config files: plain mean.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub centre_pooling_sigma_patches: Option<f64>,
@@ -61,7 +61,7 @@ pub struct BackboneConfig {
     pub sha256: Option<String>,
     /// Blocks from this one on and the head convolution were fine-tuned with the heads: their folded weights
     /// are in the heads file (`backbone.blocks.{i}.…`, `backbone.head.…`; see
-    /// [`EfficientNetLite::top_tensors`]) and replace the pretrained ones at load. Absent: the backbone is
+    /// `EfficientNetLite::top_tensors`) and replace the pretrained ones at load. Absent: the backbone is
     /// frozen.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tuned_from_block: Option<usize>,
@@ -124,7 +124,7 @@ impl HouseholdVlConfig {
     /// Weights of the global pooling over the `grid × grid` last features (row-major, summing to 1): equal
     /// without [`Self::centre_pooling_sigma_patches`], else `exp(−r² / 2σ²)` of each patch centre's distance
     /// `r` (patches) from the grid's centre, normalised.
-    pub fn pooling_weights(&self) -> Vec<f32> {
+    pub(crate) fn pooling_weights(&self) -> Vec<f32> {
         let g = self.grid();
         let centre = (g as f64 - 1.0) / 2.0;
         let raw: Vec<f64> = (0..g * g)

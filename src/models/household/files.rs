@@ -35,7 +35,7 @@ impl HouseholdVlConfig {
 
     /// Checks what [`HouseholdImageTower::new`] needs of the config (a known backbone, or as many strides as
     /// channel widths), so that a bad config file reads as one and not as a failed tensor operation.
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         match &self.backbone {
             Some(b) if b.name != "efficientnet-lite0" => Err(Error::Config(format!(
                 "household VL config: unknown backbone {:?} (known: efficientnet-lite0)",

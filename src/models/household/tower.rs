@@ -106,7 +106,7 @@ impl BackboneHeads {
 
     /// Patch embeddings `[N, embed]` of per-patch backbone features `[N, F]`, not normalised; `dropout` on the
     /// standardised input (training; `None` at inference).
-    pub fn dense_t(
+    pub(crate) fn dense_t(
         &self,
         features: &Tensor,
         dropout: Option<&mut SeededDropout>,
@@ -115,7 +115,7 @@ impl BackboneHeads {
     }
 
     /// Global embeddings `[B, embed]` of the patch-mean backbone features `[B, F]`, not normalised.
-    pub fn global_t(
+    pub(crate) fn global_t(
         &self,
         pooled: &Tensor,
         dropout: Option<&mut SeededDropout>,
@@ -127,7 +127,7 @@ impl BackboneHeads {
 /// Inverted dropout whose masks come from a seeded generator, so that a seeded training run repeats exactly:
 /// candle's random tensors cannot be seeded on the CPU (`Device::set_seed` fails there), and with
 /// `candle_nn::ops::dropout` two runs of the same recipe trained different weights.
-pub struct SeededDropout {
+pub(crate) struct SeededDropout {
     /// Probability of zeroing an element, in [0, 1); kept elements are scaled by `1 / (1 − p)`.
     p: f32,
     rng: crate::core::rng::SimRng,
@@ -211,7 +211,7 @@ impl BackboneMaps {
 
 /// The stride-32 cell (row-major in `head_h × head_w`) that contains stride-16 patch `p` of a grid `grid_w`
 /// patches wide: the head features are upsampled ×2, nearest.
-pub fn patch_cell(p: usize, grid_w: usize, head_h: usize, head_w: usize) -> usize {
+pub(crate) fn patch_cell(p: usize, grid_w: usize, head_h: usize, head_w: usize) -> usize {
     let (y, x) = (p / grid_w, p % grid_w);
     (y / 2).min(head_h.saturating_sub(1)) * head_w + (x / 2).min(head_w.saturating_sub(1))
 }
@@ -219,7 +219,7 @@ pub fn patch_cell(p: usize, grid_w: usize, head_h: usize, head_w: usize) -> usiz
 /// Per-patch backbone features of one planar RGB frame `[3, S, S]` in [0, 1]: `[grid², F]` row-major, each
 /// row the tap block's vector of that patch followed by the head convolution's vector of the stride-32 cell
 /// that contains it (nearest upsampling ×2).
-pub fn backbone_patch_features(
+pub(crate) fn backbone_patch_features(
     net: &EfficientNetLite,
     config: &HouseholdVlConfig,
     rgb: &[f32],
@@ -236,7 +236,7 @@ pub fn backbone_patch_features(
 }
 
 /// The mean over patches of [`backbone_patch_features`] `[grid², F]`: the global head's input `[F]`.
-pub fn pooled_features(patch_features: &[f32], features: usize) -> Vec<f32> {
+pub(crate) fn pooled_features(patch_features: &[f32], features: usize) -> Vec<f32> {
     let n = patch_features.len() / features.max(1);
     let mut pooled = vec![0f32; features];
     for row in patch_features.chunks_exact(features) {

@@ -135,7 +135,7 @@ impl RnrEncoder {
     }
 
     /// Raw output `[32, H/2, W/2]` of one planar frame `[4, H, W]`; `threads` for the GEMMs.
-    pub fn forward_frame(
+    pub(crate) fn forward_frame(
         &self,
         x: &[f32],
         h: usize,
@@ -186,7 +186,7 @@ impl RnrEncoder {
 
     /// Raw outputs of `b` planar frames `[b, 4, h, w]` (flattened): frames run in parallel, or one frame with
     /// parallel GEMMs. Returns `([b, 32, h/2, w/2], h/2, w/2)`.
-    pub fn forward_planar(
+    pub(crate) fn forward_planar(
         &self,
         data: &[f32],
         b: usize,
@@ -208,7 +208,7 @@ impl RnrEncoder {
 
     /// Unit-norm pixel latents of `b` planar frames (`F.normalize` over channels, eps 1e-12), laid out
     /// `[b, 32, h/2, w/2]`.
-    pub fn encode_planar(
+    pub(crate) fn encode_planar(
         &self,
         data: &[f32],
         b: usize,
@@ -244,7 +244,7 @@ impl RnrEncoder {
         Tensor::from_vec(out, (b, self.out_channels, oh, ow), &Device::Cpu)
     }
 
-    /// Unit-norm pixel latents `[B, 32, H/2, W/2]` (see [`RnrEncoder::encode_planar`]).
+    /// Unit-norm pixel latents `[B, 32, H/2, W/2]` (see `RnrEncoder::encode_planar`).
     pub fn encode(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let (b, h, w, data) = self.check_input(x)?;
         let (out, oh, ow) = self.encode_planar(&data, b, h, w);

@@ -6,13 +6,13 @@ use candle_core::{Module, Tensor};
 use candle_nn::VarBuilder;
 
 /// Gain of the fused leaky ReLU (`leaky_relu(x + b, 0.2) · √2`).
-pub const LRELU_GAIN: f64 = std::f64::consts::SQRT_2;
+pub(crate) const LRELU_GAIN: f64 = std::f64::consts::SQRT_2;
 /// Negative slope of the fused leaky ReLU.
-pub const LRELU_SLOPE: f64 = 0.2;
+pub(crate) const LRELU_SLOPE: f64 = 0.2;
 
 /// `leaky_relu(x + bias, 0.2) · √2` with a per-channel bias (channel axis 1 of an NCHW tensor).
 #[derive(Debug, Clone)]
-pub struct FusedLeakyRelu {
+pub(crate) struct FusedLeakyRelu {
     bias: Tensor,
 }
 
@@ -34,7 +34,7 @@ impl Module for FusedLeakyRelu {
 
 /// Conv2d with equalized learning rate: weight `[out, in, k, k]` scaled by `1/sqrt(in·k²)`.
 #[derive(Debug, Clone)]
-pub struct EqualConv2d {
+pub(crate) struct EqualConv2d {
     weight: Tensor,
     bias: Option<Tensor>,
     stride: usize,
@@ -80,7 +80,7 @@ impl Module for EqualConv2d {
 
 /// Transposed conv2d with equalized learning rate: weight `[in, out, k, k]` scaled by `1/sqrt(in·k²)`.
 #[derive(Debug, Clone)]
-pub struct EqualConvTranspose2d {
+pub(crate) struct EqualConvTranspose2d {
     weight: Tensor,
     stride: usize,
 }
@@ -111,7 +111,7 @@ impl Module for EqualConvTranspose2d {
 /// StyleGAN2 blur (`upfirdn2d` with up = down = 1): a depthwise 2-D FIR filter with the checkpoint's `kernel`
 /// buffer (`[1,3,3,1]⊗[1,3,3,1]/64`, ×4 after upsampling), zero padding `pad` on every side.
 #[derive(Debug, Clone)]
-pub struct Blur {
+pub(crate) struct Blur {
     /// Flipped kernel, so that a correlation computes upfirdn2d's convolution.
     taps: Vec<f32>,
     size: usize,

@@ -14,16 +14,16 @@ use crate::core::error::{Error, Result};
 pub mod checkpoint;
 
 /// Environment variable naming the default RNR-Map weights file.
-pub const WEIGHTS_ENV: &str = "LERNR_RNR_WEIGHTS";
+pub(crate) const WEIGHTS_ENV: &str = "LERNR_RNR_WEIGHTS";
 
 /// Where lernr looks for the RNR-Map weights when none are named, after [`WEIGHTS_ENV`], relative to the
 /// working directory (`scripts/setup.sh` puts them there).
-pub const DEFAULT_WEIGHTS: [&str; 2] = [
+pub(crate) const DEFAULT_WEIGHTS: [&str; 2] = [
     "models/rnr/autoenc_large.safetensors",
     "models/rnr/autoenc_large.ckpt",
 ];
 
-/// The RNR-Map weights to load: `given`, else `$LERNR_RNR_WEIGHTS`, else the first of [`DEFAULT_WEIGHTS`]
+/// The RNR-Map weights to load: `given`, else `$LERNR_RNR_WEIGHTS`, else the first of `DEFAULT_WEIGHTS`
 /// that exists; [`Error::WeightsNotFound`] when there are none.
 pub fn find_weights(given: Option<PathBuf>) -> Result<PathBuf> {
     if let Some(p) = given {
@@ -91,7 +91,7 @@ pub struct RnrConfig {
 
 impl RnrConfig {
     /// The configuration of a published variant.
-    pub fn for_variant(variant: RnrVariant) -> Self {
+    pub(crate) fn for_variant(variant: RnrVariant) -> Self {
         let (img_res, nerf_res) = match variant {
             RnrVariant::Large => (128, 64),
             RnrVariant::Small => (64, 32),

@@ -6,12 +6,12 @@ use serde::Serialize;
 use super::*;
 
 /// The system message: the paper's instruction, shortened for small models.
-pub const SYSTEM_PROMPT: &str = "You are a home robot. List the rooms (bedroom, bathroom, kitchen, living room, \
+pub(crate) const SYSTEM_PROMPT: &str = "You are a home robot. List the rooms (bedroom, bathroom, kitchen, living room, \
 dining room, office) and furniture of the house where the request can be done, comma-separated, nothing else. \
 Never name places outside the house.";
 
 /// Few-shot examples (request, answer). None of them is in the evaluation list of requests.
-pub const FEW_SHOT: [(&str, &str); 4] = [
+pub(crate) const FEW_SHOT: [(&str, &str); 4] = [
     ("Where can I brush my teeth?", "bathroom, sink"),
     ("I want to sit down", "chair, couch, living room"),
     ("Find me something to drink", "kitchen, refrigerator, cup"),
@@ -20,13 +20,13 @@ pub const FEW_SHOT: [(&str, &str); 4] = [
 
 /// A chat turn for OpenAI-style APIs.
 #[derive(Debug, Clone, Serialize)]
-pub struct ChatMessage {
+pub(crate) struct ChatMessage {
     pub role: &'static str,
     pub content: String,
 }
 
 /// The conversation sent to a chat model: system, the few-shot turns, then the request.
-pub fn chat_messages(request: &str) -> Vec<ChatMessage> {
+pub(crate) fn chat_messages(request: &str) -> Vec<ChatMessage> {
     let mut out = vec![ChatMessage {
         role: "system",
         content: SYSTEM_PROMPT.into(),

@@ -44,7 +44,7 @@ pub struct RankedTarget {
 /// The distinct targets of matched answer items (see [`match_vocabulary`]; unmatched items stand for
 /// themselves) in the answer's order, each from its first item, with its relevance: the cosine of the target's
 /// embedding with the request's (`embed(target)` gives unit-norm embeddings).
-pub fn score_targets(
+pub(crate) fn score_targets(
     matched: &[(String, Option<(String, f32)>)],
     request_embedding: &[f32],
     mut embed: impl FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
@@ -81,7 +81,7 @@ pub fn score_targets(
 /// [`score_targets`], most relevant to the request first (ties in the answer's order). The LLM proposes, the
 /// text model orders: "kitchen, oven" for "where can I bake a cake?" searches the oven (cosine 0.44 with the
 /// request under MiniLM) before the kitchen cabinet that "kitchen" matches (0.20).
-pub fn order_by_relevance(
+pub(crate) fn order_by_relevance(
     matched: &[(String, Option<(String, f32)>)],
     request_embedding: &[f32],
     embed: impl FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
@@ -93,7 +93,7 @@ pub fn order_by_relevance(
 }
 
 /// The order `lernr ask` searches in: the request and the targets embedded by `vl`'s text model, then
-/// [`order_by_relevance`], or with `answer_order` [`score_targets`]'s order of the answer.
+/// `order_by_relevance`, or with `answer_order` `score_targets`'s order of the answer.
 pub fn search_order(
     vl: &dyn crate::vl::VisionLanguage,
     request: &str,

@@ -7,7 +7,7 @@ use super::*;
 use crate::core::rng::SimRng;
 use crate::sim::classes::{Split, Vocabulary};
 
-/// Variations of [`generate`] beyond the seed.
+/// Variations of `generate` beyond the seed.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LayoutOptions {
     /// Largest per-axis scale factor of a piece of furniture against its catalogue size: each of width,
@@ -48,7 +48,7 @@ pub(super) const STRETCH_STREAM: u64 = 3;
 
 /// Generates a furnished apartment for `seed` with models of `split`. Pieces that fit nowhere are left out;
 /// the same inputs give the same layout. With default `options` every model keeps its catalogue size.
-pub fn generate(
+pub(crate) fn generate(
     seed: u64,
     split: Split,
     vocab: &Vocabulary,

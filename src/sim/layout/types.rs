@@ -7,19 +7,19 @@ use super::*;
 use crate::sim::classes::{ObjectClass, Split};
 
 /// Floor-to-ceiling height, metres.
-pub const WALL_HEIGHT_M: f64 = 2.6;
+pub(crate) const WALL_HEIGHT_M: f64 = 2.6;
 /// Each room's walls are this thick on its side of a boundary (so a shared wall is twice this), metres.
-pub const WALL_HALF_THICKNESS_M: f64 = 0.05;
+pub(crate) const WALL_HALF_THICKNESS_M: f64 = 0.05;
 /// Height of door openings, metres.
-pub const DOOR_HEIGHT_M: f64 = 2.1;
+pub(crate) const DOOR_HEIGHT_M: f64 = 2.1;
 /// Depth of the hallway that joins all rooms, metres.
-pub const HALLWAY_DEPTH_M: f64 = 1.3;
+pub(crate) const HALLWAY_DEPTH_M: f64 = 1.3;
 /// Space kept free in front of each side of a door, metres.
-pub const DOOR_CLEARANCE_M: f64 = 0.9;
+pub(crate) const DOOR_CLEARANCE_M: f64 = 0.9;
 /// Gap kept between pieces of furniture, metres.
 pub const FURNITURE_GAP_M: f64 = 0.04;
 /// Furniture whose bottom is this high or higher (wall TVs) does not block the robot, metres.
-pub const OVERHEAD_CLEARANCE_M: f64 = 1.5;
+pub(crate) const OVERHEAD_CLEARANCE_M: f64 = 1.5;
 
 /// An axis-aligned rectangle on the floor: `min`/`max` are (x, z) in metres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -35,7 +35,7 @@ impl Rect {
             max: [x0.max(x1), z0.max(z1)],
         }
     }
-    pub fn from_center(cx: f64, cz: f64, sx: f64, sz: f64) -> Self {
+    pub(crate) fn from_center(cx: f64, cz: f64, sx: f64, sz: f64) -> Self {
         Rect::new(cx - sx / 2.0, cz - sz / 2.0, cx + sx / 2.0, cz + sz / 2.0)
     }
     pub fn width(&self) -> f64 {
@@ -72,7 +72,7 @@ impl Rect {
         x >= self.min[0] && x <= self.max[0] && z >= self.min[1] && z <= self.max[1]
     }
     /// Corners counter-clockwise seen from above (x east, z south).
-    pub fn corners(&self) -> [[f64; 2]; 4] {
+    pub(crate) fn corners(&self) -> [[f64; 2]; 4] {
         [
             [self.min[0], self.min[1]],
             [self.min[0], self.max[1]],
@@ -169,7 +169,7 @@ pub struct PlacedObject {
     /// Its id in instance images (1-based, in placement order).
     pub instance_id: u16,
     pub class: ObjectClass,
-    /// Index into [`Vocabulary::models`].
+    /// Index into `Vocabulary::models`.
     #[serde(skip)]
     pub model: usize,
     pub room: usize,
@@ -231,7 +231,7 @@ pub struct Layout {
 
 /// Surface looks to choose from: texture ids available (catalogue id, name, category).
 #[derive(Debug, Clone, Default)]
-pub struct TexturePalette {
+pub(crate) struct TexturePalette {
     pub textures: Vec<(String, String, String, [f64; 2])>,
 }
 

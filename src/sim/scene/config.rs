@@ -19,11 +19,11 @@ use crate::sim::walkable::WalkableGrid;
 use crate::sim::world::{build_world, MeshCache};
 
 /// The format tag of `scene.json`.
-pub const SCENE_FORMAT: &str = "lernr-scene/1";
+pub(crate) const SCENE_FORMAT: &str = "lernr-scene/1";
 /// Depth range of the simulated sensor, metres (Habitat's default).
-pub const DEFAULT_MAX_DEPTH_M: f32 = 10.0;
+pub(crate) const DEFAULT_MAX_DEPTH_M: f32 = 10.0;
 /// Depth PNG units per metre.
-pub const DEPTH_SCALE: f64 = 1000.0;
+pub(crate) const DEPTH_SCALE: f64 = 1000.0;
 
 /// What to simulate.
 #[derive(Debug, Clone, Copy)]
@@ -56,7 +56,7 @@ impl SimConfig {
         Intrinsics::square_90deg(self.size_px)
     }
 
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         if self.size_px < 8 || self.size_px > 2048 {
             return Err(Error::Config(format!(
                 "image size must be 8..=2048 px, got {}",

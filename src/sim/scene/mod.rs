@@ -7,4 +7,4 @@ mod pictures;
 
 pub use config::*;
 pub use files::*;
-pub use pictures::*;
+pub(crate) use pictures::*;

@@ -7,7 +7,7 @@ use crate::sim::layout::Rect;
 use crate::sim::raster::{RenderedFrame, ID_CEILING, ID_FLOOR, ID_NONE, ID_WALL};
 
 /// A distinct colour per class (for pictures).
-pub fn class_colour(class: ObjectClass) -> [u8; 3] {
+pub(crate) fn class_colour(class: ObjectClass) -> [u8; 3] {
     let i = ObjectClass::ALL
         .iter()
         .position(|c| *c == class)
@@ -32,7 +32,7 @@ pub(super) fn hsv(h: f32, s: f32, v: f32) -> [u8; 3] {
 }
 
 /// Colour of an instance id in instance pictures (structure in greys).
-pub fn instance_colour(id: u16) -> [u8; 3] {
+pub(crate) fn instance_colour(id: u16) -> [u8; 3] {
     match id {
         ID_NONE => [0, 0, 0],
         ID_FLOOR => [90, 90, 90],
@@ -43,7 +43,7 @@ pub fn instance_colour(id: u16) -> [u8; 3] {
 }
 
 /// Which frames of an `n`-frame walk the preview sheet shows: `count` evenly spread, first and last included.
-pub fn sheet_picks(n: usize, count: usize) -> Vec<usize> {
+pub(crate) fn sheet_picks(n: usize, count: usize) -> Vec<usize> {
     let count = count.min(n).max(1);
     (0..count)
         .map(|k| k * n.saturating_sub(1) / count.saturating_sub(1).max(1))
@@ -51,7 +51,7 @@ pub fn sheet_picks(n: usize, count: usize) -> Vec<usize> {
 }
 
 /// Frames (e.g. those of [`sheet_picks`]) in three rows: RGB, depth (near = bright) and instance ids.
-pub fn frames_sheet(frames: &[RenderedFrame], max_depth: f32) -> image::RgbImage {
+pub(crate) fn frames_sheet(frames: &[RenderedFrame], max_depth: f32) -> image::RgbImage {
     let count = frames.len().max(1);
     let Some(first) = frames.first() else {
         return image::RgbImage::new(1, 1);
@@ -148,7 +148,7 @@ pub(super) fn to_u8(c: [f32; 3], lighten: f32) -> [u8; 3] {
 
 /// The top-down picture: rooms (floor colour), walls, furniture footprints coloured and labelled by class,
 /// the walk (red, start in green) and a title.
-pub fn scene_picture(sim: &Simulation) -> image::RgbImage {
+pub(crate) fn scene_picture(sim: &Simulation) -> image::RgbImage {
     let layout = &sim.layout;
     let w = (layout.size_m[0] * PICTURE_PX_PER_M + 2.0 * PICTURE_MARGIN_PX).ceil() as u32;
     let h = (layout.size_m[1] * PICTURE_PX_PER_M + 2.0 * PICTURE_MARGIN_PX).ceil() as u32 + 16;

@@ -2,8 +2,8 @@
 //! `rnr-reference.md` §5.5): every object class present in a scene is queried by its name on the map built
 //! from the scene's exploration walk, and the goal is scored against the class's ground-truth footprints.
 //!
-//! Metric: the footprints are dilated by [`GOAL_DILATION_M`]; `d = 0` inside the dilated footprints, else the
-//! distance to them (metres, on the floor plane); success when `d <` [`SUCCESS_THRESHOLD_M`] (so within 2 m
+//! Metric: the footprints are dilated by `GOAL_DILATION_M`; `d = 0` inside the dilated footprints, else the
+//! distance to them (metres, on the floor plane); success when `d <` `SUCCESS_THRESHOLD_M` (so within 2 m
 //! of the object); DTS = `max(0, d − 1)`. The official code rasterises the footprints at 5 cm; lernr measures
 //! the same distance exactly on the axis-aligned footprints.
 //!
@@ -36,14 +36,14 @@ use crate::vl::VisionLanguage;
 use crate::Result;
 
 /// Dilation of the ground-truth footprints, metres (official `object_boundary`).
-pub const GOAL_DILATION_M: f64 = 1.0;
+pub(crate) const GOAL_DILATION_M: f64 = 1.0;
 /// Success threshold on `d`, metres (official `success_th`).
-pub const SUCCESS_THRESHOLD_M: f64 = 1.0;
+pub(crate) const SUCCESS_THRESHOLD_M: f64 = 1.0;
 /// Candidate counts of the ambiguity study (success if any of the first N candidates succeeds).
-pub const CANDIDATE_COUNTS: [usize; 4] = [1, 2, 3, 5];
+pub(crate) const CANDIDATE_COUNTS: [usize; 4] = [1, 2, 3, 5];
 
 /// Distance on the floor plane from `(x, z)` to an axis-aligned rectangle (0 inside), metres.
-pub fn distance_to_rect(point: [f64; 2], rect: &Rect) -> f64 {
+pub(crate) fn distance_to_rect(point: [f64; 2], rect: &Rect) -> f64 {
     let dx = (rect.min[0] - point[0])
         .max(point[0] - rect.max[0])
         .max(0.0);
@@ -55,7 +55,7 @@ pub fn distance_to_rect(point: [f64; 2], rect: &Rect) -> f64 {
 
 /// The official `d`: 0 inside the footprints dilated by [`GOAL_DILATION_M`], else the distance to them;
 /// infinite when there is no footprint.
-pub fn goal_distance(point: [f64; 2], footprints: &[Rect]) -> f64 {
+pub(crate) fn goal_distance(point: [f64; 2], footprints: &[Rect]) -> f64 {
     footprints
         .iter()
         .map(|f| (distance_to_rect(point, f) - GOAL_DILATION_M).max(0.0))
@@ -128,7 +128,7 @@ pub struct Episode {
     /// Whether any pixel of the walk saw an object of the class (else no method can find it).
     pub class_observed: bool,
     pub score: GoalScore,
-    /// Success with the first N candidates, N in [`CANDIDATE_COUNTS`] (map methods; else as N = 1).
+    /// Success with the first N candidates, N in `CANDIDATE_COUNTS` (map methods; else as N = 1).
     pub success_at: [bool; 4],
 }
 
@@ -438,7 +438,7 @@ pub const DEFAULT_EVAL_FRAMES: usize = 500;
 pub const DEFAULT_PARALLEL_SCENES: usize = 2;
 
 /// Frames per encoder batch of an evaluation's map builds.
-pub const DEFAULT_EVAL_BATCH: usize = 8;
+pub(crate) const DEFAULT_EVAL_BATCH: usize = 8;
 
 impl EvalConfig {
     /// `scenes` scenes from `first_seed` on, `frames` per walk, queried with `vl`'s own channel mode, negatives
@@ -488,7 +488,7 @@ pub struct EvalRun {
     /// Scenes evaluated at the same time (memory: ~0.5 GB each); each scene's own work uses the global pool.
     pub parallel: usize,
     /// Also plan paths to the successful ObjectNav-class goals and check them against the simulator
-    /// ([`check_previews`]).
+    /// (`check_previews`).
     pub previews: Option<crate::tasks::go::GoConfig>,
     /// With previews: also the best view from any end the path could have taken (an upper bound).
     pub preview_bound: bool,

@@ -53,14 +53,15 @@ pub enum Obstacle {
 }
 
 /// Pitches of the true views that bound what a heading and pitch search could find at a path's end, degrees.
-pub const BEST_VIEW_PITCHES_DEG: [f64; 5] = [0.0, -15.0, -30.0, -45.0, -60.0];
+pub(crate) const BEST_VIEW_PITCHES_DEG: [f64; 5] = [0.0, -15.0, -30.0, -45.0, -60.0];
 
 /// Headings tried around each object's bearing for [`PreviewCheck::best_end_box_share`], degrees.
-pub const BOUND_YAW_OFFSETS_DEG: [f64; 9] = [-20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0];
+pub(crate) const BOUND_YAW_OFFSETS_DEG: [f64; 9] =
+    [-20.0, -15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0, 20.0];
 
 /// Objects of the class farther than this from a candidate end are not tried for
 /// [`PreviewCheck::best_end_box_share`], metres (the centre box holds little of them from there).
-pub const BOUND_REACH_M: f64 = 3.0;
+pub(crate) const BOUND_REACH_M: f64 = 3.0;
 
 /// The views [`PreviewCheck::best_end_box_share`] tries from `eye` (world `(x, z)`, metres; the camera `eye_y`
 /// and the floor `floor_y` high): toward each of `objects` within [`BOUND_REACH_M`], the headings
@@ -114,7 +115,7 @@ pub struct PreviewCheck {
     /// Share of the true view's middle box (the middle half of each side: a quarter of the image area)
     /// covered by objects of the class, at the end of the path facing the found heading and pitch.
     pub centre_share: f64,
-    /// The largest such share of 36 true headings × [`BEST_VIEW_PITCHES_DEG`] at the same spot
+    /// The largest such share of 36 true headings × `BEST_VIEW_PITCHES_DEG` at the same spot
     /// (what a perfect search finds).
     pub best_centre_share: f64,
     /// Share of the image centre region — the central box with a quarter of each side (1/16 of the area,
@@ -124,10 +125,10 @@ pub struct PreviewCheck {
     pub best_centre_box_share: f64,
     /// The final view sees the target: `centre_box_share ≥ 0.5`.
     pub sees_target: bool,
-    /// With the bound on ([`check_previews`]): the largest `centre_box_share` of true views from any end the
-    /// path could have taken ([`crate::planning::end_candidates`]: map cells the start reaches, within 1 m of the
+    /// With the bound on (`check_previews`): the largest `centre_box_share` of true views from any end the
+    /// path could have taken (`crate::planning::end_candidates`: map cells the start reaches, within 1 m of the
     /// goal cell, their centre outside true obstacles), facing each object of the class within
-    /// [`BOUND_REACH_M`] (headings [`BOUND_YAW_OFFSETS_DEG`] around its bearing) at [`BEST_VIEW_PITCHES_DEG`]
+    /// `BOUND_REACH_M` (headings `BOUND_YAW_OFFSETS_DEG` around its bearing) at `BEST_VIEW_PITCHES_DEG`
     /// and at the pitches to its middle and top (and at least `best_centre_box_share` and `centre_box_share`):
     /// what a perfect choice of end and view could reach.
     pub best_end_box_share: Option<f64>,
@@ -148,7 +149,7 @@ pub struct PreviewCheck {
 /// path renders), and checks the path and the final view against the simulator (`RUST_LOG=lernr::tasks::eval=debug`
 /// logs the object estimate against the true objects). With `bound`, also what the best end and view could
 /// have seen ([`PreviewCheck::best_end_box_share`]; a few thousand true renders per preview).
-pub fn check_previews(
+pub(crate) fn check_previews(
     library: &AssetLibrary,
     model: &RnrModel,
     vl: &dyn VisionLanguage,

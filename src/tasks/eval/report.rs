@@ -20,7 +20,7 @@ pub struct Summary {
 }
 
 /// Summarises episodes.
-pub fn summarize<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Summary {
+pub(crate) fn summarize<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Summary {
     let list: Vec<&Episode> = episodes.into_iter().collect();
     let n = list.len();
     if n == 0 {
@@ -39,7 +39,7 @@ pub fn summarize<'a>(episodes: impl IntoIterator<Item = &'a Episode>) -> Summary
 
 /// The goal picture for one episode: the map's scores (viridis), the class's footprints (white) and their
 /// 1 m dilation (light outline), the goal (red star, or yellow when it succeeded).
-pub fn episode_picture(
+pub(crate) fn episode_picture(
     map: &LatentMap,
     scores: &[f32],
     footprints: &[Rect],

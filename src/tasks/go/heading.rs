@@ -9,7 +9,7 @@ use crate::{Error, Result};
 /// Camera pitches tried at the best heading with [`GoConfig::search_pitch`], degrees (negative: looking down).
 /// Low furniture (beds, toilets, tables) lies below the horizon of a level camera at 1.25 m, seen from the
 /// 0.5–1 m standoff.
-pub const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
+pub(crate) const FINAL_PITCHES_DEG: [f64; 3] = [0.0, -20.0, -40.0];
 
 /// Default width of the heading window, degrees, centred on the bearing of the object found near the goal
 /// ([`crate::planning::ObjectEstimate`]) from the path's end: 0, face it (renders only make the final view).
@@ -27,8 +27,8 @@ pub struct HeadingSearch {
     /// Best heading, lernr's yaw in radians, in (-π, π].
     pub yaw_rad: f64,
     /// Camera pitch of the final view, radians (0 level, negative looking down): down at the object's aim
-    /// height ([`crate::planning::ObjectEstimate::pitch_from`]), or with [`GoConfig::search_pitch`] the best of that
-    /// and [`FINAL_PITCHES_DEG`] at the best heading.
+    /// height (`crate::planning::ObjectEstimate::pitch_from`), or with [`GoConfig::search_pitch`] the best of that
+    /// and `FINAL_PITCHES_DEG` at the best heading.
     pub pitch_rad: f64,
     /// Renders spent on the pitch (after the headings in `tried`).
     pub pitches_tried: usize,
@@ -60,7 +60,7 @@ pub fn coarse_to_fine(
 
 /// [`coarse_to_fine`] over the window of `width_rad` centred on `centre_rad` (a full turn when `width_rad`
 /// ≥ 2π): `coarse` headings at the centres of equal parts of the window, then `levels` refinements.
-pub fn coarse_to_fine_within(
+pub(crate) fn coarse_to_fine_within(
     mut score: impl FnMut(f64) -> Result<f32>,
     centre_rad: f64,
     width_rad: f64,

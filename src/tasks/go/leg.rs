@@ -23,11 +23,11 @@ pub struct GoConfig {
     /// search); the coarse headings are spread over it in proportion
     /// (`coarse_headings · width / 360`, at least 3). A full turn is searched when the path ends on it.
     pub heading_window_deg: f64,
-    /// Also try the pitches [`FINAL_PITCHES_DEG`] at the chosen heading and keep the view whose centre
+    /// Also try the pitches `FINAL_PITCHES_DEG` at the chosen heading and keep the view whose centre
     /// matches the query best (off: look down at the object's aim height, [`crate::planning::ObjectEstimate`]).
     pub search_pitch: bool,
     pub occupancy: crate::planning::OccupancyConfig,
-    /// Plan the path's end and the final view on the map ([`crate::planning::ViewPlanner`]): end where the object
+    /// Plan the path's end and the final view on the map (`crate::planning::ViewPlanner`): end where the object
     /// is predicted to fill the middle of the view, and face the heading and pitch that predict it best (where
     /// the map predicts any of it there; off: the nearest end by distance alone, facing the object's centre and
     /// looking at its aim height).
@@ -90,7 +90,7 @@ pub struct GoLeg {
 /// pitch around it for `query_embedding` as `cfg` says, and computes the final view's saliency against
 /// `negatives`.
 #[allow(clippy::too_many_arguments)]
-pub fn go_to(
+pub(crate) fn go_to(
     model: &crate::models::RnrModel,
     map: &crate::map::LatentMap,
     occupancy: &crate::planning::Occupancy,

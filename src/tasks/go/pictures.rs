@@ -10,7 +10,7 @@ use crate::{Error, Result};
 /// How much the query stands out in the very middle of a view: the mean [`saliency`] of the central quarter
 /// of the grid in each direction (at least one patch; 2 × 2 of the household model's 8 × 8), so that the
 /// score peaks when the object is straight ahead and discounts views that look like floor or wall.
-pub fn centre_saliency(
+pub(crate) fn centre_saliency(
     dense: &DenseFeatures,
     query: &[f32],
     negatives: &[Vec<f32>],
@@ -56,7 +56,7 @@ pub fn saliency(
 }
 
 /// Bilinear upsampling of a `[gh, gw]` grid to `[h, w]` (patch centres at their pixel centres).
-pub fn upsample_grid(grid: &[f32], gh: usize, gw: usize, h: usize, w: usize) -> Vec<f32> {
+pub(crate) fn upsample_grid(grid: &[f32], gh: usize, gw: usize, h: usize, w: usize) -> Vec<f32> {
     let mut out = vec![0f32; h * w];
     for y in 0..h {
         let fy = ((y as f32 + 0.5) * gh as f32 / h as f32 - 0.5).clamp(0.0, (gh - 1) as f32);
@@ -76,7 +76,7 @@ pub fn upsample_grid(grid: &[f32], gh: usize, gw: usize, h: usize, w: usize) -> 
 
 /// The view with the saliency overlaid (viridis, opacity growing with saliency), scaled to `out_px`, next to
 /// the plain view.
-pub fn saliency_picture(
+pub(crate) fn saliency_picture(
     rgb: &[f32],
     res: usize,
     saliency_grid: &[f32],
@@ -106,7 +106,7 @@ pub fn saliency_picture(
 
 /// One frame of a path preview: the rendered view (scaled to the top-down picture's height, at least
 /// 192 px) beside the top-down picture, with a caption.
-pub fn preview_frame(
+pub(crate) fn preview_frame(
     view: &image::RgbImage,
     topdown: &image::RgbImage,
     caption: &str,
@@ -148,6 +148,6 @@ pub fn write_gif(frames: &[image::RgbImage], path: &Path, delay_ms: u32) -> Resu
 }
 
 /// Dense features of RGB views `[3, res, res]` through `vl`.
-pub fn dense_of(vl: &dyn VisionLanguage, rgb: &[f32], res: usize) -> Result<DenseFeatures> {
+pub(crate) fn dense_of(vl: &dyn VisionLanguage, rgb: &[f32], res: usize) -> Result<DenseFeatures> {
     Ok(vl.dense_frames(&[rgb], res, res)?.remove(0))
 }

@@ -19,7 +19,7 @@ pub struct GoPlan {
 }
 
 /// `lernr go` as a pipeline: searches `query` (comma-separated items visited one after another) on `map`
-/// from `start_m` ([`crate::planning::start_position_m`]) and plans a leg to each goal with [`go_to`] — to each
+/// from `start_m` ([`crate::planning::start_position_m`]) and plans a leg to each goal with `go_to` — to each
 /// of the first `candidates` goals of a single item (ambiguous queries), or to the best goal of every item,
 /// each leg starting where the last one ended. `query_cfg` scores the cells and gives the negatives of the
 /// saliency ([`crate::query::QueryConfig::for_model`]; its `max_candidates` is set from `candidates`).

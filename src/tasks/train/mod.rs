@@ -10,12 +10,12 @@ pub mod household;
 use serde::{Deserialize, Serialize};
 
 /// File name of a training recipe, written beside the weights it produced (with `config.json`).
-pub const RECIPE_FILE: &str = "recipe.json";
+pub(crate) const RECIPE_FILE: &str = "recipe.json";
 
 /// Everything that decides what `lernr train-vl` trains: the data (apartments, views, augmentations), the
 /// tower (scratch CNN or heads on a backbone) and the optimisation. `Default` is `lernr train-vl`'s defaults (the
 /// command line takes its defaults from here); training writes the recipe it used beside the weights
-/// ([`RECIPE_FILE`]), so that a model card's recipe is a file: `models/household-vl/recipe.json`.
+/// (`RECIPE_FILE`), so that a model card's recipe is a file: `models/household-vl/recipe.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainRecipe {
     /// Seed of the initialisation, the batches and the augmentations.
@@ -88,7 +88,7 @@ impl TrainRecipe {
         Ok(path)
     }
 
-    /// Reads `path` (a [`RECIPE_FILE`]).
+    /// Reads `path` (a `RECIPE_FILE`).
     pub fn read(path: &std::path::Path) -> crate::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
         serde_json::from_str(&text).map_err(|e| crate::Error::Weights {

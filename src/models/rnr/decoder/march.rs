@@ -7,7 +7,7 @@ use super::*;
 use crate::models::rnr::RnrConfig;
 
 /// A latent grid laid out for lookups: `[S, S, C]` (cell-major, each cell's code contiguous).
-pub struct CellLatents<'a> {
+pub(crate) struct CellLatents<'a> {
     pub size_cells: usize,
     pub channels: usize,
     pub data: &'a [f32],
@@ -23,7 +23,7 @@ pub struct Ray {
 }
 
 /// Per-ray results of volume rendering.
-pub struct MarchOutput {
+pub(crate) struct MarchOutput {
     /// `[rays × 128]` volume-rendered radiance features.
     pub features: Vec<f32>,
     /// Expected planar depth, metres.
@@ -80,7 +80,12 @@ pub(super) fn local_coordinate(normalised: f32, cells: f32) -> f32 {
 
 /// Volume-renders `rays` through the latent grid with RNR-Map's sampling (`samples_per_ray` uniform samples
 /// on `[near, far]`, deterministic), in parallel over chunks of rays.
-pub fn march_rays(mlp: &NerfMlp, cfg: &RnrConfig, grid: &CellLatents, rays: &[Ray]) -> MarchOutput {
+pub(crate) fn march_rays(
+    mlp: &NerfMlp,
+    cfg: &RnrConfig,
+    grid: &CellLatents,
+    rays: &[Ray],
+) -> MarchOutput {
     let spr = cfg.samples_per_ray;
     let ch = mlp.feature_dim();
     let zd = mlp.z_dim;

@@ -6,7 +6,7 @@
 //!   GEMM per layer over chunks of samples, with modulation, demodulation and activation in the same pass.
 //! * [`RenderHead`]: the large model's per-pixel MLP (128 → 64 → 3, sigmoid) or the small model's GSN
 //!   `RenderNet2d` (transposed conv, blur, leaky ReLU, toRGB, sigmoid; 2× upsampling).
-//! * [`march_rays`]: ray samples → bilinear latent lookup (`grid_sample`, `align_corners = False`, zero
+//! * `march_rays`: ray samples → bilinear latent lookup (`grid_sample`, `align_corners = False`, zero
 //!   padding) → local in-cell coordinates + global y → MLP → softplus density → volume rendering.
 
 mod head;

@@ -221,7 +221,7 @@ impl NerfMlp {
     }
 
     /// Feature width of the radiance field output.
-    pub fn feature_dim(&self) -> usize {
+    pub(crate) fn feature_dim(&self) -> usize {
         self.channels
     }
 

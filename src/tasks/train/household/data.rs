@@ -16,7 +16,7 @@ use crate::sim::walk::AgentState;
 use rayon::prelude::*;
 
 /// Logit scale of the cosine losses (the one the model is queried with).
-pub const LOGIT_SCALE: f64 = crate::models::household::HOUSEHOLD_LOGIT_SCALE as f64;
+pub(crate) const LOGIT_SCALE: f64 = crate::models::household::HOUSEHOLD_LOGIT_SCALE as f64;
 
 /// One training or evaluation image: `[3, S, S]` RGB in [0, 1] and its targets.
 #[derive(Debug, Clone)]
@@ -45,7 +45,7 @@ pub struct DataConfig {
     /// classes and show each model from many sides. 0 for evaluation data (walk frames only).
     pub views_per_object: usize,
     /// Probability that a piece of furniture of a scene is shown in other colours in every frame of it
-    /// ([`furniture_recolouring`]), aimed at held-out models that differ from the training ones in colour and
+    /// (`furniture_recolouring`), aimed at held-out models that differ from the training ones in colour and
     /// texture (0.5 measured no better than 0, see the model card). 0 for evaluation data.
     pub recolour_prob: f64,
     /// Largest per-axis scale factor of the furniture against its catalogue size
@@ -60,7 +60,7 @@ pub struct DataConfig {
 
 /// The square window `(x0, y0, side)` around `bbox` (a margin of 20 % of its longer side plus 4 px, clamped to
 /// a `size × size` frame) that object crops are cut from.
-pub fn crop_window(size: usize, bbox: [usize; 4]) -> (usize, usize, usize) {
+pub(crate) fn crop_window(size: usize, bbox: [usize; 4]) -> (usize, usize, usize) {
     let [x0, y0, x1, y1] = bbox;
     let (cx, cy) = ((x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0);
     let half = (((x1 - x0).max(y1 - y0) as f64) * 0.6 + 4.0).min(size as f64 / 2.0);
@@ -70,7 +70,7 @@ pub fn crop_window(size: usize, bbox: [usize; 4]) -> (usize, usize, usize) {
     (bx0, by0, side)
 }
 
-/// The [`crop_window`] around `bbox` of a `[3, size, size]` image, resized to `out × out`.
+/// The `crop_window` around `bbox` of a `[3, size, size]` image, resized to `out × out`.
 pub fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> Vec<f32> {
     let (bx0, by0, side) = crop_window(size, bbox);
     let mut crop = vec![0f32; 3 * side * side];
@@ -86,7 +86,7 @@ pub fn crop_resized(rgb: &[f32], size: usize, bbox: [usize; 4], out: usize) -> V
 
 /// Which pixels of the `out × out` [`crop_resized`] image show instance `id` of a `size × size` instance image
 /// (nearest-neighbour resampling).
-pub fn crop_mask(
+pub(crate) fn crop_mask(
     instance: &[u16],
     size: usize,
     bbox: [usize; 4],
@@ -178,7 +178,12 @@ pub fn collect_samples(
 
 /// `label` on the patches of a `grid × grid` split of a `size × size` mask that the mask covers at least
 /// [`MIN_PATCH_PURITY`] of (the frames' patch-label threshold: half), None elsewhere (row-major).
-pub fn mask_patch_labels(mask: &[bool], size: usize, grid: usize, label: u16) -> Vec<Option<u16>> {
+pub(crate) fn mask_patch_labels(
+    mask: &[bool],
+    size: usize,
+    grid: usize,
+    label: u16,
+) -> Vec<Option<u16>> {
     let side = size / grid.max(1);
     (0..grid * grid)
         .map(|p| {
@@ -201,7 +206,7 @@ pub(super) fn class_index(class: ObjectClass) -> u16 {
 
 /// Up to `per_object` camera states per object of the scene: on free cells of the object's room 0.8–3 m from
 /// its centre, looking at it (±0.2 rad). Deterministic in `seed`.
-pub fn object_views(
+pub(crate) fn object_views(
     sim: &Simulation,
     per_object: usize,
     seed: u64,
@@ -238,12 +243,12 @@ pub fn object_views(
 }
 
 /// A colour transform of linear RGB (row-major 3 × 3, applied as `M · rgb`).
-pub type ColourMatrix = [[f32; 3]; 3];
+pub(crate) type ColourMatrix = [[f32; 3]; 3];
 
 /// `brightness · (P + saturation · (R(hue) − P))`: rotates hues by `hue_rad` about the grey axis (`R`, Rodrigues'
 /// formula about `(1, 1, 1)/√3`), scales the colour's distance from grey by `saturation`, then its brightness;
 /// `P` projects onto the grey axis, so greys stay grey (scaled by `brightness`).
-pub fn colour_matrix(hue_rad: f64, saturation: f64, brightness: f64) -> ColourMatrix {
+pub(crate) fn colour_matrix(hue_rad: f64, saturation: f64, brightness: f64) -> ColourMatrix {
     let (s, c) = hue_rad.sin_cos();
     let k = 1.0 / 3f64.sqrt();
     // The cross-product matrix of the unit grey axis.
@@ -260,7 +265,11 @@ pub fn colour_matrix(hue_rad: f64, saturation: f64, brightness: f64) -> ColourMa
 
 /// Draws, for every piece of furniture of `sim` (indexed by instance id), with probability `prob` a random
 /// [`colour_matrix`]: any hue rotation, saturation 0.3–1.3, brightness 0.75–1.2. Seeded by the scene's `seed`.
-pub fn furniture_recolouring(sim: &Simulation, prob: f64, seed: u64) -> Vec<Option<ColourMatrix>> {
+pub(crate) fn furniture_recolouring(
+    sim: &Simulation,
+    prob: f64,
+    seed: u64,
+) -> Vec<Option<ColourMatrix>> {
     let mut rng = SimRng::new(seed, RECOLOUR_STREAM);
     let ids = sim.layout.objects.iter().map(|o| o.instance_id as usize);
     let mut table = vec![None; ids.clone().max().map_or(0, |m| m + 1)];

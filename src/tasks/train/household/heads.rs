@@ -13,13 +13,13 @@ use rayon::prelude::*;
 
 /// Augmented copies of every sample whose backbone features [`train_heads`] caches: frames, crops (the
 /// original is always one of them).
-pub const HEAD_COPIES: (usize, usize) = (2, 4);
+pub(crate) const HEAD_COPIES: (usize, usize) = (2, 4);
 /// Patch rows per step of [`train_heads`] (each step also takes [`HEAD_CROP_BATCH`] crops).
-pub const HEAD_PATCH_BATCH: usize = 1024;
+pub(crate) const HEAD_PATCH_BATCH: usize = 1024;
 /// Crop rows per step of [`train_heads`].
-pub const HEAD_CROP_BATCH: usize = 128;
+pub(crate) const HEAD_CROP_BATCH: usize = 128;
 /// Dropout on the heads' standardised input while training.
-pub const HEAD_DROPOUT: f32 = 0.2;
+pub(crate) const HEAD_DROPOUT: f32 = 0.2;
 /// [`SimRng`] stream of the heads' dropout masks.
 pub(super) const HEAD_DROPOUT_STREAM: u64 = 19;
 
@@ -85,11 +85,11 @@ pub(super) fn feature_stats(rows: &[f32], f: usize) -> (Vec<f32>, Vec<f32>) {
 }
 
 /// Trains a backbone tower's heads ([`HouseholdVlConfig::backbone`]; the backbone stays frozen). Every sample's
-/// backbone features are computed once per copy ([`HEAD_COPIES`]: the original, then `augment`ed ones, each
+/// backbone features are computed once per copy (`HEAD_COPIES`: the original, then `augment`ed ones, each
 /// sample with its own seeded generator so the result does not depend on threads), the feature statistics of
 /// the training set become the heads' standardisation, and AdamW trains both heads together for `cfg.epochs`
-/// passes over the labelled patches: per step [`HEAD_PATCH_BATCH`] patches (cross-entropy of `τ · cos` over
-/// all labels, weighted by 1/√frequency as in [`train`]) plus [`HEAD_CROP_BATCH`] class-balanced crops
+/// passes over the labelled patches: per step `HEAD_PATCH_BATCH` patches (cross-entropy of `τ · cos` over
+/// all labels, weighted by 1/√frequency as in [`train`]) plus `HEAD_CROP_BATCH` class-balanced crops
 /// (over the classes). `progress(epoch, step, total_steps, loss)` after every step.
 #[allow(clippy::too_many_arguments)]
 pub fn train_heads(

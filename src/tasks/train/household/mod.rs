@@ -1,4 +1,4 @@
-//! Trains [`HouseholdImageTower`] on simulated `train`-split frames against frozen all-MiniLM-L6-v2 text
+//! Trains `HouseholdImageTower` on simulated `train`-split frames against frozen all-MiniLM-L6-v2 text
 //! embeddings, and evaluates it on `eval`-split scenes.
 //!
 //! Losses: per patch, cross-entropy of `τ · cos(patch, label)` over the label vocabulary (object classes and

@@ -159,7 +159,7 @@ pub fn planned_steps(frames: &[Sample], crops: &[Sample], cfg: &TrainConfig) -> 
 /// CPU, which made reruns differ): every convolution and linear `weight` from Kaiming's normal distribution
 /// (std √(2 / fan-in)), every `bias` uniform in ±1 / √fan-in; batch norms keep their identity start (scale 1,
 /// shift 0, running mean 0, variance 1). Variables in name order, so the draw does not depend on hashing.
-pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
+pub(crate) fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
     let data = vm
         .data()
         .lock()
