@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 
 use super::common::*;
-use lernr::tasks::train::TrainRecipe;
+use lernr::sim::catalog::AssetLibrary;
+use lernr::tasks::train::household::*;
+use lernr::tasks::train::{eval_data, TrainRecipe};
 
 #[derive(clap::Args)]
 pub(super) struct TrainVlArgs {
@@ -116,187 +118,70 @@ pub(super) struct TrainVlArgs {
 }
 
 pub(super) fn run(args: TrainVlArgs) -> Result<()> {
-    let TrainVlArgs {
-        output,
-        seed,
-        scenes,
-        frames,
-        views,
-        epochs,
-        batch,
-        lr,
-        weight_decay,
-        background_swap,
-        crop_patches,
-        recolour_prob,
-        stretch,
-        model_share,
-        eval_scenes,
-        eval_frames: eval_walk_frames,
-        eval_seed,
-        eval_split,
-        eval_views,
-        fresh_scenes,
-        evaluate_only,
-        epoch_evals,
-        model_config,
-        backbone,
-        head_hidden,
-        tune_from,
-        backbone_lr,
-        recipe_only,
-        minilm,
-        assets,
-    } = args;
     let recipe = TrainRecipe {
-        seed,
-        scenes,
-        frames,
-        views,
-        epochs,
-        batch,
-        learning_rate: lr,
-        weight_decay,
-        background_swap,
-        crop_patches,
-        recolour_prob,
-        furniture_stretch: stretch,
-        model_share,
-        fresh_scenes,
-        backbone: backbone.clone(),
-        head_hidden,
-        tune_from,
-        backbone_learning_rate: backbone_lr,
+        seed: args.seed,
+        scenes: args.scenes,
+        frames: args.frames,
+        views: args.views,
+        epochs: args.epochs,
+        batch: args.batch,
+        learning_rate: args.lr,
+        weight_decay: args.weight_decay,
+        background_swap: args.background_swap,
+        crop_patches: args.crop_patches,
+        recolour_prob: args.recolour_prob,
+        furniture_stretch: args.stretch,
+        model_share: args.model_share,
+        fresh_scenes: args.fresh_scenes,
+        backbone: args.backbone.clone(),
+        head_hidden: args.head_hidden,
+        tune_from: args.tune_from,
+        backbone_learning_rate: args.backbone_lr,
     };
+    let output = &args.output;
     let weights_dir = output
         .parent()
         .map(std::path::Path::to_path_buf)
         .unwrap_or_default();
-    if recipe_only {
-        if !weights_dir.as_os_str().is_empty() {
-            std::fs::create_dir_all(&weights_dir)
-                .with_context(|| format!("cannot create {}", weights_dir.display()))?;
-        }
+    if args.recipe_only {
+        create_dir(&weights_dir)?;
         let path = recipe.write(&weights_dir)?;
         println!("wrote {}", path.display());
         return Ok(());
     }
-    use lernr::sim::classes::Split;
-    use lernr::tasks::train::household::*;
     keep_freed_memory();
-    let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
-    let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
-    let text = lernr::models::minilm::MiniLmTextTower::load(&minilm)?;
-    use lernr::models::household::HouseholdVlConfig;
-    let config_path = output.with_file_name("config.json");
-    // With --backbone the backbone is loaded once and its file hashed once (the hash goes into the
-    // config); a config naming a backbone loads it through the checked path.
-    let (model, backbone_net) = match (&model_config, &backbone) {
-        (None, Some(_)) => {
-            let net = lernr::models::efficientnet_lite::EfficientNetLite::load(
-                &lernr::models::household::backbone_dir(&weights_dir),
-            )?;
-            let sha = lernr::core::fsutil::sha256_file(&net.weights)?;
-            let mut model = HouseholdVlConfig::efficientnet_lite0(head_hidden, Some(sha));
-            if let (Some(b), Some(from)) = (model.backbone.as_mut(), tune_from) {
-                lernr::models::efficientnet_lite::EfficientNetLite::check_tunable(
-                    &net.config,
-                    from,
-                )?;
-                b.tuned_from_block = Some(from);
-            }
-            (model, Some(std::sync::Arc::new(net)))
-        }
-        _ => {
-            let model = match &model_config {
-                Some(path) => HouseholdVlConfig::from_json_file(path)?,
-                None if evaluate_only && config_path.is_file() => {
-                    HouseholdVlConfig::from_json_file(&config_path)?
-                }
-                None => HouseholdVlConfig::default(),
-            };
-            let net = match &model.backbone {
-                Some(b) => Some(std::sync::Arc::new(
-                    lernr::models::household::load_backbone(&weights_dir, b)?,
-                )),
-                None => None,
-            };
-            (model, net)
-        }
-    };
+    let dir = args
+        .assets
+        .clone()
+        .unwrap_or_else(lernr::sim::catalog::default_assets_dir);
+    let library = AssetLibrary::open(&dir)?;
+    let text = lernr::models::minilm::MiniLmTextTower::load(&args.minilm)?;
+    let (model, backbone_net) = recipe.tower_config(
+        args.model_config.as_deref(),
+        args.evaluate_only,
+        &weights_dir,
+    )?;
     let device = candle_core::Device::Cpu;
     let labels = label_embeddings(&text, &device)?;
     let t0 = std::time::Instant::now();
-    // Augmentations (recolouring, stretching) apply to the training data only.
-    let data = |split, first_seed, scenes, frames, views_per_object, train: bool| DataConfig {
-        split,
-        first_seed,
-        scenes,
-        frames_per_scene: frames,
-        frame_stride: 3,
-        views_per_object,
-        recolour_prob: if train { recolour_prob } else { 0.0 },
-        furniture_stretch: if train { stretch } else { 1.0 },
-        model_share: if train { model_share } else { 1.0 },
-    };
-    let (eval_frames, eval_crops) = collect_samples(
-        &library,
-        &data(
-            eval_split,
-            eval_seed,
-            eval_scenes,
-            eval_walk_frames,
-            eval_views,
-            false,
-        ),
-        &model,
-    )?;
-    let (tower, train_counts, train_seconds) = if evaluate_only {
-        let vb = lernr::models::weights::mmap_var_builder(&output)?;
-        let mut tower = lernr::models::household::HouseholdImageTower::new(vb.clone(), &model)
-            .with_context(|| {
-                format!(
-                    "{} is not an image tower of the configured architecture",
-                    output.display()
-                )
-            })?;
-        if let (Some(net), Some(b)) = (&backbone_net, &model.backbone) {
-            let mut net = (**net).clone();
-            lernr::models::household::apply_tuned_top(&mut net, b, &vb, &output)?;
-            tower = tower.with_backbone(std::sync::Arc::new(net));
+    let eval = eval_data(
+        args.eval_split,
+        args.eval_seed,
+        args.eval_scenes,
+        args.eval_frames,
+        args.eval_views,
+    );
+    let (eval_frames, eval_crops) = collect_samples(&library, &eval, &model)?;
+    let trained = if args.evaluate_only {
+        let tower = lernr::tasks::train::load_tower(output, &model, backbone_net.as_ref())?;
+        Trained {
+            tower,
+            frames: 0,
+            crops: 0,
+            seconds: 0.0,
         }
-        (tower, (0, 0), 0.0)
     } else {
-        let (train_frames, train_crops) = collect_samples(
-            &library,
-            &data(
-                Split::Train,
-                train_scene_seed(0, 0),
-                scenes,
-                frames,
-                views,
-                true,
-            ),
-            &model,
-        )?;
-        let epoch_data = |epoch: usize| {
-            let t = std::time::Instant::now();
-            let first = train_scene_seed(epoch, 0);
-            let samples = collect_samples(
-                &library,
-                &data(Split::Train, first, scenes, frames, views, true),
-                &model,
-            )?;
-            eprintln!(
-                "epoch {epoch} data: {} frames + {} crops from scenes {first}…{} ({:.1} s)",
-                samples.0.len(),
-                samples.1.len(),
-                first + scenes as u64 - 1,
-                t.elapsed().as_secs_f64()
-            );
-            Ok(samples)
-        };
-        let fresh_data: Option<EpochData> = fresh_scenes.then_some(&epoch_data);
+        let (train_frames, train_crops) = collect_samples(&library, &recipe.train_data(0), &model)?;
         println!(
             "data: {} train frames + {} crops, {} eval frames + {} crops ({:.1} s)",
             train_frames.len(),
@@ -305,128 +190,220 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
             eval_crops.len(),
             t0.elapsed().as_secs_f64()
         );
-        let cfg = TrainConfig {
-            seed,
-            epochs,
-            batch,
-            learning_rate: lr,
-            weight_decay,
-            backbone_learning_rate: backbone_lr,
-            background_swap,
-            crop_patches,
-        };
-        if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
-        }
+        create_dir(&weights_dir)?;
+        let config_path = output.with_file_name("config.json");
         std::fs::write(&config_path, serde_json::to_string_pretty(&model)? + "\n")
             .with_context(|| format!("cannot write {}", config_path.display()))?;
         recipe.write(&weights_dir)?;
-        if let Some(net) = &backbone_net {
-            let t1 = std::time::Instant::now();
-            let bar = progress(0, "training heads", "steps");
-            let (vm, tower) = train_heads(
-                &train_frames,
-                &train_crops,
-                &labels,
+        let samples = Samples {
+            train: (&train_frames, &train_crops),
+            eval: (&eval_frames, &eval_crops),
+            labels: &labels,
+        };
+        match &backbone_net {
+            Some(net) => train_on_backbone(&recipe, &model, net, &samples, output)?,
+            None => train_from_scratch(
+                &recipe,
                 &model,
-                &cfg,
-                net.clone(),
-                &|patches, crops| {
-                    eprintln!(
-                        "backbone features: {patches} labelled patches, {crops} crop copies ({:.0} s)",
-                        t1.elapsed().as_secs_f64()
-                    )
-                },
-                &|epoch, step, total, loss| {
-                    bar.set_length(total as u64);
-                    bar.inc(1);
-                    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
-                    if bar.is_hidden() && step % 100 == 0 {
-                        eprintln!(
-                            "step {step}/{total} (epoch {epoch}) loss {loss:.3}, {:.0} s",
-                            t1.elapsed().as_secs_f64()
-                        );
-                    }
-                },
-            )?;
-            bar.finish_and_clear();
-            let secs = t1.elapsed().as_secs_f64();
-            println!("trained the heads in {secs:.0} s (features included)");
-            save(&vm, &output)?;
-            (tower, (train_frames.len(), train_crops.len()), secs)
-        } else {
-            let steps = planned_steps(&train_frames, &train_crops, &cfg);
-            let bar = progress(steps as u64, "training", "steps");
-            let t1 = std::time::Instant::now();
-            let (vm, tower) = train(
-                &train_frames,
-                &train_crops,
-                fresh_data,
-                &labels,
-                &model,
-                &cfg,
-                &|epoch, step, loss| {
-                    bar.inc(1);
-                    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
-                    if bar.is_hidden() && step % 50 == 0 {
-                        eprintln!(
-                            "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
-                            t1.elapsed().as_secs_f64()
-                        );
-                    }
-                },
-                &|epoch, vars| {
-                    save(vars, &output)?;
-                    eprintln!("epoch {epoch} done, saved {}", output.display());
-                    if epoch_evals {
-                        let kept = output.with_extension(format!("epoch{epoch}.safetensors"));
-                        save(vars, &kept)?;
-                        let vb = candle_nn::VarBuilder::from_varmap(
-                            vars,
-                            candle_core::DType::F32,
-                            &device,
-                        );
-                        let tower = lernr::models::household::HouseholdImageTower::new(vb, &model)?;
-                        let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
-                        println!(
-                        "epoch {epoch} eval: crop top-1 {:.3}, patch accuracy {:.3} (object patches \
-                         {:.3}); weights kept as {}",
-                        acc.crop_top1,
-                        acc.patch,
-                        acc.object_patch,
-                        kept.display()
-                    );
-                    }
-                    Ok(())
-                },
-            )?;
-            bar.finish_and_clear();
-            let secs = t1.elapsed().as_secs_f64();
-            println!("trained {steps} steps in {secs:.0} s");
-            save(&vm, &output)?;
-            (tower, (train_frames.len(), train_crops.len()), secs)
+                &library,
+                &samples,
+                output,
+                args.epoch_evals,
+            )?,
         }
     };
-    let acc = evaluate(&tower, &eval_frames, &eval_crops, &labels)?;
-    let syn = evaluate(
-        &tower,
-        &eval_frames,
-        &eval_crops,
-        &synonym_embeddings(&text, &device)?,
+    let synonyms = synonym_embeddings(&text, &device)?;
+    report(
+        &args,
+        &trained,
+        (&eval_frames, &eval_crops),
+        &labels,
+        &synonyms,
+    )
+}
+
+/// A trained (or read back) tower, with the counts and time it was trained with.
+struct Trained {
+    tower: lernr::models::household::HouseholdImageTower,
+    frames: usize,
+    crops: usize,
+    seconds: f64,
+}
+
+/// The samples a training run works on: training and evaluation frames and crops, the label embeddings.
+struct Samples<'a> {
+    train: (&'a [Sample], &'a [Sample]),
+    eval: (&'a [Sample], &'a [Sample]),
+    labels: &'a candle_core::Tensor,
+}
+
+fn create_dir(dir: &std::path::Path) -> Result<()> {
+    if !dir.as_os_str().is_empty() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    Ok(())
+}
+
+/// Heads on a frozen (or partly fine-tuned) backbone: features computed once per augmented copy, then the
+/// recipe's passes; the weights saved to `output`.
+fn train_on_backbone(
+    recipe: &TrainRecipe,
+    model: &lernr::models::household::HouseholdVlConfig,
+    net: &std::sync::Arc<lernr::models::efficientnet_lite::EfficientNetLite>,
+    samples: &Samples,
+    output: &std::path::Path,
+) -> Result<Trained> {
+    let t1 = std::time::Instant::now();
+    let bar = progress(0, "training heads", "steps");
+    let (frames, crops) = samples.train;
+    let (vm, tower) = train_heads(
+        frames,
+        crops,
+        samples.labels,
+        model,
+        &recipe.train_config(),
+        net.clone(),
+        &|patches, crops| {
+            eprintln!(
+                "backbone features: {patches} labelled patches, {crops} crop copies ({:.0} s)",
+                t1.elapsed().as_secs_f64()
+            )
+        },
+        &|epoch, step, total, loss| {
+            bar.set_length(total as u64);
+            bar.inc(1);
+            bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+            if bar.is_hidden() && step % 100 == 0 {
+                eprintln!(
+                    "step {step}/{total} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                    t1.elapsed().as_secs_f64()
+                );
+            }
+        },
     )?;
+    bar.finish_and_clear();
+    let seconds = t1.elapsed().as_secs_f64();
+    println!("trained the heads in {seconds:.0} s (features included)");
+    save(&vm, output)?;
+    Ok(Trained {
+        tower,
+        frames: frames.len(),
+        crops: crops.len(),
+        seconds,
+    })
+}
+
+/// The from-scratch CNN: the recipe's epochs (on new apartments each epoch with `fresh_scenes`), the weights
+/// saved after each (and with `epoch_evals` kept per epoch and evaluated).
+fn train_from_scratch(
+    recipe: &TrainRecipe,
+    model: &lernr::models::household::HouseholdVlConfig,
+    library: &AssetLibrary,
+    samples: &Samples,
+    output: &std::path::Path,
+    epoch_evals: bool,
+) -> Result<Trained> {
+    let (frames, crops) = samples.train;
+    let cfg = recipe.train_config();
+    let epoch_data = |epoch: usize| {
+        let t = std::time::Instant::now();
+        let data = recipe.train_data(epoch);
+        let samples = collect_samples(library, &data, model)?;
+        eprintln!(
+            "epoch {epoch} data: {} frames + {} crops from scenes {}…{} ({:.1} s)",
+            samples.0.len(),
+            samples.1.len(),
+            data.first_seed,
+            data.first_seed + recipe.scenes as u64 - 1,
+            t.elapsed().as_secs_f64()
+        );
+        Ok(samples)
+    };
+    let fresh_data: Option<EpochData> = recipe.fresh_scenes.then_some(&epoch_data);
+    let steps = planned_steps(frames, crops, &cfg);
+    let bar = progress(steps as u64, "training", "steps");
+    let t1 = std::time::Instant::now();
+    let (vm, tower) = train(
+        frames,
+        crops,
+        fresh_data,
+        samples.labels,
+        model,
+        &cfg,
+        &|epoch, step, loss| {
+            bar.inc(1);
+            bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+            if bar.is_hidden() && step % 50 == 0 {
+                eprintln!(
+                    "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+                    t1.elapsed().as_secs_f64()
+                );
+            }
+        },
+        &|epoch, vars| {
+            save(vars, output)?;
+            eprintln!("epoch {epoch} done, saved {}", output.display());
+            if epoch_evals {
+                let kept = output.with_extension(format!("epoch{epoch}.safetensors"));
+                save(vars, &kept)?;
+                let vb = candle_nn::VarBuilder::from_varmap(
+                    vars,
+                    candle_core::DType::F32,
+                    &candle_core::Device::Cpu,
+                );
+                let tower = lernr::models::household::HouseholdImageTower::new(vb, model)?;
+                let (eval_frames, eval_crops) = samples.eval;
+                let acc = evaluate(&tower, eval_frames, eval_crops, samples.labels)?;
+                println!(
+                    "epoch {epoch} eval: crop top-1 {:.3}, patch accuracy {:.3} (object patches {:.3}); \
+                     weights kept as {}",
+                    acc.crop_top1,
+                    acc.patch,
+                    acc.object_patch,
+                    kept.display()
+                );
+            }
+            Ok(())
+        },
+    )?;
+    bar.finish_and_clear();
+    let seconds = t1.elapsed().as_secs_f64();
+    println!("trained {steps} steps in {seconds:.0} s");
+    save(&vm, output)?;
+    Ok(Trained {
+        tower,
+        frames: frames.len(),
+        crops: crops.len(),
+        seconds,
+    })
+}
+
+/// Evaluates the tower on the evaluation samples (class names and synonyms), writes the report beside the
+/// weights and prints it with each class's most frequent confusion.
+fn report(
+    args: &TrainVlArgs,
+    trained: &Trained,
+    (eval_frames, eval_crops): (&[Sample], &[Sample]),
+    labels: &candle_core::Tensor,
+    synonyms: &candle_core::Tensor,
+) -> Result<()> {
+    let acc = evaluate(&trained.tower, eval_frames, eval_crops, labels)?;
+    let syn = evaluate(&trained.tower, eval_frames, eval_crops, synonyms)?;
     let report = serde_json::json!({ "class_names": &acc, "synonyms": &syn,
-        "train_frames": train_counts.0, "train_crops": train_counts.1,
+        "train_frames": trained.frames, "train_crops": trained.crops,
         "eval_frames": eval_frames.len(), "eval_crops": eval_crops.len(),
-        "eval_scenes": eval_scenes, "eval_views_per_object": eval_views,
-        "train_seconds": train_seconds });
-    let report_path = if evaluate_only {
-        output.with_extension(format!(
-            "eval-{}{eval_seed}-{eval_scenes}x{eval_views}.json",
-            eval_split.name()
+        "eval_scenes": args.eval_scenes, "eval_views_per_object": args.eval_views,
+        "train_seconds": trained.seconds });
+    let report_path = if args.evaluate_only {
+        args.output.with_extension(format!(
+            "eval-{}{}-{}x{}.json",
+            args.eval_split.name(),
+            args.eval_seed,
+            args.eval_scenes,
+            args.eval_views
         ))
     } else {
-        output.with_extension("eval.json")
+        args.output.with_extension("eval.json")
     };
     std::fs::write(&report_path, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("cannot write {}", report_path.display()))?;

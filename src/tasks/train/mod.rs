@@ -7,7 +7,15 @@
 
 pub mod household;
 
+use std::path::Path;
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
+
+use crate::models::efficientnet_lite::EfficientNetLite;
+use crate::models::household::{HouseholdImageTower, HouseholdVlConfig};
+use crate::sim::classes::Split;
+use household::{train_scene_seed, DataConfig, TrainConfig};
 
 /// File name of a training recipe, written beside the weights it produced (with `config.json`).
 pub(crate) const RECIPE_FILE: &str = "recipe.json";
@@ -80,7 +88,7 @@ impl Default for TrainRecipe {
 
 impl TrainRecipe {
     /// Writes the recipe as `dir/recipe.json`.
-    pub fn write(&self, dir: &std::path::Path) -> crate::Result<std::path::PathBuf> {
+    pub fn write(&self, dir: &Path) -> crate::Result<std::path::PathBuf> {
         let path = dir.join(RECIPE_FILE);
         let text = serde_json::to_string_pretty(self)
             .map_err(|e| crate::Error::Serialization(format!("the training recipe: {e}")))?;
@@ -89,7 +97,7 @@ impl TrainRecipe {
     }
 
     /// Reads `path` (a `RECIPE_FILE`).
-    pub fn read(path: &std::path::Path) -> crate::Result<Self> {
+    pub fn read(path: &Path) -> crate::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
         serde_json::from_str(&text).map_err(|e| crate::Error::Weights {
             path: path.into(),
@@ -123,4 +131,118 @@ mod tests {
         ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
+}
+
+impl TrainRecipe {
+    /// The training apartments of `epoch` (the first epoch's, or with [`TrainRecipe::fresh_scenes`] new ones for
+    /// every epoch), with the recipe's augmentations.
+    pub fn train_data(&self, epoch: usize) -> DataConfig {
+        DataConfig {
+            split: Split::Train,
+            first_seed: train_scene_seed(epoch, 0),
+            scenes: self.scenes,
+            frames_per_scene: self.frames,
+            frame_stride: 3,
+            views_per_object: self.views,
+            recolour_prob: self.recolour_prob,
+            furniture_stretch: self.furniture_stretch,
+            model_share: self.model_share,
+        }
+    }
+
+    /// The optimisation settings.
+    pub fn train_config(&self) -> TrainConfig {
+        TrainConfig {
+            seed: self.seed,
+            epochs: self.epochs,
+            batch: self.batch,
+            learning_rate: self.learning_rate,
+            weight_decay: self.weight_decay,
+            backbone_learning_rate: self.backbone_learning_rate,
+            background_swap: self.background_swap,
+            crop_patches: self.crop_patches,
+        }
+    }
+
+    /// The tower this recipe trains and the backbone it reads: with [`TrainRecipe::backbone`] and no
+    /// `model_config`, the backbone beside `weights_dir` is loaded and hashed once (the hash goes into the
+    /// config) and checked to be tunable from [`TrainRecipe::tune_from`]; otherwise `model_config`, or when
+    /// evaluating an existing tower its `config.json` in `weights_dir` if there is one, or the shipped CNN's
+    /// architecture — a config naming a backbone loads it through the checked path.
+    pub fn tower_config(
+        &self,
+        model_config: Option<&Path>,
+        evaluate_only: bool,
+        weights_dir: &Path,
+    ) -> crate::Result<(HouseholdVlConfig, Option<Arc<EfficientNetLite>>)> {
+        if let (None, Some(_)) = (model_config, &self.backbone) {
+            let net = EfficientNetLite::load(&crate::models::household::backbone_dir(weights_dir))?;
+            let sha = crate::core::fsutil::sha256_file(&net.weights)?;
+            let mut model = HouseholdVlConfig::efficientnet_lite0(self.head_hidden, Some(sha));
+            if let (Some(b), Some(from)) = (model.backbone.as_mut(), self.tune_from) {
+                EfficientNetLite::check_tunable(&net.config, from)?;
+                b.tuned_from_block = Some(from);
+            }
+            return Ok((model, Some(Arc::new(net))));
+        }
+        let config_path = weights_dir.join("config.json");
+        let model = match model_config {
+            Some(path) => HouseholdVlConfig::from_json_file(path)?,
+            None if evaluate_only && config_path.is_file() => {
+                HouseholdVlConfig::from_json_file(&config_path)?
+            }
+            None => HouseholdVlConfig::default(),
+        };
+        let net = match &model.backbone {
+            Some(b) => Some(Arc::new(crate::models::household::load_backbone(
+                weights_dir,
+                b,
+            )?)),
+            None => None,
+        };
+        Ok((model, net))
+    }
+}
+
+/// Evaluation data: walk frames (every third) and `views` object-centred views per object of `scenes`
+/// apartments from `first_seed` on, without augmentations.
+pub fn eval_data(
+    split: Split,
+    first_seed: u64,
+    scenes: usize,
+    frames: usize,
+    views: usize,
+) -> DataConfig {
+    DataConfig {
+        split,
+        first_seed,
+        scenes,
+        frames_per_scene: frames,
+        frame_stride: 3,
+        views_per_object: views,
+        recolour_prob: 0.0,
+        furniture_stretch: 1.0,
+        model_share: 1.0,
+    }
+}
+
+/// A trained tower read back from `weights` for `model` (with its fine-tuned backbone top swapped into `backbone`
+/// when the config says it was tuned).
+pub fn load_tower(
+    weights: &Path,
+    model: &HouseholdVlConfig,
+    backbone: Option<&Arc<EfficientNetLite>>,
+) -> crate::Result<HouseholdImageTower> {
+    let vb = crate::models::weights::mmap_var_builder(weights)?;
+    let mut tower =
+        HouseholdImageTower::new(vb.clone(), model).map_err(|e| crate::Error::Weights {
+            path: weights.into(),
+            msg: format!("not an image tower of the configured architecture: {e}"),
+        })?;
+    if let (Some(net), Some(b)) = (backbone, &model.backbone) {
+        let mut net = (**net).clone();
+        crate::models::household::apply_tuned_top(&mut net, b, &vb, weights)?;
+        tower = tower.with_backbone(Arc::new(net));
+    }
+    Ok(tower)
 }
