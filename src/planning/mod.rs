@@ -11,6 +11,8 @@ mod path;
 mod picture;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_occupancy;
 mod views;
 
 pub use object::*;

@@ -171,11 +171,7 @@ pub(crate) fn check_previews(
     let occupancy = crate::planning::Occupancy::from_map(map, go_cfg.occupancy);
     let negatives =
         vl.embed_texts(&cfg.negatives.iter().map(String::as_str).collect::<Vec<_>>())?;
-    let start = map
-        .frame_poses
-        .last()
-        .map(|p| (p[(0, 3)], p[(2, 3)]))
-        .unwrap_or((0.0, 0.0));
+    let start = crate::planning::start_position_m(map, None)?;
     let mut out = Vec::new();
     for e in scene.episodes.iter().filter(|e| {
         e.method == Method::Map && e.score.success && ObjectClass::OBJECTNAV.contains(&e.class)
@@ -224,39 +220,7 @@ pub(crate) fn check_previews(
         let final_map = Pose::from_row_slice(&final_map);
         let mut world = map.map_to_world * final_map;
         world[(1, 3)] = sim.config.walk.camera_height_m;
-        // Shares of two centre boxes of the true view covered by objects of the class: [the middle half of
-        // each side (a quarter of the area), the middle quarter of each side (1/16 of the area)].
-        let share_at = |pose: &Pose| {
-            let view = crate::sim::raster::render(
-                &sim.world,
-                pose,
-                &sim.config.intrinsics(),
-                sim.config.max_depth_m,
-            );
-            let (w, h) = (view.width, view.height);
-            [(0.25, 0.75), (0.375, 0.625)].map(|(lo, hi): (f64, f64)| {
-                let (mut hit, mut total) = (0usize, 0usize);
-                let span = |n: usize| {
-                    (
-                        (n as f64 * lo).round() as usize,
-                        (n as f64 * hi).round() as usize,
-                    )
-                };
-                let ((y0, y1), (x0, x1)) = (span(h), span(w));
-                for y in y0..y1 {
-                    for x in x0..x1 {
-                        total += 1;
-                        let id = view.instance[y * w + x];
-                        if id != ID_NONE && id < ID_FLOOR {
-                            if let Some(o) = layout.objects.get(id as usize - 1) {
-                                hit += (o.class == e.class) as usize;
-                            }
-                        }
-                    }
-                }
-                hit as f64 / total.max(1) as f64
-            })
-        };
+        let share_at = |pose: &Pose| class_shares(&sim, layout, e.class, pose);
         let [centre_share, centre_box_share] = share_at(&world);
         // The best any view at that spot could do (36 true headings × the searched pitches): what the search
         // could have found; with the heading and pitch of the best centre-region view, for the debug log.
@@ -281,44 +245,9 @@ pub(crate) fn check_previews(
         let seconds = t.elapsed().as_secs_f64();
         // The bound: every end the planner may choose, facing each object of the class near it.
         let best_end_box_share = if bound {
-            let s = map.grid.size_cells;
-            let start_cell = crate::planning::start_cell(map, &occupancy, start)?;
-            let ends: Vec<(f64, f64)> =
-                crate::planning::end_candidates(&occupancy, start_cell, goal_cell)
-                    .into_iter()
-                    .map(|c| to_world(map.grid.cell_center_m(c / s, c % s)))
-                    .filter(|&(x, z)| {
-                        obstacle_at(
-                            layout,
-                            &sim.world,
-                            [x, z],
-                            crate::map::HeightConfig::default().robot_height_m,
-                        )
-                        .is_none()
-                    })
-                    .collect();
-            let eye_y = world[(1, 3)];
-            let floor_y = eye_y - sim.config.walk.camera_height_m;
-            let targets: Vec<&PlacedObject> = layout
-                .objects
-                .iter()
-                .filter(|o| o.class == e.class)
-                .collect();
-            let views: Vec<((f64, f64), (f64, f64))> = ends
-                .iter()
-                .flat_map(|&eye| {
-                    bound_views(&targets, eye, eye_y, floor_y)
-                        .into_iter()
-                        .map(move |view| (eye, view))
-                })
-                .collect();
+            let ends = reachable_ends(map, &occupancy, &sim, layout, start, goal_cell, &to_world)?;
             Some(
-                views
-                    .par_iter()
-                    .map(|&((x, z), (yaw, pitch))| {
-                        share_at(&crate::tasks::go::look_pose(x, eye_y, z, yaw, pitch))[1]
-                    })
-                    .reduce(|| 0.0, f64::max)
+                bound_share(&sim, layout, e.class, &ends, world[(1, 3)], &share_at)
                     .max(best[1])
                     .max(centre_box_share),
             )
@@ -326,45 +255,16 @@ pub(crate) fn check_previews(
             None
         };
         let yaw_world = crate::core::geometry::pose::yaw_of(&world);
-        tracing::debug!(
-            "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}, path points in obstacles {:?}",
+        log_preview(
             scene.seed,
-            phrase,
-            yaw_world.to_degrees(),
-            leg.heading.pitch_rad.to_degrees(),
-            best_box_view.0,
-            best_box_view.1,
-            (world[(0, 3)], world[(2, 3)]),
-            to_world(leg.object.centre_m),
-            leg.object.cells.len(),
-            leg.object.top_m,
-            leg.object.aim_height_m,
+            e.class,
+            map,
+            layout,
+            &leg,
+            &world,
+            best_box_view,
             gxz,
-            layout
-                .objects
-                .iter()
-                .filter(|o| o.class == e.class)
-                .map(|o| (o.center, o.elevation_m, o.elevation_m + o.size_m[1], o.size_m))
-                .collect::<Vec<_>>(),
-            in_obstacles
-        );
-        tracing::debug!(
-            "preview {} {}: aim cells (world x, z, weight) {:?}, planned view coverage {:.2}",
-            scene.seed,
-            phrase,
-            leg.object
-                .aim_cells
-                .iter()
-                .map(|&((r, q), w)| {
-                    let (x, z) = to_world(map.grid.cell_center_m(r, q));
-                    (
-                        (x * 100.0).round() / 100.0,
-                        (z * 100.0).round() / 100.0,
-                        (w * 100.0).round() / 100.0,
-                    )
-                })
-                .collect::<Vec<_>>(),
-            leg.path.end_view.coverage
+            &in_obstacles,
         );
         out.push(PreviewCheck {
             seed: scene.seed,
@@ -386,4 +286,163 @@ pub(crate) fn check_previews(
         });
     }
     Ok(out)
+}
+
+/// Shares of two centre boxes of the true view at `pose` covered by objects of `class`: [the middle half of each
+/// side (a quarter of the area), the middle quarter of each side (1/16 of the area)].
+fn class_shares(
+    sim: &crate::sim::scene::Simulation,
+    layout: &Layout,
+    class: ObjectClass,
+    pose: &Pose,
+) -> [f64; 2] {
+    let view = crate::sim::raster::render(
+        &sim.world,
+        pose,
+        &sim.config.intrinsics(),
+        sim.config.max_depth_m,
+    );
+    let (w, h) = (view.width, view.height);
+    [(0.25, 0.75), (0.375, 0.625)].map(|(lo, hi): (f64, f64)| {
+        let (mut hit, mut total) = (0usize, 0usize);
+        let span = |n: usize| {
+            (
+                (n as f64 * lo).round() as usize,
+                (n as f64 * hi).round() as usize,
+            )
+        };
+        let ((y0, y1), (x0, x1)) = (span(h), span(w));
+        for y in y0..y1 {
+            for x in x0..x1 {
+                total += 1;
+                let id = view.instance[y * w + x];
+                if id != ID_NONE && id < ID_FLOOR {
+                    if let Some(o) = layout.objects.get(id as usize - 1) {
+                        hit += (o.class == class) as usize;
+                    }
+                }
+            }
+        }
+        hit as f64 / total.max(1) as f64
+    })
+}
+
+/// Every end the planner may choose from `start` for `goal_cell` ([`crate::planning::end_candidates`]), in world
+/// (x, z), that no true obstacle covers.
+#[allow(clippy::too_many_arguments)]
+fn reachable_ends(
+    map: &LatentMap,
+    occupancy: &crate::planning::Occupancy,
+    sim: &crate::sim::scene::Simulation,
+    layout: &Layout,
+    start: (f64, f64),
+    goal_cell: (usize, usize),
+    to_world: &dyn Fn((f64, f64)) -> (f64, f64),
+) -> Result<Vec<(f64, f64)>> {
+    let s = map.grid.size_cells;
+    let start_cell = crate::planning::start_cell(map, occupancy, start)?;
+    Ok(
+        crate::planning::end_candidates(occupancy, start_cell, goal_cell)
+            .into_iter()
+            .map(|c| to_world(map.grid.cell_center_m(c / s, c % s)))
+            .filter(|&(x, z)| {
+                obstacle_at(
+                    layout,
+                    &sim.world,
+                    [x, z],
+                    crate::map::HeightConfig::default().robot_height_m,
+                )
+                .is_none()
+            })
+            .collect(),
+    )
+}
+
+/// The bound: the best centre-box share of any view from `ends` (at eye height `eye_y`) facing each object of
+/// `class` ([`bound_views`]).
+fn bound_share(
+    sim: &crate::sim::scene::Simulation,
+    layout: &Layout,
+    class: ObjectClass,
+    ends: &[(f64, f64)],
+    eye_y: f64,
+    share_at: &(dyn Fn(&Pose) -> [f64; 2] + Sync),
+) -> f64 {
+    let floor_y = eye_y - sim.config.walk.camera_height_m;
+    let targets: Vec<&PlacedObject> = layout.objects.iter().filter(|o| o.class == class).collect();
+    let views: Vec<((f64, f64), (f64, f64))> = ends
+        .iter()
+        .flat_map(|&eye| {
+            bound_views(&targets, eye, eye_y, floor_y)
+                .into_iter()
+                .map(move |view| (eye, view))
+        })
+        .collect();
+    views
+        .par_iter()
+        .map(|&((x, z), (yaw, pitch))| {
+            share_at(&crate::tasks::go::look_pose(x, eye_y, z, yaw, pitch))[1]
+        })
+        .reduce(|| 0.0, f64::max)
+}
+
+/// The debug log of one preview: the final and the best true view, the object estimate against the true
+/// objects, path points inside obstacles, the aim cells.
+#[allow(clippy::too_many_arguments)]
+fn log_preview(
+    seed: u64,
+    class: ObjectClass,
+    map: &LatentMap,
+    layout: &Layout,
+    leg: &crate::tasks::go::GoLeg,
+    world: &Pose,
+    best_box_view: (f64, f64),
+    gxz: [f64; 2],
+    in_obstacles: &[((f64, f64), Obstacle)],
+) {
+    let to_world = |(x, z): (f64, f64)| {
+        let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
+        (w[0], w[2])
+    };
+    let phrase = class.phrase();
+    tracing::debug!(
+            "preview {} {}: final yaw {:.0}° pitch {:.0}°, best true view yaw {:.0}° pitch {:.0}°, end {:?}, object estimate centre {:?} ({} cells, top {:?} m, aim {:.2} m), goal {:?}, true objects {:?}, path points in obstacles {:?}",
+            seed,
+            phrase,
+            crate::core::geometry::pose::yaw_of(world).to_degrees(),
+            leg.heading.pitch_rad.to_degrees(),
+            best_box_view.0,
+            best_box_view.1,
+            (world[(0, 3)], world[(2, 3)]),
+            to_world(leg.object.centre_m),
+            leg.object.cells.len(),
+            leg.object.top_m,
+            leg.object.aim_height_m,
+            gxz,
+            layout
+                .objects
+                .iter()
+                .filter(|o| o.class == class)
+                .map(|o| (o.center, o.elevation_m, o.elevation_m + o.size_m[1], o.size_m))
+                .collect::<Vec<_>>(),
+            in_obstacles
+        );
+    tracing::debug!(
+        "preview {} {}: aim cells (world x, z, weight) {:?}, planned view coverage {:.2}",
+        seed,
+        phrase,
+        leg.object
+            .aim_cells
+            .iter()
+            .map(|&((r, q), w)| {
+                let (x, z) = to_world(map.grid.cell_center_m(r, q));
+                (
+                    (x * 100.0).round() / 100.0,
+                    (z * 100.0).round() / 100.0,
+                    (w * 100.0).round() / 100.0,
+                )
+            })
+            .collect::<Vec<_>>(),
+        leg.path.end_view.coverage
+    );
 }

@@ -126,36 +126,19 @@ pub(crate) fn go_to(
     timings.planning_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();
-    let mut views = Vec::with_capacity(poses.len());
-    let mut view_res = 0;
-    for p in poses.iter().filter(|_| cfg.render_path) {
-        let v = render_view(model, map, p, cfg.render_res)?;
-        view_res = v.rgb_res;
-        views.push(v.rgb);
-    }
+    let (mut views, view_res) = render_path(model, map, &poses, cfg)?;
     timings.path_renders_s = t.elapsed().as_secs_f64();
 
     // Orientation search at the end of the path: headings in a window around the object's bearing, looking
     // down at it, then (optionally) the fixed pitches at the best heading.
     let t = std::time::Instant::now();
-    let (ex, ez) = *path.points_m.last().unwrap_or(&start_m);
-    let (gx, gz) = object.centre_m;
-    let (dx, dz) = (gx - ex, gz - ez);
-    let planned = path.end_view;
-    let mut aim_pitch = object.pitch_from(dx.hypot(dz), map.height_config.camera_height_m);
-    let (mut bearing, width) = if dx.hypot(dz) > 1e-6 {
-        ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
-    } else {
-        (0.0, std::f64::consts::TAU)
-    };
-    if cfg.view_planning && planned.coverage > 0.0 {
-        (bearing, aim_pitch) = (planned.yaw_rad, planned.pitch_rad);
-    }
-    let coarse = if width >= std::f64::consts::TAU - 1e-9 {
-        cfg.coarse_headings
-    } else {
-        ((cfg.coarse_headings as f64 * width / std::f64::consts::TAU).round() as usize).max(3)
-    };
+    let SearchWindow {
+        eye_m: (ex, ez),
+        bearing,
+        width,
+        coarse,
+        aim_pitch,
+    } = search_window(map, &path, &object, start_m, cfg);
     // Every view scored, with its render and dense features: the best becomes the final view (no re-render).
     let view_score =
         |pose: &crate::core::geometry::Pose| -> Result<(f32, RenderedView, DenseFeatures)> {
@@ -238,4 +221,67 @@ pub(crate) fn go_to(
         saliency_grid: (final_dense.grid_h, final_dense.grid_w),
         timings,
     })
+}
+
+/// The views along a path (none unless [`GoConfig::render_path`]) and their side in pixels.
+fn render_path(
+    model: &crate::models::RnrModel,
+    map: &crate::map::LatentMap,
+    poses: &[crate::core::geometry::Pose],
+    cfg: &GoConfig,
+) -> Result<(Vec<Vec<f32>>, usize)> {
+    let mut views = Vec::with_capacity(poses.len());
+    let mut view_res = 0;
+    for p in poses.iter().filter(|_| cfg.render_path) {
+        let v = crate::map::render::render_view(model, map, p, cfg.render_res)?;
+        view_res = v.rgb_res;
+        views.push(v.rgb);
+    }
+    Ok((views, view_res))
+}
+
+/// Where the orientation search at a path's end looks: from the path's end (map x, z), headings around
+/// `bearing` over `width` radians (a full turn when the end is on the object) in `coarse` first steps, at
+/// `aim_pitch` — the object's bearing and pitch, or the view planned on the map.
+struct SearchWindow {
+    eye_m: (f64, f64),
+    bearing: f64,
+    width: f64,
+    coarse: usize,
+    aim_pitch: f64,
+}
+
+/// The [`SearchWindow`] at the end of `path` for `object`.
+fn search_window(
+    map: &crate::map::LatentMap,
+    path: &crate::planning::PlannedPath,
+    object: &crate::planning::ObjectEstimate,
+    start_m: (f64, f64),
+    cfg: &GoConfig,
+) -> SearchWindow {
+    let (ex, ez) = *path.points_m.last().unwrap_or(&start_m);
+    let (gx, gz) = object.centre_m;
+    let (dx, dz) = (gx - ex, gz - ez);
+    let planned = path.end_view;
+    let mut aim_pitch = object.pitch_from(dx.hypot(dz), map.height_config.camera_height_m);
+    let (mut bearing, width) = if dx.hypot(dz) > 1e-6 {
+        ((-dx).atan2(-dz), cfg.heading_window_deg.to_radians())
+    } else {
+        (0.0, std::f64::consts::TAU)
+    };
+    if cfg.view_planning && planned.coverage > 0.0 {
+        (bearing, aim_pitch) = (planned.yaw_rad, planned.pitch_rad);
+    }
+    let coarse = if width >= std::f64::consts::TAU - 1e-9 {
+        cfg.coarse_headings
+    } else {
+        ((cfg.coarse_headings as f64 * width / std::f64::consts::TAU).round() as usize).max(3)
+    };
+    SearchWindow {
+        eye_m: (ex, ez),
+        bearing,
+        width,
+        coarse,
+        aim_pitch,
+    }
 }

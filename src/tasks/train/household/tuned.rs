@@ -41,7 +41,7 @@ pub(super) fn train_heads_tuned(
     progress: &dyn Fn(usize, usize, usize, f32),
 ) -> Result<(VarMap, HouseholdImageTower)> {
     use crate::models::efficientnet_lite::{EfficientNetLite, TunedTop};
-    use crate::models::household::{patch_cell, TUNED_BACKBONE_PREFIX};
+    use crate::models::household::TUNED_BACKBONE_PREFIX;
     EfficientNetLite::check_tunable(&net.config, from)?;
     let tap_block = model.backbone.as_ref().map_or(10, |b| b.tap_block);
     if from <= tap_block {
@@ -51,74 +51,17 @@ pub(super) fn train_heads_tuned(
         )));
     }
     let device = labels.device().clone();
-    let (size, grid) = (model.image_size, model.grid());
-    let (tc, hc) = (
-        net.config.channels_after(tap_block),
-        net.config.head_channels,
-    );
-    let ci = net.config.channels_after(from - 1);
-    let f = tc + hc;
-    let copies = |sample: &Sample, index: usize, n: usize| {
-        augmented_copies(sample, index, n, cfg.seed, size, grid)
-    };
-    // The two cached maps of a copy and the pretrained head map (for the statistics).
-    let maps = |rgb: &[f32]| {
-        let mut fs = net.features(rgb, size, size, &[tap_block, from - 1], false, 1);
-        let (top_in, _, th, tw) = fs.taps.remove(1);
-        let (tap, ..) = fs.taps.remove(0);
-        let (head, ..) = net.head_from(&top_in, th, tw, from, 1);
-        (tap, top_in, head)
-    };
-    // The top keeps block `from − 1`'s resolution (stride-1 blocks); "same" padding rounds each stride up.
-    let head_side = size.div_ceil(net.config.stride_after(from - 1));
-    let head_dims = (head_side, head_side);
-    let cells = head_dims.0 * head_dims.1;
-    let cell = |p: usize| patch_cell(p, grid, head_dims.0, head_dims.1);
-    let frame_rows: Vec<(TunedFrame, Moments)> = frames
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(i, s)| copies(s, i, HEAD_COPIES.0))
-        .map(|(rgb, patch_labels)| {
-            let (tap, top_in, head) = maps(&rgb);
-            let mut m = Moments::new(f);
-            let labels: Vec<(usize, u32)> = patch_labels
-                .iter()
-                .enumerate()
-                .filter_map(|(p, l)| l.map(|l| (p, l as u32)))
-                .collect();
-            for &(p, _) in &labels {
-                let q = cell(p);
-                m.add(&[&tap[p * tc..(p + 1) * tc], &head[q * hc..(q + 1) * hc]]);
-            }
-            (
-                TunedFrame {
-                    tap,
-                    top_in,
-                    labels,
-                },
-                m,
-            )
-        })
-        .collect();
-    let crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)> =
-        crop_copies(crops, frames.len(), cfg.seed, size, grid)
-            .map(|(rgb, c)| {
-                let (tap, top_in, head) = maps(&rgb);
-                let tap_mean = pooled_mean(&tap, tc);
-                let mut m = Moments::new(f);
-                m.add(&[&tap_mean, &pooled_mean(&head, hc)]);
-                (tap_mean, top_in, c as u32, m)
-            })
-            .collect();
-    let dense_stats = frame_rows
-        .iter()
-        .fold(Moments::new(f), |a, (_, m)| a.merge(m))
-        .finish();
-    let global_stats = crop_rows
-        .iter()
-        .fold(Moments::new(f), |a, r| a.merge(&r.3))
-        .finish();
-    let frame_rows: Vec<TunedFrame> = frame_rows.into_iter().map(|(t, _)| t).collect();
+    let TunedCache {
+        frame_rows,
+        crop_rows,
+        dense_stats,
+        global_stats,
+        head_dims,
+        tc,
+        hc,
+        ci,
+    } = cache_tuned(frames, crops, model, cfg, &net, from, tap_block);
+    let grid = model.grid();
     let crop_y: Vec<u32> = crop_rows.iter().map(|c| c.2).collect();
     let n_patches: usize = frame_rows.iter().map(|t| t.labels.len()).sum();
     features_done(n_patches, crop_y.len());
@@ -175,7 +118,6 @@ pub(super) fn train_heads_tuned(
     let mut dropout = SeededDropout::new(HEAD_DROPOUT, SimRng::new(cfg.seed, HEAD_DROPOUT_STREAM))?;
     let steps_per_epoch = frame_rows.len().div_ceil(TUNED_FRAME_BATCH);
     let total = cfg.epochs * steps_per_epoch;
-    let (hh, hw) = head_dims;
     let mut step = 0;
     for epoch in 0..cfg.epochs {
         let mut order: Vec<usize> = (0..frame_rows.len()).collect();
@@ -186,53 +128,24 @@ pub(super) fn train_heads_tuned(
             opt.set_learning_rate(cfg.learning_rate * decay);
             opt_top.set_learning_rate(cfg.backbone_learning_rate * decay);
             let picks = draw_crops(&mut rng, &by_class, &present, HEAD_CROP_BATCH);
-            let (nf, nc) = (chunk.len(), picks.len());
-            let top_in: Vec<f32> = chunk
-                .iter()
-                .map(|&i| &frame_rows[i].top_in)
-                .chain(picks.iter().map(|&i| &crop_rows[i].1))
-                .flat_map(|v| v.iter().copied())
-                .collect();
-            let top_in = Tensor::from_vec(top_in, (nf + nc, hh, hw, ci), &device)?;
-            let head = top.forward(&top_in)?.reshape(((nf + nc) * cells, hc))?;
-            // Patches: their tap rows beside their cells' head rows.
-            let (mut taps, mut rows, mut ys) = (Vec::new(), Vec::new(), Vec::new());
-            for (j, &i) in chunk.iter().enumerate() {
-                let t = &frame_rows[i];
-                for &(p, l) in &t.labels {
-                    taps.extend_from_slice(&t.tap[p * tc..(p + 1) * tc]);
-                    rows.push((j * cells + cell(p)) as u32);
-                    ys.push(l);
-                }
-            }
-            let n = ys.len();
-            let mut loss = Tensor::zeros((), DType::F32, &device)?;
-            if n > 0 {
-                let x = Tensor::cat(
-                    &[
-                        Tensor::from_vec(taps, (n, tc), &device)?,
-                        head.index_select(&Tensor::from_vec(rows, n, &device)?, 0)?,
-                    ],
-                    1,
-                )?;
-                loss = patch_loss(heads, &x, ys, &label_weight, labels, &mut dropout)?;
-            }
-            if nc > 0 {
-                let tap_means: Vec<f32> = picks
-                    .iter()
-                    .flat_map(|&i| crop_rows[i].0.iter().copied())
-                    .collect();
-                let head_means = head
-                    .narrow(0, nf * cells, nc * cells)?
-                    .reshape((nc, cells, hc))?
-                    .mean(1)?;
-                let x = Tensor::cat(
-                    &[Tensor::from_vec(tap_means, (nc, tc), &device)?, head_means],
-                    1,
-                )?;
-                let ys = picks.iter().map(|&i| crop_y[i]).collect();
-                loss = (loss + crop_loss(heads, &x, ys, &classes, &mut dropout)?)?;
-            }
+            let batch = TunedBatch {
+                frame_rows: &frame_rows,
+                crop_rows: &crop_rows,
+                crop_y: &crop_y,
+                head_dims,
+                tc,
+                hc,
+                ci,
+                grid,
+            };
+            let loss = batch.loss(
+                &top,
+                heads,
+                chunk,
+                &picks,
+                (&label_weight, labels, &classes),
+                &mut dropout,
+            )?;
             let grads = loss.backward()?;
             opt.step(&grads)?;
             opt_top.step(&grads)?;
@@ -244,6 +157,200 @@ pub(super) fn train_heads_tuned(
     let mut tuned = (*net).clone();
     tuned.replace_top(&vb.pp(TUNED_BACKBONE_PREFIX), from)?;
     Ok((vm, tower.with_backbone(std::sync::Arc::new(tuned))))
+}
+
+/// What [`train_heads_tuned`] caches of every augmented copy before training: frame copies with their tap
+/// features, the top's input and labelled patches; crop copies as (pooled tap features, the top's input, class);
+/// the feature statistics of both; the top's output size and the channel counts (tap, head, top input).
+struct TunedCache {
+    frame_rows: Vec<TunedFrame>,
+    crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)>,
+    dense_stats: (Vec<f32>, Vec<f32>),
+    global_stats: (Vec<f32>, Vec<f32>),
+    head_dims: (usize, usize),
+    tc: usize,
+    hc: usize,
+    ci: usize,
+}
+
+/// Runs the backbone once over every augmented copy of `frames` and `crops` ([`TunedCache`]).
+fn cache_tuned(
+    frames: &[Sample],
+    crops: &[Sample],
+    model: &HouseholdVlConfig,
+    cfg: &TrainConfig,
+    net: &crate::models::efficientnet_lite::EfficientNetLite,
+    from: usize,
+    tap_block: usize,
+) -> TunedCache {
+    use crate::models::household::patch_cell;
+    let (size, grid) = (model.image_size, model.grid());
+    let (tc, hc) = (
+        net.config.channels_after(tap_block),
+        net.config.head_channels,
+    );
+    let ci = net.config.channels_after(from - 1);
+    let f = tc + hc;
+    let copies = |sample: &Sample, index: usize, n: usize| {
+        augmented_copies(sample, index, n, cfg.seed, size, grid)
+    };
+    // The two cached maps of a copy and the pretrained head map (for the statistics).
+    let maps = |rgb: &[f32]| {
+        let mut fs = net.features(rgb, size, size, &[tap_block, from - 1], false, 1);
+        let (top_in, _, th, tw) = fs.taps.remove(1);
+        let (tap, ..) = fs.taps.remove(0);
+        let (head, ..) = net.head_from(&top_in, th, tw, from, 1);
+        (tap, top_in, head)
+    };
+    // The top keeps block `from − 1`'s resolution (stride-1 blocks); "same" padding rounds each stride up.
+    let head_side = size.div_ceil(net.config.stride_after(from - 1));
+    let head_dims = (head_side, head_side);
+    let cell = |p: usize| patch_cell(p, grid, head_dims.0, head_dims.1);
+    let frame_rows: Vec<(TunedFrame, Moments)> = frames
+        .par_iter()
+        .enumerate()
+        .flat_map_iter(|(i, s)| copies(s, i, HEAD_COPIES.0))
+        .map(|(rgb, patch_labels)| {
+            let (tap, top_in, head) = maps(&rgb);
+            let mut m = Moments::new(f);
+            let labels: Vec<(usize, u32)> = patch_labels
+                .iter()
+                .enumerate()
+                .filter_map(|(p, l)| l.map(|l| (p, l as u32)))
+                .collect();
+            for &(p, _) in &labels {
+                let q = cell(p);
+                m.add(&[&tap[p * tc..(p + 1) * tc], &head[q * hc..(q + 1) * hc]]);
+            }
+            (
+                TunedFrame {
+                    tap,
+                    top_in,
+                    labels,
+                },
+                m,
+            )
+        })
+        .collect();
+    let crop_rows: Vec<(Vec<f32>, Vec<f32>, u32, Moments)> =
+        crop_copies(crops, frames.len(), cfg.seed, size, grid)
+            .map(|(rgb, c)| {
+                let (tap, top_in, head) = maps(&rgb);
+                let tap_mean = pooled_mean(&tap, tc);
+                let mut m = Moments::new(f);
+                m.add(&[&tap_mean, &pooled_mean(&head, hc)]);
+                (tap_mean, top_in, c as u32, m)
+            })
+            .collect();
+    let dense_stats = frame_rows
+        .iter()
+        .fold(Moments::new(f), |a, (_, m)| a.merge(m))
+        .finish();
+    let global_stats = crop_rows
+        .iter()
+        .fold(Moments::new(f), |a, r| a.merge(&r.3))
+        .finish();
+    let frame_rows: Vec<TunedFrame> = frame_rows.into_iter().map(|(t, _)| t).collect();
+    TunedCache {
+        frame_rows,
+        crop_rows,
+        dense_stats,
+        global_stats,
+        head_dims,
+        tc,
+        hc,
+        ci,
+    }
+}
+
+/// The cached copies one step of [`train_heads_tuned`] draws from, and the shapes it needs.
+struct TunedBatch<'a> {
+    frame_rows: &'a [TunedFrame],
+    crop_rows: &'a [(Vec<f32>, Vec<f32>, u32, Moments)],
+    crop_y: &'a [u32],
+    head_dims: (usize, usize),
+    tc: usize,
+    hc: usize,
+    ci: usize,
+    grid: usize,
+}
+
+impl TunedBatch<'_> {
+    /// The loss of one step: the fine-tuned top run on the frame copies `chunk` and the crop copies `picks`,
+    /// the patch loss over the frames' labelled patches plus the crop loss (`targets`: label weights, label
+    /// embeddings, class embeddings).
+    fn loss(
+        &self,
+        top: &crate::models::efficientnet_lite::TunedTop,
+        heads: &crate::models::household::BackboneHeads,
+        chunk: &[usize],
+        picks: &[usize],
+        (label_weight, labels, classes): (&[f32], &Tensor, &Tensor),
+        dropout: &mut SeededDropout,
+    ) -> Result<Tensor> {
+        let TunedBatch {
+            frame_rows,
+            crop_rows,
+            crop_y,
+            head_dims,
+            tc,
+            hc,
+            ci,
+            grid,
+        } = *self;
+        let device = labels.device().clone();
+        let (hh, hw) = head_dims;
+        let cells = hh * hw;
+        let cell = |p: usize| crate::models::household::patch_cell(p, grid, hh, hw);
+        let (nf, nc) = (chunk.len(), picks.len());
+        let top_in: Vec<f32> = chunk
+            .iter()
+            .map(|&i| &frame_rows[i].top_in)
+            .chain(picks.iter().map(|&i| &crop_rows[i].1))
+            .flat_map(|v| v.iter().copied())
+            .collect();
+        let top_in = Tensor::from_vec(top_in, (nf + nc, hh, hw, ci), &device)?;
+        let head = top.forward(&top_in)?.reshape(((nf + nc) * cells, hc))?;
+        // Patches: their tap rows beside their cells' head rows.
+        let (mut taps, mut rows, mut ys) = (Vec::new(), Vec::new(), Vec::new());
+        for (j, &i) in chunk.iter().enumerate() {
+            let t = &frame_rows[i];
+            for &(p, l) in &t.labels {
+                taps.extend_from_slice(&t.tap[p * tc..(p + 1) * tc]);
+                rows.push((j * cells + cell(p)) as u32);
+                ys.push(l);
+            }
+        }
+        let n = ys.len();
+        let mut loss = Tensor::zeros((), DType::F32, &device)?;
+        if n > 0 {
+            let x = Tensor::cat(
+                &[
+                    Tensor::from_vec(taps, (n, tc), &device)?,
+                    head.index_select(&Tensor::from_vec(rows, n, &device)?, 0)?,
+                ],
+                1,
+            )?;
+            loss = patch_loss(heads, &x, ys, label_weight, labels, dropout)?;
+        }
+        if nc > 0 {
+            let tap_means: Vec<f32> = picks
+                .iter()
+                .flat_map(|&i| crop_rows[i].0.iter().copied())
+                .collect();
+            let head_means = head
+                .narrow(0, nf * cells, nc * cells)?
+                .reshape((nc, cells, hc))?
+                .mean(1)?;
+            let x = Tensor::cat(
+                &[Tensor::from_vec(tap_means, (nc, tc), &device)?, head_means],
+                1,
+            )?;
+            let ys = picks.iter().map(|&i| crop_y[i]).collect();
+            loss = (loss + crop_loss(heads, &x, ys, classes, dropout)?)?;
+        }
+        Ok(loss)
+    }
 }
 
 /// Mean over the rows of `[n, c]`.
