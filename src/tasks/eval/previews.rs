@@ -199,21 +199,7 @@ pub(crate) fn check_previews(
             let w = map.map_to_world * nalgebra::Vector4::new(x, 0.0, z, 1.0);
             (w[0], w[2])
         };
-        let in_obstacles: Vec<((f64, f64), Obstacle)> = leg
-            .path
-            .points_m
-            .iter()
-            .filter_map(|&p| {
-                let (x, z) = to_world(p);
-                obstacle_at(
-                    layout,
-                    &sim.world,
-                    [x, z],
-                    crate::map::HeightConfig::default().robot_height_m,
-                )
-                .map(|o| ((x, z), o))
-            })
-            .collect();
+        let in_obstacles = path_in_obstacles(&leg.path.points_m, layout, &sim, &to_world);
         let cells_in_obstacles = in_obstacles.len();
         // The true view at the final pose.
         let final_map = leg.poses_map.last().copied().unwrap_or([0.0; 16]);
@@ -224,23 +210,7 @@ pub(crate) fn check_previews(
         let [centre_share, centre_box_share] = share_at(&world);
         // The best any view at that spot could do (36 true headings × the searched pitches): what the search
         // could have found; with the heading and pitch of the best centre-region view, for the debug log.
-        let (best, best_box_view) = (0..36)
-            .flat_map(|k| BEST_VIEW_PITCHES_DEG.map(|pitch| (k, pitch)))
-            .map(|(k, pitch_deg)| {
-                let yaw = k as f64 * std::f64::consts::TAU / 36.0;
-                let shares = share_at(&crate::tasks::go::look_pose(
-                    world[(0, 3)],
-                    world[(1, 3)],
-                    world[(2, 3)],
-                    yaw,
-                    f64::to_radians(pitch_deg),
-                ));
-                (shares, (yaw.to_degrees(), pitch_deg))
-            })
-            .fold(([0.0f64; 2], (0.0, 0.0)), |(a, view), (b, b_view)| {
-                let view = if b[1] > a[1] { b_view } else { view };
-                ([a[0].max(b[0]), a[1].max(b[1])], view)
-            });
+        let (best, best_box_view) = best_true_view(&world, &share_at);
         // The preview's own time, without the bound's renders.
         let seconds = t.elapsed().as_secs_f64();
         // The bound: every end the planner may choose, facing each object of the class near it.
@@ -445,4 +415,48 @@ fn log_preview(
             .collect::<Vec<_>>(),
         leg.path.end_view.coverage
     );
+}
+
+/// The best any view at `world`'s spot could do (36 true headings × [`BEST_VIEW_PITCHES_DEG`]): its two centre
+/// shares, and the heading and pitch (degrees) of the best centre-region view, for the debug log.
+fn best_true_view(world: &Pose, share_at: &dyn Fn(&Pose) -> [f64; 2]) -> ([f64; 2], (f64, f64)) {
+    (0..36)
+        .flat_map(|k| BEST_VIEW_PITCHES_DEG.map(|pitch| (k, pitch)))
+        .map(|(k, pitch_deg)| {
+            let yaw = k as f64 * std::f64::consts::TAU / 36.0;
+            let shares = share_at(&crate::tasks::go::look_pose(
+                world[(0, 3)],
+                world[(1, 3)],
+                world[(2, 3)],
+                yaw,
+                f64::to_radians(pitch_deg),
+            ));
+            (shares, (yaw.to_degrees(), pitch_deg))
+        })
+        .fold(([0.0f64; 2], (0.0, 0.0)), |(a, view), (b, b_view)| {
+            let view = if b[1] > a[1] { b_view } else { view };
+            ([a[0].max(b[0]), a[1].max(b[1])], view)
+        })
+}
+
+/// The points of a path (map frame) that lie in a true obstacle, in world (x, z), with the obstacle.
+fn path_in_obstacles(
+    points_m: &[(f64, f64)],
+    layout: &Layout,
+    sim: &crate::sim::scene::Simulation,
+    to_world: &dyn Fn((f64, f64)) -> (f64, f64),
+) -> Vec<((f64, f64), Obstacle)> {
+    points_m
+        .iter()
+        .filter_map(|&p| {
+            let (x, z) = to_world(p);
+            obstacle_at(
+                layout,
+                &sim.world,
+                [x, z],
+                crate::map::HeightConfig::default().robot_height_m,
+            )
+            .map(|o| ((x, z), o))
+        })
+        .collect()
 }

@@ -282,60 +282,69 @@ impl EvalReport {
             self.seeds.iter().map(|s| (s.to_string(), *s)).collect();
         breakdown_table(&mut out, "Per scene", "seed", &scene_rows, &self.per_scene);
         if !self.previews.is_empty() {
-            let p = &self.previews;
-            let n = p.len() as f64;
-            let clean = p.iter().filter(|c| c.cells_in_obstacles == 0).count();
-            let near = p.iter().filter(|c| c.end_to_goal_m < 1.0).count();
-            let sees = p.iter().filter(|c| c.sees_target).count();
-            let could = p.iter().filter(|c| c.best_centre_box_share >= 0.5).count();
-            let _ = writeln!(
-                out,
-                "\n## Path previews (successful queries of the six ObjectNav classes)\n\n\
-                 {} previews: paths clear of true obstacles (no path cell's centre in a wall or under a piece of furniture's \
-                 mesh below robot height) {clean} ({:.0} %), ending within 1 m of the goal cell \
-                 {near} ({:.0} %), final view sees the target (it covers ≥ 50 % of the \
-                 image centre region, the central box of a quarter of each side) {sees} ({:.0} %), the best true view \
-                 at the same spot would {could} ({:.0} %); {:.1} renders and {:.1} s per preview on average.\n",
-                p.len(),
-                100.0 * clean as f64 / n,
-                100.0 * near as f64 / n,
-                100.0 * sees as f64 / n,
-                100.0 * could as f64 / n,
-                p.iter().map(|c| c.renders as f64).sum::<f64>() / n,
-                p.iter().map(|c| c.seconds).sum::<f64>() / n,
-            );
-            let bounds: Vec<f64> = p.iter().filter_map(|c| c.best_end_box_share).collect();
-            if bounds.len() == p.len() {
-                let could = bounds.iter().filter(|&&b| b >= 0.5).count();
-                let _ = writeln!(
-                    out,
-                    "The best true view from any end the path could have taken (map cells the start reaches within 1 m \
-                     of the goal cell, facing each object of the class) would see the target in {could} ({:.0} %).\n",
-                    100.0 * could as f64 / n
-                );
-            }
-            let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | pitch (°) | centre region covered | best true view | best end | middle half covered | best true view |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
-            for c in p {
-                let _ = writeln!(
-                    out,
-                    "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {} | {:.2} | {:.2} |",
-                    c.seed,
-                    c.class.phrase(),
-                    c.path_length_m,
-                    c.cells_in_obstacles,
-                    c.end_to_goal_m,
-                    c.heading_deg,
-                    c.pitch_deg,
-                    c.centre_box_share,
-                    c.best_centre_box_share,
-                    c.best_end_box_share
-                        .map_or_else(|| "–".to_string(), |b| format!("{b:.2}")),
-                    c.centre_share,
-                    c.best_centre_share
-                );
-            }
+            self.previews_markdown(&mut out);
         }
         out
+    }
+}
+
+impl EvalReport {
+    /// The path previews' section of [`EvalReport::markdown`]: shares clear of obstacles, ending near the goal,
+    /// seeing the target, the bound, and a row per preview.
+    fn previews_markdown(&self, out: &mut String) {
+        use std::fmt::Write;
+        let p = &self.previews;
+        let n = p.len() as f64;
+        let clean = p.iter().filter(|c| c.cells_in_obstacles == 0).count();
+        let near = p.iter().filter(|c| c.end_to_goal_m < 1.0).count();
+        let sees = p.iter().filter(|c| c.sees_target).count();
+        let could = p.iter().filter(|c| c.best_centre_box_share >= 0.5).count();
+        let _ = writeln!(
+            out,
+            "\n## Path previews (successful queries of the six ObjectNav classes)\n\n\
+             {} previews: paths clear of true obstacles (no path cell's centre in a wall or under a piece of furniture's \
+             mesh below robot height) {clean} ({:.0} %), ending within 1 m of the goal cell \
+             {near} ({:.0} %), final view sees the target (it covers ≥ 50 % of the \
+             image centre region, the central box of a quarter of each side) {sees} ({:.0} %), the best true view \
+             at the same spot would {could} ({:.0} %); {:.1} renders and {:.1} s per preview on average.\n",
+            p.len(),
+            100.0 * clean as f64 / n,
+            100.0 * near as f64 / n,
+            100.0 * sees as f64 / n,
+            100.0 * could as f64 / n,
+            p.iter().map(|c| c.renders as f64).sum::<f64>() / n,
+            p.iter().map(|c| c.seconds).sum::<f64>() / n,
+        );
+        let bounds: Vec<f64> = p.iter().filter_map(|c| c.best_end_box_share).collect();
+        if bounds.len() == p.len() {
+            let could = bounds.iter().filter(|&&b| b >= 0.5).count();
+            let _ = writeln!(
+                out,
+                "The best true view from any end the path could have taken (map cells the start reaches within 1 m \
+                 of the goal cell, facing each object of the class) would see the target in {could} ({:.0} %).\n",
+                100.0 * could as f64 / n
+            );
+        }
+        let _ = writeln!(out, "| seed | class | path (m) | cells in obstacles | end to goal (m) | heading (°) | pitch (°) | centre region covered | best true view | best end | middle half covered | best true view |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for c in p {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {:.1} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {} | {:.2} | {:.2} |",
+                c.seed,
+                c.class.phrase(),
+                c.path_length_m,
+                c.cells_in_obstacles,
+                c.end_to_goal_m,
+                c.heading_deg,
+                c.pitch_deg,
+                c.centre_box_share,
+                c.best_centre_box_share,
+                c.best_end_box_share
+                    .map_or_else(|| "–".to_string(), |b| format!("{b:.2}")),
+                c.centre_share,
+                c.best_centre_share
+            );
+        }
     }
 }
 
