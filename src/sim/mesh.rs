@@ -346,74 +346,14 @@ pub(crate) const DEFAULT_DIFFUSE: [f32; 3] = [0.75, 0.75, 0.75];
 /// falls back to colours (logged), a missing or empty OBJ is an error.
 pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) -> Result<Mesh> {
     let path = &entry.model_path;
-    let options = tobj::LoadOptions {
-        single_index: true,
-        triangulate: true,
-        ignore_points: true,
-        ignore_lines: true,
-    };
     let obj_dir = path.parent().unwrap_or(Path::new("."));
-    let cannot = |msg: String| Error::Assets {
-        path: path.clone(),
-        msg: format!("cannot load OBJ of {} ({}): {msg}", entry.id, entry.name),
-    };
-    let mut text = std::fs::read(path).map_err(|e| cannot(e.to_string()))?;
-    // Sweet Home 3D's own models name Java 3D's built-in materials without an MTL file.
-    let has_mtllib = text
-        .split(|&b| b == b'\n')
-        .any(|l| l.trim_ascii_start().starts_with(b"mtllib"));
-    if !has_mtllib {
-        let mut with = format!("mtllib {BUILTIN_MTL}\n").into_bytes();
-        with.extend_from_slice(&text);
-        text = with;
-    }
-    let (models, materials) =
-        tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
-            if mtl == Path::new(BUILTIN_MTL) {
-                return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
-            }
-            let file = std::fs::File::open(obj_dir.join(mtl))
-                .map_err(|_| tobj::LoadError::OpenFileFailed)?;
-            tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
-        })
-        .map_err(|e| cannot(e.to_string()))?;
-    let tobj_materials = match materials {
-        Ok(m) => m,
-        Err(e) => {
-            tracing::warn!("{}: materials unreadable ({e}); using grey", path.display());
-            Vec::new()
-        }
-    };
+    let text = read_obj_text(entry)?;
+    let (models, tobj_materials) = parse_obj(entry, obj_dir, text)?;
     let mut mesh = Mesh::default();
     let mut opaque = Vec::with_capacity(tobj_materials.len() + 1);
     for m in &tobj_materials {
         let diffuse = m.diffuse.unwrap_or(DEFAULT_DIFFUSE);
-        let texture = match m
-            .diffuse_texture
-            .as_deref()
-            .map(str::trim)
-            .filter(|t| !t.is_empty())
-        {
-            None => None,
-            Some(name) => match resolve_texture(obj_dir, name) {
-                Some(p) => match textures.get(&p) {
-                    Ok(t) => Some(t),
-                    Err(e) => {
-                        tracing::warn!("{e}; using the material colour");
-                        None
-                    }
-                },
-                None => {
-                    // Some catalogue models name textures they do not ship (or absolute paths of their
-                    // author's machine): their material colour stands in.
-                    tracing::debug!(
-                        "{}: texture {name:?} not found; using the material colour",
-                        path.display()
-                    );
-                    None
-                }
-            },
-        };
+        let texture = material_texture(m, obj_dir, path, textures);
         mesh.materials.push(Material { diffuse, texture });
         opaque.push(m.dissolve.unwrap_or(1.0) >= MIN_OPACITY);
     }
@@ -434,31 +374,7 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
         if !opaque[material as usize] {
             continue;
         }
-        let base = mesh.positions.len() as u32;
-        let count = m.positions.len() / 3;
-        for i in 0..count {
-            let p = [
-                m.positions[3 * i] as f64,
-                m.positions[3 * i + 1] as f64,
-                m.positions[3 * i + 2] as f64,
-            ];
-            let r = &rotation;
-            mesh.positions.push([
-                (r[0] * p[0] + r[1] * p[1] + r[2] * p[2]) as f32,
-                (r[3] * p[0] + r[4] * p[1] + r[5] * p[2]) as f32,
-                (r[6] * p[0] + r[7] * p[1] + r[8] * p[2]) as f32,
-            ]);
-            let uv = if m.texcoords.len() >= 2 * (i + 1) {
-                [m.texcoords[2 * i], m.texcoords[2 * i + 1]]
-            } else {
-                [0.0, 0.0]
-            };
-            mesh.uvs.push(uv);
-        }
-        for t in m.indices.chunks_exact(3) {
-            mesh.triangles.push([base + t[0], base + t[1], base + t[2]]);
-            mesh.triangle_material.push(material);
-        }
+        append_rotated(&mut mesh, m, &rotation, material);
     }
     if mesh.triangles.is_empty() {
         return Err(Error::Assets {
@@ -469,7 +385,138 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
             ),
         });
     }
-    // Only vertices used by kept triangles count for the bounds.
+    let (lo, hi) = used_bounds(&mesh);
+    fit_to_catalogue_size(&mut mesh, entry, lo, hi);
+    Ok(mesh)
+}
+
+/// The error for an OBJ of `entry` that cannot be read or parsed.
+fn cannot_load(entry: &FurnitureEntry, msg: String) -> Error {
+    Error::Assets {
+        path: entry.model_path.clone(),
+        msg: format!("cannot load OBJ of {} ({}): {msg}", entry.id, entry.name),
+    }
+}
+
+/// Reads the OBJ's bytes, prefixed with an `mtllib` line naming the built-in materials when it has none.
+fn read_obj_text(entry: &FurnitureEntry) -> Result<Vec<u8>> {
+    let mut text =
+        std::fs::read(&entry.model_path).map_err(|e| cannot_load(entry, e.to_string()))?;
+    // Sweet Home 3D's own models name Java 3D's built-in materials without an MTL file.
+    let has_mtllib = text
+        .split(|&b| b == b'\n')
+        .any(|l| l.trim_ascii_start().starts_with(b"mtllib"));
+    if !has_mtllib {
+        let mut with = format!("mtllib {BUILTIN_MTL}\n").into_bytes();
+        with.extend_from_slice(&text);
+        text = with;
+    }
+    Ok(text)
+}
+
+/// Parses the OBJ text and its MTL (from `obj_dir`, or the built-in palette); unreadable materials become none
+/// (logged).
+fn parse_obj(
+    entry: &FurnitureEntry,
+    obj_dir: &Path,
+    text: Vec<u8>,
+) -> Result<(Vec<tobj::Model>, Vec<tobj::Material>)> {
+    let options = tobj::LoadOptions {
+        single_index: true,
+        triangulate: true,
+        ignore_points: true,
+        ignore_lines: true,
+    };
+    let (models, materials) =
+        tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
+            if mtl == Path::new(BUILTIN_MTL) {
+                return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
+            }
+            let file = std::fs::File::open(obj_dir.join(mtl))
+                .map_err(|_| tobj::LoadError::OpenFileFailed)?;
+            tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
+        })
+        .map_err(|e| cannot_load(entry, e.to_string()))?;
+    let tobj_materials = match materials {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::warn!(
+                "{}: materials unreadable ({e}); using grey",
+                entry.model_path.display()
+            );
+            Vec::new()
+        }
+    };
+    Ok((models, tobj_materials))
+}
+
+/// The diffuse texture of an MTL material, loaded through `textures`; None (logged) when it names none, is
+/// missing or cannot be decoded.
+fn material_texture(
+    m: &tobj::Material,
+    obj_dir: &Path,
+    path: &Path,
+    textures: &mut TextureCache,
+) -> Option<Arc<Texture>> {
+    match m
+        .diffuse_texture
+        .as_deref()
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+    {
+        None => None,
+        Some(name) => match resolve_texture(obj_dir, name) {
+            Some(p) => match textures.get(&p) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    tracing::warn!("{e}; using the material colour");
+                    None
+                }
+            },
+            None => {
+                // Some catalogue models name textures they do not ship (or absolute paths of their
+                // author's machine): their material colour stands in.
+                tracing::debug!(
+                    "{}: texture {name:?} not found; using the material colour",
+                    path.display()
+                );
+                None
+            }
+        },
+    }
+}
+
+/// Appends one OBJ mesh's vertices (rotated by the row-major 3 × 3 `rotation`), UVs and triangles of `material`.
+fn append_rotated(mesh: &mut Mesh, m: &tobj::Mesh, rotation: &[f64; 9], material: u16) {
+    let base = mesh.positions.len() as u32;
+    let count = m.positions.len() / 3;
+    for i in 0..count {
+        let p = [
+            m.positions[3 * i] as f64,
+            m.positions[3 * i + 1] as f64,
+            m.positions[3 * i + 2] as f64,
+        ];
+        let r = rotation;
+        mesh.positions.push([
+            (r[0] * p[0] + r[1] * p[1] + r[2] * p[2]) as f32,
+            (r[3] * p[0] + r[4] * p[1] + r[5] * p[2]) as f32,
+            (r[6] * p[0] + r[7] * p[1] + r[8] * p[2]) as f32,
+        ]);
+        let uv = if m.texcoords.len() >= 2 * (i + 1) {
+            [m.texcoords[2 * i], m.texcoords[2 * i + 1]]
+        } else {
+            [0.0, 0.0]
+        };
+        mesh.uvs.push(uv);
+    }
+    for t in m.indices.chunks_exact(3) {
+        mesh.triangles.push([base + t[0], base + t[1], base + t[2]]);
+        mesh.triangle_material.push(material);
+    }
+}
+
+/// Bounds `(lo, hi)` of the vertices used by the mesh's (kept) triangles; the others do not count.
+fn used_bounds(mesh: &Mesh) -> ([f32; 3], [f32; 3]) {
     let mut used = vec![false; mesh.positions.len()];
     for t in &mesh.triangles {
         for &i in t {
@@ -484,6 +531,11 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
             hi[k] = hi[k].max(p[k]);
         }
     }
+    (lo, hi)
+}
+
+/// Scales the bounds `[lo, hi]` to the entry's width × height × depth, centred on x and z with the bottom at 0.
+fn fit_to_catalogue_size(mesh: &mut Mesh, entry: &FurnitureEntry, lo: [f32; 3], hi: [f32; 3]) {
     let target = [
         (entry.width_cm / 100.0) as f32,
         (entry.height_cm / 100.0) as f32,
@@ -504,5 +556,4 @@ pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) 
             p[k] = (p[k] - centre[k]) * scale[k];
         }
     }
-    Ok(mesh)
 }

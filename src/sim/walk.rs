@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use crate::core::geometry::pose::{yaw_pose, Pose};
 
-use super::layout::{Layout, RoomKind};
+use super::layout::{Layout, Rect, RoomKind};
 use super::walkable::WalkableGrid;
 use crate::core::rng::SimRng;
 
@@ -84,16 +84,7 @@ pub(crate) fn exploration_walk(
     };
     states.push(agent);
     let full_turn = (std::f64::consts::TAU / turn).round() as usize;
-    let look_around = |agent: &mut AgentState, states: &mut Vec<AgentState>| {
-        for _ in 1..full_turn {
-            if states.len() >= cfg.frames {
-                return;
-            }
-            agent.yaw_rad = wrap(agent.yaw_rad + turn);
-            states.push(*agent);
-        }
-    };
-    look_around(&mut agent, &mut states);
+    look_around(&mut agent, &mut states, full_turn, turn, cfg.frames);
 
     // Goals: rooms in a shuffled cycle, a random reachable cell in each.
     let mut room_order: Vec<usize> = (0..layout.rooms.len()).collect();
@@ -105,13 +96,7 @@ pub(crate) fn exploration_walk(
         }
         let room = &layout.rooms[room_order[cycle % room_order.len()]];
         cycle += 1;
-        let cells: Vec<(usize, usize)> = (0..grid.rows)
-            .flat_map(|r| (0..grid.cols).map(move |c| (r, c)))
-            .filter(|&(r, c)| {
-                let p = grid.center_of(r, c);
-                reachable[r * grid.cols + c] && room.rect.inflate(-0.3).contains(p[0], p[1])
-            })
-            .collect();
+        let cells = goal_cells(grid, &reachable, &room.rect);
         if cells.is_empty() {
             failures += 1;
             continue;
@@ -129,52 +114,98 @@ pub(crate) fn exploration_walk(
             failures += 1;
             continue;
         };
-        // Waypoints every step along the path polyline.
-        let pts: Vec<[f64; 2]> = path.iter().map(|&(r, c)| grid.center_of(r, c)).collect();
-        let mut waypoints = Vec::new();
-        let mut carried = 0.0;
-        for w in pts.windows(2) {
-            let seg = ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt();
-            let mut t = cfg.step_m - carried;
-            while t <= seg {
-                let f = t / seg;
-                waypoints.push([
-                    w[0][0] + f * (w[1][0] - w[0][0]),
-                    w[0][1] + f * (w[1][1] - w[0][1]),
-                ]);
-                t += cfg.step_m;
-            }
-            carried = seg - (t - cfg.step_m);
-        }
-        if let Some(last) = pts.last() {
-            waypoints.push(*last);
-        }
-        for wp in waypoints {
-            let (dx, dz) = (wp[0] - agent.x, wp[1] - agent.z);
-            let dist = (dx * dx + dz * dz).sqrt();
-            if dist < 1e-6 {
-                continue;
-            }
-            let desired = (-dx).atan2(-dz);
-            loop {
-                let diff = wrap(desired - agent.yaw_rad);
-                if diff.abs() <= turn / 2.0 || states.len() >= cfg.frames {
-                    break;
-                }
-                agent.yaw_rad = wrap(agent.yaw_rad + turn * diff.signum());
-                states.push(agent);
-            }
-            if states.len() >= cfg.frames {
-                break;
-            }
-            agent.x = wp[0];
-            agent.z = wp[1];
-            states.push(agent);
-        }
+        let waypoints = path_waypoints(grid, &path, cfg.step_m);
+        follow_waypoints(&mut agent, &mut states, &waypoints, turn, cfg.frames);
         if rng.chance(0.5) {
-            look_around(&mut agent, &mut states);
+            look_around(&mut agent, &mut states, full_turn, turn, cfg.frames);
         }
     }
     states.truncate(cfg.frames);
     states
+}
+
+/// Turns on the spot by `turn` a full circle (`full_turn` steps) less one, recording each state, until `frames`
+/// states are recorded.
+fn look_around(
+    agent: &mut AgentState,
+    states: &mut Vec<AgentState>,
+    full_turn: usize,
+    turn: f64,
+    frames: usize,
+) {
+    for _ in 1..full_turn {
+        if states.len() >= frames {
+            return;
+        }
+        agent.yaw_rad = wrap(agent.yaw_rad + turn);
+        states.push(*agent);
+    }
+}
+
+/// Reachable grid cells (row-major order) whose centres lie in `rect` shrunk by 0.3 m.
+fn goal_cells(grid: &WalkableGrid, reachable: &[bool], rect: &Rect) -> Vec<(usize, usize)> {
+    (0..grid.rows)
+        .flat_map(|r| (0..grid.cols).map(move |c| (r, c)))
+        .filter(|&(r, c)| {
+            let p = grid.center_of(r, c);
+            reachable[r * grid.cols + c] && rect.inflate(-0.3).contains(p[0], p[1])
+        })
+        .collect()
+}
+
+/// Waypoints every `step_m` along the polyline through the path's cell centres, ending at its last cell.
+fn path_waypoints(grid: &WalkableGrid, path: &[(usize, usize)], step_m: f64) -> Vec<[f64; 2]> {
+    let pts: Vec<[f64; 2]> = path.iter().map(|&(r, c)| grid.center_of(r, c)).collect();
+    let mut waypoints = Vec::new();
+    let mut carried = 0.0;
+    for w in pts.windows(2) {
+        let seg = ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt();
+        let mut t = step_m - carried;
+        while t <= seg {
+            let f = t / seg;
+            waypoints.push([
+                w[0][0] + f * (w[1][0] - w[0][0]),
+                w[0][1] + f * (w[1][1] - w[0][1]),
+            ]);
+            t += step_m;
+        }
+        carried = seg - (t - step_m);
+    }
+    if let Some(last) = pts.last() {
+        waypoints.push(*last);
+    }
+    waypoints
+}
+
+/// Walks to each waypoint in turn: turns towards it in `turn` steps, then steps onto it, recording a state
+/// after every action, until `frames` states are recorded.
+fn follow_waypoints(
+    agent: &mut AgentState,
+    states: &mut Vec<AgentState>,
+    waypoints: &[[f64; 2]],
+    turn: f64,
+    frames: usize,
+) {
+    for wp in waypoints {
+        let (dx, dz) = (wp[0] - agent.x, wp[1] - agent.z);
+        let dist = (dx * dx + dz * dz).sqrt();
+        if dist < 1e-6 {
+            continue;
+        }
+        let desired = (-dx).atan2(-dz);
+        loop {
+            let diff = wrap(desired - agent.yaw_rad);
+            if diff.abs() <= turn / 2.0 || states.len() >= frames {
+                break;
+            }
+            agent.yaw_rad = wrap(agent.yaw_rad + turn * diff.signum());
+            states.push(*agent);
+        }
+        if states.len() >= frames {
+            break;
+        }
+        agent.x = wp[0];
+        agent.z = wp[1];
+        states.push(*agent);
+    }
 }

@@ -221,60 +221,25 @@ impl Placer<'_> {
         spot: Spot,
     ) -> Option<([f64; 2], u8, f64, Option<usize>)> {
         let inner = self.interior(room);
-        let against = |side: Side, along: Option<f64>, rng: &mut SimRng| {
-            let q = side.yaw_quarters();
-            let (sx, sz) = Self::oriented(size, q);
-            let (lo, hi, half) = if side.along_x() {
-                (inner.min[0], inner.max[0], sx / 2.0)
-            } else {
-                (inner.min[1], inner.max[1], sz / 2.0)
-            };
-            if hi - lo < 2.0 * half {
-                return None;
-            }
-            let s = match along {
-                Some(v) => v.clamp(lo + half, hi - half),
-                None => rng.range(lo + half, hi - half),
-            };
-            let c = match side {
-                Side::North => [s, inner.min[1] + sz / 2.0],
-                Side::South => [s, inner.max[1] - sz / 2.0],
-                Side::West => [inner.min[0] + sx / 2.0, s],
-                Side::East => [inner.max[0] - sx / 2.0, s],
-            };
-            Some((c, q))
-        };
         match spot {
             Spot::Wall(side) => {
                 let side = side.unwrap_or(*self.rng.pick(&SIDES));
-                let (c, q) = against(side, None, &mut self.rng)?;
+                let (c, q) = Self::against(&inner, size, side, None, &mut self.rng)?;
                 Some((c, q, elevation, None))
             }
             Spot::WallAt(side, along) => {
-                let (c, q) = against(side, Some(along), &mut self.rng)?;
+                let (c, q) = Self::against(&inner, size, side, Some(along), &mut self.rng)?;
                 Some((c, q, elevation, None))
             }
             Spot::Corner => {
                 let side = *self.rng.pick(&SIDES);
                 let end = if self.rng.chance(0.5) { -1e9 } else { 1e9 };
-                let (c, q) = against(side, Some(end), &mut self.rng)?;
+                let (c, q) = Self::against(&inner, size, side, Some(end), &mut self.rng)?;
                 Some((c, q, elevation, None))
             }
             Spot::Middle => {
-                let q = self.rng.index(2) as u8;
-                let (sx, sz) = Self::oriented(size, q);
-                let c = inner.center();
-                let jx = (inner.width() - sx).max(0.0) * 0.2;
-                let jz = (inner.depth() - sz).max(0.0) * 0.2;
-                Some((
-                    [
-                        c[0] + self.rng.range(-jx, jx + 1e-9),
-                        c[1] + self.rng.range(-jz, jz + 1e-9),
-                    ],
-                    q,
-                    elevation,
-                    None,
-                ))
+                let (c, q) = self.propose_middle(&inner, size);
+                Some((c, q, elevation, None))
             }
             Spot::InFront(parent, gap) => {
                 let p = &self.layout.objects[parent];
@@ -288,78 +253,146 @@ impl Placer<'_> {
                 ))
             }
             Spot::Beside(parent) => {
-                let p = &self.layout.objects[parent];
-                let (q, yaw) = (p.yaw_quarters, p.yaw_rad());
-                let (front, right) = ([yaw.sin(), yaw.cos()], [yaw.cos(), -yaw.sin()]);
-                let sign = if self.rng.chance(0.5) { -1.0 } else { 1.0 };
-                // Backs flush (against the same wall), side by side.
-                let forward = size[2] / 2.0 - p.size_m[2] / 2.0;
-                let lateral = sign * (p.size_m[0] / 2.0 + size[0] / 2.0 + 2.0 * FURNITURE_GAP_M);
-                let c = [
-                    p.center[0] + forward * front[0] + lateral * right[0],
-                    p.center[1] + forward * front[1] + lateral * right[1],
-                ];
+                let (c, q) = self.propose_beside(size, parent);
                 Some((c, q, elevation, None))
             }
-            Spot::OnTop(parent) => {
-                let p = self.layout.objects[parent].clone();
-                let q = self.rng.index(4) as u8;
-                let (sx, sz) = Self::oriented(size, q);
-                let f = p.footprint().inflate(-0.03);
-                if f.width() < sx || f.depth() < sz {
-                    return None;
-                }
-                let c = [
-                    self.rng
-                        .range(f.min[0] + sx / 2.0, f.max[0] - sx / 2.0 + 1e-9),
-                    self.rng
-                        .range(f.min[1] + sz / 2.0, f.max[1] - sz / 2.0 + 1e-9),
-                ];
-                // A TV on a stand faces where the stand faces.
-                let q = if p.class == ObjectClass::TvStand {
-                    p.yaw_quarters
-                } else {
-                    q
-                };
-                let c = if p.class == ObjectClass::TvStand {
-                    p.center
-                } else {
-                    c
-                };
-                Some((c, q, p.top_m(), Some(parent)))
-            }
+            Spot::OnTop(parent) => self.propose_on_top(size, parent),
             Spot::AroundTable(table) => {
-                let t = self.layout.objects[table].clone();
-                let f = t.footprint();
-                let side = *self.rng.pick(&SIDES);
-                // The chair's back points away from the table: it faces the table.
-                let q = side.opposite().yaw_quarters();
-                let (sx, sz) = Self::oriented(size, q);
-                let c = match side {
-                    Side::North => [
-                        self.rng
-                            .range(f.min[0] + sx / 2.0, f.max[0] - sx / 2.0 + 1e-9),
-                        f.min[1] - sz / 2.0 - 0.05,
-                    ],
-                    Side::South => [
-                        self.rng
-                            .range(f.min[0] + sx / 2.0, f.max[0] - sx / 2.0 + 1e-9),
-                        f.max[1] + sz / 2.0 + 0.05,
-                    ],
-                    Side::West => [
-                        f.min[0] - sx / 2.0 - 0.05,
-                        self.rng
-                            .range(f.min[1] + sz / 2.0, f.max[1] - sz / 2.0 + 1e-9),
-                    ],
-                    Side::East => [
-                        f.max[0] + sx / 2.0 + 0.05,
-                        self.rng
-                            .range(f.min[1] + sz / 2.0, f.max[1] - sz / 2.0 + 1e-9),
-                    ],
-                };
+                let (c, q) = self.propose_around_table(size, table);
                 Some((c, q, elevation, None))
             }
         }
+    }
+
+    /// Centre and yaw with the back against `side` of `inner`, at `along` (clamped) or a random along-wall
+    /// coordinate; None when the wall is too short.
+    fn against(
+        inner: &Rect,
+        size: [f64; 3],
+        side: Side,
+        along: Option<f64>,
+        rng: &mut SimRng,
+    ) -> Option<([f64; 2], u8)> {
+        let q = side.yaw_quarters();
+        let (sx, sz) = Self::oriented(size, q);
+        let (lo, hi, half) = if side.along_x() {
+            (inner.min[0], inner.max[0], sx / 2.0)
+        } else {
+            (inner.min[1], inner.max[1], sz / 2.0)
+        };
+        if hi - lo < 2.0 * half {
+            return None;
+        }
+        let s = match along {
+            Some(v) => v.clamp(lo + half, hi - half),
+            None => rng.range(lo + half, hi - half),
+        };
+        let c = match side {
+            Side::North => [s, inner.min[1] + sz / 2.0],
+            Side::South => [s, inner.max[1] - sz / 2.0],
+            Side::West => [inner.min[0] + sx / 2.0, s],
+            Side::East => [inner.max[0] - sx / 2.0, s],
+        };
+        Some((c, q))
+    }
+
+    /// Centre and yaw for a free-standing piece: a random quarter turn, jittered around the centre of `inner`.
+    fn propose_middle(&mut self, inner: &Rect, size: [f64; 3]) -> ([f64; 2], u8) {
+        let q = self.rng.index(2) as u8;
+        let (sx, sz) = Self::oriented(size, q);
+        let c = inner.center();
+        let jx = (inner.width() - sx).max(0.0) * 0.2;
+        let jz = (inner.depth() - sz).max(0.0) * 0.2;
+        (
+            [
+                c[0] + self.rng.range(-jx, jx + 1e-9),
+                c[1] + self.rng.range(-jz, jz + 1e-9),
+            ],
+            q,
+        )
+    }
+
+    /// Centre and yaw beside `parent` on a random side, backs flush against the same wall.
+    fn propose_beside(&mut self, size: [f64; 3], parent: usize) -> ([f64; 2], u8) {
+        let p = &self.layout.objects[parent];
+        let (q, yaw) = (p.yaw_quarters, p.yaw_rad());
+        let (front, right) = ([yaw.sin(), yaw.cos()], [yaw.cos(), -yaw.sin()]);
+        let sign = if self.rng.chance(0.5) { -1.0 } else { 1.0 };
+        // Backs flush (against the same wall), side by side.
+        let forward = size[2] / 2.0 - p.size_m[2] / 2.0;
+        let lateral = sign * (p.size_m[0] / 2.0 + size[0] / 2.0 + 2.0 * FURNITURE_GAP_M);
+        let c = [
+            p.center[0] + forward * front[0] + lateral * right[0],
+            p.center[1] + forward * front[1] + lateral * right[1],
+        ];
+        (c, q)
+    }
+
+    /// A candidate on top of `parent` (a TV on a stand takes the stand's centre and yaw), or None when the piece
+    /// is larger than the top.
+    fn propose_on_top(
+        &mut self,
+        size: [f64; 3],
+        parent: usize,
+    ) -> Option<([f64; 2], u8, f64, Option<usize>)> {
+        let p = self.layout.objects[parent].clone();
+        let q = self.rng.index(4) as u8;
+        let (sx, sz) = Self::oriented(size, q);
+        let f = p.footprint().inflate(-0.03);
+        if f.width() < sx || f.depth() < sz {
+            return None;
+        }
+        let c = [
+            self.rng
+                .range(f.min[0] + sx / 2.0, f.max[0] - sx / 2.0 + 1e-9),
+            self.rng
+                .range(f.min[1] + sz / 2.0, f.max[1] - sz / 2.0 + 1e-9),
+        ];
+        // A TV on a stand faces where the stand faces.
+        let q = if p.class == ObjectClass::TvStand {
+            p.yaw_quarters
+        } else {
+            q
+        };
+        let c = if p.class == ObjectClass::TvStand {
+            p.center
+        } else {
+            c
+        };
+        Some((c, q, p.top_m(), Some(parent)))
+    }
+
+    /// Centre and yaw of a chair at a random side of `table`, facing it.
+    fn propose_around_table(&mut self, size: [f64; 3], table: usize) -> ([f64; 2], u8) {
+        let t = self.layout.objects[table].clone();
+        let f = t.footprint();
+        let side = *self.rng.pick(&SIDES);
+        // The chair's back points away from the table: it faces the table.
+        let q = side.opposite().yaw_quarters();
+        let (sx, sz) = Self::oriented(size, q);
+        let c = match side {
+            Side::North => [
+                self.rng
+                    .range(f.min[0] + sx / 2.0, f.max[0] - sx / 2.0 + 1e-9),
+                f.min[1] - sz / 2.0 - 0.05,
+            ],
+            Side::South => [
+                self.rng
+                    .range(f.min[0] + sx / 2.0, f.max[0] - sx / 2.0 + 1e-9),
+                f.max[1] + sz / 2.0 + 0.05,
+            ],
+            Side::West => [
+                f.min[0] - sx / 2.0 - 0.05,
+                self.rng
+                    .range(f.min[1] + sz / 2.0, f.max[1] - sz / 2.0 + 1e-9),
+            ],
+            Side::East => [
+                f.max[0] + sx / 2.0 + 0.05,
+                self.rng
+                    .range(f.min[1] + sz / 2.0, f.max[1] - sz / 2.0 + 1e-9),
+            ],
+        };
+        (c, q)
     }
 
     /// Walls of a room that have a door.
@@ -404,126 +437,156 @@ impl Placer<'_> {
     }
 
     pub(super) fn furnish(&mut self, room: usize) {
-        use ObjectClass::*;
         let kind = self.layout.rooms[room].kind;
         match kind {
-            RoomKind::LivingRoom => {
-                // Sofa and TV face each other across the room, on the walls without the door if possible.
-                let doors = self.door_sides(room);
-                let mut sides: Vec<Side> = SIDES
-                    .iter()
-                    .copied()
-                    .filter(|s| !doors.contains(s) && !doors.contains(&s.opposite()))
-                    .collect();
-                self.rng.shuffle(&mut sides);
-                let rest: Vec<Side> = SIDES
-                    .iter()
-                    .copied()
-                    .filter(|s| !sides.contains(s))
-                    .collect();
-                sides.extend(rest);
-                let couch = sides
-                    .iter()
-                    .find_map(|&side| self.place(room, Couch, Spot::Wall(Some(side))));
-                if let Some(couch) = couch {
-                    let side = self.side_of(couch).opposite();
-                    let along = self.along_of(couch);
-                    let tv = match self.place(room, TvStand, Spot::WallAt(side, along)) {
-                        Some(stand) => self.place(room, Tv, Spot::OnTop(stand)),
-                        None => None,
-                    };
-                    if tv.is_none() {
-                        self.place(room, Tv, Spot::WallAt(side, along));
-                    }
-                    if self.rng.chance(0.8) {
-                        if let Some(table) =
-                            self.place(room, CoffeeTable, Spot::InFront(couch, 0.35))
-                        {
-                            if self.rng.chance(0.7) {
-                                self.place(room, Cup, Spot::OnTop(table));
-                            }
-                        }
-                    }
-                    if self.rng.chance(0.6) {
-                        self.place(room, Lamp, Spot::Beside(couch));
-                    }
-                }
+            RoomKind::LivingRoom => self.furnish_living_room(room),
+            RoomKind::Kitchen => self.furnish_kitchen(room),
+            RoomKind::Bedroom => self.furnish_bedroom(room),
+            RoomKind::Bathroom => self.furnish_bathroom(room),
+            RoomKind::Hallway => self.furnish_hallway(room),
+        }
+    }
+
+    /// Walls to try for the sofa: those facing no door (and opposite none) shuffled, then the others.
+    fn couch_sides(&mut self, room: usize) -> Vec<Side> {
+        let doors = self.door_sides(room);
+        let mut sides: Vec<Side> = SIDES
+            .iter()
+            .copied()
+            .filter(|s| !doors.contains(s) && !doors.contains(&s.opposite()))
+            .collect();
+        self.rng.shuffle(&mut sides);
+        let rest: Vec<Side> = SIDES
+            .iter()
+            .copied()
+            .filter(|s| !sides.contains(s))
+            .collect();
+        sides.extend(rest);
+        sides
+    }
+
+    /// Living room: sofa and TV facing each other (with coffee table, cup and lamp), chair, plants, bookshelf.
+    fn furnish_living_room(&mut self, room: usize) {
+        use ObjectClass::*;
+        // Sofa and TV face each other across the room, on the walls without the door if possible.
+        let sides = self.couch_sides(room);
+        let couch = sides
+            .iter()
+            .find_map(|&side| self.place(room, Couch, Spot::Wall(Some(side))));
+        if let Some(couch) = couch {
+            self.furnish_around_couch(room, couch);
+        }
+        if self.rng.chance(0.7) {
+            self.place(room, Chair, Spot::Corner);
+        }
+        for _ in 0..1 + self.rng.index(2) {
+            self.place(room, PottedPlant, Spot::Corner);
+        }
+        if self.rng.chance(0.6) {
+            self.place(room, Bookshelf, Spot::Wall(None));
+        }
+    }
+
+    /// The pieces that go with a placed sofa: TV (on a stand if one fits) opposite, coffee table with a cup in
+    /// front, lamp beside.
+    fn furnish_around_couch(&mut self, room: usize, couch: usize) {
+        use ObjectClass::*;
+        let side = self.side_of(couch).opposite();
+        let along = self.along_of(couch);
+        let tv = match self.place(room, TvStand, Spot::WallAt(side, along)) {
+            Some(stand) => self.place(room, Tv, Spot::OnTop(stand)),
+            None => None,
+        };
+        if tv.is_none() {
+            self.place(room, Tv, Spot::WallAt(side, along));
+        }
+        if self.rng.chance(0.8) {
+            if let Some(table) = self.place(room, CoffeeTable, Spot::InFront(couch, 0.35)) {
                 if self.rng.chance(0.7) {
-                    self.place(room, Chair, Spot::Corner);
-                }
-                for _ in 0..1 + self.rng.index(2) {
-                    self.place(room, PottedPlant, Spot::Corner);
-                }
-                if self.rng.chance(0.6) {
-                    self.place(room, Bookshelf, Spot::Wall(None));
+                    self.place(room, Cup, Spot::OnTop(table));
                 }
             }
-            RoomKind::Kitchen => {
-                self.place(room, Refrigerator, Spot::Corner);
-                self.place(room, Oven, Spot::Wall(None));
-                if self.rng.chance(0.8) {
-                    self.place(room, Sink, Spot::Wall(None));
-                }
-                for _ in 0..1 + self.rng.index(2) {
-                    self.place(room, KitchenCabinet, Spot::Wall(None));
-                }
-                if let Some(table) = self.place(room, DiningTable, Spot::Middle) {
-                    for _ in 0..2 + self.rng.index(3) {
-                        self.place(room, Chair, Spot::AroundTable(table));
-                    }
-                    if self.rng.chance(0.8) {
-                        self.place(room, Cup, Spot::OnTop(table));
-                    }
-                }
-                if self.rng.chance(0.5) {
-                    self.place(room, PottedPlant, Spot::Corner);
-                }
+        }
+        if self.rng.chance(0.6) {
+            self.place(room, Lamp, Spot::Beside(couch));
+        }
+    }
+
+    /// Kitchen: fridge, oven, sink, cabinets, a dining table with chairs and a cup, maybe a plant.
+    fn furnish_kitchen(&mut self, room: usize) {
+        use ObjectClass::*;
+        self.place(room, Refrigerator, Spot::Corner);
+        self.place(room, Oven, Spot::Wall(None));
+        if self.rng.chance(0.8) {
+            self.place(room, Sink, Spot::Wall(None));
+        }
+        for _ in 0..1 + self.rng.index(2) {
+            self.place(room, KitchenCabinet, Spot::Wall(None));
+        }
+        if let Some(table) = self.place(room, DiningTable, Spot::Middle) {
+            for _ in 0..2 + self.rng.index(3) {
+                self.place(room, Chair, Spot::AroundTable(table));
             }
-            RoomKind::Bedroom => {
-                if let Some(bed) = self.place(room, Bed, Spot::Wall(None)) {
-                    if self.rng.chance(0.8) {
-                        if let Some(stand) = self.place(room, Nightstand, Spot::Beside(bed)) {
-                            if self.rng.chance(0.7) {
-                                self.place(room, Lamp, Spot::OnTop(stand));
-                            }
-                        }
-                    }
-                }
-                if self.rng.chance(0.7) {
-                    self.place(room, Wardrobe, Spot::Wall(None));
-                }
-                if self.rng.chance(0.4) {
-                    if let Some(desk) = self.place(room, Desk, Spot::Wall(None)) {
-                        self.place(room, Chair, Spot::InFront(desk, 0.05));
+            if self.rng.chance(0.8) {
+                self.place(room, Cup, Spot::OnTop(table));
+            }
+        }
+        if self.rng.chance(0.5) {
+            self.place(room, PottedPlant, Spot::Corner);
+        }
+    }
+
+    /// Bedroom: bed with nightstand and lamp, wardrobe, desk with chair, plant, TV (each but the bed maybe).
+    fn furnish_bedroom(&mut self, room: usize) {
+        use ObjectClass::*;
+        if let Some(bed) = self.place(room, Bed, Spot::Wall(None)) {
+            if self.rng.chance(0.8) {
+                if let Some(stand) = self.place(room, Nightstand, Spot::Beside(bed)) {
+                    if self.rng.chance(0.7) {
+                        self.place(room, Lamp, Spot::OnTop(stand));
                     }
                 }
-                if self.rng.chance(0.5) {
-                    self.place(room, PottedPlant, Spot::Corner);
-                }
-                if self.rng.chance(0.25) {
-                    self.place(room, Tv, Spot::Wall(None));
-                }
             }
-            RoomKind::Bathroom => {
-                self.place(room, Toilet, Spot::Wall(None));
-                self.place(room, Sink, Spot::Wall(None));
-                if self.rng.chance(0.8) {
-                    self.place(room, Bathtub, Spot::Corner);
-                }
-                if self.rng.chance(0.2) {
-                    self.place(room, PottedPlant, Spot::Corner);
-                }
+        }
+        if self.rng.chance(0.7) {
+            self.place(room, Wardrobe, Spot::Wall(None));
+        }
+        if self.rng.chance(0.4) {
+            if let Some(desk) = self.place(room, Desk, Spot::Wall(None)) {
+                self.place(room, Chair, Spot::InFront(desk, 0.05));
             }
-            RoomKind::Hallway => {
-                if self.rng.chance(0.6) {
-                    let end = if self.rng.chance(0.5) {
-                        Side::West
-                    } else {
-                        Side::East
-                    };
-                    self.place(room, PottedPlant, Spot::Wall(Some(end)));
-                }
-            }
+        }
+        if self.rng.chance(0.5) {
+            self.place(room, PottedPlant, Spot::Corner);
+        }
+        if self.rng.chance(0.25) {
+            self.place(room, Tv, Spot::Wall(None));
+        }
+    }
+
+    /// Bathroom: toilet, sink, maybe a bathtub and a plant.
+    fn furnish_bathroom(&mut self, room: usize) {
+        use ObjectClass::*;
+        self.place(room, Toilet, Spot::Wall(None));
+        self.place(room, Sink, Spot::Wall(None));
+        if self.rng.chance(0.8) {
+            self.place(room, Bathtub, Spot::Corner);
+        }
+        if self.rng.chance(0.2) {
+            self.place(room, PottedPlant, Spot::Corner);
+        }
+    }
+
+    /// Hallway: maybe a plant at one end.
+    fn furnish_hallway(&mut self, room: usize) {
+        use ObjectClass::*;
+        if self.rng.chance(0.6) {
+            let end = if self.rng.chance(0.5) {
+                Side::West
+            } else {
+                Side::East
+            };
+            self.place(room, PottedPlant, Spot::Wall(Some(end)));
         }
     }
 }

@@ -84,8 +84,29 @@ pub(super) fn floor_plan(
     let hall_z1 = top_depth + HALLWAY_DEPTH_M;
     let depth = hall_z1 + bottom_depth;
 
+    let mut rooms = top_band(rng, width, top_depth);
+    push_bottom_band(rng, &mut rooms, width, hall_z1, depth);
+    let hall_index = rooms.len();
+    rooms.push((RoomKind::Hallway, Rect::new(0.0, hall_z0, width, hall_z1)));
+    let rooms = style_rooms(rng, palette, rooms);
+    let doors = hallway_doors(rng, &rooms, hall_index, hall_z0, hall_z1);
+
+    let walls = build_walls(&rooms, &doors);
+    Layout {
+        seed,
+        split,
+        size_m: [width, depth],
+        wall_height_m: WALL_HEIGHT_M,
+        rooms,
+        doors,
+        walls,
+        objects: Vec::new(),
+    }
+}
+
+/// The top band of the plan: living room and kitchen side by side, either order.
+fn top_band(rng: &mut SimRng, width: f64, top_depth: f64) -> Vec<(RoomKind, Rect)> {
     let mut rooms: Vec<(RoomKind, Rect)> = Vec::new();
-    // Top band: living room and kitchen, either order.
     let split_x = width * rng.range(0.55, 0.65);
     if rng.chance(0.5) {
         rooms.push((
@@ -103,7 +124,17 @@ pub(super) fn floor_plan(
             Rect::new(width - split_x, 0.0, width, top_depth),
         ));
     }
-    // Bottom band: one or two bedrooms and a bathroom.
+    rooms
+}
+
+/// Appends the bottom band (`hall_z1` to `depth`): one or two bedrooms and a bathroom, in a random order.
+fn push_bottom_band(
+    rng: &mut SimRng,
+    rooms: &mut Vec<(RoomKind, Rect)>,
+    width: f64,
+    hall_z1: f64,
+    depth: f64,
+) {
     let bath_width = rng.range(2.3, 2.9);
     let mut bottom: Vec<RoomKind> = if width >= 11.0 {
         vec![RoomKind::Bedroom, RoomKind::Bathroom, RoomKind::Bedroom]
@@ -125,15 +156,21 @@ pub(super) fn floor_plan(
         rooms.push((*kind, Rect::new(x, hall_z1, x + w, depth)));
         x += w;
     }
-    let hall_index = rooms.len();
-    rooms.push((RoomKind::Hallway, Rect::new(0.0, hall_z0, width, hall_z1)));
+}
 
+/// Turns the room rectangles into rooms: names (bedrooms numbered when there are several) and, in order, a
+/// floor and a wall style for each.
+fn style_rooms(
+    rng: &mut SimRng,
+    palette: &TexturePalette,
+    rooms: Vec<(RoomKind, Rect)>,
+) -> Vec<Room> {
     let mut counts = std::collections::BTreeMap::new();
     let total_bedrooms = rooms
         .iter()
         .filter(|(k, _)| *k == RoomKind::Bedroom)
         .count();
-    let rooms: Vec<Room> = rooms
+    rooms
         .into_iter()
         .map(|(kind, rect)| {
             let n = counts.entry(kind.name()).or_insert(0);
@@ -151,9 +188,18 @@ pub(super) fn floor_plan(
                 walls: pick_walls(rng, palette, kind),
             }
         })
-        .collect();
+        .collect()
+}
 
-    // One door from each room to the hallway; the living room gets a wide opening.
+/// One door from each room before `hall_index` to the hallway (between `hall_z0` and `hall_z1`); the living
+/// room gets a wide opening.
+fn hallway_doors(
+    rng: &mut SimRng,
+    rooms: &[Room],
+    hall_index: usize,
+    hall_z0: f64,
+    hall_z1: f64,
+) -> Vec<Door> {
     let t = WALL_HALF_THICKNESS_M;
     let mut doors = Vec::new();
     for (i, room) in rooms.iter().enumerate().take(hall_index) {
@@ -180,18 +226,7 @@ pub(super) fn floor_plan(
             along_x: true,
         });
     }
-
-    let walls = build_walls(&rooms, &doors);
-    Layout {
-        seed,
-        split,
-        size_m: [width, depth],
-        wall_height_m: WALL_HEIGHT_M,
-        rooms,
-        doors,
-        walls,
-        objects: Vec::new(),
-    }
+    doors
 }
 
 /// Each room's own half of every wall around it, cut at door openings (a lintel stays above each opening).
