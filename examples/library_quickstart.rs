@@ -29,7 +29,7 @@ fn main() -> lernr::Result<()> {
     let vl = VlSource::household_default().load()?;
 
     // The robot's walk: 150 RGB-D frames with their camera_to_world poses.
-    let library = AssetLibrary::open(&default_assets_dir())?;
+    let library = AssetLibrary::open(default_assets_dir())?;
     let mut sim_config = SimConfig {
         seed: 3,
         ..SimConfig::default()

@@ -78,7 +78,7 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
     } = args;
     lernr::tasks::eval::check_request(scenes, frames, negatives_arg(&negatives).as_deref())?;
     let library = lernr::sim::catalog::AssetLibrary::open(
-        &assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir),
+        assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir),
     )?;
     let model = RnrModel::load(&lernr::models::rnr::find_weights(weights)?)?;
     let vl = load_vl(&clip.source())?;

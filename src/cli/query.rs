@@ -101,9 +101,9 @@ fn run_query(
             let label = label
                 .map(str::to_string)
                 .unwrap_or_else(|| img_path.display().to_string());
-            vec![searcher.search_image(&map, &label, &img, start)?]
+            vec![searcher.search_image(map, &label, &img, start)?]
         }
-        (None, Some(q)) => searcher.search_sequence(&map, q, start)?,
+        (None, Some(q)) => searcher.search_sequence(map, q, start)?,
         (None, None) => bail!("give a query (words) or --image PICTURE"),
     };
     if let Some(out) = output {
@@ -111,7 +111,7 @@ fn run_query(
         for (i, r) in results.iter().enumerate() {
             let stars: Vec<(usize, usize)> = r.candidates.iter().map(|g| g.cell).collect();
             let img = lernr::map::picture::score_heatmap(
-                &map,
+                map,
                 &r.scores,
                 observed,
                 &stars,

@@ -171,6 +171,7 @@ impl Occupancy {
     }
 
     /// The grid search over this occupancy's moves ([`Occupancy::neighbours`]), priorities in millicells.
+    #[allow(clippy::type_complexity)] // two closures: the moves and the improvement test
     fn search(
         &self,
     ) -> GridSearch<impl Fn(usize, &mut dyn FnMut(usize, f64)) + '_, impl Fn(f64, f64) -> bool>

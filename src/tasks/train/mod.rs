@@ -106,33 +106,6 @@ impl TrainRecipe {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_recipe_file_reads_back_as_written() {
-        let dir = std::env::temp_dir().join(format!("lernr-recipe-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let recipe = TrainRecipe {
-            scenes: 40,
-            epochs: 2,
-            backbone: Some("efficientnet-lite0".into()),
-            tune_from: Some(14),
-            ..TrainRecipe::default()
-        };
-        let path = recipe.write(&dir).unwrap();
-        assert_eq!(path, dir.join(RECIPE_FILE));
-        assert_eq!(TrainRecipe::read(&path).unwrap(), recipe);
-        std::fs::write(&path, "{\"seed\": 1}").unwrap();
-        assert!(matches!(
-            TrainRecipe::read(&path),
-            Err(crate::Error::Weights { .. })
-        ));
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-}
-
 impl TrainRecipe {
     /// The training apartments of `epoch` (the first epoch's, or with [`TrainRecipe::fresh_scenes`] new ones for
     /// every epoch), with the recipe's augmentations.
@@ -245,4 +218,31 @@ pub fn load_tower(
         tower = tower.with_backbone(Arc::new(net));
     }
     Ok(tower)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recipe_file_reads_back_as_written() {
+        let dir = std::env::temp_dir().join(format!("lernr-recipe-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let recipe = TrainRecipe {
+            scenes: 40,
+            epochs: 2,
+            backbone: Some("efficientnet-lite0".into()),
+            tune_from: Some(14),
+            ..TrainRecipe::default()
+        };
+        let path = recipe.write(&dir).unwrap();
+        assert_eq!(path, dir.join(RECIPE_FILE));
+        assert_eq!(TrainRecipe::read(&path).unwrap(), recipe);
+        std::fs::write(&path, "{\"seed\": 1}").unwrap();
+        assert!(matches!(
+            TrainRecipe::read(&path),
+            Err(crate::Error::Weights { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
