@@ -19,7 +19,7 @@
 //! # fn main() -> lernr::Result<()> {
 //! let model = RnrModel::load(&find_weights(None)?)?; // $LERNR_RNR_WEIGHTS or models/rnr/
 //! let vl = VlSource::household_default().load()?; // or VlSource::Clip { .. } with real CLIP weights
-//! let trajectory = Trajectory::open("my-recording".as_ref())?; // or frames straight from the camera
+//! let trajectory = Trajectory::open("my-recording")?; // or frames straight from the camera
 //! let first_pose = trajectory.frames[0].camera_to_world;
 //! let mut builder = MapBuilder::new(
 //!     &model,
@@ -35,8 +35,8 @@
 //!     builder.add_frame(frame, trajectory.frames[i].camera_to_world)?;
 //! }
 //! let map = builder.finish();
-//! save_map(&map, "map.safetensors".as_ref())?;
-//! let map = load_map("map.safetensors".as_ref())?;
+//! save_map(&map, std::path::Path::new("map.safetensors"))?;
+//! let map = load_map(std::path::Path::new("map.safetensors"))?;
 //!
 //! let searcher = Searcher::new(vl.as_ref(), QueryConfig::for_model(vl.as_ref(), None, None))?;
 //! let found = searcher.search_text(&map, "couch", start_position_m(&map, None)?)?;

@@ -32,7 +32,7 @@ pub(crate) const MOVES_8: [(i64, i64); 8] = [
 /// assert_eq!(octile_distance((0, 0), (0, 3)), 3.0); // three straight steps
 /// assert_eq!(octile_distance((0, 0), (2, 3)), 1.0 + 2.0 * 2f64.sqrt()); // two diagonals and one straight
 /// ```
-pub(crate) fn octile_distance(a: (usize, usize), b: (usize, usize)) -> f64 {
+pub fn octile_distance(a: (usize, usize), b: (usize, usize)) -> f64 {
     let dr = (a.0 as f64 - b.0 as f64).abs();
     let dq = (a.1 as f64 - b.1 as f64).abs();
     dr.max(dq) + (std::f64::consts::SQRT_2 - 1.0) * dr.min(dq)

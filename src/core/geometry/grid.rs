@@ -94,7 +94,7 @@ impl GridSpec {
     }
 
     /// Map-frame `(x, z)` of a cell's centre, metres.
-    pub(crate) fn cell_center_m(&self, row: usize, col: usize) -> (f64, f64) {
+    pub fn cell_center_m(&self, row: usize, col: usize) -> (f64, f64) {
         let s2 = (self.size_cells / 2) as f64;
         (
             (row as f64 + 0.5 - s2) * self.cell_size_m,
