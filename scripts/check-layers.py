@@ -23,7 +23,8 @@ LAYERS = [["core"], ["kernels"], ["models"], ["vl"], ["map", "sim"], ["planning"
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
 ROOT_FILES = {"lib.rs", "main.rs"}  # the crate roots declare the layers and re-export the public API
 
-PATH = re.compile(r"\b(crate|lernr|super|self)((?:::[A-Za-z_][A-Za-z0-9_]*)+)(::\{[^;]*?\})?", re.S)
+# A path head and its segments; a `::{` after them opens a group whose end is found by counting braces.
+PATH = re.compile(r"\b(crate|lernr|super|self)((?:::[A-Za-z_][A-Za-z0-9_]*)*)(::\{)?")
 
 
 def module_of(path):
@@ -44,9 +45,22 @@ def strip_comments(text):
     return "\n".join(out)
 
 
+def group_at(text, start):
+    """The `{...}` group opening at `text[start] == '{'`, braces inside counted."""
+    depth = 0
+    for i in range(start, len(text)):
+        if text[i] == "{":
+            depth += 1
+        elif text[i] == "}":
+            depth -= 1
+            if depth == 0:
+                return text[start : i + 1]
+    return text[start:]
+
+
 def expand(group):
-    """`::{a, b::{c, d}}` -> ['a', 'b::c', 'b::d'] (the first segments are all that matter here)."""
-    inner = group[3:-1]
+    """`{a, b::{c, d}, e::f}` -> ['a', 'b::c', 'b::d', 'e::f']: every path the group names."""
+    inner = group[1:-1]
     items, depth, cur = [], 0, ""
     for ch in inner:
         if ch == "{":
@@ -59,7 +73,19 @@ def expand(group):
         else:
             cur += ch
     items.append(cur.strip())
-    return [i.split("::")[0].split(" ")[0] for i in items if i and i.split("::")[0] != "self"]
+    out = []
+    for item in items:
+        item = item.split(" as ")[0].strip()
+        if not item or item == "self" or item == "*":
+            continue
+        if "{" in item:
+            head, rest = item.split("{", 1)
+            head = head.rstrip(":").strip()
+            for sub in expand("{" + rest):
+                out.append(head + "::" + sub if head else sub)
+        else:
+            out.append(item.replace(" ", ""))
+    return out
 
 
 def targets(module, head, tail, group, in_cli):
@@ -78,7 +104,7 @@ def targets(module, head, tail, group, in_cli):
             segs = segs[1:]
     full = base + segs
     if group:
-        return [full + [g] for g in expand(group)] or [full]
+        return [full + [s for s in g.split("::") if s] for g in expand(group)] or [full]
     return [full]
 
 
@@ -104,13 +130,14 @@ def main():
         text = strip_comments(open(path, encoding="utf-8").read())
         for m in PATH.finditer(text):
             line = text.count("\n", 0, m.start()) + 1
-            for target in targets(module, m.group(1), m.group(2), m.group(3), in_cli):
+            group = group_at(text, m.end() - 1) if m.group(3) else None
+            for target in targets(module, m.group(1), m.group(2), group, in_cli):
                 if not target:
                     continue
                 top = target[0]
                 if top not in RANK:
                     continue  # an item at the crate root (Error, Result) or a std path
-                shown = m.group(0).split("{")[0].rstrip(":")
+                shown = ("lernr::" if in_cli and m.group(1) == "lernr" else "crate::") + "::".join(target)
                 if top != layer:
                     ok = RANK[top] < RANK[layer]
                     if not ok:

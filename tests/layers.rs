@@ -96,3 +96,40 @@ fn a_ring_between_sub_folders_is_an_error() {
     assert!(out.contains("models/rnr/ -> models/clip/"), "{out}");
     assert!(out.contains("models/clip/ -> models/rnr/"), "{out}");
 }
+
+#[test]
+fn grouped_and_nested_imports_are_read_item_by_item() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "lib.rs",
+        "pub mod core;\npub mod map;\npub mod models;\n",
+    );
+    // A group straight after `crate::`, over several lines: its `map` item reaches upward.
+    write(
+        dir.path(),
+        "core/mod.rs",
+        "use crate::{\n    map::LatentMap,\n    Error,\n};\n",
+    );
+    write(dir.path(), "map/mod.rs", "pub struct LatentMap;\n");
+    // A nested group: `clip` comes after an inner group and still counts (a ring with clip's import of rnr).
+    write(dir.path(), "models/mod.rs", "pub mod rnr;\npub mod clip;\n");
+    write(
+        dir.path(),
+        "models/rnr/mod.rs",
+        "use crate::models::{rnr::{Own}, clip::{Tok}};\npub struct Rnr;\npub struct Own;\n",
+    );
+    write(
+        dir.path(),
+        "models/clip/mod.rs",
+        "use super::{rnr::Rnr};\npub struct Tok;\n",
+    );
+    let (ok, out) = check(dir.path());
+    assert!(!ok, "{out}");
+    assert!(
+        out.contains("src/core/mod.rs:1: imports `crate::map::LatentMap` ('map', a layer above)"),
+        "{out}"
+    );
+    assert!(out.contains("models/rnr/ -> models/clip/"), "{out}");
+    assert!(out.contains("models/clip/ -> models/rnr/"), "{out}");
+}

@@ -97,6 +97,9 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
         }),
         preview_bound,
     };
+    // The output folder first: a mistyped -o should not be found out after hours of scenes.
+    std::fs::create_dir_all(output.join("failures"))
+        .with_context(|| format!("cannot create {}", output.display()))?;
     let scene_bar = ProgressBar::new(cfg.scenes as u64);
     scene_bar.set_style(
         ProgressStyle::with_template("evaluating [{bar:40}] {pos}/{len} scenes, eta {eta}")
@@ -121,8 +124,6 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
         }
     })?;
     preview_bar.finish_and_clear();
-    std::fs::create_dir_all(output.join("failures"))
-        .with_context(|| format!("cannot create {}", output.display()))?;
     for (name, img) in report.failure_pictures() {
         let path = output.join("failures").join(name);
         img.save(&path)

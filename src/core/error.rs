@@ -55,7 +55,8 @@ pub enum Error {
     NoVlChannels,
     /// A search needs a start, and the map has no frame to start from.
     #[error(
-        "the map has no frames, so there is no robot position to start from: give a start pose"
+        "the map has no frames, so there is no robot position to start from: rebuild it from a trajectory, or \
+         give the start (lernr go --from)"
     )]
     MapHasNoFrames,
     /// No RNR-Map weights were given and none were found where lernr looks.

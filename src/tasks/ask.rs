@@ -92,7 +92,7 @@ pub fn ask(
     let items = parse_answer(&answer);
     if items.is_empty() {
         return Err(Error::Llm(format!(
-            "the LLM's answer names no place or object: \"{}\"",
+            "the answer names no place or object: \"{}\"",
             answer.trim()
         )));
     }

@@ -23,8 +23,8 @@ pub const DEFAULT_PARALLEL_SCENES: usize = 2;
 pub(crate) const DEFAULT_EVAL_BATCH: usize = 8;
 
 impl EvalConfig {
-    /// `scenes` scenes from `first_seed` on, `frames` per walk, queried with `vl`'s own channel mode, negatives
-    /// and score ([`crate::query::QueryConfig::for_model`]), on the default grid.
+    /// `scenes` scenes from `first_seed` on, `frames` per walk, queried with `vl`'s own channel mode (dense for
+    /// the household model, global for CLIP; `lernr eval --vl-mode` defaults to dense for both), negatives and score ([`crate::query::QueryConfig::for_model`]), on the default grid.
     pub fn for_model(
         vl: &dyn VisionLanguage,
         scenes: usize,

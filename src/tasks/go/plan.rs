@@ -51,6 +51,13 @@ pub fn go(
         ..query_cfg.clone()
     };
     let searcher = crate::query::Searcher::new(vl, query_cfg.clone())?;
+    if query_cfg.negatives.is_empty() {
+        return Err(Error::Config(
+            "go needs at least one negative prompt: the final view's heading and saliency compare the query with \
+             them (even where the map's cosine score does not)"
+                .into(),
+        ));
+    }
     let negative_refs: Vec<&str> = query_cfg.negatives.iter().map(String::as_str).collect();
     let negative_embeddings = vl.embed_texts(&negative_refs)?;
     let occupancy = crate::planning::Occupancy::from_map(map, cfg.occupancy);

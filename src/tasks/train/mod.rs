@@ -99,9 +99,8 @@ impl TrainRecipe {
     /// Reads `path` (a `RECIPE_FILE`).
     pub fn read(path: &Path) -> crate::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| crate::Error::Weights {
-            path: path.into(),
-            msg: format!("not a training recipe: {e}"),
+        serde_json::from_str(&text).map_err(|e| {
+            crate::Error::Config(format!("{}: not a training recipe: {e}", path.display()))
         })
     }
 }
@@ -241,7 +240,7 @@ mod tests {
         std::fs::write(&path, "{\"seed\": 1}").unwrap();
         assert!(matches!(
             TrainRecipe::read(&path),
-            Err(crate::Error::Weights { .. })
+            Err(crate::Error::Config(_))
         ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
