@@ -6,6 +6,7 @@ use candle_nn::{Optimizer, VarBuilder, VarMap};
 use lernr::models::efficientnet_lite::EfficientNetLite;
 use lernr::models::household::HouseholdVlConfig;
 use lernr::sim::classes::Split;
+use lernr::tasks::train::eval_data;
 use lernr::tasks::train::household::*;
 use rayon::prelude::*;
 
@@ -61,8 +62,9 @@ fn dense_probe(
     let dev = Device::Cpu;
     let model = HouseholdVlConfig::default();
     let (train_frames, _) =
-        collect_samples(library, &data(Split::Train, 1000, 20, 300, 4), &model)?;
-    let (eval_frames, _) = collect_samples(library, &data(Split::Eval, 5000, 8, 300, 0), &model)?;
+        collect_samples(library, &eval_data(Split::Train, 1000, 20, 300, 4), &model)?;
+    let (eval_frames, _) =
+        collect_samples(library, &eval_data(Split::Eval, 5000, 8, 300, 0), &model)?;
     let t1 = std::time::Instant::now();
     let rows = |frames: &[Sample], keep_surface: u32| -> Vec<(Vec<f32>, u32)> {
         frames
@@ -159,22 +161,6 @@ fn dense_probe(
     Ok(())
 }
 
-/// `scenes` apartments of `split` from `first_seed`: every third frame of `frames`-frame walks, `views` object
-/// views per object.
-fn data(split: Split, first_seed: u64, scenes: usize, frames: usize, views: usize) -> DataConfig {
-    DataConfig {
-        split,
-        first_seed,
-        scenes,
-        frames_per_scene: frames,
-        frame_stride: 3,
-        views_per_object: views,
-        recolour_prob: 0.0,
-        furniture_stretch: 1.0,
-        model_share: 1.0,
-    }
-}
-
 /// Row indices `0..n` in a fresh random order, as index tensors of `batch` rows.
 fn shuffled_batches(
     n: usize,
@@ -253,9 +239,11 @@ fn main() -> anyhow::Result<()> {
     let classes = labels.narrow(0, 0, 20)?;
     let t0 = std::time::Instant::now();
     let (_, train_crops) =
-        collect_samples(&library, &data(Split::Train, 1000, 20, 300, 4), &model)?;
-    let (_, eval_crops) = collect_samples(&library, &data(Split::Eval, 5000, 8, 300, 0), &model)?;
-    let (_, broad_crops) = collect_samples(&library, &data(Split::Eval, 5000, 16, 300, 2), &model)?;
+        collect_samples(&library, &eval_data(Split::Train, 1000, 20, 300, 4), &model)?;
+    let (_, eval_crops) =
+        collect_samples(&library, &eval_data(Split::Eval, 5000, 8, 300, 0), &model)?;
+    let (_, broad_crops) =
+        collect_samples(&library, &eval_data(Split::Eval, 5000, 16, 300, 2), &model)?;
     println!(
         "data {:.1}s: {} train, {} eval, {} broad crops",
         t0.elapsed().as_secs_f64(),

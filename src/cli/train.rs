@@ -271,14 +271,7 @@ fn train_on_backbone(
         },
         &|epoch, step, total, loss| {
             bar.set_length(total as u64);
-            bar.inc(1);
-            bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
-            if bar.is_hidden() && step % 100 == 0 {
-                eprintln!(
-                    "step {step}/{total} (epoch {epoch}) loss {loss:.3}, {:.0} s",
-                    t1.elapsed().as_secs_f64()
-                );
-            }
+            log_step(&bar, t1, (epoch, step, total), loss, 100);
         },
     )?;
     bar.finish_and_clear();
@@ -330,16 +323,7 @@ fn train_from_scratch(
         samples.labels,
         model,
         &cfg,
-        &|epoch, step, loss| {
-            bar.inc(1);
-            bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
-            if bar.is_hidden() && step % 50 == 0 {
-                eprintln!(
-                    "step {step}/{steps} (epoch {epoch}) loss {loss:.3}, {:.0} s",
-                    t1.elapsed().as_secs_f64()
-                );
-            }
-        },
+        &|epoch, step, loss| log_step(&bar, t1, (epoch, step, steps), loss, 50),
         &|epoch, vars| {
             save(vars, output)?;
             eprintln!("epoch {epoch} done, saved {}", output.display());
@@ -376,6 +360,25 @@ fn train_from_scratch(
         crops: crops.len(),
         seconds,
     })
+}
+
+/// One training step on the progress bar, and every `every` steps a line on stderr when the bar is hidden (not
+/// a terminal).
+fn log_step(
+    bar: &indicatif::ProgressBar,
+    started: std::time::Instant,
+    (epoch, step, total): (usize, usize, usize),
+    loss: f32,
+    every: usize,
+) {
+    bar.inc(1);
+    bar.set_message(format!("epoch {epoch} loss {loss:.3}"));
+    if bar.is_hidden() && step % every == 0 {
+        eprintln!(
+            "step {step}/{total} (epoch {epoch}) loss {loss:.3}, {:.0} s",
+            started.elapsed().as_secs_f64()
+        );
+    }
 }
 
 /// Evaluates the tower on the evaluation samples (class names and synonyms), writes the report beside the
