@@ -10,6 +10,10 @@ Folders on one line in braces share a layer and may not import each other. An im
 `crate::` (or `lernr::` in the binary's `cli/`), `super::` or `self::` outside comments, in a `use` or inline.
 A folder may always name its own sub-folders (it declares them); any other ring between folders is an error.
 
+Limits: `//` comments and one-line string literals are skipped; `/* */` comments, multi-line strings and
+paths written inside strings (e.g. serde attributes) are not understood, and `super::` inside an inline `mod`
+block is resolved from the file, not the block.
+
 Run from the repository root: `python3 scripts/check-layers.py` (CI runs it). Exits 1 naming each file, line and
 import that breaks the rule.
 """
