@@ -237,6 +237,20 @@ struct Samples<'a> {
     labels: &'a candle_core::Tensor,
 }
 
+/// The record of a tower trained on `samples` in `seconds`.
+fn trained(
+    tower: lernr::models::household::HouseholdImageTower,
+    samples: &Samples,
+    seconds: f64,
+) -> Trained {
+    Trained {
+        tower,
+        frames: samples.train.0.len(),
+        crops: samples.train.1.len(),
+        seconds,
+    }
+}
+
 fn create_dir(dir: &std::path::Path) -> Result<()> {
     if !dir.as_os_str().is_empty() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -278,12 +292,7 @@ fn train_on_backbone(
     let seconds = t1.elapsed().as_secs_f64();
     println!("trained the heads in {seconds:.0} s (features included)");
     save(&vm, output)?;
-    Ok(Trained {
-        tower,
-        frames: frames.len(),
-        crops: crops.len(),
-        seconds,
-    })
+    Ok(trained(tower, samples, seconds))
 }
 
 /// The from-scratch CNN: the recipe's epochs (on new apartments each epoch with `fresh_scenes`), the weights
@@ -354,12 +363,7 @@ fn train_from_scratch(
     let seconds = t1.elapsed().as_secs_f64();
     println!("trained {steps} steps in {seconds:.0} s");
     save(&vm, output)?;
-    Ok(Trained {
-        tower,
-        frames: frames.len(),
-        crops: crops.len(),
-        seconds,
-    })
+    Ok(trained(tower, samples, seconds))
 }
 
 /// One training step on the progress bar, and every `every` steps a line on stderr when the bar is hidden (not
