@@ -56,6 +56,7 @@ fn benches(c: &mut Criterion) {
         .map(|i| ((i * 2654435761usize) % 1000) as f32 / 1000.0 - 0.5)
         .collect();
     map.vl = Some(VlChannels {
+        weight_sum: Vec::new(),
         mode: VlMode::Global,
         weighting: PatchWeighting::Uniform,
         identity: VlIdentity {

@@ -432,6 +432,7 @@ fn map_file_keeps_the_patch_weighting_and_reads_older_maps_as_uniform() {
     let mut m = tiny_map();
     let dim = 4;
     m.vl = Some(VlChannels {
+        weight_sum: Vec::new(),
         mode: VlMode::Dense,
         weighting: PatchWeighting::Confidence,
         identity: VlIdentity {

@@ -23,6 +23,7 @@ fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> Late
     )
     .unwrap();
     m.vl = Some(VlChannels {
+        weight_sum: Vec::new(),
         mode: VlMode::Global,
         weighting: PatchWeighting::Uniform,
         identity: VlIdentity {

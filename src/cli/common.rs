@@ -193,3 +193,124 @@ pub(super) fn progress(len: u64, what: &str, unit: &str) -> ProgressBar {
     bar.set_message(what.to_string());
     bar
 }
+
+/// Where frames come from: a `lernr-trajectory/1` folder, or a recording in another dataset's layout read
+/// directly (`--format`), with the readers' options (shared by `build` and `import`).
+#[derive(clap::Args, Clone)]
+pub(super) struct RecordingArgs {
+    /// Frame selection: keep every N-th usable frame.
+    #[arg(long, default_value_t = 1)]
+    every: usize,
+    /// Frame selection: at most this many frames (after --every).
+    #[arg(long)]
+    max_frames: Option<usize>,
+    /// Depth readings beyond this many metres become "no reading".
+    #[arg(long)]
+    max_depth: Option<f64>,
+    /// Camera intrinsics `fx,fy,cx,cy` in pixels of the frames as loaded (default: the recording's own).
+    #[arg(long, value_parser = parse_intrinsics)]
+    intrinsics: Option<[f64; 4]>,
+    /// TUM RGB-D only: the benchmark's published calibration of camera fr1, fr2 or fr3 (default: from the
+    /// folder name when it names the sequence, else 525/525/319.5/239.5 with a warning).
+    #[arg(long)]
+    camera: Option<lernr::core::datasets::TumCamera>,
+}
+
+impl RecordingArgs {
+    pub(super) fn read_options(&self) -> lernr::core::datasets::ReadOptions {
+        lernr::core::datasets::ReadOptions {
+            every: self.every,
+            max_frames: self.max_frames,
+            max_depth_m: self.max_depth,
+            intrinsics: self.intrinsics,
+            tum_camera: self.camera,
+        }
+    }
+
+    /// True when any reader option was given (they only apply to `--format` recordings).
+    pub(super) fn any_given(&self) -> bool {
+        self.every != 1
+            || self.max_frames.is_some()
+            || self.max_depth.is_some()
+            || self.intrinsics.is_some()
+            || self.camera.is_some()
+    }
+}
+
+fn parse_intrinsics(text: &str) -> std::result::Result<[f64; 4], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| format!("'{text}': {e}; expected fx,fy,cx,cy in pixels"))?;
+    match values[..] {
+        [fx, fy, cx, cy] if values.iter().all(|v| v.is_finite()) && fx > 0.0 && fy > 0.0 => {
+            Ok([fx, fy, cx, cy])
+        }
+        _ => Err(format!(
+            "'{text}': expected four numbers fx,fy,cx,cy in pixels (fx, fy > 0)"
+        )),
+    }
+}
+
+/// Prints what a dataset reader read and skipped.
+pub(super) fn print_read_report(report: &lernr::core::datasets::ReadReport) {
+    println!(
+        "{}: {} of {} frames read (intrinsics: {})",
+        report.format, report.read, report.listed, report.intrinsics_source
+    );
+    for (why, n) in &report.skipped {
+        println!("  skipped {n}: {why}");
+    }
+    for w in &report.warnings {
+        println!("  warning: {w}");
+    }
+}
+
+/// Opens frames for `build`: the trajectory folder, or with `format` the recording read in place.
+pub(super) fn open_frames(
+    source: &Path,
+    format: Option<lernr::core::datasets::DatasetFormat>,
+    recording: &RecordingArgs,
+) -> Result<lernr::core::trajectory::Trajectory> {
+    match format {
+        None => {
+            if recording.any_given() {
+                bail!("--every, --max-frames, --max-depth, --intrinsics and --camera read recordings of other layouts: give --format tum|replica|scannet (or use them with lernr import)");
+            }
+            Ok(lernr::core::trajectory::Trajectory::open(source)?)
+        }
+        Some(format) => {
+            let (trajectory, report) =
+                lernr::core::datasets::read_recording(format, source, &recording.read_options())?;
+            print_read_report(&report);
+            Ok(trajectory)
+        }
+    }
+}
+
+/// Prints how world up was decided.
+pub(super) fn print_world_up(up: &lernr::map::WorldUp) {
+    use lernr::core::up::up_name;
+    match &up.estimate {
+        None => tracing::info!("world up {}", up_name(&up.up)),
+        Some(e) => println!(
+            "world up {} estimated from the floor: normal ({:.4}, {:.4}, {:.4}){}, {} of {} points on it, RMS {:.1} mm, \
+             {:.1}° from the cameras' mean up; first camera {:.2} m above it",
+            up_name(&up.up),
+            e.floor_normal[0],
+            e.floor_normal[1],
+            e.floor_normal[2],
+            if e.snapped_by_deg > 0.0 {
+                format!(", snapped to the axis by {:.2}°", e.snapped_by_deg)
+            } else {
+                String::new()
+            },
+            e.inliers,
+            e.points,
+            1000.0 * e.residual_m,
+            e.tilt_from_cameras_deg,
+            e.first_camera_height_m
+        ),
+    }
+}

@@ -1,4 +1,4 @@
-//! The command line: `lernr build | query | render | info | convert | sim | classes | go | ask | eval | clip |
+//! The command line: `lernr import | build | query | render | info | convert | sim | classes | go | ask | eval | clip |
 //! train-vl`, one file per command. Each command's argument struct resolves its "auto" values once
 //! ([`common`]); pipelines live in the library (`lernr::tasks`), and only this layer prints.
 
@@ -8,6 +8,7 @@ mod clip;
 mod common;
 mod eval;
 mod go;
+mod import;
 mod info;
 mod query;
 mod render;
@@ -37,8 +38,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Build a latent map from a lernr-trajectory/1 folder.
+    /// Build a latent map from a lernr-trajectory/1 folder (or a recording read in place with --format), or
+    /// add frames to one (--extend).
     Build(build::BuildArgs),
+    /// Convert a TUM RGB-D, Replica or ScanNet recording into a lernr-trajectory/1 folder (poses in lernr's
+    /// camera axes, world up recorded).
+    Import(import::ImportArgs),
     /// Find things on a map by words ("couch"; "chair, couch" searches in order) or by a picture.
     Query(query::QueryArgs),
     /// Embed texts or images with the vision-language model (household by default, CLIP with --clip), to debug prompts.
@@ -107,6 +112,7 @@ pub fn main() -> std::process::ExitCode {
 fn run(command: Command) -> Result<()> {
     match command {
         Command::Build(args) => build::run(args),
+        Command::Import(args) => import::run(args),
         Command::Query(args) => query::run(args),
         Command::Clip(cmd) => clip::run_clip(cmd),
         Command::Render(args) => render::run(args),

@@ -20,9 +20,18 @@ pub(super) struct SimArgs {
     /// Number of frames of the walk.
     #[arg(long, default_value_t = lernr::sim::walk::WalkConfig::default().frames)]
     frames: usize,
-    /// Image side in pixels (90° field of view).
-    #[arg(long, default_value_t = lernr::sim::scene::SimConfig::default().size_px)]
+    /// Image side in pixels of square frames (90° field of view unless --hfov).
+    #[arg(long, default_value_t = lernr::sim::scene::SimConfig::default().width_px, conflicts_with_all = ["width", "height"])]
     size: u32,
+    /// Image width in pixels (with --height: frames that are not square).
+    #[arg(long, requires = "height")]
+    width: Option<u32>,
+    /// Image height in pixels.
+    #[arg(long, requires = "width")]
+    height: Option<u32>,
+    /// Horizontal field of view, degrees.
+    #[arg(long, default_value_t = lernr::sim::scene::SimConfig::default().hfov_deg)]
+    hfov: f64,
     /// Asset folder from scripts/fetch-assets.sh; default: $LERNR_ASSETS, then ~/.cache/lernr/sweethome3d.
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -35,28 +44,32 @@ pub(super) fn run(args: SimArgs) -> Result<()> {
         output,
         frames,
         size,
+        width,
+        height,
+        hfov,
         assets,
     } = args;
-    simulate(seed, split, &output, frames, size, assets)
+    let mut config = lernr::sim::scene::SimConfig {
+        seed,
+        split,
+        width_px: width.unwrap_or(size),
+        height_px: height.unwrap_or(size),
+        hfov_deg: hfov,
+        ..lernr::sim::scene::SimConfig::default()
+    };
+    config.walk.frames = frames;
+    simulate(config, &output, assets)
 }
 
 fn simulate(
-    seed: u64,
-    split: lernr::sim::classes::Split,
+    mut config: lernr::sim::scene::SimConfig,
     output: &Path,
-    frames: usize,
-    size: u32,
     assets: Option<PathBuf>,
 ) -> Result<()> {
-    use lernr::sim::scene::{prepare, write_simulation, SimConfig};
+    use lernr::sim::scene::{prepare, write_simulation};
     let dir = assets.unwrap_or_else(lernr::sim::catalog::default_assets_dir);
     let library = lernr::sim::catalog::AssetLibrary::open(&dir)?;
-    let mut config = SimConfig {
-        seed,
-        split,
-        size_px: size,
-        ..SimConfig::default()
-    };
+    let (seed, frames) = (config.seed, config.walk.frames);
     config.walk.frames = frames;
     let t0 = std::time::Instant::now();
     let sim = prepare(&library, &config)?;
@@ -73,10 +86,11 @@ fn simulate(
     let report = write_simulation(&sim, output, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     println!(
-        "wrote {} frames ({}x{}) of a {:.1} x {:.1} m apartment with {} objects to {} ({:.0} frames/s rendering)",
+        "wrote {} frames ({}x{}, {}° field of view) of a {:.1} x {:.1} m apartment with {} objects to {} ({:.0} frames/s rendering)",
         report.frames,
-        size,
-        size,
+        config.width_px,
+        config.height_px,
+        config.hfov_deg,
         sim.layout.size_m[0],
         sim.layout.size_m[1],
         sim.layout.objects.len(),

@@ -15,6 +15,14 @@ pub enum Error {
     /// A trajectory folder or its `trajectory.json` is malformed.
     #[error("trajectory {}: {msg}", path.display())]
     Trajectory { path: PathBuf, msg: String },
+    /// A recording in another dataset's layout (TUM RGB-D, Replica, ScanNet) is missing a file or has a line
+    /// that cannot be read; `line` is 1-based.
+    #[error("{}{}: {msg}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Dataset {
+        path: PathBuf,
+        line: Option<usize>,
+        msg: String,
+    },
     /// One frame of a trajectory is unusable.
     #[error("frame {index} ({}): {msg}", path.display())]
     Frame {

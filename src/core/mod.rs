@@ -1,5 +1,6 @@
 //! The bottom layer: errors, file helpers, the seeded rng, geometry, images and drawing, the trajectory format.
 
+pub mod datasets;
 pub mod draw;
 pub mod error;
 pub mod fsutil;
@@ -10,3 +11,4 @@ pub mod labels;
 pub mod rng;
 pub mod text;
 pub mod trajectory;
+pub mod up;

@@ -35,7 +35,23 @@ struct TrajectoryJson {
     format: String,
     intrinsics: Intrinsics,
     depth_scale: f64,
+    /// Unit vector of world up in world coordinates; absent = +y.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    world_up: Option<[f64; 3]>,
+    /// Size the RGB images are stored at when it differs from the intrinsics' (resized on load).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rgb_size: Option<ImageSize>,
+    /// Depth readings beyond this many metres are "no reading".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    max_depth_m: Option<f64>,
     frames: Vec<FrameJson>,
+}
+
+/// An image size in pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImageSize {
+    pub width: u32,
+    pub height: u32,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -45,6 +61,9 @@ struct FrameJson {
     camera_to_world: Vec<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     instance: Option<String>,
+    /// Seconds, as the recording stamped the RGB image (imported recordings).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    timestamp_s: Option<f64>,
 }
 
 /// One RGB-D observation.
@@ -90,6 +109,8 @@ pub struct FrameRecord {
     pub camera_to_world: Pose,
     /// 16-bit instance-id PNG, for simulated trajectories.
     pub instance_path: Option<PathBuf>,
+    /// Seconds, as the recording stamped the RGB image (imported recordings; `None` otherwise).
+    pub timestamp_s: Option<f64>,
 }
 
 /// An opened, validated trajectory folder. Frames are loaded on demand with [`Trajectory::load_frame`].
@@ -100,6 +121,13 @@ pub struct Trajectory {
     /// Depth PNG units per metre.
     pub depth_scale: f64,
     pub frames: Vec<FrameRecord>,
+    /// Unit vector of world up in world coordinates; `None` = +y (Habitat's and lernr's own convention).
+    pub world_up: Option<[f64; 3]>,
+    /// Size the RGB images are stored at, when it differs from the intrinsics' (ScanNet's 1296 × 968 colour beside
+    /// 640 × 480 depth): [`Trajectory::load_frame`] resizes them bilinearly to the intrinsics' size.
+    pub rgb_size: Option<ImageSize>,
+    /// Depth readings beyond this many metres load as "no reading" (0).
+    pub max_depth_m: Option<f64>,
 }
 
 impl Trajectory {
@@ -134,6 +162,25 @@ impl Trajectory {
         if parsed.frames.is_empty() {
             return Err(bad("the trajectory has no frames".into()));
         }
+        let world_up = match parsed.world_up {
+            None => None,
+            Some(up) => Some(unit_up(up).map_err(|msg| bad(format!("world_up: {msg}")))?),
+        };
+        if let Some(size) = parsed.rgb_size {
+            if size.width == 0 || size.height == 0 {
+                return Err(bad(format!(
+                    "rgb_size must be positive, got {}x{}",
+                    size.width, size.height
+                )));
+            }
+        }
+        if let Some(m) = parsed.max_depth_m {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(bad(format!(
+                    "max_depth_m must be a positive number of metres, got {m}"
+                )));
+            }
+        }
         let mut frames = Vec::with_capacity(parsed.frames.len());
         for (index, f) in parsed.frames.iter().enumerate() {
             let camera_to_world =
@@ -162,6 +209,7 @@ impl Trajectory {
                 depth_path,
                 camera_to_world,
                 instance_path,
+                timestamp_s: f.timestamp_s,
             });
         }
         Ok(Trajectory {
@@ -169,6 +217,9 @@ impl Trajectory {
             intrinsics: parsed.intrinsics,
             depth_scale: parsed.depth_scale,
             frames,
+            world_up,
+            rgb_size: parsed.rgb_size,
+            max_depth_m: parsed.max_depth_m,
         })
     }
 
@@ -200,24 +251,104 @@ impl Trajectory {
             path: path.to_path_buf(),
             msg,
         };
+        let (rgb_w, rgb_h) = self
+            .rgb_size
+            .map_or((w, h), |s| (s.width as usize, s.height as usize));
         let rgb = if is_npy(&rec.rgb_path) {
-            load_rgb_npy(&rec.rgb_path, w, h)
+            load_rgb_npy(&rec.rgb_path, rgb_w, rgb_h)
         } else {
-            load_rgb_image(&rec.rgb_path, w, h)
+            load_rgb_image(&rec.rgb_path, rgb_w, rgb_h)
         }
         .map_err(|msg| frame_err(&rec.rgb_path, msg))?;
-        let depth_m = if is_npy(&rec.depth_path) {
+        let rgb = crate::core::image::resize_bilinear(&rgb, 3, rgb_h, rgb_w, h, w);
+        let mut depth_m = if is_npy(&rec.depth_path) {
             load_depth_npy(&rec.depth_path, w, h)
         } else {
             load_depth_png(&rec.depth_path, w, h, self.depth_scale as f32)
         }
         .map_err(|msg| frame_err(&rec.depth_path, msg))?;
+        if let Some(max) = self.max_depth_m {
+            let max = max as f32;
+            depth_m
+                .iter_mut()
+                .filter(|d| **d > max)
+                .for_each(|d| *d = 0.0);
+        }
         Ok(RgbdFrame {
             width: w,
             height: h,
             rgb,
             depth_m,
         })
+    }
+}
+
+/// `up` scaled to unit length; refuses non-finite or (near) zero vectors.
+pub(crate) fn unit_up(up: [f64; 3]) -> std::result::Result<[f64; 3], String> {
+    let norm = up.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !(norm.is_finite() && norm > 1e-9) {
+        return Err(format!("expected a non-zero direction, got {up:?}"));
+    }
+    Ok(up.map(|v| v / norm))
+}
+
+impl Trajectory {
+    /// Checks frame `index`'s image files by their headers only (no pixel is decoded): RGB of the size the
+    /// trajectory says (`rgb_size`, else the intrinsics') with 8-bit colour, depth of the intrinsics' size and
+    /// 16-bit single-channel. `.npy` frames are checked when loaded. What `lernr import` runs on every frame.
+    pub fn check_frame_headers(&self, index: usize) -> Result<()> {
+        let rec = self.frames.get(index).ok_or_else(|| {
+            Error::Input(format!(
+                "frame {index} out of range (trajectory has {})",
+                self.len()
+            ))
+        })?;
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        let (rgb_w, rgb_h) = self.rgb_size.map_or((w, h), |s| (s.width, s.height));
+        let frame_err = |path: &Path, msg: String| Error::Frame {
+            index,
+            path: path.to_path_buf(),
+            msg,
+        };
+        let header = |path: &Path| -> Result<(u32, u32, image::ColorType)> {
+            use image::ImageDecoder;
+            let reader = image::ImageReader::open(path)
+                .and_then(|r| r.with_guessed_format())
+                .map_err(|e| Error::io(path, e))?;
+            let decoder = reader
+                .into_decoder()
+                .map_err(|e| frame_err(path, format!("cannot read the image header: {e}")))?;
+            let (dw, dh) = decoder.dimensions();
+            Ok((dw, dh, decoder.color_type()))
+        };
+        if !is_npy(&rec.rgb_path) {
+            let (gw, gh, color) = header(&rec.rgb_path)?;
+            if !matches!(color, image::ColorType::Rgb8 | image::ColorType::Rgba8) {
+                return Err(frame_err(
+                    &rec.rgb_path,
+                    format!("expected an 8-bit RGB image, got {color:?}"),
+                ));
+            }
+            check_size(
+                "RGB",
+                (gw as usize, gh as usize),
+                rgb_w as usize,
+                rgb_h as usize,
+            )
+            .map_err(|m| frame_err(&rec.rgb_path, m))?;
+        }
+        if !is_npy(&rec.depth_path) {
+            let (gw, gh, color) = header(&rec.depth_path)?;
+            if color != image::ColorType::L16 {
+                return Err(frame_err(
+                    &rec.depth_path,
+                    format!("depth must be a 16-bit single-channel PNG, got {color:?}"),
+                ));
+            }
+            check_size("depth", (gw as usize, gh as usize), w as usize, h as usize)
+                .map_err(|m| frame_err(&rec.depth_path, m))?;
+        }
+        Ok(())
     }
 }
 
@@ -390,6 +521,9 @@ pub struct TrajectoryWriter {
     depth_scale: f64,
     encoding: FrameEncoding,
     frames: Vec<FrameJson>,
+    world_up: Option<[f64; 3]>,
+    rgb_size: Option<ImageSize>,
+    max_depth_m: Option<f64>,
 }
 
 impl TrajectoryWriter {
@@ -412,7 +546,82 @@ impl TrajectoryWriter {
             depth_scale,
             encoding: FrameEncoding::Png,
             frames: Vec::new(),
+            world_up: None,
+            rgb_size: None,
+            max_depth_m: None,
         })
+    }
+
+    /// Records world up (a direction in world coordinates, scaled to unit length); without it readers take +y.
+    pub fn with_world_up(mut self, up: [f64; 3]) -> Result<Self> {
+        self.world_up = Some(unit_up(up).map_err(|m| Error::Config(format!("world up: {m}")))?);
+        Ok(self)
+    }
+
+    /// Records that the RGB files are stored at `size` (resized to the intrinsics' size on load); for
+    /// [`TrajectoryWriter::copy_frame`] of recordings whose colour and depth differ in size.
+    pub fn with_rgb_size(mut self, size: ImageSize) -> Self {
+        self.rgb_size = (size.width != self.intrinsics.width
+            || size.height != self.intrinsics.height)
+            .then_some(size);
+        self
+    }
+
+    /// Records that depth beyond `max_depth_m` metres is "no reading" (applied on load).
+    pub fn with_max_depth(mut self, max_depth_m: Option<f64>) -> Result<Self> {
+        if let Some(m) = max_depth_m {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(Error::Config(format!(
+                    "the maximum depth must be > 0 m, got {m}"
+                )));
+            }
+        }
+        self.max_depth_m = max_depth_m;
+        Ok(self)
+    }
+
+    /// Copies one frame's image files byte for byte (no decoding: as fast as the disk) as
+    /// `rgb/NNNNNN.<ext>` and `depth/NNNNNN.<ext>`, and records its pose and timestamp. The caller checks the
+    /// files (sizes, bit depth) beforehand; returns the bytes copied.
+    pub fn copy_frame(
+        &mut self,
+        rgb_src: &Path,
+        depth_src: &Path,
+        camera_to_world: &Pose,
+        timestamp_s: Option<f64>,
+    ) -> Result<u64> {
+        crate::core::geometry::pose::validate_rigid(camera_to_world)?;
+        let i = self.frames.len();
+        let ext = |p: &Path| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .map(|e| e.to_ascii_lowercase())
+                .unwrap_or_else(|| "png".into())
+        };
+        let rgb = format!("rgb/{i:06}.{}", ext(rgb_src));
+        let depth = format!("depth/{i:06}.{}", ext(depth_src));
+        let mut bytes = 0;
+        for (src, rel) in [(rgb_src, &rgb), (depth_src, &depth)] {
+            bytes += std::fs::copy(src, self.root.join(rel)).map_err(|e| Error::io(src, e))?;
+        }
+        self.frames.push(FrameJson {
+            rgb,
+            depth,
+            camera_to_world: pose_to_row_major(camera_to_world).to_vec(),
+            instance: None,
+            timestamp_s,
+        });
+        Ok(bytes)
+    }
+
+    /// Frames written so far.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// True before the first frame.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
     }
 
     /// Stores the frames that follow as float32 `.npy` files instead of PNGs, so they load back bit for bit.
@@ -504,6 +713,7 @@ impl TrajectoryWriter {
             depth,
             camera_to_world: pose_to_row_major(camera_to_world).to_vec(),
             instance,
+            timestamp_s: None,
         });
         Ok(())
     }
@@ -514,6 +724,9 @@ impl TrajectoryWriter {
             format: TRAJECTORY_FORMAT.into(),
             intrinsics: self.intrinsics,
             depth_scale: self.depth_scale,
+            world_up: self.world_up,
+            rgb_size: self.rgb_size,
+            max_depth_m: self.max_depth_m,
             frames: self.frames,
         };
         let path = self.root.join(TRAJECTORY_FILE);

@@ -14,12 +14,15 @@
 //!   (every obstacle reaches down to the floor);
 //! * `frame_poses` f64 `[N, 4, 4]`: `camera_to_map` of every fused frame;
 //! * `vl` f32 `[D, S, S]` and `vl_count` u32 `[S, S]` (maps built with a vision-language model): mean unit-norm
-//!   vision-language embedding per cell and the samples fused into it.
+//!   vision-language embedding per cell and the samples fused into it;
+//! * `vl_weight` f32 `[S, S]` (confidence-weighted channels): the patch weights fused into each cell, so frames
+//!   can be added later (`lernr build --extend`). Optional on reading.
 //!
 //! Metadata key `lernr` holds JSON: `format` (`lernr-map/1`), `grid`, `latent_dim`, `map_to_world` (16
 //! row-major numbers), `nav` (height bands), `rnr_weights` (path, sha256, variant), `fusion` (`mean` or
 //! `rnr-compat`), `vl` (`mode` global/dense, the model's `identity` and the patches' `weighting`, `uniform` or
-//! `confidence`; absent: uniform), `frames`, `created_by`.
+//! `confidence`; absent: uniform), `frames`, `created_by`, `world_up` (`up`, and the `estimate` of `--up auto`;
+//! absent: +y), `encoder_framing` (`stretch` or `center-crop`; absent: stretch).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -28,7 +31,9 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
-use super::fusion::{FusionMode, HeightConfig, HeightStats, LatentMap, VlChannels, VlMode};
+use super::fusion::{
+    EncoderFraming, FusionMode, HeightConfig, HeightStats, LatentMap, VlChannels, VlMode, WorldUp,
+};
 use crate::core::error::{Error, Result};
 use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
 use crate::core::geometry::GridSpec;
@@ -52,6 +57,16 @@ struct MapMeta {
     vl: Option<VlMeta>,
     frames: usize,
     created_by: String,
+    /// World up of the trajectory, and what `--up auto` found; absent in maps written before it was recorded: +y.
+    #[serde(default, skip_serializing_if = "is_y_up")]
+    world_up: WorldUp,
+    /// Absent in maps written before it was recorded: stretch (the only framing then).
+    #[serde(default)]
+    encoder_framing: EncoderFraming,
+}
+
+fn is_y_up(up: &WorldUp) -> bool {
+    *up == WorldUp::default()
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -89,6 +104,8 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
         }),
         frames: map.frame_poses.len(),
         created_by: format!("lernr {}", env!("CARGO_PKG_VERSION")),
+        world_up: map.world_up,
+        encoder_framing: map.encoder_framing,
     };
     let poses: Vec<u8> = map
         .frame_poses
@@ -164,6 +181,14 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
     if let Some(vl) = &map.vl {
         buffers.push(("vl", Dtype::F32, vec![vl.dim(), s, s], f32_bytes(&vl.data)));
         buffers.push(("vl_count", Dtype::U32, vec![s, s], u32_bytes(&vl.count)));
+        if !vl.weight_sum.is_empty() {
+            buffers.push((
+                "vl_weight",
+                Dtype::F32,
+                vec![s, s],
+                f32_bytes(&vl.weight_sum),
+            ));
+        }
     }
     let bad = |msg: String| Error::MapFile {
         path: path.into(),
@@ -313,6 +338,11 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
                 &[v.identity.dim, s, s],
             )?),
             count: to_u32(read_tensor(&st, path, "vl_count", Dtype::U32, &ss)?),
+            weight_sum: if st.names().contains(&"vl_weight") {
+                to_f32(read_tensor(&st, path, "vl_weight", Dtype::F32, &ss)?)
+            } else {
+                Vec::new()
+            },
             mode: v.mode,
             identity: v.identity,
             weighting: v.weighting,
@@ -331,5 +361,7 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
         frame_poses,
         rnr_weights: meta.rnr_weights,
         fusion: meta.fusion,
+        world_up: meta.world_up,
+        encoder_framing: meta.encoder_framing,
     })
 }

@@ -312,32 +312,7 @@ impl<'a> Searcher<'a> {
 
     fn channels<'m>(&self, map: &'m LatentMap) -> Result<&'m VlChannels> {
         let vlc = map.vl.as_ref().ok_or_else(|| Error::NoVlChannels)?;
-        let (have, want) = (&vlc.identity, self.vl.identity());
-        let configs_differ = matches!(
-            (&have.config_sha256, &want.config_sha256),
-            (Some(a), Some(b)) if a != b
-        );
-        if configs_differ && have.backend == want.backend && have.sha256 == want.sha256 {
-            return Err(Error::ModelMismatch(format!(
-                "the map's vision-language codes come from the same {} weights ({}) with another architecture \
-                 config (config sha256 {} vs {}): query with the config that built the map",
-                want.backend,
-                want.weights.display(),
-                have.config_sha256.as_deref().map_or("", |h| &h[..12.min(h.len())]),
-                want.config_sha256.as_deref().map_or("", |h| &h[..12.min(h.len())]),
-            )));
-        }
-        if have.backend != want.backend || have.sha256 != want.sha256 {
-            return Err(Error::ModelMismatch(format!(
-                "the map's vision-language codes come from {} {} (sha256 {}), the query model is {} {} (sha256 {}): query with the model that built the map",
-                have.backend,
-                have.weights.display(),
-                &have.sha256[..12.min(have.sha256.len())],
-                want.backend,
-                want.weights.display(),
-                &want.sha256[..12.min(want.sha256.len())]
-            )));
-        }
+        vlc.identity.check_model(self.vl.identity(), "query")?;
         Ok(vlc)
     }
 

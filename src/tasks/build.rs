@@ -1,11 +1,13 @@
-//! `lernr build` as a pipeline: a trajectory folder into a map, frames loaded and encoded in batches.
+//! `lernr build` as a pipeline: a trajectory (a folder, or a recording read by [`crate::core::datasets`]) into a
+//! map, frames loaded and encoded in batches; and `lernr build --extend`, more frames into an existing map.
 
 use rayon::prelude::*;
 
 use crate::core::error::{Error, Result};
 use crate::core::geometry::GridSpec;
 use crate::core::trajectory::Trajectory;
-use crate::map::{FusionMode, HeightConfig, LatentMap, MapBuilder, VlMode};
+use crate::core::up::{resolve_up, UpChoice};
+use crate::map::{EncoderFraming, FusionMode, HeightConfig, LatentMap, MapBuilder, VlMode};
 use crate::models::RnrModel;
 use crate::vl::VisionLanguage;
 
@@ -20,6 +22,10 @@ pub struct BuildConfig {
     pub fusion: FusionMode,
     /// Frames loaded (in parallel) and encoded per batch.
     pub batch: usize,
+    /// World up: `None` takes the trajectory's (`world_up`, else +y); [`UpChoice::Auto`] estimates it.
+    pub up: Option<UpChoice>,
+    /// How non-square frames enter the encoder.
+    pub framing: EncoderFraming,
 }
 
 impl Default for BuildConfig {
@@ -29,12 +35,15 @@ impl Default for BuildConfig {
             heights: HeightConfig::default(),
             fusion: FusionMode::Mean,
             batch: DEFAULT_BATCH,
+            up: None,
+            framing: EncoderFraming::default(),
         }
     }
 }
 
 /// Every frame of `trajectory` fused into a map with `model` (and with `vl`'s codes in `vl_mode`, when
-/// given); `progress(done, total)` after each batch. The map frame is the first frame's camera (yaw only).
+/// given); `progress(done, total)` after each batch. The map frame is the first frame's camera, y along world
+/// up ([`BuildConfig::up`]), yaw about it.
 pub fn build_map(
     trajectory: &Trajectory,
     model: &RnrModel,
@@ -42,13 +51,11 @@ pub fn build_map(
     cfg: &BuildConfig,
     progress: &dyn Fn(usize, usize),
 ) -> Result<LatentMap> {
-    if cfg.batch == 0 {
-        return Err(Error::Config("--batch must be at least 1".into()));
-    }
     let first = trajectory.frames.first().ok_or_else(|| Error::Trajectory {
         path: trajectory.root.clone(),
         msg: "no frames".into(),
     })?;
+    let (up, estimate) = resolve_up(cfg.up, trajectory)?;
     let mut builder = MapBuilder::new(
         model,
         trajectory.intrinsics,
@@ -56,13 +63,44 @@ pub fn build_map(
         cfg.grid,
         cfg.heights,
         cfg.fusion,
-    )?;
+    )?
+    .with_world_up(up, estimate)?
+    .with_encoder_framing(cfg.framing)?;
     if let Some((vl, mode)) = vl {
         builder = builder.with_vision_language(vl, mode)?;
     }
+    add_trajectory(&mut builder, trajectory, cfg.batch, progress)?;
+    Ok(builder.finish())
+}
+
+/// `map` with every frame of `trajectory` added (same grid, map frame, fusion, framing and world up; the
+/// trajectory's poses must be in the world frame of the frames that built the map); `vl` must be the model
+/// that built its vision-language channels. Refuses a map built with other RNR weights.
+pub fn extend_map(
+    map: LatentMap,
+    trajectory: &Trajectory,
+    model: &RnrModel,
+    vl: Option<&dyn VisionLanguage>,
+    batch: usize,
+    progress: &dyn Fn(usize, usize),
+) -> Result<LatentMap> {
+    let mut builder = MapBuilder::resume(model, trajectory.intrinsics, map, vl)?;
+    add_trajectory(&mut builder, trajectory, batch, progress)?;
+    Ok(builder.finish())
+}
+
+fn add_trajectory(
+    builder: &mut MapBuilder,
+    trajectory: &Trajectory,
+    batch: usize,
+    progress: &dyn Fn(usize, usize),
+) -> Result<()> {
+    if batch == 0 {
+        return Err(Error::Config("--batch must be at least 1".into()));
+    }
     let indices: Vec<usize> = (0..trajectory.len()).collect();
     let mut done = 0;
-    for chunk in indices.chunks(cfg.batch) {
+    for chunk in indices.chunks(batch) {
         let frames = chunk
             .par_iter()
             .map(|&i| {
@@ -76,5 +114,5 @@ pub fn build_map(
         done += chunk.len();
         progress(done, trajectory.len());
     }
-    Ok(builder.finish())
+    Ok(())
 }

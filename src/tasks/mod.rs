@@ -6,5 +6,6 @@ pub mod ask;
 pub mod build;
 pub mod eval;
 pub mod go;
+pub mod import;
 #[cfg(feature = "train")]
 pub mod train;

@@ -56,6 +56,44 @@ pub struct VlIdentity {
     pub config_sha256: Option<String>,
 }
 
+impl VlIdentity {
+    /// Checks that `model` is the vision-language model that made codes of this identity (a map's), so that
+    /// its embeddings can be compared with them or merged into them: same backend, same weights file (sha256),
+    /// and the same architecture config where both record one. `action` says what the user does with the
+    /// model that built the map ("query", "extend the map").
+    pub fn check_model(&self, model: &VlIdentity, action: &str) -> Result<()> {
+        let (have, want) = (self, model);
+        let short = |h: &str| h[..12.min(h.len())].to_string();
+        let configs_differ = matches!(
+            (&have.config_sha256, &want.config_sha256),
+            (Some(a), Some(b)) if a != b
+        );
+        if configs_differ && have.backend == want.backend && have.sha256 == want.sha256 {
+            return Err(Error::ModelMismatch(format!(
+                "the map's vision-language codes come from the same {} weights ({}) with another architecture \
+                 config (config sha256 {} vs {}): {action} with the config that built the map",
+                want.backend,
+                want.weights.display(),
+                have.config_sha256.as_deref().map_or(String::new(), short),
+                want.config_sha256.as_deref().map_or(String::new(), short),
+            )));
+        }
+        if have.backend != want.backend || have.sha256 != want.sha256 {
+            return Err(Error::ModelMismatch(format!(
+                "the map's vision-language codes come from {} {} (sha256 {}), the model given is {} {} \
+                 (sha256 {}): {action} with the model that built the map",
+                have.backend,
+                have.weights.display(),
+                short(&have.sha256),
+                want.backend,
+                want.weights.display(),
+                short(&want.sha256)
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// Dense per-patch features of one image: `[grid_h, grid_w, dim]`, rows unit-norm.
 #[derive(Debug, Clone)]
 pub struct DenseFeatures {

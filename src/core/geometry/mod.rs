@@ -9,4 +9,4 @@ pub mod pose;
 
 pub use camera::Intrinsics;
 pub use grid::GridSpec;
-pub use pose::{map_frame_from_first_camera, Pose};
+pub use pose::{map_frame_from_first_camera, map_frame_with_up, Pose};

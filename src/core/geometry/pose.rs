@@ -114,6 +114,62 @@ pub fn map_frame_from_first_camera(first_camera_to_world: &Pose) -> Pose {
     yaw_pose(t.x, t.y, t.z, yaw_of(first_camera_to_world))
 }
 
+/// The rotation that turns world up into +y: exact for the six axis directions (+y: the identity), the
+/// smallest rotation between the two for any other unit vector. `up` must be a unit vector.
+pub fn leveling_rotation(up: &[f64; 3]) -> Matrix3<f64> {
+    /// Each axis direction with the rotation (rows) that takes it to +y.
+    const AXES: [([f64; 3], [[f64; 3]; 3]); 6] = [
+        (
+            [0.0, 1.0, 0.0],
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        ),
+        (
+            [0.0, -1.0, 0.0],
+            [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+        ),
+        (
+            [0.0, 0.0, 1.0],
+            [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]],
+        ),
+        (
+            [0.0, 0.0, -1.0],
+            [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+        ),
+        (
+            [1.0, 0.0, 0.0],
+            [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+        ),
+        (
+            [-1.0, 0.0, 0.0],
+            [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+        ),
+    ];
+    if let Some((_, rows)) = AXES.iter().find(|(axis, _)| axis == up) {
+        return Matrix3::from_fn(|r, c| rows[r][c]);
+    }
+    let u = Vector3::new(up[0], up[1], up[2]).normalize();
+    nalgebra::Rotation3::rotation_between(&u, &Vector3::y())
+        // Antiparallel: half a turn about x.
+        .unwrap_or_else(|| {
+            nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        })
+        .into_inner()
+}
+
+/// The map frame of a trajectory whose world up is `up` (a unit vector in world coordinates): origin at the
+/// first camera, map y along world up, map −z along the first camera's viewing direction projected onto the
+/// floor (its yaw about up). Returns `map_to_world`; with `up = +y` exactly [`map_frame_from_first_camera`].
+pub fn map_frame_with_up(first_camera_to_world: &Pose, up: &[f64; 3]) -> Pose {
+    let level = leveling_rotation(up);
+    if level == Matrix3::identity() {
+        return map_frame_from_first_camera(first_camera_to_world);
+    }
+    let mut to_level = Pose::identity();
+    to_level.fixed_view_mut::<3, 3>(0, 0).copy_from(&level);
+    let leveled = map_frame_from_first_camera(&(to_level * first_camera_to_world));
+    rigid_inverse(&to_level) * leveled
+}
+
 /// Parses `x,z,yaw_deg` (metres, metres, degrees; in the map frame, camera at the map origin's height) into
 /// a `camera_to_map` pose, or 16 comma/space-separated row-major numbers into a `camera_to_world` pose.
 pub enum PoseArg {
@@ -186,6 +242,44 @@ mod tests {
         p.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
         let m = map_frame_from_first_camera(&p);
         assert!((m - yaw_pose(1.0, 1.25, -2.0, 0.7)).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn map_frame_with_any_up() {
+        let first = look_pose(0.5, 1.2, -0.3, 0.8, -0.2);
+        assert_eq!(
+            map_frame_with_up(&first, &[0.0, 1.0, 0.0]),
+            map_frame_from_first_camera(&first)
+        );
+        for up in [
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, -1.0],
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.6, 0.0, 0.8],
+        ] {
+            let level = leveling_rotation(&up);
+            assert!(
+                (level * level.transpose() - Matrix3::identity())
+                    .abs()
+                    .max()
+                    < 1e-12
+            );
+            assert!((level.determinant() - 1.0).abs() < 1e-12);
+            let y = level * Vector3::new(up[0], up[1], up[2]);
+            assert!((y - Vector3::y()).abs().max() < 1e-12, "{up:?}");
+            // A world turned so that `up` is up: the camera seen in it gives the same map frame.
+            let mut from_level = Pose::identity();
+            from_level
+                .fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&level.transpose());
+            let camera_in_world = from_level * first;
+            let m = map_frame_with_up(&camera_in_world, &up);
+            let camera_to_map = rigid_inverse(&m) * camera_in_world;
+            let expected = rigid_inverse(&map_frame_from_first_camera(&first)) * first;
+            assert!((camera_to_map - expected).abs().max() < 1e-12, "{up:?}");
+        }
     }
 
     #[test]

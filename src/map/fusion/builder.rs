@@ -5,12 +5,11 @@ use rayon::prelude::*;
 #[allow(unused_imports)]
 use super::*;
 use crate::core::error::{Error, Result};
-use crate::core::geometry::pose::{
-    map_frame_from_first_camera, rigid_inverse, validate_rigid, Pose,
-};
+use crate::core::geometry::pose::{map_frame_with_up, rigid_inverse, validate_rigid, Pose};
 use crate::core::geometry::{GridSpec, Intrinsics};
 use crate::core::image::resize_depth;
 use crate::core::trajectory::RgbdFrame;
+use crate::core::up::UpEstimate;
 use crate::models::RnrModel;
 use crate::vl::{PatchWeighting, VisionLanguage};
 
@@ -20,8 +19,8 @@ pub struct MapBuilder<'m> {
     intrinsics: Intrinsics,
     map: LatentMap,
     vl: Option<&'m dyn VisionLanguage>,
-    /// `[S, S]`: the weights fused into each cell so far, where the map's dense patches are weighted.
-    vl_weight_sum: Vec<f32>,
+    /// The pose the map frame was taken from (re-read when world up is set).
+    first_camera_to_world: Pose,
 }
 
 impl<'m> MapBuilder<'m> {
@@ -36,7 +35,7 @@ impl<'m> MapBuilder<'m> {
     ) -> Result<Self> {
         intrinsics.validate()?;
         validate_rigid(first_camera_to_world)?;
-        let map_to_world = map_frame_from_first_camera(first_camera_to_world);
+        let map_to_world = map_frame_with_up(first_camera_to_world, &[0.0, 1.0, 0.0]);
         let mut map = LatentMap::new(grid, model.config.latent_dim, map_to_world, height_config)?;
         map.rnr_weights = Some(model.weights.clone());
         map.fusion = fusion;
@@ -52,8 +51,112 @@ impl<'m> MapBuilder<'m> {
             intrinsics,
             map,
             vl: None,
-            vl_weight_sum: Vec::new(),
+            first_camera_to_world: *first_camera_to_world,
         })
+    }
+
+    /// Continues `map` with frames of a camera with `intrinsics`, in the same world frame as the frames that
+    /// built it (`lernr build --extend`): same grid, map frame, fusion and world up; `vl` must be the model
+    /// that built its vision-language channels (and is required when the map has them). Refuses a map built
+    /// with other RNR weights, or a confidence-weighted map written without its weight sums.
+    pub fn resume(
+        model: &'m RnrModel,
+        intrinsics: Intrinsics,
+        map: LatentMap,
+        vl: Option<&'m dyn VisionLanguage>,
+    ) -> Result<Self> {
+        intrinsics.validate()?;
+        match &map.rnr_weights {
+            Some(w) if w.tensors_sha256 == model.weights.tensors_sha256 => {}
+            Some(w) => {
+                return Err(Error::ModelMismatch(format!(
+                    "the map was built with RNR weights {} (tensors sha256 {}), these are {} ({}): extend it with \
+                     the weights that built it",
+                    w.path.display(),
+                    short(&w.tensors_sha256),
+                    model.weights.path.display(),
+                    short(&model.weights.tensors_sha256)
+                )))
+            }
+            None => {
+                return Err(Error::ModelMismatch(
+                    "the map does not record the RNR weights that built it, so frames added now could not be \
+                     told apart from its own: rebuild it"
+                        .into(),
+                ))
+            }
+        }
+        if map.latent_dim != model.config.latent_dim {
+            return Err(Error::ModelMismatch(format!(
+                "the map holds {}-channel codes, the model makes {}",
+                map.latent_dim, model.config.latent_dim
+            )));
+        }
+        match (&map.vl, vl) {
+            (None, None) => {}
+            (None, Some(_)) => {
+                return Err(Error::ModelMismatch(
+                    "the map has no vision-language channels to extend: build it again with a \
+                     vision-language model, or extend it with --no-vl"
+                        .into(),
+                ))
+            }
+            (Some(channels), None) => {
+                return Err(Error::ModelMismatch(format!(
+                    "the map has {} vision-language channels; extend them with the model that built them",
+                    channels.identity.backend
+                )))
+            }
+            (Some(channels), Some(vl)) => {
+                channels.identity.check_model(vl.identity(), "extend the map")?;
+                if channels.weighting != PatchWeighting::Uniform
+                    && channels.weight_sum.len() != map.grid.num_cells()
+                {
+                    return Err(Error::MapFile {
+                        path: "(the map)".into(),
+                        msg: "its confidence-weighted vision-language channels were written without their \
+                              weight sums (tensor vl_weight; lernr before 0.x), so they cannot be extended: rebuild it"
+                            .into(),
+                    });
+                }
+            }
+        }
+        let first_camera_to_world = map
+            .frame_poses
+            .first()
+            .map_or(map.map_to_world, |p| map.map_to_world * p);
+        Ok(MapBuilder {
+            model,
+            intrinsics,
+            map,
+            vl,
+            first_camera_to_world,
+        })
+    }
+
+    /// Sets world up (a unit vector in world coordinates; +y by default) and with it the map frame: origin at
+    /// the first camera, y along `up`, the first camera's yaw about it. `estimate` records what `--up auto`
+    /// found. Before the first frame.
+    pub fn with_world_up(mut self, up: [f64; 3], estimate: Option<UpEstimate>) -> Result<Self> {
+        if !self.map.frame_poses.is_empty() {
+            return Err(Error::Config("set world up before the first frame".into()));
+        }
+        let up = crate::core::trajectory::unit_up(up)
+            .map_err(|m| Error::Config(format!("world up: {m}")))?;
+        self.map.map_to_world = map_frame_with_up(&self.first_camera_to_world, &up);
+        self.map.world_up = WorldUp { up, estimate };
+        Ok(self)
+    }
+
+    /// How non-square frames enter the encoder ([`EncoderFraming`]). Before the first frame.
+    pub fn with_encoder_framing(mut self, framing: EncoderFraming) -> Result<Self> {
+        if !self.map.frame_poses.is_empty() {
+            return Err(Error::Config(
+                "set the encoder framing before the first frame".into(),
+            ));
+        }
+        self.map.encoder_framing = framing;
+        Ok(self)
     }
 
     /// Also fuses vision-language codes from `vl` (before any frame is added).
@@ -72,15 +175,17 @@ impl<'m> MapBuilder<'m> {
             VlMode::Dense => vl.patch_weighting(),
             VlMode::Global => PatchWeighting::Uniform,
         };
-        if weighting != PatchWeighting::Uniform {
-            self.vl_weight_sum = vec![0.0; cells];
-        }
         self.map.vl = Some(VlChannels {
             mode,
             identity: vl.identity().clone(),
             weighting,
             data: vec![0.0; vl.dim() * cells],
             count: vec![0; cells],
+            weight_sum: if weighting == PatchWeighting::Uniform {
+                Vec::new()
+            } else {
+                vec![0.0; cells]
+            },
         });
         self.vl = Some(vl);
         Ok(self)
@@ -114,9 +219,30 @@ impl<'m> MapBuilder<'m> {
                 )));
             }
         }
-        let inputs: Vec<f32> = frames
-            .par_iter()
-            .map(|(f, _)| encoder_input(f, res, cfg.depth_max_m))
+        // What the encoder (and the vision-language model, whose patches land where the latents do) sees:
+        // the whole frame, or its centred square.
+        let window = self.map.encoder_framing.window(
+            self.intrinsics.width as usize,
+            self.intrinsics.height as usize,
+        );
+        let cropped: Vec<RgbdFrame> = match window {
+            Some(win) => frames.par_iter().map(|(f, _)| crop_frame(f, win)).collect(),
+            None => Vec::new(),
+        };
+        let seen = |i: usize| -> &RgbdFrame { cropped.get(i).unwrap_or(&frames[i].0) };
+        let seen_intrinsics = match window {
+            Some((col, row, side)) => Intrinsics {
+                width: side as u32,
+                height: side as u32,
+                cx: self.intrinsics.cx - col as f64,
+                cy: self.intrinsics.cy - row as f64,
+                ..self.intrinsics
+            },
+            None => self.intrinsics,
+        };
+        let inputs: Vec<f32> = (0..frames.len())
+            .into_par_iter()
+            .map(|i| encoder_input(seen(i), res, cfg.depth_max_m))
             .flatten_iter()
             .collect();
         let (latents, lr, _) = self
@@ -124,13 +250,13 @@ impl<'m> MapBuilder<'m> {
             .encoder
             .encode_planar(&inputs, frames.len(), res, res);
         let per_frame = cfg.latent_dim * lr * lr;
-        let latent_intrinsics = self.intrinsics.scaled_to(lr as u32, lr as u32);
+        let latent_intrinsics = seen_intrinsics.scaled_to(lr as u32, lr as u32);
         let world_to_map = rigid_inverse(&self.map.map_to_world);
         let (h, w) = (
-            self.intrinsics.height as usize,
-            self.intrinsics.width as usize,
+            seen_intrinsics.height as usize,
+            seen_intrinsics.width as usize,
         );
-        let rgbs: Vec<&[f32]> = frames.iter().map(|(f, _)| f.rgb.as_slice()).collect();
+        let rgbs: Vec<&[f32]> = (0..frames.len()).map(|i| seen(i).rgb.as_slice()).collect();
         let (globals, dense) = match (self.vl, self.map.vl.as_ref().map(|v| v.mode)) {
             (Some(vl), Some(VlMode::Global)) => (Some(vl.embed_frames(&rgbs, h, w)?), None),
             (Some(vl), Some(VlMode::Dense)) => (None, Some(vl.dense_frames(&rgbs, h, w)?)),
@@ -148,7 +274,7 @@ impl<'m> MapBuilder<'m> {
         };
         for (i, (f, camera_to_world)) in frames.iter().enumerate() {
             let camera_to_map = world_to_map * camera_to_world;
-            let depth_latent = resize_depth(&f.depth_m, h, w, lr, lr);
+            let depth_latent = resize_depth(&seen(i).depth_m, h, w, lr, lr);
             let hits = self
                 .map
                 .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
@@ -168,14 +294,7 @@ impl<'m> MapBuilder<'m> {
                     let up = upsample_dense(&dn[i], lr, lr);
                     let n = lr * lr;
                     if let Some(weights) = &pixel_weights {
-                        merge_frame_weighted(
-                            &hits,
-                            d,
-                            |p, ch| up[ch * n + p],
-                            &weights[i],
-                            vlc,
-                            &mut self.vl_weight_sum,
-                        );
+                        merge_frame_weighted(&hits, d, |p, ch| up[ch * n + p], &weights[i], vlc);
                     } else {
                         merge_frame(
                             &hits,
@@ -200,4 +319,31 @@ impl<'m> MapBuilder<'m> {
     pub fn finish(self) -> LatentMap {
         self.map
     }
+}
+
+/// The `(column, row, side)` square of `frame`.
+fn crop_frame(frame: &RgbdFrame, (col, row, side): (usize, usize, usize)) -> RgbdFrame {
+    let (w, h) = (frame.width, frame.height);
+    let n = side * side;
+    let mut rgb = Vec::with_capacity(3 * n);
+    for c in 0..3 {
+        for y in row..row + side {
+            let start = c * w * h + y * w + col;
+            rgb.extend_from_slice(&frame.rgb[start..start + side]);
+        }
+    }
+    let mut depth_m = Vec::with_capacity(n);
+    for y in row..row + side {
+        depth_m.extend_from_slice(&frame.depth_m[y * w + col..y * w + col + side]);
+    }
+    RgbdFrame {
+        width: side,
+        height: side,
+        rgb,
+        depth_m,
+    }
+}
+
+fn short(sha: &str) -> &str {
+    &sha[..sha.len().min(12)]
 }

@@ -7,6 +7,7 @@ use super::*;
 use crate::core::error::{Error, Result};
 use crate::core::geometry::pose::{validate_rigid, Pose};
 use crate::core::geometry::{GridSpec, Intrinsics};
+use crate::core::up::UpEstimate;
 use crate::models::WeightsInfo;
 pub use crate::vl::VlMode;
 use crate::vl::{PatchWeighting, VlIdentity};
@@ -25,6 +26,65 @@ pub enum FusionMode {
     RnrCompat,
 }
 
+/// How a frame enters the 128 × 128 encoder when it is not square (square frames are only resized).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EncoderFraming {
+    /// The whole frame resized to the square encoder input (anisotropically), intrinsics scaled per axis.
+    #[default]
+    Stretch,
+    /// The centred square (side = the shorter side) cut out and resized, its intrinsics with the principal
+    /// point shifted: the encoder sees undistorted pixels but not the frame's sides. Heights still read the
+    /// whole depth frame.
+    CenterCrop,
+}
+
+impl std::str::FromStr for EncoderFraming {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        match text {
+            "stretch" => Ok(EncoderFraming::Stretch),
+            "center-crop" | "centre-crop" => Ok(EncoderFraming::CenterCrop),
+            other => Err(Error::Config(format!(
+                "encoder framing '{other}': expected stretch or center-crop"
+            ))),
+        }
+    }
+}
+
+impl EncoderFraming {
+    /// The square part of a `width × height` frame the encoder sees: `(column, row, side)` of its top-left
+    /// corner and its side, pixels; `None` when the encoder sees the whole frame (stretching, or a square frame).
+    pub fn window(self, width: usize, height: usize) -> Option<(usize, usize, usize)> {
+        match self {
+            EncoderFraming::CenterCrop if width != height => {
+                let side = width.min(height);
+                Some(((width - side) / 2, (height - side) / 2, side))
+            }
+            _ => None,
+        }
+    }
+}
+
+/// Which way world up is for a map, and how it was decided.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WorldUp {
+    /// Unit vector in world coordinates (the map's +y).
+    pub up: [f64; 3],
+    /// What `--up auto` found (absent when up was given or read from the trajectory).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate: Option<UpEstimate>,
+}
+
+impl Default for WorldUp {
+    fn default() -> Self {
+        WorldUp {
+            up: [0.0, 1.0, 0.0],
+            estimate: None,
+        }
+    }
+}
+
 /// Vision-language channels of a map, with their own counts.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VlChannels {
@@ -37,6 +97,9 @@ pub struct VlChannels {
     pub data: Vec<f32>,
     /// `[S, S]`: embedding samples (depth points) fused into each cell.
     pub count: Vec<u32>,
+    /// `[S, S]`: the patch weights fused into each cell so far (weighted maps, so that frames can be added
+    /// later with the same weighted mean); empty for uniform weighting.
+    pub weight_sum: Vec<f32>,
 }
 
 impl VlChannels {
@@ -126,6 +189,10 @@ pub struct LatentMap {
     pub fusion: FusionMode,
     /// Vision-language channels, when the map was built with a vision-language model.
     pub vl: Option<VlChannels>,
+    /// World up of the trajectory the map was built from (+y unless said otherwise).
+    pub world_up: WorldUp,
+    /// How non-square frames entered the encoder.
+    pub encoder_framing: EncoderFraming,
 }
 
 impl LatentMap {
@@ -151,6 +218,8 @@ impl LatentMap {
             rnr_weights: None,
             fusion: FusionMode::Mean,
             vl: None,
+            world_up: WorldUp::default(),
+            encoder_framing: EncoderFraming::default(),
         })
     }
 

@@ -75,12 +75,11 @@ pub(super) fn merge_frame_weighted(
     value: impl Fn(usize, usize) -> f32,
     weights: &[f32],
     vl: &mut VlChannels,
-    weight_sums: &mut [f32],
 ) {
     let cells = vl.count.len();
     for group in hits.chunk_by(|a, b| a.0 == b.0) {
         let cell = group[0].0;
-        let old = weight_sums[cell];
+        let old = vl.weight_sum[cell];
         let added: f32 = group.iter().map(|&(_, p)| weights[p]).sum();
         let total = old + added;
         vl.count[cell] += group.len() as u32;
@@ -92,7 +91,7 @@ pub(super) fn merge_frame_weighted(
             let sum: f32 = group.iter().map(|&(_, p)| weights[p] * value(p, ch)).sum();
             *code = (*code * old + sum) / total;
         }
-        weight_sums[cell] = total;
+        vl.weight_sum[cell] = total;
     }
 }
 

@@ -31,8 +31,12 @@ pub struct SimConfig {
     pub seed: u64,
     pub split: Split,
     pub walk: WalkConfig,
-    /// Square image side, pixels (90° horizontal field of view).
-    pub size_px: u32,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// Horizontal field of view, degrees (square pixels, principal point at the image centre).
+    pub hfov_deg: f64,
     pub max_depth_m: f32,
     /// Layout variations (default: catalogue-sized furniture).
     pub layout: LayoutOptions,
@@ -44,7 +48,9 @@ impl Default for SimConfig {
             seed: 0,
             split: Split::Train,
             walk: WalkConfig::default(),
-            size_px: 128,
+            width_px: 128,
+            height_px: 128,
+            hfov_deg: 90.0,
             max_depth_m: DEFAULT_MAX_DEPTH_M,
             layout: LayoutOptions::default(),
         }
@@ -52,15 +58,35 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// The camera: square pixels, principal point at (W/2, H/2), `fx = W/2 / tan(hfov/2)` (exactly W/2 at 90°,
+    /// Habitat's camera).
     pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics::square_90deg(self.size_px)
+        let f = if self.hfov_deg == 90.0 {
+            self.width_px as f64 / 2.0
+        } else {
+            self.width_px as f64 / 2.0 / (self.hfov_deg.to_radians() / 2.0).tan()
+        };
+        Intrinsics {
+            width: self.width_px,
+            height: self.height_px,
+            fx: f,
+            fy: f,
+            cx: self.width_px as f64 / 2.0,
+            cy: self.height_px as f64 / 2.0,
+        }
     }
 
     pub(crate) fn validate(&self) -> Result<()> {
-        if self.size_px < 8 || self.size_px > 2048 {
+        if !(8..=2048).contains(&self.width_px) || !(8..=2048).contains(&self.height_px) {
             return Err(Error::Config(format!(
-                "image size must be 8..=2048 px, got {}",
-                self.size_px
+                "image sides must be 8..=2048 px, got {}x{}",
+                self.width_px, self.height_px
+            )));
+        }
+        if !(self.hfov_deg >= 10.0 && self.hfov_deg <= 150.0) {
+            return Err(Error::Config(format!(
+                "the horizontal field of view must be 10..=150 degrees, got {}",
+                self.hfov_deg
             )));
         }
         if self.walk.frames == 0 {

@@ -143,7 +143,8 @@ fn oracle_counts_the_instance_pixels_and_its_cell_lands_on_the_object() {
     let table = object(2, ObjectClass::DiningTable, [6.25, 8.75], [1.0, 0.75, 0.6]);
     let sim = Simulation {
         config: SimConfig {
-            size_px: 8,
+            width_px: 8,
+            height_px: 8,
             ..SimConfig::default()
         },
         vocabulary: Default::default(),

@@ -118,7 +118,8 @@ pub fn collect_samples(
         let mut cfg = SimConfig {
             seed: data.first_seed + s as u64,
             split: data.split,
-            size_px: size as u32,
+            width_px: size as u32,
+            height_px: size as u32,
             layout: LayoutOptions {
                 furniture_stretch: data.furniture_stretch,
                 model_share: data.model_share,
