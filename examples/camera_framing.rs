@@ -75,11 +75,8 @@ fn main() -> anyhow::Result<()> {
     // (camera, framing) -> per-seed scores, in the order of `runs`.
     let mut runs: Vec<(&str, &str, Vec<Score>)> = Vec::new();
     for &seed in &seeds {
-        let mut config = SimConfig {
-            seed,
-            ..SimConfig::default()
-        };
-        config.walk.frames = frames;
+        let mut config = SimConfig::default();
+        (config.seed, config.walk.frames) = (seed, frames);
         let mut sim = prepare(&library, &config)?;
         let poses = novel_poses(&sim, &config, views);
         let truths: Vec<Truth> = render_all(
@@ -93,11 +90,8 @@ fn main() -> anyhow::Result<()> {
         .collect();
         let mut run = 0;
         for &(camera, width, height, hfov) in &CAMERAS {
-            (
-                sim.config.width_px,
-                sim.config.height_px,
-                sim.config.hfov_deg,
-            ) = (width, height, hfov);
+            (sim.config.width_px, sim.config.height_px) = (width, height);
+            sim.config.hfov_deg = hfov;
             let walk = sim.camera_frames();
             let framings: &[(&str, EncoderFraming)] = if width == height {
                 &[("stretch=crop", EncoderFraming::Stretch)]
@@ -149,41 +143,40 @@ fn main() -> anyhow::Result<()> {
         t_all.elapsed().as_secs_f64()
     );
     println!(
-        "{:<11} {:<12} {:>9} {:>12} {:>9} {:>10}",
+        "{:<11} {:<12} {:>8} {:>12} {:>9} {:>9}   per seed: PSNR dB / depth MAE m / observed cells",
         "camera", "framing", "PSNR dB", "depth MAE m", "coverage", "obs cells"
     );
     let mut json = Vec::new();
     for (camera, framing, scores) in &runs {
-        let n = scores.len() as f64;
-        let mean = |f: fn(&Score) -> f64| scores.iter().map(f).sum::<f64>() / n;
+        let mean = |f: fn(&Score) -> f64| scores.iter().map(f).sum::<f64>() / scores.len() as f64;
         let m = Score {
             psnr_db: mean(|s| s.psnr_db),
             depth_mae_m: mean(|s| s.depth_mae_m),
             coverage: mean(|s| s.coverage),
             observed_cells: mean(|s| s.observed_cells),
         };
+        let per_seed: Vec<String> = scores
+            .iter()
+            .map(|s| {
+                format!(
+                    "{:.2}/{:.3}/{:.0}",
+                    s.psnr_db, s.depth_mae_m, s.observed_cells
+                )
+            })
+            .collect();
         println!(
-            "{camera:<11} {framing:<12} {:>9.2} {:>12.3} {:>9.3} {:>10.0}",
-            m.psnr_db, m.depth_mae_m, m.coverage, m.observed_cells
+            "{camera:<11} {framing:<12} {:>8.2} {:>12.3} {:>9.3} {:>9.0}   {}",
+            m.psnr_db,
+            m.depth_mae_m,
+            m.coverage,
+            m.observed_cells,
+            per_seed.join("  ")
         );
         json.push(serde_json::json!({
             "camera": camera, "framing": framing, "mean": m,
             "per_seed": seeds.iter().zip(scores).map(|(s, sc)| serde_json::json!({"seed": s, "score": sc}))
                 .collect::<Vec<_>>(),
         }));
-    }
-    println!("\nper seed (PSNR dB / depth MAE m / observed cells):");
-    for (camera, framing, scores) in &runs {
-        let cols: Vec<String> = scores
-            .iter()
-            .map(|s| {
-                format!(
-                    "{:6.2} /{:6.3} /{:5.0}",
-                    s.psnr_db, s.depth_mae_m, s.observed_cells
-                )
-            })
-            .collect();
-        println!("{camera:<11} {framing:<12} {}", cols.join("   "));
     }
     if let Some(path) = out {
         let doc = serde_json::json!({

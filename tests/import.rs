@@ -135,6 +135,54 @@ fn write_tum(walk: &Walk, dir: &Path) -> Vec<(usize, PathBuf, PathBuf)> {
         "# color images\n# file: 'rgbd_dataset_test.bag'\n# timestamp filename\n".to_string(),
         "# depth maps\n# file: 'rgbd_dataset_test.bag'\n# timestamp filename\n".to_string(),
     );
+    // Ground truth at 100 Hz on its own clock, in a z-up world, the optical centre in OpenCV axes, with a gap
+    // of 0.118 s around frame TUM_GT_GAP.
+    let mut gt = "# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n".to_string();
+    let gap = T0 + Walk::rgb_time(TUM_GT_GAP);
+    let mut stamps = Vec::new();
+    let mut k = 0;
+    loop {
+        let g: f64 = format!("{:.4}", T0 - 0.05 + 0.0035 + 0.01 * k as f64)
+            .parse()
+            .unwrap();
+        k += 1;
+        if g > T0 + Walk::rgb_time(FRAMES) + 0.05 {
+            break;
+        }
+        if g > gap - 0.115 && g < gap + 0.003 {
+            continue;
+        }
+        stamps.push(g);
+        let p = z_up_from_y_up() * walk.pose_at(g - T0) * flip();
+        let r = nalgebra::Rotation3::from_matrix_unchecked(p.fixed_view::<3, 3>(0, 0).into_owned());
+        let q = UnitQuaternion::from_rotation_matrix(&r);
+        writeln!(
+            gt,
+            "{g:.4} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}",
+            p[(0, 3)],
+            p[(1, 3)],
+            p[(2, 3)],
+            q.i,
+            q.j,
+            q.k,
+            q.w
+        )
+        .unwrap();
+    }
+    // The benchmark's rule: a pose needs ground truth on both sides within 0.1 s.
+    let bracketed = |t: f64| {
+        let before = stamps
+            .iter()
+            .copied()
+            .filter(|g| *g <= t)
+            .fold(f64::NAN, f64::max);
+        let after = stamps
+            .iter()
+            .copied()
+            .filter(|g| *g >= t)
+            .fold(f64::NAN, f64::min);
+        t - before <= 0.1 && after - t <= 0.1
+    };
     let mut kept = Vec::new();
     for i in 0..FRAMES {
         let t = T0 + Walk::rgb_time(i);
@@ -150,35 +198,11 @@ fn write_tum(walk: &Walk, dir: &Path) -> Vec<(usize, PathBuf, PathBuf)> {
         let depth = dir.join(format!("depth/{td:.6}.png"));
         save_depth(&depth, &frame, 5000.0);
         writeln!(depth_txt, "{td:.6} depth/{td:.6}.png").unwrap();
-        if i != TUM_GT_GAP {
+        if bracketed(t) {
             kept.push((i, rgb, depth));
         }
     }
-    // Ground truth at 100 Hz on its own clock, in a z-up world, the optical centre in OpenCV axes.
-    let mut gt = "# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n".to_string();
-    let gap = T0 + Walk::rgb_time(TUM_GT_GAP);
-    let mut g = T0 - 0.05 + 0.0035;
-    while g < T0 + Walk::rgb_time(FRAMES) + 0.05 {
-        if !(g > gap - 0.11 && g < gap + 0.02) {
-            let p = z_up_from_y_up() * walk.pose_at(g - T0) * flip();
-            let r =
-                nalgebra::Rotation3::from_matrix_unchecked(p.fixed_view::<3, 3>(0, 0).into_owned());
-            let q = UnitQuaternion::from_rotation_matrix(&r);
-            writeln!(
-                gt,
-                "{g:.4} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9} {:.9}",
-                p[(0, 3)],
-                p[(1, 3)],
-                p[(2, 3)],
-                q.i,
-                q.j,
-                q.k,
-                q.w
-            )
-            .unwrap();
-        }
-        g += 0.01;
-    }
+    assert!(!bracketed(gap), "the gap is wide enough");
     std::fs::write(dir.join("rgb.txt"), rgb_txt).unwrap();
     std::fs::write(dir.join("depth.txt"), depth_txt).unwrap();
     std::fs::write(dir.join("groundtruth.txt"), gt).unwrap();
@@ -350,14 +374,16 @@ fn tum_round_trip_and_up_auto() {
         &["--intrinsics", &intrinsics_arg(), "--up", "+z"],
     );
     let imported = Trajectory::open(&out).unwrap();
+    let report = std::fs::read_to_string(out.join("import.json")).unwrap();
+    let gap_skips = FRAMES - 1 - kept.len();
+    assert!(gap_skips >= 1);
     assert_eq!(
         imported.len(),
-        FRAMES - 2,
-        "a frame without depth and one in the ground-truth gap are skipped"
+        kept.len(),
+        "a frame without depth and {gap_skips} in the ground-truth gap are skipped: {report}"
     );
     assert_eq!(imported.world_up, Some([0.0, 0.0, 1.0]));
     assert_eq!(imported.depth_scale, 5000.0);
-    let report = std::fs::read_to_string(out.join("import.json")).unwrap();
     assert!(
         report.contains("0.02 s") && report.contains("0.1 s"),
         "{report}"
@@ -581,7 +607,7 @@ fn bad_recordings_are_refused_naming_file_and_line() {
         .lines()
         .map(|l| match l.split_once(' ') {
             Some((t, f)) if !l.starts_with('#') => {
-                format!("{:.6} {f}\n", t.parse::<f64>().unwrap() + 0.5)
+                format!("{:.6} {f}\n", t.parse::<f64>().unwrap() + 5.0)
             }
             _ => format!("{l}\n"),
         })
