@@ -440,6 +440,21 @@ fn tum_round_trip_and_up_auto() {
     );
     assert_eq!(direct_map.map_to_world, tum_map.map_to_world);
     assert_eq!(direct_map.rnr, tum_map.rnr);
+
+    // --camera-height auto: the floor is where the navigation statistics put it.
+    let floor_map = build_map(
+        &imported,
+        &model,
+        None,
+        &BuildConfig {
+            camera_height_from_floor: true,
+            ..BuildConfig::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let h = floor_map.height_config.camera_height_m;
+    assert!((h - 1.25).abs() < 0.02, "camera height from the floor: {h}");
 }
 
 #[test]

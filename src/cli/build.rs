@@ -53,9 +53,10 @@ pub(super) struct BuildArgs {
     /// How frames are merged into cells.
     #[arg(long, value_enum, default_value_t = FusionArg::Mean)]
     fusion: FusionArg,
-    /// Camera height above the floor, metres (navigation statistics).
-    #[arg(long, default_value_t = HeightConfig::default().camera_height_m)]
-    camera_height: f64,
+    /// Camera height above the floor, metres (navigation statistics), or auto: from the floor found in the
+    /// first frames' depth (hand-held recordings).
+    #[arg(long, default_value_t = HeightConfig::default().camera_height_m.to_string())]
+    camera_height: String,
     /// Robot height, metres: points between floor and this height are obstacles.
     #[arg(long, default_value_t = HeightConfig::default().robot_height_m)]
     robot_height: f64,
@@ -119,10 +120,16 @@ pub(super) fn run(args: BuildArgs) -> Result<()> {
     let cfg = BuildConfig {
         grid: GridSpec::new(grid_size, cell_size)?,
         heights: HeightConfig {
-            camera_height_m: camera_height,
+            camera_height_m: match camera_height.as_str() {
+                "auto" => HeightConfig::default().camera_height_m,
+                text => text
+                    .parse()
+                    .with_context(|| format!("--camera-height {text}: expected metres or auto"))?,
+            },
             robot_height_m: robot_height,
             ..HeightConfig::default()
         },
+        camera_height_from_floor: camera_height == "auto",
         fusion: match fusion {
             FusionArg::Mean => FusionMode::Mean,
             FusionArg::RnrCompat => FusionMode::RnrCompat,
@@ -139,6 +146,12 @@ pub(super) fn run(args: BuildArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     print_world_up(&map.world_up);
+    if camera_height == "auto" {
+        println!(
+            "camera {:.2} m above the floor found in the first frames",
+            map.height_config.camera_height_m
+        );
+    }
     save_map(&map, &output).with_context(|| format!("writing {}", output.display()))?;
     report_built(&output, traj.len(), started, &map, "built");
     Ok(())

@@ -61,6 +61,21 @@ fn info(path: &Path, json: bool) -> Result<()> {
         );
     }
     println!("  fusion       {:?}", map.fusion);
+    println!(
+        "  world up     {}{}",
+        lernr::core::up::up_name(&map.world_up.up),
+        match &map.world_up.estimate {
+            Some(e) => format!(
+                " (estimated from the floor: {} of {} points, RMS {:.1} mm, first camera {:.2} m above it)",
+                e.inliers,
+                e.points,
+                1000.0 * e.residual_m,
+                e.first_camera_height_m
+            ),
+            None => String::new(),
+        }
+    );
+    println!("  framing      {:?}", map.encoder_framing);
     match &map.rnr_weights {
         Some(w) => println!(
             "  rnr weights  {} ({:?}, sha256 {})",
@@ -114,6 +129,8 @@ struct MapSummary {
     observed_extent_m: Option<[f64; 4]>,
     obstacle_cells: usize,
     fusion: FusionMode,
+    world_up: lernr::map::WorldUp,
+    encoder_framing: lernr::map::EncoderFraming,
     rnr_weights: Option<lernr::models::WeightsInfo>,
     vl: Option<VlSummary>,
     map_to_world: [f64; 16],
@@ -154,6 +171,8 @@ impl MapSummary {
                 .filter(|&&c| c > 0)
                 .count(),
             fusion: map.fusion,
+            world_up: map.world_up,
+            encoder_framing: map.encoder_framing,
             rnr_weights: map.rnr_weights.clone(),
             vl: map.vl.as_ref().map(|v| VlSummary {
                 mode: v.mode,

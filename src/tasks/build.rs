@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use crate::core::error::{Error, Result};
 use crate::core::geometry::GridSpec;
 use crate::core::trajectory::Trajectory;
-use crate::core::up::{resolve_up, UpChoice};
+use crate::core::up::{estimate_world_up, resolve_up, UpChoice, UP_ESTIMATE_FRAMES};
 use crate::map::{EncoderFraming, FusionMode, HeightConfig, LatentMap, MapBuilder, VlMode};
 use crate::models::RnrModel;
 use crate::vl::VisionLanguage;
@@ -26,6 +26,10 @@ pub struct BuildConfig {
     pub up: Option<UpChoice>,
     /// How non-square frames enter the encoder.
     pub framing: EncoderFraming,
+    /// Take the camera height above the floor (`heights.camera_height_m`) from the floor found in the first
+    /// frames' depth ([`estimate_world_up`]) instead of the given one: for recordings whose camera height is
+    /// not known (a hand-held camera).
+    pub camera_height_from_floor: bool,
 }
 
 impl Default for BuildConfig {
@@ -37,6 +41,7 @@ impl Default for BuildConfig {
             batch: DEFAULT_BATCH,
             up: None,
             framing: EncoderFraming::default(),
+            camera_height_from_floor: false,
         }
     }
 }
@@ -56,12 +61,33 @@ pub fn build_map(
         msg: "no frames".into(),
     })?;
     let (up, estimate) = resolve_up(cfg.up, trajectory)?;
+    let mut heights = cfg.heights;
+    if cfg.camera_height_from_floor {
+        let floor = match estimate {
+            Some(e) => e,
+            None => estimate_world_up(trajectory, UP_ESTIMATE_FRAMES)?,
+        };
+        let agree = floor
+            .floor_normal
+            .iter()
+            .zip(&up)
+            .map(|(a, b)| a * b)
+            .sum::<f64>();
+        if agree < 5f64.to_radians().cos() {
+            return Err(Error::Input(format!(
+                "the floor found in the first frames is tilted {:.1}° from the world up given, so the camera \
+                 height above it means nothing: check --up, or give --camera-height in metres",
+                agree.clamp(-1.0, 1.0).acos().to_degrees()
+            )));
+        }
+        heights.camera_height_m = floor.first_camera_height_m;
+    }
     let mut builder = MapBuilder::new(
         model,
         trajectory.intrinsics,
         &first.camera_to_world,
         cfg.grid,
-        cfg.heights,
+        heights,
         cfg.fusion,
     )?
     .with_world_up(up, estimate)?
