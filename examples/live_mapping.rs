@@ -10,14 +10,16 @@
 //!
 //! A thread stands in for the camera driver: it loads the trajectory's frames and sends them at `--fps`
 //! (0: as fast as the map takes them). In a robot program the frames come from the camera's callback instead;
-//! the consumer side is the same. Prints the time per frame and per query, and the frames that were waiting
-//! in the channel (when the map falls behind the camera, the backlog grows).
+//! the consumer side is the same. Frames that queued up while the map was busy are encoded together (up to
+//! `lernr build`'s batch of 8), so a map that falls behind the camera catches up at `lernr build`'s speed.
+//! Prints the time per frame and per query, and the most frames that were waiting.
 
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use lernr::core::up::resolve_up;
+use lernr::tasks::build::DEFAULT_BATCH;
 use lernr::{
     find_weights, save_map, start_position_m, Error, FusionMode, GridSpec, HeightConfig,
     MapBuilder, Pose, QueryConfig, RgbdFrame, RnrModel, Searcher, Trajectory, VlSource,
@@ -109,9 +111,20 @@ fn main() -> lernr::Result<()> {
     let (mut frame_ms, mut query_ms, mut save_ms) = (Vec::new(), Vec::new(), Vec::new());
     let mut received = 0usize;
     let t0 = Instant::now();
-    for message in frames {
-        let (frame, camera_to_world) = message?;
-        received += 1;
+    let mut backlog_max = 0usize;
+    while let Ok(message) = frames.recv() {
+        // The frame that arrived, and any that queued up meanwhile (when the map falls behind the camera), are
+        // encoded together: a batch runs the encoder more efficiently than frames one by one.
+        let mut batch = vec![message?];
+        while batch.len() < DEFAULT_BATCH {
+            match frames.try_recv() {
+                Ok(m) => batch.push(m?),
+                Err(_) => break,
+            }
+        }
+        backlog_max = backlog_max.max(batch.len() - 1);
+        let before = received;
+        received += batch.len();
         let t = Instant::now();
         let b = match builder.as_mut() {
             Some(b) => b,
@@ -119,7 +132,7 @@ fn main() -> lernr::Result<()> {
                 MapBuilder::new(
                     &model,
                     trajectory.intrinsics,
-                    &camera_to_world,
+                    &batch[0].1,
                     GridSpec::default(),
                     HeightConfig::default(),
                     FusionMode::Mean,
@@ -128,9 +141,12 @@ fn main() -> lernr::Result<()> {
                 .with_vision_language(vl.as_ref(), vl.default_vl_mode())?,
             ),
         };
-        b.add_frame(frame, camera_to_world)?;
-        frame_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        if received % args.query_every == 0 {
+        b.add_frames(&batch)?;
+        let per_frame = t.elapsed().as_secs_f64() * 1e3 / batch.len() as f64;
+        frame_ms.extend(std::iter::repeat_n(per_frame, batch.len()));
+        // Crossed a multiple of N (or M) with this batch: query (save).
+        let crossed = |every: usize| received / every > before / every;
+        if crossed(args.query_every) {
             let t = Instant::now();
             let map = b.map();
             let found = searcher.search_text(map, &args.query, start_position_m(map, None)?)?;
@@ -142,12 +158,12 @@ fn main() -> lernr::Result<()> {
                     g.position_m.0,
                     g.position_m.1,
                     g.score,
-                    query_ms.last().unwrap()
+                    query_ms.last().copied().unwrap_or_default()
                 ),
                 None => println!("frame {received}: \"{}\": nothing yet", args.query),
             }
         }
-        if received % args.save_every == 0 {
+        if crossed(args.save_every) {
             let t = Instant::now();
             save_map(b.map(), &args.map)?;
             save_ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -164,8 +180,8 @@ fn main() -> lernr::Result<()> {
         v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
     };
     println!(
-        "{received} frames in {:.1} s: add_frame median {:.1} ms (max {:.1}), query median {:.0} ms ({} queries), \
-         save median {:.0} ms; map saved to {} ({} of {} cells observed)",
+        "{received} frames in {:.1} s: time per frame median {:.1} ms (max {:.1}), at most {backlog_max} frames \
+         waiting, query median {:.0} ms ({} queries), save median {:.0} ms; map saved to {} ({} of {} cells observed)",
         t0.elapsed().as_secs_f64(),
         median(&mut frame_ms.clone()),
         frame_ms.iter().copied().fold(0.0, f64::max),

@@ -27,7 +27,10 @@ pub const MAX_FLOOR_TILT_DEG: f64 = 40.0;
 const INLIER_DISTANCE_M: f64 = 0.03;
 /// Depth readings used for the estimate: at most this far, metres (far readings are noisy).
 const MAX_POINT_DEPTH_M: f32 = 6.0;
-const RANSAC_ITERATIONS: usize = 400;
+const RANSAC_ITERATIONS: usize = 2000;
+/// Only points at least this far below the camera that saw them (along the cameras' mean up) are floor
+/// candidates: walls, cupboards and the ceiling above the camera cannot be the floor.
+const MIN_DROP_BELOW_CAMERA_M: f64 = 0.3;
 
 /// How to decide world up (`--up`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,9 +122,10 @@ pub fn resolve_up(
 }
 
 /// Estimates world up from the floor seen in the first `frames` frames of `trajectory`: their depth points
-/// (every 4th pixel, at most 6 m away) in world coordinates, the plane with most points within 3 cm among those
-/// below the first camera and tilted at most [`MAX_FLOOR_TILT_DEG`] from the cameras' mean up vector
-/// (RANSAC, seeded: the same recording gives the same answer), refined by least squares on its inliers.
+/// (every 4th pixel, at most 6 m away, at least 0.3 m below the camera along the cameras' mean up vector) in
+/// world coordinates, the plane with most points within 3 cm among those below the first camera and tilted at
+/// most [`MAX_FLOOR_TILT_DEG`] from the cameras' mean up (RANSAC, 2000 draws, seeded: the same recording gives
+/// the same answer), refined by least squares on its inliers.
 pub fn estimate_world_up(trajectory: &Trajectory, frames: usize) -> Result<UpEstimate> {
     let mean_up: Vector3<f64> = trajectory
         .frames
@@ -131,7 +135,7 @@ pub fn estimate_world_up(trajectory: &Trajectory, frames: usize) -> Result<UpEst
         .normalize();
     let first = trajectory.frames[0].camera_to_world;
     let first_centre = first.fixed_view::<3, 1>(0, 3).into_owned();
-    let points = floor_candidates(trajectory, frames)?;
+    let points = floor_candidates(trajectory, frames, &mean_up)?;
     let no_floor = |why: String| {
         Error::Input(format!(
             "world up: no floor found in the depth of the first {} frames of {} ({why}); pass --up +x|-x|+y|-y|+z|-z",
@@ -234,15 +238,21 @@ fn fit_plane(points: &[Vector3<f64>], towards: &Vector3<f64>) -> (Vector3<f64>, 
     (n, centroid)
 }
 
-/// World-coordinate depth points of the first `frames` frames: every 4th pixel in each direction, readings up to
-/// [`MAX_POINT_DEPTH_M`].
-fn floor_candidates(trajectory: &Trajectory, frames: usize) -> Result<Vec<Vector3<f64>>> {
+/// World-coordinate depth points of the first `frames` frames that could be floor: every 4th pixel in each
+/// direction, readings up to [`MAX_POINT_DEPTH_M`], at least [`MIN_DROP_BELOW_CAMERA_M`] below their camera along
+/// `mean_up`.
+fn floor_candidates(
+    trajectory: &Trajectory,
+    frames: usize,
+    mean_up: &Vector3<f64>,
+) -> Result<Vec<Vector3<f64>>> {
     let intr = &trajectory.intrinsics;
     let (w, h) = (intr.width as usize, intr.height as usize);
     let mut points = Vec::new();
     for i in 0..frames.min(trajectory.len()) {
         let frame = trajectory.load_frame(i)?;
         let pose = &trajectory.frames[i].camera_to_world;
+        let centre = pose.fixed_view::<3, 1>(0, 3).into_owned();
         for v in (0..h).step_by(4) {
             for u in (0..w).step_by(4) {
                 let d = frame.depth_m[v * w + u];
@@ -256,7 +266,10 @@ fn floor_candidates(trajectory: &Trajectory, frames: usize) -> Result<Vec<Vector
                     -d,
                     1.0,
                 );
-                points.push((pose * cam).xyz());
+                let p = (pose * cam).xyz();
+                if mean_up.dot(&(centre - p)) >= MIN_DROP_BELOW_CAMERA_M {
+                    points.push(p);
+                }
             }
         }
     }
