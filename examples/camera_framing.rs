@@ -53,7 +53,7 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let usage = "usage: camera_framing ASSETS WEIGHTS [--seeds 200,201,202,203] [--frames 150] [--views 12] \
                  [--out results.json]";
-    anyhow::ensure!(args.len() >= 2 && args.len() % 2 == 0, "{usage}");
+    anyhow::ensure!(args.len() >= 2 && args.len().is_multiple_of(2), "{usage}");
     let (mut seeds, mut frames, mut views, mut out) = (vec![200u64, 201, 202, 203], 150, 12, None);
     for pair in args[2..].chunks(2) {
         match pair[0].as_str() {
@@ -222,9 +222,8 @@ fn downsample(rgb: &[[f32; 3]], depth: &[f32], side: usize) -> Truth {
                 (2 * y + 1, 2 * x + 1),
             ]
             .map(|(r, c)| r * side + c);
-            for k in 0..3 {
-                t.rgb[k * h * h + y * h + x] =
-                    px.iter().map(|&i| rgb[i][k].clamp(0.0, 1.0)).sum::<f32>() / 4.0;
+            for (k, plane) in t.rgb.chunks_mut(h * h).enumerate() {
+                plane[y * h + x] = px.iter().map(|&i| rgb[i][k].clamp(0.0, 1.0)).sum::<f32>() / 4.0;
             }
             if px.iter().all(|&i| depth[i] > 0.0) {
                 t.depth_m[y * h + x] = px.iter().map(|&i| depth[i]).sum::<f32>() / 4.0;

@@ -549,8 +549,7 @@ fn scannet_round_trip_and_extend() {
     let mut other = build(&model, &first);
     other.rnr_weights.as_mut().unwrap().tensors_sha256 = "0123456789abcdef".into();
     let e = extend_map(other, &second, &model, None, 8, &|_, _| {})
-        .err()
-        .expect("other weights are refused")
+        .expect_err("other weights are refused")
         .to_string();
     assert!(e.contains("other") || e.contains("weights"), "{e}");
 }

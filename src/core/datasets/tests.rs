@@ -61,7 +61,7 @@ fn read_tum(src: &Path, opts: &ReadOptions) -> Result<(Trajectory, ReadReport)> 
 }
 
 pub(super) fn err_text(r: Result<(Trajectory, ReadReport)>) -> String {
-    r.err().expect("expected an error").to_string()
+    r.expect_err("expected an error").to_string()
 }
 
 #[test]
