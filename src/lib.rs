@@ -56,7 +56,7 @@
 //! query → goal → path → renders.
 //!
 //! 1. [`core`] — errors, file helpers, the seeded rng, geometry (intrinsics, poses, the grid), images and
-//!    drawing, the trajectory format, the object-label vocabulary, text helpers.
+//!    drawing, the trajectory format, the dataset readers and world up, the object-label vocabulary, text helpers.
 //! 2. [`kernels`] — the SIMD GEMM / convolution kernels and the fused linear layer.
 //! 3. [`models`] — one folder or file per network (`rnr`, `clip`, `minilm`, `efficientnet_lite`, `household`,
 //!    `llm`); they know nothing of maps, queries or the simulator.
@@ -65,14 +65,16 @@
 //!    one layer; neither imports the other.
 //! 6. [`planning`] (occupancy, object estimate, views, paths, the start position) and [`query`] (searches in
 //!    words or pictures, affordance search with an LLM) — one layer; neither imports the other.
-//! 7. [`tasks`] — pipelines that return data and report progress through callbacks: go, ask, eval, training
-//!    (cargo feature `train`). Only the command line (`src/cli/`, the `lernr` binary) prints.
+//! 7. [`tasks`] — pipelines that return data and report progress through callbacks: build (and extend), import,
+//!    go, ask, eval, training (cargo feature `train`). Only the command line (`src/cli/`, the `lernr` binary) prints.
 //!
 //! ## Conventions
 //!
-//! Habitat / OpenGL, as RNR-Map: camera x right, y up, looking along -z; world y up; poses are
-//! `camera_to_world` 4 × 4 rigid transforms in metres; the map frame is the first camera with pitch and roll
-//! removed; grid rows ↔ x, columns ↔ z (`docs/formats.md`).
+//! Habitat / OpenGL, as RNR-Map: camera x right, y up, looking along -z; world y up unless the trajectory says
+//! otherwise (`world_up`); poses are `camera_to_world` 4 × 4 rigid transforms in metres; the map frame is the
+//! first camera with pitch and roll removed (y along world up); grid rows ↔ x, columns ↔ z (`docs/formats.md`).
+//! Recordings in other layouts (TUM RGB-D, Replica, ScanNet) are read by [`read_recording`], which converts
+//! their OpenCV camera axes (`docs/recordings.md`).
 
 pub mod core;
 pub mod kernels;
@@ -84,9 +86,11 @@ pub mod sim;
 pub mod tasks;
 pub mod vl;
 
+pub use self::core::datasets::{read_recording, DatasetFormat, ReadOptions, ReadReport};
 pub use self::core::error::{Error, Result};
 pub use self::core::geometry::{GridSpec, Intrinsics, Pose};
 pub use self::core::trajectory::{RgbdFrame, Trajectory, TrajectoryWriter};
+pub use self::core::up::UpChoice;
 pub use self::map::render::{render_view, RenderedView};
 pub use self::map::{load_map, save_map, FusionMode, HeightConfig, LatentMap, MapBuilder, VlMode};
 pub use self::models::rnr::find_weights;

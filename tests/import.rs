@@ -545,6 +545,56 @@ fn scannet_round_trip_and_extend() {
     assert_eq!(extended.rnr_count, whole.rnr_count);
     assert!(common::max_abs_diff(&extended.rnr, &whole.rnr) < 1e-6);
     assert_eq!(extended.heights, whole.heights);
+    // The same through the command line: build the first half, extend it with the second.
+    let weights = shared_dir().unwrap().join("models/rnr/autoenc_large.ckpt");
+    let (first_dir, second_dir) = (tmp.path().join("first"), tmp.path().join("second"));
+    for (dir, part) in [(&first_dir, &first), (&second_dir, &second)] {
+        let mut w = TrajectoryWriter::create(dir, part.intrinsics, part.depth_scale)
+            .unwrap()
+            .with_world_up(part.world_up.unwrap())
+            .unwrap()
+            .with_rgb_size(part.rgb_size.unwrap());
+        for f in &part.frames {
+            w.copy_frame(&f.rgb_path, &f.depth_path, &f.camera_to_world, None)
+                .unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let cli_map = tmp.path().join("cli.safetensors");
+    let path = |p: &Path| p.to_str().unwrap().to_string();
+    lernr(&[
+        "build",
+        &path(&first_dir),
+        "-o",
+        &path(&cli_map),
+        "--weights",
+        &path(&weights),
+        "--no-vl",
+    ]);
+    lernr(&[
+        "build",
+        &path(&second_dir),
+        "--extend",
+        &path(&cli_map),
+        "--weights",
+        &path(&weights),
+        "--no-vl",
+    ]);
+    let cli_extended = lernr::map::load_map(&cli_map).unwrap();
+    assert_eq!(cli_extended.rnr, extended.rnr, "lernr build --extend");
+    assert_eq!(cli_extended.frame_poses.len(), whole.frame_poses.len());
+    common::lernr_refuses(
+        &[
+            "build",
+            &path(&second_dir),
+            "--extend",
+            &path(&cli_map),
+            "--weights",
+            &path(&shared_dir().unwrap().join("models/rnr/autoenc_small.ckpt")),
+            "--no-vl",
+        ],
+        "RNR weights",
+    );
     // A map built with other weights is refused.
     let mut other = build(&model, &first);
     other.rnr_weights.as_mut().unwrap().tensors_sha256 = "0123456789abcdef".into();
@@ -678,4 +728,112 @@ fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(entry.path(), target).unwrap();
         }
     }
+}
+
+#[test]
+fn center_crop_encodes_the_centred_square_with_its_camera() {
+    let walk = Walk::new();
+    let Some(model) = model() else { return };
+    let frames: Vec<_> = (0..6)
+        .map(|i| (walk.frame(i, 1), walk.pose_at(Walk::rgb_time(i))))
+        .collect();
+    let build = |framing, intrinsics: Intrinsics, frames: &[(lernr::RgbdFrame, Pose)]| {
+        let mut b = lernr::MapBuilder::new(
+            &model,
+            intrinsics,
+            &frames[0].1,
+            lernr::GridSpec::default(),
+            lernr::HeightConfig::default(),
+            lernr::FusionMode::Mean,
+        )
+        .unwrap()
+        .with_encoder_framing(framing)
+        .unwrap();
+        b.add_frames(frames).unwrap();
+        b.finish()
+    };
+    let cropped_map = build(lernr::map::EncoderFraming::CenterCrop, camera(1), &frames);
+    // The same frames cut to their centred 48 × 48 square by hand, with the principal point moved by the cut.
+    let (side, col) = (H as usize, ((W - H) / 2) as usize);
+    let squares: Vec<_> = frames
+        .iter()
+        .map(|(f, p)| {
+            let w = f.width;
+            let mut rgb = Vec::new();
+            for c in 0..3 {
+                for y in 0..side {
+                    let start = c * w * f.height + y * w + col;
+                    rgb.extend_from_slice(&f.rgb[start..start + side]);
+                }
+            }
+            let depth_m = (0..side)
+                .flat_map(|y| f.depth_m[y * w + col..y * w + col + side].to_vec())
+                .collect();
+            let frame = lernr::RgbdFrame {
+                width: side,
+                height: side,
+                rgb,
+                depth_m,
+            };
+            (frame, *p)
+        })
+        .collect();
+    let square_camera = Intrinsics {
+        width: H,
+        height: H,
+        cx: camera(1).cx - col as f64,
+        ..camera(1)
+    };
+    let square_map = build(lernr::map::EncoderFraming::Stretch, square_camera, &squares);
+    assert_eq!(cropped_map.rnr_count, square_map.rnr_count);
+    assert_eq!(cropped_map.rnr, square_map.rnr);
+    // Heights still read the whole frame: more points than the square alone.
+    let points = |m: &LatentMap| m.heights.point_count.iter().map(|&n| n as u64).sum::<u64>();
+    assert!(points(&cropped_map) > points(&square_map));
+    // And the stretched map of the whole frame is another map.
+    let stretched = build(lernr::map::EncoderFraming::Stretch, camera(1), &frames);
+    assert_ne!(stretched.rnr, cropped_map.rnr);
+}
+
+#[test]
+fn simulator_cameras_of_any_shape_and_field_of_view() {
+    let c = SimConfig {
+        width_px: 160,
+        height_px: 120,
+        hfov_deg: 60.0,
+        ..SimConfig::default()
+    }
+    .intrinsics();
+    let f = 80.0 / 30f64.to_radians().tan();
+    assert!((c.fx - f).abs() < 1e-9 && c.fy == c.fx, "{c:?}");
+    assert_eq!((c.width, c.height, c.cx, c.cy), (160, 120, 80.0, 60.0));
+    assert_eq!(
+        SimConfig::default().intrinsics(),
+        Intrinsics::square_90deg(128)
+    );
+    // The command line: a 4:3 walk at 60°.
+    let assets = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(assets.path());
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("walk");
+    lernr(&[
+        "sim",
+        "--assets",
+        assets.path().to_str().unwrap(),
+        "--frames",
+        "3",
+        "--width",
+        "40",
+        "--height",
+        "30",
+        "--hfov",
+        "60",
+        "-o",
+        dir.to_str().unwrap(),
+    ]);
+    let t = Trajectory::open(&dir).unwrap();
+    assert_eq!((t.intrinsics.width, t.intrinsics.height), (40, 30));
+    assert!((t.intrinsics.fx - 20.0 / 30f64.to_radians().tan()).abs() < 1e-9);
+    let frame = t.load_frame(0).unwrap();
+    assert_eq!((frame.width, frame.height), (40, 30));
 }
