@@ -22,7 +22,11 @@ random.seed(0)
 w, h = 640, 480
 # A textured colour frame and a smooth depth frame, about the sizes of TUM's (≈ 0.5 MB and 0.1–0.2 MB).
 rgb_rows = [bytes((x * 3 + y + random.randrange(48)) & 255 for x in range(w * 3)) for y in range(h)]
-depth_rows = [b"".join(struct.pack(">H", 5000 + 4 * x + 3 * y + random.randrange(8)) for x in range(w)) for y in range(h)]
+# The camera 1.3 m above a floor, looking level at a wall 4 m away (fr1's calibration): the floor fills the lower
+# rows, so --up auto has one to find.
+def depth_m(y):
+    return min(4.0, 1.3 * 516.5 / (y - 255.3)) if y > 255.3 + 1 else 4.0
+depth_rows = [b"".join(struct.pack(">H", round(5000 * depth_m(y)) + random.randrange(3)) for x in range(w)) for y in range(h)]
 png(f"{src}/_rgb.png", w, h, False, rgb_rows); png(f"{src}/_depth.png", w, h, True, depth_rows)
 t0 = 1305031102.175304
 with open(f"{src}/rgb.txt", "w") as r, open(f"{src}/depth.txt", "w") as d:
@@ -37,7 +41,8 @@ with open(f"{src}/groundtruth.txt", "w") as g:
     k = 0
     while t0 - 0.05 + k * 0.01 < t0 + n / 30 + 0.05:
         t = t0 - 0.05 + k * 0.01
-        g.write(f"{t:.4f} {0.001 * k:.4f} 0.0 1.3 0.0 0.0 0.0 1.0\n"); k += 1
+        # z-up world; the OpenCV camera looks along +x, its y (down) along -z: q = (qx qy qz qw).
+        g.write(f"{t:.4f} {0.001 * k:.4f} 0.0 1.3 -0.5 0.5 -0.5 0.5\n"); k += 1
 os.remove(f"{src}/_rgb.png"); os.remove(f"{src}/_depth.png")
 PY
 du -sh "$src"
@@ -45,8 +50,11 @@ sync
 echo "cp -r (the disk-bound reference):"
 /usr/bin/time -f "  %e s" cp -r "$src" "$work/copy"
 rm -rf "$work/copy"; sync
-echo "lernr import tum:"
+echo "lernr import tum --up +z:"
 /usr/bin/time -f "  %e s" "$lernr" import tum "$src" -o "$work/imported" --up +z | sed 's/^/  /'
+rm -rf "$work/imported"; sync
+echo "lernr import tum (default --up auto: the floor in the first 10 frames):"
+/usr/bin/time -f "  %e s" "$lernr" import tum "$src" -o "$work/imported" | sed 's/^/  /'
 bytes=$(du -sb "$src" | cut -f1)
 echo "  source: $bytes bytes in $frames frames"
 lscpu | grep -E "Model name" | sed 's/^/  /'

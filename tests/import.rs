@@ -837,3 +837,85 @@ fn simulator_cameras_of_any_shape_and_field_of_view() {
     let frame = t.load_frame(0).unwrap();
     assert_eq!((frame.width, frame.height), (40, 30));
 }
+
+/// The household model when its files are there (`scripts/fetch-*.sh`); under CI a missing model fails.
+fn household() -> Option<Box<dyn lernr::VisionLanguage>> {
+    match lernr::VlSource::household_default().load() {
+        Ok(vl) => Some(vl),
+        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => {
+            panic!("the household model is needed under CI: {e}")
+        }
+        Err(e) => {
+            eprintln!("skipping: no household model ({e})");
+            None
+        }
+    }
+}
+
+#[test]
+fn batches_and_extension_give_the_map_of_all_frames_with_language_channels() {
+    let walk = Walk::new();
+    let Some(model) = model() else { return };
+    let Some(vl) = household() else { return };
+    assert_eq!(vl.patch_weighting(), lernr::vl::PatchWeighting::Confidence);
+    let frames: Vec<_> = (0..10)
+        .map(|i| (walk.frame(i, 1), walk.pose_at(Walk::rgb_time(i))))
+        .collect();
+    let builder = || {
+        lernr::MapBuilder::new(
+            &model,
+            camera(1),
+            &frames[0].1,
+            lernr::GridSpec::default(),
+            lernr::HeightConfig::default(),
+            lernr::FusionMode::Mean,
+        )
+        .unwrap()
+        .with_vision_language(vl.as_ref(), lernr::VlMode::Dense)
+        .unwrap()
+    };
+    // All ten frames in one batch, and one by one (as a live robot adds them).
+    let mut all = builder();
+    all.add_frames(&frames).unwrap();
+    let all = all.finish();
+    let mut one_by_one = builder();
+    for (f, p) in &frames {
+        one_by_one.add_frame(f.clone(), *p).unwrap();
+    }
+    let one_by_one = one_by_one.finish();
+    assert_eq!(
+        one_by_one.rnr, all.rnr,
+        "batching does not change the codes"
+    );
+    assert_eq!(one_by_one.vl, all.vl, "nor the language channels");
+    // Four frames, saved and loaded, then the other six: the map of all ten, weight sums included.
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("four.safetensors");
+    let mut four = builder();
+    four.add_frames(&frames[..4]).unwrap();
+    lernr::save_map(&four.finish(), &path).unwrap();
+    let loaded = lernr::load_map(&path).unwrap();
+    let mut resumed =
+        lernr::MapBuilder::resume(&model, camera(1), loaded, Some(vl.as_ref())).unwrap();
+    resumed.add_frames(&frames[4..]).unwrap();
+    let resumed = resumed.finish();
+    assert_eq!(resumed.rnr, all.rnr);
+    let (a, b) = (resumed.vl.as_ref().unwrap(), all.vl.as_ref().unwrap());
+    assert_eq!(a.count, b.count);
+    assert!(common::max_abs_diff(&a.weight_sum, &b.weight_sum) < 1e-5);
+    assert!(common::max_abs_diff(&a.data, &b.data) < 1e-6);
+    // Without the language model that built the channels, or with the weight sums lost, extending is refused.
+    let reload = || lernr::load_map(&path).unwrap();
+    let e = lernr::MapBuilder::resume(&model, camera(1), reload(), None)
+        .err()
+        .expect("the channels need their model")
+        .to_string();
+    assert!(e.contains("vision-language"), "{e}");
+    let mut old = reload();
+    old.vl.as_mut().unwrap().weight_sum.clear();
+    let e = lernr::MapBuilder::resume(&model, camera(1), old, Some(vl.as_ref()))
+        .err()
+        .expect("a weighted map without weight sums")
+        .to_string();
+    assert!(e.contains("weight sums"), "{e}");
+}

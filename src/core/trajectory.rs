@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::core::error::{Error, Result};
+use crate::core::geometry::floor::UpEstimate;
 use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
 use crate::core::geometry::Intrinsics;
 
@@ -38,6 +39,9 @@ struct TrajectoryJson {
     /// Unit vector of world up in world coordinates; absent = +y.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     world_up: Option<[f64; 3]>,
+    /// What `--up auto` found when `lernr import` estimated `world_up`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    world_up_estimate: Option<UpEstimate>,
     /// Size the RGB images are stored at when it differs from the intrinsics' (resized on load).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     rgb_size: Option<ImageSize>,
@@ -123,6 +127,9 @@ pub struct Trajectory {
     pub frames: Vec<FrameRecord>,
     /// Unit vector of world up in world coordinates; `None` = +y (Habitat's and lernr's own convention).
     pub world_up: Option<[f64; 3]>,
+    /// What the estimate of world up found, when `lernr import --up auto` decided `world_up` (carried into
+    /// the map's metadata).
+    pub world_up_estimate: Option<UpEstimate>,
     /// Size the RGB images are stored at, when it differs from the intrinsics' (ScanNet's 1296 × 968 colour beside
     /// 640 × 480 depth): [`Trajectory::load_frame`] resizes them bilinearly to the intrinsics' size.
     pub rgb_size: Option<ImageSize>,
@@ -218,6 +225,7 @@ impl Trajectory {
             depth_scale: parsed.depth_scale,
             frames,
             world_up,
+            world_up_estimate: parsed.world_up_estimate,
             rgb_size: parsed.rgb_size,
             max_depth_m: parsed.max_depth_m,
         })
@@ -522,6 +530,7 @@ pub struct TrajectoryWriter {
     encoding: FrameEncoding,
     frames: Vec<FrameJson>,
     world_up: Option<[f64; 3]>,
+    world_up_estimate: Option<UpEstimate>,
     rgb_size: Option<ImageSize>,
     max_depth_m: Option<f64>,
 }
@@ -547,6 +556,7 @@ impl TrajectoryWriter {
             encoding: FrameEncoding::Png,
             frames: Vec::new(),
             world_up: None,
+            world_up_estimate: None,
             rgb_size: None,
             max_depth_m: None,
         })
@@ -556,6 +566,12 @@ impl TrajectoryWriter {
     pub fn with_world_up(mut self, up: [f64; 3]) -> Result<Self> {
         self.world_up = Some(unit_up(up).map_err(|m| Error::Config(format!("world up: {m}")))?);
         Ok(self)
+    }
+
+    /// Records what the estimate of world up found (beside [`TrajectoryWriter::with_world_up`]).
+    pub fn with_world_up_estimate(mut self, estimate: Option<UpEstimate>) -> Self {
+        self.world_up_estimate = estimate;
+        self
     }
 
     /// Records that the RGB files are stored at `size` (resized to the intrinsics' size on load); for
@@ -725,6 +741,7 @@ impl TrajectoryWriter {
             intrinsics: self.intrinsics,
             depth_scale: self.depth_scale,
             world_up: self.world_up,
+            world_up_estimate: self.world_up_estimate,
             rgb_size: self.rgb_size,
             max_depth_m: self.max_depth_m,
             frames: self.frames,

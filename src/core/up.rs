@@ -9,16 +9,14 @@
 
 use std::str::FromStr;
 
-use nalgebra::{Matrix3, Vector3};
-use serde::{Deserialize, Serialize};
+use nalgebra::Vector3;
 
 use crate::core::error::{Error, Result};
+use crate::core::geometry::floor::{fit_plane, snap_to_axis};
+pub use crate::core::geometry::floor::{UpEstimate, AXIS_SNAP_DEG};
 use crate::core::rng::SimRng;
 use crate::core::trajectory::Trajectory;
 
-/// An estimate within this many degrees of a world axis is taken to be that axis (recordings' world frames
-/// are almost always gravity-aligned; the snap removes the estimate's noise from the map frame).
-pub const AXIS_SNAP_DEG: f64 = 2.0;
 /// Frames of the start of a recording whose depth [`estimate_world_up`] reads.
 pub const UP_ESTIMATE_FRAMES: usize = 10;
 /// The floor estimate refuses a plane tilted more than this from the cameras' mean up vector, degrees.
@@ -28,6 +26,7 @@ const INLIER_DISTANCE_M: f64 = 0.03;
 /// Depth readings used for the estimate: at most this far, metres (far readings are noisy).
 const MAX_POINT_DEPTH_M: f32 = 6.0;
 const RANSAC_ITERATIONS: usize = 2000;
+const RANSAC_SCORED_POINTS: usize = 20_000;
 /// Only points at least this far below the camera that saw them (along the cameras' mean up) are floor
 /// candidates: walls, cupboards and the ceiling above the camera cannot be the floor.
 const MIN_DROP_BELOW_CAMERA_M: f64 = 0.3;
@@ -86,33 +85,17 @@ pub fn up_name(up: &[f64; 3]) -> String {
         .unwrap_or_else(|| format!("({:.4}, {:.4}, {:.4})", up[0], up[1], up[2]))
 }
 
-/// What [`estimate_world_up`] found.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct UpEstimate {
-    /// World up used: the floor's normal, or the world axis it was snapped to.
-    pub up: [f64; 3],
-    /// The floor's normal as fitted (unit, world coordinates, pointing to the cameras).
-    pub floor_normal: [f64; 3],
-    /// Angle between the fitted normal and `up`, degrees (0 unless snapped).
-    pub snapped_by_deg: f64,
-    /// RMS distance of the floor's inlier points from the fitted plane, metres.
-    pub residual_m: f64,
-    /// Depth points on the floor plane, of `points` read.
-    pub inliers: usize,
-    pub points: usize,
-    /// Angle between the fitted normal and the cameras' mean up vector, degrees.
-    pub tilt_from_cameras_deg: f64,
-    /// Height of the first camera above the fitted floor, metres.
-    pub first_camera_height_m: f64,
-}
-
-/// Resolves `choice` for `trajectory`: an axis as given, or the estimate (and what it found).
+/// Resolves `choice` for `trajectory`: `None` takes the trajectory's (`world_up`, else +y, with the estimate
+/// `lernr import` recorded), an axis is taken as given, `Auto` estimates it (and returns what it found).
 pub fn resolve_up(
     choice: Option<UpChoice>,
     trajectory: &Trajectory,
 ) -> Result<([f64; 3], Option<UpEstimate>)> {
     match choice {
-        None => Ok((trajectory.world_up.unwrap_or([0.0, 1.0, 0.0]), None)),
+        None => Ok((
+            trajectory.world_up.unwrap_or([0.0, 1.0, 0.0]),
+            trajectory.world_up_estimate,
+        )),
         Some(UpChoice::Axis(up)) => Ok((up, None)),
         Some(UpChoice::Auto) => {
             let estimate = estimate_world_up(trajectory, UP_ESTIMATE_FRAMES)?;
@@ -148,6 +131,13 @@ pub fn estimate_world_up(trajectory: &Trajectory, frames: usize) -> Result<UpEst
     }
     let cos_tilt = MAX_FLOOR_TILT_DEG.to_radians().cos();
     let mut rng = SimRng::new(points.len() as u64, 0x5550);
+    // Candidate planes are scored on at most RANSAC_SCORED_POINTS points (evenly strided), the winner refined on
+    // all of them.
+    let scored: Vec<Vector3<f64>> = points
+        .iter()
+        .step_by(points.len().div_ceil(RANSAC_SCORED_POINTS).max(1))
+        .copied()
+        .collect();
     let mut best: Option<(usize, Vector3<f64>, f64)> = None;
     for _ in 0..RANSAC_ITERATIONS {
         let (a, b, c) = (
@@ -167,7 +157,7 @@ pub fn estimate_world_up(trajectory: &Trajectory, frames: usize) -> Result<UpEst
         if n.dot(&mean_up) < cos_tilt || n.dot(&first_centre) - offset < 0.2 {
             continue;
         }
-        let count = points
+        let count = scored
             .iter()
             .filter(|p| (n.dot(p) - offset).abs() < INLIER_DISTANCE_M)
             .count();
@@ -205,37 +195,6 @@ pub fn estimate_world_up(trajectory: &Trajectory, frames: usize) -> Result<UpEst
         tilt_from_cameras_deg: angle(&normal, &mean_up),
         first_camera_height_m: normal.dot(&first_centre) - offset,
     })
-}
-
-/// `normal` snapped to the nearest world axis when within [`AXIS_SNAP_DEG`], with the angle it moved.
-fn snap_to_axis(normal: &Vector3<f64>) -> ([f64; 3], f64) {
-    let k = normal.iamax();
-    let mut axis = [0.0; 3];
-    axis[k] = normal[k].signum();
-    let deg = normal[k].abs().clamp(-1.0, 1.0).acos().to_degrees();
-    if deg <= AXIS_SNAP_DEG {
-        (axis, deg)
-    } else {
-        ([normal.x, normal.y, normal.z], 0.0)
-    }
-}
-
-/// The least-squares plane through `points`: unit normal (the smallest principal axis, on the side of `towards`)
-/// and centroid.
-fn fit_plane(points: &[Vector3<f64>], towards: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    let centroid = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
-    let mut cov = Matrix3::zeros();
-    for p in points {
-        let d = p - centroid;
-        cov += d * d.transpose();
-    }
-    let eig = cov.symmetric_eigen();
-    let k = eig.eigenvalues.imin();
-    let mut n: Vector3<f64> = eig.eigenvectors.column(k).into_owned().normalize();
-    if n.dot(towards) < 0.0 {
-        n = -n;
-    }
-    (n, centroid)
 }
 
 /// World-coordinate depth points of the first `frames` frames that could be floor: every 4th pixel in each
@@ -294,33 +253,5 @@ mod tests {
         let e = "up".parse::<UpChoice>().unwrap_err().to_string();
         assert!(e.contains("expected auto, +x"), "{e}");
         assert_eq!(up_name(&[0.0, 0.0, -1.0]), "-z");
-    }
-
-    #[test]
-    fn snapping() {
-        let tilted = Vector3::new(0.0, 1.0f64.to_radians().sin(), 1.0f64.to_radians().cos());
-        let (up, by) = snap_to_axis(&tilted);
-        assert_eq!(up, [0.0, 0.0, 1.0]);
-        assert!((by - 1.0).abs() < 1e-9);
-        let far = Vector3::new(0.0, 5.0f64.to_radians().sin(), -5.0f64.to_radians().cos());
-        let (up, by) = snap_to_axis(&far);
-        assert_eq!(by, 0.0);
-        assert!((up[2] + 5.0f64.to_radians().cos()).abs() < 1e-12);
-    }
-
-    #[test]
-    fn plane_fit_recovers_a_tilted_normal() {
-        let n = Vector3::new(0.1, 0.2, 0.97).normalize();
-        let a = n.cross(&Vector3::x()).normalize();
-        let b = n.cross(&a);
-        let points: Vec<_> = (0..400)
-            .map(|i| {
-                let (s, t) = ((i % 20) as f64 * 0.1, (i / 20) as f64 * 0.1);
-                a * s + b * t + n * 0.5
-            })
-            .collect();
-        let (fit, c) = fit_plane(&points, &Vector3::z());
-        assert!((fit - n).norm() < 1e-9);
-        assert!((fit.dot(&c) - 0.5).abs() < 1e-9);
     }
 }

@@ -110,6 +110,20 @@ pub fn extend_map(
     batch: usize,
     progress: &dyn Fn(usize, usize),
 ) -> Result<LatentMap> {
+    // The new frames must be in the map's world: a trajectory that records another world up is not.
+    if let Some(up) = trajectory.world_up {
+        let have = map.world_up.up;
+        let cos = up.iter().zip(&have).map(|(a, b)| a * b).sum::<f64>();
+        if cos < 1f64.to_radians().cos() {
+            return Err(Error::Input(format!(
+                "{} records world up {}, the map was built with {}: its poses are in another world frame than \
+                 the map's frames",
+                trajectory.root.display(),
+                crate::core::up::up_name(&up),
+                crate::core::up::up_name(&have)
+            )));
+        }
+    }
     let mut builder = MapBuilder::resume(model, trajectory.intrinsics, map, vl)?;
     add_trajectory(&mut builder, trajectory, batch, progress)?;
     Ok(builder.finish())

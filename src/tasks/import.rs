@@ -60,11 +60,12 @@ pub fn import_recording(
     let started = Instant::now();
     let (trajectory, read) = read_recording(format, source, opts)?;
     let (world_up, up_estimate) = resolve_up(Some(up), &trajectory)?;
-    let partial = partial_dir(output)?;
+    let (partial, cleanup) = partial_dir(output)?;
     let result = (|| -> Result<u64> {
         let mut writer =
             TrajectoryWriter::create(&partial, trajectory.intrinsics, trajectory.depth_scale)?
                 .with_world_up(world_up)?
+                .with_world_up_estimate(up_estimate)
                 .with_max_depth(trajectory.max_depth_m)?;
         if let Some(size) = trajectory.rgb_size {
             writer = writer.with_rgb_size(size);
@@ -86,7 +87,7 @@ pub fn import_recording(
     let bytes = match result {
         Ok(bytes) => bytes,
         Err(e) => {
-            let _ = std::fs::remove_dir_all(&partial);
+            let _ = std::fs::remove_dir_all(&cleanup);
             return Err(e);
         }
     };
@@ -105,15 +106,17 @@ pub fn import_recording(
         .and_then(|text| crate::core::fsutil::write_atomic(&report, text.as_bytes()))
         .and_then(|_| std::fs::rename(&partial, output).map_err(|e| Error::io(output, e)));
     if let Err(e) = written {
-        let _ = std::fs::remove_dir_all(&partial);
+        let _ = std::fs::remove_dir_all(&cleanup);
         return Err(e);
     }
     debug_assert!(output.join(TRAJECTORY_FILE).is_file());
     Ok(summary)
 }
 
-/// A fresh hidden folder beside `output` to write into before the final rename.
-fn partial_dir(output: &Path) -> Result<PathBuf> {
+/// A fresh hidden folder beside `output` to write into before the final rename, created here (never one that
+/// existed before), and the folder to remove when the import fails: the partial folder, or the first of
+/// `output`'s parent folders that did not exist.
+fn partial_dir(output: &Path) -> Result<(PathBuf, PathBuf)> {
     let name = output
         .file_name()
         .ok_or_else(|| Error::Config(format!("{} is not a folder path", output.display())))?;
@@ -121,14 +124,32 @@ fn partial_dir(output: &Path) -> Result<PathBuf> {
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
+    let first_missing = parent
+        .ancestors()
+        .take_while(|p| !p.as_os_str().is_empty() && !p.exists())
+        .last()
+        .map(Path::to_path_buf);
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let partial = parent.join(format!(
-        ".{}.partial-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(|e| Error::io(&partial, e))?;
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    for attempt in 0..100 {
+        let partial = parent.join(format!(
+            ".{}.partial-{}-{stamp}-{attempt}",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
+        match std::fs::create_dir(&partial) {
+            Ok(()) => {
+                let cleanup = first_missing.unwrap_or_else(|| partial.clone());
+                return Ok((partial, cleanup));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(Error::io(&partial, e)),
+        }
     }
-    Ok(partial)
+    Err(Error::Config(format!(
+        "cannot create a fresh folder beside {} to import into",
+        output.display()
+    )))
 }

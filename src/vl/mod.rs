@@ -63,7 +63,7 @@ impl VlIdentity {
     /// model that built the map ("query", "extend the map").
     pub fn check_model(&self, model: &VlIdentity, action: &str) -> Result<()> {
         let (have, want) = (self, model);
-        let short = |h: &str| h[..12.min(h.len())].to_string();
+        let short = |h: &str| h.get(..12).unwrap_or(h).to_string();
         let configs_differ = matches!(
             (&have.config_sha256, &want.config_sha256),
             (Some(a), Some(b)) if a != b

@@ -229,6 +229,7 @@ pub fn read_recording(
         depth_scale: recording.depth_scale,
         frames: recording.frames,
         world_up: None,
+        world_up_estimate: None,
         rgb_size: recording.rgb_size,
         max_depth_m: opts.max_depth_m,
     };

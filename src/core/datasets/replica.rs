@@ -104,28 +104,26 @@ pub(super) fn read(src: &Path, opts: &ReadOptions, report: &mut ReadReport) -> R
     }
     let frames = select(usable, src, opts, report)?;
 
+    // cam_params.json gives the depth scale even when --intrinsics overrides its camera.
+    let found = find_cam_params(src);
+    let scale_file = found.as_ref().ok().map(|(path, p)| (path.clone(), p.scale));
     let source = match opts.intrinsics {
         Some(k) => KSource::Given(k),
         None => {
-            let (path, params) = find_cam_params(src)?;
+            let (path, params) = found?;
             KSource::File(path, params)
         }
     };
-    let depth_scale = match &source {
-        KSource::File(path, p) => match p.scale {
-            None => REPLICA_DEPTH_SCALE,
-            Some(s) if s.is_finite() && s > 0.0 => s,
-            Some(s) => {
-                return Err(dataset_err(
-                    path,
-                    None,
-                    format!(
-                        "camera.scale must be a positive number of depth units per metre, got {s}"
-                    ),
-                ))
-            }
-        },
-        KSource::Given(_) => REPLICA_DEPTH_SCALE,
+    let depth_scale = match scale_file {
+        Some((_, Some(s))) if s.is_finite() && s > 0.0 => s,
+        Some((path, Some(s))) => {
+            return Err(dataset_err(
+                &path,
+                None,
+                format!("camera.scale must be a positive number of depth units per metre, got {s}"),
+            ))
+        }
+        _ => REPLICA_DEPTH_SCALE,
     };
     let (size, rgb_size) = frame_sizes(&frames[0], depth_scale)?;
     if let Some(s) = rgb_size {

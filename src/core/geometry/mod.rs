@@ -4,6 +4,7 @@
 //! Poses are 4 × 4 `camera_to_world` (or `camera_to_map`) rigid transforms in metres.
 
 pub mod camera;
+pub mod floor;
 pub mod grid;
 pub mod pose;
 

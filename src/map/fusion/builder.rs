@@ -201,6 +201,15 @@ impl<'m> MapBuilder<'m> {
         if frames.is_empty() {
             return Ok(());
         }
+        if let Some(vlc) = &self.map.vl {
+            if vlc.weighting != PatchWeighting::Uniform && vlc.weight_sum.len() != vlc.count.len() {
+                return Err(Error::Input(format!(
+                    "confidence-weighted vision-language channels need a weight sum per cell ({}), they have {}",
+                    vlc.count.len(),
+                    vlc.weight_sum.len()
+                )));
+            }
+        }
         let cfg = &self.model.config;
         let res = cfg.img_res;
         for (i, (f, pose)) in frames.iter().enumerate() {
@@ -345,5 +354,5 @@ fn crop_frame(frame: &RgbdFrame, (col, row, side): (usize, usize, usize)) -> Rgb
 }
 
 fn short(sha: &str) -> &str {
-    &sha[..sha.len().min(12)]
+    sha.get(..12).unwrap_or(sha)
 }
