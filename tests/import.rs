@@ -703,6 +703,45 @@ fn bad_recordings_are_refused_naming_file_and_line() {
     }
     refuses_and_writes_nothing(&eight_bit, &out, "16-bit");
 
+    // Parent folders the import created are gone when it fails; a folder named like its partial one is not its.
+    let nested = tmp.path().join("new/parents/out");
+    let decoy = tmp.path().join(".out.partial-1");
+    std::fs::create_dir_all(&decoy).unwrap();
+    std::fs::write(decoy.join("mine.txt"), "user data").unwrap();
+    lernr_refuses(
+        &[
+            "import",
+            "tum",
+            wrong_size.to_str().unwrap(),
+            "-o",
+            nested.to_str().unwrap(),
+            "--up",
+            "+z",
+        ],
+        &third,
+    );
+    assert!(
+        !tmp.path().join("new").exists(),
+        "created parents are removed"
+    );
+    lernr_refuses(
+        &[
+            "import",
+            "tum",
+            wrong_size.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--up",
+            "+z",
+        ],
+        &third,
+    );
+    assert!(
+        decoy.join("mine.txt").is_file(),
+        "a folder the import did not create is left alone"
+    );
+    std::fs::remove_dir_all(&decoy).unwrap();
+
     // An existing output folder is never overwritten.
     std::fs::create_dir_all(&out).unwrap();
     lernr_refuses(
