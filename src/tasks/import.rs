@@ -120,10 +120,7 @@ fn partial_dir(output: &Path) -> Result<(PathBuf, PathBuf)> {
     let name = output
         .file_name()
         .ok_or_else(|| Error::Config(format!("{} is not a folder path", output.display())))?;
-    let parent = output
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    let parent = crate::core::fsutil::parent_dir(output);
     let first_missing = parent
         .ancestors()
         .take_while(|p| !p.as_os_str().is_empty() && !p.exists())
