@@ -68,7 +68,8 @@ fn replica_reads_traj_and_cam_params() {
             traj.intrinsics.fx,
             traj.depth_scale
         ),
-        ("--intrinsics", 5.0, 6553.5)
+        ("--intrinsics", 5.0, 6553.0),
+        "--intrinsics overrides the camera, cam_params.json still gives the depth scale"
     );
 }
 
