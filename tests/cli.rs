@@ -288,7 +288,10 @@ fn sim_then_build_through_the_cli() {
         "--assets", a,
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("wrote 24 frames (64x64)"), "{stdout}");
+    assert!(
+        stdout.contains("wrote 24 frames (64x64, 90° field of view)"),
+        "{stdout}"
+    );
     for f in [
         "trajectory.json",
         "scene.json",
