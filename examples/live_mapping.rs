@@ -175,6 +175,7 @@ fn main() -> lernr::Result<()> {
     };
     let map = builder.finish();
     save_map(&map, &args.map)?;
+    // Sorts in place: after `median`, the last element is the largest.
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -183,8 +184,8 @@ fn main() -> lernr::Result<()> {
         "{received} frames in {:.1} s: time per frame median {:.1} ms (max {:.1}), at most {backlog_max} frames \
          waiting, query median {:.0} ms ({} queries), save median {:.0} ms; map saved to {} ({} of {} cells observed)",
         t0.elapsed().as_secs_f64(),
-        median(&mut frame_ms.clone()),
-        frame_ms.iter().copied().fold(0.0, f64::max),
+        median(&mut frame_ms),
+        frame_ms.last().copied().unwrap_or(f64::NAN),
         median(&mut query_ms),
         query_ms.len(),
         median(&mut save_ms),

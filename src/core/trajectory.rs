@@ -269,19 +269,7 @@ impl Trajectory {
         }
         .map_err(|msg| frame_err(&rec.rgb_path, msg))?;
         let rgb = crate::core::image::resize_bilinear(&rgb, 3, rgb_h, rgb_w, h, w);
-        let mut depth_m = if is_npy(&rec.depth_path) {
-            load_depth_npy(&rec.depth_path, w, h)
-        } else {
-            load_depth_png(&rec.depth_path, w, h, self.depth_scale as f32)
-        }
-        .map_err(|msg| frame_err(&rec.depth_path, msg))?;
-        if let Some(max) = self.max_depth_m {
-            let max = max as f32;
-            depth_m
-                .iter_mut()
-                .filter(|d| **d > max)
-                .for_each(|d| *d = 0.0);
-        }
+        let depth_m = self.load_depth(index)?;
         Ok(RgbdFrame {
             width: w,
             height: h,
@@ -301,6 +289,39 @@ pub(crate) fn unit_up(up: [f64; 3]) -> std::result::Result<[f64; 3], String> {
 }
 
 impl Trajectory {
+    /// Frame `index`'s depth alone, `[H, W]` metres (0 = no reading, `max_depth_m` applied), without decoding
+    /// its colour image: for what needs only geometry (the floor estimate of world up).
+    pub fn load_depth(&self, index: usize) -> Result<Vec<f32>> {
+        let rec = self.frames.get(index).ok_or_else(|| {
+            Error::Input(format!(
+                "frame {index} out of range (trajectory has {})",
+                self.len()
+            ))
+        })?;
+        let (w, h) = (
+            self.intrinsics.width as usize,
+            self.intrinsics.height as usize,
+        );
+        let mut depth_m = if is_npy(&rec.depth_path) {
+            load_depth_npy(&rec.depth_path, w, h)
+        } else {
+            load_depth_png(&rec.depth_path, w, h, self.depth_scale as f32)
+        }
+        .map_err(|msg| Error::Frame {
+            index,
+            path: rec.depth_path.clone(),
+            msg,
+        })?;
+        if let Some(max) = self.max_depth_m {
+            let max = max as f32;
+            depth_m
+                .iter_mut()
+                .filter(|d| **d > max)
+                .for_each(|d| *d = 0.0);
+        }
+        Ok(depth_m)
+    }
+
     /// Checks frame `index`'s image files by their headers only (no pixel is decoded): RGB of the size the
     /// trajectory says (`rgb_size`, else the intrinsics') with 8-bit colour, depth of the intrinsics' size and
     /// 16-bit single-channel. `.npy` frames are checked when loaded. What `lernr import` runs on every frame.

@@ -209,12 +209,12 @@ fn floor_candidates(
     let (w, h) = (intr.width as usize, intr.height as usize);
     let mut points = Vec::new();
     for i in 0..frames.min(trajectory.len()) {
-        let frame = trajectory.load_frame(i)?;
+        let depth_m = trajectory.load_depth(i)?;
         let pose = &trajectory.frames[i].camera_to_world;
         let centre = pose.fixed_view::<3, 1>(0, 3).into_owned();
         for v in (0..h).step_by(4) {
             for u in (0..w).step_by(4) {
-                let d = frame.depth_m[v * w + u];
+                let d = depth_m[v * w + u];
                 if d <= 0.0 || d > MAX_POINT_DEPTH_M {
                     continue;
                 }

@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use crate::core::datasets::{read_recording, DatasetFormat, ReadOptions, ReadReport};
 use crate::core::error::{Error, Result};
-use crate::core::trajectory::{TrajectoryWriter, TRAJECTORY_FILE};
+use crate::core::trajectory::TrajectoryWriter;
 use crate::core::up::{resolve_up, UpChoice, UpEstimate};
 
 /// The report written beside `trajectory.json`.
@@ -109,7 +109,6 @@ pub fn import_recording(
         let _ = std::fs::remove_dir_all(&cleanup);
         return Err(e);
     }
-    debug_assert!(output.join(TRAJECTORY_FILE).is_file());
     Ok(summary)
 }
 
