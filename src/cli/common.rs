@@ -97,6 +97,42 @@ impl OrientationArgs {
     }
 }
 
+/// How `locate` and `eval --image-queries` search.
+#[derive(clap::Args, Clone, Copy)]
+pub(super) struct LocateArgs {
+    /// Headings tried at every cell, evenly over 360° (the best are then refined at --refine-step).
+    #[arg(long, default_value_t = lernr::query::locate::DEFAULT_HEADINGS)]
+    headings: usize,
+    /// Query cells farther than this from the camera are left out, metres.
+    #[arg(long, default_value_t = lernr::query::locate::DEFAULT_QUERY_RANGE_M)]
+    query_range: f64,
+    /// Heading step of the refinement, degrees (0: none).
+    #[arg(long, default_value_t = lernr::query::locate::DEFAULT_REFINE_STEP_DEG)]
+    refine_step: f64,
+    /// Answers scoring below this are marked as low confidence (the picture may be from elsewhere).
+    #[arg(long, default_value_t = lernr::query::locate::DEFAULT_MIN_CONFIDENCE)]
+    min_confidence: f32,
+}
+
+impl LocateArgs {
+    /// The locator settings with `candidates` candidates.
+    pub(super) fn config_with(self, candidates: usize) -> lernr::query::locate::LocateConfig {
+        lernr::query::locate::LocateConfig {
+            headings: self.headings,
+            query_range_m: self.query_range,
+            candidates,
+            refine_step_deg: self.refine_step,
+            min_confidence: self.min_confidence,
+            ..Default::default()
+        }
+    }
+
+    /// The locator settings with the default number of candidates.
+    pub(super) fn config(self) -> Result<lernr::query::locate::LocateConfig> {
+        Ok(self.config_with(lernr::query::locate::DEFAULT_LOCATE_CANDIDATES))
+    }
+}
+
 /// Which vision-language model: lernr's household model by default, CLIP with --clip.
 #[derive(clap::Args, Clone)]
 pub(super) struct ClipArgs {
@@ -237,7 +273,7 @@ impl RecordingArgs {
     }
 }
 
-fn parse_intrinsics(text: &str) -> std::result::Result<[f64; 4], String> {
+pub(super) fn parse_intrinsics(text: &str) -> std::result::Result<[f64; 4], String> {
     let values: Vec<f64> = text
         .split(',')
         .map(|v| v.trim().parse::<f64>())

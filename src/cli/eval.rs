@@ -8,7 +8,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::common::*;
 use lernr::models::RnrModel;
 use lernr::query::QueryConfig;
-use lernr::tasks::eval::{evaluate, EvalConfig, EvalProgress, EvalRun};
+use lernr::tasks::eval::{
+    evaluate, evaluate_image_queries, EvalConfig, EvalProgress, EvalRun, ImageEvalConfig,
+};
 
 #[derive(clap::Args)]
 pub(super) struct EvalArgs {
@@ -50,6 +52,15 @@ pub(super) struct EvalArgs {
     preview_bound: bool,
     #[command(flatten)]
     orientation: OrientationArgs,
+    /// Evaluate image-goal localization instead (`lernr locate`): queries from a second, independent walk
+    /// through each apartment, against the map of the first; the baselines on the same queries.
+    #[arg(long, conflicts_with_all = ["previews", "preview_bound"])]
+    image_queries: bool,
+    /// With --image-queries: queries per apartment.
+    #[arg(long, default_value_t = lernr::tasks::eval::DEFAULT_IMAGE_QUERIES, requires = "image_queries")]
+    queries: usize,
+    #[command(flatten)]
+    locate: LocateArgs,
     /// Asset folder (as for `sim`).
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -73,6 +84,9 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
         previews,
         preview_bound,
         orientation,
+        image_queries,
+        queries,
+        locate,
         assets,
         output,
     } = args;
@@ -100,6 +114,14 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
     // The output folder first: a mistyped -o should not be found out after hours of scenes.
     std::fs::create_dir_all(output.join("failures"))
         .with_context(|| format!("cannot create {}", output.display()))?;
+    if image_queries {
+        let cfg = ImageEvalConfig {
+            scenes: cfg,
+            queries,
+            locate: locate.config()?,
+        };
+        return run_image_queries(&library, &model, vl.as_ref(), &cfg, parallel, &output);
+    }
     let scene_bar = ProgressBar::new(cfg.scenes as u64);
     scene_bar.set_style(
         ProgressStyle::with_template("evaluating [{bar:40}] {pos}/{len} scenes, eta {eta}")
@@ -143,6 +165,43 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
         report.seeds.len(),
         report.seconds,
         output.join("results.md").display()
+    );
+    Ok(())
+}
+
+fn run_image_queries(
+    library: &lernr::sim::catalog::AssetLibrary,
+    model: &RnrModel,
+    vl: &dyn lernr::vl::VisionLanguage,
+    cfg: &ImageEvalConfig,
+    parallel: usize,
+    output: &std::path::Path,
+) -> Result<()> {
+    let bar = progress(cfg.scenes.scenes as u64, "image queries", "scenes");
+    let report = evaluate_image_queries(library, model, vl, cfg, parallel, &|done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    for (name, img) in &report.failures {
+        let path = output.join("failures").join(name);
+        img.save(&path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let md = report.markdown();
+    for (name, text) in [
+        ("results.md", md.clone()),
+        ("results.json", serde_json::to_string_pretty(&report)?),
+    ] {
+        std::fs::write(output.join(name), text)
+            .with_context(|| format!("cannot write {}", output.join(name).display()))?;
+    }
+    println!("{md}");
+    println!(
+        "{} scenes in {:.0} s; tables in {}, failed queries drawn in {}",
+        report.seeds.len(),
+        report.seconds,
+        output.join("results.md").display(),
+        output.join("failures").display()
     );
     Ok(())
 }

@@ -10,6 +10,7 @@ mod eval;
 mod go;
 mod import;
 mod info;
+mod locate;
 mod query;
 mod render;
 mod sim;
@@ -44,6 +45,9 @@ enum Command {
     /// Convert a TUM RGB-D, Replica or ScanNet recording into a lernr-trajectory/1 folder (poses in lernr's
     /// camera axes, world up recorded).
     Import(import::ImportArgs),
+    /// Where was this picture taken? The camera's position and heading on the map from the picture and its
+    /// depth (RNR latents, rotated cross-correlation), with a confidence and other candidates.
+    Locate(locate::LocateArgs),
     /// Find things on a map by words ("couch"; "chair, couch" searches in order) or by a picture.
     Query(query::QueryArgs),
     /// Embed texts or images with the vision-language model (household by default, CLIP with --clip), to debug prompts.
@@ -113,6 +117,7 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Build(args) => build::run(args),
         Command::Import(args) => import::run(args),
+        Command::Locate(args) => locate::run(args),
         Command::Query(args) => query::run(args),
         Command::Clip(cmd) => clip::run_clip(cmd),
         Command::Render(args) => render::run(args),

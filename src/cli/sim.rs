@@ -11,6 +11,9 @@ pub(super) struct SimArgs {
     /// Layout and walk seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Seed of the walk alone (default: --seed): another walk through the same apartment.
+    #[arg(long)]
+    walk_seed: Option<u64>,
     /// Furniture models to use: train, or the held-out eval models.
     #[arg(long, default_value = "train")]
     split: lernr::sim::classes::Split,
@@ -40,6 +43,7 @@ pub(super) struct SimArgs {
 pub(super) fn run(args: SimArgs) -> Result<()> {
     let SimArgs {
         seed,
+        walk_seed,
         split,
         output,
         frames,
@@ -51,6 +55,7 @@ pub(super) fn run(args: SimArgs) -> Result<()> {
     } = args;
     let mut config = lernr::sim::scene::SimConfig {
         seed,
+        walk_seed,
         split,
         width_px: width.unwrap_or(size),
         height_px: height.unwrap_or(size),

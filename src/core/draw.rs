@@ -180,3 +180,54 @@ pub(crate) fn draw_star(img: &mut image::RgbImage, cx: f32, cy: f32, r: f32, col
         }
     }
 }
+
+/// A line from `a` to `b` (picture pixels), `thickness` pixels wide.
+pub(crate) fn draw_line(
+    img: &mut image::RgbImage,
+    a: (f32, f32),
+    b: (f32, f32),
+    thickness: u32,
+    color: [u8; 3],
+) {
+    let steps = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+    let t = thickness.max(1) as i64;
+    for k in 0..=steps {
+        let f = k as f32 / steps as f32;
+        let x = (a.0 + f * (b.0 - a.0)).round() as i64 - t / 2;
+        let y = (a.1 + f * (b.1 - a.1)).round() as i64 - t / 2;
+        for dy in 0..t {
+            for dx in 0..t {
+                let (px, py) = (x + dx, y + dy);
+                if px >= 0 && py >= 0 && px < img.width() as i64 && py < img.height() as i64 {
+                    img.put_pixel(px as u32, py as u32, image::Rgb(color));
+                }
+            }
+        }
+    }
+}
+
+/// An arrow from `from` along the unit direction `dir` (picture axes), `length` pixels, with a head.
+pub(crate) fn draw_arrow(
+    img: &mut image::RgbImage,
+    from: (f32, f32),
+    dir: (f32, f32),
+    length: f32,
+    thickness: u32,
+    color: [u8; 3],
+) {
+    let tip = (from.0 + dir.0 * length, from.1 + dir.1 * length);
+    draw_line(img, from, tip, thickness, color);
+    let head = (length * 0.4).max(4.0);
+    for side in [-1.0f32, 1.0] {
+        // The head's two strokes, 30° off the shaft.
+        let (c, s) = (0.866f32, 0.5 * side);
+        let back = (-(dir.0 * c - dir.1 * s), -(dir.0 * s + dir.1 * c));
+        draw_line(
+            img,
+            tip,
+            (tip.0 + back.0 * head, tip.1 + back.1 * head),
+            thickness,
+            color,
+        );
+    }
+}

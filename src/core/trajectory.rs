@@ -381,6 +381,51 @@ impl Trajectory {
     }
 }
 
+/// A picture and its depth image as one frame, outside any trajectory (`lernr locate`): RGB an 8-bit PNG or
+/// JPEG, depth a 16-bit single-channel PNG in `depth_scale` units per metre (0 = no reading) or a float32
+/// `[H, W]` `.npy` of metres, both of the same size.
+pub fn load_rgbd_files(rgb_path: &Path, depth_path: &Path, depth_scale: f64) -> Result<RgbdFrame> {
+    if !(depth_scale > 0.0 && depth_scale.is_finite()) {
+        return Err(Error::Config(format!(
+            "the depth scale must be > 0 units per metre, got {depth_scale}"
+        )));
+    }
+    let image_err = |path: &Path, msg: String| Error::Image {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let (w, h) = image::image_dimensions(rgb_path)
+        .map_err(|e| image_err(rgb_path, format!("cannot read the picture: {e}")))?;
+    let (w, h) = (w as usize, h as usize);
+    let rgb = load_rgb_image(rgb_path, w, h).map_err(|m| image_err(rgb_path, m))?;
+    let depth_m = if is_npy(depth_path) {
+        load_depth_npy(depth_path, w, h)
+    } else {
+        let (dw, dh) = image::image_dimensions(depth_path)
+            .map_err(|e| image_err(depth_path, format!("cannot read the depth image: {e}")))?;
+        if (dw as usize, dh as usize) != (w, h) {
+            return Err(image_err(
+                depth_path,
+                format!(
+                    "the depth image is {dw}x{dh} but the picture {} is {w}x{h}: they must be the same size \
+                     (the depth registered to the colour camera)",
+                    rgb_path.display()
+                ),
+            ));
+        }
+        load_depth_png(depth_path, w, h, depth_scale as f32)
+    }
+    .map_err(|m| image_err(depth_path, m))?;
+    let frame = RgbdFrame {
+        width: w,
+        height: h,
+        rgb,
+        depth_m,
+    };
+    frame.validate()?;
+    Ok(frame)
+}
+
 fn is_npy(path: &Path) -> bool {
     path.extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("npy"))

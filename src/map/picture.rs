@@ -12,6 +12,43 @@ pub fn score_heatmap(
     stars: &[(usize, usize)],
     title: &str,
 ) -> image::RgbImage {
+    score_heatmap_framed(map, scores, observed, stars, title).0
+}
+
+/// Where cells are drawn in a [`score_heatmap`]: the first row and column shown, pixels per cell and the map's
+/// top-left corner in the picture.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HeatmapFrame {
+    r0: usize,
+    q0: usize,
+    px: u32,
+    left: u32,
+    top: u32,
+}
+
+impl HeatmapFrame {
+    /// The picture point of a map point given in cells (`row + 0.5, column + 0.5` is a cell's centre).
+    pub(crate) fn to_px(&self, row: f64, col: f64) -> (f32, f32) {
+        (
+            self.left as f32 + ((row - self.r0 as f64) * self.px as f64) as f32,
+            self.top as f32 + ((col - self.q0 as f64) * self.px as f64) as f32,
+        )
+    }
+
+    /// Pixels per cell.
+    pub(crate) fn px_per_cell(&self) -> u32 {
+        self.px
+    }
+}
+
+/// [`score_heatmap`] and where its cells are.
+pub(crate) fn score_heatmap_framed(
+    map: &super::LatentMap,
+    scores: &[f32],
+    observed: &[u32],
+    stars: &[(usize, usize)],
+    title: &str,
+) -> (image::RgbImage, HeatmapFrame) {
     let s = map.grid.size_cells;
     let (mut r0, mut r1, mut q0, mut q1) = (s, 0, s, 0);
     for (cell, &n) in observed.iter().enumerate() {
@@ -38,6 +75,13 @@ pub fn score_heatmap(
     let mut img =
         image::RgbImage::from_pixel(width, header + mh + footer, image::Rgb([255, 255, 255]));
     let ox = (width - mw) / 2;
+    let frame = HeatmapFrame {
+        r0,
+        q0,
+        px,
+        left: ox,
+        top: header,
+    };
     let max = scores.iter().cloned().fold(0f32, f32::max).max(1e-6);
     for q in q0..=q1 {
         for r in r0..=r1 {
@@ -116,5 +160,5 @@ pub fn score_heatmap(
         1,
         [90, 90, 90],
     );
-    img
+    (img, frame)
 }

@@ -17,6 +17,7 @@ use crate::map::{LatentMap, VlChannels};
 use crate::vl::VisionLanguage;
 
 pub mod affordance;
+pub mod locate;
 
 pub use crate::core::text::split_list;
 pub use crate::vl::{ScoreMode, DEFAULT_NEGATIVES, JOINT_SCALE};

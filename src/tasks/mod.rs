@@ -1,5 +1,5 @@
-//! Pipelines that return data and report progress through callbacks: build (a trajectory into a map), go (path
-//! previews), ask (affordance search), eval (the paper's Table 1), training (cargo feature `train`). Only the
+//! Pipelines that return data and report progress through callbacks: build (a trajectory into a map), locate (where a
+//! picture was taken), go (path previews), ask (affordance search), eval (the paper's Table 1), training (cargo feature `train`). Only the
 //! command line prints.
 
 pub mod ask;
@@ -7,5 +7,6 @@ pub mod build;
 pub mod eval;
 pub mod go;
 pub mod import;
+pub mod locate;
 #[cfg(feature = "train")]
 pub mod train;

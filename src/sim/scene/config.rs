@@ -28,7 +28,11 @@ pub(crate) const DEPTH_SCALE: f64 = 1000.0;
 /// What to simulate.
 #[derive(Debug, Clone, Copy)]
 pub struct SimConfig {
+    /// Layout seed (and walk seed unless `walk_seed` is given).
     pub seed: u64,
+    /// Seed of the exploration walk alone, so that walks can differ through the same apartment (`None`: the
+    /// layout seed, as before).
+    pub walk_seed: Option<u64>,
     pub split: Split,
     pub walk: WalkConfig,
     /// Image width, pixels.
@@ -46,6 +50,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             seed: 0,
+            walk_seed: None,
             split: Split::Train,
             walk: WalkConfig::default(),
             width_px: 128,
@@ -178,7 +183,12 @@ pub fn prepare(library: &AssetLibrary, config: &SimConfig) -> Result<Simulation>
         &config.layout,
     );
     let grid = WalkableGrid::from_layout(&layout);
-    let states = exploration_walk(&layout, &grid, config.seed, &config.walk);
+    let states = exploration_walk(
+        &layout,
+        &grid,
+        config.walk_seed.unwrap_or(config.seed),
+        &config.walk,
+    );
     if states.is_empty() {
         return Err(Error::Config(format!(
             "seed {}: the apartment has no navigable cell",

@@ -124,6 +124,9 @@ pub(super) struct GridJson {
 pub(super) struct SceneJson<'a> {
     format: &'static str,
     seed: u64,
+    /// Present when the walk had its own seed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    walk_seed: Option<u64>,
     split: Split,
     size_m: [f64; 2],
     wall_height_m: f64,
@@ -205,6 +208,7 @@ pub(super) fn scene_json(sim: &Simulation) -> SceneJson<'_> {
     SceneJson {
         format: SCENE_FORMAT,
         seed: sim.config.seed,
+        walk_seed: sim.config.walk_seed,
         split: sim.config.split,
         size_m: layout.size_m,
         wall_height_m: layout.wall_height_m,

@@ -10,12 +10,14 @@
 //! Methods scored on the same episodes: the map query with and without negative prompts, a random observed
 //! cell, frame retrieval without a map, and the oracle (ground-truth instance ids splatted into the map).
 
+mod image_queries;
 mod previews;
 mod report;
 mod run;
 #[cfg(test)]
 mod tests;
 
+pub use image_queries::*;
 pub use previews::*;
 pub use report::*;
 pub use run::*;

@@ -1,0 +1,153 @@
+//! `lernr locate` as a pipeline: a picture (and its depth) in, where it was taken out.
+//!
+//! With depth the query is localized on the map's RNR latents ([`crate::query::locate`]): position, heading,
+//! confidence and distinct candidates. Without depth the query cannot be splatted into a latent map, so lernr
+//! says so and — when the map has vision-language channels — answers with the picture query instead
+//! ([`crate::query::Searcher::search_image`]): where things like the picture are, without a heading. It never
+//! guesses a depth.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use crate::core::error::{Error, Result};
+use crate::core::geometry::Intrinsics;
+use crate::core::trajectory::load_rgbd_files;
+use crate::map::LatentMap;
+use crate::models::RnrModel;
+use crate::query::locate::{LocateConfig, Location, Locator, QueryPatch};
+use crate::query::{QueryConfig, QueryResult, ScoreMode, Searcher};
+use crate::vl::VisionLanguage;
+
+/// Depth PNG units per metre when none is given (millimetres: TUM uses 5000, ScanNet and lernr's own
+/// trajectories 1000).
+pub const DEFAULT_QUERY_DEPTH_SCALE: f64 = 1000.0;
+
+/// What to localize.
+#[derive(Debug, Clone)]
+pub struct LocateRequest {
+    /// The picture (8-bit PNG or JPEG).
+    pub picture: PathBuf,
+    /// Its depth, registered to it and of its size (16-bit PNG or float `.npy` of metres).
+    pub depth: Option<PathBuf>,
+    /// Depth PNG units per metre.
+    pub depth_scale: f64,
+    /// `fx, fy, cx, cy` of the picture in pixels; `None`: a 90° horizontal field of view, principal point at
+    /// the centre (RNR-Map's and the simulator's camera), reported as assumed.
+    pub intrinsics: Option<[f64; 4]>,
+    pub config: LocateConfig,
+}
+
+/// How a picture was answered.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "answer", rename_all = "snake_case")]
+pub enum LocateAnswer {
+    /// Where the camera was, from the RNR latents.
+    Pose {
+        location: Location,
+        /// The camera the query was read with.
+        intrinsics: Intrinsics,
+        /// Whether those intrinsics were assumed (no `--intrinsics`).
+        intrinsics_assumed: bool,
+        /// The query's own cells (for the picture); not serialised.
+        #[serde(skip)]
+        query: QueryPatch,
+    },
+    /// No depth: the vision-language picture query instead — where things like the picture are, no heading.
+    PictureOnly {
+        /// Why there is no pose.
+        reason: String,
+        result: QueryResult,
+    },
+}
+
+/// The intrinsics of a `width × height` picture: given, or a 90° horizontal field of view centred.
+pub fn query_intrinsics(
+    width: usize,
+    height: usize,
+    given: Option<[f64; 4]>,
+) -> (Intrinsics, bool) {
+    let (w, h) = (width as u32, height as u32);
+    match given {
+        Some([fx, fy, cx, cy]) => (
+            Intrinsics {
+                width: w,
+                height: h,
+                fx,
+                fy,
+                cx,
+                cy,
+            },
+            false,
+        ),
+        None => (
+            Intrinsics {
+                width: w,
+                height: h,
+                fx: width as f64 / 2.0,
+                fy: width as f64 / 2.0,
+                cx: width as f64 / 2.0,
+                cy: height as f64 / 2.0,
+            },
+            true,
+        ),
+    }
+}
+
+/// Answers `request` on `map`: with depth, the localizer (`model` must be the map's encoder); without, the
+/// picture query with `vl` (which must be the map's vision-language model), or an error saying what is missing.
+pub fn locate_picture(
+    model: &RnrModel,
+    map: &LatentMap,
+    vl: Option<&dyn VisionLanguage>,
+    request: &LocateRequest,
+) -> Result<LocateAnswer> {
+    let Some(depth_path) = &request.depth else {
+        let reason = "no depth image: the picture cannot be placed in a latent map of its own, so there is \
+                      no camera pose; this is the vision-language picture query (where things like it are, \
+                      no heading)"
+            .to_string();
+        let Some(vl) = vl else {
+            return Err(Error::Input(format!(
+                "{}: give the picture's depth (--depth) to localize it{}",
+                "no depth image",
+                if map.vl.is_some() {
+                    ""
+                } else {
+                    "; the map has no vision-language channels to search the picture in instead"
+                }
+            )));
+        };
+        let img = image::open(&request.picture)
+            .map_err(|e| Error::Image {
+                path: request.picture.clone(),
+                msg: format!("cannot read the picture: {e}"),
+            })?
+            .to_rgb8();
+        let searcher = Searcher::new(
+            vl,
+            QueryConfig {
+                max_candidates: request.config.candidates,
+                ..QueryConfig::for_model(vl, None, Some(ScoreMode::Cosine))
+            },
+        )?;
+        let start = crate::planning::start_position_m(map, None).unwrap_or((0.0, 0.0));
+        let label = request.picture.display().to_string();
+        let result = searcher.search_image(map, &label, &img, start)?;
+        return Ok(LocateAnswer::PictureOnly { reason, result });
+    };
+    let frame = load_rgbd_files(&request.picture, depth_path, request.depth_scale)?;
+    let (intrinsics, intrinsics_assumed) =
+        query_intrinsics(frame.width, frame.height, request.intrinsics);
+    let locator = Locator::new(map, request.config)?;
+    locator.check_model(model)?;
+    let query =
+        QueryPatch::from_frame(model, map, &frame, intrinsics, request.config.query_range_m)?;
+    let location = locator.locate(&query)?;
+    Ok(LocateAnswer::Pose {
+        location,
+        intrinsics,
+        intrinsics_assumed,
+        query,
+    })
+}
