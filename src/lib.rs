@@ -12,8 +12,8 @@
 //!
 //! ```no_run
 //! use lernr::{
-//!     find_weights, load_map, render_view, save_map, start_position_m, FusionMode, GridSpec, MapBuilder,
-//!     HeightConfig, QueryConfig, RgbdFrame, RnrModel, Searcher, Trajectory, VlSource,
+//!     find_weights, load_map, render_view, save_map, start_position_m, FusionMode, GridSpec, HeightConfig,
+//!     LocateConfig, Locator, MapBuilder, QueryConfig, RgbdFrame, RnrModel, Searcher, Trajectory, VlSource,
 //! };
 //!
 //! # fn main() -> lernr::Result<()> {
@@ -45,6 +45,14 @@
 //! }
 //! let view = render_view(&model, &map, &map.frame_poses[0], 64)?; // any camera_to_map pose
 //! println!("rendered {0}x{0} rays of RGB and depth", view.rays_res);
+//!
+//! // Where was this picture taken? (its depth, the camera's intrinsics; the map's own RNR encoder)
+//! let locator = Locator::new(&map, LocateConfig::default())?; // or Locator::learned(&map, cfg, &net)
+//! let picture: RgbdFrame = trajectory.load_frame(7)?;
+//! let found = locator.locate_frame(&model, &picture, trajectory.intrinsics)?;
+//! if let Some(best) = found.best() {
+//!     println!("taken at {:?} m heading {:.0}°, score {:.2}", best.position_m, best.heading_deg, best.score);
+//! }
 //! # Ok(())
 //! # }
 //! ```
@@ -59,12 +67,13 @@
 //!    drawing, the trajectory format, the dataset readers and world up, the object-label vocabulary, text helpers.
 //! 2. [`kernels`] — the SIMD GEMM / convolution kernels and the fused linear layer.
 //! 3. [`models`] — one folder or file per network (`rnr`, `clip`, `minilm`, `efficientnet_lite`, `household`,
-//!    `llm`); they know nothing of maps, queries or the simulator.
+//!    `llm`, `locator`); they know nothing of maps, queries or the simulator.
 //! 4. [`vl`] — the vision-language interface ([`VisionLanguage`], score and channel modes) and its backends.
 //! 5. [`map`] (fusion, height statistics, map file, rendering, pictures) and [`sim`] (the house simulator) —
 //!    one layer; neither imports the other.
 //! 6. [`planning`] (occupancy, object estimate, views, paths, the start position) and [`query`] (searches in
-//!    words or pictures, affordance search with an LLM) — one layer; neither imports the other.
+//!    words or pictures, affordance search with an LLM, where a picture was taken) — one layer; neither imports
+//!    the other.
 //! 7. [`tasks`] — pipelines that return data and report progress through callbacks: build (and extend), import,
 //!    go, ask, eval, training (cargo feature `train`). Only the command line (`src/cli/`, the `lernr` binary) prints.
 //!
@@ -96,6 +105,7 @@ pub use self::map::{load_map, save_map, FusionMode, HeightConfig, LatentMap, Map
 pub use self::models::rnr::find_weights;
 pub use self::models::RnrModel;
 pub use self::planning::{start_position_m, Occupancy, PlannedPath};
+pub use self::query::locate::{LocateConfig, Location, Locator, PoseCandidate, QueryPatch};
 pub use self::query::{Goal, QueryConfig, QueryResult, ScoreMode, Searcher};
 pub use self::tasks::go::{go, GoConfig, GoPlan};
 pub use self::vl::{VisionLanguage, VlSource};

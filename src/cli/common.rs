@@ -98,8 +98,8 @@ impl OrientationArgs {
 }
 
 /// How `locate` and `eval --image-queries` search.
-#[derive(clap::Args, Clone, Copy)]
-pub(super) struct LocateArgs {
+#[derive(clap::Args, Clone)]
+pub(super) struct LocateSearchArgs {
     /// Headings tried at every cell, evenly over 360° (the best are then refined at --refine-step).
     #[arg(long, default_value_t = lernr::query::locate::DEFAULT_HEADINGS)]
     headings: usize,
@@ -112,11 +112,18 @@ pub(super) struct LocateArgs {
     /// Answers scoring below this are marked as low confidence (the picture may be from elsewhere).
     #[arg(long, default_value_t = lernr::query::locate::DEFAULT_MIN_CONFIDENCE)]
     min_confidence: f32,
+    /// The learned localizer's folder (locator.safetensors, config.json); default: models/locator/ when it
+    /// holds weights.
+    #[arg(long)]
+    locator: Option<PathBuf>,
+    /// Use the training-free localizer only (no learned encoders).
+    #[arg(long, conflicts_with = "locator")]
+    training_free: bool,
 }
 
-impl LocateArgs {
+impl LocateSearchArgs {
     /// The locator settings with `candidates` candidates.
-    pub(super) fn config_with(self, candidates: usize) -> lernr::query::locate::LocateConfig {
+    pub(super) fn config_with(&self, candidates: usize) -> lernr::query::locate::LocateConfig {
         lernr::query::locate::LocateConfig {
             headings: self.headings,
             query_range_m: self.query_range,
@@ -128,8 +135,21 @@ impl LocateArgs {
     }
 
     /// The locator settings with the default number of candidates.
-    pub(super) fn config(self) -> Result<lernr::query::locate::LocateConfig> {
-        Ok(self.config_with(lernr::query::locate::DEFAULT_LOCATE_CANDIDATES))
+    pub(super) fn config(&self) -> lernr::query::locate::LocateConfig {
+        self.config_with(lernr::query::locate::DEFAULT_LOCATE_CANDIDATES)
+    }
+
+    /// The learned localizer: `--locator`, else the default folder's when it has weights; none with
+    /// `--training-free`.
+    pub(super) fn learned(&self) -> Result<Option<lernr::models::locator::LocatorNet>> {
+        use lernr::models::locator::LocatorNet;
+        if self.training_free {
+            return Ok(None);
+        }
+        Ok(match &self.locator {
+            Some(dir) => Some(LocatorNet::load(dir)?),
+            None => LocatorNet::load_default()?,
+        })
     }
 }
 

@@ -60,7 +60,7 @@ pub(super) struct EvalArgs {
     #[arg(long, default_value_t = lernr::tasks::eval::DEFAULT_IMAGE_QUERIES, requires = "image_queries")]
     queries: usize,
     #[command(flatten)]
-    locate: LocateArgs,
+    locate: LocateSearchArgs,
     /// Asset folder (as for `sim`).
     #[arg(long)]
     assets: Option<PathBuf>,
@@ -118,9 +118,18 @@ pub(super) fn run(args: EvalArgs) -> Result<()> {
         let cfg = ImageEvalConfig {
             scenes: cfg,
             queries,
-            locate: locate.config()?,
+            locate: locate.config(),
         };
-        return run_image_queries(&library, &model, vl.as_ref(), &cfg, parallel, &output);
+        let net = locate.learned()?;
+        return run_image_queries(
+            &library,
+            &model,
+            vl.as_ref(),
+            net.as_ref(),
+            &cfg,
+            parallel,
+            &output,
+        );
     }
     let scene_bar = ProgressBar::new(cfg.scenes as u64);
     scene_bar.set_style(
@@ -173,12 +182,13 @@ fn run_image_queries(
     library: &lernr::sim::catalog::AssetLibrary,
     model: &RnrModel,
     vl: &dyn lernr::vl::VisionLanguage,
+    net: Option<&lernr::models::locator::LocatorNet>,
     cfg: &ImageEvalConfig,
     parallel: usize,
     output: &std::path::Path,
 ) -> Result<()> {
     let bar = progress(cfg.scenes.scenes as u64, "image queries", "scenes");
-    let report = evaluate_image_queries(library, model, vl, cfg, parallel, &|done, _| {
+    let report = evaluate_image_queries(library, model, vl, net, cfg, parallel, &|done, _| {
         bar.set_position(done as u64)
     })?;
     bar.finish_and_clear();

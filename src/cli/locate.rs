@@ -29,7 +29,7 @@ pub(super) struct LocateArgs {
     #[arg(long, default_value_t = lernr::query::locate::DEFAULT_LOCATE_CANDIDATES)]
     candidates: usize,
     #[command(flatten)]
-    search: super::common::LocateArgs,
+    search: LocateSearchArgs,
     /// RNR-Map weights; default: those recorded in the map, then the default search.
     #[arg(long)]
     weights: Option<PathBuf>,
@@ -64,7 +64,12 @@ pub(super) fn run(args: LocateArgs) -> Result<()> {
     } else {
         None
     };
-    let answer = locate_picture(&model, &map, vl.as_deref(), &request)?;
+    let net = if args.depth.is_some() {
+        args.search.learned()?
+    } else {
+        None
+    };
+    let answer = locate_picture(&model, &map, vl.as_deref(), net.as_ref(), &request)?;
     if let Some(out) = &args.output {
         let img = match &answer {
             LocateAnswer::Pose {
@@ -109,10 +114,12 @@ pub(super) fn run(args: LocateArgs) -> Result<()> {
     match &answer {
         LocateAnswer::Pose {
             location,
+            localizer,
             intrinsics,
             intrinsics_assumed,
             ..
         } => {
+            println!("localizer: {localizer}");
             if *intrinsics_assumed {
                 println!(
                     "camera assumed: fx=fy={:.1} px, centred (90° horizontal field of view); give --intrinsics \

@@ -16,6 +16,8 @@ mod render;
 mod sim;
 #[cfg(feature = "train")]
 mod train;
+#[cfg(feature = "train")]
+mod train_locator;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -74,6 +76,9 @@ enum Command {
     /// Train the household vision-language image tower on simulated train-split scenes (feature `train`).
     #[cfg(feature = "train")]
     TrainVl(train::TrainVlArgs),
+    /// Train the learned localizer of `lernr locate` on simulated train-split apartments (feature `train`).
+    #[cfg(feature = "train")]
+    TrainLocator(train_locator::TrainLocatorArgs),
     /// List the simulator's object classes and how many catalogue models each has per split.
     Classes(sim::ClassesArgs),
 }
@@ -129,6 +134,8 @@ fn run(command: Command) -> Result<()> {
         Command::Eval(args) => eval::run(args),
         #[cfg(feature = "train")]
         Command::TrainVl(args) => train::run(args),
+        #[cfg(feature = "train")]
+        Command::TrainLocator(args) => train_locator::run(args),
         Command::Classes(args) => sim::run_classes(args),
     }
 }

@@ -28,7 +28,7 @@ pub(crate) struct HeatmapFrame {
 
 impl HeatmapFrame {
     /// The picture point of a map point given in cells (`row + 0.5, column + 0.5` is a cell's centre).
-    pub(crate) fn to_px(&self, row: f64, col: f64) -> (f32, f32) {
+    pub(crate) fn to_px(self, row: f64, col: f64) -> (f32, f32) {
         (
             self.left as f32 + ((row - self.r0 as f64) * self.px as f64) as f32,
             self.top as f32 + ((col - self.q0 as f64) * self.px as f64) as f32,

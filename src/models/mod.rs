@@ -5,6 +5,7 @@ pub mod clip;
 pub mod efficientnet_lite;
 pub mod household;
 pub mod llm;
+pub mod locator;
 pub mod minilm;
 pub mod rnr;
 pub mod weights;

@@ -14,6 +14,7 @@ use crate::core::error::{Error, Result};
 use crate::core::geometry::Intrinsics;
 use crate::core::trajectory::load_rgbd_files;
 use crate::map::LatentMap;
+use crate::models::locator::LocatorNet;
 use crate::models::RnrModel;
 use crate::query::locate::{LocateConfig, Location, Locator, QueryPatch};
 use crate::query::{QueryConfig, QueryResult, ScoreMode, Searcher};
@@ -45,6 +46,8 @@ pub enum LocateAnswer {
     /// Where the camera was, from the RNR latents.
     Pose {
         location: Location,
+        /// Which localizer answered: "training-free" or "learned (its weights)".
+        localizer: String,
         /// The camera the query was read with.
         intrinsics: Intrinsics,
         /// Whether those intrinsics were assumed (no `--intrinsics`).
@@ -94,12 +97,14 @@ pub fn query_intrinsics(
     }
 }
 
-/// Answers `request` on `map`: with depth, the localizer (`model` must be the map's encoder); without, the
-/// picture query with `vl` (which must be the map's vision-language model), or an error saying what is missing.
+/// Answers `request` on `map`: with depth, the localizer — learned with `net`, else training-free — (`model`
+/// must be the map's encoder); without, the picture query with `vl` (which must be the map's vision-language
+/// model), or an error saying what is missing.
 pub fn locate_picture(
     model: &RnrModel,
     map: &LatentMap,
     vl: Option<&dyn VisionLanguage>,
+    net: Option<&LocatorNet>,
     request: &LocateRequest,
 ) -> Result<LocateAnswer> {
     let Some(depth_path) = &request.depth else {
@@ -139,13 +144,20 @@ pub fn locate_picture(
     let frame = load_rgbd_files(&request.picture, depth_path, request.depth_scale)?;
     let (intrinsics, intrinsics_assumed) =
         query_intrinsics(frame.width, frame.height, request.intrinsics);
-    let locator = Locator::new(map, request.config)?;
+    let locator = match net {
+        Some(net) => Locator::learned(map, request.config, net)?,
+        None => Locator::new(map, request.config)?,
+    };
     locator.check_model(model)?;
     let query =
         QueryPatch::from_frame(model, map, &frame, intrinsics, request.config.query_range_m)?;
     let location = locator.locate(&query)?;
     Ok(LocateAnswer::Pose {
         location,
+        localizer: match net {
+            Some(net) => format!("learned ({})", net.path.display()),
+            None => "training-free".into(),
+        },
         intrinsics,
         intrinsics_assumed,
         query,

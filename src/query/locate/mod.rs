@@ -27,10 +27,13 @@
 
 mod correlate;
 mod features;
+pub(crate) mod learned;
 mod picture;
 #[cfg(test)]
 mod tests;
 
+#[cfg(feature = "train")]
+pub(crate) use correlate::{heading_yaw, rotate_offset};
 pub use features::{GEOMETRY_CHANNELS, GEOMETRY_WEIGHT};
 pub use picture::location_picture;
 
@@ -41,6 +44,7 @@ use crate::core::geometry::pose::{pose_to_row_major, yaw_pose, Pose};
 use crate::core::geometry::Intrinsics;
 use crate::core::trajectory::RgbdFrame;
 use crate::map::{FusionMode, LatentMap, MapBuilder};
+use crate::models::locator::LocatorNet;
 use crate::models::RnrModel;
 
 /// Headings tried at every cell (every 10°, as RNR-Map's localizer).
@@ -269,13 +273,37 @@ pub struct Locator<'m> {
     map: &'m LatentMap,
     cfg: LocateConfig,
     normalizer: features::Normalizer,
+    /// The learned encoders, when the features are learned.
+    net: Option<&'m LocatorNet>,
     index: correlate::MapIndex,
 }
 
 impl<'m> Locator<'m> {
-    /// Prepares `map` (its mean latent, centred codes and their energies). Refuses a map with no observed RNR
-    /// cell.
+    /// The training-free localizer on `map`: its cell features normalised (module docs). Refuses a map with
+    /// no observed RNR cell.
     pub fn new(map: &'m LatentMap, cfg: LocateConfig) -> Result<Self> {
+        Self::build(map, cfg, None)
+    }
+
+    /// The learned localizer on `map`: the normalised cell features of map and query through `net`'s key and
+    /// query encoders ([`crate::models::locator`]), then the same correlation.
+    pub fn learned(map: &'m LatentMap, cfg: LocateConfig, net: &'m LocatorNet) -> Result<Self> {
+        let dim = map.latent_dim + GEOMETRY_CHANNELS;
+        if net.config.in_channels != dim + 1 {
+            return Err(Error::ModelMismatch(format!(
+                "the localizer {} takes {} input channels per cell, this map gives {} ({} latents, {} geometry, \
+                 the mask)",
+                net.path.display(),
+                net.config.in_channels,
+                dim + 1,
+                map.latent_dim,
+                GEOMETRY_CHANNELS
+            )));
+        }
+        Self::build(map, cfg, Some(net))
+    }
+
+    fn build(map: &'m LatentMap, cfg: LocateConfig, net: Option<&'m LocatorNet>) -> Result<Self> {
         cfg.validate()?;
         if map.observed_cells() == 0 || map.rnr.len() != map.latent_dim * map.grid.num_cells() {
             return Err(Error::Input(
@@ -286,14 +314,62 @@ impl<'m> Locator<'m> {
         let (observed, raw) = features::raw_cell_features(map);
         let dim = map.latent_dim + GEOMETRY_CHANNELS;
         let normalizer = features::Normalizer::fit(&raw, dim);
-        let index =
-            correlate::MapIndex::new(map.grid.size_cells, dim, observed, normalizer.apply(&raw));
+        let index = match net {
+            None => {
+                correlate::MapIndex::new(map.grid.size_cells, dim, observed, normalizer.apply(&raw))
+            }
+            Some(net) => {
+                let (observed, grid) = learned::map_grid(map, &normalizer);
+                let keys = learned::key_features(net, &grid)?;
+                correlate::MapIndex::new(
+                    map.grid.size_cells,
+                    net.config.out_channels,
+                    observed,
+                    keys,
+                )
+            }
+        };
         Ok(Locator {
             map,
             cfg,
             normalizer,
+            net,
             index,
         })
+    }
+
+    /// The full search alone for `query` (what training mines its hard negatives from): per heading of
+    /// `cfg.headings`, the scores over the candidate area `[r0, r1, c0, c1]`, `[headings, rows, cols]`.
+    #[cfg(feature = "train")]
+    pub(crate) fn coarse_scores(&self, query: &QueryPatch) -> Result<([usize; 4], Vec<f32>)> {
+        if query.is_empty() {
+            return Err(Error::Input("the query has no cells".into()));
+        }
+        let features = self.query_features(query)?;
+        let prepared = self.index.prepare_query(&query.offsets_cells, &features);
+        let volume = self.index.coarse(&prepared, self.cfg.headings);
+        Ok((volume.area, volume.score))
+    }
+
+    /// The features `[n, D]` the correlation compares the query's cells by.
+    fn query_features(&self, query: &QueryPatch) -> Result<Vec<f32>> {
+        match self.net {
+            None => Ok(self.normalizer.apply(&query.raw_features())),
+            Some(net) => {
+                learned::query_features(net, &learned::query_grid(query, &self.normalizer))
+            }
+        }
+    }
+
+    /// The normalisation fitted on the map.
+    #[cfg(feature = "train")]
+    pub(crate) fn normalizer(&self) -> &features::Normalizer {
+        &self.normalizer
+    }
+
+    /// Whether the features are learned ([`Locator::learned`]).
+    pub fn is_learned(&self) -> bool {
+        self.net.is_some()
     }
 
     /// The settings.
@@ -358,7 +434,7 @@ impl<'m> Locator<'m> {
                 self.cfg.query_range_m
             )));
         }
-        let features = self.normalizer.apply(&query.raw_features());
+        let features = self.query_features(query)?;
         let prepared = self.index.prepare_query(&query.offsets_cells, &features);
         let volume = self.index.coarse(&prepared, self.cfg.headings);
         let (cell_scores, cell_heading) = volume.best_per_cell(self.map.grid.size_cells);
@@ -488,6 +564,25 @@ impl<'m> Locator<'m> {
             camera_to_world: pose_to_row_major(&world),
         }
     }
+}
+
+/// The full search of query features `[n, D]` at `offsets` against map features `[observed, D]` of the
+/// `observed` cells (ascending) of a `size × size` grid: the candidate area and the scores
+/// `[headings, rows, cols]` (what training mines its hard negatives from with the network being trained).
+#[cfg(feature = "train")]
+pub(crate) fn coarse_search(
+    size: usize,
+    observed: Vec<usize>,
+    map_features: Vec<f32>,
+    offsets: &[[i32; 2]],
+    query_features: &[f32],
+    headings: usize,
+) -> ([usize; 4], Vec<f32>) {
+    let dim = map_features.len() / observed.len().max(1);
+    let index = correlate::MapIndex::new(size, dim, observed, map_features);
+    let prepared = index.prepare_query(offsets, query_features);
+    let volume = index.coarse(&prepared, headings);
+    (volume.area, volume.score)
 }
 
 /// An angle in `(−π, π]`.

@@ -33,7 +33,7 @@ pub fn location_picture(
     let stars: Vec<(usize, usize)> = location.candidates.iter().map(|c| c.cell).collect();
     let (mut img, frame) = score_heatmap_framed(map, &scores, &map.rnr_count, &stars, title);
     let px = frame.px_per_cell() as f32;
-    let length = (px * 3.0).max(14.0);
+    let length = (px * 4.0).max(20.0);
     let thickness = if px >= 6.0 { 2 } else { 1 };
     let s = map.grid.size_cells;
     if let (Some(query), Some(best)) = (query, location.best()) {

@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use super::*;
 use crate::core::geometry::pose::yaw_of;
+use crate::models::locator::LocatorNet;
 use crate::query::locate::{
     angle_difference, location_picture, LocateConfig, Location, Locator, QueryPatch,
 };
@@ -36,8 +37,10 @@ pub(crate) const QUERY_SKIP_FRAMES: usize = 40;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageMethod {
-    /// Cross-correlation of the query's RNR latents with the map's.
+    /// Cross-correlation of the query's RNR latents (and geometry) with the map's, training-free.
     RnrLocator,
+    /// The same correlation on features of the learned key and query encoders.
+    LearnedLocator,
     /// The map's vision-language picture query (cosine): where things like the picture are; no heading.
     VlPictureQuery,
     /// The pose of the map frame whose global embedding matches the picture best.
@@ -47,7 +50,8 @@ pub enum ImageMethod {
 }
 
 impl ImageMethod {
-    pub const ALL: [ImageMethod; 4] = [
+    pub const ALL: [ImageMethod; 5] = [
+        ImageMethod::LearnedLocator,
         ImageMethod::RnrLocator,
         ImageMethod::VlPictureQuery,
         ImageMethod::NearestFrame,
@@ -56,6 +60,7 @@ impl ImageMethod {
     pub fn name(self) -> &'static str {
         match self {
             ImageMethod::RnrLocator => "RNR latents, cross-correlation (training-free)",
+            ImageMethod::LearnedLocator => "RNR latents, learned encoders + cross-correlation",
             ImageMethod::VlPictureQuery => "vision-language picture query (position only)",
             ImageMethod::NearestFrame => "nearest map frame by global embedding",
             ImageMethod::RandomCell => "random observed cell and heading",
@@ -96,6 +101,25 @@ pub struct ImageEvalConfig {
     pub locate: LocateConfig,
 }
 
+/// How one localizer's confidence separates true queries from foreign ones.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfidenceReport {
+    pub method: ImageMethod,
+    /// Scores of the true apartment's queries and of the next apartment's (foreign).
+    pub true_queries: Quantiles,
+    pub foreign_queries: Quantiles,
+    /// Every foreign query's score.
+    pub foreign_scores: Vec<f32>,
+    /// The threshold: the locator's `min_confidence`.
+    pub threshold: f32,
+    /// Shares of foreign and of true queries scoring below it.
+    pub foreign_rejected: f64,
+    pub true_rejected: f64,
+    /// Median seconds of one query: encoding and search, and the search alone.
+    pub median_locate_s: f64,
+    pub median_search_s: f64,
+}
+
 /// Summary of one method.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct ImageSummary {
@@ -128,17 +152,8 @@ pub struct ImageEvalReport {
     pub locate: LocateConfig,
     pub episodes: Vec<ImageEpisode>,
     pub summary: Vec<(ImageMethod, ImageSummary)>,
-    /// The locator's confidence on the true apartment's queries and on foreign ones.
-    pub confidence_true: Quantiles,
-    pub confidence_foreign: Quantiles,
-    /// Confidence of every foreign query.
-    pub foreign_confidences: Vec<f32>,
-    /// At the locator's `min_confidence`: share of foreign queries rejected, share of true ones rejected.
-    pub foreign_rejected: f64,
-    pub true_rejected: f64,
-    /// Median seconds of one locator query (encoding and search), and of the search alone.
-    pub median_locate_s: f64,
-    pub median_search_s: f64,
+    /// Per localizer: its confidence on true and foreign queries, and its speed.
+    pub confidence: Vec<ConfidenceReport>,
     pub seconds: f64,
     /// Pictures of failed locator queries; not serialised.
     #[serde(skip)]
@@ -150,9 +165,30 @@ struct SceneQueries {
     map: LatentMap,
     queries: Vec<QueryPatch>,
     episodes: Vec<ImageEpisode>,
-    locate_s: Vec<f64>,
-    search_s: Vec<f64>,
+    /// Per localizer: seconds of each query (encoding and search), and of the search alone.
+    timings: Vec<(ImageMethod, Vec<f64>, Vec<f64>)>,
     failures: Vec<(String, image::RgbImage)>,
+}
+
+/// The localizers evaluated: the training-free one, and the learned one when `net` is given.
+fn localizers(net: Option<&LocatorNet>) -> Vec<(ImageMethod, Option<&LocatorNet>)> {
+    let mut out = Vec::new();
+    if let Some(net) = net {
+        out.push((ImageMethod::LearnedLocator, Some(net)));
+    }
+    out.push((ImageMethod::RnrLocator, None));
+    out
+}
+
+fn make_locator<'m>(
+    map: &'m LatentMap,
+    cfg: LocateConfig,
+    net: Option<&'m LocatorNet>,
+) -> Result<Locator<'m>> {
+    match net {
+        Some(net) => Locator::learned(map, cfg, net),
+        None => Locator::new(map, cfg),
+    }
 }
 
 fn quantiles(values: &[f64]) -> Quantiles {
@@ -182,6 +218,7 @@ pub fn evaluate_image_queries(
     library: &AssetLibrary,
     model: &RnrModel,
     vl: &dyn VisionLanguage,
+    net: Option<&LocatorNet>,
     cfg: &ImageEvalConfig,
     parallel: usize,
     progress: &(dyn Fn(usize, usize) + Sync),
@@ -203,7 +240,7 @@ pub fn evaluate_image_queries(
         seeds
             .par_iter()
             .map(|&seed| {
-                let r = image_queries_scene(library, model, vl, cfg, seed)
+                let r = image_queries_scene(library, model, vl, net, cfg, seed)
                     .map_err(|e| e.context(format!("scene {seed}")));
                 let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                 progress(n, sc.scenes);
@@ -213,27 +250,39 @@ pub fn evaluate_image_queries(
     });
     let scenes = results.into_iter().collect::<Result<Vec<_>>>()?;
     // Foreign queries: the next apartment's pictures against each map.
-    let mut foreign = Vec::new();
-    if scenes.len() > 1 {
-        for (i, scene) in scenes.iter().enumerate() {
-            let other = &scenes[(i + 1) % scenes.len()];
-            let locator = Locator::new(&scene.map, cfg.locate)?;
-            for q in &other.queries {
-                foreign.push(locator.locate(q)?.confidence);
+    let mut foreign: Vec<(ImageMethod, Vec<f32>)> = Vec::new();
+    for (method, net) in localizers(net) {
+        let mut scores = Vec::new();
+        if scenes.len() > 1 {
+            for (i, scene) in scenes.iter().enumerate() {
+                let other = &scenes[(i + 1) % scenes.len()];
+                let locator = make_locator(&scene.map, cfg.locate, net)?;
+                for q in other.queries.iter().filter(|q| !q.is_empty()) {
+                    scores.push(locator.locate(q)?.confidence);
+                }
             }
         }
+        foreign.push((method, scores));
     }
     let mut episodes = Vec::new();
     let mut failures = Vec::new();
-    let (mut locate_s, mut search_s) = (Vec::new(), Vec::new());
+    let mut timings: Vec<(ImageMethod, Vec<f64>, Vec<f64>)> = Vec::new();
     for s in scenes {
         episodes.extend(s.episodes);
         failures.extend(s.failures);
-        locate_s.extend(s.locate_s);
-        search_s.extend(s.search_s);
+        for (m, a, b) in s.timings {
+            match timings.iter_mut().find(|t| t.0 == m) {
+                Some(t) => {
+                    t.1.extend(a);
+                    t.2.extend(b);
+                }
+                None => timings.push((m, a, b)),
+            }
+        }
     }
     let summary = ImageMethod::ALL
         .iter()
+        .filter(|&&m| episodes.iter().any(|e| e.method == m))
         .map(|&m| {
             let list: Vec<&ImageEpisode> = episodes.iter().filter(|e| e.method == m).collect();
             let n = list.len().max(1) as f64;
@@ -251,15 +300,37 @@ pub fn evaluate_image_queries(
             )
         })
         .collect();
-    let true_conf: Vec<f64> = episodes
-        .iter()
-        .filter(|e| e.method == ImageMethod::RnrLocator)
-        .filter_map(|e| e.confidence.map(f64::from))
+    let threshold = cfg.locate.min_confidence;
+    let confidence = foreign
+        .into_iter()
+        .map(|(method, foreign_scores)| {
+            let true_scores: Vec<f64> = episodes
+                .iter()
+                .filter(|e| e.method == method)
+                .filter_map(|e| e.confidence.map(f64::from))
+                .collect();
+            let foreign_f64: Vec<f64> = foreign_scores.iter().map(|&c| c as f64).collect();
+            let below = |v: &[f64]| {
+                v.iter().filter(|&&c| c < threshold as f64).count() as f64 / v.len().max(1) as f64
+            };
+            let (locate_s, search_s) = timings
+                .iter()
+                .find(|t| t.0 == method)
+                .map(|t| (t.1.clone(), t.2.clone()))
+                .unwrap_or_default();
+            ConfidenceReport {
+                method,
+                true_queries: quantiles(&true_scores),
+                foreign_queries: quantiles(&foreign_f64),
+                threshold,
+                foreign_rejected: below(&foreign_f64),
+                true_rejected: below(&true_scores),
+                foreign_scores,
+                median_locate_s: median(&locate_s),
+                median_search_s: median(&search_s),
+            }
+        })
         .collect();
-    let foreign_f64: Vec<f64> = foreign.iter().map(|&c| c as f64).collect();
-    let threshold = cfg.locate.min_confidence as f64;
-    let share_below =
-        |v: &[f64]| v.iter().filter(|&&c| c < threshold).count() as f64 / v.len().max(1) as f64;
     Ok(ImageEvalReport {
         seeds,
         split: sc.split,
@@ -267,13 +338,7 @@ pub fn evaluate_image_queries(
         queries_per_scene: cfg.queries,
         locate: cfg.locate,
         summary,
-        confidence_true: quantiles(&true_conf),
-        confidence_foreign: quantiles(&foreign_f64),
-        foreign_rejected: share_below(&foreign_f64),
-        true_rejected: share_below(&true_conf),
-        foreign_confidences: foreign,
-        median_locate_s: median(&locate_s),
-        median_search_s: median(&search_s),
+        confidence,
         episodes,
         seconds: started.elapsed().as_secs_f64(),
         failures,
@@ -281,7 +346,7 @@ pub fn evaluate_image_queries(
 }
 
 /// The frames of the query walk used as queries: `count` distinct frames drawn after its first look around.
-fn query_frames(walk_len: usize, count: usize, seed: u64) -> Vec<usize> {
+pub(crate) fn query_frames(walk_len: usize, count: usize, seed: u64) -> Vec<usize> {
     let first = QUERY_SKIP_FRAMES.min(walk_len.saturating_sub(1));
     let mut pool: Vec<usize> = (first..walk_len).collect();
     let mut rng = SimRng::new(seed, 31);
@@ -295,6 +360,7 @@ fn image_queries_scene(
     library: &AssetLibrary,
     model: &RnrModel,
     vl: &dyn VisionLanguage,
+    net: Option<&LocatorNet>,
     cfg: &ImageEvalConfig,
     seed: u64,
 ) -> Result<SceneQueries> {
@@ -329,7 +395,11 @@ fn image_queries_scene(
     );
     let frames: Vec<_> = rendered.par_iter().map(to_rgbd).collect();
 
-    let locator = Locator::new(&map, cfg.locate)?;
+    let methods = localizers(net);
+    let locators: Vec<(ImageMethod, Locator)> = methods
+        .iter()
+        .map(|&(m, net)| Ok((m, make_locator(&map, cfg.locate, net)?)))
+        .collect::<Result<_>>()?;
     let searcher = Searcher::new(
         vl,
         QueryConfig {
@@ -351,7 +421,10 @@ fn image_queries_scene(
 
     let mut episodes = Vec::new();
     let mut queries = Vec::new();
-    let (mut locate_s, mut search_s) = (Vec::new(), Vec::new());
+    let mut timings: Vec<(ImageMethod, Vec<f64>, Vec<f64>)> = methods
+        .iter()
+        .map(|&(m, _)| (m, Vec::new(), Vec::new()))
+        .collect();
     let mut failures = Vec::new();
     for (k, (&frame_index, frame)) in picks.iter().zip(&frames).enumerate() {
         let camera_to_map = world_to_map * query_poses[k];
@@ -379,49 +452,48 @@ fn image_queries_scene(
                 confidence,
             }
         };
-        // The localizer: encoding and search timed.
+        // The localizers: encoding and search timed (the encoding is the same for both).
         let t0 = std::time::Instant::now();
         let patch =
             QueryPatch::from_frame(model, &map, frame, intrinsics, cfg.locate.query_range_m)?;
-        let t1 = std::time::Instant::now();
-        let location: Option<Location> = if patch.is_empty() {
-            None
-        } else {
-            Some(locator.locate(&patch)?)
-        };
-        let t2 = std::time::Instant::now();
-        match location.as_ref().and_then(|l| l.best().map(|b| (l, b))) {
-            Some((l, best)) => {
-                locate_s.push((t2 - t0).as_secs_f64());
-                search_s.push((t2 - t1).as_secs_f64());
-                let e = episode(
-                    ImageMethod::RnrLocator,
-                    best.position_m,
-                    Some(best.yaw_rad),
-                    Some(l.confidence),
-                );
-                if !e.success {
-                    let title = format!(
-                        "seed {seed} frame {frame_index}: {:.1} m, {:.0} deg, score {:.2}",
-                        e.position_error_m,
-                        e.heading_error_deg.unwrap_or(0.0),
-                        l.confidence
+        let encode_s = t0.elapsed().as_secs_f64();
+        for (i, (method, locator)) in locators.iter().enumerate() {
+            let t1 = std::time::Instant::now();
+            let location: Option<Location> = if patch.is_empty() {
+                None
+            } else {
+                Some(locator.locate(&patch)?)
+            };
+            let search_s = t1.elapsed().as_secs_f64();
+            match location.as_ref().and_then(|l| l.best().map(|b| (l, b))) {
+                Some((l, best)) => {
+                    timings[i].1.push(encode_s + search_s);
+                    timings[i].2.push(search_s);
+                    let e = episode(
+                        *method,
+                        best.position_m,
+                        Some(best.yaw_rad),
+                        Some(l.confidence),
                     );
-                    failures.push((
-                        format!("{seed}-{frame_index}.png"),
-                        location_picture(&map, l, Some(&patch), Some(truth), &title),
-                    ));
+                    // Pictures of the better localizer's failures (the first listed).
+                    if !e.success && i == 0 {
+                        let title = format!(
+                            "seed {seed} frame {frame_index}: {:.1} m, {:.0} deg, score {:.2}",
+                            e.position_error_m,
+                            e.heading_error_deg.unwrap_or(0.0),
+                            l.confidence
+                        );
+                        failures.push((
+                            format!("{seed}-{frame_index}.png"),
+                            location_picture(&map, l, Some(&patch), Some(truth), &title),
+                        ));
+                    }
+                    episodes.push(e);
                 }
-                episodes.push(e);
+                // Nothing within range (a blank wall beyond it): the robot knows nothing better than where
+                // the map started.
+                None => episodes.push(episode(*method, (0.0, 0.0), Some(0.0), Some(0.0))),
             }
-            // Nothing within range (a blank wall at the range's end): the robot knows nothing better than
-            // where the map started.
-            None => episodes.push(episode(
-                ImageMethod::RnrLocator,
-                (0.0, 0.0),
-                Some(0.0),
-                Some(0.0),
-            )),
         }
         // The vision-language picture query.
         let label = format!("frame {frame_index}");
@@ -466,8 +538,7 @@ fn image_queries_scene(
         map,
         queries,
         episodes,
-        locate_s,
-        search_s,
+        timings,
         failures,
     })
 }
@@ -508,25 +579,35 @@ impl ImageEvalReport {
                 x.count, x.q10, x.q25, x.q50, x.q75, x.q90
             )
         };
-        md.push_str("\n## Confidence of the localizer (its score)\n\n");
-        md.push_str("| queries | count | 10% | 25% | 50% | 75% | 90% |\n|---|---:|---:|---:|---:|---:|---:|\n");
+        md.push_str("\n## Confidence of the localizers (their scores)\n\n");
+        md.push_str("| localizer | queries | count | 10% | 25% | 50% | 75% | 90% |\n|---|---|---:|---:|---:|---:|---:|---:|\n");
+        for c in &self.confidence {
+            md.push_str(&format!(
+                "| {} | from this apartment | {} |\n",
+                c.method.name(),
+                q(&c.true_queries)
+            ));
+            md.push_str(&format!(
+                "| {} | from the next apartment (foreign) | {} |\n",
+                c.method.name(),
+                q(&c.foreign_queries)
+            ));
+        }
+        md.push_str("\n| localizer | threshold | foreign rejected | true rejected | median query (encode + search) | search alone |\n|---|---:|---:|---:|---:|---:|\n");
+        for c in &self.confidence {
+            md.push_str(&format!(
+                "| {} | {:.2} | {:.1}% | {:.1}% | {:.3} s | {:.3} s |\n",
+                c.method.name(),
+                c.threshold,
+                100.0 * c.foreign_rejected,
+                100.0 * c.true_rejected,
+                c.median_locate_s,
+                c.median_search_s
+            ));
+        }
         md.push_str(&format!(
-            "| from this apartment | {} |\n",
-            q(&self.confidence_true)
-        ));
-        md.push_str(&format!(
-            "| from the next apartment (foreign) | {} |\n",
-            q(&self.confidence_foreign)
-        ));
-        md.push_str(&format!(
-            "\nAt the threshold {:.2}: {:.1}% of foreign queries rejected, {:.1}% of true ones.\n",
-            self.locate.min_confidence,
-            100.0 * self.foreign_rejected,
-            100.0 * self.true_rejected
-        ));
-        md.push_str(&format!(
-            "\nOne localizer query: median {:.3} s (encoding and search), {:.3} s search alone ({} headings).\n",
-            self.median_locate_s, self.median_search_s, self.locate.headings
+            "\n{} headings, query range {} m.\n",
+            self.locate.headings, self.locate.query_range_m
         ));
         md
     }

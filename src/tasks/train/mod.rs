@@ -6,6 +6,7 @@
 //! justifies leaving burn.
 
 pub mod household;
+pub mod locator;
 
 use std::path::Path;
 use std::sync::Arc;
