@@ -6,7 +6,7 @@
 //! * `prepare_map_learned`: what a map costs once (normalisation and the key encoder).
 //!
 //! The map is synthetic (random unit latents and geometry on a disc of ≈ 3,800 observed cells, an apartment's
-//! worth) and the query a 90° view cone of 4 m: the search's cost depends on these sizes, not on the content.
+//! worth) and the query a 90° view cone of 4 m (≈ 200 cells): the search's cost depends on these sizes, not on the content.
 //! The query's encoding by the RNR encoder is `benches/rnr.rs`'s `encode_splat_128`.
 //! Run: `RAYON_NUM_THREADS=2 cargo bench --bench locate`.
 

@@ -109,9 +109,10 @@ pub(super) struct LocateSearchArgs {
     /// Heading step of the refinement, degrees (0: none).
     #[arg(long, default_value_t = lernr::query::locate::DEFAULT_REFINE_STEP_DEG)]
     refine_step: f64,
-    /// Answers scoring below this are marked as low confidence (the picture may be from elsewhere).
-    #[arg(long, default_value_t = lernr::query::locate::DEFAULT_MIN_CONFIDENCE)]
-    min_confidence: f32,
+    /// Answers scoring below this are marked as low confidence (the picture may be from elsewhere); default:
+    /// the localizer's own (training-free 0.47; the learned one's config).
+    #[arg(long)]
+    min_confidence: Option<f32>,
     /// The learned localizer's folder (locator.safetensors, config.json); default: models/locator/ when it
     /// holds weights.
     #[arg(long)]

@@ -58,6 +58,9 @@ pub(super) fn run(args: TrainLocatorArgs) -> Result<()> {
             .unwrap_or_else(lernr::sim::catalog::default_assets_dir),
     )?;
     let model = RnrModel::load(&lernr::models::rnr::find_weights(args.weights)?)?;
+    let mut recipe = recipe;
+    recipe.net.cell_size_m = Some(lernr::GridSpec::default().cell_size_m);
+    recipe.net.rnr_tensors_sha256 = Some(model.weights.tensors_sha256.clone());
     let t0 = std::time::Instant::now();
     let bar = progress(recipe.scenes as u64, "training apartments", "scenes");
     let mut scenes = locator_data(&library, &model, &recipe, args.parallel, &|done, _| {
@@ -92,9 +95,12 @@ pub(super) fn run(args: TrainLocatorArgs) -> Result<()> {
     }
     let path = save_locator(&vm, &recipe, &log, &args.output)?;
     println!(
-        "wrote {} in {:.0} s",
+        "wrote {} in {:.0} s; its confidence threshold (min_confidence in config.json, now {}) is not \
+         calibrated: set it to the score 90% of true validation queries exceed (lernr eval --image-queries \
+         --seed 8000 --locator DIR)",
         path.display(),
-        t0.elapsed().as_secs_f64()
+        t0.elapsed().as_secs_f64(),
+        recipe.net.min_confidence
     );
     Ok(())
 }

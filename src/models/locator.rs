@@ -37,6 +37,20 @@ pub struct LocatorNetConfig {
     /// followed by a ReLU): each widens the receptive field by twice its dilation. Empty: none.
     #[serde(default)]
     pub context_dilations: Vec<usize>,
+    /// Answers scoring below this are marked as low confidence: the score 90% of true queries exceed on the
+    /// validation apartments, set after training.
+    #[serde(default = "default_min_confidence")]
+    pub min_confidence: f32,
+    /// The cell size the encoders were trained on, metres (maps of another are refused).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cell_size_m: Option<f64>,
+    /// SHA-256 of the RNR weights whose latents they were trained on (maps of other weights are refused).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rnr_tensors_sha256: Option<String>,
+}
+
+fn default_min_confidence() -> f32 {
+    0.5
 }
 
 impl Default for LocatorNetConfig {
@@ -46,11 +60,15 @@ impl Default for LocatorNetConfig {
             hidden: 48,
             out_channels: 32,
             context_dilations: vec![2, 4],
+            min_confidence: default_min_confidence(),
+            cell_size_m: None,
+            rnr_tensors_sha256: None,
         }
     }
 }
 
-/// One encoder: `conv3×3 → ReLU → conv3×3`, plus a 1 × 1 skip from the input.
+/// One encoder: `conv3×3 → ReLU`, the dilated context convolutions (each with a ReLU), `conv3×3`, plus a 1 × 1
+/// skip from the input.
 #[derive(Debug, Clone)]
 pub struct CellEncoder {
     conv1: Conv2d,
@@ -60,7 +78,8 @@ pub struct CellEncoder {
 }
 
 impl CellEncoder {
-    /// Weights `conv1`, `conv2`, `skip` (each `.weight`, `.bias`) under `vb`.
+    /// Weights `conv1`, `context0`, `context1`, … (one per context dilation), `conv2`, `skip` (each `.weight`,
+    /// `.bias`) under `vb`.
     pub fn new(vb: VarBuilder, cfg: &LocatorNetConfig) -> candle_core::Result<Self> {
         let same = Conv2dConfig {
             padding: 1,

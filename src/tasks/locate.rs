@@ -114,8 +114,7 @@ pub fn locate_picture(
             .to_string();
         let Some(vl) = vl else {
             return Err(Error::Input(format!(
-                "{}: give the picture's depth (--depth) to localize it{}",
-                "no depth image",
+                "no depth image: give the picture's depth (--depth) to localize it{}",
                 if map.vl.is_some() {
                     ""
                 } else {
@@ -144,6 +143,24 @@ pub fn locate_picture(
     let frame = load_rgbd_files(&request.picture, depth_path, request.depth_scale)?;
     let (intrinsics, intrinsics_assumed) =
         query_intrinsics(frame.width, frame.height, request.intrinsics);
+    let (w, h) = (frame.width as f64, frame.height as f64);
+    if !(intrinsics.fx > 0.0
+        && intrinsics.fy > 0.0
+        && (0.0..=w).contains(&intrinsics.cx)
+        && (0.0..=h).contains(&intrinsics.cy))
+    {
+        return Err(Error::Config(format!(
+            "intrinsics fx={} fy={} cx={} cy={} do not fit the {}x{} picture {}: focal lengths must be > 0 \
+             and the principal point inside the picture",
+            intrinsics.fx,
+            intrinsics.fy,
+            intrinsics.cx,
+            intrinsics.cy,
+            frame.width,
+            frame.height,
+            request.picture.display()
+        )));
+    }
     let locator = match net {
         Some(net) => Locator::learned(map, request.config, net)?,
         None => Locator::new(map, request.config)?,

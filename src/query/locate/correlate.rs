@@ -1,7 +1,7 @@
 //! The rotated cross-correlation of a query patch with a map, as a gather over one Gram matrix.
 //!
-//! Every score is a sum over query cells `j` of `G[j, m_j]` (`G = ⟨q_j − μ, w_m − μ⟩` for every observed map
-//! cell `m`, computed once per query) and of the map energies `E[m_j]`; only the cell each query cell lands
+//! Every score is a sum over query cells `j` of `G[j, m_j]` (`G = ⟨q_j, w_m⟩` of the features as given —
+//! whitened, or learned — for every observed map cell `m`, computed once per query) and of the map energies `E[m_j]`; only the cell each query cell lands
 //! on changes with the pose. The full search runs, per heading and query cell, over the whole candidate area
 //! at once with a constant offset: contiguous rows that the compiler vectorises.
 

@@ -25,8 +25,8 @@ pub(crate) struct GridInput {
     pub(crate) cells: Vec<usize>,
 }
 
-/// Cells beyond the outermost cells with features in a grid: the encoders' 5 × 5 receptive field sees zeros
-/// there, as it would at the map's edge.
+/// Cells of zeros around the outermost cells with features in a grid (beyond them the convolutions' zero padding
+/// reads zeros too; training and inference lay grids out alike).
 const GRID_MARGIN: i64 = 2;
 
 impl GridInput {

@@ -15,7 +15,7 @@
 //! score(p, ψ) = Σ_j ⟨q_j, w_{m_j}⟩ / ( ‖q‖ · sqrt(Σ_j ‖w_{m_j}‖²) )
 //! ```
 //!
-//! where query cells landing on unobserved map cells (or off the map) count in `‖q − μ‖` (all query cells)
+//! where query cells landing on unobserved map cells (or off the map) count in `‖q‖` (all query cells)
 //! but add nothing to either sum: the score is at most the square root of the share of the query's energy
 //! that lands on observed cells, so an empty or barely overlapping region cannot win. Exact and
 //! deterministic; RNR-Map's rotated cross-correlation with the query patch is the same sum, with the patch
@@ -58,9 +58,12 @@ pub const DEFAULT_LOCATE_CANDIDATES: usize = 5;
 pub const DEFAULT_MIN_SEPARATION_M: f64 = 1.0;
 /// Heading step of the refinement around the best coarse headings, degrees.
 pub const DEFAULT_REFINE_STEP_DEG: f64 = 1.0;
-/// Below this score an answer is marked as low confidence (chosen on the validation apartments, see
-/// `docs/locate.md`).
-pub const DEFAULT_MIN_CONFIDENCE: f32 = 0.35;
+/// Below this score an answer of the training-free localizer is marked as low confidence: the score that 90% of
+/// true queries exceed on the validation apartments (`docs/locate.md`). The learned localizer's is in its
+/// config ([`LocatorNetConfig::min_confidence`](crate::models::locator::LocatorNetConfig)).
+pub const DEFAULT_MIN_CONFIDENCE: f32 = 0.47;
+/// The longest query range, metres (the simulated sensor's depth range; the Gram matrix grows with its square).
+pub const MAX_QUERY_RANGE_M: f64 = 10.0;
 /// Below this share of query cells landing on observed map cells an answer is marked as low confidence.
 pub const MIN_OVERLAP: f32 = 0.5;
 
@@ -77,8 +80,9 @@ pub struct LocateConfig {
     pub min_separation_m: f64,
     /// Heading step of the refinement, degrees (0: no refinement).
     pub refine_step_deg: f64,
-    /// Answers whose best score is below this are marked as low confidence.
-    pub min_confidence: f32,
+    /// Answers whose best score is below this are marked as low confidence; `None`: the localizer's own
+    /// ([`DEFAULT_MIN_CONFIDENCE`], or the learned localizer's config).
+    pub min_confidence: Option<f32>,
 }
 
 impl Default for LocateConfig {
@@ -89,7 +93,7 @@ impl Default for LocateConfig {
             candidates: DEFAULT_LOCATE_CANDIDATES,
             min_separation_m: DEFAULT_MIN_SEPARATION_M,
             refine_step_deg: DEFAULT_REFINE_STEP_DEG,
-            min_confidence: DEFAULT_MIN_CONFIDENCE,
+            min_confidence: None,
         }
     }
 }
@@ -102,19 +106,26 @@ impl LocateConfig {
                 self.headings
             )));
         }
-        if !(self.query_range_m > 0.0 && self.query_range_m.is_finite()) {
+        if !(self.query_range_m > 0.0 && self.query_range_m <= MAX_QUERY_RANGE_M) {
             return Err(Error::Config(format!(
-                "the query range must be > 0 m, got {}",
+                "the query range must be in (0, {MAX_QUERY_RANGE_M}] m, got {}",
                 self.query_range_m
             )));
         }
         if self.candidates == 0 {
             return Err(Error::Config("ask for at least one candidate".into()));
         }
-        if !(self.min_separation_m >= 0.0 && self.refine_step_deg >= 0.0) {
-            return Err(Error::Config(
-                "the candidate separation and the refinement step must be >= 0".into(),
-            ));
+        if !(self.min_separation_m >= 0.0 && self.min_separation_m.is_finite()) {
+            return Err(Error::Config(format!(
+                "the candidate separation must be >= 0 m, got {}",
+                self.min_separation_m
+            )));
+        }
+        if !(self.refine_step_deg == 0.0 || (0.01..=180.0).contains(&self.refine_step_deg)) {
+            return Err(Error::Config(format!(
+                "the refinement step must be 0 (none) or 0.01..=180 degrees, got {}",
+                self.refine_step_deg
+            )));
         }
         Ok(())
     }
@@ -243,7 +254,8 @@ pub struct PoseCandidate {
 /// The answer to one picture: where it was taken, how sure, and the other places it could be.
 #[derive(Debug, Clone, Serialize)]
 pub struct Location {
-    /// Distinct candidates, best first (at least `min_separation_m` apart).
+    /// Distinct candidates, best first: seeded at least `min_separation_m` apart, then each refined within one
+    /// cell of its seed.
     pub candidates: Vec<PoseCandidate>,
     /// The best candidate's score (normalised cross-correlation).
     pub confidence: f32,
@@ -289,6 +301,26 @@ impl<'m> Locator<'m> {
     /// query encoders ([`crate::models::locator`]), then the same correlation.
     pub fn learned(map: &'m LatentMap, cfg: LocateConfig, net: &'m LocatorNet) -> Result<Self> {
         let dim = map.latent_dim + GEOMETRY_CHANNELS;
+        if let Some(cell) = net.config.cell_size_m {
+            if (cell - map.grid.cell_size_m).abs() > 1e-9 {
+                return Err(Error::ModelMismatch(format!(
+                    "the localizer {} was trained on {cell} m cells, the map has {} m cells: use the \
+                     training-free localizer (--training-free)",
+                    net.path.display(),
+                    map.grid.cell_size_m
+                )));
+            }
+        }
+        if let (Some(want), Some(w)) = (&net.config.rnr_tensors_sha256, &map.rnr_weights) {
+            if *want != w.tensors_sha256 {
+                return Err(Error::ModelMismatch(format!(
+                    "the localizer {} was trained on latents of other RNR weights than the map's ({}): use \
+                     the training-free localizer (--training-free)",
+                    net.path.display(),
+                    w.path.display()
+                )));
+            }
+        }
         if net.config.in_channels != dim + 1 {
             return Err(Error::ModelMismatch(format!(
                 "the localizer {} takes {} input channels per cell, this map gives {} ({} latents, {} geometry, \
@@ -305,7 +337,15 @@ impl<'m> Locator<'m> {
 
     fn build(map: &'m LatentMap, cfg: LocateConfig, net: Option<&'m LocatorNet>) -> Result<Self> {
         cfg.validate()?;
-        if map.observed_cells() == 0 || map.rnr.len() != map.latent_dim * map.grid.num_cells() {
+        if map.rnr.len() != map.latent_dim * map.grid.num_cells() {
+            return Err(Error::Input(format!(
+                "the map's RNR latents hold {} values, its grid needs {} x {}: the map is damaged",
+                map.rnr.len(),
+                map.latent_dim,
+                map.grid.num_cells()
+            )));
+        }
+        if map.observed_cells() == 0 {
             return Err(Error::Input(
                 "the map has no RNR latents (no cell was observed): build it from frames first"
                     .into(),
@@ -365,6 +405,14 @@ impl<'m> Locator<'m> {
     #[cfg(feature = "train")]
     pub(crate) fn normalizer(&self) -> &features::Normalizer {
         &self.normalizer
+    }
+
+    /// The score below which answers are marked as low confidence.
+    pub fn min_confidence(&self) -> f32 {
+        self.cfg.min_confidence.unwrap_or(match self.net {
+            Some(net) => net.config.min_confidence,
+            None => DEFAULT_MIN_CONFIDENCE,
+        })
     }
 
     /// Whether the features are learned ([`Locator::learned`]).
@@ -463,10 +511,10 @@ impl<'m> Locator<'m> {
                  may show a place the map has not seen",
                 100.0 * overlap
             ))
-        } else if confidence < self.cfg.min_confidence {
+        } else if confidence < self.min_confidence() {
             Some(format!(
                 "the best score {confidence:.2} is below {:.2}: the picture may not be from this map",
-                self.cfg.min_confidence
+                self.min_confidence()
             ))
         } else {
             None

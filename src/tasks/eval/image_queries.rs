@@ -110,7 +110,7 @@ pub struct ConfidenceReport {
     pub foreign_queries: Quantiles,
     /// Every foreign query's score.
     pub foreign_scores: Vec<f32>,
-    /// The threshold: the locator's `min_confidence`.
+    /// The threshold: the localizer's `min_confidence`.
     pub threshold: f32,
     /// Shares of foreign and of true queries scoring below it.
     pub foreign_rejected: f64,
@@ -300,10 +300,15 @@ pub fn evaluate_image_queries(
             )
         })
         .collect();
-    let threshold = cfg.locate.min_confidence;
     let confidence = foreign
         .into_iter()
         .map(|(method, foreign_scores)| {
+            let threshold = cfg.locate.min_confidence.unwrap_or(match (method, net) {
+                (ImageMethod::LearnedLocator, Some(net)) => net.config.min_confidence,
+                _ => LocateConfig::default()
+                    .min_confidence
+                    .unwrap_or(crate::query::locate::DEFAULT_MIN_CONFIDENCE),
+            });
             let true_scores: Vec<f64> = episodes
                 .iter()
                 .filter(|e| e.method == method)
