@@ -361,6 +361,36 @@ pub(crate) fn query_frames(walk_len: usize, count: usize, seed: u64) -> Vec<usiz
     pool
 }
 
+/// The queries of apartment `seed` of `sim`: `count` frames of its second walk (walk seed `seed +`
+/// [`QUERY_WALK_SEED_OFFSET`], [`QUERY_WALK_FRAMES`] long, drawn by [`query_frames`]), as their frame indices,
+/// `camera_to_world` poses and renders.
+pub(crate) fn query_walk(
+    sim: &Simulation,
+    seed: u64,
+    count: usize,
+) -> (Vec<usize>, Vec<Pose>, Vec<RenderedFrame>) {
+    let mut walk_cfg = sim.config.walk;
+    walk_cfg.frames = QUERY_WALK_FRAMES;
+    let walk = exploration_walk(
+        &sim.layout,
+        &sim.grid,
+        seed + QUERY_WALK_SEED_OFFSET,
+        &walk_cfg,
+    );
+    let picks = query_frames(walk.len(), count, seed);
+    let poses: Vec<Pose> = picks
+        .iter()
+        .map(|&i| walk[i].camera_to_world(walk_cfg.camera_height_m))
+        .collect();
+    let rendered = render_all(
+        &sim.world,
+        &poses,
+        &sim.config.intrinsics(),
+        sim.config.max_depth_m,
+    );
+    (picks, poses, rendered)
+}
+
 fn image_queries_scene(
     library: &AssetLibrary,
     model: &RnrModel,
@@ -378,26 +408,8 @@ fn image_queries_scene(
     } = walk_and_map(library, model, vl, &cfg.scenes, seed)?;
     let world_to_map = rigid_inverse(&map.map_to_world);
     // The second walk: same apartment, its own seed.
-    let mut walk_cfg = sim.config.walk;
-    walk_cfg.frames = QUERY_WALK_FRAMES;
-    let walk = exploration_walk(
-        &sim.layout,
-        &sim.grid,
-        seed + QUERY_WALK_SEED_OFFSET,
-        &walk_cfg,
-    );
-    let picks = query_frames(walk.len(), cfg.queries, seed);
-    let query_poses: Vec<Pose> = picks
-        .iter()
-        .map(|&i| walk[i].camera_to_world(walk_cfg.camera_height_m))
-        .collect();
+    let (picks, query_poses, rendered) = query_walk(&sim, seed, cfg.queries);
     let intrinsics = sim.config.intrinsics();
-    let rendered = render_all(
-        &sim.world,
-        &query_poses,
-        &intrinsics,
-        sim.config.max_depth_m,
-    );
     let frames: Vec<_> = rendered.par_iter().map(to_rgbd).collect();
 
     let methods = localizers(net);

@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::core::error::{Error, Result};
-use crate::core::geometry::pose::{rigid_inverse, yaw_of, Pose};
+use crate::core::geometry::pose::{rigid_inverse, yaw_of};
 use crate::core::geometry::GridSpec;
 use crate::core::rng::SimRng;
 use crate::map::{FusionMode, HeightConfig, MapBuilder};
@@ -35,10 +35,8 @@ use crate::query::locate::{
 };
 use crate::sim::catalog::AssetLibrary;
 use crate::sim::classes::Split;
-use crate::sim::raster::render_all;
 use crate::sim::scene::{prepare, to_rgbd, SimConfig};
-use crate::sim::walk::exploration_walk;
-use crate::tasks::eval::{query_frames, QUERY_WALK_FRAMES, QUERY_WALK_SEED_OFFSET};
+use crate::tasks::eval::query_walk;
 
 /// The training record written beside the weights.
 pub const LOCATOR_RECIPE_FILE: &str = "recipe.json";
@@ -186,21 +184,8 @@ pub fn locator_scene(
         .iter()
         .map(|&c| ((c / s) as i64, (c % s) as i64))
         .collect();
-    // The independent walk.
-    let mut walk_cfg = sim.config.walk;
-    walk_cfg.frames = QUERY_WALK_FRAMES;
-    let walk = exploration_walk(
-        &sim.layout,
-        &sim.grid,
-        seed + QUERY_WALK_SEED_OFFSET,
-        &walk_cfg,
-    );
-    let picks = query_frames(walk.len(), recipe.queries, seed);
-    let poses: Vec<Pose> = picks
-        .iter()
-        .map(|&i| walk[i].camera_to_world(walk_cfg.camera_height_m))
-        .collect();
-    let rendered = render_all(&sim.world, &poses, &intrinsics, sim.config.max_depth_m);
+    // The independent walk, as the evaluation draws it.
+    let (_, poses, rendered) = query_walk(&sim, seed, recipe.queries);
     let world_to_map = rigid_inverse(&map.map_to_world);
     let mut queries = Vec::new();
     for (frame, pose) in rendered.iter().zip(&poses) {
