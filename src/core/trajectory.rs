@@ -244,12 +244,7 @@ impl Trajectory {
     /// Loads frame `index`: RGB to [0, 1], depth to metres. Checks both images have the intrinsics' size and
     /// that depth is a 16-bit single-channel PNG.
     pub fn load_frame(&self, index: usize) -> Result<RgbdFrame> {
-        let rec = self.frames.get(index).ok_or_else(|| {
-            Error::Input(format!(
-                "frame {index} out of range (trajectory has {})",
-                self.len()
-            ))
-        })?;
+        let rec = self.record(index)?;
         let (w, h) = (
             self.intrinsics.width as usize,
             self.intrinsics.height as usize,
@@ -289,15 +284,20 @@ pub(crate) fn unit_up(up: [f64; 3]) -> std::result::Result<[f64; 3], String> {
 }
 
 impl Trajectory {
-    /// Frame `index`'s depth alone, `[H, W]` metres (0 = no reading, `max_depth_m` applied), without decoding
-    /// its colour image: for what needs only geometry (the floor estimate of world up).
-    pub fn load_depth(&self, index: usize) -> Result<Vec<f32>> {
-        let rec = self.frames.get(index).ok_or_else(|| {
+    /// Frame `index`'s record, or an error naming the trajectory's length.
+    fn record(&self, index: usize) -> Result<&FrameRecord> {
+        self.frames.get(index).ok_or_else(|| {
             Error::Input(format!(
                 "frame {index} out of range (trajectory has {})",
                 self.len()
             ))
-        })?;
+        })
+    }
+
+    /// Frame `index`'s depth alone, `[H, W]` metres (0 = no reading, `max_depth_m` applied), without decoding
+    /// its colour image: for what needs only geometry (the floor estimate of world up).
+    pub fn load_depth(&self, index: usize) -> Result<Vec<f32>> {
+        let rec = self.record(index)?;
         let (w, h) = (
             self.intrinsics.width as usize,
             self.intrinsics.height as usize,
@@ -326,12 +326,7 @@ impl Trajectory {
     /// trajectory says (`rgb_size`, else the intrinsics') with 8-bit colour, depth of the intrinsics' size and
     /// 16-bit single-channel. `.npy` frames are checked when loaded. What `lernr import` runs on every frame.
     pub fn check_frame_headers(&self, index: usize) -> Result<()> {
-        let rec = self.frames.get(index).ok_or_else(|| {
-            Error::Input(format!(
-                "frame {index} out of range (trajectory has {})",
-                self.len()
-            ))
-        })?;
+        let rec = self.record(index)?;
         let (w, h) = (self.intrinsics.width, self.intrinsics.height);
         let (rgb_w, rgb_h) = self.rgb_size.map_or((w, h), |s| (s.width, s.height));
         let frame_err = |path: &Path, msg: String| Error::Frame {

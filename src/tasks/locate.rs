@@ -70,31 +70,17 @@ pub fn query_intrinsics(
     height: usize,
     given: Option<[f64; 4]>,
 ) -> (Intrinsics, bool) {
-    let (w, h) = (width as u32, height as u32);
-    match given {
-        Some([fx, fy, cx, cy]) => (
-            Intrinsics {
-                width: w,
-                height: h,
-                fx,
-                fy,
-                cx,
-                cy,
-            },
-            false,
-        ),
-        None => (
-            Intrinsics {
-                width: w,
-                height: h,
-                fx: width as f64 / 2.0,
-                fy: width as f64 / 2.0,
-                cx: width as f64 / 2.0,
-                cy: height as f64 / 2.0,
-            },
-            true,
-        ),
-    }
+    let (w, h) = (width as f64, height as f64);
+    let [fx, fy, cx, cy] = given.unwrap_or([w / 2.0, w / 2.0, w / 2.0, h / 2.0]);
+    let intrinsics = Intrinsics {
+        width: width as u32,
+        height: height as u32,
+        fx,
+        fy,
+        cx,
+        cy,
+    };
+    (intrinsics, given.is_none())
 }
 
 /// Answers `request` on `map`: with depth, the localizer — learned with `net`, else training-free — (`model`

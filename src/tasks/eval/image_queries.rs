@@ -249,20 +249,22 @@ pub fn evaluate_image_queries(
             .collect()
     });
     let scenes = results.into_iter().collect::<Result<Vec<_>>>()?;
-    // Foreign queries: the next apartment's pictures against each map.
-    let mut foreign: Vec<(ImageMethod, Vec<f32>)> = Vec::new();
+    // Foreign queries: the next apartment's pictures against each map; each localizer's own threshold.
+    let mut foreign: Vec<(ImageMethod, f32, Vec<f32>)> = Vec::new();
     for (method, net) in localizers(net) {
         let mut scores = Vec::new();
-        if scenes.len() > 1 {
-            for (i, scene) in scenes.iter().enumerate() {
+        let mut threshold = None;
+        for (i, scene) in scenes.iter().enumerate() {
+            let locator = make_locator(&scene.map, cfg.locate, net)?;
+            threshold.get_or_insert(locator.min_confidence());
+            if scenes.len() > 1 {
                 let other = &scenes[(i + 1) % scenes.len()];
-                let locator = make_locator(&scene.map, cfg.locate, net)?;
                 for q in other.queries.iter().filter(|q| !q.is_empty()) {
                     scores.push(locator.locate(q)?.confidence);
                 }
             }
         }
-        foreign.push((method, scores));
+        foreign.push((method, threshold.unwrap_or(f32::NAN), scores));
     }
     let mut episodes = Vec::new();
     let mut failures = Vec::new();
@@ -302,13 +304,7 @@ pub fn evaluate_image_queries(
         .collect();
     let confidence = foreign
         .into_iter()
-        .map(|(method, foreign_scores)| {
-            let threshold = cfg.locate.min_confidence.unwrap_or(match (method, net) {
-                (ImageMethod::LearnedLocator, Some(net)) => net.config.min_confidence,
-                _ => LocateConfig::default()
-                    .min_confidence
-                    .unwrap_or(crate::query::locate::DEFAULT_MIN_CONFIDENCE),
-            });
+        .map(|(method, threshold, foreign_scores)| {
             let true_scores: Vec<f64> = episodes
                 .iter()
                 .filter(|e| e.method == method)
