@@ -103,6 +103,8 @@ fn entry(id: &str, name: &str, width_cm: f64, depth_cm: f64, height_cm: f64) -> 
         door_or_window: false,
         creator: "Tester".into(),
         license: "CC0".into(),
+        format: Default::default(),
+        class: None,
     }
 }
 

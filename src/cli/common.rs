@@ -371,3 +371,24 @@ pub(super) fn print_world_up(up: &lernr::map::WorldUp) {
         ),
     }
 }
+
+/// Training-only furniture to add to Sweet Home 3D's (`sim`, `classes`, `train-vl`).
+#[derive(clap::Args, Clone, Default)]
+pub(super) struct FurnitureArgs {
+    /// Other furniture libraries, comma-separated: almond, homedecor, ufoai (fetched by
+    /// scripts/fetch-furniture.sh; training apartments only: held-out scenes never use them).
+    #[arg(long, value_delimiter = ',')]
+    pub(super) furniture: Vec<lernr::sim::sources::ExtraLibrary>,
+    /// Procedural pieces generated per class (training apartments only).
+    #[arg(long, default_value_t = 0)]
+    pub(super) procedural: usize,
+}
+
+impl FurnitureArgs {
+    pub(super) fn sources(&self) -> lernr::sim::sources::FurnitureSources {
+        lernr::sim::sources::FurnitureSources {
+            libraries: self.furniture.clone(),
+            procedural_per_class: self.procedural,
+        }
+    }
+}

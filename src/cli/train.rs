@@ -115,6 +115,8 @@ pub(super) struct TrainVlArgs {
     minilm: PathBuf,
     #[arg(long)]
     assets: Option<PathBuf>,
+    #[command(flatten)]
+    furniture: FurnitureArgs,
 }
 
 pub(super) fn run(args: TrainVlArgs) -> Result<()> {
@@ -137,6 +139,7 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
         head_hidden: args.head_hidden,
         tune_from: args.tune_from,
         backbone_learning_rate: args.backbone_lr,
+        furniture: args.furniture.sources(),
     };
     let output = &args.output;
     let weights_dir = output
@@ -154,7 +157,14 @@ pub(super) fn run(args: TrainVlArgs) -> Result<()> {
         .assets
         .clone()
         .unwrap_or_else(lernr::sim::catalog::default_assets_dir);
-    let library = AssetLibrary::open(&dir)?;
+    let library = AssetLibrary::open_with(&dir, &recipe.furniture)?;
+    if !recipe.furniture.is_empty() {
+        println!(
+            "training furniture: {} ({} training-only pieces)",
+            recipe.furniture.describe(),
+            library.extra.len()
+        );
+    }
     let text = lernr::models::minilm::MiniLmTextTower::load(&args.minilm)?;
     let (model, backbone_net) = recipe.tower_config(
         args.model_config.as_deref(),

@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use super::sources::FurnitureSources;
+pub use super::sources::ModelFormat;
 use crate::core::error::{Error, Result};
 
 /// The furniture catalogue file name inside a library folder.
@@ -49,6 +51,14 @@ pub struct FurnitureEntry {
     pub door_or_window: bool,
     pub creator: String,
     pub license: String,
+    /// How the model file is read (Sweet Home 3D's OBJ + MTL unless a library of
+    /// [`super::sources`] says otherwise). Not written to `scene.json`.
+    #[serde(skip)]
+    pub format: ModelFormat,
+    /// The class the library itself gives the piece (the libraries of [`super::sources`] map their pieces by
+    /// hand; `None`: [`super::classes::classify`] decides by name, as for Sweet Home 3D).
+    #[serde(skip)]
+    pub class: Option<crate::core::labels::ObjectClass>,
 }
 
 /// One texture of the default texture catalogue.
@@ -71,8 +81,14 @@ pub struct TextureEntry {
 #[derive(Debug, Clone)]
 pub struct AssetLibrary {
     pub root: PathBuf,
+    /// Sweet Home 3D's furniture: the models every scene draws from, split into train and held-out models.
     pub furniture: Vec<FurnitureEntry>,
     pub textures: Vec<TextureEntry>,
+    /// Training-only furniture of the other libraries and the procedural generators
+    /// ([`AssetLibrary::open_with`]); empty for [`AssetLibrary::open`].
+    pub extra: Vec<FurnitureEntry>,
+    /// What `extra` was read with.
+    pub sources: FurnitureSources,
 }
 
 /// The default asset folder: `$LERNR_ASSETS`, else `${XDG_CACHE_HOME:-~/.cache}/lernr/sweethome3d`
@@ -280,6 +296,8 @@ pub(crate) fn read_furniture_catalog(
                 .get("license")
                 .cloned()
                 .unwrap_or_else(|| library_license.clone()),
+            format: ModelFormat::SweetHome3d,
+            class: None,
         };
         if entry.width_cm <= 0.0 || entry.height_cm <= 0.0 || entry.depth_cm <= 0.0 {
             return Err(catalog_error(
@@ -319,6 +337,12 @@ pub(crate) fn read_texture_catalog(jar_root: &Path) -> Result<Vec<TextureEntry>>
 impl AssetLibrary {
     /// Opens an asset folder (see the module docs for its layout). Libraries are read in name order.
     pub fn open(root: impl AsRef<Path>) -> Result<Self> {
+        Self::open_with(root, &FurnitureSources::default())
+    }
+
+    /// Opens an asset folder with the training-only furniture `sources` too (read from `ROOT/extra/`, where
+    /// `scripts/fetch-furniture.sh` puts them, and generated).
+    pub fn open_with(root: impl AsRef<Path>, sources: &FurnitureSources) -> Result<Self> {
         let root = root.as_ref().to_path_buf();
         let furniture_dir = root.join("furniture");
         let read_dir = std::fs::read_dir(&furniture_dir).map_err(|e| {
@@ -355,11 +379,15 @@ impl AssetLibrary {
             )?);
         }
         let textures = read_texture_catalog(&jar_root)?;
-        Ok(Self {
+        let mut library = Self {
             root,
             furniture,
             textures,
-        })
+            extra: Vec::new(),
+            sources: sources.clone(),
+        };
+        library.extra = super::sources::read_sources(&library, sources)?;
+        Ok(library)
     }
 }
 

@@ -316,6 +316,30 @@ impl Vocabulary {
         Self { models, left_out }
     }
 
+    /// The vocabulary of an asset library: Sweet Home 3D's models split as [`Vocabulary::new`] does, then the
+    /// training-only furniture of [`AssetLibrary::extra`](super::catalog::AssetLibrary::extra) appended in the
+    /// train split with the class its library gives it. Appending leaves every Sweet Home 3D model's index,
+    /// split and the held-out set as they were, so evaluation scenes do not change.
+    pub fn of_library(library: &super::catalog::AssetLibrary) -> Self {
+        let mut vocab = Self::new(&library.furniture);
+        vocab.append_training(&library.extra);
+        vocab
+    }
+
+    /// Appends training-only models (each with its library's class; entries without one are classified by
+    /// name, and skipped when that gives none).
+    pub fn append_training(&mut self, extra: &[FurnitureEntry]) {
+        for entry in extra {
+            if let Some(class) = entry.class.or_else(|| classify(entry)) {
+                self.models.push(ClassModel {
+                    class,
+                    split: Split::Train,
+                    entry: entry.clone(),
+                });
+            }
+        }
+    }
+
     /// The models of a class in a split (empty when the class has no model there: scenes then leave it out,
     /// never borrowing a model from the other split).
     pub fn models_of(&self, class: ObjectClass, split: Split) -> Vec<&ClassModel> {

@@ -344,7 +344,22 @@ pub(crate) const DEFAULT_DIFFUSE: [f32; 3] = [0.75, 0.75, 0.75];
 /// scaled to width × height × depth (cm → m), centred on x and z with its bottom at y = 0 (elevation is applied
 /// at placement). Faces of nearly transparent materials are dropped; a missing or unreadable MTL or texture
 /// falls back to colours (logged), a missing or empty OBJ is an error.
+///
+/// Models of the other libraries ([`crate::sim::sources`]) are read by their format's reader, then fitted to the
+/// entry's size the same way.
 pub fn load_furniture_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) -> Result<Mesh> {
+    if entry.format != super::sources::ModelFormat::SweetHome3d {
+        let mut mesh = super::sources::load_mesh(entry, textures)?;
+        if mesh.triangles.is_empty() {
+            return Err(Error::Assets {
+                path: entry.model_path.clone(),
+                msg: format!("model {} ({}) has no triangles", entry.id, entry.name),
+            });
+        }
+        let (lo, hi) = used_bounds(&mesh);
+        fit_to_catalogue_size(&mut mesh, entry, lo, hi);
+        return Ok(mesh);
+    }
     let path = &entry.model_path;
     let obj_dir = path.parent().unwrap_or(Path::new("."));
     let text = read_obj_text(entry)?;

@@ -8,10 +8,12 @@
 pub mod catalog;
 pub mod classes;
 pub mod dataset;
+pub mod gallery;
 pub mod layout;
 pub mod mesh;
 pub mod raster;
 pub mod scene;
+pub mod sources;
 pub mod walk;
 pub mod walkable;
 pub mod world;

@@ -160,7 +160,7 @@ impl Simulation {
 /// Lays out the apartment, plans the walk and loads the meshes.
 pub fn prepare(library: &AssetLibrary, config: &SimConfig) -> Result<Simulation> {
     config.validate()?;
-    let vocabulary = Vocabulary::new(&library.furniture);
+    let vocabulary = Vocabulary::of_library(library);
     let palette = TexturePalette {
         textures: library
             .textures

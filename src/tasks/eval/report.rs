@@ -10,6 +10,11 @@ use crate::sim::layout::Rect;
 
 use super::*;
 
+/// Le-RNR-Map's Table 1 (object search on Gibson with CLIP): success rate over its six ObjectNav classes.
+pub const PAPER_OBJECTNAV_SUCCESS: f64 = 0.72;
+/// Le-RNR-Map's Table 1: mean distance to success, metres.
+pub const PAPER_OBJECTNAV_DTS_M: f64 = 1.31;
+
 /// Mean success, mean DTS and success at N candidates of a set of episodes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Summary {
@@ -136,6 +141,9 @@ pub struct EvalReport {
     pub seeds: Vec<u64>,
     /// Per method, over all episodes.
     pub overall: Vec<(Method, Summary)>,
+    /// Per method, over the episodes of the paper's six ObjectNav classes ([`ObjectClass::OBJECTNAV`]), to set
+    /// beside Le-RNR-Map's Table 1 like for like.
+    pub objectnav: Vec<(Method, Summary)>,
     /// Per method and class.
     pub per_class: Vec<(Method, ObjectClass, Summary)>,
     /// Per method and scene seed.
@@ -153,6 +161,16 @@ impl EvalReport {
         let overall = Method::ALL
             .iter()
             .map(|&m| (m, summarize(all.iter().copied().filter(|e| e.method == m))))
+            .collect();
+        let objectnav = Method::ALL
+            .iter()
+            .map(|&m| {
+                let episodes = all
+                    .iter()
+                    .copied()
+                    .filter(|e| e.method == m && ObjectClass::OBJECTNAV.contains(&e.class));
+                (m, summarize(episodes))
+            })
             .collect();
         let mut classes: Vec<ObjectClass> = all.iter().map(|e| e.class).collect();
         classes.sort();
@@ -193,6 +211,7 @@ impl EvalReport {
             split: cfg.split,
             seeds: scenes.iter().map(|s| s.seed).collect(),
             overall,
+            objectnav,
             per_class,
             per_scene,
             scenes,
@@ -243,6 +262,21 @@ impl EvalReport {
             "| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|"
         );
         for (m, s) in &self.overall {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {:.3} | {:.2} |",
+                m.name(),
+                s.episodes,
+                s.success,
+                s.dts_m
+            );
+        }
+        let _ = writeln!(
+            out,
+            "\n## The paper's six ObjectNav classes ({})\n\nLe-RNR-Map's Table 1 (Gibson, CLIP): success {PAPER_OBJECTNAV_SUCCESS}, DTS {PAPER_OBJECTNAV_DTS_M} m.\n\n| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|",
+            ObjectClass::OBJECTNAV.map(|c| c.phrase()).join(", ")
+        );
+        for (m, s) in &self.objectnav {
             let _ = writeln!(
                 out,
                 "| {} | {} | {:.3} | {:.2} |",

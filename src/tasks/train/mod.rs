@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::models::efficientnet_lite::EfficientNetLite;
 use crate::models::household::{HouseholdImageTower, HouseholdVlConfig};
 use crate::sim::classes::Split;
+use crate::sim::sources::FurnitureSources;
 use household::{train_scene_seed, DataConfig, TrainConfig};
 
 /// File name of a training recipe, written beside the weights it produced (with `config.json`).
@@ -60,6 +61,10 @@ pub struct TrainRecipe {
     pub tune_from: Option<usize>,
     /// Learning rate of the fine-tuned backbone blocks.
     pub backbone_learning_rate: f64,
+    /// Training-only furniture added to Sweet Home 3D's training models (other libraries, procedural pieces);
+    /// empty (and absent from `recipe.json`): Sweet Home 3D's alone, as every recipe before.
+    #[serde(default, skip_serializing_if = "FurnitureSources::is_empty")]
+    pub furniture: FurnitureSources,
 }
 
 impl Default for TrainRecipe {
@@ -83,6 +88,7 @@ impl Default for TrainRecipe {
             head_hidden: 512,
             tune_from: None,
             backbone_learning_rate: 1e-4,
+            furniture: FurnitureSources::default(),
         }
     }
 }
