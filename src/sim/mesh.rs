@@ -442,7 +442,8 @@ fn parse_obj(
         ignore_points: true,
         ignore_lines: true,
     };
-    let (models, materials) =
+    // tobj panics on some damaged files (face indices past the vertices): an error here, as any other.
+    let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
             if mtl == Path::new(BUILTIN_MTL) {
                 return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
@@ -451,7 +452,9 @@ fn parse_obj(
                 .map_err(|_| tobj::LoadError::OpenFileFailed)?;
             tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
         })
-        .map_err(|e| cannot_load(entry, e.to_string()))?;
+    }))
+    .map_err(|_| cannot_load(entry, "malformed faces (indices past the vertices)".into()))?;
+    let (models, materials) = loaded.map_err(|e| cannot_load(entry, e.to_string()))?;
     let tobj_materials = match materials {
         Ok(m) => m,
         Err(e) => {

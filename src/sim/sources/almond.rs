@@ -117,6 +117,16 @@ pub fn read_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
                 ),
             ));
         }
+        let file = Path::new(&contract.file);
+        if file.components().count() != 1 || file.file_name().is_none() {
+            return Err(model_error(
+                &path,
+                format!(
+                    "the model file {:?} is not a plain file name",
+                    contract.file
+                ),
+            ));
+        }
         let passport = contract.passport.as_ref();
         out.push(FurnitureEntry {
             library: "almond".into(),
@@ -158,6 +168,16 @@ pub fn load_glb(path: &Path, unit_m: f32) -> Result<Mesh> {
     let mut mesh = Mesh::default();
     // One lernr material per glTF material, plus a default at the end.
     let mut opaque = Vec::new();
+    if document.materials().len() >= u16::MAX as usize {
+        return Err(model_error(
+            path,
+            format!(
+                "{} materials (at most {})",
+                document.materials().len(),
+                u16::MAX - 1
+            ),
+        ));
+    }
     for m in document.materials() {
         let c = m.pbr_metallic_roughness().base_color_factor();
         mesh.materials.push(Material {
@@ -204,8 +224,8 @@ pub fn load_glb(path: &Path, unit_m: f32) -> Result<Mesh> {
                 let material = primitive
                     .material()
                     .index()
-                    .map(|i| i as u16)
-                    .filter(|&i| (i as usize) < opaque.len() - 1)
+                    .filter(|&i| i < opaque.len() - 1)
+                    .and_then(|i| u16::try_from(i).ok())
                     .unwrap_or(default_material);
                 if !opaque[material as usize] {
                     continue;
@@ -223,6 +243,52 @@ pub fn load_glb(path: &Path, unit_m: f32) -> Result<Mesh> {
     Ok(mesh)
 }
 
+/// Most vertices or indices one primitive may claim (checked before anything is read or allocated).
+const MAX_ACCESSOR_COUNT: usize = 1 << 24;
+
+/// Checks a primitive's position and index accessors are what the reader can read without panicking or
+/// allocating for a count the file does not hold: positions dense `VEC3` of `f32`, indices dense scalars of
+/// `u8`, `u16` or `u32`, each backed by a buffer view and with a count in 1..=[`MAX_ACCESSOR_COUNT`].
+fn check_accessors(primitive: &gltf::Primitive, path: &Path) -> Result<()> {
+    use gltf::accessor::{DataType, Dimensions};
+    let usable = |a: &gltf::Accessor, what: &str| -> Result<()> {
+        if a.view().is_none() || a.sparse().is_some() {
+            return Err(model_error(
+                path,
+                format!("the {what} accessor is sparse or has no buffer view"),
+            ));
+        }
+        if !(1..=MAX_ACCESSOR_COUNT).contains(&a.count()) {
+            return Err(model_error(
+                path,
+                format!("the {what} accessor claims {} elements", a.count()),
+            ));
+        }
+        Ok(())
+    };
+    let positions = primitive
+        .get(&gltf::Semantic::Positions)
+        .ok_or_else(|| model_error(path, "a primitive has no positions"))?;
+    if positions.dimensions() != Dimensions::Vec3 || positions.data_type() != DataType::F32 {
+        return Err(model_error(path, "positions are not VEC3 floats"));
+    }
+    usable(&positions, "position")?;
+    if let Some(indices) = primitive.indices() {
+        let integer = matches!(
+            indices.data_type(),
+            DataType::U8 | DataType::U16 | DataType::U32
+        );
+        if indices.dimensions() != Dimensions::Scalar || !integer {
+            return Err(model_error(
+                path,
+                "triangle indices are not unsigned integer scalars",
+            ));
+        }
+        usable(&indices, "index")?;
+    }
+    Ok(())
+}
+
 fn append_primitive(
     mesh: &mut Mesh,
     primitive: &gltf::Primitive,
@@ -232,6 +298,7 @@ fn append_primitive(
     material: u16,
     path: &Path,
 ) -> Result<()> {
+    check_accessors(primitive, path)?;
     let reader = primitive.reader(|buffer| match buffer.source() {
         gltf::buffer::Source::Bin => blob,
         gltf::buffer::Source::Uri(_) => None,
@@ -267,4 +334,78 @@ fn append_primitive(
         mesh.triangle_material.push(material);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A one-triangle GLB whose index accessor has `index_type` (5123: u16) and `index_count` elements.
+    fn tiny_glb(index_type: u32, index_count: u64) -> Vec<u8> {
+        let mut bin = Vec::new();
+        for v in [0.0f32, 0.0, 0.0, 1000.0, 0.0, 0.0, 0.0, 1000.0, 0.0] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        for i in [0u16, 1, 2, 0] {
+            bin.extend_from_slice(&i.to_le_bytes());
+        }
+        let json = format!(
+            r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+            "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1,"material":0}}]}}],
+            "materials":[{{"pbrMetallicRoughness":{{"baseColorFactor":[0.5,0.25,1.0,1.0]}}}}],
+            "buffers":[{{"byteLength":{len}}}],
+            "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":8}}],
+            "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1000,1000,0]}},
+                         {{"bufferView":1,"componentType":{index_type},"count":{index_count},"type":"SCALAR"}}]}}"#,
+            len = bin.len()
+        );
+        let mut json = json.into_bytes();
+        while json.len() % 4 != 0 {
+            json.push(b' ');
+        }
+        let total = 12 + 8 + json.len() + 8 + bin.len();
+        let mut out = Vec::new();
+        out.extend_from_slice(b"glTF");
+        out.extend_from_slice(&2u32.to_le_bytes());
+        out.extend_from_slice(&(total as u32).to_le_bytes());
+        out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"JSON");
+        out.extend_from_slice(&json);
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(&bin);
+        out
+    }
+
+    #[test]
+    fn a_hand_written_glb_loads_and_bad_accessors_are_errors_not_panics() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.glb");
+        std::fs::write(&path, tiny_glb(5123, 3)).unwrap();
+        let mesh = load_glb(&path, UNIT_M).unwrap();
+        assert_eq!(
+            mesh.positions,
+            vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+        );
+        assert_eq!(mesh.triangles, vec![[0, 1, 2]]);
+        // Base colour (0.5, 0.25, 1.0) linear → sRGB.
+        let d = mesh.materials[0].diffuse;
+        assert!(
+            (d[0] - 0.7354).abs() < 1e-3
+                && (d[1] - 0.5371).abs() < 1e-3
+                && (d[2] - 1.0).abs() < 1e-6,
+            "{d:?}"
+        );
+        // Float indices, and counts the file cannot hold: errors naming the file.
+        for (kind, count) in [(5126, 3), (5123, 1_000_000_000_000), (5123, 0)] {
+            std::fs::write(&path, tiny_glb(kind, count)).unwrap();
+            let err = load_glb(&path, UNIT_M).unwrap_err().to_string();
+            assert!(err.contains("t.glb"), "{err}");
+        }
+        std::fs::write(&path, b"glTF\x02\0\0\0").unwrap();
+        assert!(load_glb(&path, UNIT_M)
+            .unwrap_err()
+            .to_string()
+            .contains("t.glb"));
+    }
 }

@@ -7,9 +7,9 @@
 //! The Lua is not run: [`read_library`] finds each `mesh = "X.obj"` of the pieces in [`PIECES`], takes the
 //! registration table around it, and reads its description and tiles. A tile is a string (`"a.png"`, texture
 //! modifiers after `^` ignored), a table `{ name = …, color = 0xAARRGGBB }` (the colour tints the texture), or a
-//! name assigned a string or such a table elsewhere in the modpack (`homedecor.plain_wood`). Tiles built at
-//! run time (`"x_"..colour..".png"`) and textures from other Minetest mods (`default_wood.png`, `wool_white.png`,
-//! not in the package) take a documented fallback colour ([`FALLBACK_COLOURS`], else grey), logged. Pieces
+//! name assigned a string or such a table elsewhere in the modpack (`homedecor.plain_wood`). Textures from
+//! other Minetest mods (`default_wood.png`, `wool_white.png`, not in the package) take a documented fallback
+//! colour ([`FALLBACK_COLOURS`], else grey), tiles built at run time (`"x_"..colour..".png"`) grey; both logged. Pieces
 //! registered in loops, which no literal names, give their tiles in [`PIECES`] as read from the Lua by hand.
 //!
 //! Minetest shows a node's front towards -z of the OBJ; lernr's models face +z, so the OBJ is turned half a
@@ -242,8 +242,10 @@ pub fn load_mesh(
         ignore_points: true,
         ignore_lines: true,
     };
-    let (models, _) = tobj::load_obj(path, &options)
-        .map_err(|e| model_error(path, format!("cannot read the OBJ: {e}")))?;
+    // tobj panics on some damaged files (face indices past the vertices): that is an error here too.
+    let loaded = std::panic::catch_unwind(|| tobj::load_obj(path, &options))
+        .map_err(|_| model_error(path, "cannot read the OBJ: malformed faces"))?;
+    let (models, _) = loaded.map_err(|e| model_error(path, format!("cannot read the OBJ: {e}")))?;
     let mut mesh = Mesh::default();
     for tile in tiles {
         let texture = tile.texture.as_deref().and_then(|p| match textures.get(p) {
@@ -569,8 +571,10 @@ fn strip_lua_comments(text: &str) -> String {
         match quote {
             Some(q) => {
                 if b == b'\\' && i + 1 < bytes.len() {
-                    out.push_str(&text[i..i + 2]);
-                    i += 2;
+                    // The backslash and the whole character it escapes (which may be several bytes).
+                    let n = text[i + 1..].chars().next().map_or(0, char::len_utf8);
+                    out.push_str(&text[i..i + 1 + n]);
+                    i += 1 + n;
                     continue;
                 }
                 if b == q || b == b'\n' {
@@ -600,7 +604,9 @@ fn strip_lua_comments(text: &str) -> String {
     out
 }
 
-/// The `{ … }` table (braces included) that encloses byte `at`, braces in strings not counted.
+/// The `{ … }` table (braces included) that encloses byte `at`. The backward scan counts every brace, so a
+/// brace inside a string before `at` can pick a wrong table (none of the package's files has one); the
+/// forward match to its end skips strings.
 fn enclosing_table(text: &str, at: usize) -> Option<&str> {
     let bytes = text.as_bytes();
     let mut depth = 0i64;

@@ -473,6 +473,8 @@ impl Builder {
         let w = seats as f32 * seat_w + 2.0 * arm_w;
         let d = self.r([0.8, 1.0]);
         let foot = self.r([0.0, 0.15]);
+        // Feet under 2 cm are none: the body stands on the floor.
+        let foot = if foot > 0.02 { foot } else { 0.0 };
         let seat_h = self.r([0.38, 0.48]);
         let back_h = self.r([0.75, 0.95]);
         let back_t = self.r([0.15, 0.25]);
@@ -483,7 +485,7 @@ impl Builder {
         } else {
             self.colour(FABRICS)
         };
-        if foot > 0.02 {
+        if foot > 0.0 {
             let leg = if self.chance(0.5) {
                 wood
             } else {
@@ -1288,8 +1290,11 @@ mod tests {
                 let (lo, hi) = a.bounds();
                 assert!(lo[1].abs() < 1e-4, "{class:?}: bottom at {}", lo[1]);
                 let size = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+                // Up to 2.6 m tall (the ceiling), 3.3 m long (four 0.7-m seats and two 0.25-m arms).
                 assert!(
-                    size.iter().all(|s| *s > 0.02 && *s < 2.6),
+                    size.iter().all(|s| *s > 0.02)
+                        && size[1] < 2.6
+                        && size[0].max(size[2]) <= 3.3 + 1e-4,
                     "{class:?}: {size:?}"
                 );
                 sizes.push(size);
