@@ -520,16 +520,20 @@ fn append_rotated(mesh: &mut Mesh, m: &tobj::Mesh, rotation: &[f64; 9], material
             (r[3] * p[0] + r[4] * p[1] + r[5] * p[2]) as f32,
             (r[6] * p[0] + r[7] * p[1] + r[8] * p[2]) as f32,
         ]);
-        let uv = if m.texcoords.len() >= 2 * (i + 1) {
-            [m.texcoords[2 * i], m.texcoords[2 * i + 1]]
-        } else {
-            [0.0, 0.0]
-        };
-        mesh.uvs.push(uv);
+        mesh.uvs.push(obj_uv(m, i));
     }
     for t in m.indices.chunks_exact(3) {
         mesh.triangles.push([base + t[0], base + t[1], base + t[2]]);
         mesh.triangle_material.push(material);
+    }
+}
+
+/// The texture coordinates of vertex `i` of an OBJ mesh (zeros where the OBJ has none).
+pub(crate) fn obj_uv(m: &tobj::Mesh, i: usize) -> [f32; 2] {
+    if m.texcoords.len() >= 2 * (i + 1) {
+        [m.texcoords[2 * i], m.texcoords[2 * i + 1]]
+    } else {
+        [0.0, 0.0]
     }
 }
 

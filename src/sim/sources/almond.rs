@@ -81,8 +81,6 @@ struct Dimensions {
 struct Passport {
     #[serde(default)]
     category: String,
-    #[serde(default)]
-    tags: Vec<String>,
 }
 
 /// Reads the pieces of [`CLASSES`] from `DIR/models/<id>.almond.json` (sizes, names) and their GLBs. A
@@ -128,29 +126,27 @@ pub fn read_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
             ));
         }
         let passport = contract.passport.as_ref();
-        out.push(FurnitureEntry {
-            library: "almond".into(),
-            id: format!("almond#{id}"),
-            name: contract.name.clone(),
-            // Sinks are matched to rooms by category (`sim::layout`): the washbasin is a bathroom's.
-            category: if class == ObjectClass::Sink {
-                "bathroom".into()
-            } else {
-                passport.map(|p| p.category.clone()).unwrap_or_default()
-            },
-            tags: passport.map(|p| p.tags.clone()).unwrap_or_default(),
-            model_path: models.join(&contract.file),
-            width_cm: d.width / 10.0,
-            height_cm: d.height / 10.0,
-            depth_cm: d.depth / 10.0,
-            elevation_cm: 0.0,
-            model_rotation: None,
-            door_or_window: false,
-            creator: ATTRIBUTION.into(),
-            license: contract.license.unwrap_or_else(|| LICENSE.into()),
-            format: ModelFormat::Glb { unit_m: UNIT_M },
-            class: Some(class),
-        });
+        out.push(
+            super::Piece {
+                library: "almond",
+                id: format!("almond#{id}"),
+                name: contract.name.clone(),
+                // Sinks are matched to rooms by category (`sim::layout`): the washbasin is a bathroom's.
+                category: if class == ObjectClass::Sink {
+                    "bathroom".into()
+                } else {
+                    passport.map(|p| p.category.clone()).unwrap_or_default()
+                },
+                class,
+                model_path: models.join(&contract.file),
+                format: ModelFormat::Glb { unit_m: UNIT_M },
+                size_cm: [d.width / 10.0, d.height / 10.0, d.depth / 10.0],
+                model_rotation: None,
+                creator: ATTRIBUTION,
+                license: contract.license.clone().unwrap_or_else(|| LICENSE.into()),
+            }
+            .entry(),
+        );
     }
     Ok(out)
 }

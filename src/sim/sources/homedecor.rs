@@ -197,32 +197,30 @@ pub fn read_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
             let size = mesh_size_cm(&obj, &mesh)?;
             let scale = piece.height_cm / size[1];
             let stem = piece.mesh.trim_end_matches(".obj");
-            out.push(FurnitureEntry {
-                library: "homedecor".into(),
-                id: format!("homedecor#{stem}#{n}"),
-                name: registration.description.unwrap_or_else(|| stem.to_string()),
-                // Sinks are matched to rooms by category (`sim::layout`): this one is a bathroom's.
-                category: if piece.class == ObjectClass::Sink {
-                    "bathroom".into()
-                } else {
-                    String::new()
-                },
-                tags: Vec::new(),
-                model_path: obj.clone(),
-                width_cm: size[0] * scale,
-                height_cm: piece.height_cm,
-                depth_cm: size[2] * scale,
-                elevation_cm: 0.0,
-                model_rotation: rotation,
-                door_or_window: false,
-                creator: CREATOR.into(),
-                license: LICENSE.into(),
-                format: ModelFormat::Minetest {
-                    tiles: registration.tiles,
-                    wallmounted: registration.wallmounted,
-                },
-                class: Some(piece.class),
-            });
+            out.push(
+                super::Piece {
+                    library: "homedecor",
+                    id: format!("homedecor#{stem}#{n}"),
+                    name: registration.description.unwrap_or_else(|| stem.to_string()),
+                    // Sinks are matched to rooms by category (`sim::layout`): this one is a bathroom's.
+                    category: if piece.class == ObjectClass::Sink {
+                        "bathroom".into()
+                    } else {
+                        String::new()
+                    },
+                    class: piece.class,
+                    model_path: obj.clone(),
+                    format: ModelFormat::Minetest {
+                        tiles: registration.tiles,
+                        wallmounted: registration.wallmounted,
+                    },
+                    size_cm: [size[0] * scale, piece.height_cm, size[2] * scale],
+                    model_rotation: rotation,
+                    creator: CREATOR,
+                    license: LICENSE.into(),
+                }
+                .entry(),
+            );
         }
     }
     Ok(out)
@@ -285,12 +283,7 @@ pub fn load_mesh(
                 // Half a turn about y: Minetest's front (-z) becomes lernr's (+z).
                 [-x, y, -z]
             });
-            let uv = if m.texcoords.len() >= 2 * (i + 1) {
-                [m.texcoords[2 * i], m.texcoords[2 * i + 1]]
-            } else {
-                [0.0, 0.0]
-            };
-            mesh.uvs.push(uv);
+            mesh.uvs.push(crate::sim::mesh::obj_uv(m, i));
         }
         for t in m.indices.chunks_exact(3) {
             if t.iter().any(|&i| i as usize >= count) {

@@ -127,6 +127,45 @@ impl FurnitureSources {
     }
 }
 
+/// A training-only piece of a library: its id, name, class, file and format, size (width, height, depth,
+/// centimetres), creator and licence; standing on the floor, no door or window, no tags.
+pub(crate) struct Piece<'a> {
+    pub library: &'a str,
+    pub id: String,
+    pub name: String,
+    pub category: String,
+    pub class: crate::core::labels::ObjectClass,
+    pub model_path: PathBuf,
+    pub format: ModelFormat,
+    pub size_cm: [f64; 3],
+    pub model_rotation: Option<[f64; 9]>,
+    pub creator: &'a str,
+    pub license: String,
+}
+
+impl Piece<'_> {
+    pub(crate) fn entry(self) -> FurnitureEntry {
+        FurnitureEntry {
+            library: self.library.to_string(),
+            id: self.id,
+            name: self.name,
+            category: self.category,
+            tags: Vec::new(),
+            model_path: self.model_path,
+            width_cm: self.size_cm[0],
+            height_cm: self.size_cm[1],
+            depth_cm: self.size_cm[2],
+            elevation_cm: 0.0,
+            model_rotation: self.model_rotation,
+            door_or_window: false,
+            creator: self.creator.to_string(),
+            license: self.license,
+            format: self.format,
+            class: Some(self.class),
+        }
+    }
+}
+
 /// Reads (and generates) the training-only furniture `sources` names, in a fixed order: libraries as listed,
 /// then the procedural pieces class by class. A library that was not fetched is an error naming the script.
 pub(crate) fn read_sources(

@@ -59,29 +59,28 @@ pub(crate) fn entries(library: &AssetLibrary, per_class: usize) -> Vec<Furniture
             };
             let mesh = build(&piece, &mut TextureCache::default());
             let (lo, hi) = mesh.bounds();
-            out.push(FurnitureEntry {
-                library: "procedural".into(),
-                id: format!("procedural#{}#{k}", class.name()),
-                name: format!("procedural {} {k}", class.name().replace('_', " ")),
-                // Sinks are matched to rooms by category (`sim::layout`): half for kitchens, half for bathrooms.
-                category: match (class, k % 2) {
-                    (ObjectClass::Sink, 0) => "kitchen".into(),
-                    (ObjectClass::Sink, _) => "bathroom".into(),
-                    _ => String::new(),
-                },
-                tags: Vec::new(),
-                model_path: PathBuf::new(),
-                width_cm: ((hi[0] - lo[0]) * 100.0) as f64,
-                height_cm: ((hi[1] - lo[1]) * 100.0) as f64,
-                depth_cm: ((hi[2] - lo[2]) * 100.0) as f64,
-                elevation_cm: 0.0,
-                model_rotation: None,
-                door_or_window: false,
-                creator: CREATOR.into(),
-                license: LICENSE.into(),
-                format: ModelFormat::Procedural(piece),
-                class: Some(class),
-            });
+            out.push(
+                super::Piece {
+                    library: "procedural",
+                    id: format!("procedural#{}#{k}", class.name()),
+                    name: format!("procedural {} {k}", class.name().replace('_', " ")),
+                    // Sinks are matched to rooms by category (`sim::layout`): half for kitchens, half for
+                    // bathrooms.
+                    category: match (class, k % 2) {
+                        (ObjectClass::Sink, 0) => "kitchen".into(),
+                        (ObjectClass::Sink, _) => "bathroom".into(),
+                        _ => String::new(),
+                    },
+                    class,
+                    model_path: PathBuf::new(),
+                    format: ModelFormat::Procedural(piece),
+                    size_cm: [0, 1, 2].map(|k| ((hi[k] - lo[k]) * 100.0) as f64),
+                    model_rotation: None,
+                    creator: CREATOR,
+                    license: LICENSE.into(),
+                }
+                .entry(),
+            );
         }
     }
     out

@@ -76,24 +76,22 @@ pub fn read_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
         if !scale.is_finite() {
             return Err(model_error(&path, "the model has no height"));
         }
-        out.push(FurnitureEntry {
-            library: "ufoai".into(),
-            id: format!("ufoai#{stem}"),
-            name,
-            category: String::new(),
-            tags: Vec::new(),
-            model_path: path,
-            width_cm: size[0] * scale,
-            height_cm,
-            depth_cm: size[2] * scale,
-            elevation_cm: 0.0,
-            model_rotation: rotation,
-            door_or_window: false,
-            creator: CREATOR.into(),
-            license: LICENSE.into(),
-            format: ModelFormat::Md2 { skin },
-            class: Some(class),
-        });
+        out.push(
+            super::Piece {
+                library: "ufoai",
+                id: format!("ufoai#{stem}"),
+                name,
+                category: String::new(),
+                class,
+                model_path: path,
+                format: ModelFormat::Md2 { skin },
+                size_cm: [size[0] * scale, height_cm, size[2] * scale],
+                model_rotation: rotation,
+                creator: CREATOR,
+                license: LICENSE.into(),
+            }
+            .entry(),
+        );
     }
     Ok(out)
 }

@@ -257,35 +257,13 @@ impl EvalReport {
             "{} queries (every class present in a scene, by its name); the walk saw the class in {seen} of them.\n",
             queries.len()
         );
+        summary_table(&mut out, &self.overall);
         let _ = writeln!(
             out,
-            "| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|"
-        );
-        for (m, s) in &self.overall {
-            let _ = writeln!(
-                out,
-                "| {} | {} | {:.3} | {:.2} |",
-                m.name(),
-                s.episodes,
-                s.success,
-                s.dts_m
-            );
-        }
-        let _ = writeln!(
-            out,
-            "\n## The paper's six ObjectNav classes ({})\n\nLe-RNR-Map's Table 1 (Gibson, CLIP): success {PAPER_OBJECTNAV_SUCCESS}, DTS {PAPER_OBJECTNAV_DTS_M} m.\n\n| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|",
+            "\n## The paper's six ObjectNav classes ({})\n\nLe-RNR-Map's Table 1 (Gibson, CLIP): success {PAPER_OBJECTNAV_SUCCESS}, DTS {PAPER_OBJECTNAV_DTS_M} m.\n",
             ObjectClass::OBJECTNAV.map(|c| c.phrase()).join(", ")
         );
-        for (m, s) in &self.objectnav {
-            let _ = writeln!(
-                out,
-                "| {} | {} | {:.3} | {:.2} |",
-                m.name(),
-                s.episodes,
-                s.success,
-                s.dts_m
-            );
-        }
+        summary_table(&mut out, &self.objectnav);
         let _ = writeln!(
             out,
             "\n## Ambiguity: success if any of the first N candidates succeeds\n\n| method | N = 1 | N = 2 | N = 3 | N = 5 |\n|---|---:|---:|---:|---:|"
@@ -379,6 +357,25 @@ impl EvalReport {
                 c.best_centre_share
             );
         }
+    }
+}
+
+/// A Markdown table of one summary per method: episodes, success, DTS.
+fn summary_table(out: &mut String, rows: &[(Method, Summary)]) {
+    use std::fmt::Write as _;
+    let _ = writeln!(
+        out,
+        "| method | episodes | success | DTS (m) |\n|---|---:|---:|---:|"
+    );
+    for (m, s) in rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {:.3} | {:.2} |",
+            m.name(),
+            s.episodes,
+            s.success,
+            s.dts_m
+        );
     }
 }
 
