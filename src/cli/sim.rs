@@ -154,7 +154,7 @@ pub(super) fn run_classes(args: ClassesArgs) -> Result<()> {
     let library = lernr::sim::catalog::AssetLibrary::open_with(&dir, &furniture.sources())?;
     let vocab = lernr::sim::classes::Vocabulary::of_library(&library);
     println!(
-        "{} Sweet Home 3D catalogue models and {} training-only pieces ({}) in {}",
+        "{} catalogue models (Sweet Home 3D) and {} training-only pieces ({}) in {}",
         library.furniture.len(),
         library.extra.len(),
         library.sources.describe(),
