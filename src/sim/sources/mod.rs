@@ -210,7 +210,10 @@ pub(crate) fn load_mesh(entry: &FurnitureEntry, textures: &mut TextureCache) -> 
 
 fn load_raw(entry: &FurnitureEntry, textures: &mut TextureCache) -> Result<Mesh> {
     match &entry.format {
-        ModelFormat::SweetHome3d => unreachable!("Sweet Home 3D models are read by sim::mesh"),
+        ModelFormat::SweetHome3d => Err(model_error(
+            &entry.model_path,
+            "a Sweet Home 3D model is read by sim::mesh::load_furniture_mesh",
+        )),
         ModelFormat::Glb { unit_m } => almond::load_glb(&entry.model_path, *unit_m),
         ModelFormat::Minetest { tiles, wallmounted } => {
             homedecor::load_mesh(&entry.model_path, tiles, *wallmounted, textures)
