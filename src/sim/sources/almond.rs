@@ -3,8 +3,8 @@
 //! the origin, in numeric millimetres, one PBR material (a base colour, no texture) per piece.
 //!
 //! Read with the `gltf` crate: every triangle primitive of the default scene's nodes, node transforms applied,
-//! each primitive in its material's base colour (linear → sRGB); materials more transparent than
-//! [`MIN_OPACITY`] (glass) are dropped as for Sweet Home 3D's models.
+//! each primitive in its material's base colour (linear → sRGB); materials with an alpha under
+//! one half (glass) are dropped as for Sweet Home 3D's models.
 
 use std::path::Path;
 

@@ -261,7 +261,7 @@ pub(crate) fn linear_to_srgb(c: f32) -> f32 {
     }
 }
 
-/// Axis-aligned bounds of a mesh's vertices `(lo, hi)`, or an error for an empty one.
+/// The size (x, y, z extents, centimetres) of a mesh's vertices, or an error for an empty or flat one.
 pub(crate) fn mesh_size_cm(path: &Path, mesh: &Mesh) -> Result<[f64; 3]> {
     if mesh.triangles.is_empty() {
         return Err(model_error(path, "the model has no triangles"));
