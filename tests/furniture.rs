@@ -5,32 +5,13 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use lernr::sim::catalog::{AssetLibrary, FurnitureEntry, ModelFormat};
 use lernr::sim::classes::{ObjectClass, Split, Vocabulary};
 use lernr::sim::mesh::{load_furniture_mesh, TextureCache};
 use lernr::sim::scene::{prepare, write_simulation, SimConfig};
 use lernr::sim::sources::{ExtraLibrary, FurnitureSources};
-
-/// The asset folder when the extra libraries are in it (`None`: skipped outside CI, a failure under CI).
-fn extra_assets() -> Option<PathBuf> {
-    let dir = common::real_assets_dir()?;
-    if dir.join("extra/.complete").is_file() {
-        return Some(dir);
-    }
-    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!(
-            "no extra furniture in {}: .ci/run must run scripts/fetch-furniture.sh",
-            dir.display()
-        );
-    }
-    eprintln!(
-        "skipping: no extra furniture in {} (run scripts/fetch-furniture.sh)",
-        dir.display()
-    );
-    None
-}
 
 fn all_sources(procedural: usize) -> FurnitureSources {
     FurnitureSources {
@@ -84,7 +65,9 @@ fn height_range(class: ObjectClass) -> std::ops::RangeInclusive<f64> {
 
 #[test]
 fn every_library_loads_on_its_real_files_sized_on_the_floor_and_textured() {
-    let Some(dir) = extra_assets() else { return };
+    let Some(dir) = common::real_extra_assets_dir() else {
+        return;
+    };
     let library = AssetLibrary::open_with(&dir, &all_sources(0)).unwrap();
     for extra in ExtraLibrary::ALL {
         let entries: Vec<&FurnitureEntry> = library
@@ -169,7 +152,9 @@ fn every_library_loads_on_its_real_files_sized_on_the_floor_and_textured() {
 
 #[test]
 fn the_class_table_counts_every_source_and_extras_are_training_only() {
-    let Some(dir) = extra_assets() else { return };
+    let Some(dir) = common::real_extra_assets_dir() else {
+        return;
+    };
     let plain = AssetLibrary::open(&dir).unwrap();
     let library = AssetLibrary::open_with(&dir, &all_sources(3)).unwrap();
     let before = Vocabulary::new(&plain.furniture);
@@ -232,7 +217,9 @@ fn folder_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn evaluation_apartments_are_byte_identical_whatever_training_furniture_is_added() {
-    let Some(dir) = extra_assets() else { return };
+    let Some(dir) = common::real_extra_assets_dir() else {
+        return;
+    };
     let plain = AssetLibrary::open(&dir).unwrap();
     let extended = AssetLibrary::open_with(&dir, &all_sources(4)).unwrap();
     let tmp = tempfile::tempdir().unwrap();
@@ -290,7 +277,9 @@ fn copy_tree(from: &Path, to: &Path) {
 
 #[test]
 fn damaged_library_files_are_refused_with_errors_naming_them() {
-    let Some(dir) = extra_assets() else { return };
+    let Some(dir) = common::real_extra_assets_dir() else {
+        return;
+    };
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
     for extra in ExtraLibrary::ALL {

@@ -75,20 +75,37 @@ pub fn model_dir(env_var: &str, default: &str, marker: &str, fetch_hint: &str) -
 /// (`CI=true`, where `.ci/run` fetches it) a missing folder fails the test, so the real-furniture tests never
 /// skip silently there.
 pub fn real_assets_dir() -> Option<PathBuf> {
-    let dir = lernr::sim::catalog::default_assets_dir();
+    complete_folder(
+        lernr::sim::catalog::default_assets_dir(),
+        "furniture",
+        "scripts/fetch-assets.sh",
+    )
+}
+
+/// The asset folder when the training-only libraries of `scripts/fetch-furniture.sh` are in it too (its
+/// `extra/` folder); like [`real_assets_dir`], `None` outside CI and a failure under CI when missing.
+pub fn real_extra_assets_dir() -> Option<PathBuf> {
+    let dir = real_assets_dir()?;
+    complete_folder(
+        dir.join("extra"),
+        "extra furniture",
+        "scripts/fetch-furniture.sh",
+    )?;
+    Some(dir)
+}
+
+/// `dir` when its `.complete` marker is there; else `None` (saying so) outside CI, a panic under CI.
+fn complete_folder(dir: PathBuf, what: &str, script: &str) -> Option<PathBuf> {
     if dir.join(".complete").is_file() {
         return Some(dir);
     }
     if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
         panic!(
-            "no furniture in {}: .ci/run must fetch it (scripts/fetch-assets.sh)",
+            "no {what} in {}: .ci/run must fetch it ({script})",
             dir.display()
         );
     }
-    eprintln!(
-        "skipping: no furniture in {} (run scripts/fetch-assets.sh)",
-        dir.display()
-    );
+    eprintln!("skipping: no {what} in {} (run {script})", dir.display());
     None
 }
 
