@@ -182,14 +182,14 @@ pub fn read_library(dir: &Path) -> Result<Vec<FurnitureEntry>> {
                 format!("no Lua registration names {} with tiles", piece.mesh),
             ));
         }
-        let mut textures = TextureCache::default();
         let rotation = (piece.quarters != 0).then(|| super::quarter_turns(piece.quarters));
         for (n, registration) in registrations.into_iter().enumerate() {
+            // The size needs the geometry only: no tiles, so no texture is decoded while the library opens.
             let mut mesh = load_mesh(
                 &obj,
-                &registration.tiles,
+                &[],
                 registration.wallmounted,
-                &mut textures,
+                &mut TextureCache::default(),
             )?;
             if let Some(r) = &rotation {
                 super::rotate(&mut mesh, r);
