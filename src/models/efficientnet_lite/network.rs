@@ -317,6 +317,32 @@ impl EfficientNetLite {
         self.classify_features(&f)
     }
 
+    /// ImageNet logits of every position of an interleaved head map (`[n, head_channels]`, as
+    /// [`LiteFeatures::head`] holds it): `[n, classes]` row-major — the classifier applied before the global
+    /// pooling, per position (the mean of these rows is [`Self::classify_features`]'s logits, the classifier
+    /// being linear). `None` without classifier weights.
+    pub fn classify_positions(&self, head: &[f32], threads: usize) -> Option<Vec<f32>> {
+        let (weight, bias) = self.classifier.as_ref()?;
+        let (c, k) = (self.config.head_channels, self.config.num_classes);
+        let n = head.len() / c;
+        let mut logits = crate::kernels::bias_rows(bias, n);
+        // [n, c] · Wᵀ, with W [classes, c] read transposed in place (column stride c).
+        crate::kernels::sgemm(
+            n,
+            k,
+            c,
+            &head[..n * c],
+            c,
+            weight,
+            1,
+            c,
+            &mut logits,
+            true,
+            threads,
+        );
+        Some(logits)
+    }
+
     /// ImageNet logits from features computed with the head; `None` without head or classifier.
     pub fn classify_features(&self, f: &LiteFeatures) -> Option<Vec<f32>> {
         let (weight, bias) = self.classifier.as_ref()?;

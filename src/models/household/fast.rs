@@ -210,8 +210,13 @@ impl FastHeads {
         config: &HouseholdVlConfig,
         rgb: &[f32],
         threads: usize,
-    ) -> (Vec<f32>, Vec<f32>) {
-        let maps = BackboneMaps::of(net, config, rgb, threads);
+        keep_block: Option<usize>,
+    ) -> (Vec<f32>, Vec<f32>, BackboneTaps) {
+        let mut maps = BackboneMaps::of(net, config, rgb, threads, keep_block);
+        let taps = BackboneTaps {
+            kept: maps.kept.take(),
+            head: (maps.head.clone(), maps.head_h, maps.head_w),
+        };
         let (tc, hc) = (maps.tap_channels, maps.head_channels);
         let f = tc + hc;
         let (mean, inv) = &self.dense_norm;
@@ -264,7 +269,7 @@ impl FastHeads {
         }
         let patches = Self::layers_from(&self.dense[1..], by_patch, out, true, threads);
         let global = Self::run(&self.global, &self.global_norm, &pooled, f, 1);
-        (patches, global)
+        (patches, global, taps)
     }
 
     /// The remaining layers (ReLU before each) on `[n, width]` activations.
@@ -309,6 +314,16 @@ impl FastHeads {
     }
 }
 
+/// Backbone maps of one frame beside the tower's output, for what else reads the backbone (the ImageNet
+/// bridge, `crate::vl::imagenet`): interleaved `([h, w, c], h, w)`.
+#[derive(Debug, Clone)]
+pub(crate) struct BackboneTaps {
+    /// The output of the block asked for, if one was.
+    pub(crate) kept: Option<(Vec<f32>, usize, usize)>,
+    /// The head convolution's output (the tower's own backbone: fine-tuned where the tower was).
+    pub(crate) head: (Vec<f32>, usize, usize),
+}
+
 /// The inference path of either tower.
 #[derive(Debug, Clone)]
 pub(crate) enum FastTower {
@@ -332,16 +347,25 @@ impl FastTower {
     }
 
     /// `(patches [grid², embed] row-major, global [embed])`, not normalised, of one planar RGB frame
-    /// `[3, S, S]` in [0, 1]; `threads` for the GEMMs.
-    pub(crate) fn forward_frame(
+    /// `[3, S, S]` in [0, 1] (`threads` for the GEMMs), and for a backbone tower its backbone maps (with
+    /// `keep_block`'s output); `None` for the from-scratch CNN.
+    pub(crate) fn forward_frame_with_taps(
         &self,
         config: &HouseholdVlConfig,
         rgb: &[f32],
         threads: usize,
-    ) -> (Vec<f32>, Vec<f32>) {
+        keep_block: Option<usize>,
+    ) -> (Vec<f32>, Vec<f32>, Option<BackboneTaps>) {
         match self {
-            Self::Scratch(t) => t.forward_frame(config, rgb, threads),
-            Self::Backbone { heads, net } => heads.forward_frame(net, config, rgb, threads),
+            Self::Scratch(t) => {
+                let (patches, global) = t.forward_frame(config, rgb, threads);
+                (patches, global, None)
+            }
+            Self::Backbone { heads, net } => {
+                let (patches, global, taps) =
+                    heads.forward_frame(net, config, rgb, threads, keep_block);
+                (patches, global, Some(taps))
+            }
         }
     }
 }

@@ -12,7 +12,7 @@
 //! [0, 1], normalised with [`HouseholdVlConfig::pixel_mean`] / `pixel_std`.
 
 mod fast;
-pub(crate) use fast::FastTower;
+pub(crate) use fast::{BackboneTaps, FastTower};
 mod config;
 mod files;
 #[cfg(test)]

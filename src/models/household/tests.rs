@@ -156,7 +156,7 @@ fn check_fast_tower(cfg: &HouseholdVlConfig) {
     let want_global: Vec<f32> = global.flatten_all().unwrap().to_vec1().unwrap();
     let fast = FastTower::new(&tower).unwrap();
     for threads in [1, 2] {
-        let (got_patches, got_global) = fast.forward_frame(cfg, &rgb, threads);
+        let (got_patches, got_global, _) = fast.forward_frame_with_taps(cfg, &rgb, threads, None);
         assert_eq!(got_patches.len(), g * g * e);
         let scale = want_patches.iter().fold(0f32, |m, v| m.max(v.abs()));
         let err = got_patches

@@ -166,20 +166,38 @@ pub(super) struct BackboneMaps {
     pub(super) head_channels: usize,
     pub(super) head_h: usize,
     pub(super) head_w: usize,
+    /// The output of the block asked for by `keep_block` (`([h, w, c], h, w)`), if one was.
+    pub(super) kept: Option<(Vec<f32>, usize, usize)>,
 }
 
 impl BackboneMaps {
+    /// The maps of one frame; with `keep_block`, also that block's output (which may be the tap block).
     pub(super) fn of(
         net: &EfficientNetLite,
         config: &HouseholdVlConfig,
         rgb: &[f32],
         threads: usize,
+        keep_block: Option<usize>,
     ) -> Self {
         let tap_block = config.backbone.as_ref().map_or(10, |b| b.tap_block);
         let s = config.image_size;
-        let mut f = net.features(rgb, s, s, &[tap_block], true, threads);
-        let (tap, tap_channels, _, grid_w) = f.taps.remove(0);
-        let (head, head_h, head_w) = f.head.take().unwrap_or((Vec::new(), 0, 0));
+        let mut blocks = vec![tap_block];
+        blocks.extend(keep_block.filter(|&b| b != tap_block));
+        blocks.sort_unstable();
+        let f = net.features(rgb, s, s, &blocks, true, threads);
+        // `features` returns the taps in ascending block order, as `blocks` lists them.
+        let mut tap = None;
+        let mut kept = None;
+        for (block, (x, channels, h, w)) in blocks.into_iter().zip(f.taps) {
+            if keep_block == Some(block) {
+                kept = Some((x.clone(), h, w));
+            }
+            if block == tap_block {
+                tap = Some((x, channels, w));
+            }
+        }
+        let (tap, tap_channels, grid_w) = tap.unwrap_or((Vec::new(), 1, 0));
+        let (head, head_h, head_w) = f.head.unwrap_or((Vec::new(), 0, 0));
         Self {
             tap,
             tap_channels,
@@ -188,6 +206,7 @@ impl BackboneMaps {
             head_channels: net.config.head_channels,
             head_h,
             head_w,
+            kept,
         }
     }
 
@@ -225,7 +244,7 @@ pub(crate) fn backbone_patch_features(
     rgb: &[f32],
     threads: usize,
 ) -> Vec<f32> {
-    let maps = BackboneMaps::of(net, config, rgb, threads);
+    let maps = BackboneMaps::of(net, config, rgb, threads, None);
     let n = maps.patches();
     let mut out = Vec::with_capacity(n * (maps.tap_channels + maps.head_channels));
     for p in 0..n {
