@@ -65,6 +65,7 @@ fn benches(c: &mut Criterion) {
             sha256: "0".into(),
             dim: d,
             config_sha256: None,
+            bridge: None,
         },
         data,
         count: vec![1; s * s],

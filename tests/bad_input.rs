@@ -441,6 +441,7 @@ fn map_file_keeps_the_patch_weighting_and_reads_older_maps_as_uniform() {
             sha256: "0".into(),
             dim,
             config_sha256: None,
+            bridge: None,
         },
         data: (0..dim * 64).map(|i| i as f32 / 256.0).collect(),
         count: (0..64).map(|i| i % 3).collect(),

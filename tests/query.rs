@@ -32,6 +32,7 @@ fn tiny_vl_map(data: Vec<f32>, count: Vec<u32>, dim: usize, size: usize) -> Late
             sha256: "0".into(),
             dim,
             config_sha256: None,
+            bridge: None,
         },
         data,
         count,
@@ -289,6 +290,7 @@ fn colour_vl(weighted: bool) -> ColourVl {
             sha256: "c".into(),
             dim: 4,
             config_sha256: None,
+            bridge: None,
         },
         weighted,
     }
@@ -496,6 +498,7 @@ fn same_weights_with_another_config_are_refused() {
         sha256: "c".into(),
         dim: 4,
         config_sha256: config.map(String::from),
+        bridge: None,
     };
     map.vl.as_mut().unwrap().identity = identity(Some("aaa"));
     let query = colour_embedding(1.0, 0.0, 0.0);

@@ -7,7 +7,8 @@ use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressStyle};
 use lernr::map::{LatentMap, VlMode};
 use lernr::query::ScoreMode;
-use lernr::vl::{VisionLanguage, VlSource};
+use lernr::vl::imagenet::{BridgeSource, BRIDGE_DENSE_TEMPERATURE};
+use lernr::vl::{VisionLanguage, VlSource, DEFAULT_BRIDGE_WEIGHT};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub(super) enum FusionArg {
@@ -168,6 +169,19 @@ pub(super) struct ClipArgs {
     /// all-MiniLM-L6-v2 folder (the household model's text tower).
     #[arg(long, default_value = lernr::models::minilm::DEFAULT_MINILM_DIR)]
     pub(super) minilm: PathBuf,
+    /// Weight of the training-free ImageNet bridge in the household model's image embeddings, 0 to 1: 0 is
+    /// the simulator-trained heads alone, 1 the bridge alone (the backbone's ImageNet classes as MiniLM
+    /// words: what knows real photographs; docs/imagenet-bridge.md). Default: 0 for new embeddings (best on the
+    /// simulated apartments), the map's own for a map. Real photographs and recordings: 1.
+    #[arg(long, value_name = "WEIGHT")]
+    pub(super) bridge: Option<f32>,
+    /// Temperature of the ImageNet bridge's per-cell softmax in dense features (map cells). Default: 1 for
+    /// new embeddings, the map's own for a map.
+    #[arg(long, value_name = "T")]
+    pub(super) bridge_temperature: Option<f32>,
+    /// Folder of the ImageNet class names (scripts/fetch-imagenet-labels.sh).
+    #[arg(long, value_name = "DIR", default_value = lernr::vl::imagenet::DEFAULT_IMAGENET_LABELS_DIR)]
+    pub(super) imagenet_labels: PathBuf,
     /// CLIP tokenizer.json, when the model folder has none.
     #[arg(long)]
     pub(super) tokenizer: Option<PathBuf>,
@@ -191,25 +205,53 @@ impl ClipArgs {
                     .clone()
                     .unwrap_or_else(|| lernr::models::household::DEFAULT_HOUSEHOLD_DIR.into()),
                 minilm_dir: self.minilm.clone(),
+                bridge: Some(self.bridge_source(
+                    self.bridge.unwrap_or(DEFAULT_BRIDGE_WEIGHT),
+                    self.bridge_temperature.unwrap_or(BRIDGE_DENSE_TEMPERATURE),
+                )),
             },
+        }
+    }
+
+    fn bridge_source(&self, weight: f32, dense_temperature: f32) -> BridgeSource {
+        BridgeSource {
+            weight,
+            labels_dir: self.imagenet_labels.clone(),
+            dense_temperature,
         }
     }
 
     /// What the flags ask for, if anything (otherwise the map's record decides).
     pub(super) fn preferred(&self) -> Option<VlSource> {
         let default_minilm = Path::new(lernr::models::minilm::DEFAULT_MINILM_DIR);
-        (self.clip_dir.is_some() || self.household.is_some() || self.minilm != default_minilm)
-            .then(|| self.source())
+        (self.clip_dir.is_some()
+            || self.household.is_some()
+            || self.minilm != default_minilm
+            || self.bridge.is_some()
+            || self.bridge_temperature.is_some())
+        .then(|| self.source())
     }
 }
 
 pub(super) fn load_vl(source: &VlSource) -> Result<Box<dyn VisionLanguage>> {
     source.load().with_context(|| match source {
         VlSource::Clip { dir, .. } => format!("loading CLIP from {}", dir.display()),
-        VlSource::Household { dir, minilm_dir } => format!(
-            "loading the household model from {} and {} (pass --clip DIR for CLIP)",
+        VlSource::Household {
+            dir,
+            minilm_dir,
+            bridge,
+        } => format!(
+            "loading the household model from {} and {}{} (pass --clip DIR for CLIP)",
             dir.display(),
-            minilm_dir.display()
+            minilm_dir.display(),
+            match bridge {
+                Some(b) if b.weight > 0.0 => format!(
+                    " with the ImageNet bridge at weight {} (class names in {}; --bridge 0 turns it off)",
+                    b.weight,
+                    b.labels_dir.display()
+                ),
+                _ => String::new(),
+            }
         ),
     })
 }
@@ -220,6 +262,17 @@ pub(super) fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn Vis
         bail!("the map has no vision-language channels: rebuild it without --no-vl");
     };
     let mut source = VlSource::for_identity(&v.identity, args.preferred().as_ref())?;
+    // Without --bridge / --bridge-temperature, the map's own blend (with the class names from
+    // --imagenet-labels).
+    if let VlSource::Household { bridge, .. } = &mut source {
+        let recorded = v.identity.bridge.as_ref();
+        let weight = args.bridge.or(recorded.map(|b| b.weight)).unwrap_or(0.0);
+        let temperature = args
+            .bridge_temperature
+            .or(recorded.map(|b| b.dense_temperature))
+            .unwrap_or(BRIDGE_DENSE_TEMPERATURE);
+        *bridge = Some(args.bridge_source(weight, temperature));
+    }
     // --tokenizer / --dense-size apply to the recorded CLIP folder too.
     if let VlSource::Clip {
         tokenizer,

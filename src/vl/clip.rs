@@ -52,6 +52,7 @@ impl ClipVl {
             weights,
             dim: config.projection_dim,
             config_sha256: None,
+            bridge: None,
         };
         Ok(ClipVl {
             model,

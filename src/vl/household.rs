@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use super::imagenet::{blend_rows, BridgeSource, ImagenetBridge};
 use super::{
     max_label_probability, DenseFeatures, PatchWeighting, ScoreMode, VisionLanguage, VlIdentity,
     VlMode,
@@ -21,20 +22,36 @@ use crate::models::minilm::MiniLmTextTower;
 
 /// lernr's household vision-language model as a [`VisionLanguage`] backend: the trained image tower for
 /// pictures (dense 8 × 8 patch features and a global embedding from one pass) and frozen all-MiniLM-L6-v2 for
-/// texts. A stand-in for CLIP that is trained on simulated apartments only.
+/// texts. A stand-in for CLIP that is trained on simulated apartments only — optionally blended with the
+/// training-free ImageNet bridge ([`crate::vl::imagenet`]) on the same backbone pass, which knows real
+/// photographs.
 pub struct HouseholdVl {
     pub tower: HouseholdImageTower,
     pub text: MiniLmTextTower,
     fast: FastTower,
     identity: VlIdentity,
+    /// The ImageNet bridge and its weight in the blend, if one is on.
+    bridge: Option<ImagenetBridge>,
     /// Text embeddings of the labels the heads were trained on ([`crate::core::labels::label_prompts`]),
     /// computed on first use by [`VisionLanguage::patch_confidences`].
     labels: std::sync::OnceLock<Vec<Vec<f32>>>,
 }
 
 impl HouseholdVl {
-    /// Loads `dir/image_tower.safetensors` + `dir/config.json` and MiniLM from `minilm_dir`.
+    /// Loads `dir/image_tower.safetensors` + `dir/config.json` and MiniLM from `minilm_dir`: the trained heads
+    /// alone.
     pub fn load(dir: &Path, minilm_dir: &Path) -> Result<Self> {
+        Self::load_with_bridge(dir, minilm_dir, None)
+    }
+
+    /// [`Self::load`], blended with the ImageNet bridge where `bridge` asks for a weight above 0 (the bridge
+    /// needs a backbone tower, v3 or later).
+    pub fn load_with_bridge(
+        dir: &Path,
+        minilm_dir: &Path,
+        bridge: Option<&BridgeSource>,
+    ) -> Result<Self> {
+        let bridge = bridge.filter(|b| b.weight > 0.0);
         let weights = dir.join("image_tower.safetensors");
         if !weights.is_file() {
             return Err(Error::Weights {
@@ -51,13 +68,44 @@ impl HouseholdVl {
                 path: weights.clone(),
                 msg: format!("not a household image tower of this configuration: {e}"),
             })?;
+        let mut bridged = None;
         if let Some(backbone) = &config.backbone {
             let mut net = load_backbone(dir, backbone)?;
+            if let Some(source) = bridge {
+                let pretrained = Arc::new(net.clone());
+                bridged = Some(ImagenetBridge::new(
+                    pretrained,
+                    backbone.tuned_from_block,
+                    source,
+                )?);
+            }
             apply_tuned_top(&mut net, backbone, &vb, &weights)?;
             tower = tower.with_backbone(Arc::new(net));
+        } else if bridge.is_some() {
+            return Err(Error::Config(format!(
+                "the ImageNet bridge reads a backbone's classifier, and the household model in {} has none                  (it is the from-scratch CNN): use a backbone tower or --bridge 0",
+                dir.display()
+            )));
         }
         let text = MiniLmTextTower::load(minilm_dir)?;
-        Self::from_parts(tower, text, weights)
+        Self::from_parts(tower, text, weights)?.with_bridge(bridged)
+    }
+
+    /// The same model blended with `bridge` (or without one), its identity recording it.
+    pub fn with_bridge(mut self, bridge: Option<ImagenetBridge>) -> Result<Self> {
+        if bridge.is_some() && self.tower.config.backbone.is_none() {
+            return Err(Error::Config(
+                "the ImageNet bridge needs a backbone tower".into(),
+            ));
+        }
+        self.identity.bridge = bridge.as_ref().map(|b| b.identity().clone());
+        self.bridge = bridge;
+        Ok(self)
+    }
+
+    /// The ImageNet bridge, if one is blended in.
+    pub fn bridge(&self) -> Option<&ImagenetBridge> {
+        self.bridge.as_ref()
     }
 
     /// A backend from loaded parts; `weights` names the image tower's file (hashed for the identity).
@@ -72,6 +120,7 @@ impl HouseholdVl {
             weights,
             dim: tower.config.embed_dim,
             config_sha256: Some(tower.config.sha256()?),
+            bridge: None,
         };
         let fast = FastTower::new(&tower)?;
         Ok(Self {
@@ -79,16 +128,29 @@ impl HouseholdVl {
             text,
             fast,
             identity,
+            bridge: None,
             labels: std::sync::OnceLock::new(),
         })
     }
 
-    /// Unit-norm `(dense, global)` of frames `[3, H, W]` in [0, 1] (resized to the tower's input).
+    /// Unit-norm `(dense, global)` of frames `[3, H, W]` in [0, 1] (resized to the tower's input), blended
+    /// with the bridge where one is on.
     pub fn embed_frames_both(
         &self,
         frames: &[&[f32]],
         height: usize,
         width: usize,
+    ) -> Result<(Vec<DenseFeatures>, Vec<Vec<f32>>)> {
+        self.embed_frames_with(frames, height, width, self.bridge.as_ref())
+    }
+
+    /// [`Self::embed_frames_both`] blended with `bridge` (or not).
+    fn embed_frames_with(
+        &self,
+        frames: &[&[f32]],
+        height: usize,
+        width: usize,
+        bridge: Option<&ImagenetBridge>,
     ) -> Result<(Vec<DenseFeatures>, Vec<Vec<f32>>)> {
         let s = self.tower.config.image_size;
         for (i, f) in frames.iter().enumerate() {
@@ -108,14 +170,22 @@ impl HouseholdVl {
                 resized = resize_bilinear(f, 3, height, width, s, s);
                 &resized
             };
-            let (mut patches, mut global) =
-                self.fast.forward_frame(&self.tower.config, px, threads);
+            let keep = bridge.and_then(ImagenetBridge::keep_block);
+            let (mut patches, mut global, taps) =
+                self.fast
+                    .forward_frame_with_taps(&self.tower.config, px, threads, keep);
             // Unit norm per patch row and for the global vector (each a [C = d, N = 1] buffer).
             patches
                 .chunks_mut(d)
                 .for_each(|row| normalize_pixels(row, 1));
             normalize_pixels(&mut global, 1);
-            (
+            if let (Some(bridge), Some(taps)) = (bridge, &taps) {
+                let (dense, whole) = bridge.embed(&self.text, taps, g, g)?;
+                let w = bridge.identity().weight;
+                blend_rows(&mut patches, &dense, w, d);
+                blend_rows(&mut global, &whole, w, d);
+            }
+            Ok((
                 DenseFeatures {
                     grid_h: g,
                     grid_w: g,
@@ -123,7 +193,7 @@ impl HouseholdVl {
                     data: patches,
                 },
                 global,
-            )
+            ))
         };
         // Frames in parallel, or one frame with parallel GEMMs — for the from-scratch CNN; the backbone's
         // many small layers run faster on one thread than split (examples/vl_speed medians: 5.2 against 7.1 ms
@@ -134,9 +204,12 @@ impl HouseholdVl {
             rayon::current_num_threads()
         };
         let out: Vec<(DenseFeatures, Vec<f32>)> = if frames.len() == 1 {
-            vec![embed_one(&frames[0], single_frame_threads)]
+            vec![embed_one(&frames[0], single_frame_threads)?]
         } else {
-            frames.par_iter().map(|f| embed_one(f, 1)).collect()
+            frames
+                .par_iter()
+                .map(|f| embed_one(f, 1))
+                .collect::<Result<_>>()?
         };
         Ok(out.into_iter().unzip())
     }
@@ -182,17 +255,37 @@ impl VisionLanguage for HouseholdVl {
         Ok(self.embed_frames_both(frames, height, width)?.1)
     }
 
+    /// The heads' global embedding at the tower's input size; with the bridge on, blended with the bridge's
+    /// embedding of the picture at [`super::imagenet::BRIDGE_PICTURE_SIZE`] (the classifier's own size: on
+    /// the fixture photographs it reads the 128 px frames worse, `coffee.png` as a coffeepot).
     fn embed_images(&self, images: &[image::RgbImage]) -> Result<Vec<Vec<f32>>> {
-        let s = self.tower.config.image_size as u32;
-        let pixels: Vec<Vec<f32>> = images
-            .iter()
-            .map(|im| {
-                let im = image::imageops::resize(im, s, s, image::imageops::FilterType::Triangle);
-                crate::core::image::image_to_rgb(&im)
-            })
-            .collect();
+        let resized = |s: usize| -> Vec<Vec<f32>> {
+            images
+                .iter()
+                .map(|im| {
+                    let s = s as u32;
+                    let im =
+                        image::imageops::resize(im, s, s, image::imageops::FilterType::Triangle);
+                    crate::core::image::image_to_rgb(&im)
+                })
+                .collect()
+        };
+        let s = self.tower.config.image_size;
+        let pixels = resized(s);
         let refs: Vec<&[f32]> = pixels.iter().map(Vec::as_slice).collect();
-        self.embed_frames(&refs, s as usize, s as usize)
+        let (_, mut globals) = self.embed_frames_with(&refs, s, s, None)?;
+        if let Some(bridge) = &self.bridge {
+            let w = bridge.identity().weight;
+            let d = self.tower.config.embed_dim;
+            for (global, px) in globals
+                .iter_mut()
+                .zip(resized(super::imagenet::BRIDGE_PICTURE_SIZE))
+            {
+                let picture = bridge.embed_picture(&self.text, &px)?;
+                blend_rows(global, &picture, w, d);
+            }
+        }
+        Ok(globals)
     }
 
     fn embed_texts(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {

@@ -7,12 +7,19 @@ use serde::{Deserialize, Serialize};
 use crate::core::error::{Error, Result};
 pub mod clip;
 pub mod household;
+pub mod imagenet;
 
 pub use clip::ClipVl;
 pub use household::HouseholdVl;
 
 /// Le-RNR-Map's default negative prompts.
 pub const DEFAULT_NEGATIVES: &str = "stuff, things, objects, textures";
+/// Weight of the ImageNet bridge in the household model's embeddings when none is asked for
+/// ([`imagenet::BridgeSource::weight`]: 0 the trained heads alone, 1 the bridge alone): 0, because on the
+/// simulated validation apartments every blend lost to the heads alone (`lernr eval --scenes 10 --seed 8000`:
+/// success / DTS 0.751 / 0.82 m alone, 0.718 / 0.92 m at 0.25, 0.667 / 1.09 m at 0.5, 0.429 / 2.07 m for the
+/// bridge alone). Real photographs want 1 (docs/imagenet-bridge.md).
+pub const DEFAULT_BRIDGE_WEIGHT: f32 = 0.0;
 /// Inverse temperature of the joint softmax (Le-RNR-Map).
 pub const JOINT_SCALE: f32 = 100.0;
 
@@ -54,6 +61,10 @@ pub struct VlIdentity {
     /// recorded have none; the check then falls back to the weights alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config_sha256: Option<String>,
+    /// The ImageNet bridge blended into the household model's embeddings, if one was
+    /// ([`imagenet::BridgeIdentity`]); none: the trained heads alone (and every map written before the bridge).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bridge: Option<imagenet::BridgeIdentity>,
 }
 
 impl VlIdentity {
@@ -76,6 +87,29 @@ impl VlIdentity {
                 want.weights.display(),
                 have.config_sha256.as_deref().map_or(String::new(), short),
                 want.config_sha256.as_deref().map_or(String::new(), short),
+            )));
+        }
+        if have.backend == want.backend && have.sha256 == want.sha256 && have.bridge != want.bridge
+        {
+            let describe = |b: &Option<imagenet::BridgeIdentity>| {
+                match b {
+                None => "the trained heads alone (--bridge 0)".to_string(),
+                Some(b) => format!(
+                    "the heads blended with the ImageNet bridge at weight {} (--bridge {}; class names sha256 \
+                     {}, temperatures {} / {})",
+                    b.weight,
+                    b.weight,
+                    short(&b.labels_sha256),
+                    b.dense_temperature,
+                    b.global_temperature
+                ),
+            }
+            };
+            return Err(Error::ModelMismatch(format!(
+                "the map's vision-language codes come from {}, the model given is {}: {action} with the \
+                 bridge setting that built the map",
+                describe(&have.bridge),
+                describe(&want.bridge)
             )));
         }
         if have.backend != want.backend || have.sha256 != want.sha256 {
@@ -190,8 +224,13 @@ pub(crate) fn max_label_probability(patches: &[f32], labels: &[Vec<f32>], scale:
 /// Where to load a [`VisionLanguage`] backend from.
 #[derive(Debug, Clone)]
 pub enum VlSource {
-    /// lernr's household model: the trained image tower's folder and the MiniLM folder.
-    Household { dir: PathBuf, minilm_dir: PathBuf },
+    /// lernr's household model: the trained image tower's folder and the MiniLM folder, and the ImageNet
+    /// bridge blended in (none or weight 0: the trained heads alone).
+    Household {
+        dir: PathBuf,
+        minilm_dir: PathBuf,
+        bridge: Option<imagenet::BridgeSource>,
+    },
     /// CLIP (Hugging Face CLIPModel layout), with an optional tokenizer file and dense input side.
     Clip {
         dir: PathBuf,
@@ -202,11 +241,13 @@ pub enum VlSource {
 
 impl VlSource {
     /// The household model from its default folders ([`crate::models::household::DEFAULT_HOUSEHOLD_DIR`],
-    /// [`crate::models::minilm::DEFAULT_MINILM_DIR`]).
+    /// [`crate::models::minilm::DEFAULT_MINILM_DIR`], [`imagenet::DEFAULT_IMAGENET_LABELS_DIR`]) with the
+    /// shipped blend ([`DEFAULT_BRIDGE_WEIGHT`]).
     pub fn household_default() -> Self {
         VlSource::Household {
             dir: crate::models::household::DEFAULT_HOUSEHOLD_DIR.into(),
             minilm_dir: crate::models::minilm::DEFAULT_MINILM_DIR.into(),
+            bridge: Some(imagenet::BridgeSource::with_weight(DEFAULT_BRIDGE_WEIGHT)),
         }
     }
 
@@ -222,9 +263,15 @@ impl VlSource {
     /// `models/clip/tokenizer.json`.
     pub fn load(&self) -> Result<Box<dyn VisionLanguage>> {
         Ok(match self {
-            VlSource::Household { dir, minilm_dir } => {
-                Box::new(household::HouseholdVl::load(dir, minilm_dir)?)
-            }
+            VlSource::Household {
+                dir,
+                minilm_dir,
+                bridge,
+            } => Box::new(household::HouseholdVl::load_with_bridge(
+                dir,
+                minilm_dir,
+                bridge.as_ref(),
+            )?),
             VlSource::Clip {
                 dir,
                 tokenizer,
@@ -267,10 +314,11 @@ impl VlSource {
         match identity.backend.as_str() {
             "household" => Ok(VlSource::Household {
                 dir,
-                minilm_dir: match preferred {
-                    Some(VlSource::Household { minilm_dir, .. }) => minilm_dir.clone(),
-                    _ => crate::models::minilm::DEFAULT_MINILM_DIR.into(),
-                },
+                minilm_dir: crate::models::minilm::DEFAULT_MINILM_DIR.into(),
+                bridge: identity.bridge.as_ref().map(|b| imagenet::BridgeSource {
+                    dense_temperature: b.dense_temperature,
+                    ..imagenet::BridgeSource::with_weight(b.weight)
+                }),
             }),
             "clip" => Ok(VlSource::Clip {
                 dir,
@@ -286,7 +334,52 @@ impl VlSource {
 
 #[cfg(test)]
 mod tests {
-    use super::max_label_probability;
+    use super::{imagenet::BridgeIdentity, max_label_probability, VlIdentity};
+
+    fn household(bridge: Option<f32>) -> VlIdentity {
+        VlIdentity {
+            backend: "household".into(),
+            weights: "models/household-vl/image_tower.safetensors".into(),
+            sha256: "ab".repeat(32),
+            dim: 384,
+            config_sha256: Some("cd".repeat(32)),
+            bridge: bridge.map(|weight| BridgeIdentity {
+                weight,
+                labels_sha256: "ef".repeat(32),
+                dense_temperature: 1.0,
+                global_temperature: 1.0,
+            }),
+        }
+    }
+
+    /// A map's codes made with the bridge blended in are compared only with the same blend; the heads alone
+    /// (and every map written before the bridge: no record) are the same as weight 0.
+    #[test]
+    fn bridge_settings_must_match_the_map() {
+        household(Some(0.5))
+            .check_model(&household(Some(0.5)), "query")
+            .unwrap();
+        household(None)
+            .check_model(&household(None), "query")
+            .unwrap();
+        let err = household(Some(0.5))
+            .check_model(&household(None), "query")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("weight 0.5 (--bridge 0.5") && err.contains("heads alone (--bridge 0)"),
+            "{err}"
+        );
+        let err = household(Some(0.5))
+            .check_model(&household(Some(1.0)), "extend the map")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("extend the map"), "{err}");
+        // Old maps' JSON (no `bridge` field) read as the heads alone.
+        let old = r#"{"backend":"household","weights":"w","sha256":"s","dim":384}"#;
+        let id: VlIdentity = serde_json::from_str(old).unwrap();
+        assert_eq!(id.bridge, None);
+    }
 
     #[test]
     fn max_label_probability_by_hand() {

@@ -14,6 +14,7 @@ fn weighted_merge_is_the_weighted_mean_over_frames() {
         sha256: "0".into(),
         dim: 2,
         config_sha256: None,
+        bridge: None,
     };
     let mut vl = VlChannels {
         weight_sum: vec![0.0; 3],
