@@ -269,3 +269,42 @@ fn unit(mut v: Vec<f32>) -> Vec<f32> {
     v.iter_mut().for_each(|x| *x /= n);
     v
 }
+
+/// A map built with the bridge records it (`lernr info` says so); queries without flags take the map's own
+/// setting, and another setting is refused with both named.
+#[test]
+fn a_bridged_map_keeps_its_setting_through_the_cli() {
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
+    let assets = tempfile::tempdir().unwrap();
+    common::tiny_assets::write_tiny_assets(assets.path());
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("sim");
+    let (a, s) = (assets.path().to_str().unwrap(), sim.to_str().unwrap());
+    common::lernr(&[
+        "sim", "--seed", "4", "--split", "eval", "-o", s, "--frames", "12", "--assets", a,
+    ]);
+    let map = dir.path().join("map.safetensors");
+    let m = map.to_str().unwrap();
+    let weights = shared.join("models/rnr/autoenc_large.ckpt");
+    common::lernr(&[
+        "build",
+        s,
+        "-o",
+        m,
+        "--weights",
+        weights.to_str().unwrap(),
+        "--bridge",
+        "1",
+    ]);
+    let vl = lernr::map::load_map(&map).unwrap().vl.unwrap();
+    let bridge = vl.identity.bridge.expect("the map records its bridge");
+    assert_eq!((bridge.weight, bridge.gate), (1.0, None));
+    let info = common::lernr(&["info", m]);
+    let info = String::from_utf8_lossy(&info.stdout);
+    assert!(info.contains("+ ImageNet bridge (weight 1)"), "{info}");
+    let out = common::lernr(&["query", m, "a chair", "--json"]);
+    assert!(out.stdout.starts_with(b"{") || out.stdout.starts_with(b"["));
+    common::lernr_refuses(&["query", m, "a chair", "--bridge", "0"], "--bridge 1");
+}

@@ -179,6 +179,11 @@ pub(super) struct ClipArgs {
     /// new embeddings, the map's own for a map.
     #[arg(long, value_name = "T")]
     pub(super) bridge_temperature: Option<f32>,
+    /// A confidence gate for the bridge: only patches the trained heads are less sure of than this (their
+    /// top label's probability, 0–1) take the bridge, and a global embedding takes it by the share of such
+    /// patches. Default: none (every patch at --bridge), the map's own for a map.
+    #[arg(long, value_name = "CONFIDENCE")]
+    pub(super) bridge_gate: Option<f32>,
     /// Folder of the ImageNet class names (scripts/fetch-imagenet-labels.sh).
     #[arg(long, value_name = "DIR", default_value = lernr::vl::imagenet::DEFAULT_IMAGENET_LABELS_DIR)]
     pub(super) imagenet_labels: PathBuf,
@@ -208,16 +213,23 @@ impl ClipArgs {
                 bridge: Some(self.bridge_source(
                     self.bridge.unwrap_or(DEFAULT_BRIDGE_WEIGHT),
                     self.bridge_temperature.unwrap_or(BRIDGE_DENSE_TEMPERATURE),
+                    self.bridge_gate,
                 )),
             },
         }
     }
 
-    fn bridge_source(&self, weight: f32, dense_temperature: f32) -> BridgeSource {
+    fn bridge_source(
+        &self,
+        weight: f32,
+        dense_temperature: f32,
+        gate: Option<f32>,
+    ) -> BridgeSource {
         BridgeSource {
             weight,
             labels_dir: self.imagenet_labels.clone(),
             dense_temperature,
+            gate,
         }
     }
 
@@ -228,7 +240,8 @@ impl ClipArgs {
             || self.household.is_some()
             || self.minilm != default_minilm
             || self.bridge.is_some()
-            || self.bridge_temperature.is_some())
+            || self.bridge_temperature.is_some()
+            || self.bridge_gate.is_some())
         .then(|| self.source())
     }
 }
@@ -262,7 +275,7 @@ pub(super) fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn Vis
         bail!("the map has no vision-language channels: rebuild it without --no-vl");
     };
     let mut source = VlSource::for_identity(&v.identity, args.preferred().as_ref())?;
-    // Without --bridge / --bridge-temperature, the map's own blend (with the class names from
+    // Without --bridge / --bridge-temperature / --bridge-gate, the map's own blend (with the class names from
     // --imagenet-labels).
     if let VlSource::Household { bridge, .. } = &mut source {
         let recorded = v.identity.bridge.as_ref();
@@ -271,7 +284,8 @@ pub(super) fn vl_for_map(map: &LatentMap, args: &ClipArgs) -> Result<Box<dyn Vis
             .bridge_temperature
             .or(recorded.map(|b| b.dense_temperature))
             .unwrap_or(BRIDGE_DENSE_TEMPERATURE);
-        *bridge = Some(args.bridge_source(weight, temperature));
+        let gate = args.bridge_gate.or(recorded.and_then(|b| b.gate));
+        *bridge = Some(args.bridge_source(weight, temperature, gate));
     }
     // --tokenizer / --dense-size apply to the recorded CLIP folder too.
     if let VlSource::Clip {

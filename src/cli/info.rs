@@ -87,12 +87,20 @@ fn info(path: &Path, json: bool) -> Result<()> {
     }
     match &map.vl {
         Some(v) => println!(
-            "  language     {:?} {}-d codes ({:?} patch weighting) from {} {} in {} cells",
+            "  language     {:?} {}-d codes ({:?} patch weighting) from {} {}{} in {} cells",
             v.mode,
             v.dim(),
             v.weighting,
             v.identity.backend,
             v.identity.weights.display(),
+            match &v.identity.bridge {
+                Some(b) => format!(
+                    " + ImageNet bridge (weight {}{})",
+                    b.weight,
+                    b.gate.map_or(String::new(), |g| format!(", gate {g}"))
+                ),
+                None => String::new(),
+            },
             v.count.iter().filter(|&&c| c > 0).count()
         ),
         None => println!("  language     none (built with --no-vl)"),

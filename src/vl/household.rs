@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::imagenet::{blend_rows, BridgeSource, ImagenetBridge};
+use super::imagenet::{blend_rows, blend_rows_each, BridgeSource, ImagenetBridge};
 use super::{
     max_label_probability, DenseFeatures, PatchWeighting, ScoreMode, VisionLanguage, VlIdentity,
     VlMode,
@@ -103,6 +103,29 @@ impl HouseholdVl {
         Ok(self)
     }
 
+    /// The bridge's weight for each of `patches` (the heads' own unit rows) and for the global embedding
+    /// ([`BridgeSource::weights`]; the heads' confidences only with a gate).
+    fn bridge_weights(&self, bridge: &ImagenetBridge, patches: &[f32]) -> Result<(Vec<f32>, f32)> {
+        let source = bridge.source();
+        let confidences = if source.gate.is_some() {
+            max_label_probability(patches, self.label_embeddings()?, HOUSEHOLD_LOGIT_SCALE)
+        } else {
+            vec![1.0; patches.len() / self.tower.config.embed_dim.max(1)]
+        };
+        Ok(source.weights(&confidences))
+    }
+
+    /// Text embeddings of the labels the heads were trained on, computed on first use.
+    fn label_embeddings(&self) -> Result<&[Vec<f32>]> {
+        if let Some(l) = self.labels.get() {
+            return Ok(l);
+        }
+        let prompts = crate::core::labels::label_prompts();
+        let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+        let embedded = self.text.embed_texts(&refs)?;
+        Ok(self.labels.get_or_init(|| embedded))
+    }
+
     /// The ImageNet bridge, if one is blended in.
     pub fn bridge(&self) -> Option<&ImagenetBridge> {
         self.bridge.as_ref()
@@ -181,9 +204,9 @@ impl HouseholdVl {
             normalize_pixels(&mut global, 1);
             if let (Some(bridge), Some(taps)) = (bridge, &taps) {
                 let (dense, whole) = bridge.embed(&self.text, taps, g, g)?;
-                let w = bridge.identity().weight;
-                blend_rows(&mut patches, &dense, w, d);
-                blend_rows(&mut global, &whole, w, d);
+                let (per_patch, global_weight) = self.bridge_weights(bridge, &patches)?;
+                blend_rows_each(&mut patches, &dense, &per_patch, d);
+                blend_rows(&mut global, &whole, global_weight, d);
             }
             Ok((
                 DenseFeatures {
@@ -273,15 +296,16 @@ impl VisionLanguage for HouseholdVl {
         let s = self.tower.config.image_size;
         let pixels = resized(s);
         let refs: Vec<&[f32]> = pixels.iter().map(Vec::as_slice).collect();
-        let (_, mut globals) = self.embed_frames_with(&refs, s, s, None)?;
+        let (dense, mut globals) = self.embed_frames_with(&refs, s, s, None)?;
         if let Some(bridge) = &self.bridge {
-            let w = bridge.identity().weight;
             let d = self.tower.config.embed_dim;
-            for (global, px) in globals
+            for ((global, px), patches) in globals
                 .iter_mut()
                 .zip(resized(super::imagenet::BRIDGE_PICTURE_SIZE))
+                .zip(&dense)
             {
                 let picture = bridge.embed_picture(&self.text, &px)?;
+                let (_, w) = self.bridge_weights(bridge, &patches.data)?;
                 blend_rows(global, &picture, w, d);
             }
         }
@@ -330,18 +354,9 @@ impl VisionLanguage for HouseholdVl {
         if self.patch_weighting() == PatchWeighting::Uniform {
             return Ok(vec![1.0; dense.grid_h * dense.grid_w]);
         }
-        let labels = match self.labels.get() {
-            Some(l) => l,
-            None => {
-                let prompts = crate::core::labels::label_prompts();
-                let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
-                let embedded = self.text.embed_texts(&refs)?;
-                self.labels.get_or_init(|| embedded)
-            }
-        };
         Ok(max_label_probability(
             &dense.data,
-            labels,
+            self.label_embeddings()?,
             HOUSEHOLD_LOGIT_SCALE,
         ))
     }

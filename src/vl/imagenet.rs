@@ -147,6 +147,9 @@ pub struct BridgeIdentity {
     pub labels_sha256: String,
     /// Temperature of the per-cell softmax ([`BridgeSource::dense_temperature`]).
     pub dense_temperature: f32,
+    /// [`BridgeSource::gate`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gate: Option<f32>,
     /// [`BRIDGE_GLOBAL_TEMPERATURE`] when the map was built.
     pub global_temperature: f32,
 }
@@ -164,6 +167,10 @@ pub struct BridgeSource {
     pub labels_dir: PathBuf,
     /// Temperature of the per-cell softmax of dense features ([`BRIDGE_DENSE_TEMPERATURE`] by default).
     pub dense_temperature: f32,
+    /// A confidence gate: only patches whose trained-heads confidence (`VisionLanguage::patch_confidences`,
+    /// in (0, 1]) is below it take the bridge (at `weight`), and a frame's or picture's global embedding takes
+    /// it at `weight` × the share of such patches. `None`: every patch and every global embedding at `weight`.
+    pub gate: Option<f32>,
 }
 
 impl BridgeSource {
@@ -173,6 +180,7 @@ impl BridgeSource {
             weight,
             labels_dir: DEFAULT_IMAGENET_LABELS_DIR.into(),
             dense_temperature: BRIDGE_DENSE_TEMPERATURE,
+            gate: None,
         }
     }
 
@@ -190,7 +198,29 @@ impl BridgeSource {
                 self.dense_temperature
             )));
         }
+        if let Some(g) = self.gate.filter(|g| !(0.0..=1.0).contains(g)) {
+            return Err(Error::Input(format!(
+                "the ImageNet bridge's confidence gate is {g}, expected a confidence in 0 to 1"
+            )));
+        }
         Ok(())
+    }
+
+    /// Per-row bridge weights of patches whose trained-heads confidences are `confidences`, and the global
+    /// embedding's weight ([`Self::gate`]).
+    pub fn weights(&self, confidences: &[f32]) -> (Vec<f32>, f32) {
+        match self.gate {
+            None => (vec![self.weight; confidences.len()], self.weight),
+            Some(gate) => {
+                let per: Vec<f32> = confidences
+                    .iter()
+                    .map(|&c| if c < gate { self.weight } else { 0.0 })
+                    .collect();
+                let below = per.iter().filter(|w| **w > 0.0).count();
+                let share = below as f32 / confidences.len().max(1) as f32;
+                (per, self.weight * share)
+            }
+        }
     }
 }
 
@@ -247,9 +277,20 @@ impl ImagenetBridge {
                 labels_sha256,
                 dense_temperature: source.dense_temperature,
                 global_temperature: BRIDGE_GLOBAL_TEMPERATURE,
+                gate: source.gate,
             },
             class_embeddings: OnceLock::new(),
         })
+    }
+
+    /// How it is blended ([`BridgeSource::weights`]).
+    pub fn source(&self) -> BridgeSource {
+        BridgeSource {
+            weight: self.identity.weight,
+            labels_dir: PathBuf::new(),
+            dense_temperature: self.identity.dense_temperature,
+            gate: self.identity.gate,
+        }
     }
 
     /// What it records in map metadata.
@@ -436,10 +477,19 @@ fn softmax(logits: &[f32], temperature: f32) -> Vec<f32> {
 /// `normalize((1 − w) · heads + w · bridge)` row by row (`dim` wide, both unit rows), in place in `heads`: the
 /// blend of the two embeddings.
 pub(crate) fn blend_rows(heads: &mut [f32], bridge: &[f32], weight: f32, dim: usize) {
-    for (h, b) in heads.chunks_mut(dim).zip(bridge.chunks(dim)) {
+    let rows = heads.len() / dim.max(1);
+    blend_rows_each(heads, bridge, &vec![weight; rows], dim);
+}
+
+/// [`blend_rows`] with a weight per row.
+pub(crate) fn blend_rows_each(heads: &mut [f32], bridge: &[f32], weights: &[f32], dim: usize) {
+    for ((h, b), &w) in heads.chunks_mut(dim).zip(bridge.chunks(dim)).zip(weights) {
+        if w == 0.0 {
+            continue;
+        }
         h.iter_mut()
             .zip(b)
-            .for_each(|(a, v)| *a = (1.0 - weight) * *a + weight * v);
+            .for_each(|(a, v)| *a = (1.0 - w) * *a + w * v);
         normalize_pixels(h, 1);
     }
 }
@@ -469,6 +519,25 @@ mod tests {
         let mut only = vec![1.0, 0.0];
         blend_rows(&mut only, &[0.0, 1.0], 1.0, 2);
         assert_eq!(only, vec![0.0, 1.0]);
+    }
+
+    #[test]
+    fn the_gate_weighs_unsure_patches_only() {
+        let source = BridgeSource {
+            gate: Some(0.7),
+            ..BridgeSource::with_weight(0.8)
+        };
+        let (per, global) = source.weights(&[0.5, 0.9, 0.69, 1.0]);
+        assert_eq!(per, vec![0.8, 0.0, 0.8, 0.0]);
+        assert!((global - 0.4).abs() < 1e-6);
+        let (per, global) = BridgeSource::with_weight(0.3).weights(&[0.5, 1.0]);
+        assert_eq!((per, global), (vec![0.3, 0.3], 0.3));
+        assert!(BridgeSource {
+            gate: Some(1.5),
+            ..BridgeSource::with_weight(1.0)
+        }
+        .validate()
+        .is_err());
     }
 
     #[test]

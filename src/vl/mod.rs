@@ -317,6 +317,7 @@ impl VlSource {
                 minilm_dir: crate::models::minilm::DEFAULT_MINILM_DIR.into(),
                 bridge: identity.bridge.as_ref().map(|b| imagenet::BridgeSource {
                     dense_temperature: b.dense_temperature,
+                    gate: b.gate,
                     ..imagenet::BridgeSource::with_weight(b.weight)
                 }),
             }),
@@ -348,6 +349,7 @@ mod tests {
                 labels_sha256: "ef".repeat(32),
                 dense_temperature: 1.0,
                 global_temperature: 1.0,
+                gate: None,
             }),
         }
     }
