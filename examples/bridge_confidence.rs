@@ -10,15 +10,8 @@
 use lernr::vl::{HouseholdVl, VisionLanguage};
 
 fn confidences(vl: &HouseholdVl, path: &std::path::Path) -> anyhow::Result<Vec<f32>> {
-    let im = image::open(path)?.to_rgb8();
     let s = vl.tower.config.image_size;
-    let im = image::imageops::resize(
-        &im,
-        s as u32,
-        s as u32,
-        image::imageops::FilterType::Triangle,
-    );
-    let rgb = lernr::core::image::image_to_rgb(&im);
+    let rgb = lernr::core::image::square_rgb(&image::open(path)?.to_rgb8(), s);
     let dense = vl.dense_frames(&[&rgb], s, s)?.remove(0);
     Ok(vl.patch_confidences(&dense)?)
 }

@@ -140,13 +140,7 @@ fn bridge_reads_the_pretrained_network() {
         .unwrap_or_else(|_| {
             image::RgbImage::from_fn(200, 160, |x, y| image::Rgb([x as u8, y as u8, 90]))
         });
-    let im = image::imageops::resize(
-        &im,
-        s as u32,
-        s as u32,
-        image::imageops::FilterType::Triangle,
-    );
-    let rgb = lernr::core::image::image_to_rgb(&im);
+    let rgb = lernr::core::image::square_rgb(&im, s);
 
     // Class embeddings as the bridge documents them.
     let prompts = bridge.class_prompts();

@@ -103,6 +103,14 @@ pub fn image_to_rgb(img: &image::RgbImage) -> Vec<f32> {
     out
 }
 
+/// A picture resized (triangle filter, aspect not kept) to `side × side` as a `[3, side, side]` f32 image in
+/// [0, 1]: what the networks take as a square input.
+pub fn square_rgb(img: &image::RgbImage, side: usize) -> Vec<f32> {
+    let side = side as u32;
+    let resized = image::imageops::resize(img, side, side, image::imageops::FilterType::Triangle);
+    image_to_rgb(&resized)
+}
+
 /// Saves a `[3, H, W]` f32 image in [0, 1] as an 8-bit PNG.
 pub fn save_rgb_png(path: &Path, data: &[f32], height: usize, width: usize) -> Result<()> {
     rgb_to_image(data, height, width)

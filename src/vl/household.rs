@@ -285,12 +285,7 @@ impl VisionLanguage for HouseholdVl {
         let resized = |s: usize| -> Vec<Vec<f32>> {
             images
                 .iter()
-                .map(|im| {
-                    let s = s as u32;
-                    let im =
-                        image::imageops::resize(im, s, s, image::imageops::FilterType::Triangle);
-                    crate::core::image::image_to_rgb(&im)
-                })
+                .map(|im| crate::core::image::square_rgb(im, s))
                 .collect()
         };
         let s = self.tower.config.image_size;
