@@ -18,7 +18,9 @@
 //!
 //! # fn main() -> lernr::Result<()> {
 //! let model = RnrModel::load(&find_weights(None)?)?; // $LERNR_RNR_WEIGHTS or models/rnr/
-//! let vl = VlSource::household_default().load()?; // or VlSource::Clip { .. } with real CLIP weights
+//! // A real recording without CLIP weights: the household model's ImageNet bridge alone. Simulated
+//! // apartments: VlSource::household_default(); real CLIP weights: VlSource::Clip { .. }.
+//! let vl = VlSource::household_with_bridge(1.0).load()?;
 //! let trajectory = Trajectory::open("my-recording")?; // or frames straight from the camera
 //! let first_pose = trajectory.frames[0].camera_to_world;
 //! let mut builder = MapBuilder::new(

@@ -244,10 +244,16 @@ impl VlSource {
     /// [`crate::models::minilm::DEFAULT_MINILM_DIR`], [`imagenet::DEFAULT_IMAGENET_LABELS_DIR`]) with the
     /// shipped blend ([`DEFAULT_BRIDGE_WEIGHT`]).
     pub fn household_default() -> Self {
+        Self::household_with_bridge(DEFAULT_BRIDGE_WEIGHT)
+    }
+
+    /// The household model from its default folders, blended with the ImageNet bridge at `weight` (1: the
+    /// bridge alone, what real photographs and recordings want without CLIP; docs/imagenet-bridge.md).
+    pub fn household_with_bridge(weight: f32) -> Self {
         VlSource::Household {
             dir: crate::models::household::DEFAULT_HOUSEHOLD_DIR.into(),
             minilm_dir: crate::models::minilm::DEFAULT_MINILM_DIR.into(),
-            bridge: Some(imagenet::BridgeSource::with_weight(DEFAULT_BRIDGE_WEIGHT)),
+            bridge: Some(imagenet::BridgeSource::with_weight(weight)),
         }
     }
 
