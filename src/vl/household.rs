@@ -185,7 +185,7 @@ impl HouseholdVl {
             }
         }
         let (g, d) = (self.tower.config.grid(), self.tower.config.embed_dim);
-        let embed_one = |f: &&[f32], threads: usize| {
+        let embed_one = |f: &&[f32], threads: usize, bridge_threads: usize| {
             let resized;
             let px: &[f32] = if height == s && width == s {
                 f
@@ -203,7 +203,7 @@ impl HouseholdVl {
                 .for_each(|row| normalize_pixels(row, 1));
             normalize_pixels(&mut global, 1);
             if let (Some(bridge), Some(taps)) = (bridge, &taps) {
-                let (dense, whole) = bridge.embed(&self.text, taps, g, g)?;
+                let (dense, whole) = bridge.embed(&self.text, taps, g, g, bridge_threads)?;
                 let (per_patch, global_weight) = self.bridge_weights(bridge, &patches)?;
                 blend_rows_each(&mut patches, &dense, &per_patch, d);
                 blend_rows(&mut global, &whole, global_weight, d);
@@ -227,11 +227,16 @@ impl HouseholdVl {
             rayon::current_num_threads()
         };
         let out: Vec<(DenseFeatures, Vec<f32>)> = if frames.len() == 1 {
-            vec![embed_one(&frames[0], single_frame_threads)?]
+            // The bridge's larger products (its blocks, the 1,000-class classifier) do gain from splitting.
+            vec![embed_one(
+                &frames[0],
+                single_frame_threads,
+                rayon::current_num_threads(),
+            )?]
         } else {
             frames
                 .par_iter()
-                .map(|f| embed_one(f, 1))
+                .map(|f| embed_one(f, 1, 1))
                 .collect::<Result<_>>()?
         };
         Ok(out.into_iter().unzip())

@@ -350,7 +350,8 @@ impl ImagenetBridge {
     }
 
     /// Unit-norm `(dense [grid_h · grid_w, dim], global [dim])` bridge embeddings of one frame from the
-    /// household tower's backbone maps (`taps`, with [`Self::keep_block`]'s output): per stride-32 cell, the
+    /// household tower's backbone maps (`taps`, with [`Self::keep_block`]'s output; `threads` for its
+    /// products): per stride-32 cell, the
     /// class probabilities at [`BridgeSource::dense_temperature`] weigh the class embeddings; each stride-16 patch
     /// of the `grid_h × grid_w` grid takes its cell's (nearest, as the heads read the head map). The global
     /// embedding takes the mean of the cells' logits (the classifier on the pooled map) at
@@ -361,6 +362,7 @@ impl ImagenetBridge {
         taps: &BackboneTaps,
         grid_h: usize,
         grid_w: usize,
+        threads: usize,
     ) -> Result<(Vec<f32>, Vec<f32>)> {
         let classes_e = self.class_embeddings(text)?;
         let classes = self.names.len();
@@ -368,7 +370,7 @@ impl ImagenetBridge {
         let recomputed;
         let (head, head_h, head_w) = match (self.top_from_block, &taps.kept) {
             (Some(from), Some((x, h, w))) => {
-                recomputed = self.net.head_from(x, *h, *w, from, 1);
+                recomputed = self.net.head_from(x, *h, *w, from, threads);
                 (&recomputed.0, recomputed.1, recomputed.2)
             }
             (Some(from), None) => {
@@ -382,7 +384,7 @@ impl ImagenetBridge {
         let cells = head_h * head_w;
         let logits = self
             .net
-            .classify_positions(head, 1)
+            .classify_positions(head, threads)
             .unwrap_or_else(|| vec![0.0; cells * classes]);
         let mut mean_logits = vec![0f32; classes];
         for row in logits.chunks_exact(classes) {
@@ -407,7 +409,7 @@ impl ImagenetBridge {
             1,
             &mut by_cell,
             false,
-            1,
+            threads,
         );
         by_cell
             .chunks_mut(dim)

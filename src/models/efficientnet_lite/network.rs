@@ -78,6 +78,8 @@ pub struct EfficientNetLite {
     head: FoldedConv,
     /// `[classes, head_channels]` and `[classes]`, if the weights have a classifier.
     classifier: Option<(Vec<f32>, Vec<f32>)>,
+    /// The classifier's weights in-major (`[head_channels, classes]`), made on the first per-position use.
+    classifier_in_major: std::sync::OnceLock<Vec<f32>>,
     /// The weights file (for error messages and identities).
     pub weights: PathBuf,
 }
@@ -158,6 +160,7 @@ impl EfficientNetLite {
             blocks,
             head,
             classifier,
+            classifier_in_major: std::sync::OnceLock::new(),
             weights: PathBuf::new(),
         })
     }
@@ -325,21 +328,11 @@ impl EfficientNetLite {
         let (weight, bias) = self.classifier.as_ref()?;
         let (c, k) = (self.config.head_channels, self.config.num_classes);
         let n = head.len() / c;
+        let w = self
+            .classifier_in_major
+            .get_or_init(|| crate::kernels::in_major(weight, k, c));
         let mut logits = crate::kernels::bias_rows(bias, n);
-        // [n, c] · Wᵀ, with W [classes, c] read transposed in place (column stride c).
-        crate::kernels::sgemm(
-            n,
-            k,
-            c,
-            &head[..n * c],
-            c,
-            weight,
-            1,
-            c,
-            &mut logits,
-            true,
-            threads,
-        );
+        crate::kernels::rows_matmul(&head[..n * c], c, w, k, &mut logits, threads);
         Some(logits)
     }
 
