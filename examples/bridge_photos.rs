@@ -13,7 +13,11 @@ use lernr::core::draw::draw_text;
 use lernr::vl::imagenet::BridgeSource;
 use lernr::vl::{HouseholdVl, VisionLanguage};
 
-fn first_phrase(vl: &HouseholdVl, image: &image::RgbImage, phrases: &[&str]) -> anyhow::Result<String> {
+fn first_phrase(
+    vl: &HouseholdVl,
+    image: &image::RgbImage,
+    phrases: &[&str],
+) -> anyhow::Result<String> {
     let e = vl.embed_image(image)?;
     let texts = vl.embed_texts(phrases)?;
     let best = texts
@@ -26,7 +30,9 @@ fn first_phrase(vl: &HouseholdVl, image: &image::RgbImage, phrases: &[&str]) -> 
 }
 
 fn main() -> anyhow::Result<()> {
-    let out = std::env::args().nth(1).unwrap_or_else(|| "bridge_photos.png".into());
+    let out = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "bridge_photos.png".into());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let load = |weight: f32| {
         HouseholdVl::load_with_bridge(
@@ -79,9 +85,20 @@ fn main() -> anyhow::Result<()> {
         image::imageops::overlay(&mut sheet, &thumb, x as i64, gap as i64);
         for (row, (who, vl)) in [("B", &bridge), ("H", &heads)].iter().enumerate() {
             let said = first_phrase(vl, &im, &refs)?;
-            let colour = if said == *truth { [0, 140, 0] } else { [200, 0, 0] };
+            let colour = if said == *truth {
+                [0, 140, 0]
+            } else {
+                [200, 0, 0]
+            };
             let y = (gap + tile + 6 + row as u32 * 18) as i64;
-            draw_text(&mut sheet, x as i64, y, &format!("{who}: {said}"), 2, colour);
+            draw_text(
+                &mut sheet,
+                x as i64,
+                y,
+                &format!("{who}: {said}"),
+                2,
+                colour,
+            );
         }
     }
     sheet.save(&out)?;
