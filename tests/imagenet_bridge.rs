@@ -244,6 +244,23 @@ fn bad_bridge_settings_are_refused() {
         &["clip", "text", "a cup", "--bridge", "1.5"],
         "expected 0 (the trained heads alone) to 1",
     );
+    // Checked even where the weight would turn the bridge off.
+    common::lernr_refuses(
+        &["clip", "text", "a cup", "--bridge=-0.5"],
+        "expected 0 (the trained heads alone) to 1",
+    );
+    common::lernr_refuses(
+        &[
+            "clip",
+            "text",
+            "a cup",
+            "--bridge",
+            "0",
+            "--bridge-temperature",
+            "0",
+        ],
+        "expected a positive number",
+    );
     common::lernr_refuses(
         &[
             "clip",

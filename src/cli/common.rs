@@ -198,6 +198,12 @@ pub(super) struct ClipArgs {
 impl ClipArgs {
     /// CLIP when --clip is given, else the household model.
     pub(super) fn source(&self) -> VlSource {
+        let bridge_flags = self.bridge.is_some()
+            || self.bridge_temperature.is_some()
+            || self.bridge_gate.is_some();
+        if self.clip_dir.is_some() && bridge_flags {
+            tracing::warn!("--bridge, --bridge-temperature and --bridge-gate are the household model's: ignored with --clip");
+        }
         match &self.clip_dir {
             Some(dir) => VlSource::Clip {
                 dir: dir.clone(),
@@ -236,13 +242,9 @@ impl ClipArgs {
     /// What the flags ask for, if anything (otherwise the map's record decides).
     pub(super) fn preferred(&self) -> Option<VlSource> {
         let default_minilm = Path::new(lernr::models::minilm::DEFAULT_MINILM_DIR);
-        (self.clip_dir.is_some()
-            || self.household.is_some()
-            || self.minilm != default_minilm
-            || self.bridge.is_some()
-            || self.bridge_temperature.is_some()
-            || self.bridge_gate.is_some())
-        .then(|| self.source())
+        // The bridge flags choose no model: `vl_for_map` applies them to the map's own.
+        (self.clip_dir.is_some() || self.household.is_some() || self.minilm != default_minilm)
+            .then(|| self.source())
     }
 }
 

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::imagenet::{blend_rows, blend_rows_each, BridgeSource, ImagenetBridge};
+use super::imagenet::{blend_rows, blend_rows_each, gated_weights, BridgeSource, ImagenetBridge};
 use super::{
     max_label_probability, DenseFeatures, PatchWeighting, ScoreMode, VisionLanguage, VlIdentity,
     VlMode,
@@ -51,6 +51,9 @@ impl HouseholdVl {
         minilm_dir: &Path,
         bridge: Option<&BridgeSource>,
     ) -> Result<Self> {
+        if let Some(b) = bridge {
+            b.validate()?;
+        }
         let bridge = bridge.filter(|b| b.weight > 0.0);
         let weights = dir.join("image_tower.safetensors");
         if !weights.is_file() {
@@ -83,7 +86,8 @@ impl HouseholdVl {
             tower = tower.with_backbone(Arc::new(net));
         } else if bridge.is_some() {
             return Err(Error::Config(format!(
-                "the ImageNet bridge reads a backbone's classifier, and the household model in {} has none                  (it is the from-scratch CNN): use a backbone tower or --bridge 0",
+                "the ImageNet bridge reads a backbone's classifier, and the household model in {} has none \
+                 (it is the from-scratch CNN): use a backbone tower or --bridge 0",
                 dir.display()
             )));
         }
@@ -106,13 +110,13 @@ impl HouseholdVl {
     /// The bridge's weight for each of `patches` (the heads' own unit rows) and for the global embedding
     /// ([`BridgeSource::weights`]; the heads' confidences only with a gate).
     fn bridge_weights(&self, bridge: &ImagenetBridge, patches: &[f32]) -> Result<(Vec<f32>, f32)> {
-        let source = bridge.source();
-        let confidences = if source.gate.is_some() {
+        let id = bridge.identity();
+        let confidences = if id.gate.is_some() {
             max_label_probability(patches, self.label_embeddings()?, HOUSEHOLD_LOGIT_SCALE)
         } else {
             vec![1.0; patches.len() / self.tower.config.embed_dim.max(1)]
         };
-        Ok(source.weights(&confidences))
+        Ok(gated_weights(id.weight, id.gate, &confidences))
     }
 
     /// Text embeddings of the labels the heads were trained on, computed on first use.

@@ -143,7 +143,7 @@ pub struct BridgeIdentity {
     /// Weight of the bridge embedding in the blend with the trained heads' (unit vectors, re-normalised): 1 is
     /// the bridge alone.
     pub weight: f32,
-    /// SHA-256 of the class-name file.
+    /// SHA-256 of the two class-name files together ([`read_imagenet_names`]).
     pub labels_sha256: String,
     /// Temperature of the per-cell softmax ([`BridgeSource::dense_temperature`]).
     pub dense_temperature: f32,
@@ -154,7 +154,8 @@ pub struct BridgeIdentity {
     pub global_temperature: f32,
 }
 
-// Equality is total: the weight is checked to lie in [0, 1] and the temperatures are constants (no NaN).
+// Equality is total: the weight, the temperatures and the gate are checked finite where they are set
+// (`BridgeSource::validate`), and JSON cannot hold a NaN.
 impl Eq for BridgeIdentity {}
 
 /// Where to load a bridge from and how much it weighs.
@@ -209,17 +210,26 @@ impl BridgeSource {
     /// Per-row bridge weights of patches whose trained-heads confidences are `confidences`, and the global
     /// embedding's weight ([`Self::gate`]).
     pub fn weights(&self, confidences: &[f32]) -> (Vec<f32>, f32) {
-        match self.gate {
-            None => (vec![self.weight; confidences.len()], self.weight),
-            Some(gate) => {
-                let per: Vec<f32> = confidences
-                    .iter()
-                    .map(|&c| if c < gate { self.weight } else { 0.0 })
-                    .collect();
-                let below = per.iter().filter(|w| **w > 0.0).count();
-                let share = below as f32 / confidences.len().max(1) as f32;
-                (per, self.weight * share)
-            }
+        gated_weights(self.weight, self.gate, confidences)
+    }
+}
+
+/// [`BridgeSource::weights`] for a bridge at `weight` with `gate`.
+pub(crate) fn gated_weights(
+    weight: f32,
+    gate: Option<f32>,
+    confidences: &[f32],
+) -> (Vec<f32>, f32) {
+    match gate {
+        None => (vec![weight; confidences.len()], weight),
+        Some(gate) => {
+            let per: Vec<f32> = confidences
+                .iter()
+                .map(|&c| if c < gate { weight } else { 0.0 })
+                .collect();
+            let below = confidences.iter().filter(|&&c| c < gate).count();
+            let share = below as f32 / confidences.len().max(1) as f32;
+            (per, weight * share)
         }
     }
 }
@@ -249,13 +259,8 @@ impl ImagenetBridge {
         source: &BridgeSource,
     ) -> Result<Self> {
         source.validate()?;
-        if net.classify_positions(&[], 1).is_none() {
-            return Err(Error::Weights {
-                path: net.weights.clone(),
-                msg:
-                    "the backbone weights have no ImageNet classifier (_fc), which the bridge reads"
-                        .into(),
-            });
+        if !net.has_classifier() {
+            return Err(no_classifier(&net));
         }
         let (names, labels_sha256) = read_imagenet_names(&source.labels_dir)?;
         if names.len() != net.config.num_classes {
@@ -281,16 +286,6 @@ impl ImagenetBridge {
             },
             class_embeddings: OnceLock::new(),
         })
-    }
-
-    /// How it is blended ([`BridgeSource::weights`]).
-    pub fn source(&self) -> BridgeSource {
-        BridgeSource {
-            weight: self.identity.weight,
-            labels_dir: PathBuf::new(),
-            dense_temperature: self.identity.dense_temperature,
-            gate: self.identity.gate,
-        }
     }
 
     /// What it records in map metadata.
@@ -385,7 +380,7 @@ impl ImagenetBridge {
         let logits = self
             .net
             .classify_positions(head, threads)
-            .unwrap_or_else(|| vec![0.0; cells * classes]);
+            .ok_or_else(|| no_classifier(&self.net))?;
         let mut mean_logits = vec![0f32; classes];
         for row in logits.chunks_exact(classes) {
             mean_logits
@@ -443,17 +438,12 @@ impl ImagenetBridge {
         let logits = self
             .net
             .classify(rgb, s, s)
-            .unwrap_or_else(|| vec![0.0; self.names.len()]);
+            .ok_or_else(|| no_classifier(&self.net))?;
         Ok(mixture(
             &softmax(&logits, BRIDGE_GLOBAL_TEMPERATURE),
             classes_e,
             dim,
         ))
-    }
-
-    /// The ImageNet class names, classifier order ([`read_imagenet_names`]).
-    pub fn names(&self) -> &[Vec<String>] {
-        &self.names
     }
 }
 
@@ -465,6 +455,15 @@ fn mixture(p: &[f32], class_embeddings: &[f32], dim: usize) -> Vec<f32> {
     }
     normalize_pixels(&mut out, 1);
     out
+}
+
+/// The error for backbone weights without the classifier the bridge reads.
+fn no_classifier(net: &EfficientNetLite) -> Error {
+    Error::Weights {
+        path: net.weights.clone(),
+        msg: "the backbone weights have no ImageNet classifier (_fc), which the bridge reads"
+            .into(),
+    }
 }
 
 /// Softmax of `logits / temperature`.

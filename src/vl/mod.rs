@@ -95,10 +95,12 @@ impl VlIdentity {
                 match b {
                 None => "the trained heads alone (--bridge 0)".to_string(),
                 Some(b) => format!(
-                    "the heads blended with the ImageNet bridge at weight {} (--bridge {}; class names sha256 \
-                     {}, temperatures {} / {})",
+                    "the heads blended with the ImageNet bridge at weight {} (--bridge {}{}; class names \
+                     sha256 {}, temperatures {} / {})",
                     b.weight,
                     b.weight,
+                    b.gate
+                        .map_or(String::new(), |g| format!(" --bridge-gate {g}")),
                     short(&b.labels_sha256),
                     b.dense_temperature,
                     b.global_temperature

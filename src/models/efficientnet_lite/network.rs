@@ -320,6 +320,11 @@ impl EfficientNetLite {
         self.classify_features(&f)
     }
 
+    /// Whether the weights have the ImageNet classifier (`_fc`).
+    pub fn has_classifier(&self) -> bool {
+        self.classifier.is_some()
+    }
+
     /// ImageNet logits of every position of an interleaved head map (`[n, head_channels]`, as
     /// [`LiteFeatures::head`] holds it): `[n, classes]` row-major — the classifier applied before the global
     /// pooling, per position (the mean of these rows is [`Self::classify_features`]'s logits, the classifier
