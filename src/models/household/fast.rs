@@ -212,11 +212,7 @@ impl FastHeads {
         threads: usize,
         keep_block: Option<usize>,
     ) -> (Vec<f32>, Vec<f32>, BackboneTaps) {
-        let mut maps = BackboneMaps::of(net, config, rgb, threads, keep_block);
-        let taps = BackboneTaps {
-            kept: maps.kept.take(),
-            head: (maps.head.clone(), maps.head_h, maps.head_w),
-        };
+        let maps = BackboneMaps::of(net, config, rgb, threads, keep_block);
         let (tc, hc) = (maps.tap_channels, maps.head_channels);
         let f = tc + hc;
         let (mean, inv) = &self.dense_norm;
@@ -269,6 +265,11 @@ impl FastHeads {
         }
         let patches = Self::layers_from(&self.dense[1..], by_patch, out, true, threads);
         let global = Self::run(&self.global, &self.global_norm, &pooled, f, 1);
+        // The maps are read; their buffers move on to whoever else reads the backbone.
+        let taps = BackboneTaps {
+            kept: maps.kept,
+            head: (maps.head, maps.head_h, maps.head_w),
+        };
         (patches, global, taps)
     }
 
