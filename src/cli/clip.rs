@@ -78,7 +78,8 @@ pub(super) fn run_clip(cmd: ClipCommand) -> Result<()> {
             let imgs = images
                 .iter()
                 .map(|p| {
-                    Ok(image::open(p)
+                    Ok(lernr::core::image::open_image(p)
+                        .map_err(anyhow::Error::msg)
                         .with_context(|| format!("reading {}", p.display()))?
                         .to_rgb8())
                 })

@@ -95,7 +95,8 @@ fn run_query(
     let start = lernr::planning::start_position_m(map, None)?;
     let results: Vec<QueryResult> = match (image, query) {
         (Some(img_path), label) => {
-            let img = image::open(img_path)
+            let img = lernr::core::image::open_image(img_path)
+                .map_err(anyhow::Error::msg)
                 .with_context(|| format!("reading {}", img_path.display()))?
                 .to_rgb8();
             let label = label

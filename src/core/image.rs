@@ -4,6 +4,61 @@ use std::path::Path;
 
 use crate::core::error::{Error, Result};
 
+/// The longest side, in pixels, of an image lernr decodes or a camera it accepts (intrinsics, frames, pictures,
+/// textures). A header claiming more is refused before any pixel buffer is allocated.
+pub const MAX_IMAGE_SIDE_PX: u32 = 16_384;
+/// The most pixels (width × height) of an image lernr decodes: 64 Mpx, 16 times a 4K frame.
+pub const MAX_IMAGE_PIXELS: u64 = 1 << 26;
+
+/// Checks a claimed image size against [`MAX_IMAGE_SIDE_PX`] and [`MAX_IMAGE_PIXELS`]; the error says what was
+/// claimed and the limit.
+pub fn check_image_size(width: u64, height: u64) -> std::result::Result<(), String> {
+    if width > MAX_IMAGE_SIDE_PX as u64
+        || height > MAX_IMAGE_SIDE_PX as u64
+        || width * height > MAX_IMAGE_PIXELS
+    {
+        return Err(format!(
+            "the image claims {width}x{height} pixels; lernr reads images of at most {MAX_IMAGE_SIDE_PX} \
+             pixels a side and {MAX_IMAGE_PIXELS} pixels in all"
+        ));
+    }
+    Ok(())
+}
+
+/// Opens and decodes an image file (format guessed from its bytes), refusing a header that claims more than
+/// [`check_image_size`] allows before any pixel is decoded; the decoder's own allocations are capped to the
+/// same size. Errors are messages that say what failed (the caller names the file).
+pub fn open_image(path: &Path) -> std::result::Result<image::DynamicImage, String> {
+    open_image_checked(path, |_, _| Ok(()))
+}
+
+/// [`open_image`], with `check(width, height)` run on the header's size before any pixel is decoded (a frame of
+/// the wrong size is refused without decoding it).
+pub(crate) fn open_image_checked(
+    path: &Path,
+    check: impl FnOnce(u32, u32) -> std::result::Result<(), String>,
+) -> std::result::Result<image::DynamicImage, String> {
+    use image::ImageDecoder;
+    let reader = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    let mut decoder = reader
+        .into_decoder()
+        .map_err(|e| format!("cannot decode the image: {e}"))?;
+    let (w, h) = decoder.dimensions();
+    check_image_size(w as u64, h as u64)?;
+    check(w, h)?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE_PX);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE_PX);
+    // Eight 16-bit channels of the largest image: room for any colour type and the decoder's scratch.
+    limits.max_alloc = Some(MAX_IMAGE_PIXELS * 16);
+    decoder
+        .set_limits(limits)
+        .map_err(|e| format!("cannot decode the image: {e}"))?;
+    image::DynamicImage::from_decoder(decoder).map_err(|e| format!("cannot decode the image: {e}"))
+}
+
 /// Source taps of PyTorch's bilinear resize (`align_corners = False`, no antialiasing) along one axis:
 /// for each output index, `(i0, i1, w0, w1)`.
 fn bilinear_taps(in_len: usize, out_len: usize) -> Vec<(usize, usize, f32, f32)> {

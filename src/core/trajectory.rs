@@ -428,7 +428,9 @@ fn is_npy(path: &Path) -> bool {
 
 /// An 8-bit RGB(A) PNG or JPEG of `w × h` as `[3, H, W]` in [0, 1].
 fn load_rgb_image(path: &Path, w: usize, h: usize) -> std::result::Result<Vec<f32>, String> {
-    let img = image::open(path).map_err(|e| format!("cannot decode RGB image: {e}"))?;
+    let img = crate::core::image::open_image_checked(path, |gw, gh| {
+        check_size("RGB", (gw as usize, gh as usize), w, h)
+    })?;
     let img = match img {
         image::DynamicImage::ImageRgb8(i) => i,
         image::DynamicImage::ImageRgba8(i) => image::DynamicImage::ImageRgba8(i).to_rgb8(),
@@ -457,7 +459,9 @@ fn load_depth_png(
     h: usize,
     depth_scale: f32,
 ) -> std::result::Result<Vec<f32>, String> {
-    let img = image::open(path).map_err(|e| format!("cannot decode depth image: {e}"))?;
+    let img = crate::core::image::open_image_checked(path, |gw, gh| {
+        check_size("depth", (gw as usize, gh as usize), w, h)
+    })?;
     let img = match img {
         image::DynamicImage::ImageLuma16(i) => i,
         other => {
@@ -522,6 +526,10 @@ fn check_size(
 /// a file claiming a huge array is refused without allocating it.
 fn read_npy_f32(path: &Path, what: &str, shape: &[usize]) -> std::result::Result<Vec<f32>, String> {
     let file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let file_len = file
+        .metadata()
+        .map_err(|e| format!("cannot open: {e}"))?
+        .len();
     let npy = npyz::NpyFile::new(std::io::BufReader::new(file))
         .map_err(|e| format!("not a NumPy .npy file: {e}"))?;
     let got: Vec<u64> = npy.shape().to_vec();
@@ -542,6 +550,14 @@ fn read_npy_f32(path: &Path, what: &str, shape: &[usize]) -> std::result::Result
         return Err(format!(
             "{what} array has dtype {}, expected float32",
             dtype.descr()
+        ));
+    }
+    // The shape equals the caller's (a checked image size), so this cannot overflow; a file too short for it is
+    // refused before the data is read into a buffer of the claimed size.
+    let need = shape.iter().product::<usize>() as u64 * 4;
+    if file_len < need {
+        return Err(format!(
+            "{what} array claims {shape:?} float32 values ({need} bytes) but the file has {file_len} bytes (truncated?)"
         ));
     }
     npy.into_vec::<f32>()
@@ -567,7 +583,10 @@ fn write_npy_f32(path: &Path, data: &[f32], shape: &[usize]) -> Result<()> {
 
 /// Loads a 16-bit instance-id PNG as row-major ids.
 pub fn load_instance_png(path: &Path) -> Result<(usize, usize, Vec<u16>)> {
-    let img = image::open(path).map_err(|e| crate::core::image::image_error(path, e))?;
+    let img = crate::core::image::open_image(path).map_err(|msg| Error::Image {
+        path: path.into(),
+        msg,
+    })?;
     let img = img.into_luma16();
     let (w, h) = img.dimensions();
     Ok((w as usize, h as usize, img.into_raw()))

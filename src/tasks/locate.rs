@@ -108,7 +108,7 @@ pub fn locate_picture(
                 }
             )));
         };
-        let img = image::open(&request.picture)
+        let img = crate::core::image::open_image(&request.picture)
             .map_err(|e| Error::Image {
                 path: request.picture.clone(),
                 msg: format!("cannot read the picture: {e}"),

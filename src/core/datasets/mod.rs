@@ -397,6 +397,10 @@ fn image_size(path: &Path) -> Result<(u32, u32)> {
 fn frame_sizes(first: &FrameRecord, depth_scale: f64) -> Result<((u32, u32), Option<ImageSize>)> {
     let depth = depth_png_size(&first.depth_path, depth_scale)?;
     let rgb = image_size(&first.rgb_path)?;
+    for (path, (w, h)) in [(&first.depth_path, depth), (&first.rgb_path, rgb)] {
+        crate::core::image::check_image_size(w as u64, h as u64)
+            .map_err(|msg| dataset_err(path, None, msg))?;
+    }
     let rgb_size = (rgb != depth).then_some(ImageSize {
         width: rgb.0,
         height: rgb.1,

@@ -38,6 +38,7 @@ impl Intrinsics {
     pub(crate) fn validate(&self) -> Result<()> {
         let ok = self.width > 0
             && self.height > 0
+            && crate::core::image::check_image_size(self.width as u64, self.height as u64).is_ok()
             && [self.fx, self.fy, self.cx, self.cy]
                 .iter()
                 .all(|v| v.is_finite())
@@ -47,7 +48,10 @@ impl Intrinsics {
             Ok(())
         } else {
             Err(Error::Config(format!(
-                "intrinsics must have positive width/height and finite, positive fx/fy, got {self:?}"
+                "intrinsics must have a positive width and height of at most {} pixels a side ({} in all) and finite, \
+                 positive fx/fy, got {self:?}",
+                crate::core::image::MAX_IMAGE_SIDE_PX,
+                crate::core::image::MAX_IMAGE_PIXELS
             )))
         }
     }
