@@ -97,6 +97,8 @@ pub fn main() -> std::process::ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Panics of third-party parsers that lernr turns into errors stay off stderr (the error says what failed).
+    lernr::core::panic_guard::install_quiet_hook();
     if let Some(n) = cli.threads {
         if let Err(e) = rayon::ThreadPoolBuilder::new()
             .num_threads(n)

@@ -8,6 +8,7 @@ pub mod geometry;
 pub mod grid_search;
 pub mod image;
 pub mod labels;
+pub mod panic_guard;
 pub mod rng;
 pub mod text;
 pub mod trajectory;

@@ -88,6 +88,12 @@ fn u32_bytes(v: &[u32]) -> Vec<u8> {
 /// Writes a map atomically.
 pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
     let path = path.as_ref();
+    let bytes = map_to_bytes(map, path)?;
+    crate::core::fsutil::write_atomic(path, &bytes)
+}
+
+/// The bytes of a map file (errors name `path`, the file they are meant for).
+pub(crate) fn map_to_bytes(map: &LatentMap, path: &Path) -> Result<Vec<u8>> {
     let s = map.grid.size_cells;
     let meta = MapMeta {
         format: MAP_FORMAT.into(),
@@ -207,8 +213,7 @@ pub fn save_map(map: &LatentMap, path: impl AsRef<Path>) -> Result<()> {
         META_KEY.to_string(),
         serde_json::to_string(&meta).map_err(|e| bad(e.to_string()))?,
     );
-    let bytes = safetensors::serialize(views, Some(md)).map_err(|e| bad(e.to_string()))?;
-    crate::core::fsutil::write_atomic(path, &bytes)
+    safetensors::serialize(views, Some(md)).map_err(|e| bad(e.to_string()))
 }
 
 fn read_tensor<'a>(
@@ -254,12 +259,17 @@ fn to_u32(b: &[u8]) -> Vec<u32> {
 /// Loads and validates a map file: format version, metadata, every tensor's dtype and shape.
 pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
     let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    read_map_bytes(path, &bytes)
+}
+
+/// Parses and validates the bytes of a map file (errors name `path`, the file they came from).
+pub(crate) fn read_map_bytes(path: &Path, bytes: &[u8]) -> Result<LatentMap> {
     let bad = |msg: String| Error::MapFile {
         path: path.into(),
         msg,
     };
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes)
+    let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| bad(format!("not a readable safetensors file (truncated?): {e}")))?;
     let meta_text = header
         .metadata()
@@ -277,7 +287,7 @@ pub fn load_map(path: impl AsRef<Path>) -> Result<LatentMap> {
     meta.grid.validate().map_err(|e| bad(e.to_string()))?;
     let map_to_world: Pose =
         pose_from_row_major(&meta.map_to_world).map_err(|e| bad(format!("map_to_world: {e}")))?;
-    let st = SafeTensors::deserialize(&bytes)
+    let st = SafeTensors::deserialize(bytes)
         .map_err(|e| bad(format!("cannot read tensors (truncated?): {e}")))?;
     let s = meta.grid.size_cells;
     let ss = [s, s];

@@ -27,7 +27,7 @@ pub struct Texture {
 impl Texture {
     /// Loads a PNG/JPEG, downsampled to `MAX_TEXTURE_SIDE_PX`.
     pub fn load(path: &Path) -> Result<Self> {
-        let img = image::open(path).map_err(|e| Error::Assets {
+        let img = crate::core::image::open_image(path).map_err(|e| Error::Assets {
             path: path.to_path_buf(),
             msg: format!("cannot decode texture: {e}"),
         })?;
@@ -442,18 +442,26 @@ fn parse_obj(
         ignore_points: true,
         ignore_lines: true,
     };
-    // tobj panics on some damaged files (face indices past the vertices): an error here, as any other.
-    let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+    // tobj panics on some damaged files (face indices past the vertices, a colour of fewer than three numbers in
+    // an MTL): a damaged OBJ is an error here, as any other; a damaged MTL falls back to colours, as an unreadable one.
+    use crate::core::panic_guard::catch_foreign_panic;
+    let loaded = catch_foreign_panic(|| {
         tobj::load_obj_buf(&mut std::io::Cursor::new(text), &options, |mtl: &Path| {
             if mtl == Path::new(BUILTIN_MTL) {
                 return tobj::load_mtl_buf(&mut std::io::Cursor::new(builtin_mtl()));
             }
             let file = std::fs::File::open(obj_dir.join(mtl))
                 .map_err(|_| tobj::LoadError::OpenFileFailed)?;
-            tobj::load_mtl_buf(&mut std::io::BufReader::new(file))
+            catch_foreign_panic(|| tobj::load_mtl_buf(&mut std::io::BufReader::new(file)))
+                .unwrap_or(Err(tobj::LoadError::MaterialParseError))
         })
-    }))
-    .map_err(|_| cannot_load(entry, "malformed faces (indices past the vertices)".into()))?;
+    })
+    .map_err(|panic| {
+        cannot_load(
+            entry,
+            format!("malformed OBJ (the OBJ reader failed: {panic})"),
+        )
+    })?;
     let (models, materials) = loaded.map_err(|e| cannot_load(entry, e.to_string()))?;
     let tobj_materials = match materials {
         Ok(m) => m,

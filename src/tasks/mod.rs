@@ -5,6 +5,8 @@
 pub mod ask;
 pub mod build;
 pub mod eval;
+#[doc(hidden)]
+pub mod fuzz;
 pub mod go;
 pub mod import;
 pub mod locate;

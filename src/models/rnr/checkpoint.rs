@@ -43,10 +43,17 @@ pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, WeightsInfo
         candle_core::safetensors::load(path, &Device::Cpu)
             .map_err(|e| wrap(format!("cannot read safetensors: {e}")))?
     } else {
-        let with_key = candle_core::pickle::read_all_with_key(path, Some("state_dict"));
-        let list = match with_key {
+        // candle's pickle reader panics on some damaged pickles (found by fuzzing): an error here, as any other.
+        let read = |key: Option<&str>| {
+            crate::core::panic_guard::catch_foreign_panic(|| {
+                candle_core::pickle::read_all_with_key(path, key)
+            })
+            .map_err(|panic| format!("malformed pickle (the pickle reader failed: {panic})"))
+            .and_then(|r| r.map_err(|e| e.to_string()))
+        };
+        let list = match read(Some("state_dict")) {
             Ok(list) if !list.is_empty() => list,
-            _ => candle_core::pickle::read_all_with_key(path, None).map_err(|e| {
+            _ => read(None).map_err(|e| {
                 wrap(format!(
                     "cannot read as a PyTorch checkpoint (truncated or not a zip checkpoint?): {e}"
                 ))

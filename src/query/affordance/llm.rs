@@ -64,18 +64,23 @@ impl OpenAiChat {
                 text.chars().take(300).collect::<String>()
             )));
         }
-        let v: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| err(format!("response is not JSON: {e}")))?;
-        v["choices"][0]["message"]["content"]
-            .as_str()
-            .map(str::to_string)
-            .ok_or_else(|| {
-                err(format!(
-                    "no choices[0].message.content in {}",
-                    text.chars().take(300).collect::<String>()
-                ))
-            })
+        reply_content(&text).map_err(err)
     }
+}
+
+/// The assistant's text of a chat-completions reply body: `choices[0].message.content`.
+pub(crate) fn reply_content(text: &str) -> std::result::Result<String, String> {
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("response is not JSON: {e}"))?;
+    v["choices"][0]["message"]["content"]
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| {
+            format!(
+                "no choices[0].message.content in {}",
+                text.chars().take(300).collect::<String>()
+            )
+        })
 }
 
 /// An LLM backend for affordance requests.

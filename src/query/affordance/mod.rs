@@ -12,6 +12,7 @@ mod requests;
 #[cfg(test)]
 mod tests;
 
+pub(crate) use llm::reply_content;
 pub use llm::*;
 pub use prompt::*;
 pub use ranking::*;

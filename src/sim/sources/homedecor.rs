@@ -241,8 +241,10 @@ pub fn load_mesh(
         ignore_lines: true,
     };
     // tobj panics on some damaged files (face indices past the vertices): that is an error here too.
-    let loaded = std::panic::catch_unwind(|| tobj::load_obj(path, &options))
-        .map_err(|_| model_error(path, "cannot read the OBJ: malformed faces"))?;
+    let loaded = crate::core::panic_guard::catch_foreign_panic(|| tobj::load_obj(path, &options))
+        .map_err(|panic| {
+        model_error(path, format!("cannot read the OBJ: malformed ({panic})"))
+    })?;
     let (models, _) = loaded.map_err(|e| model_error(path, format!("cannot read the OBJ: {e}")))?;
     let mut mesh = Mesh::default();
     for tile in tiles {
@@ -331,6 +333,7 @@ enum LuaTile {
 
 /// The modpack's Lua sources and image files.
 struct ModFiles {
+    /// Each Lua file, its comments stripped.
     lua: Vec<(PathBuf, String)>,
     /// File name → path, for `.obj` and `.png` files.
     files: BTreeMap<String, PathBuf>,
@@ -357,7 +360,7 @@ impl ModFiles {
                     .unwrap_or_default();
                 if name.ends_with(".lua") {
                     let bytes = std::fs::read(&p).map_err(|e| Error::io(&p, e))?;
-                    lua.push((p, String::from_utf8_lossy(&bytes).into_owned()));
+                    lua.push((p, strip_lua_comments(&String::from_utf8_lossy(&bytes))));
                 } else if name.ends_with(".obj") || name.ends_with(".png") {
                     files.entry(name).or_insert(p);
                 }
@@ -376,7 +379,6 @@ impl ModFiles {
     fn assignments(&self) -> BTreeMap<String, LuaValue> {
         let mut out = BTreeMap::new();
         for (_, text) in &self.lua {
-            let text = strip_lua_comments(text);
             for line in text.lines() {
                 let line = line.trim().trim_start_matches("local ").trim();
                 let Some((name, value)) = line.split_once('=') else {
@@ -407,7 +409,6 @@ impl ModFiles {
     ) -> Vec<Registration> {
         let mut out = Vec::new();
         for (_, text) in &self.lua {
-            let text = strip_lua_comments(text);
             for quote in ['"', '\''] {
                 let needle = format!("{quote}{mesh}{quote}");
                 let mut from = 0;
@@ -478,6 +479,21 @@ impl ModFiles {
             }
         }
     }
+}
+
+/// Runs the Lua-table reader over one Lua source as if it were the modpack's only file: the assignments, then
+/// every registration of each mesh of [`PIECES`]. Returns the registrations found (for fuzzing the reader on
+/// bytes; textures resolve to fallback colours, as no image file is listed).
+pub(crate) fn read_lua_registrations(text: &str) -> usize {
+    let files = ModFiles {
+        lua: vec![(PathBuf::from("init.lua"), strip_lua_comments(text))],
+        files: BTreeMap::new(),
+    };
+    let globals = files.assignments();
+    PIECES
+        .iter()
+        .map(|piece| files.registrations_of(piece.mesh, &globals).len())
+        .sum()
 }
 
 /// A value a name is assigned.
