@@ -67,6 +67,7 @@ impl EfficientNetLiteConfig {
     }
 
     /// Total stride after block `i` (the stem halves the input).
+    #[cfg_attr(not(feature = "train"), allow(dead_code))] // training and tests
     pub(crate) fn stride_after(&self, block: usize) -> usize {
         2 * self.blocks[..=block]
             .iter()

@@ -135,6 +135,7 @@ pub(crate) struct SeededDropout {
 
 impl SeededDropout {
     /// Dropout with probability `p` (in [0, 1)) drawing its masks from `rng`.
+    #[cfg_attr(not(feature = "train"), allow(dead_code))] // training and tests
     pub fn new(p: f32, rng: crate::core::rng::SimRng) -> candle_core::Result<Self> {
         if !(0.0..1.0).contains(&p) {
             candle_core::bail!("dropout probability has to be in [0, 1), got {p}");
