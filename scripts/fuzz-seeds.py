@@ -367,6 +367,84 @@ def texts():
         missing("the ImageNet labels (scripts/fetch-imagenet-labels.sh)")
 
 
+GGUF_TYPES = {"u8": 0, "i8": 1, "u16": 2, "i16": 3, "u32": 4, "i32": 5, "f32": 6, "bool": 7, "str": 8, "arr": 9,
+              "u64": 10, "i64": 11, "f64": 12}
+GGUF_FIXED = {0: 1, 1: 1, 2: 2, 3: 2, 4: 4, 5: 4, 6: 4, 7: 1, 10: 8, 11: 8, 12: 8}
+
+
+def gguf_header_end(data):
+    """Where a GGUF v2/v3 file's tensor data starts (the header, metadata and tensor infos before it)."""
+    pos = 8
+    n_tensors, n_kv = struct.unpack_from("<QQ", data, pos)
+    pos += 16
+
+    def string(p):
+        n = struct.unpack_from("<Q", data, p)[0]
+        return p + 8 + n
+
+    def value(p, t):
+        if t in GGUF_FIXED:
+            return p + GGUF_FIXED[t]
+        if t == 8:
+            return string(p)
+        item, n = struct.unpack_from("<IQ", data, p)
+        p += 12
+        if item in GGUF_FIXED:
+            return p + n * GGUF_FIXED[item]
+        for _ in range(n):
+            p = value(p, item)
+        return p
+
+    alignment = 32
+    for _ in range(n_kv):
+        key_end = string(pos)
+        key = data[pos + 8:key_end].decode("utf8", "replace")
+        t = struct.unpack_from("<I", data, key_end)[0]
+        if key == "general.alignment":
+            alignment = struct.unpack_from("<I", data, key_end + 4)[0]
+        pos = value(key_end + 4, t)
+    for _ in range(n_tensors):
+        pos = string(pos)
+        n_dims = struct.unpack_from("<I", data, pos)[0]
+        pos += 4 + 8 * n_dims + 4 + 8
+    return (pos + alignment - 1) // alignment * alignment
+
+
+def tiny_gguf():
+    """A GGUF v3 of a llama whose metadata is all there and whose one tensor is an f32 [2, 4]."""
+    def s(text):
+        b = text.encode()
+        return struct.pack("<Q", len(b)) + b
+
+    kv = [("general.architecture", "str", "llama"), ("llama.context_length", "u32", 64),
+          ("llama.embedding_length", "u32", 4), ("llama.block_count", "u32", 1),
+          ("llama.attention.head_count", "u32", 1), ("llama.attention.head_count_kv", "u32", 1),
+          ("llama.rope.dimension_count", "u32", 4), ("llama.attention.layer_norm_rms_epsilon", "f32", 1e-5),
+          ("tokenizer.ggml.model", "str", "gpt2")]
+    out = b"GGUF" + struct.pack("<IQQ", 3, 1, len(kv) + 2)
+    for key, t, v in kv:
+        out += s(key) + struct.pack("<I", GGUF_TYPES[t])
+        out += s(v) if t == "str" else struct.pack({"u32": "<I", "f32": "<f"}[t], v)
+    tokens = ["<|im_end|>", "a", "b", "ab"]
+    out += s("tokenizer.ggml.tokens") + struct.pack("<IIQ", 9, 8, len(tokens)) + b"".join(s(t) for t in tokens)
+    out += s("tokenizer.ggml.merges") + struct.pack("<IIQ", 9, 8, 1) + s("a b")
+    out += s("token_embd.weight") + struct.pack("<IQQIQ", 2, 4, 2, 0, 0)
+    out += b"\x00" * ((32 - len(out) % 32) % 32)
+    return out + struct.pack("<8f", *[0.1 * i for i in range(8)])
+
+
+def ggufs():
+    seed("gguf", "tiny-llama.gguf", tiny_gguf())
+    real = os.path.join(ROOT, "models", "llm", "SmolLM2-135M-Instruct.Q4_1.gguf")
+    if not os.path.isfile(real):
+        return missing(f"the local LLM {real} (scripts/fetch-llm.sh)")
+    with open(real, "rb") as f:
+        head = f.read(8 << 20)
+    # The start of its header and metadata (up to the first 64 kB: scripts/fuzz.sh caps this target's inputs there).
+    end = gguf_header_end(head)
+    seed("gguf", "smollm2-header.gguf", head[:min(end, 65536)])
+
+
 def main():
     shutil.rmtree(CORPUS, ignore_errors=True)
     with tempfile.TemporaryDirectory() as work:
@@ -375,6 +453,7 @@ def main():
         checkpoints(work)
     furniture()
     texts()
+    ggufs()
     for target, n in sorted(counts.items()):
         print(f"fuzz-seeds: {target}: {n} seeds")
 

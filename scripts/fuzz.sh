@@ -23,7 +23,7 @@ while [ $# -gt 0 ]; do
     *) targets+=("$1"); shift ;;
   esac
 done
-all=(map_file frames datasets checkpoint furniture text)
+all=(map_file frames datasets checkpoint furniture text gguf)
 [ ${#targets[@]} -gt 0 ] || targets=("${all[@]}")
 
 if ! command -v cargo-fuzz >/dev/null 2>&1; then
@@ -42,8 +42,11 @@ bin=fuzz/target/x86_64-unknown-linux-gnu/release
 run_one() {
   local t="$1"
   mkdir -p "fuzz/artifacts/$t" "fuzz/corpus/$t"
-  local start=$(date +%s) rc=0
-  "$bin/$t" "fuzz/corpus/$t" -max_total_time="$seconds" -timeout=1 -rss_limit_mb=2048 \
+  local start=$(date +%s) rc=0 extra=()
+  # A GGUF's vocabulary is legitimately slow to build into a tokenizer (SmolLM2's 49k tokens: 0.5 s); inputs stay
+  # under 64 kB so that a slow one is a hang, not a big vocabulary.
+  [ "$t" = gguf ] && extra=(-max_len=65536)
+  "$bin/$t" "fuzz/corpus/$t" "${extra[@]}" -max_total_time="$seconds" -timeout=1 -rss_limit_mb=2048 \
     -artifact_prefix="fuzz/artifacts/$t/" -print_final_stats=1 >"fuzz/logs/$t.log" 2>&1 || rc=$?
   local done_line stats
   done_line=$(grep -a -E '^#[0-9]+\s+DONE' "fuzz/logs/$t.log" | tail -1 || true)

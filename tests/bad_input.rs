@@ -262,7 +262,7 @@ fn bad_npy_frames_are_refused() {
     // Truncated data of the right shape.
     write_npy(&depth_path, "<f4", &[6, 8], &f32_bytes(&[1.0; 10]));
     let e = err(&t);
-    assert!(e.contains("cannot read the depth array"), "{e}");
+    assert!(e.contains("truncated") && e.contains("[6, 8]"), "{e}");
     std::fs::write(&depth_path, b"not numpy").unwrap();
     let e = err(&t);
     assert!(e.contains("not a NumPy .npy file"), "{e}");

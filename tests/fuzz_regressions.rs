@@ -5,6 +5,8 @@ use std::path::Path;
 
 #[test]
 fn every_fuzz_finding_stays_fixed() {
+    // Third-party panics lernr turns into errors stay quiet, as in the binary and the fuzz targets.
+    lernr::core::panic_guard::install_quiet_hook();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions");
     let mut replayed = 0;
     for (name, target) in lernr::tasks::fuzz::TARGETS {

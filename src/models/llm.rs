@@ -66,8 +66,13 @@ impl LocalLlm {
             std::env::set_var("CANDLE_DEQUANTIZE_ALL", "1");
         }
         let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        let content = gguf_file::Content::read(&mut file)
+        // candle's GGUF reader panics on some damaged headers (a zero `general.alignment` divides by zero; found by
+        // fuzzing): an error here, as any other.
+        use crate::core::panic_guard::catch_foreign_panic;
+        let content = catch_foreign_panic(|| gguf_file::Content::read(&mut file))
+            .map_err(|panic| weights_err(format!("not a GGUF file: malformed header ({panic})")))?
             .map_err(|e| weights_err(format!("not a GGUF file: {e}")))?;
+        check_tensor_extents(&content, size).map_err(weights_err)?;
         let architecture = match content.metadata.get("general.architecture") {
             Some(gguf_file::Value::String(s)) => s.clone(),
             _ => {
@@ -76,6 +81,7 @@ impl LocalLlm {
                 ))
             }
         };
+        check_hyperparameters(&content, &architecture).map_err(weights_err)?;
         let tokenizer = tokenizers::Tokenizer::from_gguf(&content)
             .map_err(|e| weights_err(format!("cannot build the tokenizer from the GGUF: {e}")))?;
         let device = Device::Cpu;
@@ -159,6 +165,92 @@ impl LocalLlm {
     fn decode(&self, ids: &[u32]) -> Result<String> {
         decode(&self.tokenizer, ids)
     }
+}
+
+/// The most of each size a GGUF model may claim: candle allocates its rotary tables and caches from them before
+/// reading any weight (a rotary dimension of 262,148 in a 600-byte file took 15 s and 2 GB; found by fuzzing).
+const MAX_EMBEDDING_LENGTH: u64 = 1 << 16;
+const MAX_CONTEXT_LENGTH: u64 = 1 << 20;
+const MAX_BLOCKS: u64 = 1 << 10;
+
+/// Checks the model sizes the GGUF metadata claims (`ARCH.embedding_length`, `.context_length`, `.block_count`,
+/// `.attention.head_count`, `.rope.dimension_count`) against the limits above and each other, before candle builds
+/// anything from them.
+fn check_hyperparameters(
+    content: &gguf_file::Content,
+    architecture: &str,
+) -> std::result::Result<(), String> {
+    let get = |key: &str| -> Option<u64> {
+        match content.metadata.get(&format!("{architecture}.{key}"))? {
+            gguf_file::Value::U8(v) => Some(*v as u64),
+            gguf_file::Value::U16(v) => Some(*v as u64),
+            gguf_file::Value::U32(v) => Some(*v as u64),
+            gguf_file::Value::U64(v) => Some(*v),
+            gguf_file::Value::I8(v) => Some((*v).max(0) as u64),
+            gguf_file::Value::I16(v) => Some((*v).max(0) as u64),
+            gguf_file::Value::I32(v) => Some((*v).max(0) as u64),
+            gguf_file::Value::I64(v) => Some((*v).max(0) as u64),
+            _ => None,
+        }
+    };
+    let at_most = |key: &str, max: u64| match get(key) {
+        Some(v) if v > max => Err(format!(
+            "{architecture}.{key} is {v}, more than lernr loads ({max})"
+        )),
+        _ => Ok(()),
+    };
+    at_most("embedding_length", MAX_EMBEDDING_LENGTH)?;
+    at_most("context_length", MAX_CONTEXT_LENGTH)?;
+    at_most("block_count", MAX_BLOCKS)?;
+    let embedding = get("embedding_length").unwrap_or(MAX_EMBEDDING_LENGTH);
+    at_most("attention.head_count", embedding)?;
+    at_most("attention.head_count_kv", embedding)?;
+    at_most("rope.dimension_count", embedding)?;
+    Ok(())
+}
+
+/// Checks that every tensor of a GGUF file lies inside it: a non-zero element count that does not overflow, a whole
+/// number of its type's blocks, and its bytes between the data offset and the end of the file (`file_len`). candle
+/// multiplies the dimensions unchecked when it reads a tensor (found by fuzzing), so this runs before any is read.
+fn check_tensor_extents(
+    content: &gguf_file::Content,
+    file_len: u64,
+) -> std::result::Result<(), String> {
+    for (name, info) in &content.tensor_infos {
+        let dims = info.shape.dims();
+        let elems = dims
+            .iter()
+            .try_fold(1u64, |n, &d| n.checked_mul(d as u64))
+            .ok_or_else(|| format!("tensor '{name}' has dimensions {dims:?}: too many elements"))?;
+        if elems == 0 {
+            // candle makes a typed slice of the empty buffer's dangling pointer (undefined behaviour; found by
+            // fuzzing), and no model has an empty tensor.
+            return Err(format!(
+                "tensor '{name}' has dimensions {dims:?}: no elements"
+            ));
+        }
+        let block = info.ggml_dtype.block_size() as u64;
+        if !elems.is_multiple_of(block) {
+            return Err(format!(
+                "tensor '{name}' has {elems} elements, not a whole number of {:?} blocks of {block}",
+                info.ggml_dtype
+            ));
+        }
+        let bytes = (elems / block).checked_mul(info.ggml_dtype.type_size() as u64);
+        let end = content
+            .tensor_data_offset
+            .checked_add(info.offset)
+            .zip(bytes)
+            .and_then(|(start, bytes)| start.checked_add(bytes));
+        if end.is_none_or(|end| end > file_len) {
+            return Err(format!(
+                "tensor '{name}' ({dims:?}, {:?}) at offset {} does not fit in the file's {file_len} bytes \
+                 (truncated or damaged?)",
+                info.ggml_dtype, info.offset
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn decode(tokenizer: &tokenizers::Tokenizer, ids: &[u32]) -> Result<String> {

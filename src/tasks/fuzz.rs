@@ -24,14 +24,18 @@ use crate::vl::imagenet::read_imagenet_names;
 /// Splits an input that holds several files.
 pub const SEPARATOR: &[u8] = b"\n--lernr-fuzz-file--\n";
 
+/// A fuzz entry point: takes any bytes, must return without panicking.
+pub type Target = fn(&[u8]);
+
 /// The fuzz targets by name, as `fuzz/fuzz_targets/<name>.rs` and `tests/fuzz_regressions/<name>/` call them.
-pub const TARGETS: &[(&str, fn(&[u8]))] = &[
+pub const TARGETS: &[(&str, Target)] = &[
     ("map_file", map_file),
     ("frames", frames),
     ("datasets", datasets),
     ("checkpoint", checkpoint),
     ("furniture", furniture),
     ("text", text),
+    ("gguf", gguf),
 ];
 
 /// `data` cut at every [`SEPARATOR`].
@@ -142,56 +146,49 @@ pub fn datasets(data: &[u8]) {
         return;
     };
     let parts = segments(rest);
-    let part = |i: usize| parts.get(i).copied();
     let dir = scratch("datasets");
     let (rgb, depth) = tiny_images();
-    let format = match pick % 3 {
-        0 => {
-            for (i, name) in ["rgb.txt", "depth.txt", "groundtruth.txt"]
-                .into_iter()
-                .enumerate()
-            {
-                if let Some(p) = part(i) {
-                    put(&dir, name, p);
-                }
-            }
-            for n in 0..3 {
-                put(&dir, &format!("rgb/{n}.png"), &rgb);
-                put(&dir, &format!("depth/{n}.png"), &depth);
-            }
-            DatasetFormat::Tum
-        }
-        1 => {
-            for (i, name) in ["traj.txt", "cam_params.json"].into_iter().enumerate() {
-                if let Some(p) = part(i) {
-                    put(&dir, name, p);
-                }
-            }
-            for n in 0..3 {
-                put(&dir, &format!("results/frame{n:06}.jpg"), &rgb);
-                put(&dir, &format!("results/depth{n:06}.png"), &depth);
-            }
-            DatasetFormat::Replica
-        }
-        _ => {
-            let names = [
-                "pose/0.txt",
-                "pose/1.txt",
-                "intrinsic/intrinsic_depth.txt",
-                "intrinsic/intrinsic_color.txt",
-            ];
-            for (i, name) in names.into_iter().enumerate() {
-                if let Some(p) = part(i) {
-                    put(&dir, name, p);
-                }
-            }
-            for n in 0..2 {
-                put(&dir, &format!("color/{n}.jpg"), &rgb);
-                put(&dir, &format!("depth/{n}.png"), &depth);
-            }
-            DatasetFormat::Scannet
-        }
-    };
+    // The layout's text files (filled from the input, in order), and its colour and depth image of frame n.
+    type ImagePaths = fn(usize) -> [String; 2];
+    let (format, texts, images, frames): (DatasetFormat, &[&str], ImagePaths, usize) =
+        match pick % 3 {
+            0 => (
+                DatasetFormat::Tum,
+                &["rgb.txt", "depth.txt", "groundtruth.txt"],
+                |n| [format!("rgb/{n}.png"), format!("depth/{n}.png")],
+                3,
+            ),
+            1 => (
+                DatasetFormat::Replica,
+                &["traj.txt", "cam_params.json"],
+                |n| {
+                    [
+                        format!("results/frame{n:06}.jpg"),
+                        format!("results/depth{n:06}.png"),
+                    ]
+                },
+                3,
+            ),
+            _ => (
+                DatasetFormat::Scannet,
+                &[
+                    "pose/0.txt",
+                    "pose/1.txt",
+                    "intrinsic/intrinsic_depth.txt",
+                    "intrinsic/intrinsic_color.txt",
+                ],
+                |n| [format!("color/{n}.jpg"), format!("depth/{n}.png")],
+                2,
+            ),
+        };
+    for (name, text) in texts.iter().zip(&parts) {
+        put(&dir, name, text);
+    }
+    for n in 0..frames {
+        let [rgb_name, depth_name] = images(n);
+        put(&dir, &rgb_name, &rgb);
+        put(&dir, &depth_name, &depth);
+    }
     if let Ok((trajectory, _)) = read_recording(format, &dir, &ReadOptions::default()) {
         for index in 0..trajectory.len().min(2) {
             if let Ok(frame) = trajectory.load_frame(index) {
@@ -294,6 +291,13 @@ pub fn furniture(data: &[u8]) {
             }
         }
     }
+}
+
+/// A GGUF file handed to `lernr ask --llm-model`: candle's GGUF reader, then lernr's model loading (architecture,
+/// tokenizer from the metadata, weights).
+pub fn gguf(data: &[u8]) {
+    let dir = scratch("gguf");
+    let _ = crate::models::llm::LocalLlm::load(&put(&dir, "model.gguf", data));
 }
 
 /// Text a user or another program hands lernr; the first byte picks the reader (0: an LLM's answer; 1: a

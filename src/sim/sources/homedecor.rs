@@ -420,7 +420,7 @@ impl ModFiles {
                     {
                         continue;
                     }
-                    let Some(table) = enclosing_table(&text, at) else {
+                    let Some(table) = enclosing_table(text, at) else {
                         continue;
                     };
                     let description = field(table, "description").and_then(first_string);
