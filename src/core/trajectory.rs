@@ -553,7 +553,7 @@ fn read_npy_f32(path: &Path, what: &str, shape: &[usize]) -> std::result::Result
         ));
     }
     // The shape equals the caller's (a checked image size), so this cannot overflow; a file too short for it is
-    // refused before the data is read into a buffer of the claimed size.
+    // refused up front with a clear message instead of failing part-way through the read.
     let need = shape.iter().product::<usize>() as u64 * 4;
     if file_len < need {
         return Err(format!(

@@ -4,7 +4,7 @@
 //!
 //! Each entry takes arbitrary bytes and must return without panicking, hanging or allocating without bound:
 //! a parser's error is a normal outcome, a panic is a bug. Inputs that hold several files are split on
-//! [`SEPARATOR`]; the seed corpora (`scripts/fuzz-seeds.sh`) are real files joined the same way. The files are
+//! [`SEPARATOR`]; the seed corpora (`scripts/fuzz-seeds.py`) are real files joined the same way. The files are
 //! written to a scratch folder of the process's own under the system's temporary folder.
 
 use std::path::{Path, PathBuf};
@@ -75,8 +75,13 @@ fn put(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
     path
 }
 
-/// A small valid 8-bit RGB PNG and 16-bit depth PNG, for the dataset layouts' image files.
-fn tiny_images() -> (Vec<u8>, Vec<u8>) {
+/// A small valid 8-bit RGB PNG and 16-bit depth PNG, for the dataset layouts' image files (encoded once).
+fn tiny_images() -> &'static (Vec<u8>, Vec<u8>) {
+    static IMAGES: std::sync::OnceLock<(Vec<u8>, Vec<u8>)> = std::sync::OnceLock::new();
+    IMAGES.get_or_init(encode_tiny_images)
+}
+
+fn encode_tiny_images() -> (Vec<u8>, Vec<u8>) {
     use std::io::Cursor;
     let mut rgb = Vec::new();
     image::RgbImage::from_fn(4, 3, |x, y| image::Rgb([x as u8 * 60, y as u8 * 80, 7]))
@@ -186,8 +191,8 @@ pub fn datasets(data: &[u8]) {
     }
     for n in 0..frames {
         let [rgb_name, depth_name] = images(n);
-        put(&dir, &rgb_name, &rgb);
-        put(&dir, &depth_name, &depth);
+        put(&dir, &rgb_name, rgb);
+        put(&dir, &depth_name, depth);
     }
     if let Ok((trajectory, _)) = read_recording(format, &dir, &ReadOptions::default()) {
         for index in 0..trajectory.len().min(2) {
@@ -353,11 +358,10 @@ mod tests {
 
     #[test]
     fn every_target_takes_empty_and_garbage_input() {
-        for (name, target) in TARGETS {
+        for (_, target) in TARGETS {
             for input in [&b""[..], b"\x00", b"\x01\xff\xfe", &[7u8; 300]] {
                 target(input);
             }
-            let _ = name;
         }
     }
 }
