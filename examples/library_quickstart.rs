@@ -106,7 +106,7 @@ fn main() -> lernr::Result<()> {
             render_path: false,
             ..GoConfig::default()
         },
-        &|_, _| {},
+        &|_| {},
     )?;
     let leg = &plan.legs[0].1;
     println!(

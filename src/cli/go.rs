@@ -88,7 +88,7 @@ pub(super) fn go_on_map(
     output: &Path,
 ) -> Result<()> {
     let model = RnrModel::load(&lernr::map::weights_for_map(map, weights)?)?;
-    let bar = progress(0, "planning", "legs");
+    let bar = progress(0, "planning", "renders");
     let plan = lernr::tasks::go::go(
         &model,
         map,
@@ -98,9 +98,10 @@ pub(super) fn go_on_map(
         candidates,
         query_cfg,
         go_cfg,
-        &|done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
+        &|p| {
+            bar.set_message(format!("leg {}/{}: {}", p.leg, p.legs, p.stage));
+            bar.set_length(p.total as u64);
+            bar.set_position(p.done as u64);
         },
     )?;
     bar.finish_and_clear();

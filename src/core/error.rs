@@ -95,6 +95,9 @@ pub enum Error {
         #[source]
         source: Box<Error>,
     },
+    /// The map viewer's server could not start or stopped (`lernr serve`).
+    #[error("server: {0}")]
+    Server(String),
     /// An error inside a tensor operation.
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),

@@ -38,10 +38,28 @@ pub(crate) fn open_image_checked(
     path: &Path,
     check: impl FnOnce(u32, u32) -> std::result::Result<(), String>,
 ) -> std::result::Result<image::DynamicImage, String> {
-    use image::ImageDecoder;
     let reader = image::ImageReader::open(path)
         .and_then(|r| r.with_guessed_format())
         .map_err(|e| format!("cannot read the image: {e}"))?;
+    decode_checked(reader, check)
+}
+
+/// [`open_image`] for an image held in memory (an upload): the format guessed from the bytes, the same size limits.
+pub fn decode_image(bytes: &[u8]) -> std::result::Result<image::DynamicImage, String> {
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    decode_checked(reader, |_, _| Ok(()))
+}
+
+fn decode_checked<R: std::io::BufRead + std::io::Seek>(
+    reader: image::ImageReader<R>,
+    check: impl FnOnce(u32, u32) -> std::result::Result<(), String>,
+) -> std::result::Result<image::DynamicImage, String> {
+    use image::ImageDecoder;
+    if reader.format().is_none() {
+        return Err("not an image lernr reads (PNG, JPEG or GIF)".into());
+    }
     let mut decoder = reader
         .into_decoder()
         .map_err(|e| format!("cannot decode the image: {e}"))?;
@@ -57,6 +75,19 @@ pub(crate) fn open_image_checked(
         .set_limits(limits)
         .map_err(|e| format!("cannot decode the image: {e}"))?;
     image::DynamicImage::from_decoder(decoder).map_err(|e| format!("cannot decode the image: {e}"))
+}
+
+/// An image encoded as PNG in memory.
+pub fn png_bytes<P, C>(img: &image::ImageBuffer<P, C>) -> Vec<u8>
+where
+    P: image::Pixel + image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+    C: std::ops::Deref<Target = [P::Subpixel]>,
+{
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .expect("PNG encoding into memory does not fail for 8-bit RGB(A)");
+    out.into_inner()
 }
 
 /// Source taps of PyTorch's bilinear resize (`align_corners = False`, no antialiasing) along one axis:
@@ -201,11 +232,22 @@ pub fn save_depth_preview_png(
     width: usize,
     max_depth_m: f32,
 ) -> Result<()> {
-    let img = image::RgbImage::from_fn(width as u32, height as u32, |x, y| {
+    depth_preview(depth_m, height, width, max_depth_m)
+        .save(path)
+        .map_err(|e| image_error(path, e))
+}
+
+/// Depth in metres as a colour-mapped picture, as [`save_depth_preview_png`] writes it.
+pub fn depth_preview(
+    depth_m: &[f32],
+    height: usize,
+    width: usize,
+    max_depth_m: f32,
+) -> image::RgbImage {
+    image::RgbImage::from_fn(width as u32, height as u32, |x, y| {
         let t = (depth_m[y as usize * width + x as usize] / max_depth_m).clamp(0.0, 1.0);
         image::Rgb(crate::core::draw::colormap(1.0 - t))
-    });
-    img.save(path).map_err(|e| image_error(path, e))
+    })
 }
 
 /// PyTorch's `interpolate(mode="bicubic", align_corners=False)` of a planar `[C, H, W]` image (A = −0.75,

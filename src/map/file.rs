@@ -12,6 +12,9 @@
 //! * `nav_obstacle_bottom` f32 `[S, S]`: lowest point between floor level and robot height (map-frame y,
 //!   metres; +∞ where there is none). Optional on reading: maps written before it existed load with all −∞
 //!   (every obstacle reaches down to the floor);
+//! * `colour_mean` f32 `[3, S, S]` and `colour_count` u32 `[S, S]`: mean sRGB colour in [0, 1] of the depth points
+//!   below robot height per cell, and how many were averaged (the floor plan in colour, for viewers). Optional on
+//!   reading: maps written before them load without colours;
 //! * `frame_poses` f64 `[N, 4, 4]`: `camera_to_map` of every fused frame;
 //! * `vl` f32 `[D, S, S]` and `vl_count` u32 `[S, S]` (maps built with a vision-language model): mean unit-norm
 //!   vision-language embedding per cell and the samples fused into it;
@@ -32,7 +35,8 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
 use super::fusion::{
-    EncoderFraming, FusionMode, HeightConfig, HeightStats, LatentMap, VlChannels, VlMode, WorldUp,
+    CellColours, EncoderFraming, FusionMode, HeightConfig, HeightStats, LatentMap, VlChannels,
+    VlMode, WorldUp,
 };
 use crate::core::error::{Error, Result};
 use crate::core::geometry::pose::{pose_from_row_major, pose_to_row_major, Pose};
@@ -184,6 +188,20 @@ pub(crate) fn map_to_bytes(map: &LatentMap, path: &Path) -> Result<Vec<u8>> {
             poses,
         ),
     ];
+    if let Some(colours) = &map.colours {
+        buffers.push((
+            "colour_mean",
+            Dtype::F32,
+            vec![3, s, s],
+            f32_bytes(&colours.mean_rgb),
+        ));
+        buffers.push((
+            "colour_count",
+            Dtype::U32,
+            vec![s, s],
+            u32_bytes(&colours.count),
+        ));
+    }
     if let Some(vl) = &map.vl {
         buffers.push(("vl", Dtype::F32, vec![vl.dim(), s, s], f32_bytes(&vl.data)));
         buffers.push(("vl_count", Dtype::U32, vec![s, s], u32_bytes(&vl.count)));
@@ -359,8 +377,23 @@ pub(crate) fn read_map_bytes(path: &Path, bytes: &[u8]) -> Result<LatentMap> {
         }),
         None => None,
     };
+    let names = st.names();
+    let colours = match (names.contains(&"colour_mean"), names.contains(&"colour_count")) {
+        (true, true) => Some(CellColours {
+            mean_rgb: to_f32(read_tensor(&st, path, "colour_mean", Dtype::F32, &[3, s, s])?),
+            count: to_u32(read_tensor(&st, path, "colour_count", Dtype::U32, &ss)?),
+        }),
+        (false, false) => None,
+        (mean, _) => {
+            return Err(bad(format!(
+                "tensor '{}' is missing (a map with cell colours has both colour_mean and colour_count)",
+                if mean { "colour_count" } else { "colour_mean" }
+            )))
+        }
+    };
     Ok(LatentMap {
         vl,
+        colours,
         grid: meta.grid,
         latent_dim: meta.latent_dim,
         rnr,

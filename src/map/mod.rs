@@ -7,8 +7,8 @@ pub mod render;
 
 pub use file::{load_map, save_map, MAP_FORMAT};
 pub use fusion::{
-    EncoderFraming, FusionMode, HeightConfig, HeightStats, LatentMap, MapBuilder, VlChannels,
-    VlMode, WorldUp,
+    CellColours, EncoderFraming, FusionMode, HeightConfig, HeightStats, LatentMap, MapBuilder,
+    VlChannels, VlMode, WorldUp,
 };
 
 use std::path::PathBuf;

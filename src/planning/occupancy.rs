@@ -86,7 +86,7 @@ impl Occupancy {
     }
 
     /// Classifies every cell of `map` from its navigation statistics.
-    pub(crate) fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
+    pub fn from_map(map: &LatentMap, config: OccupancyConfig) -> Self {
         let s = map.grid.size_cells;
         let nav = &map.heights;
         let state: Vec<CellState> = (0..s * s)

@@ -272,3 +272,64 @@ pub(crate) fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
     out.push(yaw_pose(points_m[n - 1].0, 0.0, points_m[n - 1].1, yaw));
     out
 }
+
+/// A path to a chosen cell (not a standoff from an object): what a viewer draws when someone clicks a spot.
+#[derive(Debug, Clone, Serialize)]
+pub struct Route {
+    /// Cells `(row, column)` from the start's cell to the goal cell.
+    pub cells: Vec<(usize, usize)>,
+    /// Cell centres, map frame `(x, z)` metres.
+    pub points_m: Vec<(f64, f64)>,
+    pub length_m: f64,
+}
+
+/// The shortest path over `occupancy` from the traversable cell nearest `start_m` (map frame, metres) to
+/// `goal_cell` itself. [`Error::Unreachable`] says why there is none: the goal outside the grid, unobserved, an
+/// obstacle, or not connected to the start by free cells.
+pub fn route_to_cell(
+    map: &LatentMap,
+    occupancy: &Occupancy,
+    start_m: (f64, f64),
+    goal_cell: (usize, usize),
+) -> Result<Route> {
+    let s = occupancy.size_cells;
+    let (gr, gq) = goal_cell;
+    if gr >= s || gq >= s {
+        return Err(unreachable(format!(
+            "cell ({gr}, {gq}) is outside the {s} x {s} grid"
+        )));
+    }
+    let goal = gr * s + gq;
+    match occupancy.state[goal] {
+        CellState::Unknown => {
+            return Err(unreachable(format!(
+                "cell ({gr}, {gq}) was never observed: its occupancy is unknown"
+            )))
+        }
+        CellState::Obstacle => {
+            return Err(unreachable(format!("cell ({gr}, {gq}) is an obstacle")))
+        }
+        CellState::Free => {}
+    }
+    let start = start_cell(map, occupancy, start_m)?;
+    let cells = occupancy.shortest_path(start, goal).ok_or_else(|| {
+        unreachable(format!(
+            "cell ({gr}, {gq}) is not connected to the start cell ({}, {}) by free cells",
+            start / s,
+            start % s
+        ))
+    })?;
+    let points_m: Vec<(f64, f64)> = cells
+        .iter()
+        .map(|&c| map.grid.cell_center_m(c / s, c % s))
+        .collect();
+    let length_m = points_m
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
+    Ok(Route {
+        cells: cells.iter().map(|&c| (c / s, c % s)).collect(),
+        points_m,
+        length_m,
+    })
+}

@@ -347,3 +347,33 @@ fn astar_and_dijkstra_match_a_brute_force_optimum_on_random_grids() {
         "{reachable} {unreachable} {detours}"
     );
 }
+
+#[test]
+fn routes_reach_free_connected_cells_and_say_why_others_cannot_be_reached() {
+    // Floor everywhere on 10 x 10 cells of 0.25 m, a wall along column 6, one cell never seen at (8, 2).
+    let wall: Vec<CellCounts> = (0..10).map(|r| ((r, 6), (0, 20))).collect();
+    let mut counts = wall.clone();
+    counts.push(((8, 2), (0, 0)));
+    let map = map_with_counts(10, 0.25, (20, 0), &counts);
+    let occupancy = Occupancy::from_map(
+        &map,
+        OccupancyConfig {
+            robot_radius_m: 0.0,
+            ..OccupancyConfig::default()
+        },
+    );
+    let centre = |r: usize, q: usize| map.grid.cell_center_m(r, q);
+    let route = route_to_cell(&map, &occupancy, centre(2, 1), (2, 4)).unwrap();
+    assert_eq!(route.cells.first(), Some(&(2, 1)));
+    assert_eq!(route.cells.last(), Some(&(2, 4)));
+    assert!((route.length_m - 0.75).abs() < 1e-9, "{}", route.length_m);
+    assert_eq!(route.points_m.len(), route.cells.len());
+    let why = |goal: (usize, usize)| match route_to_cell(&map, &occupancy, centre(2, 1), goal) {
+        Err(crate::Error::Unreachable(msg)) => msg,
+        other => panic!("{goal:?}: {other:?}"),
+    };
+    assert!(why((2, 8)).contains("not connected"), "{}", why((2, 8)));
+    assert!(why((4, 6)).contains("obstacle"));
+    assert!(why((8, 2)).contains("never observed"));
+    assert!(why((10, 0)).contains("outside"));
+}

@@ -293,7 +293,7 @@ impl<'m> MapBuilder<'m> {
                 &camera_to_map,
             );
             self.map
-                .accumulate_heights(&f.depth_m, &self.intrinsics, &camera_to_map);
+                .accumulate_points(&f.depth_m, Some(&f.rgb), &self.intrinsics, &camera_to_map);
             if let Some(vlc) = self.map.vl.as_mut() {
                 let d = vlc.dim();
                 if let Some(g) = &globals {

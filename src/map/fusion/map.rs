@@ -167,6 +167,35 @@ impl HeightStats {
     }
 }
 
+/// The mean colour of the depth points of each cell below robot height (floor and furniture, not walls above the
+/// robot or the ceiling): the floor plan in colour, for viewers. `[3, S, S]` planar, sRGB in [0, 1].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellColours {
+    /// `[3, S, S]`, index `[channel, r, q]`: mean colour of the points counted in `count` (0 where none).
+    pub mean_rgb: Vec<f32>,
+    /// `[S, S]`: points whose colour was averaged into each cell.
+    pub count: Vec<u32>,
+}
+
+impl CellColours {
+    fn new(cells: usize) -> Self {
+        CellColours {
+            mean_rgb: vec![0.0; 3 * cells],
+            count: vec![0; cells],
+        }
+    }
+
+    /// The colour of cell `cell` (row-major index) as 8-bit sRGB, or `None` where no point fell.
+    pub fn rgb8(&self, cell: usize) -> Option<[u8; 3]> {
+        let cells = self.count.len();
+        (self.count[cell] > 0).then(|| {
+            std::array::from_fn(|ch| {
+                (self.mean_rgb[ch * cells + cell].clamp(0.0, 1.0) * 255.0).round() as u8
+            })
+        })
+    }
+}
+
 /// A latent map: RNR-Map codes per cell plus what navigation needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LatentMap {
@@ -193,6 +222,8 @@ pub struct LatentMap {
     pub world_up: WorldUp,
     /// How non-square frames entered the encoder.
     pub encoder_framing: EncoderFraming,
+    /// Mean colour per cell (the floor plan in colour); `None` in maps written before lernr kept it.
+    pub colours: Option<CellColours>,
 }
 
 impl LatentMap {
@@ -220,6 +251,7 @@ impl LatentMap {
             vl: None,
             world_up: WorldUp::default(),
             encoder_framing: EncoderFraming::default(),
+            colours: Some(CellColours::new(cells)),
         })
     }
 
@@ -312,19 +344,25 @@ impl LatentMap {
     }
 
     /// Adds one frame's full-resolution depth to the navigation statistics.
-    pub(crate) fn accumulate_heights(
+    /// Adds a frame's depth points to the height statistics and, where the map keeps colours and `rgb` (`[3, H, W]`
+    /// in [0, 1], the depth's resolution) is given, the colours of those below robot height to the cells' means.
+    pub(crate) fn accumulate_points(
         &mut self,
         depth_m: &[f32],
+        rgb: Option<&[f32]>,
         intrinsics: &Intrinsics,
         camera_to_map: &Pose,
     ) {
+        let pixels = depth_m.len();
+        let rgb = rgb.filter(|c| c.len() == 3 * pixels);
         let floor = -self.height_config.camera_height_m as f32;
         let tol = self.height_config.floor_tolerance_m as f32;
         let top = floor + self.height_config.robot_height_m as f32;
-        for pt in back_project(intrinsics, camera_to_map, depth_m)
+        for (pixel, pt) in back_project(intrinsics, camera_to_map, depth_m)
             .into_iter()
-            .flatten()
+            .enumerate()
         {
+            let Some(pt) = pt else { continue };
             let Some((r, q)) = self.grid.cell_of(pt[0], pt[2]) else {
                 continue;
             };
@@ -345,6 +383,15 @@ impl LatentMap {
                 nav.obstacle_count[cell] += 1;
                 nav.obstacle_top_m[cell] = nav.obstacle_top_m[cell].max(y);
                 nav.obstacle_bottom_m[cell] = nav.obstacle_bottom_m[cell].min(y);
+            }
+            if let (Some(rgb), Some(colours), true) = (rgb, self.colours.as_mut(), y < top) {
+                let cells = colours.count.len();
+                colours.count[cell] += 1;
+                let n = colours.count[cell] as f32;
+                for ch in 0..3 {
+                    let mean = &mut colours.mean_rgb[ch * cells + cell];
+                    *mean += (rgb[ch * pixels + pixel] - *mean) / n;
+                }
             }
         }
     }

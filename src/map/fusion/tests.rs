@@ -59,12 +59,12 @@ fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
         cy: 0.0,
     };
     let mut camera_to_map = Pose::identity();
-    map.accumulate_heights(&[1.0], &intrinsics, &camera_to_map);
+    map.accumulate_points(&[1.0], None, &intrinsics, &camera_to_map);
     // The same cell seen from 0.5 m lower (0.75 m above the floor), and its floor from 1.2 m lower.
     camera_to_map[(1, 3)] = -0.5;
-    map.accumulate_heights(&[1.0], &intrinsics, &camera_to_map);
+    map.accumulate_points(&[1.0], None, &intrinsics, &camera_to_map);
     camera_to_map[(1, 3)] = -1.2;
-    map.accumulate_heights(&[1.0], &intrinsics, &camera_to_map);
+    map.accumulate_points(&[1.0], None, &intrinsics, &camera_to_map);
     let cell = 4 * 8;
     assert_eq!(map.heights.point_count[cell], 3);
     assert_eq!(map.heights.floor_count[cell], 1);
@@ -74,4 +74,62 @@ fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
     // Cells without obstacle points: no top, no bottom.
     assert_eq!(map.heights.obstacle_top_m[cell + 1], f32::NEG_INFINITY);
     assert_eq!(map.heights.obstacle_bottom_m[cell + 1], f32::INFINITY);
+}
+
+#[test]
+fn cell_colours_are_the_mean_of_the_points_below_robot_height_and_survive_the_file() {
+    let mut map = LatentMap::new(
+        GridSpec::new(8, 0.25).unwrap(),
+        4,
+        Pose::identity(),
+        HeightConfig::default(),
+    )
+    .unwrap();
+    let intrinsics = Intrinsics {
+        width: 1,
+        height: 1,
+        fx: 1.0,
+        fy: 1.0,
+        cx: 0.0,
+        cy: 0.0,
+    };
+    // A point 1 m ahead at camera height (0.25 m below robot height: counted), twice in two colours…
+    let mut camera_to_map = Pose::identity();
+    map.accumulate_points(&[1.0], Some(&[1.0, 0.0, 0.2]), &intrinsics, &camera_to_map);
+    map.accumulate_points(&[1.0], Some(&[0.0, 1.0, 0.4]), &intrinsics, &camera_to_map);
+    // …and one from a camera 0.5 m higher (1.75 m above the floor: the wall above the robot, not counted).
+    camera_to_map[(1, 3)] = 0.5;
+    map.accumulate_points(&[1.0], Some(&[0.0, 0.0, 1.0]), &intrinsics, &camera_to_map);
+    // Without colours (a caller that has none): heights only.
+    camera_to_map[(1, 3)] = 0.0;
+    map.accumulate_points(&[1.0], None, &intrinsics, &camera_to_map);
+    let cell = 4 * 8;
+    let colours = map.colours.as_ref().unwrap();
+    assert_eq!(colours.count[cell], 2);
+    assert_eq!(map.heights.point_count[cell], 4);
+    let mean: Vec<f32> = (0..3).map(|ch| colours.mean_rgb[ch * 64 + cell]).collect();
+    assert!(
+        (mean[0] - 0.5).abs() < 1e-6
+            && (mean[1] - 0.5).abs() < 1e-6
+            && (mean[2] - 0.3).abs() < 1e-6,
+        "{mean:?}"
+    );
+    assert_eq!(colours.rgb8(cell), Some([128, 128, 77]));
+    assert_eq!(colours.rgb8(cell + 1), None);
+
+    // The file keeps them; a map written before colours (no colour tensors) loads without them.
+    let path = std::path::Path::new("colours.safetensors");
+    let bytes = crate::map::file::map_to_bytes(&map, path).unwrap();
+    let back = crate::map::file::read_map_bytes(path, &bytes).unwrap();
+    assert_eq!(back, map);
+    let mut old = map.clone();
+    old.colours = None;
+    let old_bytes = crate::map::file::map_to_bytes(&old, path).unwrap();
+    assert!(old_bytes.len() < bytes.len());
+    assert_eq!(
+        crate::map::file::read_map_bytes(path, &old_bytes)
+            .unwrap()
+            .colours,
+        None
+    );
 }

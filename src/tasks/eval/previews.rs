@@ -192,7 +192,18 @@ pub(crate) fn check_previews(
             .find(|(c, _)| *c == e.class)
             .map_or(&[][..], |(_, s)| s.as_slice());
         let leg = crate::tasks::go::go_to(
-            model, map, &occupancy, vl, &phrase, &q, &negatives, scores, start, goal_cell, go_cfg,
+            model,
+            map,
+            &occupancy,
+            vl,
+            &phrase,
+            &q,
+            &negatives,
+            scores,
+            start,
+            goal_cell,
+            go_cfg,
+            &|_, _, _| {},
         )?;
         // Map-frame (x, z) on the floor plane to world (x, z).
         let to_world = |(x, z): (f64, f64)| {

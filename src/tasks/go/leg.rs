@@ -52,6 +52,24 @@ impl Default for GoConfig {
     }
 }
 
+/// What a leg is doing, as its progress callback is told: rendering the views along the path (done of total)…
+pub const PATH_STAGE: &str = "rendering the path";
+/// … then turning toward the object at its end (renders so far of about how many the search takes).
+pub const TURNING_STAGE: &str = "turning toward it";
+
+/// How far [`go`] has got, as its progress callback is told.
+#[derive(Debug, Clone, Copy)]
+pub struct GoProgress {
+    /// The leg being planned (1-based) and how many there are.
+    pub leg: usize,
+    pub legs: usize,
+    /// [`PATH_STAGE`], [`TURNING_STAGE`], or "done" after the leg.
+    pub stage: &'static str,
+    /// Renders done in this stage and in all (for [`TURNING_STAGE`], an estimate).
+    pub done: usize,
+    pub total: usize,
+}
+
 /// Where the time of one leg went, seconds.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct GoTimings {
@@ -102,6 +120,7 @@ pub(crate) fn go_to(
     start_m: (f64, f64),
     goal_cell: (usize, usize),
     cfg: &GoConfig,
+    progress: &dyn Fn(&'static str, usize, usize),
 ) -> Result<GoLeg> {
     use crate::core::geometry::pose::pose_to_row_major;
     use crate::map::render::{render_view, RenderedView};
@@ -126,7 +145,7 @@ pub(crate) fn go_to(
     timings.planning_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();
-    let (mut views, view_res) = render_path(model, map, &poses, cfg)?;
+    let (mut views, view_res) = render_path(model, map, &poses, cfg, progress)?;
     timings.path_renders_s = t.elapsed().as_secs_f64();
 
     // Orientation search at the end of the path: headings in a window around the object's bearing, looking
@@ -148,9 +167,14 @@ pub(crate) fn go_to(
             Ok((s, v, dense))
         };
     let mut level_views: Vec<(f64, RenderedView, DenseFeatures)> = Vec::new();
+    // About how many renders the search takes (the coarse headings, two per refinement level).
+    let expected = coarse + 2 * cfg.refine_levels;
+    let mut tried = 0;
     let mut score_heading = |yaw: f64| -> Result<f32> {
         let (s, v, dense) = view_score(&look_pose(ex, 0.0, ez, yaw, aim_pitch))?;
         level_views.push((yaw, v, dense));
+        tried += 1;
+        progress(TURNING_STAGE, tried, expected.max(tried));
         Ok(s)
     };
     let mut heading = if width == 0.0 {
@@ -229,10 +253,13 @@ fn render_path(
     map: &crate::map::LatentMap,
     poses: &[crate::core::geometry::Pose],
     cfg: &GoConfig,
+    progress: &dyn Fn(&'static str, usize, usize),
 ) -> Result<(Vec<Vec<f32>>, usize)> {
     let mut views = Vec::with_capacity(poses.len());
     let mut view_res = 0;
+    let total = if cfg.render_path { poses.len() } else { 0 };
     for p in poses.iter().filter(|_| cfg.render_path) {
+        progress(PATH_STAGE, views.len(), total);
         let v = crate::map::render::render_view(model, map, p, cfg.render_res)?;
         view_res = v.rgb_res;
         views.push(v.rgb);

@@ -23,7 +23,7 @@ pub struct GoPlan {
 /// of the first `candidates` goals of a single item (ambiguous queries), or to the best goal of every item,
 /// each leg starting where the last one ended. `query_cfg` scores the cells and gives the negatives of the
 /// saliency ([`crate::query::QueryConfig::for_model`]; its `max_candidates` is set from `candidates`).
-/// `progress(done, total)` is called after each leg.
+/// `progress` is told of every render ([`GoProgress`]).
 #[allow(clippy::too_many_arguments)]
 pub fn go(
     model: &crate::models::RnrModel,
@@ -34,7 +34,57 @@ pub fn go(
     candidates: usize,
     query_cfg: &crate::query::QueryConfig,
     cfg: &GoConfig,
-    progress: &dyn Fn(usize, usize),
+    progress: &dyn Fn(&GoProgress),
+) -> Result<GoPlan> {
+    plan_legs(
+        model, map, vl, query, start_m, candidates, None, query_cfg, cfg, progress,
+    )
+}
+
+/// [`go`] to one candidate of a single item: the `candidate`-th best goal (1-based) of `item`, as a viewer does
+/// when someone picks a candidate from the list. Errors when the map has fewer candidates (up to
+/// `query_cfg.threshold`).
+#[allow(clippy::too_many_arguments)]
+pub fn go_to_candidate(
+    model: &crate::models::RnrModel,
+    map: &crate::map::LatentMap,
+    vl: &dyn VisionLanguage,
+    item: &str,
+    start_m: (f64, f64),
+    candidate: usize,
+    query_cfg: &crate::query::QueryConfig,
+    cfg: &GoConfig,
+    progress: &dyn Fn(&GoProgress),
+) -> Result<GoPlan> {
+    if candidate == 0 {
+        return Err(Error::Input("candidates are numbered from 1".into()));
+    }
+    plan_legs(
+        model,
+        map,
+        vl,
+        item,
+        start_m,
+        candidate,
+        Some(candidate - 1),
+        query_cfg,
+        cfg,
+        progress,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn plan_legs(
+    model: &crate::models::RnrModel,
+    map: &crate::map::LatentMap,
+    vl: &dyn VisionLanguage,
+    query: &str,
+    start_m: (f64, f64),
+    candidates: usize,
+    only_candidate: Option<usize>,
+    query_cfg: &crate::query::QueryConfig,
+    cfg: &GoConfig,
+    progress: &dyn Fn(&GoProgress),
 ) -> Result<GoPlan> {
     let items = crate::core::text::split_list(query);
     if items.is_empty() {
@@ -61,7 +111,9 @@ pub fn go(
     let negative_refs: Vec<&str> = query_cfg.negatives.iter().map(String::as_str).collect();
     let negative_embeddings = vl.embed_texts(&negative_refs)?;
     let occupancy = crate::planning::Occupancy::from_map(map, cfg.occupancy);
-    let total = if items.len() == 1 {
+    let total = if only_candidate.is_some() {
+        1
+    } else if items.len() == 1 {
         candidates.max(1)
     } else {
         items.len()
@@ -76,10 +128,16 @@ pub fn go(
             )));
         }
         let embedding = vl.embed_texts(&[item.as_str()])?.remove(0);
-        let targets: Vec<_> = if items.len() == 1 {
-            result.candidates.clone()
-        } else {
-            result.candidates[..1].to_vec()
+        let targets: Vec<_> = match only_candidate {
+            Some(k) => vec![result.candidates.get(k).cloned().ok_or_else(|| {
+                Error::Input(format!(
+                    "\"{item}\" has {} candidate(s) on the map, not {}",
+                    result.candidates.len(),
+                    k + 1
+                ))
+            })?],
+            None if items.len() == 1 => result.candidates.clone(),
+            None => result.candidates[..1].to_vec(),
         };
         for (k, goal) in targets.iter().enumerate() {
             let leg = go_to(
@@ -94,13 +152,33 @@ pub fn go(
                 from_m,
                 goal.cell,
                 cfg,
+                &|stage, done, n| {
+                    progress(&GoProgress {
+                        leg: legs.len() + 1,
+                        legs: total.max(legs.len() + 1),
+                        stage,
+                        done,
+                        total: n,
+                    })
+                },
             )
-            .map_err(|e| e.context(format!("planning to \"{item}\" candidate {}", k + 1)))?;
+            .map_err(|e| {
+                e.context(format!(
+                    "planning to \"{item}\" candidate {}",
+                    only_candidate.unwrap_or(k) + 1
+                ))
+            })?;
             if items.len() > 1 {
                 from_m = *leg.path.points_m.last().unwrap_or(&from_m);
             }
             legs.push((goal.clone(), leg));
-            progress(legs.len(), total.max(legs.len()));
+            progress(&GoProgress {
+                leg: legs.len(),
+                legs: total.max(legs.len()),
+                stage: "done",
+                done: 1,
+                total: 1,
+            });
         }
     }
     Ok(GoPlan {
