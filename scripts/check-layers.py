@@ -4,7 +4,7 @@ and no two folders import each other (directly or through others).
 
 The layers, bottom to top (the same list as the crate docs in src/lib.rs and docs/architecture.md):
 
-    core -> kernels -> models -> vl -> {map, sim} -> {planning, query} -> tasks -> cli
+    core -> kernels -> models -> vl -> {map, sim} -> {planning, query} -> tasks -> serve -> cli
 
 Folders on one line in braces share a layer and may not import each other. An import is any path through
 `crate::` (or `lernr::` in the binary's `cli/`), `super::` or `self::` outside comments, in a `use` or inline.
@@ -23,7 +23,7 @@ import re
 import sys
 from collections import defaultdict
 
-LAYERS = [["core"], ["kernels"], ["models"], ["vl"], ["map", "sim"], ["planning", "query"], ["tasks"], ["cli"]]
+LAYERS = [["core"], ["kernels"], ["models"], ["vl"], ["map", "sim"], ["planning", "query"], ["tasks"], ["serve"], ["cli"]]
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
 ROOT_FILES = {"lib.rs", "main.rs"}  # the crate roots declare the layers and re-export the public API
 

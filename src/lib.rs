@@ -78,6 +78,8 @@
 //!    the other.
 //! 7. [`tasks`] — pipelines that return data and report progress through callbacks: build (and extend), import,
 //!    go, ask, eval, training (cargo feature `train`). Only the command line (`src/cli/`, the `lernr` binary) prints.
+//! 8. [`serve`] (cargo feature `serve`, on by default) — `lernr serve`: the map viewer's page and JSON API over
+//!    the tasks.
 //!
 //! ## Conventions
 //!
@@ -93,6 +95,8 @@ pub mod map;
 pub mod models;
 pub mod planning;
 pub mod query;
+#[cfg(feature = "serve")]
+pub mod serve;
 pub mod sim;
 pub mod tasks;
 pub mod vl;

@@ -1,4 +1,4 @@
-//! The command line: `lernr import | build | query | render | info | convert | sim | classes | go | ask | eval | clip |
+//! The command line: `lernr import | build | query | render | info | convert | sim | classes | go | ask | serve | eval | clip |
 //! train-vl`, one file per command. Each command's argument struct resolves its "auto" values once
 //! ([`common`]); pipelines live in the library (`lernr::tasks`), and only this layer prints.
 
@@ -13,6 +13,8 @@ mod info;
 mod locate;
 mod query;
 mod render;
+#[cfg(feature = "serve")]
+mod serve;
 mod sim;
 #[cfg(feature = "train")]
 mod train;
@@ -70,6 +72,10 @@ enum Command {
     /// Affordance search: an LLM lists places or objects for a request ("where can I wash my hands?"),
     /// each is matched to the model's vocabulary and searched on the map, most relevant to the request first.
     Ask(ask::AskArgs),
+    /// Look at a map in the browser: the floor plan, queries in words or pictures, paths, views from any pose,
+    /// affordance questions; and the same as a JSON API.
+    #[cfg(feature = "serve")]
+    Serve(serve::ServeArgs),
     /// Evaluate object-goal search on simulated apartments like Le-RNR-Map's Table 1: success and
     /// distance-to-success of the map query (with and without negatives) and of baselines.
     Eval(eval::EvalArgs),
@@ -133,6 +139,8 @@ fn run(command: Command) -> Result<()> {
         Command::Sim(args) => sim::run(args),
         Command::Go(args) => go::run(args),
         Command::Ask(args) => ask::run(args),
+        #[cfg(feature = "serve")]
+        Command::Serve(args) => serve::run(args),
         Command::Eval(args) => eval::run(args),
         #[cfg(feature = "train")]
         Command::TrainVl(args) => train::run(args),

@@ -165,6 +165,7 @@ pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 pub mod tiny_assets;
+pub mod viewer;
 
 /// Writes frames `0..frames` of an RNR fixture (`rgb` `[N, 3, R, R]`, `depth` = metres / 10, `Rt` world-to-camera)
 /// as a trajectory folder with square 90° intrinsics of `res`: PNGs (8-bit RGB, millimetre depth: quantised), or
