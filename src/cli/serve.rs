@@ -77,6 +77,12 @@ pub(super) fn run(args: ServeArgs) -> Result<()> {
         queue_capacity: args.queue,
         ..ServeConfig::default()
     };
+    if !args.bind.is_loopback() {
+        tracing::warn!(
+            "listening on {}: other machines can reach this server, and its API has no authentication",
+            args.bind
+        );
+    }
     let server = Server::bind(viewer, cfg).context("starting the viewer")?;
     // Tests and scripts read this line for the port.
     println!(

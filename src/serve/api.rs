@@ -70,6 +70,12 @@ pub(super) fn router(state: Arc<AppState>) -> Router {
         .route("/api/jobs/{id}", get(job))
         .route("/api/jobs/{id}/files/{*name}", get(job_file))
         .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such page or endpoint") })
+        .method_not_allowed_fallback(|| async {
+            ApiError::new(
+                StatusCode::METHOD_NOT_ALLOWED,
+                "this endpoint takes another method (GET for /api/map and jobs, POST for the rest)",
+            )
+        })
         .with_state(state)
 }
 
@@ -123,8 +129,16 @@ impl IntoResponse for ApiError {
 
 type ApiResult<T> = Result<T, ApiError>;
 
+/// A request body as it arrived, or why it could not be read (too large: 413), as a JSON error.
+type BodyBytes = Result<Bytes, axum::extract::rejection::BytesRejection>;
+
+fn read_body(bytes: BodyBytes) -> ApiResult<Bytes> {
+    bytes.map_err(|e| ApiError::new(e.status(), e.body_text()))
+}
+
 /// A JSON body as `T`, unknown fields refused (each request type says `deny_unknown_fields`).
-fn body<T: DeserializeOwned>(bytes: &Bytes) -> ApiResult<T> {
+fn body<T: DeserializeOwned>(bytes: BodyBytes) -> ApiResult<T> {
+    let bytes = read_body(bytes)?;
     if bytes.is_empty() {
         return Err(ApiError::bad("the request needs a JSON body"));
     }
@@ -374,8 +388,8 @@ fn item_json(viewer: &Viewer, r: &QueryResult) -> Value {
     })
 }
 
-async fn query_text(State(state): Shared, bytes: Bytes) -> ApiResult<Json<Value>> {
-    let req: QueryRequest = body(&bytes)?;
+async fn query_text(State(state): Shared, bytes: BodyBytes) -> ApiResult<Json<Value>> {
+    let req: QueryRequest = body(bytes)?;
     check_text(&state.cfg, "query", &req.text)?;
     let k = check_candidates(&state.cfg, req.candidates)?;
     let viewer = state.viewer.clone();
@@ -403,7 +417,7 @@ async fn query_text(State(state): Shared, bytes: Bytes) -> ApiResult<Json<Value>
 async fn query_image(
     State(state): Shared,
     params: Result<Query<HashMap<String, String>>, axum::extract::rejection::QueryRejection>,
-    bytes: Bytes,
+    bytes: BodyBytes,
 ) -> ApiResult<Json<Value>> {
     let Query(params) = params.map_err(|e| ApiError::bad(e.body_text()))?;
     if let Some(unknown) = params
@@ -427,6 +441,7 @@ async fn query_image(
         None => None,
     };
     let k = check_candidates(&state.cfg, k)?;
+    let bytes = read_body(bytes)?;
     if bytes.is_empty() {
         return Err(ApiError::bad(
             "the request body should be the picture (PNG or JPEG bytes)",
@@ -466,8 +481,8 @@ struct PathRequest {
     from_m: Option<[f64; 2]>,
 }
 
-async fn path(State(state): Shared, bytes: Bytes) -> ApiResult<Json<Value>> {
-    let req: PathRequest = body(&bytes)?;
+async fn path(State(state): Shared, bytes: BodyBytes) -> ApiResult<Json<Value>> {
+    let req: PathRequest = body(bytes)?;
     let viewer = state.viewer.clone();
     let start = start_of(&viewer, req.from_m)?;
     blocking(&state.clone(), move || {
@@ -497,8 +512,8 @@ struct RenderRequest {
     res: Option<usize>,
 }
 
-async fn render(State(state): Shared, bytes: Bytes) -> ApiResult<Response> {
-    let req: RenderRequest = body(&bytes)?;
+async fn render(State(state): Shared, bytes: BodyBytes) -> ApiResult<Response> {
+    let req: RenderRequest = body(bytes)?;
     let viewer = state.viewer.clone();
     let (x, z) = check_position(&viewer, "the camera", (req.x_m, req.z_m))?;
     let pitch_deg = req.pitch_deg.unwrap_or(0.0);
@@ -569,8 +584,8 @@ struct GoRequest {
     from_m: Option<[f64; 2]>,
 }
 
-async fn go(State(state): Shared, bytes: Bytes) -> ApiResult<Response> {
-    let req: GoRequest = body(&bytes)?;
+async fn go(State(state): Shared, bytes: BodyBytes) -> ApiResult<Response> {
+    let req: GoRequest = body(bytes)?;
     check_text(&state.cfg, "query", &req.query)?;
     let viewer = state.viewer.clone();
     vl_of(&viewer)?;
@@ -726,8 +741,8 @@ struct AskRequest {
     request: String,
 }
 
-async fn ask(State(state): Shared, bytes: Bytes) -> ApiResult<Response> {
-    let req: AskRequest = body(&bytes)?;
+async fn ask(State(state): Shared, bytes: BodyBytes) -> ApiResult<Response> {
+    let req: AskRequest = body(bytes)?;
     check_text(&state.cfg, "request", &req.request)?;
     let viewer = state.viewer.clone();
     vl_of(&viewer)?;
