@@ -148,6 +148,23 @@ fn every_endpoint_good_and_bad_input_under_load() {
     assert_eq!(s, 400, "{}", String::from_utf8_lossy(&v));
     let (s, _) = call(&a, "POST", &url("/api/query"), None);
     assert_eq!(s, 400);
+    refused(
+        json_call(&a, &url("/api/query"), None),
+        405,
+        "another method",
+    );
+    let huge = format!("{{\"text\": \"{}\"}}", "a".repeat(3 << 20));
+    let (s, v) = call(
+        &a,
+        "POST",
+        &url("/api/query"),
+        Some(("application/json", huge.as_bytes())),
+    );
+    refused(
+        (s, serde_json::from_slice(&v).unwrap()),
+        413,
+        "length limit",
+    );
 
     // ---- a picture as the query ----
     let sim_frame = {

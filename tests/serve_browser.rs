@@ -286,4 +286,48 @@ fn the_viewer_in_headless_chromium() {
         "view screenshot: {}",
         driver.screenshot("viewer_view.png").display()
     );
+
+    // A picture chosen in the drop box: searched, its heatmap drawn under its file name.
+    let dir = tempfile::tempdir().unwrap();
+    let picture = dir.path().join("probe.png");
+    image::RgbImage::from_fn(96, 96, |x, y| {
+        image::Rgb([200, (x * 2) as u8, (y * 2) as u8])
+    })
+    .save(&picture)
+    .unwrap();
+    let input = driver.element("#picture-input");
+    driver.cmd(
+        "POST",
+        &format!("/element/{input}/value"),
+        Some(json!({"text": picture.to_str().unwrap()})),
+    );
+    driver.wait_for(
+        "the picture's candidates",
+        "return document.getElementById('map-canvas').dataset.heatmap === 'probe.png' && document.querySelectorAll('#candidates li.candidate').length > 0",
+        Duration::from_secs(60),
+    );
+
+    // An affordance question: the LLM's answer and the targets searched (where the local LLM is there).
+    let (_, info) = common::viewer::json_call(&agent(), &format!("{}/api/map", server.url), None);
+    if info["llm_available"] == true {
+        driver.type_into("#ask-input", "where can I sleep?");
+        driver.click("#ask-button");
+        driver.wait_for(
+            "the LLM's answer",
+            "return !document.getElementById('ask-answer').hidden && document.querySelectorAll('#candidates li.candidate').length > 0",
+            Duration::from_secs(300),
+        );
+        let answer = driver.script("return document.getElementById('ask-answer').textContent");
+        assert!(answer.as_str().unwrap().contains("searched"), "{answer}");
+        eprintln!(
+            "ask screenshot: {}",
+            driver.screenshot("viewer_ask.png").display()
+        );
+    } else {
+        assert!(
+            std::env::var("CI").is_err(),
+            "CI needs models/llm: {}",
+            info["llm_problem"]
+        );
+    }
 }

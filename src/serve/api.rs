@@ -142,7 +142,7 @@ fn body<T: DeserializeOwned>(bytes: BodyBytes) -> ApiResult<T> {
     if bytes.is_empty() {
         return Err(ApiError::bad("the request needs a JSON body"));
     }
-    serde_json::from_slice(bytes).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
+    serde_json::from_slice(&bytes).map_err(|e| ApiError::bad(format!("bad request body: {e}")))
 }
 
 fn check_text(cfg: &ServeConfig, what: &str, text: &str) -> ApiResult<()> {
