@@ -25,6 +25,21 @@ fn rss_kb(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
+/// Status and body of a request written by hand (headers a client library would not send).
+fn raw_request(base: &str, request: &str) -> (u16, String) {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(base.trim_start_matches("http://")).unwrap();
+    stream.write_all(request.as_bytes()).unwrap();
+    let mut answer = String::new();
+    stream.read_to_string(&mut answer).unwrap();
+    let status = answer
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    (status, answer)
+}
+
 /// Asserts a refusal: `status`, a JSON `error` containing `says`.
 fn refused(got: (u16, Value), status: u16, says: &str) {
     let (s, v) = got;
@@ -138,6 +153,30 @@ fn every_endpoint_good_and_bad_input_under_load() {
         "outside the map",
     );
     refused(q(json!({"txt": "bed"})), 400, "unknown field");
+    refused(q(json!({"text": ", ,,"})), 400, "names nothing");
+    refused(
+        q(json!({"text": "a, b, c, d, e, f, g, h, i"})),
+        400,
+        "at most 8",
+    );
+    // What another site's page could send: a body that is not JSON, a host name that is not this machine.
+    let (s, v) = call(
+        &a,
+        "POST",
+        &url("/api/query"),
+        Some(("text/plain", br#"{"text": "bed"}"#)),
+    );
+    refused(
+        (s, serde_json::from_slice(&v).unwrap()),
+        415,
+        "content-type",
+    );
+    let (s, v) = raw_request(
+        &base,
+        "GET /api/map HTTP/1.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(s, 403, "{v}");
+    assert!(v.contains("localhost only"), "{v}");
     refused(q(json!(["bed"])), 400, "bad request body");
     let (s, v) = call(
         &a,
@@ -223,7 +262,7 @@ fn every_endpoint_good_and_bad_input_under_load() {
     let obstacle = cell_where(lernr::planning::CellState::Obstacle, false).unwrap();
     refused(p(json!({"to_cell": obstacle})), 422, "obstacle");
     refused(p(json!({"to_cell": [0, 0]})), 422, "never observed");
-    refused(p(json!({"to_cell": [9999, 3]})), 422, "outside");
+    refused(p(json!({"to_cell": [9999, 3]})), 400, "outside");
     refused(p(json!({"to_cell": [3]})), 400, "bad request body");
     refused(
         p(json!({"to_cell": free, "from_m": [1e9, 0]})),

@@ -26,7 +26,7 @@ pub(super) struct ServeArgs {
     port: u16,
     /// Address to listen on. Loopback by default: other machines reach the server only when told, e.g.
     /// --bind 0.0.0.0 (the API has no authentication).
-    #[arg(long, default_value = "127.0.0.1")]
+    #[arg(long, default_value_t = ServeConfig::default().bind.ip())]
     bind: IpAddr,
     #[command(flatten)]
     clip: ClipArgs,

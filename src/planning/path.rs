@@ -280,6 +280,7 @@ pub struct Route {
     pub cells: Vec<(usize, usize)>,
     /// Cell centres, map frame `(x, z)` metres.
     pub points_m: Vec<(f64, f64)>,
+    /// Length of the polyline through `points_m`, metres.
     pub length_m: f64,
 }
 

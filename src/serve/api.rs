@@ -14,8 +14,8 @@ use serde::de::DeserializeOwned;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-use super::jobs::{JobOutput, JobWork, Jobs, Progress};
-use super::{page, ServeConfig, Viewer};
+use super::jobs::{JobOutput, JobWork, Jobs, Progress, SubmitError};
+use super::{page, ServeConfig, Viewer, RENDER_RES_RANGE};
 use crate::core::error::Error;
 use crate::core::geometry::pose::{look_pose, pose_from_row_major, yaw_of};
 use crate::core::image::png_bytes;
@@ -28,17 +28,23 @@ pub(super) struct AppState {
     jobs: Jobs,
     cfg: ServeConfig,
     query_gate: Arc<tokio::sync::Semaphore>,
+    /// Fast requests holding or waiting for a turn on the pool.
+    query_load: Arc<std::sync::atomic::AtomicUsize>,
+    /// Bound to loopback: requests must name a loopback host (no DNS rebinding).
+    loopback_only: bool,
     info: Value,
     layers: HashMap<&'static str, Vec<u8>>,
 }
 
 impl AppState {
-    pub(super) fn new(viewer: Arc<Viewer>, cfg: ServeConfig) -> Self {
+    pub(super) fn new(viewer: Arc<Viewer>, cfg: ServeConfig, loopback_only: bool) -> Self {
         let layers = layers(&viewer);
         let info = map_info(&viewer, &cfg, &layers);
         AppState {
             jobs: Jobs::start(cfg.workers, cfg.queue_capacity, cfg.finished_jobs_kept),
             query_gate: Arc::new(tokio::sync::Semaphore::new(cfg.query_threads)),
+            query_load: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
+            loopback_only,
             viewer,
             cfg,
             info,
@@ -76,7 +82,76 @@ pub(super) fn router(state: Arc<AppState>) -> Router {
                 "this endpoint takes another method (GET for /api/map and jobs, POST for the rest)",
             )
         })
+        .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .with_state(state)
+}
+
+/// Refuses, before any handler runs, what a browser page of another site could send: a request to a server bound
+/// to loopback under another host name (DNS rebinding), and a POST body that is not JSON (or, for pictures, an
+/// image) — such bodies are the ones other sites may send without the browser asking first.
+async fn guard(
+    State(state): Shared,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let headers = req.headers();
+    if state.loopback_only {
+        let host = headers
+            .get(header::HOST)
+            .and_then(|h| h.to_str().ok())
+            .unwrap_or("");
+        if !is_loopback_host(host) {
+            return ApiError::new(
+                StatusCode::FORBIDDEN,
+                format!(
+                    "this server answers requests for localhost only (Host: '{host}'); start it with --bind to \
+                     serve other names"
+                ),
+            )
+            .into_response();
+        }
+    }
+    let has_body = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .map_or(headers.contains_key(header::TRANSFER_ENCODING), |n| {
+            n.trim() != "0"
+        });
+    if req.method() == axum::http::Method::POST && has_body {
+        let ctype = headers
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+            .to_ascii_lowercase();
+        let (ok, wanted) = if req.uri().path() == "/api/query/image" {
+            (
+                ctype.starts_with("image/") || ctype.starts_with("application/octet-stream"),
+                "image/… or application/octet-stream",
+            )
+        } else {
+            (ctype.starts_with("application/json"), "application/json")
+        };
+        if !ok {
+            return ApiError::new(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                format!("the body's Content-Type is '{ctype}'; this endpoint reads {wanted}"),
+            )
+            .into_response();
+        }
+    }
+    next.run(req).await
+}
+
+/// Whether a Host header names this machine: `localhost` or a loopback address, with or without a port.
+pub(super) fn is_loopback_host(host: &str) -> bool {
+    let name = match host.strip_prefix('[') {
+        Some(rest) => rest.split(']').next().unwrap_or(""),
+        None => host.split(':').next().unwrap_or(""),
+    };
+    name.eq_ignore_ascii_case("localhost")
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
 }
 
 /// An error answer: `{"error": message}` with its status.
@@ -159,6 +234,24 @@ fn check_text(cfg: &ServeConfig, what: &str, text: &str) -> ApiResult<()> {
     Ok(())
 }
 
+/// The comma-separated items of a query, at least one and at most `max_items`.
+fn check_items(cfg: &ServeConfig, text: &str) -> ApiResult<Vec<String>> {
+    let items = crate::core::text::split_list(text);
+    if items.is_empty() {
+        return Err(ApiError::bad(format!(
+            "\"{text}\" names nothing to look for"
+        )));
+    }
+    if items.len() > cfg.max_items {
+        return Err(ApiError::bad(format!(
+            "\"{text}\" has {} items; at most {} are searched in one request",
+            items.len(),
+            cfg.max_items
+        )));
+    }
+    Ok(items)
+}
+
 fn check_candidates(cfg: &ServeConfig, k: Option<usize>) -> ApiResult<usize> {
     match k.unwrap_or(1) {
         0 => Err(ApiError::bad("candidates are counted from 1")),
@@ -196,20 +289,38 @@ fn vl_of(viewer: &Viewer) -> ApiResult<(&dyn VisionLanguage, &QueryConfig)> {
     }
 }
 
-/// Runs fast work (a query, a path) on the blocking pool, at most `query_threads` at once.
+/// Runs fast work (a query, a path) on the blocking pool, at most `query_threads` at once and `query_waiting`
+/// more waiting (503 beyond); the turn is held until the work ends, even when the client has gone.
 async fn blocking<T: Send + 'static>(
     state: &AppState,
     work: impl FnOnce() -> ApiResult<T> + Send + 'static,
 ) -> ApiResult<T> {
-    let _permit = state
+    use std::sync::atomic::Ordering;
+    struct Load(Arc<std::sync::atomic::AtomicUsize>);
+    impl Drop for Load {
+        fn drop(&mut self) {
+            self.0.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+    let load = Load(state.query_load.clone());
+    if load.0.fetch_add(1, Ordering::SeqCst) >= state.cfg.query_threads + state.cfg.query_waiting {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "too many queries at once: try again shortly",
+        ));
+    }
+    let permit = state
         .query_gate
         .clone()
         .acquire_owned()
         .await
         .map_err(|_| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "the server is stopping"))?;
-    tokio::task::spawn_blocking(work)
-        .await
-        .map_err(|_| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal error"))?
+    tokio::task::spawn_blocking(move || {
+        let (_permit, _load) = (permit, load);
+        work()
+    })
+    .await
+    .map_err(|_| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal error"))?
 }
 
 fn submit(state: &AppState, kind: &'static str, work: JobWork) -> ApiResult<Response> {
@@ -219,12 +330,15 @@ fn submit(state: &AppState, kind: &'static str, work: JobWork) -> ApiResult<Resp
             Json(json!({ "job": id, "status": format!("/api/jobs/{id}") })),
         )
             .into_response()),
-        Err(full) => Err(ApiError::new(
+        Err(SubmitError::Full { capacity }) => Err(ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
             format!(
-                "the job queue is full ({} waiting): try again when a render has finished",
-                full.capacity
+                "the job queue is full ({capacity} waiting): try again when a render has finished"
             ),
+        )),
+        Err(SubmitError::Stopped) => Err(ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "the server's workers have stopped",
         )),
     }
 }
@@ -309,11 +423,10 @@ fn map_info(viewer: &Viewer, cfg: &ServeConfig, layers: &HashMap<&'static str, V
         .iter()
         .map(|p| [p[(0, 3)], p[(2, 3)], yaw_of(p).to_degrees()])
         .collect();
-    let mut layer_names: Vec<&str> = ["colour", "occupancy"]
+    let layer_names: Vec<&str> = ["colour", "occupancy"]
         .into_iter()
         .filter(|n| layers.contains_key(n))
         .collect();
-    layer_names.dedup();
     json!({
         "map": viewer.map_path,
         "size_cells": s,
@@ -337,10 +450,12 @@ fn map_info(viewer: &Viewer, cfg: &ServeConfig, layers: &HashMap<&'static str, V
         "render_res": viewer.go_cfg.render_res,
         "far_m": viewer.model.config.far_m,
         "llm": viewer.llm_source.describe(),
-        "llm_available": viewer.llm_source.available().err().map_or(Value::Bool(true), |_| Value::Bool(false)),
+        "llm_available": viewer.llm_source.available().is_ok(),
         "llm_problem": viewer.llm_source.available().err(),
         "limits": {
             "max_text_chars": cfg.max_text_chars,
+            "max_items": cfg.max_items,
+            "render_res": [RENDER_RES_RANGE.start(), RENDER_RES_RANGE.end()],
             "max_candidates": cfg.max_candidates,
             "max_upload_bytes": cfg.max_upload_bytes,
             "queue_capacity": cfg.queue_capacity,
@@ -391,6 +506,7 @@ fn item_json(viewer: &Viewer, r: &QueryResult) -> Value {
 async fn query_text(State(state): Shared, bytes: BodyBytes) -> ApiResult<Json<Value>> {
     let req: QueryRequest = body(bytes)?;
     check_text(&state.cfg, "query", &req.text)?;
+    check_items(&state.cfg, &req.text)?;
     let k = check_candidates(&state.cfg, req.candidates)?;
     let viewer = state.viewer.clone();
     vl_of(&viewer)?;
@@ -484,6 +600,13 @@ struct PathRequest {
 async fn path(State(state): Shared, bytes: BodyBytes) -> ApiResult<Json<Value>> {
     let req: PathRequest = body(bytes)?;
     let viewer = state.viewer.clone();
+    let s = viewer.map.grid.size_cells;
+    if req.to_cell[0] >= s || req.to_cell[1] >= s {
+        return Err(ApiError::bad(format!(
+            "cell {:?} is outside the {s} x {s} grid",
+            req.to_cell
+        )));
+    }
     let start = start_of(&viewer, req.from_m)?;
     blocking(&state.clone(), move || {
         let route = crate::planning::route_to_cell(
@@ -523,9 +646,11 @@ async fn render(State(state): Shared, bytes: BodyBytes) -> ApiResult<Response> {
         ));
     }
     let res = req.res.unwrap_or(viewer.go_cfg.render_res);
-    if !(8..=256).contains(&res) {
+    if !RENDER_RES_RANGE.contains(&res) {
         return Err(ApiError::bad(format!(
-            "res {res}: renders have 8 to 256 rays a side"
+            "res {res}: renders have {} to {} rays a side",
+            RENDER_RES_RANGE.start(),
+            RENDER_RES_RANGE.end()
         )));
     }
     let yaw_deg = req.yaw_deg;
@@ -589,7 +714,7 @@ async fn go(State(state): Shared, bytes: BodyBytes) -> ApiResult<Response> {
     check_text(&state.cfg, "query", &req.query)?;
     let viewer = state.viewer.clone();
     vl_of(&viewer)?;
-    let items = crate::core::text::split_list(&req.query);
+    let items = check_items(&state.cfg, &req.query)?;
     if let Some(k) = req.candidate {
         check_candidates(&state.cfg, Some(k))?;
         if items.len() > 1 {
@@ -603,7 +728,7 @@ async fn go(State(state): Shared, bytes: BodyBytes) -> ApiResult<Response> {
     let start = start_of(&viewer, req.from_m)?;
     if let Some(k) = req.candidate {
         // Refuse a candidate the map does not have now, not after the job has queued.
-        let (viewer, item) = (viewer.clone(), req.query.clone());
+        let (viewer, item) = (viewer.clone(), items[0].clone());
         blocking(&state.clone(), move || {
             let (vl, cfg) = vl_of(&viewer)?;
             let searcher = Searcher::new(
@@ -682,7 +807,7 @@ fn go_job(
     let mut files = vec![("topdown.png".to_string(), png_bytes(&plan.topdown()))];
     let mut legs = Vec::new();
     for (i, (goal, leg)) in plan.legs.iter().enumerate() {
-        let (views, _) = plan.leg_frames(&viewer.map, i, viewer.go_cfg.step_m);
+        let views = plan.leg_views(i);
         let mut view_files = Vec::new();
         for (k, img) in views.iter().enumerate() {
             let name = format!("leg-{}/view-{k:03}.png", i + 1);

@@ -36,7 +36,7 @@ pub(crate) struct JobView {
     pub id: u64,
     pub kind: &'static str,
     pub state: JobState,
-    /// Jobs ahead of this one in the queue (0 once running).
+    /// Jobs ahead of this one: those running and those queued before it (0 once running).
     pub queue_position: usize,
     /// Steps done and in all (0 of 0: no steps known yet), and what is being done.
     pub progress: ProgressView,
@@ -79,10 +79,13 @@ struct Inner {
     kept: usize,
 }
 
-/// The queue is full: the request should be retried later.
+/// Why a job was not queued.
 #[derive(Debug)]
-pub(crate) struct QueueFull {
-    pub capacity: usize,
+pub(crate) enum SubmitError {
+    /// The queue is full: the request should be retried later.
+    Full { capacity: usize },
+    /// The workers are gone (the server is stopping).
+    Stopped,
 }
 
 /// Progress of one running job.
@@ -185,22 +188,20 @@ impl Jobs {
         }
     }
 
-    /// Queues `work`; its id, or [`QueueFull`] when `capacity` jobs already wait.
-    pub fn submit(&self, kind: &'static str, work: JobWork) -> Result<u64, QueueFull> {
+    /// Queues `work`; its id, or [`SubmitError::Full`] when `capacity` jobs already wait.
+    pub fn submit(&self, kind: &'static str, work: JobWork) -> Result<u64, SubmitError> {
         let mut g = lock(&self.inner);
         let id = g.next_id;
+        let full = SubmitError::Full {
+            capacity: self.capacity,
+        };
         if g.queue.len() >= self.capacity {
-            return Err(QueueFull {
-                capacity: self.capacity,
-            });
+            return Err(full);
         }
         match self.sender.try_send((id, work)) {
             Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                return Err(QueueFull {
-                    capacity: self.capacity,
-                })
-            }
+            Err(TrySendError::Full(_)) => return Err(full),
+            Err(TrySendError::Disconnected(_)) => return Err(SubmitError::Stopped),
         }
         g.next_id += 1;
         g.queue.push_back(id);
@@ -225,11 +226,21 @@ impl Jobs {
     pub fn view(&self, id: u64) -> Option<JobView> {
         let g = lock(&self.inner);
         let job = g.jobs.get(&id)?;
+        let queue_position = match g.queue.iter().position(|&q| q == id) {
+            Some(ahead) => {
+                ahead
+                    + g.jobs
+                        .values()
+                        .filter(|j| j.state == JobState::Running)
+                        .count()
+            }
+            None => 0,
+        };
         Some(JobView {
             id,
             kind: job.kind,
             state: job.state,
-            queue_position: g.queue.iter().position(|&q| q == id).unwrap_or(0),
+            queue_position,
             progress: job.progress.clone(),
             elapsed_s: job.submitted.elapsed().as_secs_f64(),
             run_s: match (job.started, job.finished) {

@@ -14,8 +14,9 @@
 //! | `GET /api/jobs/{id}` | a job's state, progress and result; `GET /api/jobs/{id}/files/{name}` its pictures |
 //! | `GET /api/health` | the queue's load |
 //!
-//! Errors are JSON `{"error": "..."}` with a 4xx status for bad requests, 503 when the job queue is full, 500
-//! for failures inside lernr. The server only reads the map file. Fast work (queries, paths) runs on a bounded
+//! Errors are JSON `{"error": "..."}` with a 4xx status for bad requests, 503 when the job queue is full, 5xx
+//! for failures inside lernr or the LLM (docs/viewer.md lists them). Bound to loopback, requests must name a
+//! loopback host, and bodies must be JSON or pictures (no cross-site form posts). The server only reads the map file. Fast work (queries, paths) runs on a bounded
 //! pool of blocking threads; renders, previews and LLM requests go through a bounded queue in front of
 //! [`ServeConfig::workers`] worker threads. Layer: above the tasks it calls, below the command line.
 
@@ -38,8 +39,11 @@ use crate::query::QueryConfig;
 use crate::tasks::go::GoConfig;
 use crate::vl::VisionLanguage;
 
-/// Defaults of [`ServeConfig`].
+/// The port `lernr serve` listens on by default.
 pub const DEFAULT_PORT: u16 = 8080;
+
+/// Rays per side a render may ask for (`res` of `POST /api/render`, `--res`).
+pub const RENDER_RES_RANGE: std::ops::RangeInclusive<usize> = 8..=256;
 
 /// How the server runs.
 #[derive(Debug, Clone)]
@@ -50,12 +54,16 @@ pub struct ServeConfig {
     pub workers: usize,
     /// Jobs that may wait for a worker; more are refused with 503.
     pub queue_capacity: usize,
-    /// Queries and paths computed at once; more wait for a turn.
+    /// Queries and paths computed at once; more wait for a turn…
     pub query_threads: usize,
+    /// …up to this many waiting; more get 503.
+    pub query_waiting: usize,
     /// Finished jobs whose results and pictures stay readable.
     pub finished_jobs_kept: usize,
     /// Longest query text, request or label, characters.
     pub max_text_chars: usize,
+    /// Most comma-separated items in a query or a route.
+    pub max_items: usize,
     /// Largest uploaded picture, bytes.
     pub max_upload_bytes: usize,
     /// Most candidates a query may ask for.
@@ -69,8 +77,10 @@ impl Default for ServeConfig {
             workers: 1,
             queue_capacity: 8,
             query_threads: 4,
+            query_waiting: 64,
             finished_jobs_kept: 32,
             max_text_chars: 500,
+            max_items: 8,
             max_upload_bytes: 32 << 20,
             max_candidates: 20,
         }
@@ -141,6 +151,14 @@ impl Viewer {
                 )));
             }
         }
+        if !RENDER_RES_RANGE.contains(&go_cfg.render_res) {
+            return Err(Error::Config(format!(
+                "renders of {} rays a side: lernr serve renders {} to {}",
+                go_cfg.render_res,
+                RENDER_RES_RANGE.start(),
+                RENDER_RES_RANGE.end()
+            )));
+        }
         let vl = if map.vl.is_some() { vl } else { None };
         let query_cfg = vl
             .as_deref()
@@ -200,7 +218,7 @@ impl Server {
             let _guard = runtime.enter();
             tokio::net::TcpListener::from_std(listener).map_err(|e| Error::Server(e.to_string()))?
         };
-        let state = api::AppState::new(Arc::new(viewer), cfg);
+        let state = api::AppState::new(Arc::new(viewer), cfg, addr.ip().is_loopback());
         let app = api::router(Arc::new(state));
         Ok(Server {
             runtime,

@@ -52,13 +52,17 @@ fn a_full_queue_refuses_jobs_and_frees_up_as_they_run() {
     assert_eq!(running.progress.what, "holding");
     let second = jobs.submit("test", Box::new(|_| output("second"))).unwrap();
     let third = jobs.submit("test", Box::new(|_| output("third"))).unwrap();
-    assert_eq!(jobs.view(second).unwrap().queue_position, 0);
-    assert_eq!(jobs.view(third).unwrap().queue_position, 1);
+    // Positions count the running job ahead too.
+    assert_eq!(jobs.view(second).unwrap().queue_position, 1);
+    assert_eq!(jobs.view(third).unwrap().queue_position, 2);
     assert_eq!(jobs.view(third).unwrap().state, JobState::Queued);
     let full = jobs
         .submit("test", Box::new(|_| output("fourth")))
         .unwrap_err();
-    assert_eq!(full.capacity, 2);
+    assert!(
+        matches!(full, super::jobs::SubmitError::Full { capacity: 2 }),
+        "{full:?}"
+    );
     assert_eq!(jobs.load(), (2, 1, 2));
     release.send(()).unwrap();
     for (id, tag) in [(first, "first"), (second, "second"), (third, "third")] {
@@ -137,4 +141,29 @@ fn request_errors_are_4xx_and_lernr_failures_5xx() {
         status(Error::Serialization("x".into())),
         StatusCode::INTERNAL_SERVER_ERROR
     );
+}
+
+#[test]
+fn only_loopback_host_names_pass_the_rebinding_guard() {
+    use super::api::is_loopback_host;
+    for ok in [
+        "localhost",
+        "localhost:8080",
+        "127.0.0.1:8080",
+        "127.0.0.2",
+        "[::1]:8080",
+        "LOCALHOST",
+    ] {
+        assert!(is_loopback_host(ok), "{ok}");
+    }
+    for bad in [
+        "",
+        "evil.example",
+        "evil.example:8080",
+        "192.168.1.4:8080",
+        "localhost.evil.example",
+        "[::2]:80",
+    ] {
+        assert!(!is_loopback_host(bad), "{bad}");
+    }
 }

@@ -343,7 +343,6 @@ impl LatentMap {
         self.frame_poses.push(*camera_to_map);
     }
 
-    /// Adds one frame's full-resolution depth to the navigation statistics.
     /// Adds a frame's depth points to the height statistics and, where the map keeps colours and `rgb` (`[3, H, W]`
     /// in [0, 1], the depth's resolution) is given, the colours of those below robot height to the cells' means.
     pub(crate) fn accumulate_points(

@@ -18,8 +18,11 @@ const state = {
   pose: null,            // {x_m, z_m, yaw_deg} of the last render
   drag: null,            // {x_m, z_m, to: [x_m, z_m]} while choosing a heading
   lastQuery: "",
-  busy: false,
 };
+
+// Each kind of request counts its calls; an answer that arrives after a newer call of its kind is dropped (a slow
+// preview must not draw its path over the candidates of a later query).
+const seq = { results: 0, go: 0, render: 0 };
 
 // ---- helpers ----
 
@@ -55,36 +58,57 @@ async function api(method, path, body, contentType) {
   return data;
 }
 
-function progress(text, fraction) {
+// Work in progress, by kind ("go", "render", …): the bar shows the latest; it hides when none is left.
+const active = new Map();
+
+function progress(key, text, fraction) {
+  if (text === null) active.delete(key); else active.set(key, { text, fraction });
   const p = $("progress");
-  if (text === null) { p.hidden = true; return; }
+  if (!active.size) { p.hidden = true; return; }
+  const last = Array.from(active.values()).pop();
   p.hidden = false;
-  $("progress-text").textContent = text;
-  if (fraction === undefined || fraction === null) {
+  $("progress-text").textContent = Array.from(active.values()).map((a) => a.text).join(" · ");
+  if (last.fraction === undefined || last.fraction === null) {
     p.classList.add("indeterminate");
   } else {
     p.classList.remove("indeterminate");
-    $("progress-bar").style.width = Math.round(100 * Math.min(1, fraction)) + "%";
+    $("progress-bar").style.width = Math.round(100 * Math.min(1, last.fraction)) + "%";
   }
 }
 
+// Shows `what` in progress when `promise` takes longer than 0.3 s.
+async function withProgress(key, what, promise) {
+  const timer = setTimeout(() => progress(key, what + "…", null), 300);
+  try { return await promise; } finally { clearTimeout(timer); progress(key, null); }
+}
+
 // Polls a job until it is done; shows its progress meanwhile.
-async function waitJob(id, what) {
-  for (;;) {
-    const job = await api("GET", "/api/jobs/" + id);
-    if (job.state === "done") { progress(null); return job; }
-    if (job.state === "failed") { progress(null); throw new Error(job.error); }
-    const secs = job.elapsed_s.toFixed(1) + " s";
-    if (job.state === "queued") {
-      progress(what + ": waiting for the renderer (" + job.queue_position + " ahead), " + secs, null);
-    } else if (job.progress.total > 0) {
-      progress(what + ": " + job.progress.what + " " + job.progress.done + "/" + job.progress.total + ", " + secs,
-        job.progress.done / job.progress.total);
-    } else {
-      progress(what + ": " + (job.progress.what || "working") + ", " + secs, null);
+async function waitJob(id, what, key) {
+  try {
+    for (;;) {
+      const job = await api("GET", "/api/jobs/" + id);
+      if (job.state === "done") return job;
+      if (job.state === "failed") throw new Error(job.error);
+      const secs = job.elapsed_s.toFixed(1) + " s";
+      if (job.state === "queued") {
+        progress(key, what + ": waiting for the renderer (" + job.queue_position + " ahead), " + secs, null);
+      } else if (job.progress.total > 0) {
+        progress(key, what + ": " + job.progress.what + " " + job.progress.done + "/" + job.progress.total + ", " + secs,
+          job.progress.done / job.progress.total);
+      } else {
+        progress(key, what + ": " + (job.progress.what || "working") + ", " + secs, null);
+      }
+      await new Promise((r) => setTimeout(r, 250));
     }
-    await new Promise((r) => setTimeout(r, 250));
+  } finally {
+    progress(key, null);
   }
+}
+
+// Sets an image's source; a file that cannot be loaded (a job forgotten by the server) says so.
+function showImage(img, url) {
+  img.onerror = () => message("cannot load " + url + " (the server may have forgotten that job: do it again)", true);
+  img.src = url;
 }
 
 function fileUrl(job, name) { return "/api/jobs/" + job.id + "/files/" + name; }
@@ -215,6 +239,9 @@ async function load() {
   $("map-name").textContent = info.map;
   $("map-stats").textContent = info.frames + " frames, " + info.observed_cells + " observed cells of " +
     info.cell_size_m + " m" + (info.vl ? ", " + info.vl.backend + " (" + info.vl.mode + ")" : ", no vision-language channels");
+  $("query-input").maxLength = info.limits.max_text_chars;
+  $("ask-input").maxLength = info.limits.max_text_chars;
+  $("candidates-input").max = String(info.limits.max_candidates);
   if (!info.queries) {
     ["query-input", "query-button", "ask-input", "ask-button"].forEach((id) => { $(id).disabled = true; });
     message("This map has no vision-language channels: queries are off, views and paths work.", false);
@@ -253,6 +280,7 @@ function showResults(items, heatItem) {
   list.innerHTML = "";
   state.candidates = [];
   state.legs = [];
+  seq.go++;
   items.forEach((it, n) => {
     if (items.length > 1) {
       const title = document.createElement("li");
@@ -291,10 +319,12 @@ function showResults(items, heatItem) {
 async function runQuery(text) {
   message("");
   const candidates = parseInt($("candidates-input").value, 10) || 1;
-  state.lastQuery = text;
+  const my = ++seq.results;
   const t0 = performance.now();
   try {
-    const res = await api("POST", "/api/query", { text, candidates });
+    const res = await withProgress("query", "searching", api("POST", "/api/query", { text, candidates }));
+    if (my !== seq.results) return;
+    state.lastQuery = text;
     showResults(res.items);
     message(res.items.map((i) => '"' + i.query + '": ' + i.candidates.length + " candidate(s)").join("; ") +
       " in " + Math.round(performance.now() - t0) + " ms. Click a candidate for the way there.");
@@ -304,36 +334,50 @@ async function runQuery(text) {
 async function runPictureQuery(file) {
   message("");
   const candidates = parseInt($("candidates-input").value, 10) || 1;
+  const my = ++seq.results;
   try {
-    const res = await api("POST", "/api/query/image?label=" + encodeURIComponent(file.name) + "&candidates=" + candidates,
-      file, file.type || "application/octet-stream");
+    const res = await withProgress("query", "searching with the picture",
+      api("POST", "/api/query/image?label=" + encodeURIComponent(file.name) + "&candidates=" + candidates,
+        file, file.type || "application/octet-stream"));
+    if (my !== seq.results) return;
     state.lastQuery = null;
     res.items.forEach((i) => { i.searchable = false; });
     showResults(res.items);
-    message("searched with the picture " + file.name + ". Click a candidate for the way there.");
+    message("searched with the picture " + file.name + ". Click a candidate to look at it from the walk.");
   } catch (e) { message(e.message, true); }
 }
 
 // ---- the way to a candidate ----
 
 async function goTo(entry, li) {
-  if (!entry.searchable) { message("a picture's candidates have no words to plan a preview with; click the map to look", true); return; }
-  document.querySelectorAll("#candidates li.candidate").forEach((el) => el.classList.remove("active"));
-  if (li) li.classList.add("active");
+  document.querySelectorAll("#candidates li.candidate").forEach((el) => {
+    el.classList.toggle("active", el.dataset.item === entry.item && el.dataset.index === String(entry.index));
+  });
   state.candidates.forEach((c) => { c.active = c === entry; });
   draw();
+  if (!entry.searchable) {
+    // A picture has no words to plan a preview with: look at the candidate from the nearest pose of the walk.
+    const walk = state.info.walk_m_deg;
+    if (!walk.length) { message("the map has no walk to look from; click the map to look", true); return; }
+    const [px, pz] = entry.position_m;
+    const near = walk.reduce((best, p) => (Math.hypot(p[0] - px, p[1] - pz) < Math.hypot(best[0] - px, best[1] - pz) ? p : best));
+    await renderAt(near[0], near[1], yawOf(px - near[0], pz - near[1]));
+    return;
+  }
   await runGo({ query: entry.item, candidate: entry.index }, '"' + entry.item + '" #' + entry.index);
 }
 
 async function runGo(request, what) {
   message("");
+  const my = ++seq.go;
   try {
     const sub = await api("POST", "/api/go", request);
-    const job = await waitJob(sub.job, "the way to " + what);
+    const job = await waitJob(sub.job, "the way to " + what, "go");
+    if (my !== seq.go) return;
     showPath(job);
     message("path to " + what + ": " + job.result.legs.map((l) => l.path.length_m.toFixed(1) + " m").join(" + ") +
       ", " + job.result.seconds.toFixed(1) + " s");
-  } catch (e) { progress(null); message(e.message, true); }
+  } catch (e) { if (my === seq.go) message(e.message, true); }
 }
 
 let player = { frames: [], k: 0, timer: null };
@@ -351,14 +395,14 @@ function showPath(job) {
   strip.innerHTML = "";
   player.frames.forEach((f, k) => {
     const img = document.createElement("img");
-    img.src = f.url;
+    showImage(img, f.url);
     img.alt = "view " + (k + 1);
     img.addEventListener("click", () => showFrame(k));
     strip.appendChild(img);
   });
   $("path-slider").max = String(Math.max(0, player.frames.length - 1));
   const last = legs[legs.length - 1];
-  $("saliency").src = fileUrl(job, last.saliency);
+  showImage($("saliency"), fileUrl(job, last.saliency));
   $("path-caption").textContent = last.query + ": facing " + last.heading_yaw_deg.toFixed(0) + "°, pitch " +
     last.heading_pitch_deg.toFixed(0) + "°, heading score " + last.heading_score.toFixed(3);
   $("path-panel").hidden = false;
@@ -371,7 +415,7 @@ function showPath(job) {
 function showFrame(k) {
   if (!player.frames.length) return;
   player.k = Math.max(0, Math.min(player.frames.length - 1, k));
-  $("path-frame").src = player.frames[player.k].url;
+  showImage($("path-frame"), player.frames[player.k].url);
   $("path-slider").value = String(player.k);
   $("path-counter").textContent = (player.k + 1) + "/" + player.frames.length;
   document.querySelectorAll("#path-frames img").forEach((img, j) => img.classList.toggle("current", j === player.k));
@@ -395,11 +439,13 @@ async function renderAt(x_m, z_m, yaw_deg) {
   message("");
   state.pose = { x_m, z_m, yaw_deg };
   draw();
+  const my = ++seq.render;
   try {
     const sub = await api("POST", "/api/render", { x_m, z_m, yaw_deg });
-    const job = await waitJob(sub.job, "rendering the view");
-    $("view-rgb").src = fileUrl(job, job.result.rgb);
-    $("view-depth").src = fileUrl(job, job.result.depth);
+    const job = await waitJob(sub.job, "rendering the view", "render");
+    if (my !== seq.render) return;
+    showImage($("view-rgb"), fileUrl(job, job.result.rgb));
+    showImage($("view-depth"), fileUrl(job, job.result.depth));
     $("view-caption").textContent = "(" + x_m.toFixed(2) + ", " + z_m.toFixed(2) + ") m, heading " +
       yaw_deg.toFixed(0) + "°; depth " + job.result.depth_range_m[0].toFixed(2) + "–" +
       job.result.depth_range_m[1].toFixed(2) + " m; rendered in " + job.result.render_s.toFixed(2) + " s" +
@@ -407,7 +453,7 @@ async function renderAt(x_m, z_m, yaw_deg) {
     $("view-panel").hidden = false;
     $("views-hint").hidden = true;
     $("view-panel").dataset.rendered = "true";
-  } catch (e) { progress(null); message(e.message, true); }
+  } catch (e) { if (my === seq.render) message(e.message, true); }
 }
 
 function eventMetres(ev) {
@@ -417,22 +463,36 @@ function eventMetres(ev) {
   return toMetres(cx, cy);
 }
 
+// The candidate whose marker is under a canvas event, if any.
+function markerAt(ev) {
+  const rect = canvas.getBoundingClientRect();
+  const cx = (ev.clientX - rect.left) * canvas.width / rect.width;
+  const cy = (ev.clientY - rect.top) * canvas.height / rect.height;
+  return state.candidates.find((c) => {
+    const [mx, my] = toCanvas(c.position_m[0], c.position_m[1]);
+    return Math.hypot(mx - cx, my - cy) <= 11;
+  });
+}
+
 canvas.addEventListener("mousedown", (ev) => {
-  if (!state.info) return;
+  if (!state.info || ev.button !== 0) return;
+  ev.preventDefault();
+  const marker = markerAt(ev);
+  if (marker) { goTo(marker, null); return; }
   const [x, z] = eventMetres(ev);
   const previous = state.pose ? state.pose.yaw_deg : 0;
   state.drag = { x_m: x, z_m: z, yaw_deg: previous, moved: false };
   draw();
 });
-canvas.addEventListener("mousemove", (ev) => {
+window.addEventListener("mousemove", (ev) => {
   if (!state.drag) return;
   const [x, z] = eventMetres(ev);
   const dx = x - state.drag.x_m, dz = z - state.drag.z_m;
   if (Math.hypot(dx, dz) > 0.15) { state.drag.yaw_deg = yawOf(dx, dz); state.drag.moved = true; }
   draw();
 });
-window.addEventListener("mouseup", () => {
-  if (!state.drag) return;
+window.addEventListener("mouseup", (ev) => {
+  if (!state.drag || ev.button !== 0) return;
   const d = state.drag;
   state.drag = null;
   renderAt(d.x_m, d.z_m, d.yaw_deg);
@@ -443,9 +503,11 @@ window.addEventListener("mouseup", () => {
 async function runAsk(request) {
   message("");
   $("ask-answer").hidden = true;
+  const my = ++seq.results;
   try {
     const sub = await api("POST", "/api/ask", { request });
-    const job = await waitJob(sub.job, "asking");
+    const job = await waitJob(sub.job, "asking", "ask");
+    if (my !== seq.results) return;
     const r = job.result;
     const box = $("ask-answer");
     box.hidden = false;
@@ -457,7 +519,7 @@ async function runAsk(request) {
     showResults(items, first ? first.result : null);
     state.lastQuery = r.targets.map((t) => t.searched).join(", ");
     message(r.first_found ? 'most relevant target found: "' + r.first_found + '"' : "none of the targets is on the map", !r.first_found);
-  } catch (e) { progress(null); message(e.message, true); }
+  } catch (e) { if (my === seq.results) message(e.message, true); }
 }
 
 // ---- wiring ----
@@ -477,6 +539,8 @@ $("ask-form").addEventListener("submit", (ev) => {
 $("route-all").addEventListener("click", () => {
   if (state.lastQuery) runGo({ query: state.lastQuery }, '"' + state.lastQuery + '"');
 });
+// A picture dropped anywhere but the box is not opened by the browser (the page would be gone).
+["dragover", "drop"].forEach((t) => window.addEventListener(t, (ev) => ev.preventDefault()));
 const drop = $("drop-zone");
 ["dragenter", "dragover"].forEach((t) => drop.addEventListener(t, (ev) => { ev.preventDefault(); drop.classList.add("over"); }));
 ["dragleave", "drop"].forEach((t) => drop.addEventListener(t, () => drop.classList.remove("over")));

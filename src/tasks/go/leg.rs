@@ -60,13 +60,15 @@ pub const TURNING_STAGE: &str = "turning toward it";
 /// How far [`go`] has got, as its progress callback is told.
 #[derive(Debug, Clone, Copy)]
 pub struct GoProgress {
-    /// The leg being planned (1-based) and how many there are.
+    /// The leg being planned, 1-based.
     pub leg: usize,
+    /// Legs in all (candidates of one item, or items).
     pub legs: usize,
     /// [`PATH_STAGE`], [`TURNING_STAGE`], or "done" after the leg.
     pub stage: &'static str,
-    /// Renders done in this stage and in all (for [`TURNING_STAGE`], an estimate).
+    /// Renders done in this stage.
     pub done: usize,
+    /// Renders this stage takes (for [`TURNING_STAGE`], an estimate).
     pub total: usize,
 }
 

@@ -59,6 +59,13 @@ pub fn go_to_candidate(
     if candidate == 0 {
         return Err(Error::Input("candidates are numbered from 1".into()));
     }
+    let items = crate::core::text::split_list(item);
+    if items.len() != 1 {
+        return Err(Error::Input(format!(
+            "a candidate is of a single item; \"{item}\" has {}",
+            items.len()
+        )));
+    }
     plan_legs(
         model,
         map,
@@ -210,6 +217,15 @@ impl GoPlan {
         } else {
             Some(format!("leg-{}", i + 1))
         }
+    }
+
+    /// Leg `i`'s rendered views as pictures (RGB), `view_res` pixels a side.
+    pub fn leg_views(&self, i: usize) -> Vec<image::RgbImage> {
+        let leg = &self.legs[i].1;
+        leg.views
+            .iter()
+            .map(|v| crate::core::image::rgb_to_image(v, leg.view_res, leg.view_res))
+            .collect()
     }
 
     /// Leg `i`'s rendered views as pictures (RGB), and as the frames of its GIF: each view beside the top-down
