@@ -192,18 +192,22 @@ fn every_endpoint_good_and_bad_input_under_load() {
         405,
         "another method",
     );
+    // An oversized body: 413 in JSON, or (HTTP allows it) the connection closed while the rest is still being
+    // sent; either way the server goes on.
     let huge = format!("{{\"text\": \"{}\"}}", "a".repeat(3 << 20));
-    let (s, v) = call(
-        &a,
-        "POST",
-        &url("/api/query"),
-        Some(("application/json", huge.as_bytes())),
-    );
-    refused(
-        (s, serde_json::from_slice(&v).unwrap()),
-        413,
-        "length limit",
-    );
+    match a
+        .post(&url("/api/query"))
+        .header("Content-Type", "application/json")
+        .send(huge.as_bytes())
+    {
+        Ok(mut resp) => {
+            let status = resp.status().as_u16();
+            let v: Value = serde_json::from_slice(&resp.body_mut().read_to_vec().unwrap()).unwrap();
+            refused((status, v), 413, "length limit");
+        }
+        Err(e) => eprintln!("oversized body: the server closed the connection early ({e})"),
+    }
+    assert_eq!(json_call(&a, &url("/api/health"), None).0, 200);
 
     // ---- a picture as the query ----
     let sim_frame = {

@@ -205,8 +205,9 @@ function draw() {
     const [cx, cy] = toCanvas(c.position_m[0], c.position_m[1]);
     ctx.fillStyle = c.active ? "#ff006e" : "#d7263d";
     ctx.strokeStyle = "#fff"; ctx.lineWidth = 2;
-    ctx.beginPath(); ctx.arc(cx, cy, 10, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
-    ctx.fillStyle = "#fff"; ctx.font = "bold 12px system-ui"; ctx.textAlign = "center"; ctx.textBaseline = "middle";
+    const radius = c.label.length > 1 ? 12 : 10;
+    ctx.beginPath(); ctx.arc(cx, cy, radius, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+    ctx.fillStyle = "#fff"; ctx.font = (c.label.length > 1 ? "bold 10px" : "bold 12px") + " system-ui"; ctx.textAlign = "center"; ctx.textBaseline = "middle";
     ctx.fillText(String(c.label), cx, cy + 0.5);
   });
   const p = state.drag ? { x_m: state.drag.x_m, z_m: state.drag.z_m, yaw_deg: state.drag.yaw_deg } : state.pose;
@@ -470,7 +471,7 @@ function markerAt(ev) {
   const cy = (ev.clientY - rect.top) * canvas.height / rect.height;
   return state.candidates.find((c) => {
     const [mx, my] = toCanvas(c.position_m[0], c.position_m[1]);
-    return Math.hypot(mx - cx, my - cy) <= 11;
+    return Math.hypot(mx - cx, my - cy) <= 13;
   });
 }
 
