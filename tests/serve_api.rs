@@ -25,6 +25,18 @@ fn rss_kb(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
+/// Waits for the job a submission (`202 {"job": id}`) started; its final JSON.
+fn run_job(submitted: (u16, Value), a: &ureq::Agent, base: &str, timeout_s: u64) -> Value {
+    let (status, sub) = submitted;
+    assert_eq!(status, 202, "{sub}");
+    wait_job(
+        a,
+        base,
+        sub["job"].as_u64().unwrap(),
+        Duration::from_secs(timeout_s),
+    )
+}
+
 /// Status and body of a request written by hand (headers a client library would not send).
 fn raw_request(base: &str, request: &str) -> (u16, String) {
     use std::io::{Read, Write};
@@ -278,13 +290,11 @@ fn every_endpoint_good_and_bad_input_under_load() {
     let start = info["start_m"].clone();
     let (x, z) = (start[0].as_f64().unwrap(), start[1].as_f64().unwrap());
     let r = |body: Value| json_call(&a, &url("/api/render"), Some(&body));
-    let (status, sub) = r(json!({"x_m": x, "z_m": z, "yaw_deg": 30.0}));
-    assert_eq!(status, 202, "{sub}");
-    let job = wait_job(
+    let job = run_job(
+        r(json!({"x_m": x, "z_m": z, "yaw_deg": 30.0})),
         &a,
         &base,
-        sub["job"].as_u64().unwrap(),
-        Duration::from_secs(120),
+        120,
     );
     assert_eq!(job["state"], "done", "{job}");
     for name in ["rgb.png", "depth.png"] {
@@ -333,14 +343,7 @@ fn every_endpoint_good_and_bad_input_under_load() {
 
     // ---- the way to a candidate, and a chained route ----
     let g = |body: Value| json_call(&a, &url("/api/go"), Some(&body));
-    let (status, sub) = g(json!({"query": "bed", "candidate": 1}));
-    assert_eq!(status, 202, "{sub}");
-    let job = wait_job(
-        &a,
-        &base,
-        sub["job"].as_u64().unwrap(),
-        Duration::from_secs(300),
-    );
+    let job = run_job(g(json!({"query": "bed", "candidate": 1})), &a, &base, 300);
     assert_eq!(job["state"], "done", "{job}");
     let leg = &job["result"]["legs"][0];
     assert_eq!(leg["goal"]["cell"], best["cell"]);
@@ -362,14 +365,7 @@ fn every_endpoint_good_and_bad_input_under_load() {
         image::load_from_memory(&png).unwrap();
     }
     // Two items: a chained route, the second leg starting where the first ended.
-    let (status, sub) = g(json!({"query": "bed, sofa"}));
-    assert_eq!(status, 202, "{sub}");
-    let job = wait_job(
-        &a,
-        &base,
-        sub["job"].as_u64().unwrap(),
-        Duration::from_secs(300),
-    );
+    let job = run_job(g(json!({"query": "bed, sofa"})), &a, &base, 300);
     assert_eq!(job["state"], "done", "{job}");
     let legs = job["result"]["legs"].as_array().unwrap();
     assert_eq!(legs.len(), 2, "{job}");
@@ -410,13 +406,11 @@ fn every_endpoint_good_and_bad_input_under_load() {
         "unknown field",
     );
     if info["llm_available"] == true {
-        let (status, sub) = ask(json!({"request": "where can I sleep?"}));
-        assert_eq!(status, 202, "{sub}");
-        let job = wait_job(
+        let job = run_job(
+            ask(json!({"request": "where can I sleep?"})),
             &a,
             &base,
-            sub["job"].as_u64().unwrap(),
-            Duration::from_secs(300),
+            300,
         );
         assert_eq!(job["state"], "done", "{job}");
         let result = &job["result"];

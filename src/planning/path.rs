@@ -213,14 +213,7 @@ pub(crate) fn plan_path(
     let cells = occupancy
         .shortest_path(start, end)
         .ok_or_else(|| unreachable("no path from the start to the goal".into()))?;
-    let points_m: Vec<(f64, f64)> = cells
-        .iter()
-        .map(|&c| map.grid.cell_center_m(c / s, c % s))
-        .collect();
-    let length_m = points_m
-        .windows(2)
-        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-        .sum();
+    let (points_m, length_m) = polyline_m(map, &cells);
     let (er, eq) = (end / s, end % s);
     let end_to_goal_m = ((er as f64 - goal_cell.0 as f64).hypot(eq as f64 - goal_cell.1 as f64))
         * map.grid.cell_size_m;
@@ -273,6 +266,20 @@ pub(crate) fn poses_along(points_m: &[(f64, f64)], step_m: f64) -> Vec<Pose> {
     out
 }
 
+/// The centres of `cells` (row-major indices), map frame `(x, z)` metres, and the length of the polyline through them.
+fn polyline_m(map: &LatentMap, cells: &[usize]) -> (Vec<(f64, f64)>, f64) {
+    let s = map.grid.size_cells;
+    let points_m: Vec<(f64, f64)> = cells
+        .iter()
+        .map(|&c| map.grid.cell_center_m(c / s, c % s))
+        .collect();
+    let length_m = points_m
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
+    (points_m, length_m)
+}
+
 /// A path to a chosen cell (not a standoff from an object): what a viewer draws when someone clicks a spot.
 #[derive(Debug, Clone, Serialize)]
 pub struct Route {
@@ -320,14 +327,7 @@ pub fn route_to_cell(
             start % s
         ))
     })?;
-    let points_m: Vec<(f64, f64)> = cells
-        .iter()
-        .map(|&c| map.grid.cell_center_m(c / s, c % s))
-        .collect();
-    let length_m = points_m
-        .windows(2)
-        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-        .sum();
+    let (points_m, length_m) = polyline_m(map, &cells);
     Ok(Route {
         cells: cells.iter().map(|&c| (c / s, c % s)).collect(),
         points_m,
