@@ -93,8 +93,8 @@ fn every_endpoint_good_and_bad_input_under_load() {
     assert_eq!(info["frames"], 60);
     assert_eq!(info["vl"]["backend"], "household");
     assert_eq!(info["walk_m_deg"].as_array().unwrap().len(), 60);
-    assert_eq!(info["layers"], json!(["colour", "occupancy"]));
-    for layer in ["colour", "occupancy"] {
+    assert_eq!(info["layers"], json!(["colour", "occupancy", "observed"]));
+    for layer in ["colour", "occupancy", "observed"] {
         let (status, png) = call(
             &a,
             "GET",
@@ -490,9 +490,28 @@ fn every_endpoint_good_and_bad_input_under_load() {
     // ---- a full render queue: 503 beyond it, memory bounded ----
     let pid = server.child.id();
     let rss_before = rss_kb(pid);
+    // 40 renders from 8 clients at once.
+    let floods: Vec<_> = (0..8)
+        .map(|c| {
+            let base = base.clone();
+            std::thread::spawn(move || {
+                let a = agent();
+                (0..5)
+                    .map(|k| {
+                        let yaw = (c * 5 + k) as f64 * 9.0;
+                        json_call(
+                            &a,
+                            &format!("{base}/api/render"),
+                            Some(&json!({"x_m": x, "z_m": z, "yaw_deg": yaw})),
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    let answers: Vec<(u16, Value)> = floods.into_iter().flat_map(|f| f.join().unwrap()).collect();
     let (mut accepted, mut turned_away) = (Vec::new(), 0);
-    for k in 0..40 {
-        let (s, v) = r(json!({"x_m": x, "z_m": z, "yaw_deg": k as f64 * 9.0}));
+    for (k, (s, v)) in answers.into_iter().enumerate() {
         match s {
             202 => accepted.push(v["job"].as_u64().unwrap()),
             503 => {
@@ -521,7 +540,7 @@ fn every_endpoint_good_and_bad_input_under_load() {
         );
     }
     eprintln!(
-        "queue: {turned_away} of 40 renders turned away with 503; RSS {} MB before, {} MB with the queue full, {} MB after",
+        "queue: {turned_away} of 40 renders from 8 clients turned away with 503; RSS {} MB before, {} MB with the queue full, {} MB after",
         rss_before / 1024,
         rss_full / 1024,
         rss_kb(pid) / 1024

@@ -372,6 +372,9 @@ fn png_response(bytes: Vec<u8>) -> Response {
     ([(header::CONTENT_TYPE, "image/png")], bytes).into_response()
 }
 
+/// The colour of the cells that hold RNR codes in the `observed` layer (the page's legend says the same).
+const OBSERVED_RGBA: [u8; 4] = [120, 170, 220, 255];
+
 /// The map's layers as PNG, one pixel per cell (x = row, y = column), transparent where nothing is known.
 fn layers(viewer: &Viewer) -> HashMap<&'static str, Vec<u8>> {
     let s = viewer.map.grid.size_cells as u32;
@@ -387,6 +390,15 @@ fn layers(viewer: &Viewer) -> HashMap<&'static str, Vec<u8>> {
         })
     });
     out.insert("occupancy", png_bytes(&occupancy));
+    let rnr_count = &viewer.map.rnr_count;
+    let observed = image::RgbaImage::from_fn(s, s, |x, y| {
+        if rnr_count[x as usize * s as usize + y as usize] > 0 {
+            image::Rgba(OBSERVED_RGBA)
+        } else {
+            image::Rgba([0, 0, 0, 0])
+        }
+    });
+    out.insert("observed", png_bytes(&observed));
     if let Some(colours) = &viewer.map.colours {
         let colour = image::RgbaImage::from_fn(s, s, |x, y| {
             let c = x as usize * s as usize + y as usize;
@@ -423,7 +435,7 @@ fn map_info(viewer: &Viewer, cfg: &ServeConfig, layers: &HashMap<&'static str, V
         .iter()
         .map(|p| [p[(0, 3)], p[(2, 3)], yaw_of(p).to_degrees()])
         .collect();
-    let layer_names: Vec<&str> = ["colour", "occupancy"]
+    let layer_names: Vec<&str> = ["colour", "occupancy", "observed"]
         .into_iter()
         .filter(|n| layers.contains_key(n))
         .collect();

@@ -4,7 +4,7 @@
 //! | method and path | what |
 //! |---|---|
 //! | `GET /api/map` | the map: grid, walk, observed area, layers, models |
-//! | `GET /api/map/layers/{colour,occupancy}.png` | one pixel per cell (x = row, y = column), transparent where unknown |
+//! | `GET /api/map/layers/{colour,occupancy,observed}.png` | one pixel per cell (x = row, y = column), transparent where unknown |
 //! | `POST /api/query` | words: `{"text": "chair, couch", "candidates": 3}` → candidates and per-cell scores |
 //! | `POST /api/query/image?label=L&candidates=K` | a picture (the request body) as the query |
 //! | `POST /api/path` | `{"to_cell": [r, q], "from_m": [x, z]}` → the shortest free path to that cell |

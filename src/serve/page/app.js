@@ -217,9 +217,10 @@ function draw() {
 function legend() {
   const l = $("legend");
   const sw = (c, t) => '<span class="swatch" style="background:' + c + '"></span>' + t;
-  let html = state.layer === "occupancy"
-    ? sw("#ebebe1", "free") + sw("#cdcdc3", "near an obstacle") + sw("#3c3c46", "obstacle") + sw("#ccc", "unknown")
-    : sw("#ccc", "unknown") + " other cells: the mean colour seen there";
+  let html = {
+    occupancy: sw("#ebebe1", "free") + sw("#cdcdc3", "near an obstacle") + sw("#3c3c46", "obstacle") + sw("#ccc", "unknown"),
+    observed: sw("#78aadc", "observed (holds RNR codes)") + sw("#ccc", "never seen"),
+  }[state.layer] || sw("#ccc", "unknown") + " other cells: the mean colour seen there";
   html += sw("#1e5ac8", "walk") + sw("#d7263d", "candidates") + sw("#ff7f11", "path") + sw("#8338ec", "view");
   if (state.heat) {
     const [lo, hi] = state.heat.range || [0, 0];
