@@ -40,16 +40,16 @@ fn weighted_merge_is_the_weighted_mean_over_frames() {
     assert_eq!((vl.count[1], vl.weight_sum[1]), (3, 2.0));
 }
 
-#[test]
-fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
-    let mut map = LatentMap::new(
+/// An empty 8 × 8 map of 0.25 m cells with `latent_dim` codes, and a one-pixel camera looking along −z (its point
+/// 1 m ahead falls into cell (4, 0) from the map origin).
+fn one_pixel_camera_over_8_cells(latent_dim: usize) -> (LatentMap, Intrinsics) {
+    let map = LatentMap::new(
         GridSpec::new(8, 0.25).unwrap(),
-        32,
+        latent_dim,
         Pose::identity(),
         HeightConfig::default(),
     )
     .unwrap();
-    // One pixel looking along −z: a point 1 m ahead at the camera's height, cell (4, 0).
     let intrinsics = Intrinsics {
         width: 1,
         height: 1,
@@ -58,6 +58,13 @@ fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
         cx: 0.0,
         cy: 0.0,
     };
+    (map, intrinsics)
+}
+
+#[test]
+fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
+    // One pixel looking along −z: a point 1 m ahead at the camera's height, cell (4, 0).
+    let (mut map, intrinsics) = one_pixel_camera_over_8_cells(32);
     let mut camera_to_map = Pose::identity();
     map.accumulate_points(&[1.0], None, &intrinsics, &camera_to_map);
     // The same cell seen from 0.5 m lower (0.75 m above the floor), and its floor from 1.2 m lower.
@@ -78,21 +85,7 @@ fn nav_stats_keep_the_lowest_and_highest_obstacle_points_of_a_cell() {
 
 #[test]
 fn cell_colours_are_the_mean_of_the_points_below_robot_height_and_survive_the_file() {
-    let mut map = LatentMap::new(
-        GridSpec::new(8, 0.25).unwrap(),
-        4,
-        Pose::identity(),
-        HeightConfig::default(),
-    )
-    .unwrap();
-    let intrinsics = Intrinsics {
-        width: 1,
-        height: 1,
-        fx: 1.0,
-        fy: 1.0,
-        cx: 0.0,
-        cy: 0.0,
-    };
+    let (mut map, intrinsics) = one_pixel_camera_over_8_cells(4);
     // A point 1 m ahead at camera height (0.25 m below robot height: counted), twice in two colours…
     let mut camera_to_map = Pose::identity();
     map.accumulate_points(&[1.0], Some(&[1.0, 0.0, 0.2]), &intrinsics, &camera_to_map);

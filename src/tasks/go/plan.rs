@@ -237,8 +237,9 @@ impl GoPlan {
         step_m: f64,
     ) -> (Vec<image::RgbImage>, Vec<image::RgbImage>) {
         let leg = &self.legs[i].1;
-        let (mut views, mut frames) = (Vec::new(), Vec::new());
-        for (k, view) in leg.views.iter().enumerate() {
+        let views = self.leg_views(i);
+        let mut frames = Vec::with_capacity(views.len());
+        for (k, img) in views.iter().enumerate() {
             let p = leg.poses_map[k];
             let robot = map.grid.cell_of(p[3] as f32, p[11] as f32);
             let td = crate::planning::occupancy_picture(
@@ -247,7 +248,6 @@ impl GoPlan {
                 robot,
                 6,
             );
-            let img = crate::core::image::rgb_to_image(view, leg.view_res, leg.view_res);
             let caption = if k + 1 == leg.views.len() {
                 format!("{}: facing it", leg.query)
             } else {
@@ -258,8 +258,7 @@ impl GoPlan {
                     leg.path.length_m
                 )
             };
-            frames.push(preview_frame(&img, &td, &caption));
-            views.push(img);
+            frames.push(preview_frame(img, &td, &caption));
         }
         (views, frames)
     }
