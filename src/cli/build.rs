@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 
 use super::common::*;
 use lernr::core::geometry::GridSpec;
+use lernr::core::profile::stage;
 use lernr::core::trajectory::Trajectory;
 use lernr::map::{load_map, save_map, FusionMode, HeightConfig, LatentMap};
 use lernr::models::RnrModel;
@@ -68,6 +69,10 @@ pub(super) struct BuildArgs {
     /// Build RNR-Map codes only (no language search).
     #[arg(long)]
     no_vl: bool,
+    /// Print where the time went, stage by stage (decode, encoder and its layers, VL model, splat, fusion,
+    /// statistics, writing).
+    #[arg(long)]
+    profile: bool,
 }
 
 pub(super) fn run(args: BuildArgs) -> Result<()> {
@@ -89,6 +94,7 @@ pub(super) fn run(args: BuildArgs) -> Result<()> {
         clip,
         vl_mode,
         no_vl,
+        profile,
     } = args;
     let traj = open_frames(&trajectory, format, &recording)?;
     // Recordings read in place have no recorded world up: estimate it unless told.
@@ -141,9 +147,15 @@ pub(super) fn run(args: BuildArgs) -> Result<()> {
     let vl = vl.as_deref().map(|v| (v, resolve_vl_mode(vl_mode, v)));
     let started = Instant::now();
     let bar = progress(traj.len() as u64, "building", "frames");
-    let map = build_map(&traj, &model, vl, &cfg, &|done, _| {
-        bar.set_position(done as u64)
-    })?;
+    let (map, profiled) = maybe_profile(profile, || {
+        let map = build_map(&traj, &model, vl, &cfg, &|done, _| {
+            bar.set_position(done as u64)
+        })?;
+        stage("write the map file", || save_map(&map, &output))
+            .with_context(|| format!("writing {}", output.display()))?;
+        anyhow::Ok(map)
+    });
+    let map = map?;
     bar.finish_and_clear();
     print_world_up(&map.world_up);
     if camera_height == "auto" {
@@ -152,8 +164,8 @@ pub(super) fn run(args: BuildArgs) -> Result<()> {
             map.height_config.camera_height_m
         );
     }
-    save_map(&map, &output).with_context(|| format!("writing {}", output.display()))?;
     report_built(&output, traj.len(), started, &map, "built");
+    print_profile(profiled, traj.len(), "frame");
     Ok(())
 }
 

@@ -320,6 +320,30 @@ pub(super) fn progress(len: u64, what: &str, unit: &str) -> ProgressBar {
     bar
 }
 
+/// `f()`, with its stages timed when `on` (`--profile`).
+pub(super) fn maybe_profile<R>(
+    on: bool,
+    f: impl FnOnce() -> R,
+) -> (R, Option<lernr::core::profile::Profile>) {
+    if on {
+        let (r, p) = lernr::core::profile::record(f);
+        (r, Some(p))
+    } else {
+        (f(), None)
+    }
+}
+
+/// Prints a `--profile` table with milliseconds per `n` `unit`s, and the CPU it ran on.
+pub(super) fn print_profile(profile: Option<lernr::core::profile::Profile>, n: usize, unit: &str) {
+    let Some(profile) = profile else { return };
+    println!(
+        "\nwhere the time went ({}; {} threads):\n{}",
+        lernr::core::cpu::describe(),
+        rayon::current_num_threads(),
+        profile.table(Some((n as u64, unit)))
+    );
+}
+
 /// Where frames come from: a `lernr-trajectory/1` folder, or a recording in another dataset's layout read
 /// directly (`--format`), with the readers' options (shared by `build` and `import`).
 #[derive(clap::Args, Clone)]

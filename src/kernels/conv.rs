@@ -100,28 +100,7 @@ impl ConvKernel {
         let phases: Vec<Vec<f32>> = if stride == 1 {
             vec![pad_planar(x, self.in_ch, h, w, pad, wp, slack)]
         } else {
-            let xp = pad_planar(x, self.in_ch, h, w, pad, wp, 0);
-            (0..4)
-                .map(|ph| {
-                    let (a, b) = (ph / 2, ph % 2);
-                    let mut q = vec![0f32; self.in_ch * qh * qw + slack];
-                    for c in 0..self.in_ch {
-                        for i in 0..qh {
-                            let y = 2 * i + a;
-                            if y >= hp {
-                                continue;
-                            }
-                            for j in 0..qw {
-                                let xx = 2 * j + b;
-                                if xx < wp {
-                                    q[(c * qh + i) * qw + j] = xp[(c * hp + y) * wp + xx];
-                                }
-                            }
-                        }
-                    }
-                    q
-                })
-                .collect()
+            polyphase(x, self.in_ch, h, w, pad, slack)
         };
         let n = oh * qw;
         let plane = qh * qw;
@@ -169,6 +148,33 @@ impl ConvKernel {
         }
         (out, oh, ow)
     }
+}
+
+/// The four polyphase components `q[2a + b][c, i, j] = xp[c, 2i + a, 2j + b]` of the zero-padded (`pad`) planar
+/// input `x` (`[c, h, w]`), each `[c, ⌈hp/2⌉, ⌈wp/2⌉]` (zeros past the padded input) plus `slack` zeros.
+fn polyphase(x: &[f32], c: usize, h: usize, w: usize, pad: usize, slack: usize) -> Vec<Vec<f32>> {
+    let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+    let (qh, qw) = (hp.div_ceil(2), wp.div_ceil(2));
+    let mut q: Vec<Vec<f32>> = (0..4).map(|_| vec![0f32; c * qh * qw + slack]).collect();
+    let mut row = vec![0f32; 2 * qw];
+    for ch in 0..c {
+        for y in 0..h {
+            let yp = y + pad;
+            row[pad..pad + w].copy_from_slice(&x[(ch * h + y) * w..(ch * h + y + 1) * w]);
+            let at = (ch * qh + yp / 2) * qw;
+            let (first, rest) = q.split_at_mut(2 * (yp % 2) + 1);
+            let (even, odd) = (&mut first[2 * (yp % 2)], &mut rest[0]);
+            for ((e, o), pair) in even[at..at + qw]
+                .iter_mut()
+                .zip(odd[at..at + qw].iter_mut())
+                .zip(row.chunks_exact(2))
+            {
+                *e = pair[0];
+                *o = pair[1];
+            }
+        }
+    }
+    q
 }
 
 /// A 3 × 3, stride-1, pad-1 convolution by Winograd's minimal filtering F(2×2, 3×3): 16 GEMMs of
@@ -225,105 +231,246 @@ impl WinogradKernel {
             "Winograd F(2x2,3x3) needs even sizes"
         );
         let (ci, co) = (self.in_ch, self.out_ch);
-        let (hp, wp) = (h + 2, w + 2);
+        let wp = w + 2;
         let xp = pad_planar(x, ci, h, w, 1, wp, 0);
         let (th, tw) = (h / 2, w / 2);
         let blocks = th.div_ceil(WINOGRAD_TILE_ROWS);
-        let run_block = |blk: usize| -> (usize, Vec<f32>) {
+        let mut out = vec![0f32; co * h * w];
+        let dst = SharedOut(out.as_mut_ptr(), out.len());
+        let run_block = |blk: usize| {
             let ty0 = blk * WINOGRAD_TILE_ROWS;
             let rows = WINOGRAD_TILE_ROWS.min(th - ty0);
             let nt = rows * tw;
-            // Input transform V[ξ][c][tile] = Bᵀ d B
-            let mut v = vec![0f32; 16 * ci * nt];
-            for c in 0..ci {
-                let plane = &xp[c * hp * wp..(c + 1) * hp * wp];
-                for r in 0..rows {
-                    let y0 = 2 * (ty0 + r);
-                    for tx in 0..tw {
-                        let x0 = 2 * tx;
-                        let mut d = [[0f32; 4]; 4];
-                        for (i, drow) in d.iter_mut().enumerate() {
-                            drow.copy_from_slice(
-                                &plane[(y0 + i) * wp + x0..(y0 + i) * wp + x0 + 4],
-                            );
-                        }
-                        // Bᵀ d (rows)
-                        let mut t = [[0f32; 4]; 4];
-                        for j in 0..4 {
-                            t[0][j] = d[0][j] - d[2][j];
-                            t[1][j] = d[1][j] + d[2][j];
-                            t[2][j] = d[2][j] - d[1][j];
-                            t[3][j] = d[1][j] - d[3][j];
-                        }
-                        let tile = r * tw + tx;
-                        for (i, trow) in t.iter().enumerate() {
-                            let vals = [
-                                trow[0] - trow[2],
-                                trow[1] + trow[2],
-                                trow[2] - trow[1],
-                                trow[1] - trow[3],
-                            ];
-                            for (j, val) in vals.iter().enumerate() {
-                                v[((i * 4 + j) * ci + c) * nt + tile] = *val;
-                            }
-                        }
-                    }
+            WINOGRAD_SCRATCH.with(|scratch| {
+                let mut scratch = scratch.borrow_mut();
+                let (v, m) = scratch.split(16 * ci * nt, 16 * co * nt);
+                winograd_input_transform(&xp, ci, h + 2, wp, ty0, rows, tw, v);
+                // M[ξ] = U[ξ] · V[ξ]
+                for xi in 0..16 {
+                    sgemm(
+                        co,
+                        nt,
+                        ci,
+                        &self.u[xi * co * ci..(xi + 1) * co * ci],
+                        ci,
+                        &v[xi * ci * nt..(xi + 1) * ci * nt],
+                        nt,
+                        1,
+                        &mut m[xi * co * nt..(xi + 1) * co * nt],
+                        false,
+                        1,
+                    );
                 }
-            }
-            // M[ξ] = U[ξ] · V[ξ]
-            let mut m = vec![0f32; 16 * co * nt];
-            for xi in 0..16 {
-                sgemm(
-                    co,
-                    nt,
-                    ci,
-                    &self.u[xi * co * ci..(xi + 1) * co * ci],
-                    ci,
-                    &v[xi * ci * nt..(xi + 1) * ci * nt],
-                    nt,
-                    1,
-                    &mut m[xi * co * nt..(xi + 1) * co * nt],
-                    false,
-                    1,
-                );
-            }
-            // Output transform Aᵀ M A → [co, 2·rows, w]
-            let mut out = vec![0f32; co * 2 * rows * w];
-            for o in 0..co {
-                for r in 0..rows {
-                    for tx in 0..tw {
-                        let tile = r * tw + tx;
-                        let mv = |xi: usize| m[(xi * co + o) * nt + tile];
-                        let mut t = [[0f32; 4]; 2];
-                        #[allow(clippy::needless_range_loop)]
-                        for j in 0..4 {
-                            t[0][j] = mv(j) + mv(4 + j) + mv(8 + j);
-                            t[1][j] = mv(4 + j) - mv(8 + j) - mv(12 + j);
-                        }
-                        for (i, trow) in t.iter().enumerate() {
-                            let base = (o * 2 * rows + 2 * r + i) * w + 2 * tx;
-                            out[base] = trow[0] + trow[1] + trow[2];
-                            out[base + 1] = trow[1] - trow[2] - trow[3];
-                        }
-                    }
-                }
-            }
-            (ty0, out)
+                // SAFETY: block `blk` writes only output rows 2·ty0 .. 2·(ty0 + rows) of every plane, which no
+                // other block touches, and `out` outlives the parallel loop.
+                let out = unsafe { dst.slice() };
+                winograd_output_transform(m, co, nt, h, w, ty0, rows, tw, out);
+            });
         };
-        let parts: Vec<(usize, Vec<f32>)> = if threads > 1 {
-            (0..blocks).into_par_iter().map(run_block).collect()
+        if threads > 1 {
+            (0..blocks).into_par_iter().for_each(run_block);
         } else {
-            (0..blocks).map(run_block).collect()
-        };
-        let mut out = vec![0f32; co * h * w];
-        for (ty0, part) in parts {
-            let rows2 = part.len() / (co * w);
-            for o in 0..co {
-                let dst = (o * h + 2 * ty0) * w;
-                out[dst..dst + rows2 * w]
-                    .copy_from_slice(&part[o * rows2 * w..(o + 1) * rows2 * w]);
-            }
+            (0..blocks).for_each(run_block);
         }
         out
+    }
+}
+
+/// The output buffer of [`WinogradKernel::forward`], shared by blocks that write disjoint rows.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32, usize);
+// SAFETY: the blocks write disjoint elements (see `WinogradKernel::forward`).
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    /// # Safety
+    /// Callers write disjoint elements only, while the buffer lives.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slice(&self) -> &mut [f32] {
+        // SAFETY: per the contract above.
+        unsafe { std::slice::from_raw_parts_mut(self.0, self.1) }
+    }
+}
+
+/// Per-thread scratch of the Winograd blocks (kept between calls: allocating it per block cost a page-fault
+/// storm).
+#[derive(Default)]
+struct WinogradScratch {
+    v: Vec<f32>,
+    m: Vec<f32>,
+}
+
+impl WinogradScratch {
+    fn split(&mut self, nv: usize, nm: usize) -> (&mut [f32], &mut [f32]) {
+        if self.v.len() < nv {
+            self.v.resize(nv, 0.0);
+        }
+        if self.m.len() < nm {
+            self.m.resize(nm, 0.0);
+        }
+        (&mut self.v[..nv], &mut self.m[..nm])
+    }
+}
+
+thread_local! {
+    static WINOGRAD_SCRATCH: std::cell::RefCell<WinogradScratch> = Default::default();
+}
+
+multiversion! {
+    /// `V[ξ][c][tile] = Bᵀ d B` for the tiles of tile rows `ty0 .. ty0 + rows` (tile `r·tw + tx`) of the padded
+    /// planar input `xp` (`[ci, hp, wp]`). Vectorised across a tile row: each input row is split into its even
+    /// and odd columns, so that every tile's 4 × 4 patch is read from contiguous runs.
+    #[allow(clippy::too_many_arguments)]
+    fn winograd_input_transform(
+        xp: &[f32],
+        ci: usize,
+        hp: usize,
+        wp: usize,
+        ty0: usize,
+        rows: usize,
+        tw: usize,
+        v: &mut [f32],
+    ) {
+        let nt = rows * tw;
+        let mut eo = vec![0f32; 8 * (tw + 1)];
+        for c in 0..ci {
+            let plane = &xp[c * hp * wp..(c + 1) * hp * wp];
+            for r in 0..rows {
+                let y0 = 2 * (ty0 + r);
+                // even[i][k] = row_i[2k], odd[i][k] = row_i[2k + 1] for the 4 input rows of the tile row
+                for i in 0..4 {
+                    let row = &plane[(y0 + i) * wp..(y0 + i + 1) * wp];
+                    let (even, odd) = eo[2 * i * (tw + 1)..(2 * i + 2) * (tw + 1)].split_at_mut(tw + 1);
+                    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(row.chunks_exact(2)) {
+                        *e = pair[0];
+                        *o = pair[1];
+                    }
+                }
+                let lane = |i: usize, odd: bool, shift: usize| -> &[f32] {
+                    let base = (2 * i + odd as usize) * (tw + 1) + shift;
+                    &eo[base..base + tw]
+                };
+                // d[i][j] over the tiles of the row: j = 0, 1, 2, 3 → even[k], odd[k], even[k + 1], odd[k + 1]
+                let d: [[&[f32]; 4]; 4] = std::array::from_fn(|i| {
+                    [lane(i, false, 0), lane(i, true, 0), lane(i, false, 1), lane(i, true, 1)]
+                });
+                let base = r * tw;
+                let mut tx = 0;
+                while tx + LANES <= tw {
+                    input_tiles::<LANES>(&d, tx, v, ci, c, nt, base);
+                    tx += LANES;
+                }
+                while tx < tw {
+                    input_tiles::<1>(&d, tx, v, ci, c, nt, base);
+                    tx += 1;
+                }
+            }
+        }
+    }
+}
+
+/// Tiles per step of the Winograd transforms: one 256-bit vector of f32.
+const LANES: usize = 8;
+
+/// `[f(0), .., f(L - 1)]`: one lane-wise operation of the transforms (LLVM turns it into vector instructions).
+#[inline(always)]
+fn lanes<const L: usize>(f: impl Fn(usize) -> f32) -> [f32; L] {
+    std::array::from_fn(f)
+}
+
+/// The input transform of `L` neighbouring tiles `tx .. tx + L` of one tile row (`d[i][j]`: the tile patch's
+/// element (i, j) over the row's tiles), written to `v`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn input_tiles<const L: usize>(
+    d: &[[&[f32]; 4]; 4],
+    tx: usize,
+    v: &mut [f32],
+    ci: usize,
+    c: usize,
+    nt: usize,
+    base: usize,
+) {
+    let g: [[[f32; L]; 4]; 4] =
+        std::array::from_fn(|i| std::array::from_fn(|j| std::array::from_fn(|l| d[i][j][tx + l])));
+    // t = Bᵀ d (over rows)
+    let mut t = [[[0f32; L]; 4]; 4];
+    for j in 0..4 {
+        t[0][j] = lanes::<L>(|l| g[0][j][l] - g[2][j][l]);
+        t[1][j] = lanes::<L>(|l| g[1][j][l] + g[2][j][l]);
+        t[2][j] = lanes::<L>(|l| g[2][j][l] - g[1][j][l]);
+        t[3][j] = lanes::<L>(|l| g[1][j][l] - g[3][j][l]);
+    }
+    // then t B (over columns)
+    for (i, trow) in t.iter().enumerate() {
+        let vals = [
+            lanes::<L>(|l| trow[0][l] - trow[2][l]),
+            lanes::<L>(|l| trow[1][l] + trow[2][l]),
+            lanes::<L>(|l| trow[2][l] - trow[1][l]),
+            lanes::<L>(|l| trow[1][l] - trow[3][l]),
+        ];
+        for (j, val) in vals.iter().enumerate() {
+            let at = ((i * 4 + j) * ci + c) * nt + base + tx;
+            v[at..at + L].copy_from_slice(val);
+        }
+    }
+}
+
+/// The output transform of `L` neighbouring tiles: `mv[ξ][tile ..]` in, two output rows (`top`, `bottom`) of
+/// `2 L` columns from column `2 tx` out.
+#[inline(always)]
+fn output_tiles<const L: usize>(
+    mv: &[&[f32]; 16],
+    tile: usize,
+    tx: usize,
+    top: &mut [f32],
+    bottom: &mut [f32],
+) {
+    let g: [[f32; L]; 16] = std::array::from_fn(|xi| std::array::from_fn(|l| mv[xi][tile + l]));
+    let mut t = [[[0f32; L]; 4]; 2];
+    for j in 0..4 {
+        t[0][j] = lanes::<L>(|l| g[j][l] + g[4 + j][l] + g[8 + j][l]);
+        t[1][j] = lanes::<L>(|l| g[4 + j][l] - g[8 + j][l] - g[12 + j][l]);
+    }
+    for (trow, dst) in t.iter().zip([top, bottom]) {
+        let even = lanes::<L>(|l| trow[0][l] + trow[1][l] + trow[2][l]);
+        let odd = lanes::<L>(|l| trow[1][l] - trow[2][l] - trow[3][l]);
+        for (l, pair) in dst[2 * tx..2 * tx + 2 * L].chunks_exact_mut(2).enumerate() {
+            pair[0] = even[l];
+            pair[1] = odd[l];
+        }
+    }
+}
+
+multiversion! {
+    /// `Aᵀ M A` of every tile of the block into rows `2·ty0 .. 2·(ty0 + rows)` of the planar output `[co, h, w]`.
+    #[allow(clippy::too_many_arguments)]
+    fn winograd_output_transform(
+        m: &[f32],
+        co: usize,
+        nt: usize,
+        h: usize,
+        w: usize,
+        ty0: usize,
+        rows: usize,
+        tw: usize,
+        out: &mut [f32],
+    ) {
+        for o in 0..co {
+            let mv: [&[f32]; 16] = std::array::from_fn(|xi| &m[(xi * co + o) * nt..(xi * co + o + 1) * nt]);
+            for r in 0..rows {
+                let (top, bottom) = out[(o * h + 2 * (ty0 + r)) * w..(o * h + 2 * (ty0 + r) + 2) * w].split_at_mut(w);
+                let mut tx = 0;
+                while tx + LANES <= tw {
+                    output_tiles::<LANES>(&mv, r * tw + tx, tx, top, bottom);
+                    tx += LANES;
+                }
+                while tx < tw {
+                    output_tiles::<1>(&mv, r * tw + tx, tx, top, bottom);
+                    tx += 1;
+                }
+            }
+        }
     }
 }

@@ -22,33 +22,83 @@ pub(crate) fn blur_separable(
     let oh = full_h.div_ceil(step);
     let ow = full_w.div_ceil(step);
     let mut out = vec![0f32; c * oh * ow];
-    out.par_chunks_mut(oh * ow)
-        .enumerate()
-        .for_each(|(ch, dst)| {
+    out.par_chunks_mut(oh * ow).enumerate().for_each_init(
+        || {
+            let half = wp.div_ceil(2) + 1;
+            (
+                vec![0f32; wp],
+                [vec![0f32; half], vec![0f32; half]],
+                vec![0f32; hp * ow],
+            )
+        },
+        |(row, [even, odd], tmp), (ch, dst)| {
             let src = &x[ch * h * w..(ch + 1) * h * w];
-            // horizontal pass over zero-padded rows → tmp [hp, ow] (padding rows stay zero)
-            let mut row = vec![0f32; wp];
-            let mut tmp = vec![0f32; hp * ow];
-            for y in 0..h {
-                row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
-                let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
-                for (ox, t) in trow.iter_mut().enumerate() {
-                    let win = &row[ox * step..ox * step + len];
-                    *t = win.iter().zip(k1).map(|(a, b)| a * b).sum();
-                }
-            }
-            // vertical pass
-            for oy in 0..oh {
-                let drow = &mut dst[oy * ow..(oy + 1) * ow];
+            blur_plane(src, h, w, k1, pad, step, row, even, odd, tmp, dst, ow);
+        },
+    );
+    (out, oh, ow)
+}
+
+multiversion! {
+    /// One plane of [`blur_separable`]: the horizontal pass over zero-padded rows into `tmp` (`[hp, ow]`, its
+    /// padding rows zero), then the vertical pass into `dst` (`[oh, ow]`, zeros on entry). Every sum runs over
+    /// the taps in order, as a dot product of the window would. For `step` 2 each padded row is first split
+    /// into its even and odd samples (zeros past the row's end), so both passes read contiguous runs.
+    #[allow(clippy::too_many_arguments)]
+    fn blur_plane(
+        src: &[f32],
+        h: usize,
+        w: usize,
+        k1: &[f32],
+        pad: usize,
+        step: usize,
+        row: &mut [f32],
+        even: &mut [f32],
+        odd: &mut [f32],
+        tmp: &mut [f32],
+        dst: &mut [f32],
+        ow: usize,
+    ) {
+        let wp = w + 2 * pad;
+        let oh = dst.len() / ow.max(1);
+        row.iter_mut().for_each(|v| *v = 0.0);
+        tmp.iter_mut().for_each(|v| *v = 0.0);
+        for y in 0..h {
+            row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
+            let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
+            if step == 1 {
                 for (t, kv) in k1.iter().enumerate() {
-                    let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
-                    for (d, s) in drow.iter_mut().zip(srow) {
+                    for (d, s) in trow.iter_mut().zip(&row[t..t + ow]) {
+                        *d += kv * s;
+                    }
+                }
+            } else {
+                // row[2·ox + t]: the even samples for even t, the odd ones for odd t.
+                for (k, pair) in row[..2 * (wp / 2)].chunks_exact(2).enumerate() {
+                    even[k] = pair[0];
+                    odd[k] = pair[1];
+                }
+                if wp % 2 == 1 {
+                    even[wp / 2] = row[wp - 1];
+                }
+                for (t, kv) in k1.iter().enumerate() {
+                    let from = if t % 2 == 0 { &even[t / 2..] } else { &odd[t / 2..] };
+                    for (d, s) in trow.iter_mut().zip(&from[..ow]) {
                         *d += kv * s;
                     }
                 }
             }
-        });
-    (out, oh, ow)
+        }
+        for oy in 0..oh {
+            let drow = &mut dst[oy * ow..(oy + 1) * ow];
+            for (t, kv) in k1.iter().enumerate() {
+                let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
+                for (d, s) in drow.iter_mut().zip(srow) {
+                    *d += kv * s;
+                }
+            }
+        }
+    }
 }
 
 /// Factors a rank-1 `len × len` FIR kernel into its 1-D factor (`K = outer(f, f)`), or `None` if it is not

@@ -4,8 +4,8 @@
 use super::*;
 
 /// Which SIMD lernr's hand-written kernels use (here and in [`crate::models::efficientnet_lite`]): the one
-/// dispatch point, detected once at run time (the binary itself targets the x86-64 baseline; the GEMMs of the
-/// `gemm` crate dispatch on their own).
+/// dispatch point, detected once at run time whatever the binary was compiled for (the GEMMs of the `gemm`
+/// crate dispatch on their own). [`multiversion!`] compiles a plain loop for each level.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Simd {
     /// AVX-512F with FMA (the kernels compiled for it use both).
@@ -16,27 +16,77 @@ pub(crate) enum Simd {
     Baseline,
 }
 
-/// The [`Simd`] level of this CPU, detected on first use.
-pub(crate) fn simd() -> Simd {
-    use std::sync::OnceLock;
-    static LEVEL: OnceLock<Simd> = OnceLock::new();
-    *LEVEL.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+impl Simd {
+    /// The widest level whose every feature `cpu` has: the AVX-512 kernels are compiled with
+    /// `avx512f,avx2,fma` and the AVX2 ones with `avx2,fma` (a CPU or hypervisor may expose AVX-512F without FMA,
+    /// or AVX2 without FMA; then the next level down runs).
+    pub(crate) fn select(cpu: &crate::core::cpu::CpuFeatures) -> Simd {
+        if cfg!(target_arch = "x86_64") {
+            if cpu.avx512f && cpu.avx2 && cpu.avx && cpu.fma {
                 return Simd::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            if cpu.avx2 && cpu.avx && cpu.fma {
                 return Simd::Avx2Fma;
             }
         }
         Simd::Baseline
+    }
+}
+
+/// The [`Simd`] level of this CPU, detected on first use; `LERNR_SIMD=baseline|avx2|avx512` caps it (to
+/// compare the paths; a level the CPU lacks is never picked).
+pub(crate) fn simd() -> Simd {
+    use std::sync::OnceLock;
+    static LEVEL: OnceLock<Simd> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        let best = Simd::select(&crate::core::cpu::CpuFeatures::detect());
+        let cap = match std::env::var("LERNR_SIMD").as_deref() {
+            Ok("baseline") => Simd::Baseline,
+            Ok("avx2") => Simd::Avx2Fma,
+            _ => Simd::Avx512,
+        };
+        let rank = |s: Simd| match s {
+            Simd::Baseline => 0,
+            Simd::Avx2Fma => 1,
+            Simd::Avx512 => 2,
+        };
+        if rank(cap) < rank(best) {
+            cap
+        } else {
+            best
+        }
     })
 }
+
+/// Compiles `fn $name($args) $body` three times — for AVX-512F (+ AVX2, FMA), for AVX2 + FMA and for the
+/// baseline — and calls the widest one [`simd`] allows: auto-vectorised loops get the CPU's vector width at run
+/// time in a binary built for any floor. The body must be plain Rust (no explicit FMA), so that every version
+/// gives the same numbers (Rust never contracts `a * b + c` on its own).
+macro_rules! multiversion {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx2,fma")]
+            unsafe fn avx512($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
+            match $crate::kernels::simd() {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `simd()` picks a level only when the CPU has every feature it enables.
+                $crate::kernels::Simd::Avx512 => unsafe { avx512($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above.
+                $crate::kernels::Simd::Avx2Fma => unsafe { avx2($($arg),*) },
+                _ => body($($arg),*),
+            }
+        }
+    };
+}
+pub(crate) use multiversion;
 
 /// Columns per weight panel of [`few_rows_matmul`]: a tile of 4 rows × 32 columns is 16 eight-lane accumulators
 /// (LLVM keeps 256-bit vectors on these CPUs), all in registers.
@@ -81,7 +131,7 @@ pub(crate) fn few_rows_matmul(xs: &[f32], k: usize, panel: &[f32], out: &mut [f3
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
+#[target_feature(enable = "avx512f,avx2,fma")]
 unsafe fn few_rows_avx512(xs: &[f32], m: usize, k: usize, panel: &[f32], out: &mut [f32]) {
     few_rows_body(xs, m, k, panel, out, true)
 }

@@ -5,6 +5,7 @@ use rayon::prelude::*;
 
 use crate::core::error::{Error, Result};
 use crate::core::geometry::GridSpec;
+use crate::core::profile::stage;
 use crate::core::trajectory::Trajectory;
 use crate::core::up::{estimate_world_up, resolve_up, UpChoice, UP_ESTIMATE_FRAMES};
 use crate::map::{EncoderFraming, FusionMode, HeightConfig, LatentMap, MapBuilder, VlMode};
@@ -141,15 +142,17 @@ fn add_trajectory(
     let indices: Vec<usize> = (0..trajectory.len()).collect();
     let mut done = 0;
     for chunk in indices.chunks(batch) {
-        let frames = chunk
-            .par_iter()
-            .map(|&i| {
-                Ok((
-                    trajectory.load_frame(i)?,
-                    trajectory.frames[i].camera_to_world,
-                ))
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let frames = stage("read and decode frames", || {
+            chunk
+                .par_iter()
+                .map(|&i| {
+                    Ok((
+                        trajectory.load_frame(i)?,
+                        trajectory.frames[i].camera_to_world,
+                    ))
+                })
+                .collect::<Result<Vec<_>>>()
+        })?;
         builder.add_frames(&frames)?;
         done += chunk.len();
         progress(done, trajectory.len());

@@ -8,6 +8,7 @@ use crate::core::error::{Error, Result};
 use crate::core::geometry::pose::{map_frame_with_up, rigid_inverse, validate_rigid, Pose};
 use crate::core::geometry::{GridSpec, Intrinsics};
 use crate::core::image::resize_depth;
+use crate::core::profile::{stage, StageGuard};
 use crate::core::trajectory::RgbdFrame;
 use crate::core::up::UpEstimate;
 use crate::models::RnrModel;
@@ -249,15 +250,18 @@ impl<'m> MapBuilder<'m> {
             },
             None => self.intrinsics,
         };
-        let inputs: Vec<f32> = (0..frames.len())
-            .into_par_iter()
-            .map(|i| encoder_input(seen(i), res, cfg.depth_max_m))
-            .flatten_iter()
-            .collect();
-        let (latents, lr, _) = self
-            .model
-            .encoder
-            .encode_planar(&inputs, frames.len(), res, res);
+        let inputs: Vec<f32> = stage("encoder input (resize, normalise)", || {
+            (0..frames.len())
+                .into_par_iter()
+                .map(|i| encoder_input(seen(i), res, cfg.depth_max_m))
+                .flatten_iter()
+                .collect()
+        });
+        let (latents, lr, _) = stage("RNR encoder", || {
+            self.model
+                .encoder
+                .encode_planar(&inputs, frames.len(), res, res)
+        });
         let per_frame = cfg.latent_dim * lr * lr;
         let latent_intrinsics = seen_intrinsics.scaled_to(lr as u32, lr as u32);
         let world_to_map = rigid_inverse(&self.map.map_to_world);
@@ -266,10 +270,15 @@ impl<'m> MapBuilder<'m> {
             seen_intrinsics.width as usize,
         );
         let rgbs: Vec<&[f32]> = (0..frames.len()).map(|i| seen(i).rgb.as_slice()).collect();
-        let (globals, dense) = match (self.vl, self.map.vl.as_ref().map(|v| v.mode)) {
-            (Some(vl), Some(VlMode::Global)) => (Some(vl.embed_frames(&rgbs, h, w)?), None),
-            (Some(vl), Some(VlMode::Dense)) => (None, Some(vl.dense_frames(&rgbs, h, w)?)),
-            _ => (None, None),
+        let (globals, dense) = match self.vl {
+            None => (None, None),
+            Some(_) => stage("vision-language model", || {
+                Ok::<_, Error>(match (self.vl, self.map.vl.as_ref().map(|v| v.mode)) {
+                    (Some(vl), Some(VlMode::Global)) => (Some(vl.embed_frames(&rgbs, h, w)?), None),
+                    (Some(vl), Some(VlMode::Dense)) => (None, Some(vl.dense_frames(&rgbs, h, w)?)),
+                    _ => (None, None),
+                })
+            })?,
         };
         // Per frame, each latent pixel's weight: that of the patch it lies in (weighted maps only).
         let pixel_weights = match (self.vl, &dense, &self.map.vl) {
@@ -283,17 +292,31 @@ impl<'m> MapBuilder<'m> {
         };
         for (i, (f, camera_to_world)) in frames.iter().enumerate() {
             let camera_to_map = world_to_map * camera_to_world;
-            let depth_latent = resize_depth(&seen(i).depth_m, h, w, lr, lr);
-            let hits = self
+            let hits = stage("splat RNR latents", || {
+                let depth_latent = resize_depth(&seen(i).depth_m, h, w, lr, lr);
+                let hits = self
+                    .map
+                    .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
+                self.map.splat_latent_hits(
+                    &latents[i * per_frame..(i + 1) * per_frame],
+                    &hits,
+                    &camera_to_map,
+                );
+                hits
+            });
+            stage("height and colour statistics", || {
+                self.map.accumulate_points(
+                    &f.depth_m,
+                    Some(&f.rgb),
+                    &self.intrinsics,
+                    &camera_to_map,
+                )
+            });
+            let _fusion = self
                 .map
-                .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
-            self.map.splat_latent_hits(
-                &latents[i * per_frame..(i + 1) * per_frame],
-                &hits,
-                &camera_to_map,
-            );
-            self.map
-                .accumulate_points(&f.depth_m, Some(&f.rgb), &self.intrinsics, &camera_to_map);
+                .vl
+                .is_some()
+                .then(|| StageGuard::new("fuse vision-language codes"));
             if let Some(vlc) = self.map.vl.as_mut() {
                 let d = vlc.dim();
                 if let Some(g) = &globals {

@@ -18,6 +18,7 @@ use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
 use super::RnrConfig;
+use crate::core::profile::stage;
 use crate::kernels::{
     bias_leaky_relu, blur_separable, normalize_pixels, separable_factor, ConvKernel, WinogradKernel,
 };
@@ -142,7 +143,9 @@ impl RnrEncoder {
         w: usize,
         threads: usize,
     ) -> (Vec<f32>, usize, usize) {
-        let (mut h0, hh, hw) = self.conv_in.kernel.forward(x, h, w, 1, 1, threads);
+        let (mut h0, hh, hw) = stage("encoder: conv_in 3x3 4->64", || {
+            self.conv_in.kernel.forward(x, h, w, 1, 1, threads)
+        });
         bias_leaky_relu(
             &mut h0,
             self.conv_in.bias.as_deref().unwrap_or_default(),
@@ -150,32 +153,44 @@ impl RnrEncoder {
         );
         let c_mid = self.conv1.kernel.in_ch;
         // main path
-        let mut a = if hh % 2 == 0 && hw % 2 == 0 {
-            self.conv1_winograd.forward(&h0, hh, hw, threads)
-        } else {
-            self.conv1.kernel.forward(&h0, hh, hw, 1, 1, threads).0
-        };
+        let mut a = stage("encoder: conv1 3x3 64->64 (Winograd)", || {
+            if hh % 2 == 0 && hw % 2 == 0 {
+                self.conv1_winograd.forward(&h0, hh, hw, threads)
+            } else {
+                self.conv1.kernel.forward(&h0, hh, hw, 1, 1, threads).0
+            }
+        });
         bias_leaky_relu(
             &mut a,
             self.conv1.bias.as_deref().unwrap_or_default(),
             hh * hw,
         );
-        let (ab, bh, bw) = blur_separable(&a, c_mid, hh, hw, &self.conv2_blur, 2, 1);
-        let (mut main, oh, ow) = self.conv2.kernel.forward(&ab, bh, bw, 2, 0, threads);
+        let (ab, bh, bw) = stage("encoder: blurs", || {
+            blur_separable(&a, c_mid, hh, hw, &self.conv2_blur, 2, 1)
+        });
+        let (mut main, oh, ow) = stage("encoder: conv2 3x3/2 64->128", || {
+            self.conv2.kernel.forward(&ab, bh, bw, 2, 0, threads)
+        });
         bias_leaky_relu(
             &mut main,
             self.conv2.bias.as_deref().unwrap_or_default(),
             oh * ow,
         );
         // skip path: blur then every other pixel, then 1×1
-        let (sb, sh, sw) = blur_separable(&h0, c_mid, hh, hw, &self.skip_blur, 1, 2);
+        let (sb, sh, sw) = stage("encoder: blurs", || {
+            blur_separable(&h0, c_mid, hh, hw, &self.skip_blur, 1, 2)
+        });
         debug_assert_eq!((sh, sw), (oh, ow));
-        let (skip, _, _) = self.skip.kernel.forward(&sb, sh, sw, 1, 0, threads);
+        let (skip, _, _) = stage("encoder: skip + conv_out 1x1", || {
+            self.skip.kernel.forward(&sb, sh, sw, 1, 0, threads)
+        });
         let inv_sqrt2 = std::f32::consts::FRAC_1_SQRT_2;
         main.par_iter_mut()
             .zip(skip.par_iter())
             .for_each(|(m, s)| *m = (*m + s) * inv_sqrt2);
-        let (mut out, _, _) = self.conv_out.kernel.forward(&main, oh, ow, 1, 0, threads);
+        let (mut out, _, _) = stage("encoder: skip + conv_out 1x1", || {
+            self.conv_out.kernel.forward(&main, oh, ow, 1, 0, threads)
+        });
         if let Some(b) = &self.conv_out.bias {
             out.par_chunks_mut(oh * ow)
                 .zip(b.par_iter())
