@@ -249,3 +249,57 @@ fn small_render_matches_pytorch() {
         check_render(&c);
     }
 }
+
+/// The fast preview and the coarse-to-fine sampling against the exact render of the fixture map: with a coarse
+/// stride of 1 every sample is taken (only what lies behind an opaque ray is dropped), and the fast preview
+/// stays a faithful picture of the exact one.
+#[test]
+fn fast_renders_stay_close_to_the_exact_render() {
+    use lernr::map::render::{render_view_mode, render_view_with, RenderMode, Sampling};
+    let Some(c) = case("large") else { return };
+    let cfg = &c.model.config;
+    let mut map = LatentMap::new(
+        GridSpec::default(),
+        cfg.latent_dim,
+        Pose::identity(),
+        HeightConfig::default(),
+    )
+    .unwrap();
+    map.rnr = c.fx.get("map_after_2").to_vec();
+    for which in ["seen", "novel"] {
+        let pose = rigid_inverse(&c.fx.matrix(&format!("render_pose_{which}"), 0));
+        let exact = render_view(&c.model, &map, &pose, cfg.nerf_res).unwrap();
+        let every = render_view_with(
+            &c.model,
+            &map,
+            &pose,
+            cfg.nerf_res,
+            Sampling::CoarseToFine { stride: 1 },
+        )
+        .unwrap();
+        let d = max_abs_diff(&every.rgb, &exact.rgb);
+        assert!(
+            d <= 2e-3,
+            "{which}: stride 1 differs from the exact render by {d}"
+        );
+        assert!(every.samples_evaluated <= exact.samples_evaluated);
+        let fast = render_view_mode(&c.model, &map, &pose, cfg.nerf_res, RenderMode::Fast).unwrap();
+        assert_eq!(
+            (fast.rgb.len(), fast.depth_m.len()),
+            (exact.rgb.len(), exact.depth_m.len())
+        );
+        assert!(fast.samples_evaluated * 4 < exact.samples_evaluated);
+        let mse = fast
+            .rgb
+            .iter()
+            .zip(&exact.rgb)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum::<f64>()
+            / exact.rgb.len() as f64;
+        let psnr = -10.0 * mse.max(1e-12).log10();
+        eprintln!("{which}: fast preview {psnr:.1} dB PSNR against the exact render");
+        // The fixture room is a fine checkerboard, the hardest case for half-resolution rays (27.9 / 22.3 dB
+        // when written; simulated apartments: ~35 dB, docs/performance.md#fast-previews).
+        assert!(psnr >= 20.0, "{which}: fast preview only {psnr:.1} dB");
+    }
+}

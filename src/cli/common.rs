@@ -84,6 +84,10 @@ pub(super) struct OrientationArgs {
     /// height), without predicting on the map how much of the view the object fills.
     #[arg(long)]
     no_view_planning: bool,
+    /// Render fast previews: half the rays per side, each sampled coarse to fine, upsampled (~6x faster than
+    /// the exact render, ~35 dB PSNR against it: docs/performance.md#fast-previews).
+    #[arg(long)]
+    fast_render: bool,
 }
 
 impl OrientationArgs {
@@ -93,6 +97,11 @@ impl OrientationArgs {
             heading_window_deg: self.heading_window,
             search_pitch: self.pitch_search,
             view_planning: !self.no_view_planning,
+            render: if self.fast_render {
+                lernr::map::render::RenderMode::Fast
+            } else {
+                lernr::map::render::RenderMode::Exact
+            },
             ..Default::default()
         }
     }

@@ -40,6 +40,9 @@ pub(super) struct GoArgs {
     /// Output folder: path.gif, topdown.png, saliency.png, summary.json, frames/.
     #[arg(short, long)]
     output: PathBuf,
+    /// Print where the time went, stage by stage (planning, path renders, orientation search, VL model).
+    #[arg(long)]
+    profile: bool,
 }
 
 pub(super) fn run(args: GoArgs) -> Result<()> {
@@ -52,22 +55,32 @@ pub(super) fn run(args: GoArgs) -> Result<()> {
     };
     let start_m = lernr::planning::start_position_m(&map, from.as_ref())?;
     let query_cfg = QueryConfig::for_model(vl.as_ref(), negatives_arg(&args.negatives), None);
-    go_on_map(
-        started,
-        &args.map,
-        &map,
-        vl.as_ref(),
-        &args.query,
-        start_m,
-        args.candidates,
-        &query_cfg,
-        args.weights,
-        &GoConfig {
-            render_res: args.res,
-            ..args.orientation.go_config()
-        },
-        &args.output,
-    )
+    let (done, profiled) = maybe_profile(args.profile, || {
+        go_on_map(
+            started,
+            &args.map,
+            &map,
+            vl.as_ref(),
+            &args.query,
+            start_m,
+            args.candidates,
+            &query_cfg,
+            args.weights,
+            &GoConfig {
+                render_res: args.res,
+                ..args.orientation.go_config()
+            },
+            &args.output,
+        )
+    });
+    done?;
+    if let Some(p) = &profiled {
+        let renders = p
+            .get("render: march rays (radiance MLP)")
+            .map_or(0, |s| s.calls);
+        print_profile(profiled, renders as usize, "render");
+    }
+    Ok(())
 }
 
 /// `lernr go` on a loaded map and model (`ask --preview` reuses those it searched with): plans with

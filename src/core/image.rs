@@ -92,7 +92,7 @@ where
 
 /// Source taps of PyTorch's bilinear resize (`align_corners = False`, no antialiasing) along one axis:
 /// for each output index, `(i0, i1, w0, w1)`.
-fn bilinear_taps(in_len: usize, out_len: usize) -> Vec<(usize, usize, f32, f32)> {
+pub(crate) fn bilinear_taps(in_len: usize, out_len: usize) -> Vec<(usize, usize, f32, f32)> {
     let scale = in_len as f32 / out_len as f32;
     (0..out_len)
         .map(|o| {

@@ -65,7 +65,7 @@ impl ConvKernel {
             let xp = pad_planar(x, self.in_ch, h, w, pad, wp, 0);
             let depth = kk * self.in_ch;
             let n = oh * ow;
-            let mut col = vec![0f32; depth * n];
+            let mut col = buffers::take(depth * n);
             for t in 0..kk {
                 let (ky, kx) = (t / k, t % k);
                 for c in 0..self.in_ch {
@@ -78,7 +78,7 @@ impl ConvKernel {
                     }
                 }
             }
-            let mut out = vec![0f32; self.out_ch * n];
+            let mut out = buffers::take(self.out_ch * n);
             sgemm(
                 self.out_ch,
                 n,
@@ -92,6 +92,8 @@ impl ConvKernel {
                 false,
                 threads,
             );
+            buffers::recycle(xp);
+            buffers::recycle(col);
             return (out, oh, ow);
         }
         // Phase images: stride 1 → the padded input itself; stride 2 → xp[c, 2i + a, 2j + b] for a, b ∈ {0, 1}.
@@ -105,7 +107,7 @@ impl ConvKernel {
         let n = oh * qw;
         let plane = qh * qw;
         let wsz = self.out_ch * self.in_ch;
-        let mut wide = vec![0f32; self.out_ch * n];
+        let mut wide = buffers::take(self.out_ch * n);
         // Split the output channels over the threads: each block of rows is an independent product.
         let rows_per = self.out_ch.div_ceil(threads.max(1));
         let ic = self.in_ch;
@@ -142,10 +144,12 @@ impl ConvKernel {
         } else {
             wide.chunks_mut(rows_per * n).enumerate().for_each(run);
         }
-        let mut out = vec![0f32; self.out_ch * oh * ow];
+        let mut out = buffers::take(self.out_ch * oh * ow);
         for (dst, src) in out.chunks_exact_mut(ow).zip(wide.chunks_exact(qw)) {
             dst.copy_from_slice(&src[..ow]);
         }
+        buffers::recycle(wide);
+        phases.into_iter().for_each(buffers::recycle);
         (out, oh, ow)
     }
 }
@@ -155,7 +159,9 @@ impl ConvKernel {
 fn polyphase(x: &[f32], c: usize, h: usize, w: usize, pad: usize, slack: usize) -> Vec<Vec<f32>> {
     let (hp, wp) = (h + 2 * pad, w + 2 * pad);
     let (qh, qw) = (hp.div_ceil(2), wp.div_ceil(2));
-    let mut q: Vec<Vec<f32>> = (0..4).map(|_| vec![0f32; c * qh * qw + slack]).collect();
+    let mut q: Vec<Vec<f32>> = (0..4)
+        .map(|_| buffers::take_zeroed(c * qh * qw + slack))
+        .collect();
     let mut row = vec![0f32; 2 * qw];
     for ch in 0..c {
         for y in 0..h {
@@ -235,7 +241,7 @@ impl WinogradKernel {
         let xp = pad_planar(x, ci, h, w, 1, wp, 0);
         let (th, tw) = (h / 2, w / 2);
         let blocks = th.div_ceil(WINOGRAD_TILE_ROWS);
-        let mut out = vec![0f32; co * h * w];
+        let mut out = buffers::take(co * h * w);
         let dst = SharedOut(out.as_mut_ptr(), out.len());
         let run_block = |blk: usize| {
             let ty0 = blk * WINOGRAD_TILE_ROWS;
@@ -272,6 +278,7 @@ impl WinogradKernel {
         } else {
             (0..blocks).for_each(run_block);
         }
+        buffers::recycle(xp);
         out
     }
 }
@@ -352,7 +359,7 @@ multiversion! {
                     &eo[base..base + tw]
                 };
                 // d[i][j] over the tiles of the row: j = 0, 1, 2, 3 → even[k], odd[k], even[k + 1], odd[k + 1]
-                let d: [[&[f32]; 4]; 4] = std::array::from_fn(|i| {
+                let d: [[&[f32]; 4]; 4] = [0, 1, 2, 3].map(|i| {
                     [lane(i, false, 0), lane(i, true, 0), lane(i, false, 1), lane(i, true, 1)]
                 });
                 let base = r * tw;
@@ -373,16 +380,11 @@ multiversion! {
 /// Tiles per step of the Winograd transforms: one 256-bit vector of f32.
 const LANES: usize = 8;
 
-/// `[f(0), .., f(L - 1)]`: one lane-wise operation of the transforms (LLVM turns it into vector instructions).
-#[inline(always)]
-fn lanes<const L: usize>(f: impl Fn(usize) -> f32) -> [f32; L] {
-    std::array::from_fn(f)
-}
-
 /// The input transform of `L` neighbouring tiles `tx .. tx + L` of one tile row (`d[i][j]`: the tile patch's
-/// element (i, j) over the row's tiles), written to `v`.
+/// element (i, j) over the row's tiles), written to `v`. Plain loops over `L` lanes (no closures: LLVM keeps
+/// them in vector registers).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn input_tiles<const L: usize>(
     d: &[[&[f32]; 4]; 4],
     tx: usize,
@@ -392,24 +394,31 @@ fn input_tiles<const L: usize>(
     nt: usize,
     base: usize,
 ) {
-    let g: [[[f32; L]; 4]; 4] =
-        std::array::from_fn(|i| std::array::from_fn(|j| std::array::from_fn(|l| d[i][j][tx + l])));
+    let mut g = [[[0f32; L]; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            g[i][j].copy_from_slice(&d[i][j][tx..tx + L]);
+        }
+    }
     // t = Bᵀ d (over rows)
     let mut t = [[[0f32; L]; 4]; 4];
     for j in 0..4 {
-        t[0][j] = lanes::<L>(|l| g[0][j][l] - g[2][j][l]);
-        t[1][j] = lanes::<L>(|l| g[1][j][l] + g[2][j][l]);
-        t[2][j] = lanes::<L>(|l| g[2][j][l] - g[1][j][l]);
-        t[3][j] = lanes::<L>(|l| g[1][j][l] - g[3][j][l]);
+        for l in 0..L {
+            t[0][j][l] = g[0][j][l] - g[2][j][l];
+            t[1][j][l] = g[1][j][l] + g[2][j][l];
+            t[2][j][l] = g[2][j][l] - g[1][j][l];
+            t[3][j][l] = g[1][j][l] - g[3][j][l];
+        }
     }
     // then t B (over columns)
     for (i, trow) in t.iter().enumerate() {
-        let vals = [
-            lanes::<L>(|l| trow[0][l] - trow[2][l]),
-            lanes::<L>(|l| trow[1][l] + trow[2][l]),
-            lanes::<L>(|l| trow[2][l] - trow[1][l]),
-            lanes::<L>(|l| trow[1][l] - trow[3][l]),
-        ];
+        let mut vals = [[0f32; L]; 4];
+        for l in 0..L {
+            vals[0][l] = trow[0][l] - trow[2][l];
+            vals[1][l] = trow[1][l] + trow[2][l];
+            vals[2][l] = trow[2][l] - trow[1][l];
+            vals[3][l] = trow[1][l] - trow[3][l];
+        }
         for (j, val) in vals.iter().enumerate() {
             let at = ((i * 4 + j) * ci + c) * nt + base + tx;
             v[at..at + L].copy_from_slice(val);
@@ -420,6 +429,7 @@ fn input_tiles<const L: usize>(
 /// The output transform of `L` neighbouring tiles: `mv[ξ][tile ..]` in, two output rows (`top`, `bottom`) of
 /// `2 L` columns from column `2 tx` out.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)]
 fn output_tiles<const L: usize>(
     mv: &[&[f32]; 16],
     tile: usize,
@@ -427,15 +437,23 @@ fn output_tiles<const L: usize>(
     top: &mut [f32],
     bottom: &mut [f32],
 ) {
-    let g: [[f32; L]; 16] = std::array::from_fn(|xi| std::array::from_fn(|l| mv[xi][tile + l]));
+    let mut g = [[0f32; L]; 16];
+    for xi in 0..16 {
+        g[xi].copy_from_slice(&mv[xi][tile..tile + L]);
+    }
     let mut t = [[[0f32; L]; 4]; 2];
     for j in 0..4 {
-        t[0][j] = lanes::<L>(|l| g[j][l] + g[4 + j][l] + g[8 + j][l]);
-        t[1][j] = lanes::<L>(|l| g[4 + j][l] - g[8 + j][l] - g[12 + j][l]);
+        for l in 0..L {
+            t[0][j][l] = g[j][l] + g[4 + j][l] + g[8 + j][l];
+            t[1][j][l] = g[4 + j][l] - g[8 + j][l] - g[12 + j][l];
+        }
     }
     for (trow, dst) in t.iter().zip([top, bottom]) {
-        let even = lanes::<L>(|l| trow[0][l] + trow[1][l] + trow[2][l]);
-        let odd = lanes::<L>(|l| trow[1][l] - trow[2][l] - trow[3][l]);
+        let (mut even, mut odd) = ([0f32; L], [0f32; L]);
+        for l in 0..L {
+            even[l] = trow[0][l] + trow[1][l] + trow[2][l];
+            odd[l] = trow[1][l] - trow[2][l] - trow[3][l];
+        }
         for (l, pair) in dst[2 * tx..2 * tx + 2 * L].chunks_exact_mut(2).enumerate() {
             pair[0] = even[l];
             pair[1] = odd[l];

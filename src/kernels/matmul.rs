@@ -136,13 +136,19 @@ pub(crate) fn pad_planar(
     slack: usize,
 ) -> Vec<f32> {
     let hp = h + 2 * pad;
-    let mut out = vec![0f32; c * hp * wp + slack];
+    // Every element is written once: the padding zeros and the rows (no zero fill first).
+    let mut out = buffers::take(c * hp * wp + slack);
     for ch in 0..c {
+        let plane = &mut out[ch * hp * wp..(ch + 1) * hp * wp];
+        plane[..pad * wp].fill(0.0);
+        plane[(pad + h) * wp..].fill(0.0);
         for y in 0..h {
-            let src = &x[(ch * h + y) * w..(ch * h + y + 1) * w];
-            let dst = (ch * hp + y + pad) * wp + pad;
-            out[dst..dst + w].copy_from_slice(src);
+            let row = &mut plane[(y + pad) * wp..(y + pad + 1) * wp];
+            row[..pad].fill(0.0);
+            row[pad..pad + w].copy_from_slice(&x[(ch * h + y) * w..(ch * h + y + 1) * w]);
+            row[pad + w..].fill(0.0);
         }
     }
+    out[c * hp * wp..].fill(0.0);
     out
 }

@@ -1,6 +1,7 @@
 //! Hand-fused CPU kernels for the hot paths: strided SGEMM (the `gemm` crate candle itself uses), shifted-GEMM
 //! convolutions and separable blurs on planar `[C, H, W]` f32 buffers, and the fused linear layer ([`linear`]).
 
+pub(crate) mod buffers;
 mod conv;
 mod matmul;
 mod planar;

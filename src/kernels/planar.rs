@@ -21,7 +21,7 @@ pub(crate) fn blur_separable(
     let (full_h, full_w) = (hp + 1 - len, wp + 1 - len);
     let oh = full_h.div_ceil(step);
     let ow = full_w.div_ceil(step);
-    let mut out = vec![0f32; c * oh * ow];
+    let mut out = buffers::take_zeroed(c * oh * ow);
     out.par_chunks_mut(oh * ow).enumerate().for_each_init(
         || {
             let half = wp.div_ceil(2) + 1;

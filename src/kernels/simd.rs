@@ -36,6 +36,13 @@ impl Simd {
 /// The [`Simd`] level of this CPU, detected on first use; `LERNR_SIMD=baseline|avx2|avx512` caps it (to
 /// compare the paths; a level the CPU lacks is never picked).
 pub(crate) fn simd() -> Simd {
+    #[cfg(test)]
+    match FORCED.load(std::sync::atomic::Ordering::SeqCst) {
+        1 => return Simd::Baseline,
+        2 => return Simd::Avx2Fma,
+        3 => return Simd::Avx512,
+        _ => {}
+    }
     use std::sync::OnceLock;
     static LEVEL: OnceLock<Simd> = OnceLock::new();
     *LEVEL.get_or_init(|| {
@@ -56,6 +63,28 @@ pub(crate) fn simd() -> Simd {
             best
         }
     })
+}
+
+/// Tests run the kernels at a chosen level ([`with_simd`]): 0 none, else 1 + the level. Process-wide (the
+/// kernels run on rayon's threads), so other tests running meanwhile may get that level too: every level
+/// gives the same numbers, or the same to rounding.
+#[cfg(test)]
+static FORCED: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Runs `f` with [`simd`] answering `level` (tests only; never a level the CPU lacks).
+#[cfg(test)]
+pub(crate) fn with_simd<R>(level: Simd, f: impl FnOnce() -> R) -> R {
+    static ONE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = ONE.lock().unwrap_or_else(|e| e.into_inner());
+    let code = match level {
+        Simd::Baseline => 1,
+        Simd::Avx2Fma => 2,
+        Simd::Avx512 => 3,
+    };
+    FORCED.store(code, std::sync::atomic::Ordering::SeqCst);
+    let r = f();
+    FORCED.store(0, std::sync::atomic::Ordering::SeqCst);
+    r
 }
 
 /// Compiles `fn $name($args) $body` three times — for AVX-512F (+ AVX2, FMA), for AVX2 + FMA and for the

@@ -157,3 +157,108 @@ fn few_rows_matmul_matches_a_plain_sum() {
         }
     }
 }
+
+#[test]
+fn dispatch_picks_a_level_only_when_every_feature_it_uses_is_there() {
+    use crate::core::cpu::CpuFeatures;
+    let none = CpuFeatures::default();
+    let avx2_fma = CpuFeatures {
+        avx: true,
+        avx2: true,
+        fma: true,
+        ..none
+    };
+    let avx512 = CpuFeatures {
+        avx512f: true,
+        ..avx2_fma
+    };
+    assert_eq!(Simd::select(&none), Simd::Baseline);
+    if cfg!(target_arch = "x86_64") {
+        assert_eq!(Simd::select(&avx2_fma), Simd::Avx2Fma);
+        assert_eq!(Simd::select(&avx512), Simd::Avx512);
+        // AVX-512F without FMA (a hypervisor may hide it): the AVX-512 kernels also use FMA, so not them; nor
+        // the AVX2 ones.
+        let no_fma = CpuFeatures {
+            fma: false,
+            ..avx512
+        };
+        assert_eq!(Simd::select(&no_fma), Simd::Baseline);
+        // AVX-512F without AVX2 (compiled with both): baseline.
+        let no_avx2 = CpuFeatures {
+            avx2: false,
+            ..avx512
+        };
+        assert_eq!(Simd::select(&no_avx2), Simd::Baseline);
+        assert_eq!(
+            Simd::select(&CpuFeatures {
+                avx: false,
+                ..avx2_fma
+            }),
+            Simd::Baseline
+        );
+    } else {
+        assert_eq!(Simd::select(&avx512), Simd::Baseline);
+    }
+    // This CPU's choice never needs a feature it lacks.
+    let here = CpuFeatures::detect();
+    match Simd::select(&here) {
+        Simd::Avx512 => assert!(here.avx512f && here.avx2 && here.fma),
+        Simd::Avx2Fma => assert!(here.avx2 && here.fma),
+        Simd::Baseline => {}
+    }
+}
+
+/// The levels this CPU can run, baseline first.
+fn runnable_levels() -> Vec<Simd> {
+    let best = Simd::select(&crate::core::cpu::CpuFeatures::detect());
+    [Simd::Baseline, Simd::Avx2Fma, Simd::Avx512]
+        .into_iter()
+        .take(match best {
+            Simd::Baseline => 1,
+            Simd::Avx2Fma => 2,
+            Simd::Avx512 => 3,
+        })
+        .collect()
+}
+
+#[test]
+fn every_level_gives_the_portable_numbers() {
+    let (c, h, w) = (6, 18, 14);
+    let x: Vec<f32> = (0..c * h * w)
+        .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+        .collect();
+    let wt: Vec<f32> = (0..5 * c * 9)
+        .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+        .collect();
+    let blur = [0.125f32, 0.375, 0.375, 0.125];
+    let run = || {
+        let (b1, _, _) = blur_separable(&x, c, h, w, &blur, 2, 1);
+        let (b2, _, _) = blur_separable(&x, c, h, w, &blur, 1, 2);
+        let wino = WinogradKernel::new(&wt, 5, c).forward(&x, h, w, 1);
+        (b1, b2, wino)
+    };
+    let baseline = with_simd(Simd::Baseline, run);
+    for level in runnable_levels() {
+        // Plain loops vectorised per level: the same numbers to the bit.
+        assert_eq!(with_simd(level, run), baseline, "{level:?}");
+    }
+    // The short-text panels use FMA where the CPU has it: the same numbers to rounding.
+    let (k, m) = (37, 3);
+    let xs: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+    let wts: Vec<f32> = (0..k * 40).map(|i| (i as f32 * 0.11).cos()).collect();
+    let panel = &pack_column_panels(&wts, k, 40)[..k * PANEL_COLUMNS];
+    let product = || {
+        let mut out = vec![0f32; m * PANEL_COLUMNS];
+        few_rows_matmul(&xs, k, panel, &mut out);
+        out
+    };
+    let plain = with_simd(Simd::Baseline, product);
+    for level in runnable_levels() {
+        for (a, b) in with_simd(level, product).iter().zip(&plain) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "{level:?}: {a} vs {b}"
+            );
+        }
+    }
+}

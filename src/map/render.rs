@@ -5,8 +5,23 @@ use candle_core::{Device, Tensor};
 use crate::core::error::{Error, Result};
 use crate::core::geometry::pose::{validate_rigid, Pose};
 use crate::core::geometry::Intrinsics;
+use crate::core::profile::stage;
 use crate::map::LatentMap;
 use crate::models::rnr::decoder::{march_rays, CellLatents, Ray};
+pub use crate::models::rnr::decoder::{Sampling, FAST_SAMPLING};
+
+/// How a view is rendered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RenderMode {
+    /// RNR-Map's render: every ray, every sample (`render_view`).
+    #[default]
+    Exact,
+    /// A preview: every other ray in each direction, each sampled coarse to fine ([`FAST_SAMPLING`]), and
+    /// the RGB, depth and opacity bilinearly upsampled to the asked resolution (~1/8 of the exact render's
+    /// MLP samples). Its quality against the exact render is in `docs/performance.md#fast-previews`.
+    Fast,
+}
 use crate::models::RnrModel;
 
 /// A rendered view.
@@ -20,6 +35,8 @@ pub struct RenderedView {
     /// `[rays_res, rays_res]` accumulated opacity.
     pub opacity: Vec<f32>,
     pub rays_res: usize,
+    /// Samples that went through the radiance MLP (`rays_res² × 64` for [`Sampling::Exact`]).
+    pub samples_evaluated: usize,
 }
 
 /// Rays per side of a render by default: RNR-Map's render resolution for the large model (its RGB is 64 px,
@@ -42,13 +59,58 @@ pub fn camera_rays(camera_to_map: &Pose, rays_res: usize) -> Vec<Ray> {
 }
 
 /// Renders the view of a square 90°-HFOV camera at `camera_to_map` with `rays_res × rays_res` rays (RGB at
-/// `rays_res` for the large model, `2·rays_res` for the small one). Checks that the map was built with the
-/// same weights.
+/// `rays_res` for the large model, `2·rays_res` for the small one), exactly as RNR-Map does. Checks that the
+/// map was built with the same weights.
 pub fn render_view(
     model: &RnrModel,
     map: &LatentMap,
     camera_to_map: &Pose,
     rays_res: usize,
+) -> Result<RenderedView> {
+    render_view_with(model, map, camera_to_map, rays_res, Sampling::Exact)
+}
+
+/// [`render_view`] in `mode`: the exact render, or the fast preview ([`RenderMode::Fast`]) at the same
+/// resolution.
+pub fn render_view_mode(
+    model: &RnrModel,
+    map: &LatentMap,
+    camera_to_map: &Pose,
+    rays_res: usize,
+    mode: RenderMode,
+) -> Result<RenderedView> {
+    match mode {
+        RenderMode::Exact => render_view(model, map, camera_to_map, rays_res),
+        RenderMode::Fast if rays_res < 4 => {
+            render_view_with(model, map, camera_to_map, rays_res, FAST_SAMPLING)
+        }
+        RenderMode::Fast => {
+            let half = rays_res.div_ceil(2);
+            let v = render_view_with(model, map, camera_to_map, half, FAST_SAMPLING)?;
+            let rgb_res = v.rgb_res * rays_res / half;
+            let up = |data: &[f32], c: usize, from: usize, to: usize| {
+                crate::core::image::resize_bilinear(data, c, from, from, to, to)
+            };
+            Ok(RenderedView {
+                rgb: up(&v.rgb, 3, v.rgb_res, rgb_res),
+                rgb_res,
+                depth_m: up(&v.depth_m, 1, half, rays_res),
+                opacity: up(&v.opacity, 1, half, rays_res),
+                rays_res,
+                samples_evaluated: v.samples_evaluated,
+            })
+        }
+    }
+}
+
+/// [`render_view`] with the samples along each ray placed by `sampling` ([`FAST_SAMPLING`]: about a third of
+/// the exact render's samples; its quality is in `docs/performance.md#fast-previews`).
+pub fn render_view_with(
+    model: &RnrModel,
+    map: &LatentMap,
+    camera_to_map: &Pose,
+    rays_res: usize,
+    sampling: Sampling,
 ) -> Result<RenderedView> {
     validate_rigid(camera_to_map)?;
     if rays_res == 0 || rays_res > 1024 {
@@ -81,7 +143,7 @@ pub fn render_view(
         data: &cells,
         half_extent_m: map.grid.half_extent_m() as f32,
     };
-    render_rays_grid(model, &grid, camera_to_map, rays_res)
+    render_rays_grid(model, &grid, camera_to_map, rays_res, sampling)
 }
 
 /// Renders from a cell-major latent grid (see [`render_view`]).
@@ -90,16 +152,19 @@ pub(crate) fn render_rays_grid(
     grid: &CellLatents,
     camera_to_map: &Pose,
     rays_res: usize,
+    sampling: Sampling,
 ) -> Result<RenderedView> {
     let rays = camera_rays(camera_to_map, rays_res);
-    let out = march_rays(&model.mlp, &model.config, grid, &rays);
+    let (out, samples_evaluated) = stage("render: march rays (radiance MLP)", || {
+        march_rays(&model.mlp, &model.config, grid, &rays, sampling)
+    });
     let ch = model.mlp.feature_dim();
     // [R·R, C] → [C, R, R]
     let feats = Tensor::from_vec(out.features, (rays_res * rays_res, ch), &Device::Cpu)?
         .t()?
         .reshape((ch, rays_res, rays_res))?
         .contiguous()?;
-    let rgb = model.head.forward(&feats)?;
+    let rgb = stage("render: RGB head", || model.head.forward(&feats))?;
     let rgb_res = rgb.dim(1)?;
     Ok(RenderedView {
         rgb: rgb.flatten_all()?.to_vec1::<f32>()?,
@@ -107,5 +172,6 @@ pub(crate) fn render_rays_grid(
         depth_m: out.depth_m,
         opacity: out.opacity,
         rays_res,
+        samples_evaluated,
     })
 }

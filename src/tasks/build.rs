@@ -139,10 +139,12 @@ fn add_trajectory(
     if batch == 0 {
         return Err(Error::Config("--batch must be at least 1".into()));
     }
+    if trajectory.is_empty() {
+        return Ok(());
+    }
     let indices: Vec<usize> = (0..trajectory.len()).collect();
-    let mut done = 0;
-    for chunk in indices.chunks(batch) {
-        let frames = stage("read and decode frames", || {
+    let load = |chunk: &[usize]| {
+        stage("read and decode frames", || {
             chunk
                 .par_iter()
                 .map(|&i| {
@@ -152,10 +154,33 @@ fn add_trajectory(
                     ))
                 })
                 .collect::<Result<Vec<_>>>()
-        })?;
-        builder.add_frames(&frames)?;
-        done += chunk.len();
-        progress(done, trajectory.len());
-    }
-    Ok(())
+        })
+    };
+    // The next batch is read and decoded on its own thread while this one is encoded and fused.
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let chunks: Vec<&[usize]> = indices.chunks(batch).collect();
+        let loader = scope.spawn(move || {
+            for chunk in chunks {
+                let frames = load(chunk);
+                let failed = frames.is_err();
+                if tx.send((chunk.len(), frames)).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        let mut done = 0;
+        let result = (|| {
+            for (n, frames) in rx.iter() {
+                builder.add_frames(&frames?)?;
+                done += n;
+                progress(done, trajectory.len());
+            }
+            Ok(())
+        })();
+        // Unblock the loader when the builder stopped early (an error): dropping the receiver ends it.
+        drop(rx);
+        let _ = loader.join();
+        result
+    })
 }

@@ -323,15 +323,15 @@ impl<'m> MapBuilder<'m> {
                     let e = &g[i];
                     merge_frame(&hits, d, |_, ch| e[ch], &mut vlc.data, &mut vlc.count);
                 } else if let Some(dn) = &dense {
-                    let up = upsample_dense(&dn[i], lr, lr);
-                    let n = lr * lr;
+                    // Pixel-major: each hit pixel's code is one contiguous run.
+                    let up = upsample_dense_pixel_major(&dn[i], lr, lr);
                     if let Some(weights) = &pixel_weights {
-                        merge_frame_weighted(&hits, d, |p, ch| up[ch * n + p], &weights[i], vlc);
+                        merge_frame_weighted(&hits, d, |p, ch| up[p * d + ch], &weights[i], vlc);
                     } else {
                         merge_frame(
                             &hits,
                             d,
-                            |p, ch| up[ch * n + p],
+                            |p, ch| up[p * d + ch],
                             &mut vlc.data,
                             &mut vlc.count,
                         );

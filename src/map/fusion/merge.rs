@@ -19,29 +19,31 @@ pub(super) fn merge_frame(
     counts: &mut [u32],
 ) {
     let cells = counts.len();
-    let mut sum = vec![0f32; channels];
-    let mut start = 0;
-    while start < hits.len() {
-        let cell = hits[start].0;
-        let mut end = start;
-        sum.iter_mut().for_each(|v| *v = 0.0);
-        while end < hits.len() && hits[end].0 == cell {
-            let p = hits[end].1;
+    // Each hit cell's frame sum, cell-major; then the planar codes updated plane by plane (cells in order
+    // within a plane), not cell by cell across all planes (a page apart each: a TLB miss per channel).
+    let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
+    let mut sums = vec![0f32; groups.len() * channels];
+    for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(channels.max(1))) {
+        for &(_, p) in group.iter() {
             for (ch, m) in sum.iter_mut().enumerate() {
                 *m += value(p, ch);
             }
-            end += 1;
         }
-        let nf = (end - start) as f32;
-        let old = counts[cell];
-        let (of, tf) = (old as f32, old as f32 + nf);
-        for (ch, m) in sum.iter().enumerate() {
-            let frame_mean = m / nf;
-            let w = &mut codes[ch * cells + cell];
+    }
+    for ch in 0..channels {
+        let plane = &mut codes[ch * cells..(ch + 1) * cells];
+        for (g, group) in groups.iter().enumerate() {
+            let cell = group[0].0;
+            let nf = group.len() as f32;
+            let old = counts[cell];
+            let (of, tf) = (old as f32, old as f32 + nf);
+            let frame_mean = sums[g * channels + ch] / nf;
+            let w = &mut plane[cell];
             *w = (frame_mean * nf + *w * of) / tf;
         }
-        counts[cell] = old + (end - start) as u32;
-        start = end;
+    }
+    for group in &groups {
+        counts[group[0].0] += group.len() as u32;
     }
 }
 
@@ -77,21 +79,40 @@ pub(super) fn merge_frame_weighted(
     vl: &mut VlChannels,
 ) {
     let cells = vl.count.len();
-    for group in hits.chunk_by(|a, b| a.0 == b.0) {
+    // As `merge_frame`: the weighted sums first, then the planes one after another.
+    let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
+    let mut sums = vec![0f32; groups.len() * channels];
+    let mut totals = Vec::with_capacity(groups.len());
+    for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(channels.max(1))) {
         let cell = group[0].0;
         let old = vl.weight_sum[cell];
         let added: f32 = group.iter().map(|&(_, p)| weights[p]).sum();
-        let total = old + added;
+        totals.push((old, old + added));
+        // Pixel by pixel (each pixel's code is contiguous); per channel the same sum in the same order.
+        for &(_, p) in group.iter() {
+            let wp = weights[p];
+            for (ch, m) in sum.iter_mut().enumerate() {
+                *m += wp * value(p, ch);
+            }
+        }
+    }
+    for ch in 0..channels {
+        let plane = &mut vl.data[ch * cells..(ch + 1) * cells];
+        for (g, group) in groups.iter().enumerate() {
+            let (old, total) = totals[g];
+            if total <= 0.0 {
+                continue;
+            }
+            let code = &mut plane[group[0].0];
+            *code = (*code * old + sums[g * channels + ch]) / total;
+        }
+    }
+    for (g, group) in groups.iter().enumerate() {
+        let cell = group[0].0;
         vl.count[cell] += group.len() as u32;
-        if total <= 0.0 {
-            continue;
+        if totals[g].1 > 0.0 {
+            vl.weight_sum[cell] = totals[g].1;
         }
-        for ch in 0..channels {
-            let code = &mut vl.data[ch * cells + cell];
-            let sum: f32 = group.iter().map(|&(_, p)| weights[p] * value(p, ch)).sum();
-            *code = (*code * old + sum) / total;
-        }
-        vl.weight_sum[cell] = total;
     }
 }
 
@@ -121,7 +142,8 @@ pub(super) fn back_project(
 }
 
 /// Dense features `[gh, gw, D]` bilinearly upsampled (`align_corners = False`) to `[D, out_h·out_w]` and
-/// re-normalised per pixel.
+/// re-normalised per pixel: the planar reference of [`upsample_dense_pixel_major`].
+#[cfg(test)]
 pub(crate) fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) -> Vec<f32> {
     let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
     let mut planar = vec![0f32; d * gh * gw];
@@ -132,6 +154,37 @@ pub(crate) fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) 
     }
     let mut up = resize_bilinear(&planar, d, gh, gw, out_h, out_w);
     crate::kernels::normalize_pixels(&mut up, out_h * out_w);
+    up
+}
+
+/// [`upsample_dense`] laid out pixel-major, `[out_h·out_w, D]` (each pixel's code contiguous), with the same
+/// arithmetic (the same sums in the same order, so the same numbers): what fusion reads, pixel by pixel.
+pub(crate) fn upsample_dense_pixel_major(
+    dense: &DenseFeatures,
+    out_h: usize,
+    out_w: usize,
+) -> Vec<f32> {
+    let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
+    let ty = crate::core::image::bilinear_taps(gh, out_h);
+    let tx = crate::core::image::bilinear_taps(gw, out_w);
+    let mut up = vec![0f32; out_h * out_w * d];
+    let patch = |y: usize, x: usize| &dense.data[(y * gw + x) * d..(y * gw + x + 1) * d];
+    for (oy, &(y0, y1, h0, h1)) in ty.iter().enumerate() {
+        for (ox, &(x0, x1, w0, w1)) in tx.iter().enumerate() {
+            let out = &mut up[(oy * out_w + ox) * d..(oy * out_w + ox + 1) * d];
+            let (a, b, c, e) = (patch(y0, x0), patch(y0, x1), patch(y1, x0), patch(y1, x1));
+            for ch in 0..d {
+                out[ch] = h0 * (w0 * a[ch] + w1 * b[ch]) + h1 * (w0 * c[ch] + w1 * e[ch]);
+            }
+            // As `normalize_pixels`: the squares summed over channels in order.
+            let mut norm = 0f32;
+            for v in out.iter() {
+                norm += v * v;
+            }
+            let inv = 1.0 / norm.sqrt().max(1e-12);
+            out.iter_mut().for_each(|v| *v *= inv);
+        }
+    }
     up
 }
 

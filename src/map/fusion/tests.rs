@@ -126,3 +126,29 @@ fn cell_colours_are_the_mean_of_the_points_below_robot_height_and_survive_the_fi
         None
     );
 }
+
+#[test]
+fn pixel_major_upsampling_gives_the_planar_numbers() {
+    for (g, out, d) in [(8, 64, 5), (7, 32, 3), (4, 4, 2)] {
+        let dense = crate::vl::DenseFeatures {
+            grid_h: g,
+            grid_w: g,
+            dim: d,
+            data: (0..g * g * d)
+                .map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0)
+                .collect(),
+        };
+        let planar = upsample_dense(&dense, out, out);
+        let pixel_major = upsample_dense_pixel_major(&dense, out, out);
+        let n = out * out;
+        for p in 0..n {
+            for ch in 0..d {
+                assert_eq!(
+                    planar[ch * n + p],
+                    pixel_major[p * d + ch],
+                    "pixel {p} channel {ch}"
+                );
+            }
+        }
+    }
+}

@@ -20,7 +20,8 @@ use rayon::prelude::*;
 use super::RnrConfig;
 use crate::core::profile::stage;
 use crate::kernels::{
-    bias_leaky_relu, blur_separable, normalize_pixels, separable_factor, ConvKernel, WinogradKernel,
+    bias_leaky_relu, blur_separable, buffers, normalize_pixels, separable_factor, ConvKernel,
+    WinogradKernel,
 };
 
 /// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
@@ -168,9 +169,11 @@ impl RnrEncoder {
         let (ab, bh, bw) = stage("encoder: blurs", || {
             blur_separable(&a, c_mid, hh, hw, &self.conv2_blur, 2, 1)
         });
+        buffers::recycle(a);
         let (mut main, oh, ow) = stage("encoder: conv2 3x3/2 64->128", || {
             self.conv2.kernel.forward(&ab, bh, bw, 2, 0, threads)
         });
+        buffers::recycle(ab);
         bias_leaky_relu(
             &mut main,
             self.conv2.bias.as_deref().unwrap_or_default(),
@@ -184,13 +187,17 @@ impl RnrEncoder {
         let (skip, _, _) = stage("encoder: skip + conv_out 1x1", || {
             self.skip.kernel.forward(&sb, sh, sw, 1, 0, threads)
         });
+        buffers::recycle(sb);
+        buffers::recycle(h0);
         let inv_sqrt2 = std::f32::consts::FRAC_1_SQRT_2;
         main.par_iter_mut()
             .zip(skip.par_iter())
             .for_each(|(m, s)| *m = (*m + s) * inv_sqrt2);
+        buffers::recycle(skip);
         let (mut out, _, _) = stage("encoder: skip + conv_out 1x1", || {
             self.conv_out.kernel.forward(&main, oh, ow, 1, 0, threads)
         });
+        buffers::recycle(main);
         if let Some(b) = &self.conv_out.bias {
             out.par_chunks_mut(oh * ow)
                 .zip(b.par_iter())
@@ -210,7 +217,7 @@ impl RnrEncoder {
     ) -> (Vec<f32>, usize, usize) {
         let per = self.in_channels * h * w;
         assert_eq!(data.len(), b * per, "encoder input size");
-        let outputs: Vec<(Vec<f32>, usize, usize)> = if b == 1 {
+        let mut outputs: Vec<(Vec<f32>, usize, usize)> = if b == 1 {
             vec![self.forward_frame(data, h, w, rayon::current_num_threads())]
         } else {
             data.par_chunks(per)
@@ -218,7 +225,16 @@ impl RnrEncoder {
                 .collect()
         };
         let (oh, ow) = (outputs[0].1, outputs[0].2);
-        (outputs.into_iter().flat_map(|o| o.0).collect(), oh, ow)
+        if outputs.len() == 1 {
+            let (out, _, _) = outputs.pop().expect("one output");
+            return (out, oh, ow);
+        }
+        let mut all = Vec::with_capacity(outputs.iter().map(|o| o.0.len()).sum());
+        for (out, _, _) in outputs {
+            all.extend_from_slice(&out);
+            buffers::recycle(out);
+        }
+        (all, oh, ow)
     }
 
     /// Unit-norm pixel latents of `b` planar frames (`F.normalize` over channels, eps 1e-12), laid out

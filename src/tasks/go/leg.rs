@@ -34,6 +34,9 @@ pub struct GoConfig {
     pub view_planning: bool,
     /// Render the views along the path (off: only the orientation search and the final view).
     pub render_path: bool,
+    /// How the views are rendered: exactly, or as fast previews (`lernr go --fast-render`,
+    /// [`crate::map::render::RenderMode::Fast`]).
+    pub render: crate::map::render::RenderMode,
 }
 
 impl Default for GoConfig {
@@ -48,6 +51,7 @@ impl Default for GoConfig {
             occupancy: crate::planning::OccupancyConfig::default(),
             view_planning: true,
             render_path: true,
+            render: crate::map::render::RenderMode::Exact,
         }
     }
 }
@@ -125,7 +129,8 @@ pub(crate) fn go_to(
     progress: &dyn Fn(&'static str, usize, usize),
 ) -> Result<GoLeg> {
     use crate::core::geometry::pose::pose_to_row_major;
-    use crate::map::render::{render_view, RenderedView};
+    use crate::core::profile::stage;
+    use crate::map::render::{render_view_mode, RenderedView};
     if !(cfg.heading_window_deg.is_finite() && cfg.heading_window_deg >= 0.0) {
         return Err(Error::Config(format!(
             "the heading window must be 0 (face the object) or a positive number of degrees, got {}",
@@ -134,6 +139,7 @@ pub(crate) fn go_to(
     }
     let mut timings = GoTimings::default();
     let t = std::time::Instant::now();
+    let planning = crate::core::profile::StageGuard::new("go: object estimate and path");
     let object = crate::planning::ObjectEstimate::locate(map, occupancy, scores, goal_cell);
     let path = crate::planning::plan_path(
         map,
@@ -144,15 +150,19 @@ pub(crate) fn go_to(
         cfg.view_planning,
     )?;
     let mut poses = crate::planning::poses_along(&path.points_m, cfg.step_m);
+    drop(planning);
     timings.planning_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();
-    let (mut views, view_res) = render_path(model, map, &poses, cfg, progress)?;
+    let (mut views, view_res) = stage("go: render the path", || {
+        render_path(model, map, &poses, cfg, progress)
+    })?;
     timings.path_renders_s = t.elapsed().as_secs_f64();
 
     // Orientation search at the end of the path: headings in a window around the object's bearing, looking
     // down at it, then (optionally) the fixed pitches at the best heading.
     let t = std::time::Instant::now();
+    let turning = crate::core::profile::StageGuard::new("go: orientation search");
     let SearchWindow {
         eye_m: (ex, ez),
         bearing,
@@ -163,8 +173,10 @@ pub(crate) fn go_to(
     // Every view scored, with its render and dense features: the best becomes the final view (no re-render).
     let view_score =
         |pose: &crate::core::geometry::Pose| -> Result<(f32, RenderedView, DenseFeatures)> {
-            let v = render_view(model, map, pose, cfg.render_res)?;
-            let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
+            let v = render_view_mode(model, map, pose, cfg.render_res, cfg.render)?;
+            let dense = stage("go: VL model on the renders", || {
+                dense_of(vl, &v.rgb, v.rgb_res)
+            })?;
             let s = centre_saliency(&dense, query_embedding, negatives, vl.logit_scale());
             Ok((s, v, dense))
         };
@@ -208,8 +220,10 @@ pub(crate) fn go_to(
     {
         Some((_, v, dense)) => (v, dense),
         None => {
-            let v = render_view(model, map, &final_pose, cfg.render_res)?;
-            let dense = dense_of(vl, &v.rgb, v.rgb_res)?;
+            let v = render_view_mode(model, map, &final_pose, cfg.render_res, cfg.render)?;
+            let dense = stage("go: VL model on the renders", || {
+                dense_of(vl, &v.rgb, v.rgb_res)
+            })?;
             (v, dense)
         }
     };
@@ -227,6 +241,7 @@ pub(crate) fn go_to(
             }
         }
     }
+    drop(turning);
     timings.orientation_s = t.elapsed().as_secs_f64();
 
     let t = std::time::Instant::now();
@@ -262,7 +277,7 @@ fn render_path(
     let total = if cfg.render_path { poses.len() } else { 0 };
     for p in poses.iter().filter(|_| cfg.render_path) {
         progress(PATH_STAGE, views.len(), total);
-        let v = crate::map::render::render_view(model, map, p, cfg.render_res)?;
+        let v = crate::map::render::render_view_mode(model, map, p, cfg.render_res, cfg.render)?;
         view_res = v.rgb_res;
         views.push(v.rgb);
     }

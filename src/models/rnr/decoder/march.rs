@@ -78,14 +78,41 @@ pub(super) fn local_coordinate(normalised: f32, cells: f32) -> f32 {
     l * 2.0 - 1.0
 }
 
+/// Where a render puts its samples along each ray.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// RNR-Map's own: every one of `samples_per_ray` uniform samples on `[near, far]` (the parity renders).
+    #[default]
+    Exact,
+    /// Coarse to fine on the same samples: every `stride`-th sample first, which says where each ray's weight
+    /// lies; then every sample from one coarse step before the first coarse sample of weight ≥ 0.02 % to one
+    /// coarse step after the ray's transmittance falls below 0.01 %. In front of that window the coarse samples
+    /// stand for the fine ones (their density over the whole coarse step); behind it the ray is opaque and
+    /// the rest is dropped. Samples in the window are exact, so a ray whose surface the coarse pass sees is
+    /// rendered as the exact render does; what it can miss is a surface thinner than the coarse step, in front
+    /// of the first one it sees.
+    CoarseToFine { stride: usize },
+}
+
+/// The coarse-to-fine sampling `lernr go` and the viewer use for their previews, when asked to be fast.
+pub const FAST_SAMPLING: Sampling = Sampling::CoarseToFine { stride: 4 };
+
+/// Weight of a coarse sample that opens the fine window.
+const WINDOW_OPEN_WEIGHT: f32 = 2e-4;
+/// Transmittance below which the ray counts as opaque.
+const OPAQUE_TRANSMITTANCE: f32 = 1e-4;
+
 /// Volume-renders `rays` through the latent grid with RNR-Map's sampling (`samples_per_ray` uniform samples
-/// on `[near, far]`, deterministic), in parallel over chunks of rays.
+/// on `[near, far]`, deterministic) or a coarse-to-fine subset of them ([`Sampling`]), in parallel over chunks
+/// of rays. Returns the results and how many samples went through the MLP.
 pub(crate) fn march_rays(
     mlp: &NerfMlp,
     cfg: &RnrConfig,
     grid: &CellLatents,
     rays: &[Ray],
-) -> MarchOutput {
+    sampling: Sampling,
+) -> (MarchOutput, usize) {
     let spr = cfg.samples_per_ray;
     let ch = mlp.feature_dim();
     let zd = mlp.z_dim;
@@ -108,88 +135,328 @@ pub(crate) fn march_rays(
     let mut features = vec![0f32; n_rays * ch];
     let mut depth_m = vec![0f32; n_rays];
     let mut opacity = vec![0f32; n_rays];
+    let evaluated = std::sync::atomic::AtomicUsize::new(0);
+    let marcher = Marcher {
+        mlp,
+        grid,
+        t_vals: &t_vals,
+        y_scale,
+        cells,
+    };
     features
         .par_chunks_mut(RAYS_PER_CHUNK * ch)
         .zip(depth_m.par_chunks_mut(RAYS_PER_CHUNK))
         .zip(opacity.par_chunks_mut(RAYS_PER_CHUNK))
         .enumerate()
         .for_each_init(
-            || {
-                (
-                    mlp.scratch(RAYS_PER_CHUNK * spr),
-                    vec![0f32; RAYS_PER_CHUNK * spr * zd],
-                    vec![0f32; RAYS_PER_CHUNK * spr * ch],
-                )
+            || ChunkBuffers {
+                scratch: mlp.scratch(RAYS_PER_CHUNK * spr),
+                z: vec![0f32; RAYS_PER_CHUNK * spr * zd],
+                feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
+                alpha: vec![0f32; RAYS_PER_CHUNK * spr],
+                coords: Vec::with_capacity(RAYS_PER_CHUNK * spr),
+                dirs: Vec::with_capacity(RAYS_PER_CHUNK * spr),
+                fine_feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
+                fine_alpha: vec![0f32; RAYS_PER_CHUNK * spr],
             },
-            |(scratch, z, feat), (ci, ((f_out, d_out), o_out))| {
+            |buf, (ci, ((f_out, d_out), o_out))| {
                 let chunk_rays = &rays[ci * RAYS_PER_CHUNK..ci * RAYS_PER_CHUNK + d_out.len()];
-                let n = chunk_rays.len() * spr;
-                let mut coords = Vec::with_capacity(n);
-                let mut dirs = Vec::with_capacity(n);
-                for (ri, ray) in chunk_rays.iter().enumerate() {
-                    let d = ray.direction;
-                    let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                    let view = [d[0] / norm, d[1] / norm, d[2] / norm];
-                    for (si, &t) in t_vals.iter().enumerate() {
-                        let p = [
-                            ray.origin[0] + d[0] * t,
-                            ray.origin[1] + d[1] * t,
-                            ray.origin[2] + d[2] * t,
-                        ];
-                        let xn = p[0] / grid.half_extent_m;
-                        let zn = p[2] / grid.half_extent_m;
-                        let k = ri * spr + si;
-                        sample_latent(grid, xn, zn, &mut z[k * zd..(k + 1) * zd]);
-                        coords.push([
-                            local_coordinate(xn, cells),
-                            p[1] / y_scale,
-                            local_coordinate(zn, cells),
-                        ]);
-                        dirs.push(view);
-                    }
-                }
-                let mut alpha = vec![0f32; n];
-                mlp.forward_into(
-                    n,
-                    &z[..n * zd],
-                    &coords,
-                    &dirs,
-                    scratch,
-                    &mut feat[..n * ch],
-                    &mut alpha,
-                );
-                for (ri, ray) in chunk_rays.iter().enumerate() {
-                    let d = ray.direction;
-                    let dnorm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                    let mut transmittance = 1f32;
-                    let (mut depth, mut acc) = (0f32, 0f32);
-                    let f_ray = &mut f_out[ri * ch..(ri + 1) * ch];
-                    f_ray.iter_mut().for_each(|v| *v = 0.0);
-                    for si in 0..spr {
-                        let dist = if si + 1 < spr {
-                            t_vals[si + 1] - t_vals[si]
-                        } else {
-                            1e10
-                        } * dnorm;
-                        let sigma = softplus(alpha[ri * spr + si]);
-                        let a = 1.0 - (-sigma * dist).exp();
-                        let w = a * transmittance;
-                        transmittance *= 1.0 - a + 1e-10;
-                        let k = ri * spr + si;
-                        for (o, v) in f_ray.iter_mut().zip(&feat[k * ch..(k + 1) * ch]) {
-                            *o += w * v;
-                        }
-                        depth += w * t_vals[si];
-                        acc += w;
-                    }
-                    d_out[ri] = depth;
-                    o_out[ri] = acc;
-                }
+                let n = match sampling {
+                    Sampling::Exact => marcher.exact(chunk_rays, buf, f_out, d_out, o_out),
+                    Sampling::CoarseToFine { stride } => marcher.coarse_to_fine(
+                        chunk_rays,
+                        stride.clamp(1, spr.max(1)),
+                        buf,
+                        f_out,
+                        d_out,
+                        o_out,
+                    ),
+                };
+                evaluated.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
             },
         );
-    MarchOutput {
-        features,
-        depth_m,
-        opacity,
+    (
+        MarchOutput {
+            features,
+            depth_m,
+            opacity,
+        },
+        evaluated.into_inner(),
+    )
+}
+
+/// Per-thread buffers of [`march_rays`].
+struct ChunkBuffers {
+    scratch: MlpScratch,
+    z: Vec<f32>,
+    feat: Vec<f32>,
+    alpha: Vec<f32>,
+    coords: Vec<[f32; 3]>,
+    dirs: Vec<[f32; 3]>,
+    fine_feat: Vec<f32>,
+    fine_alpha: Vec<f32>,
+}
+
+/// What every chunk of rays shares.
+struct Marcher<'a> {
+    mlp: &'a NerfMlp,
+    grid: &'a CellLatents<'a>,
+    t_vals: &'a [f32],
+    y_scale: f32,
+    cells: f32,
+}
+
+fn norm3(d: [f32; 3]) -> f32 {
+    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+}
+
+impl Marcher<'_> {
+    /// Runs the MLP on the samples `(ray, sample index)` of `chunk_rays`: features into `feat`, density
+    /// logits into `alpha` (both in the order given).
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate(
+        &self,
+        chunk_rays: &[Ray],
+        samples: &[(usize, usize)],
+        buf_z: &mut [f32],
+        coords: &mut Vec<[f32; 3]>,
+        dirs: &mut Vec<[f32; 3]>,
+        scratch: &mut MlpScratch,
+        feat: &mut [f32],
+        alpha: &mut [f32],
+    ) {
+        let zd = self.mlp.z_dim;
+        let ch = self.mlp.feature_dim();
+        let n = samples.len();
+        coords.clear();
+        dirs.clear();
+        for (k, &(ri, si)) in samples.iter().enumerate() {
+            let ray = &chunk_rays[ri];
+            let d = ray.direction;
+            let norm = norm3(d);
+            let t = self.t_vals[si];
+            let p = [
+                ray.origin[0] + d[0] * t,
+                ray.origin[1] + d[1] * t,
+                ray.origin[2] + d[2] * t,
+            ];
+            let xn = p[0] / self.grid.half_extent_m;
+            let zn = p[2] / self.grid.half_extent_m;
+            sample_latent(self.grid, xn, zn, &mut buf_z[k * zd..(k + 1) * zd]);
+            coords.push([
+                local_coordinate(xn, self.cells),
+                p[1] / self.y_scale,
+                local_coordinate(zn, self.cells),
+            ]);
+            dirs.push([d[0] / norm, d[1] / norm, d[2] / norm]);
+        }
+        self.mlp.forward_into(
+            n,
+            &buf_z[..n * zd],
+            coords,
+            dirs,
+            scratch,
+            &mut feat[..n * ch],
+            &mut alpha[..n],
+        );
+    }
+
+    /// Every sample of every ray, composited as RNR-Map does. Returns the samples evaluated.
+    fn exact(
+        &self,
+        chunk_rays: &[Ray],
+        buf: &mut ChunkBuffers,
+        f_out: &mut [f32],
+        d_out: &mut [f32],
+        o_out: &mut [f32],
+    ) -> usize {
+        let spr = self.t_vals.len();
+        let ch = self.mlp.feature_dim();
+        let samples: Vec<(usize, usize)> = (0..chunk_rays.len())
+            .flat_map(|ri| (0..spr).map(move |si| (ri, si)))
+            .collect();
+        self.evaluate(
+            chunk_rays,
+            &samples,
+            &mut buf.z,
+            &mut buf.coords,
+            &mut buf.dirs,
+            &mut buf.scratch,
+            &mut buf.feat,
+            &mut buf.alpha,
+        );
+        for (ri, ray) in chunk_rays.iter().enumerate() {
+            let dnorm = norm3(ray.direction);
+            let mut transmittance = 1f32;
+            let (mut depth, mut acc) = (0f32, 0f32);
+            let f_ray = &mut f_out[ri * ch..(ri + 1) * ch];
+            f_ray.iter_mut().for_each(|v| *v = 0.0);
+            for si in 0..spr {
+                let dist = if si + 1 < spr {
+                    self.t_vals[si + 1] - self.t_vals[si]
+                } else {
+                    1e10
+                } * dnorm;
+                let sigma = softplus(buf.alpha[ri * spr + si]);
+                let a = 1.0 - (-sigma * dist).exp();
+                let w = a * transmittance;
+                transmittance *= 1.0 - a + 1e-10;
+                let k = ri * spr + si;
+                for (o, v) in f_ray.iter_mut().zip(&buf.feat[k * ch..(k + 1) * ch]) {
+                    *o += w * v;
+                }
+                depth += w * self.t_vals[si];
+                acc += w;
+            }
+            d_out[ri] = depth;
+            o_out[ri] = acc;
+        }
+        samples.len()
+    }
+
+    /// [`Sampling::CoarseToFine`]. Returns the samples evaluated.
+    fn coarse_to_fine(
+        &self,
+        chunk_rays: &[Ray],
+        stride: usize,
+        buf: &mut ChunkBuffers,
+        f_out: &mut [f32],
+        d_out: &mut [f32],
+        o_out: &mut [f32],
+    ) -> usize {
+        let spr = self.t_vals.len();
+        let ch = self.mlp.feature_dim();
+        let coarse_idx: Vec<usize> = (0..spr).step_by(stride).collect();
+        let nc = coarse_idx.len();
+        let coarse: Vec<(usize, usize)> = (0..chunk_rays.len())
+            .flat_map(|ri| coarse_idx.iter().map(move |&si| (ri, si)))
+            .collect();
+        self.evaluate(
+            chunk_rays,
+            &coarse,
+            &mut buf.z,
+            &mut buf.coords,
+            &mut buf.dirs,
+            &mut buf.scratch,
+            &mut buf.feat,
+            &mut buf.alpha,
+        );
+        // Each ray's fine window [lo, hi] (sample indices), from the coarse weights.
+        let step = |si: usize| {
+            if si + 1 < spr {
+                self.t_vals[si + 1] - self.t_vals[si]
+            } else {
+                1e10
+            }
+        };
+        let mut windows = Vec::with_capacity(chunk_rays.len());
+        for (ri, ray) in chunk_rays.iter().enumerate() {
+            let dnorm = norm3(ray.direction);
+            let mut transmittance = 1f32;
+            let (mut open, mut close) = (None, None);
+            for (k, &si) in coarse_idx.iter().enumerate() {
+                let span = coarse_span(self.t_vals, &coarse_idx, k) * dnorm;
+                let a = 1.0 - (-softplus(buf.alpha[ri * nc + k]) * span).exp();
+                if open.is_none() && a * transmittance >= WINDOW_OPEN_WEIGHT {
+                    open = Some(si.saturating_sub(stride));
+                }
+                transmittance *= 1.0 - a + 1e-10;
+                if transmittance < OPAQUE_TRANSMITTANCE {
+                    close = Some((si + stride).min(spr - 1));
+                    break;
+                }
+            }
+            windows.push(match open {
+                Some(lo) => (lo, close.unwrap_or(spr - 1)),
+                // Nothing along the ray: the coarse samples stand for all of it.
+                None => (spr, spr),
+            });
+        }
+        let fine: Vec<(usize, usize)> = windows
+            .iter()
+            .enumerate()
+            .flat_map(|(ri, &(lo, hi))| {
+                (lo..=hi.min(spr - 1))
+                    .filter(move |si| lo < spr && si % stride != 0)
+                    .map(move |si| (ri, si))
+            })
+            .collect();
+        if !fine.is_empty() {
+            self.evaluate(
+                chunk_rays,
+                &fine,
+                &mut buf.z,
+                &mut buf.coords,
+                &mut buf.dirs,
+                &mut buf.scratch,
+                &mut buf.fine_feat,
+                &mut buf.fine_alpha,
+            );
+        }
+        // Composite: coarse samples in front of the window (over their coarse span), every sample in it.
+        let mut next_fine = 0;
+        for (ri, ray) in chunk_rays.iter().enumerate() {
+            let dnorm = norm3(ray.direction);
+            let (lo, hi) = windows[ri];
+            let mut transmittance = 1f32;
+            let (mut depth, mut acc) = (0f32, 0f32);
+            let f_ray = &mut f_out[ri * ch..(ri + 1) * ch];
+            f_ray.iter_mut().for_each(|v| *v = 0.0);
+            let mut add = |logit: f32, dist: f32, t: f32, feat: &[f32], transmittance: &mut f32| {
+                let a = 1.0 - (-softplus(logit) * dist).exp();
+                let w = a * *transmittance;
+                *transmittance *= 1.0 - a + 1e-10;
+                for (o, v) in f_ray.iter_mut().zip(feat) {
+                    *o += w * v;
+                }
+                depth += w * t;
+                acc += w;
+            };
+            for (k, &si) in coarse_idx.iter().enumerate() {
+                if si >= lo {
+                    break;
+                }
+                let span = coarse_span(self.t_vals, &coarse_idx, k) * dnorm;
+                let c = ri * nc + k;
+                add(
+                    buf.alpha[c],
+                    span,
+                    self.t_vals[si],
+                    &buf.feat[c * ch..(c + 1) * ch],
+                    &mut transmittance,
+                );
+            }
+            if lo < spr {
+                for si in lo..=hi {
+                    let (logit, feat) = if si % stride == 0 {
+                        let c = ri * nc + si / stride;
+                        (buf.alpha[c], &buf.feat[c * ch..(c + 1) * ch])
+                    } else {
+                        let f = next_fine;
+                        next_fine += 1;
+                        (buf.fine_alpha[f], &buf.fine_feat[f * ch..(f + 1) * ch])
+                    };
+                    add(
+                        logit,
+                        step(si) * dnorm,
+                        self.t_vals[si],
+                        feat,
+                        &mut transmittance,
+                    );
+                }
+            }
+            d_out[ri] = depth;
+            o_out[ri] = acc;
+        }
+        coarse.len() + fine.len()
+    }
+}
+
+/// The length along the ray that coarse sample `k` stands for: up to the next coarse sample (the last one:
+/// to the end of the ray, then the exact render's open last interval).
+fn coarse_span(t_vals: &[f32], coarse_idx: &[usize], k: usize) -> f32 {
+    match coarse_idx.get(k + 1) {
+        Some(&next) => t_vals[next] - t_vals[coarse_idx[k]],
+        None => 1e10,
     }
 }

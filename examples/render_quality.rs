@@ -1,0 +1,119 @@
+//! The fast preview renderer against the exact one, on a fixed set of views of a map: PSNR and largest
+//! error of the RGB, depth error, samples through the MLP and time per view (release build).
+//!
+//! ```text
+//! cargo run --release --example render_quality -- MAP [VIEWS] [STRIDE]
+//! ```
+//! VIEWS (default 24) views at the map's own frame poses, evenly over the walk, each also turned 90° left
+//! (so that half the views look where the walk did not); STRIDE (default 4) is the coarse stride
+//! ([`lernr::map::render::Sampling::CoarseToFine`]); 0 compares [`lernr::map::render::RenderMode::Fast`], the
+//! preview `lernr go --fast-render` makes (half the rays per side, stride 4, upsampled). The RNR weights are those the map records (or
+//! `$LERNR_RNR_WEIGHTS`).
+
+use std::time::Instant;
+
+use lernr::map::load_map;
+use lernr::map::render::{render_view_mode, render_view_with, RenderMode, Sampling};
+use lernr::{Pose, RnrModel};
+
+fn main() -> lernr::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let Some(map_path) = args.first() else {
+        eprintln!("usage: render_quality MAP [VIEWS] [STRIDE]");
+        std::process::exit(2);
+    };
+    let views: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(24);
+    let stride: usize = args.get(2).and_then(|v| v.parse().ok()).unwrap_or(4);
+    let map = load_map(std::path::Path::new(map_path))?;
+    let model = RnrModel::load(&lernr::map::weights_for_map(&map, None)?)?;
+    let n = map.frame_poses.len();
+    let turn =
+        nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::y_axis(), 90f64.to_radians());
+    let mut turned = Pose::identity();
+    turned.fixed_view_mut::<3, 3>(0, 0).copy_from(turn.matrix());
+    let poses: Vec<Pose> = (0..views)
+        .map(|i| {
+            let p = map.frame_poses[(i / 2) * n / views.div_ceil(2).max(1)];
+            if i % 2 == 0 {
+                p
+            } else {
+                p * turned
+            }
+        })
+        .collect();
+    let fast = Sampling::CoarseToFine { stride };
+    let (mut t_exact, mut t_fast) = (0.0, 0.0);
+    let (mut psnrs, mut max_err, mut depth_err, mut depth_max) = (Vec::new(), 0f32, 0f64, 0f32);
+    let (mut s_exact, mut s_fast) = (0usize, 0usize);
+    for pose in &poses {
+        let t = Instant::now();
+        let a = render_view_with(&model, &map, pose, 64, Sampling::Exact)?;
+        t_exact += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let b = if stride == 0 {
+            render_view_mode(&model, &map, pose, 64, RenderMode::Fast)?
+        } else {
+            render_view_with(&model, &map, pose, 64, fast)?
+        };
+        t_fast += t.elapsed().as_secs_f64();
+        s_exact += a.samples_evaluated;
+        s_fast += b.samples_evaluated;
+        let mse: f64 = a
+            .rgb
+            .iter()
+            .zip(&b.rgb)
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum::<f64>()
+            / a.rgb.len() as f64;
+        psnrs.push(if mse > 0.0 {
+            -10.0 * mse.log10()
+        } else {
+            f64::INFINITY
+        });
+        for (x, y) in a.rgb.iter().zip(&b.rgb) {
+            max_err = max_err.max((x - y).abs());
+        }
+        for (x, y) in a.depth_m.iter().zip(&b.depth_m) {
+            depth_err += (x - y).abs() as f64;
+            depth_max = depth_max.max((x - y).abs());
+        }
+    }
+    let k = poses.len() as f64;
+    let mut sorted = psnrs.clone();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let mean_psnr = psnrs.iter().filter(|p| p.is_finite()).sum::<f64>()
+        / psnrs.iter().filter(|p| p.is_finite()).count().max(1) as f64;
+    let what = if stride == 0 {
+        "the fast preview (32 x 32 rays, coarse stride 4, upsampled)".to_string()
+    } else {
+        format!("coarse stride {stride}")
+    };
+    println!(
+        "map {map_path}: {} views (64 x 64 rays), {what}",
+        poses.len()
+    );
+    println!(
+        "  exact: {:.3} s/view, {} samples/view",
+        t_exact / k,
+        s_exact / poses.len()
+    );
+    println!(
+        "  fast:  {:.3} s/view, {} samples/view ({:.1} % of exact), {:.2}x faster",
+        t_fast / k,
+        s_fast / poses.len(),
+        100.0 * s_fast as f64 / s_exact as f64,
+        t_exact / t_fast
+    );
+    println!(
+        "  RGB PSNR fast vs exact: mean {mean_psnr:.1} dB, worst view {:.1} dB, median {:.1} dB; largest error of \
+         any pixel channel {max_err:.3} (RGB in [0, 1])",
+        sorted[0],
+        sorted[sorted.len() / 2]
+    );
+    println!(
+        "  depth: mean |error| {:.4} m, largest {depth_max:.3} m",
+        depth_err / (k * 64.0 * 64.0)
+    );
+    println!("  CPU: {}", lernr::core::cpu::describe());
+    Ok(())
+}
