@@ -166,16 +166,22 @@ fn check_mlp_probe(c: &Case) {
     assert!(d_feat <= 1e-4 && d_alpha <= 1e-4);
 }
 
-fn check_render(c: &Case) {
-    let cfg = &c.model.config;
+/// The fixture's map after its two frames (the renders' input).
+fn fixture_map(c: &Case) -> LatentMap {
     let mut map = LatentMap::new(
         GridSpec::default(),
-        cfg.latent_dim,
+        c.model.config.latent_dim,
         Pose::identity(),
         HeightConfig::default(),
     )
     .unwrap();
     map.rnr = c.fx.get("map_after_2").to_vec();
+    map
+}
+
+fn check_render(c: &Case) {
+    let cfg = &c.model.config;
+    let map = fixture_map(c);
     for which in ["seen", "novel"] {
         let camera_to_map = rigid_inverse(&c.fx.matrix(&format!("render_pose_{which}"), 0));
         let view = render_view(&c.model, &map, &camera_to_map, cfg.nerf_res).unwrap();
@@ -258,14 +264,7 @@ fn fast_renders_stay_close_to_the_exact_render() {
     use lernr::map::render::{render_view_mode, render_view_with, RenderMode, Sampling};
     let Some(c) = case("large") else { return };
     let cfg = &c.model.config;
-    let mut map = LatentMap::new(
-        GridSpec::default(),
-        cfg.latent_dim,
-        Pose::identity(),
-        HeightConfig::default(),
-    )
-    .unwrap();
-    map.rnr = c.fx.get("map_after_2").to_vec();
+    let map = fixture_map(&c);
     for which in ["seen", "novel"] {
         let pose = rigid_inverse(&c.fx.matrix(&format!("render_pose_{which}"), 0));
         let exact = render_view(&c.model, &map, &pose, cfg.nerf_res).unwrap();

@@ -211,6 +211,32 @@ fn norm3(d: [f32; 3]) -> f32 {
 }
 
 impl Marcher<'_> {
+    /// [`Marcher::evaluate`] with `buf`'s buffers: results into `feat` / `alpha`, or with `fine` into
+    /// `fine_feat` / `fine_alpha` (the coarse results stay).
+    fn evaluate_into(
+        &self,
+        chunk_rays: &[Ray],
+        samples: &[(usize, usize)],
+        buf: &mut ChunkBuffers,
+        fine: bool,
+    ) {
+        let (feat, alpha) = if fine {
+            (&mut buf.fine_feat, &mut buf.fine_alpha)
+        } else {
+            (&mut buf.feat, &mut buf.alpha)
+        };
+        self.evaluate(
+            chunk_rays,
+            samples,
+            &mut buf.z,
+            &mut buf.coords,
+            &mut buf.dirs,
+            &mut buf.scratch,
+            feat,
+            alpha,
+        );
+    }
+
     /// Runs the MLP on the samples `(ray, sample index)` of `chunk_rays`: features into `feat`, density
     /// logits into `alpha` (both in the order given).
     #[allow(clippy::too_many_arguments)]
@@ -275,16 +301,7 @@ impl Marcher<'_> {
         let samples: Vec<(usize, usize)> = (0..chunk_rays.len())
             .flat_map(|ri| (0..spr).map(move |si| (ri, si)))
             .collect();
-        self.evaluate(
-            chunk_rays,
-            &samples,
-            &mut buf.z,
-            &mut buf.coords,
-            &mut buf.dirs,
-            &mut buf.scratch,
-            &mut buf.feat,
-            &mut buf.alpha,
-        );
+        self.evaluate_into(chunk_rays, &samples, buf, false);
         for (ri, ray) in chunk_rays.iter().enumerate() {
             let dnorm = norm3(ray.direction);
             let mut transmittance = 1f32;
@@ -331,16 +348,7 @@ impl Marcher<'_> {
         let coarse: Vec<(usize, usize)> = (0..chunk_rays.len())
             .flat_map(|ri| coarse_idx.iter().map(move |&si| (ri, si)))
             .collect();
-        self.evaluate(
-            chunk_rays,
-            &coarse,
-            &mut buf.z,
-            &mut buf.coords,
-            &mut buf.dirs,
-            &mut buf.scratch,
-            &mut buf.feat,
-            &mut buf.alpha,
-        );
+        self.evaluate_into(chunk_rays, &coarse, buf, false);
         // Each ray's fine window [lo, hi] (sample indices), from the coarse weights.
         let step = |si: usize| {
             if si + 1 < spr {
@@ -382,16 +390,7 @@ impl Marcher<'_> {
             })
             .collect();
         if !fine.is_empty() {
-            self.evaluate(
-                chunk_rays,
-                &fine,
-                &mut buf.z,
-                &mut buf.coords,
-                &mut buf.dirs,
-                &mut buf.scratch,
-                &mut buf.fine_feat,
-                &mut buf.fine_alpha,
-            );
+            self.evaluate_into(chunk_rays, &fine, buf, true);
         }
         // Composite: coarse samples in front of the window (over their coarse span), every sample in it.
         let mut next_fine = 0;
