@@ -5,8 +5,9 @@
 //! (`crate::kernels`' dispatch), so one binary runs at full speed on every CPU of its architecture. One
 //! dependency cannot: candle's quantized kernels (the local LLM of `lernr ask`) choose theirs when compiled.
 //! lernr's own build (`.cargo/config.toml`) therefore compiles for the floor [`BUILD_FLOOR`]
-//! (x86-64-v3: AVX2, FMA, F16C, BMI1/2, LZCNT, MOVBE), and [`missing_compiled_features`] tells at start-up when
-//! a CPU is below what the binary was compiled for.
+//! (x86-64-v3: AVX2, FMA, F16C, BMI1/2, LZCNT, MOVBE); the `lernr` binary checks at start-up, by CPUID, that a
+//! CPU has what it was compiled for (`is_x86_feature_detected!`, used here, answers `true` at compile time for
+//! every feature the build enables, so [`CpuFeatures::detect`] reports at least the compiled features).
 
 /// The x86-64 floor lernr's own build compiles for (`.cargo/config.toml`), and what it needs of the CPU.
 pub const BUILD_FLOOR: &str = "x86-64-v3 (AVX2, FMA, F16C, BMI1, BMI2, LZCNT, MOVBE)";
@@ -105,16 +106,6 @@ impl CpuFeatures {
             .collect()
     }
 
-    /// The features of `self` that `other` lacks.
-    pub fn missing_from(&self, other: &CpuFeatures) -> Vec<&'static str> {
-        self.flags()
-            .into_iter()
-            .zip(other.flags())
-            .filter(|((_, want), (_, have))| *want && !*have)
-            .map(|((n, _), _)| n)
-            .collect()
-    }
-
     /// Whether the CPU meets x86-64-v3 ([`BUILD_FLOOR`]).
     pub fn meets_v3(&self) -> bool {
         self.avx
@@ -126,11 +117,6 @@ impl CpuFeatures {
             && self.lzcnt
             && self.movbe
     }
-}
-
-/// The features this binary was compiled to assume that this CPU lacks (empty: it runs as built).
-pub fn missing_compiled_features() -> Vec<&'static str> {
-    CpuFeatures::compiled().missing_from(&CpuFeatures::detect())
 }
 
 /// The CPU's model name (`/proc/cpuinfo`), when the system says.
@@ -174,7 +160,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn missing_and_floor() {
+    fn names_and_floor() {
         let v3 = CpuFeatures {
             sse4_2: true,
             avx: true,
@@ -194,13 +180,9 @@ mod tests {
             ..v3
         };
         assert!(!old.meets_v3());
-        assert_eq!(v3.missing_from(&old), ["avx2", "fma"]);
-        assert!(old.missing_from(&v3).is_empty());
         assert_eq!(
             old.names(),
             ["sse4.2", "avx", "f16c", "bmi1", "bmi2", "lzcnt", "movbe"]
         );
-        // This binary runs here, so the CPU has everything it was compiled for.
-        assert!(missing_compiled_features().is_empty());
     }
 }

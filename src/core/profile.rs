@@ -63,7 +63,7 @@ impl Profile {
             format!("  {:>12}", format!("ms/{unit}"))
         });
         out.push_str(&format!(
-            "{:<34} {:>9} {:>7}{per_head} {:>8}\n",
+            "{:<40} {:>9} {:>7}{per_head} {:>8}\n",
             "stage", "total s", "share", "calls"
         ));
         for s in &self.stages {
@@ -77,7 +77,7 @@ impl Profile {
                 s.name.to_string()
             };
             out.push_str(&format!(
-                "{:<34} {:>9.3} {:>6.1}%{per_col} {:>8}\n",
+                "{:<40} {:>9.3} {:>6.1}%{per_col} {:>8}\n",
                 name,
                 t,
                 100.0 * t / wall,
@@ -88,7 +88,7 @@ impl Profile {
             format!("  {:>12.2}", wall * 1e3 / n.max(1) as f64)
         });
         out.push_str(&format!(
-            "{:<34} {:>9.3} {:>6.1}%{per_col}\n",
+            "{:<40} {:>9.3} {:>6.1}%{per_col}\n",
             "wall (all of it)", wall, 100.0
         ));
         if self.stages.iter().any(|s| s.parallel) {

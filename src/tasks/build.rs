@@ -180,7 +180,10 @@ fn add_trajectory(
         })();
         // Unblock the loader when the builder stopped early (an error): dropping the receiver ends it.
         drop(rx);
-        let _ = loader.join();
+        // A loader that panicked ended the channel early: never return a map short of frames as if complete.
+        if let Err(panic) = loader.join() {
+            std::panic::resume_unwind(panic);
+        }
         result
     })
 }
