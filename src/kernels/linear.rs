@@ -198,7 +198,7 @@ impl FastLinear {
 
 /// `act(y)`.
 #[inline]
-fn activate(y: f32, act: Option<Activation>) -> f32 {
+pub(crate) fn activate(y: f32, act: Option<Activation>) -> f32 {
     match act {
         None => y,
         Some(Activation::QuickGelu) => y / (1.0 + (-1.702 * y).exp()),

@@ -5,6 +5,7 @@ pub(crate) mod buffers;
 mod conv;
 mod matmul;
 mod planar;
+mod rows;
 mod simd;
 #[cfg(test)]
 mod tests;
@@ -12,6 +13,7 @@ mod tests;
 pub(crate) use conv::*;
 pub(crate) use matmul::*;
 pub(crate) use planar::*;
+pub(crate) use rows::*;
 pub(crate) use simd::*;
 
 pub mod linear;

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::core::error::{Error, Result};
 
 pub mod preprocess;
+mod vision;
 
 use crate::kernels::linear::{Activation, FastLinear, WeightLayout};
 
@@ -266,16 +267,6 @@ impl EncoderLayer {
         let x = (x + self.attn.forward(&self.ln1.forward(x)?, mask)?)?;
         &x + self.mlp.forward(&self.ln2.forward(&x)?)?
     }
-
-    /// MaskCLIP's last block: the value path instead of attention, residual and MLP kept.
-    fn forward_value_path(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let v = self
-            .attn
-            .out
-            .forward(&self.attn.v.forward(&self.ln1.forward(x)?)?)?;
-        let v = (v + x)?;
-        &v + self.mlp.forward(&self.ln2.forward(&v)?)?
-    }
 }
 
 /// The ViT image tower.
@@ -287,7 +278,7 @@ struct VisionTower {
     patch_positions: Tensor,
     class_position: Tensor,
     pre_ln: LayerNorm,
-    layers: Vec<EncoderLayer>,
+    layers: Vec<vision::VisionBlock>,
     post_ln: LayerNorm,
     patch: usize,
     grid: usize,
@@ -311,20 +302,22 @@ impl VisionTower {
             patch_positions: pos.narrow(0, 1, grid * grid)?,
             pre_ln: layer_norm(w, cfg.layer_norm_eps, vb.pp("pre_layrnorm"))?,
             layers: (0..c.num_hidden_layers)
-                .map(|i| {
-                    EncoderLayer::new(
-                        vb.pp(format!("encoder.layers.{i}")),
-                        c,
-                        cfg,
-                        WeightLayout::InMajor,
-                    )
-                })
+                .map(|i| vision::VisionBlock::new(vb.pp(format!("encoder.layers.{i}")), c, cfg))
                 .collect::<candle_core::Result<_>>()?,
             post_ln: layer_norm(w, cfg.layer_norm_eps, vb.pp("post_layernorm"))?,
             patch: cfg.patch_size,
             grid,
             width: w,
         })
+    }
+
+    /// The transformer blocks on token embeddings `[B, T, width]` (MaskCLIP's value path in the last block
+    /// with `value_path_last`).
+    fn blocks(&self, x: &Tensor, value_path_last: bool) -> candle_core::Result<Tensor> {
+        let (b, t, w) = x.dims3()?;
+        let mut rows = x.flatten_all()?.to_vec1::<f32>()?;
+        vision::run_blocks(&self.layers, &mut rows, b, t, value_path_last);
+        Tensor::from_vec(rows, (b, t, w), x.device())
     }
 
     /// Token embeddings `[B, 1 + gh·gw, width]` after `pre_layrnorm`, for pixel values `[B, 3, H, W]`.
@@ -461,10 +454,8 @@ impl ClipModel {
 
     /// Projected (not normalised) image embeddings `[B, projection_dim]` of pixel values `[B, 3, H, W]`.
     pub fn embed_pixels(&self, pixels: &Tensor) -> candle_core::Result<Tensor> {
-        let (mut x, _, _) = self.vision.embed(pixels)?;
-        for layer in &self.vision.layers {
-            x = layer.forward(&x, None)?;
-        }
+        let (x, _, _) = self.vision.embed(pixels)?;
+        let x = self.vision.blocks(&x, false)?;
         let cls = self
             .vision
             .post_ln
@@ -475,12 +466,11 @@ impl ClipModel {
     /// MaskCLIP dense features `[B, gh, gw, projection_dim]` (projected, not normalised) of pixel values
     /// `[B, 3, H, W]` with H, W multiples of the patch size.
     pub fn dense_image_features(&self, pixels: &Tensor) -> candle_core::Result<Tensor> {
-        let (mut x, gh, gw) = self.vision.embed(pixels)?;
-        let (last, rest) = self.vision.layers.split_last().expect("at least one layer");
-        for layer in rest {
-            x = layer.forward(&x, None)?;
+        let (x, gh, gw) = self.vision.embed(pixels)?;
+        if self.vision.layers.is_empty() {
+            candle_core::bail!("MaskCLIP needs at least one vision block");
         }
-        let v = last.forward_value_path(&x)?;
+        let v = self.vision.blocks(&x, true)?;
         let v = self.vision.post_ln.forward(&v)?;
         let patches = v.narrow(1, 1, gh * gw)?;
         let feats = self.visual_projection.forward(&patches)?;

@@ -88,53 +88,70 @@ impl ModLinear {
         })
     }
 
-    /// `out[n×out] = layer(input[n×in], z[n×z_dim])`; `gamma` is scratch of `n×in`.
+    /// `out[n×out] = layer(input[n×in], z[n×z_dim])`; `gamma` is scratch of `n×in` (left holding the
+    /// modulated input), `row_scale` of `n`.
+    ///
+    /// The layer is `((x ⊙ γ) · d) W + b`, `γ = z W_modᵀ + b_mod`, `d = 1/√(Σ(x ⊙ γ)² + ε)` per row when
+    /// demodulating: `d` is a per-row scalar, so it is applied to the GEMM's output in the bias pass instead
+    /// of to its input, and `b_mod` is added in the modulation pass instead of pre-filling `γ` (one pass over
+    /// the rows fewer each).
+    #[allow(clippy::too_many_arguments)]
     fn forward(
         &self,
         n: usize,
         z: &[f32],
         z_dim: usize,
-        input: &mut [f32],
+        input: &[f32],
         gamma: &mut [f32],
+        row_scale: &mut [f32],
         out: &mut [f32],
     ) {
         let (ic, oc) = (self.in_ch, self.out_ch);
         let gamma = &mut gamma[..n * ic];
-        for row in gamma.chunks_exact_mut(ic) {
-            row.copy_from_slice(&self.mod_bias);
-        }
-        // gamma += z · mod_weightᵀ
-        sgemm(n, ic, z_dim, z, &self.mod_weight, 1, z_dim, gamma, true);
-        let input = &mut input[..n * ic];
-        for (x, g) in input.chunks_exact_mut(ic).zip(gamma.chunks_exact(ic)) {
-            let mut ss = 0f32;
-            for (xv, gv) in x.iter_mut().zip(g) {
-                *xv *= gv;
-                ss += *xv * *xv;
-            }
+        // gamma = z · mod_weightᵀ
+        sgemm(n, ic, z_dim, z, &self.mod_weight, 1, z_dim, gamma, false);
+        let input = &input[..n * ic];
+        let row_scale = &mut row_scale[..n];
+        for ((x, g), d) in input
+            .chunks_exact(ic)
+            .zip(gamma.chunks_exact_mut(ic))
+            .zip(row_scale.iter_mut())
+        {
+            *d = modulate_row(x, g, &self.mod_bias);
             if self.demodulate {
-                let d = 1.0 / (ss + MOD_EPS).sqrt();
-                x.iter_mut().for_each(|v| *v *= d);
+                *d = 1.0 / (*d + MOD_EPS).sqrt();
+            } else {
+                *d = 1.0;
             }
         }
         let out = &mut out[..n * oc];
-        sgemm(n, oc, ic, input, &self.weight, 1, ic, out, false);
+        sgemm(n, oc, ic, gamma, &self.weight, 1, ic, out, false);
         let (slope, gain) = (LRELU_SLOPE as f32, LRELU_GAIN as f32);
-        for row in out.chunks_exact_mut(oc) {
-            for (v, b) in row.iter_mut().zip(&self.bias) {
-                let y = *v + b;
-                *v = if self.activate {
-                    if y >= 0.0 {
+        for (row, &d) in out.chunks_exact_mut(oc).zip(row_scale.iter()) {
+            if self.activate {
+                for (v, b) in row.iter_mut().zip(&self.bias) {
+                    let y = *v * d + b;
+                    *v = if y >= 0.0 {
                         y * gain
                     } else {
-                        y * slope * gain
-                    }
-                } else {
-                    y
-                };
+                        y * (slope * gain)
+                    };
+                }
+            } else {
+                for (v, b) in row.iter_mut().zip(&self.bias) {
+                    *v = *v * d + b;
+                }
             }
         }
     }
+}
+
+/// `g = x ⊙ (g + b)` in place (the modulated input row); returns its `Σ g²`.
+fn modulate_row(x: &[f32], g: &mut [f32], b: &[f32]) -> f32 {
+    for ((gv, xv), bv) in g.iter_mut().zip(x).zip(b) {
+        *gv = xv * (*gv + bv);
+    }
+    crate::kernels::sum_squares(g)
 }
 
 /// NeRF positional encoding `[x, sin(f₀x), cos(f₀x), sin(f₁x), cos(f₁x), …]` (frequencies `2^k`, no π).
@@ -157,6 +174,7 @@ pub(super) struct MlpScratch {
     a: Vec<f32>,
     b: Vec<f32>,
     gamma: Vec<f32>,
+    row_scale: Vec<f32>,
 }
 
 /// The modulated NeRF MLP (`generator.local_generator.*`).
@@ -235,6 +253,7 @@ impl NerfMlp {
             a: vec![0.0; n * widest],
             b: vec![0.0; n * widest],
             gamma: vec![0.0; n * widest],
+            row_scale: vec![0.0; n],
         }
     }
 
@@ -259,11 +278,16 @@ impl NerfMlp {
                 &self.coord_freqs,
                 &mut s.pe_coord[i * pe_c..(i + 1) * pe_c],
             );
-            positional_encoding(
-                &dirs[i],
-                &self.dir_freqs,
-                &mut s.pe_dir[i * pe_d..(i + 1) * pe_d],
-            );
+            // The samples of a ray share its direction: encode it once.
+            if i > 0 && dirs[i] == dirs[i - 1] {
+                s.pe_dir.copy_within((i - 1) * pe_d..i * pe_d, i * pe_d);
+            } else {
+                positional_encoding(
+                    &dirs[i],
+                    &self.dir_freqs,
+                    &mut s.pe_dir[i * pe_d..(i + 1) * pe_d],
+                );
+            }
         }
         let ch = self.channels;
         let zd = self.z_dim;
@@ -281,15 +305,20 @@ impl NerfMlp {
                         .copy_from_slice(&s.pe_coord[i * pe_c..(i + 1) * pe_c]);
                 }
             }
-            layer.forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+            layer.forward(n, z, zd, &s.a, &mut s.gamma, &mut s.row_scale, &mut s.b);
             std::mem::swap(&mut s.a, &mut s.b);
         }
-        // Density head reads h without changing it: copy h into b as its (modulated) input.
-        s.b[..n * ch].copy_from_slice(&s.a[..n * ch]);
-        self.fc_alpha
-            .forward(n, z, zd, &mut s.b, &mut s.gamma, &mut alpha[..n]);
+        self.fc_alpha.forward(
+            n,
+            z,
+            zd,
+            &s.a,
+            &mut s.gamma,
+            &mut s.row_scale,
+            &mut alpha[..n],
+        );
         self.fc_feat
-            .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
+            .forward(n, z, zd, &s.a, &mut s.gamma, &mut s.row_scale, &mut s.b);
         // input = cat[h, PE(dirs)]
         let w = ch + pe_d;
         for i in 0..n {
@@ -297,8 +326,9 @@ impl NerfMlp {
             s.a[i * w + ch..(i + 1) * w].copy_from_slice(&s.pe_dir[i * pe_d..(i + 1) * pe_d]);
         }
         self.fc_viewdir
-            .forward(n, z, zd, &mut s.a, &mut s.gamma, &mut s.b);
-        self.fc_out.forward(n, z, zd, &mut s.b, &mut s.gamma, feat);
+            .forward(n, z, zd, &s.a, &mut s.gamma, &mut s.row_scale, &mut s.b);
+        self.fc_out
+            .forward(n, z, zd, &s.b, &mut s.gamma, &mut s.row_scale, feat);
     }
 
     /// Runs the MLP on arbitrary samples (a direct probe, parallel over chunks). Returns features `[n×128]`

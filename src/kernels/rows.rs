@@ -1,0 +1,123 @@
+//! Element-wise and per-row helpers on contiguous f32 rows, written so that LLVM vectorises them.
+
+/// `Σ v²`, summed in 8 lanes (then the lanes and the tail): one vector accumulator instead of a scalar
+/// dependency chain, so ~8× faster than a plain fold; the order differs from a sequential sum by rounding only.
+pub(crate) fn sum_squares(v: &[f32]) -> f32 {
+    const LANES: usize = 8;
+    let mut acc = [0f32; LANES];
+    let chunks = v.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] += c[l] * c[l];
+        }
+    }
+    rest.iter().map(|x| x * x).sum::<f32>() + acc.iter().sum::<f32>()
+}
+
+/// `Σ v`, summed in 8 lanes like [`sum_squares`].
+pub(crate) fn sum_lanes(v: &[f32]) -> f32 {
+    const LANES: usize = 8;
+    let mut acc = [0f32; LANES];
+    let chunks = v.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] += c[l];
+        }
+    }
+    rest.iter().sum::<f32>() + acc.iter().sum::<f32>()
+}
+
+/// Layer normalisation of each `width`-wide row of `x` into `out`: `(x − mean) / √(var + eps) · weight + bias`,
+/// the (biased) variance from a second pass over the centred row, as PyTorch computes it. Rows in parallel.
+pub(crate) fn layer_norm_rows(
+    x: &[f32],
+    width: usize,
+    weight: &[f32],
+    bias: &[f32],
+    eps: f32,
+    out: &mut [f32],
+) {
+    use rayon::prelude::*;
+    assert!(
+        width > 0 && x.len().is_multiple_of(width) && out.len() == x.len(),
+        "layer_norm_rows: shapes do not match"
+    );
+    assert!(
+        weight.len() == width && bias.len() == width,
+        "layer_norm_rows: affine size"
+    );
+    let rows_per_task = (16_384 / width).max(1);
+    out.par_chunks_mut(rows_per_task * width)
+        .zip(x.par_chunks(rows_per_task * width))
+        .for_each(|(o, xs)| {
+            for (orow, row) in o.chunks_exact_mut(width).zip(xs.chunks_exact(width)) {
+                let mean = sum_lanes(row) / width as f32;
+                for (ov, xv) in orow.iter_mut().zip(row) {
+                    *ov = xv - mean;
+                }
+                let rstd = 1.0 / (sum_squares(orow) / width as f32 + eps).sqrt();
+                for ((ov, w), b) in orow.iter_mut().zip(weight).zip(bias) {
+                    *ov = *ov * rstd * w + b;
+                }
+            }
+        });
+}
+
+/// `row = softmax(scale · row)` in place (max subtracted first).
+pub(crate) fn softmax_scaled(row: &mut [f32], scale: f32) {
+    let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+    let mut sum = 0f32;
+    for v in row.iter_mut() {
+        *v = ((*v - max) * scale).exp();
+        sum += *v;
+    }
+    let inv = 1.0 / sum;
+    row.iter_mut().for_each(|v| *v *= inv);
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn sum_squares_matches_a_sequential_sum() {
+        for n in [0usize, 1, 7, 8, 9, 128, 151] {
+            let v: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
+            let seq: f64 = v.iter().map(|&x| (x as f64) * (x as f64)).sum();
+            let got = super::sum_squares(&v) as f64;
+            assert!(
+                (got - seq).abs() <= 1e-6 * seq.max(1.0),
+                "n {n}: {got} vs {seq}"
+            );
+        }
+        assert_eq!(super::sum_squares(&[3.0, 4.0]), 25.0);
+        assert_eq!(super::sum_lanes(&[1.0; 19]), 19.0);
+    }
+
+    #[test]
+    fn layer_norm_and_softmax_match_hand_computed_values() {
+        // Row [1, 2, 3, 6]: mean 3, biased variance (4 + 1 + 0 + 9) / 4 = 3.5.
+        let x = [1.0f32, 2.0, 3.0, 6.0, 5.0, 5.0, 5.0, 5.0];
+        let mut out = [0f32; 8];
+        super::layer_norm_rows(
+            &x,
+            4,
+            &[1.0, 2.0, 1.0, 1.0],
+            &[0.0, 0.0, 0.5, 0.0],
+            1e-12,
+            &mut out,
+        );
+        let s = 3.5f32.sqrt();
+        let want = [-2.0 / s, -2.0 / s, 0.5, 3.0 / s, 0.0, 0.0, 0.5, 0.0];
+        for (g, w) in out.iter().zip(want) {
+            assert!((g - w).abs() < 1e-6, "{out:?}");
+        }
+        // softmax(0.5 · [0, 2 ln 3]) = [1/4, 3/4].
+        let mut row = [0.0f32, 2.0 * 3f32.ln()];
+        super::softmax_scaled(&mut row, 0.5);
+        assert!(
+            (row[0] - 0.25).abs() < 1e-6 && (row[1] - 0.75).abs() < 1e-6,
+            "{row:?}"
+        );
+    }
+}
