@@ -270,74 +270,103 @@ impl<'m> MapBuilder<'m> {
             seen_intrinsics.width as usize,
         );
         let rgbs: Vec<&[f32]> = (0..frames.len()).map(|i| seen(i).rgb.as_slice()).collect();
-        let (globals, dense) = match self.vl {
-            None => (None, None),
-            Some(_) => stage("vision-language model", || {
-                Ok::<_, Error>(match (self.vl, self.map.vl.as_ref().map(|v| v.mode)) {
-                    (Some(vl), Some(VlMode::Global)) => (Some(vl.embed_frames(&rgbs, h, w)?), None),
-                    (Some(vl), Some(VlMode::Dense)) => (None, Some(vl.dense_frames(&rgbs, h, w)?)),
+        let vl_mode = self.map.vl.as_ref().map(|v| v.mode);
+        let vl = self.vl;
+        let map = &mut self.map;
+        let intrinsics = &self.intrinsics;
+        // The vision-language model runs while this thread splats the RNR latents and the statistics frame by
+        // frame (which need one thread only): the other core is not left idle meanwhile. The map is changed
+        // in the same order as frame by frame (the two touch different channels).
+        let (vl_out, hits_per_frame) = rayon::join(
+            || -> Result<_> {
+                Ok(match (vl, vl_mode) {
+                    (Some(vl), Some(VlMode::Global)) => stage("vision-language model", || {
+                        Ok::<_, Error>((Some(vl.embed_frames(&rgbs, h, w)?), None))
+                    })?,
+                    (Some(vl), Some(VlMode::Dense)) => stage("vision-language model", || {
+                        Ok::<_, Error>((None, Some(vl.dense_frames(&rgbs, h, w)?)))
+                    })?,
                     _ => (None, None),
                 })
-            })?,
-        };
-        // Per frame, each latent pixel's weight: that of the patch it lies in (weighted maps only).
-        let pixel_weights = match (self.vl, &dense, &self.map.vl) {
-            (Some(vl), Some(dense), Some(vlc)) if vlc.weighting != PatchWeighting::Uniform => Some(
-                dense
+            },
+            || -> Vec<Vec<(usize, usize)>> {
+                frames
                     .iter()
-                    .map(|dn| pixel_weights(vl, dn, lr))
-                    .collect::<Result<Vec<_>>>()?,
-            ),
-            _ => None,
+                    .enumerate()
+                    .map(|(i, (f, camera_to_world))| {
+                        let camera_to_map = world_to_map * camera_to_world;
+                        let hits = stage("splat RNR latents", || {
+                            let depth_latent = resize_depth(&seen(i).depth_m, h, w, lr, lr);
+                            let hits =
+                                map.frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
+                            map.splat_latent_hits(
+                                &latents[i * per_frame..(i + 1) * per_frame],
+                                &hits,
+                                &camera_to_map,
+                            );
+                            hits
+                        });
+                        stage("height and colour statistics", || {
+                            map.accumulate_points(
+                                &f.depth_m,
+                                Some(&f.rgb),
+                                intrinsics,
+                                &camera_to_map,
+                            )
+                        });
+                        hits
+                    })
+                    .collect()
+            },
+        );
+        let (globals, dense): (Option<Vec<Vec<f32>>>, Option<Vec<crate::vl::DenseFeatures>>) =
+            vl_out?;
+        let Some(vlc) = self.map.vl.as_mut() else {
+            return Ok(());
         };
-        for (i, (f, camera_to_world)) in frames.iter().enumerate() {
-            let camera_to_map = world_to_map * camera_to_world;
-            let hits = stage("splat RNR latents", || {
-                let depth_latent = resize_depth(&seen(i).depth_m, h, w, lr, lr);
-                let hits = self
-                    .map
-                    .frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
-                self.map.splat_latent_hits(
-                    &latents[i * per_frame..(i + 1) * per_frame],
-                    &hits,
-                    &camera_to_map,
-                );
-                hits
-            });
-            stage("height and colour statistics", || {
-                self.map.accumulate_points(
-                    &f.depth_m,
-                    Some(&f.rgb),
-                    &self.intrinsics,
-                    &camera_to_map,
+        let _fusion = StageGuard::new("fuse vision-language codes");
+        let d = vlc.dim();
+        if let Some(g) = &globals {
+            for (hits, e) in hits_per_frame.iter().zip(g) {
+                let add = |_: usize, c0: usize, sum: &mut [f32]| {
+                    sum.iter_mut().zip(&e[c0..]).for_each(|(m, v)| *m += v);
+                };
+                merge_frame(hits, d, add, &mut vlc.data, &mut vlc.count);
+            }
+        } else if let (Some(vl), Some(dense)) = (vl, &dense) {
+            // Per frame, each latent pixel's weight: that of the patch it lies in (weighted maps only).
+            let pixel_weights = if vlc.weighting != PatchWeighting::Uniform {
+                Some(
+                    dense
+                        .iter()
+                        .map(|dn| pixel_weights(vl, dn, lr))
+                        .collect::<Result<Vec<_>>>()?,
                 )
-            });
-            let _fusion = self
-                .map
-                .vl
-                .is_some()
-                .then(|| StageGuard::new("fuse vision-language codes"));
-            if let Some(vlc) = self.map.vl.as_mut() {
-                let d = vlc.dim();
-                if let Some(g) = &globals {
-                    let e = &g[i];
-                    merge_frame(&hits, d, |_, ch| e[ch], &mut vlc.data, &mut vlc.count);
-                } else if let Some(dn) = &dense {
-                    // Pixel-major: each hit pixel's code is one contiguous run.
-                    let up = upsample_dense_pixel_major(&dn[i], lr, lr);
-                    if let Some(weights) = &pixel_weights {
-                        merge_frame_weighted(&hits, d, |p, ch| up[p * d + ch], &weights[i], vlc);
-                    } else {
-                        merge_frame(
-                            &hits,
-                            d,
-                            |p, ch| up[p * d + ch],
-                            &mut vlc.data,
-                            &mut vlc.count,
-                        );
-                    }
+            } else {
+                None
+            };
+            // The dense codes at latent resolution, every frame of the batch in parallel (pixel-major: each
+            // hit pixel's code is one contiguous run).
+            let upsampled: Vec<Vec<f32>> = dense
+                .par_iter()
+                .map(|dn| upsample_dense_pixel_major(dn, lr, lr))
+                .collect();
+            for (i, (hits, up)) in hits_per_frame.iter().zip(&upsampled).enumerate() {
+                let code = |p: usize| &up[p * d..(p + 1) * d];
+                if let Some(weights) = &pixel_weights {
+                    merge_frame_weighted(hits, d, code, &weights[i], vlc);
+                } else {
+                    let add = |p: usize, c0: usize, sum: &mut [f32]| {
+                        sum.iter_mut()
+                            .zip(&code(p)[c0..])
+                            .for_each(|(m, v)| *m += v);
+                    };
+                    merge_frame(hits, d, add, &mut vlc.data, &mut vlc.count);
                 }
             }
+            upsampled
+                .into_iter()
+                .for_each(crate::kernels::buffers::recycle);
         }
         Ok(())
     }

@@ -330,7 +330,11 @@ impl LatentMap {
         merge_frame(
             hits,
             self.latent_dim,
-            |p, ch| latents[ch * n + p],
+            |p, c0, sum: &mut [f32]| {
+                for (j, m) in sum.iter_mut().enumerate() {
+                    *m += latents[(c0 + j) * n + p];
+                }
+            },
             &mut self.rnr,
             &mut self.rnr_count,
         );

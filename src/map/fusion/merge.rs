@@ -8,40 +8,64 @@ use crate::core::geometry::Intrinsics;
 use crate::core::image::{resize_bilinear, resize_depth};
 use crate::core::trajectory::RgbdFrame;
 use crate::vl::{DenseFeatures, VisionLanguage};
+use rayon::prelude::*;
 
-/// Merges one frame into `[C, cells]` codes with their counts: per hit cell the frame mean of `value(pixel,
-/// channel)` over its pixels, then the count-weighted running mean `w ← (w_frame·n + w·N)/(N + n)`.
+/// Channels per parallel block of [`merge_frame`] and [`merge_frame_weighted`]: the channels split evenly over
+/// the pool's threads, but no block thinner than this (the RNR latents' 32 channels stay one block).
+const MERGE_MIN_BLOCK_CHANNELS: usize = 64;
+
+/// The channel blocks of a merge: `channels` cut into one block per thread, each at least
+/// [`MERGE_MIN_BLOCK_CHANNELS`] wide.
+fn channel_block(channels: usize) -> usize {
+    channels
+        .div_ceil(rayon::current_num_threads().max(1))
+        .max(MERGE_MIN_BLOCK_CHANNELS)
+        .min(channels.max(1))
+}
+
+/// Merges one frame into `[C, cells]` codes with their counts: per hit cell the frame mean of the pixels'
+/// codes (`add_pixel(p, c0, sum)` adds channels `c0 .. c0 + sum.len()` of pixel `p`'s code to `sum`), then
+/// the count-weighted running mean `w ← (w_frame·n + w·N)/(N + n)`. Blocks of channels run in parallel; each
+/// channel's arithmetic is the same whatever the blocks.
 pub(super) fn merge_frame(
     hits: &[(usize, usize)],
     channels: usize,
-    value: impl Fn(usize, usize) -> f32,
+    add_pixel: impl Fn(usize, usize, &mut [f32]) + Sync,
     codes: &mut [f32],
     counts: &mut [u32],
 ) {
     let cells = counts.len();
+    if channels == 0 || cells == 0 {
+        return;
+    }
     // Each hit cell's frame sum, cell-major; then the planar codes updated plane by plane (cells in order
     // within a plane), not cell by cell across all planes (a page apart each: a TLB miss per channel).
     let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
-    let mut sums = vec![0f32; groups.len() * channels];
-    for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(channels.max(1))) {
-        for &(_, p) in group.iter() {
-            for (ch, m) in sum.iter_mut().enumerate() {
-                *m += value(p, ch);
+    let block = channel_block(channels);
+    let counts_now: &[u32] = counts;
+    codes[..channels * cells]
+        .par_chunks_mut(block * cells)
+        .enumerate()
+        .for_each(|(bi, planes)| {
+            let (c0, bc) = (bi * block, planes.len() / cells);
+            let mut sums = vec![0f32; groups.len() * bc];
+            for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(bc)) {
+                for &(_, p) in group.iter() {
+                    add_pixel(p, c0, sum);
+                }
             }
-        }
-    }
-    for ch in 0..channels {
-        let plane = &mut codes[ch * cells..(ch + 1) * cells];
-        for (g, group) in groups.iter().enumerate() {
-            let cell = group[0].0;
-            let nf = group.len() as f32;
-            let old = counts[cell];
-            let (of, tf) = (old as f32, old as f32 + nf);
-            let frame_mean = sums[g * channels + ch] / nf;
-            let w = &mut plane[cell];
-            *w = (frame_mean * nf + *w * of) / tf;
-        }
-    }
+            for (j, plane) in planes.chunks_exact_mut(cells).enumerate() {
+                for (g, group) in groups.iter().enumerate() {
+                    let cell = group[0].0;
+                    let nf = group.len() as f32;
+                    let old = counts_now[cell];
+                    let (of, tf) = (old as f32, old as f32 + nf);
+                    let frame_mean = sums[g * bc + j] / nf;
+                    let w = &mut plane[cell];
+                    *w = (frame_mean * nf + *w * of) / tf;
+                }
+            }
+        });
     for group in &groups {
         counts[group[0].0] += group.len() as u32;
     }
@@ -69,44 +93,56 @@ pub(super) fn pixel_weights(
 }
 
 /// [`merge_frame`] for weighted samples: each cell becomes the weighted mean of what it held (weighing
-/// `weight_sums[cell]`) and the frame's samples `value(p, ch)` landing in it (pixel `p` weighing
-/// `weights[p]`); `counts` still count samples.
-pub(super) fn merge_frame_weighted(
+/// `weight_sums[cell]`) and the codes `pixel_code(p)` (all channels) of the frame's pixels landing in it
+/// (pixel `p` weighing `weights[p]`); `counts` still count samples. Blocks of channels run in parallel.
+pub(super) fn merge_frame_weighted<'a>(
     hits: &[(usize, usize)],
     channels: usize,
-    value: impl Fn(usize, usize) -> f32,
+    pixel_code: impl Fn(usize) -> &'a [f32] + Sync,
     weights: &[f32],
     vl: &mut VlChannels,
 ) {
     let cells = vl.count.len();
+    if channels == 0 || cells == 0 {
+        return;
+    }
     // As `merge_frame`: the weighted sums first, then the planes one after another.
     let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
-    let mut sums = vec![0f32; groups.len() * channels];
-    let mut totals = Vec::with_capacity(groups.len());
-    for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(channels.max(1))) {
-        let cell = group[0].0;
-        let old = vl.weight_sum[cell];
-        let added: f32 = group.iter().map(|&(_, p)| weights[p]).sum();
-        totals.push((old, old + added));
-        // Pixel by pixel (each pixel's code is contiguous); per channel the same sum in the same order.
-        for &(_, p) in group.iter() {
-            let wp = weights[p];
-            for (ch, m) in sum.iter_mut().enumerate() {
-                *m += wp * value(p, ch);
+    let totals: Vec<(f32, f32)> = groups
+        .iter()
+        .map(|group| {
+            let old = vl.weight_sum[group[0].0];
+            let added: f32 = group.iter().map(|&(_, p)| weights[p]).sum();
+            (old, old + added)
+        })
+        .collect();
+    let block = channel_block(channels);
+    vl.data[..channels * cells]
+        .par_chunks_mut(block * cells)
+        .enumerate()
+        .for_each(|(bi, planes)| {
+            let (c0, bc) = (bi * block, planes.len() / cells);
+            let mut sums = vec![0f32; groups.len() * bc];
+            for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(bc)) {
+                // Pixel by pixel (each pixel's code is contiguous); per channel the same sum in the same order.
+                for &(_, p) in group.iter() {
+                    let wp = weights[p];
+                    for (m, v) in sum.iter_mut().zip(&pixel_code(p)[c0..c0 + bc]) {
+                        *m += wp * v;
+                    }
+                }
             }
-        }
-    }
-    for ch in 0..channels {
-        let plane = &mut vl.data[ch * cells..(ch + 1) * cells];
-        for (g, group) in groups.iter().enumerate() {
-            let (old, total) = totals[g];
-            if total <= 0.0 {
-                continue;
+            for (j, plane) in planes.chunks_exact_mut(cells).enumerate() {
+                for (g, group) in groups.iter().enumerate() {
+                    let (old, total) = totals[g];
+                    if total <= 0.0 {
+                        continue;
+                    }
+                    let code = &mut plane[group[0].0];
+                    *code = (*code * old + sums[g * bc + j]) / total;
+                }
             }
-            let code = &mut plane[group[0].0];
-            *code = (*code * old + sums[g * channels + ch]) / total;
-        }
-    }
+        });
     for (g, group) in groups.iter().enumerate() {
         let cell = group[0].0;
         vl.count[cell] += group.len() as u32;
@@ -153,7 +189,18 @@ pub(crate) fn upsample_dense(dense: &DenseFeatures, out_h: usize, out_w: usize) 
         }
     }
     let mut up = resize_bilinear(&planar, d, gh, gw, out_h, out_w);
-    crate::kernels::normalize_pixels(&mut up, out_h * out_w);
+    // Each pixel's norm as the pixel-major version sums it (its code gathered, then `sum_squares`).
+    let n = out_h * out_w;
+    let mut code = vec![0f32; d];
+    for p in 0..n {
+        for (ch, v) in code.iter_mut().enumerate() {
+            *v = up[ch * n + p];
+        }
+        let inv = 1.0 / crate::kernels::sum_squares(&code).sqrt().max(1e-12);
+        for ch in 0..d {
+            up[ch * n + p] *= inv;
+        }
+    }
     up
 }
 
@@ -167,7 +214,8 @@ pub(crate) fn upsample_dense_pixel_major(
     let (gh, gw, d) = (dense.grid_h, dense.grid_w, dense.dim);
     let ty = crate::core::image::bilinear_taps(gh, out_h);
     let tx = crate::core::image::bilinear_taps(gw, out_w);
-    let mut up = vec![0f32; out_h * out_w * d];
+    // Every element is written below.
+    let mut up = crate::kernels::buffers::take(out_h * out_w * d);
     let patch = |y: usize, x: usize| &dense.data[(y * gw + x) * d..(y * gw + x + 1) * d];
     for (oy, &(y0, y1, h0, h1)) in ty.iter().enumerate() {
         for (ox, &(x0, x1, w0, w1)) in tx.iter().enumerate() {
@@ -176,12 +224,7 @@ pub(crate) fn upsample_dense_pixel_major(
             for ch in 0..d {
                 out[ch] = h0 * (w0 * a[ch] + w1 * b[ch]) + h1 * (w0 * c[ch] + w1 * e[ch]);
             }
-            // As `normalize_pixels`: the squares summed over channels in order.
-            let mut norm = 0f32;
-            for v in out.iter() {
-                norm += v * v;
-            }
-            let inv = 1.0 / norm.sqrt().max(1e-12);
+            let inv = 1.0 / crate::kernels::sum_squares(out).sqrt().max(1e-12);
             out.iter_mut().for_each(|v| *v *= inv);
         }
     }

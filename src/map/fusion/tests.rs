@@ -27,7 +27,7 @@ fn weighted_merge_is_the_weighted_mean_over_frames() {
     // Frame 1: pixels 0 and 1 land in cell 1 (weights 0.25 and 0.75), pixel 2 in cell 2 (weight 0.5).
     let values = [[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]];
     let hits = [(1, 0), (1, 1), (2, 2)];
-    merge_frame_weighted(&hits, 2, |p, ch| values[p][ch], &[0.25, 0.75, 0.5], &mut vl);
+    merge_frame_weighted(&hits, 2, |p| &values[p][..], &[0.25, 0.75, 0.5], &mut vl);
     // Cell-major [D, S]: channel 0 of cells 0..3, then channel 1.
     assert_eq!(vl.data, vec![0.0, 0.25, 0.6, 0.0, 0.75, 0.8]);
     assert_eq!(
@@ -35,7 +35,7 @@ fn weighted_merge_is_the_weighted_mean_over_frames() {
         (vec![0, 2, 1], vec![0.0, 1.0, 0.5])
     );
     // Frame 2: one pixel of weight 1 in cell 1 holding (1, 0): (1 · (0.25, 0.75) + 1 · (1, 0)) / 2.
-    merge_frame_weighted(&[(1, 0)], 2, |_, ch| [1.0, 0.0][ch], &[1.0], &mut vl);
+    merge_frame_weighted(&[(1, 0)], 2, |_| &[1.0, 0.0][..], &[1.0], &mut vl);
     assert_eq!((vl.data[1], vl.data[4]), (0.625, 0.375));
     assert_eq!((vl.count[1], vl.weight_sum[1]), (3, 2.0));
 }

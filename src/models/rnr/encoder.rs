@@ -25,6 +25,13 @@ use crate::kernels::{
 };
 
 /// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
+/// Extra output rows computed on each inner side of a band of [`RnrEncoder::forward_frame_pieces`]: zero
+/// padding at a cut makes exactly the band's 2 outermost output rows wrong (conv_in and conv1 spoil 2 input
+/// rows, the 4-tap blur 4 rows of its output, the stride-2 conv2 2 output rows); the unit test fails with 1.
+const PIECE_HALO_ROWS: usize = 2;
+/// Bands thinner than this many output rows cost more in halo than the hand-offs they save.
+const PIECE_MIN_OUTPUT_ROWS: usize = 16;
+
 #[derive(Debug, Clone)]
 struct EqConv {
     kernel: ConvKernel,
@@ -208,6 +215,65 @@ impl RnrEncoder {
 
     /// Raw outputs of `b` planar frames `[b, 4, h, w]` (flattened): frames run in parallel, or one frame with
     /// parallel GEMMs. Returns `([b, 32, h/2, w/2], h/2, w/2)`.
+    /// One frame cut into `pieces` bands of rows, each run on its own thread from input to output (one
+    /// hand-off per frame instead of one per layer, and the element-wise passes in parallel too). Each band is
+    /// computed with [`PIECE_HALO_ROWS`] extra output rows on each inner side, which hold the wrong values
+    /// that zero padding at a cut leaves in the band's edges, and starts on an even input row so the Winograd
+    /// tiles and the stride-2 phases line up with the whole frame's: the output is identical to
+    /// [`Self::forward_frame`]'s, bit for bit. Falls back to the layer-parallel frame when the bands would
+    /// be too thin to pay for their halos.
+    pub(crate) fn forward_frame_pieces(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        pieces: usize,
+    ) -> (Vec<f32>, usize, usize) {
+        let (oh, ow) = (h / 2, w / 2);
+        let pieces = pieces.min(oh / PIECE_MIN_OUTPUT_ROWS);
+        if pieces < 2 || !h.is_multiple_of(8) || !w.is_multiple_of(2) {
+            return self.forward_frame(x, h, w, pieces.max(1));
+        }
+        let c_in = self.in_channels;
+        // Output rows [lo, hi) of band p, on multiples of 4.
+        let bounds: Vec<(usize, usize)> = (0..pieces)
+            .map(|p| {
+                let cut = |q: usize| (oh * q / pieces) / 4 * 4;
+                (cut(p), if p + 1 == pieces { oh } else { cut(p + 1) })
+            })
+            .collect();
+        let bands: Vec<(Vec<f32>, usize, usize)> = bounds
+            .par_iter()
+            .map(|&(lo, hi)| {
+                let (elo, ehi) = (
+                    lo.saturating_sub(PIECE_HALO_ROWS),
+                    (hi + PIECE_HALO_ROWS).min(oh),
+                );
+                let rows = 2 * (ehi - elo);
+                let mut band = buffers::take(c_in * rows * w);
+                for c in 0..c_in {
+                    let src = &x[(c * h + 2 * elo) * w..(c * h + 2 * elo + rows) * w];
+                    band[c * rows * w..(c + 1) * rows * w].copy_from_slice(src);
+                }
+                let (out, bh, bw) = self.forward_frame(&band, rows, w, 1);
+                buffers::recycle(band);
+                debug_assert_eq!((bh, bw), (ehi - elo, ow));
+                (out, lo - elo, hi - lo)
+            })
+            .collect();
+        let c_out = self.out_channels;
+        let mut out = buffers::take(c_out * oh * ow);
+        for ((band, skip, keep), &(lo, _)) in bands.into_iter().zip(&bounds) {
+            let bh = band.len() / (c_out * ow);
+            for c in 0..c_out {
+                let src = &band[(c * bh + skip) * ow..(c * bh + skip + keep) * ow];
+                out[(c * oh + lo) * ow..(c * oh + lo + keep) * ow].copy_from_slice(src);
+            }
+            buffers::recycle(band);
+        }
+        (out, oh, ow)
+    }
+
     pub(crate) fn forward_planar(
         &self,
         data: &[f32],
@@ -218,7 +284,7 @@ impl RnrEncoder {
         let per = self.in_channels * h * w;
         assert_eq!(data.len(), b * per, "encoder input size");
         let mut outputs: Vec<(Vec<f32>, usize, usize)> = if b == 1 {
-            vec![self.forward_frame(data, h, w, rayon::current_num_threads())]
+            vec![self.forward_frame_pieces(data, h, w, rayon::current_num_threads())]
         } else {
             data.par_chunks(per)
                 .map(|f| self.forward_frame(f, h, w, 1))
@@ -280,5 +346,76 @@ impl RnrEncoder {
         let (b, h, w, data) = self.check_input(x)?;
         let (out, oh, ow) = self.encode_planar(&data, b, h, w);
         Tensor::from_vec(out, (b, self.out_channels, oh, ow), &Device::Cpu)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use candle_core::{Device, Tensor};
+
+    use super::RnrEncoder;
+    use crate::models::rnr::{RnrConfig, RnrVariant};
+
+    /// The large encoder with deterministic pseudo-random weights (the published layer names and shapes).
+    fn encoder() -> RnrEncoder {
+        let mut seed = 12345u64;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        };
+        let mut t = |shape: &[usize]| {
+            let n: usize = shape.iter().product();
+            Tensor::from_vec(
+                (0..n).map(|_| next()).collect::<Vec<f32>>(),
+                shape,
+                &Device::Cpu,
+            )
+            .unwrap()
+        };
+        let f = [1f32, 3., 3., 1.];
+        let blur: Vec<f32> = (0..16).map(|i| f[i / 4] * f[i % 4] / 64.0).collect();
+        let blur = Tensor::from_vec(blur, (4, 4), &Device::Cpu).unwrap();
+        let mut m = HashMap::new();
+        for (name, shape) in [
+            ("conv_in.0.weight", vec![64, 4, 3, 3]),
+            ("conv_in.1.bias", vec![64]),
+            ("layers.0.conv1.0.weight", vec![64, 64, 3, 3]),
+            ("layers.0.conv1.1.bias", vec![64]),
+            ("layers.0.conv2.1.weight", vec![128, 64, 3, 3]),
+            ("layers.0.conv2.2.bias", vec![128]),
+            ("layers.0.skip.1.weight", vec![128, 64, 1, 1]),
+            ("conv_out.0.weight", vec![32, 128, 1, 1]),
+            ("conv_out.0.bias", vec![32]),
+        ] {
+            m.insert(name.to_string(), t(&shape));
+        }
+        m.insert("layers.0.conv2.0.kernel".into(), blur.clone());
+        m.insert("layers.0.skip.0.kernel".into(), blur);
+        let vb = candle_nn::VarBuilder::from_tensors(m, candle_core::DType::F32, &Device::Cpu);
+        RnrEncoder::new(vb, &RnrConfig::for_variant(RnrVariant::Large)).unwrap()
+    }
+
+    #[test]
+    fn bands_of_rows_give_the_whole_frames_numbers_bit_for_bit() {
+        let enc = encoder();
+        for (h, w) in [(128usize, 128usize), (96, 40), (200, 64)] {
+            let x: Vec<f32> = (0..4 * h * w)
+                .map(|i| (i * 7919 % 1013) as f32 / 1013.0)
+                .collect();
+            let (whole, oh, ow) = enc.forward_frame(&x, h, w, 1);
+            for pieces in [2usize, 3, 5] {
+                let (banded, bh, bw) = enc.forward_frame_pieces(&x, h, w, pieces);
+                assert_eq!((bh, bw), (oh, ow));
+                let first_diff = whole
+                    .iter()
+                    .zip(&banded)
+                    .position(|(a, b)| a.to_bits() != b.to_bits());
+                assert_eq!(first_diff, None, "{h}x{w} in {pieces} bands");
+            }
+        }
     }
 }
