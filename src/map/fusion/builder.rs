@@ -271,15 +271,15 @@ impl<'m> MapBuilder<'m> {
         );
         let rgbs: Vec<&[f32]> = (0..frames.len()).map(|i| seen(i).rgb.as_slice()).collect();
         let vl_mode = self.map.vl.as_ref().map(|v| v.mode);
+        let weighting = self.map.vl.as_ref().map(|v| v.weighting);
         let vl = self.vl;
-        let map = &mut self.map;
-        let intrinsics = &self.intrinsics;
-        // The vision-language model runs while this thread splats the RNR latents and the statistics frame by
-        // frame (which need one thread only): the other core is not left idle meanwhile. The map is changed
-        // in the same order as frame by frame (the two touch different channels).
+        let map = &self.map;
+        // The vision-language model runs while this thread finds the cells each frame's latent pixels land in
+        // (which needs one thread only): the other core is not left idle meanwhile. Nothing in the map changes
+        // until both have succeeded, so a failed batch leaves the map as it was.
         let (vl_out, hits_per_frame) = rayon::join(
             || -> Result<_> {
-                Ok(match (vl, vl_mode) {
+                let (globals, dense) = match (vl, vl_mode) {
                     (Some(vl), Some(VlMode::Global)) => stage("vision-language model", || {
                         Ok::<_, Error>((Some(vl.embed_frames(&rgbs, h, w)?), None))
                     })?,
@@ -287,40 +287,63 @@ impl<'m> MapBuilder<'m> {
                         Ok::<_, Error>((None, Some(vl.dense_frames(&rgbs, h, w)?)))
                     })?,
                     _ => (None, None),
-                })
+                };
+                let outputs = match (&globals, &dense) {
+                    (Some(g), _) => g.len(),
+                    (_, Some(dn)) => dn.len(),
+                    _ => frames.len(),
+                };
+                if outputs != frames.len() {
+                    return Err(Error::Input(format!(
+                        "the vision-language model gave {outputs} outputs for {} frames",
+                        frames.len()
+                    )));
+                }
+                // Per frame, each latent pixel's weight: that of the patch it lies in (weighted maps only).
+                let pixel_weights = match (vl, &dense, weighting) {
+                    (Some(vl), Some(dense), Some(wt)) if wt != PatchWeighting::Uniform => Some(
+                        dense
+                            .iter()
+                            .map(|dn| pixel_weights(vl, dn, lr))
+                            .collect::<Result<Vec<_>>>()?,
+                    ),
+                    _ => None,
+                };
+                Ok((globals, dense, pixel_weights))
             },
             || -> Vec<Vec<(usize, usize)>> {
-                frames
-                    .iter()
-                    .enumerate()
-                    .map(|(i, (f, camera_to_world))| {
-                        let camera_to_map = world_to_map * camera_to_world;
-                        let hits = stage("splat RNR latents", || {
+                stage("splat RNR latents", || {
+                    frames
+                        .iter()
+                        .enumerate()
+                        .map(|(i, (_, camera_to_world))| {
+                            let camera_to_map = world_to_map * camera_to_world;
                             let depth_latent = resize_depth(&seen(i).depth_m, h, w, lr, lr);
-                            let hits =
-                                map.frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map);
-                            map.splat_latent_hits(
-                                &latents[i * per_frame..(i + 1) * per_frame],
-                                &hits,
-                                &camera_to_map,
-                            );
-                            hits
-                        });
-                        stage("height and colour statistics", || {
-                            map.accumulate_points(
-                                &f.depth_m,
-                                Some(&f.rgb),
-                                intrinsics,
-                                &camera_to_map,
-                            )
-                        });
-                        hits
-                    })
-                    .collect()
+                            map.frame_hits(&depth_latent, &latent_intrinsics, &camera_to_map)
+                        })
+                        .collect()
+                })
             },
         );
-        let (globals, dense): (Option<Vec<Vec<f32>>>, Option<Vec<crate::vl::DenseFeatures>>) =
-            vl_out?;
+        let (globals, dense, pixel_weights) = vl_out?;
+        for (i, ((f, camera_to_world), hits)) in frames.iter().zip(&hits_per_frame).enumerate() {
+            let camera_to_map = world_to_map * camera_to_world;
+            stage("splat RNR latents", || {
+                self.map.splat_latent_hits(
+                    &latents[i * per_frame..(i + 1) * per_frame],
+                    hits,
+                    &camera_to_map,
+                )
+            });
+            stage("height and colour statistics", || {
+                self.map.accumulate_points(
+                    &f.depth_m,
+                    Some(&f.rgb),
+                    &self.intrinsics,
+                    &camera_to_map,
+                )
+            });
+        }
         let Some(vlc) = self.map.vl.as_mut() else {
             return Ok(());
         };
@@ -333,18 +356,7 @@ impl<'m> MapBuilder<'m> {
                 };
                 merge_frame(hits, d, add, &mut vlc.data, &mut vlc.count);
             }
-        } else if let (Some(vl), Some(dense)) = (vl, &dense) {
-            // Per frame, each latent pixel's weight: that of the patch it lies in (weighted maps only).
-            let pixel_weights = if vlc.weighting != PatchWeighting::Uniform {
-                Some(
-                    dense
-                        .iter()
-                        .map(|dn| pixel_weights(vl, dn, lr))
-                        .collect::<Result<Vec<_>>>()?,
-                )
-            } else {
-                None
-            };
+        } else if let Some(dense) = &dense {
             // The dense codes at latent resolution, every frame of the batch in parallel (pixel-major: each
             // hit pixel's code is one contiguous run).
             let upsampled: Vec<Vec<f32>> = dense

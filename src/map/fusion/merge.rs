@@ -35,16 +35,13 @@ pub(super) fn merge_frame(
     counts: &mut [u32],
 ) {
     let cells = counts.len();
-    if channels == 0 || cells == 0 {
-        return;
-    }
     // Each hit cell's frame sum, cell-major; then the planar codes updated plane by plane (cells in order
     // within a plane), not cell by cell across all planes (a page apart each: a TLB miss per channel).
     let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
     let block = channel_block(channels);
     let counts_now: &[u32] = counts;
     codes[..channels * cells]
-        .par_chunks_mut(block * cells)
+        .par_chunks_mut((block * cells).max(1))
         .enumerate()
         .for_each(|(bi, planes)| {
             let (c0, bc) = (bi * block, planes.len() / cells);
@@ -103,9 +100,6 @@ pub(super) fn merge_frame_weighted<'a>(
     vl: &mut VlChannels,
 ) {
     let cells = vl.count.len();
-    if channels == 0 || cells == 0 {
-        return;
-    }
     // As `merge_frame`: the weighted sums first, then the planes one after another.
     let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
     let totals: Vec<(f32, f32)> = groups
@@ -118,7 +112,7 @@ pub(super) fn merge_frame_weighted<'a>(
         .collect();
     let block = channel_block(channels);
     vl.data[..channels * cells]
-        .par_chunks_mut(block * cells)
+        .par_chunks_mut((block * cells).max(1))
         .enumerate()
         .for_each(|(bi, planes)| {
             let (c0, bc) = (bi * block, planes.len() / cells);

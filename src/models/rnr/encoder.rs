@@ -24,7 +24,6 @@ use crate::kernels::{
     WinogradKernel,
 };
 
-/// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
 /// Extra output rows computed on each inner side of a band of [`RnrEncoder::forward_frame_pieces`]: zero
 /// padding at a cut makes exactly the band's 2 outermost output rows wrong (conv_in and conv1 spoil 2 input
 /// rows, the 4-tap blur 4 rows of its output, the stride-2 conv2 2 output rows); the unit test fails with 1.
@@ -32,6 +31,7 @@ const PIECE_HALO_ROWS: usize = 2;
 /// Bands thinner than this many output rows cost more in halo than the hand-offs they save.
 const PIECE_MIN_OUTPUT_ROWS: usize = 16;
 
+/// An equalized-LR conv: weights `[out, in, k, k]` scaled by `1/sqrt(in·k²)`, plus its (activation) bias.
 #[derive(Debug, Clone)]
 struct EqConv {
     kernel: ConvKernel,
@@ -213,8 +213,6 @@ impl RnrEncoder {
         (out, oh, ow)
     }
 
-    /// Raw outputs of `b` planar frames `[b, 4, h, w]` (flattened): frames run in parallel, or one frame with
-    /// parallel GEMMs. Returns `([b, 32, h/2, w/2], h/2, w/2)`.
     /// One frame cut into `pieces` bands of rows, each run on its own thread from input to output (one
     /// hand-off per frame instead of one per layer, and the element-wise passes in parallel too). Each band is
     /// computed with [`PIECE_HALO_ROWS`] extra output rows on each inner side, which hold the wrong values
@@ -230,9 +228,10 @@ impl RnrEncoder {
         pieces: usize,
     ) -> (Vec<f32>, usize, usize) {
         let (oh, ow) = (h / 2, w / 2);
+        let threads = pieces;
         let pieces = pieces.min(oh / PIECE_MIN_OUTPUT_ROWS);
         if pieces < 2 || !h.is_multiple_of(8) || !w.is_multiple_of(2) {
-            return self.forward_frame(x, h, w, pieces.max(1));
+            return self.forward_frame(x, h, w, threads.max(1));
         }
         let c_in = self.in_channels;
         // Output rows [lo, hi) of band p, on multiples of 4.
@@ -274,6 +273,8 @@ impl RnrEncoder {
         (out, oh, ow)
     }
 
+    /// Raw outputs of `b` planar frames `[b, 4, h, w]` (flattened): frames run in parallel, or one frame in
+    /// bands of rows ([`Self::forward_frame_pieces`]). Returns `([b, 32, h/2, w/2], h/2, w/2)`.
     pub(crate) fn forward_planar(
         &self,
         data: &[f32],
