@@ -58,12 +58,19 @@ fn a_killed_build_never_breaks_the_previous_map() {
         .success());
     let old_bytes = std::fs::read(&map).unwrap();
     let scratch = tmp.path().join("scratch.lernr");
-    let started = Instant::now();
-    assert!(build_command(&new_traj, &scratch, &weights)
-        .status()
-        .unwrap()
-        .success());
-    let rebuild = started.elapsed();
+    // The fastest of three rebuilds: kill moments are fractions of it, and one slow run (a cold cache, a busy
+    // host) would put most of them after the build has already finished.
+    let rebuild = (0..3)
+        .map(|_| {
+            let started = Instant::now();
+            assert!(build_command(&new_traj, &scratch, &weights)
+                .status()
+                .unwrap()
+                .success());
+            started.elapsed()
+        })
+        .min()
+        .expect("three timings");
     let new_bytes = std::fs::read(&scratch).unwrap();
     assert_ne!(old_bytes, new_bytes);
 

@@ -60,6 +60,23 @@ pub(crate) fn sgemm(
     }
 }
 
+/// [`sgemm`] with `a`'s rows contiguous (row stride `k`): `c[m×n] (+)= a[m×k] · B`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sgemm_rows(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    b_rs: usize,
+    b_cs: usize,
+    c: &mut [f32],
+    accumulate: bool,
+    threads: usize,
+) {
+    sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, threads)
+}
+
 /// Below this many multiply-adds a layer runs on one thread (splitting costs more than it saves).
 pub(crate) const PARALLEL_MIN_MACS: usize = 1 << 18;
 

@@ -1,32 +1,29 @@
 //! Element-wise and per-row helpers on contiguous f32 rows, written so that LLVM vectorises them.
 
-/// `Σ v²`, summed in 8 lanes (then the lanes and the tail): one vector accumulator instead of a scalar
+/// `Σ f(v)`, summed in 8 lanes (then the lanes and the tail): one vector accumulator instead of a scalar
 /// dependency chain, so ~8× faster than a plain fold; the order differs from a sequential sum by rounding only.
-pub(crate) fn sum_squares(v: &[f32]) -> f32 {
+#[inline(always)]
+fn sum_in_lanes(v: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     const LANES: usize = 8;
     let mut acc = [0f32; LANES];
     let chunks = v.chunks_exact(LANES);
     let rest = chunks.remainder();
     for c in chunks {
         for l in 0..LANES {
-            acc[l] += c[l] * c[l];
+            acc[l] += f(c[l]);
         }
     }
-    rest.iter().map(|x| x * x).sum::<f32>() + acc.iter().sum::<f32>()
+    rest.iter().map(|&x| f(x)).sum::<f32>() + acc.iter().sum::<f32>()
 }
 
-/// `Σ v`, summed in 8 lanes like [`sum_squares`].
+/// `Σ v²`, summed in 8 lanes.
+pub(crate) fn sum_squares(v: &[f32]) -> f32 {
+    sum_in_lanes(v, |x| x * x)
+}
+
+/// `Σ v`, summed in 8 lanes.
 pub(crate) fn sum_lanes(v: &[f32]) -> f32 {
-    const LANES: usize = 8;
-    let mut acc = [0f32; LANES];
-    let chunks = v.chunks_exact(LANES);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for l in 0..LANES {
-            acc[l] += c[l];
-        }
-    }
-    rest.iter().sum::<f32>() + acc.iter().sum::<f32>()
+    sum_in_lanes(v, |x| x)
 }
 
 /// Layer normalisation of each `width`-wide row of `x` into `out`: `(x − mean) / √(var + eps) · weight + bias`,

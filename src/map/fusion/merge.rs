@@ -23,6 +23,21 @@ fn channel_block(channels: usize) -> usize {
         .min(channels.max(1))
 }
 
+/// Runs `f(c0, bc, planes)` on the channel blocks of planar `[channels, cells]` codes in parallel: `planes` holds
+/// channels `c0 .. c0 + bc`.
+fn par_channel_blocks(
+    codes: &mut [f32],
+    channels: usize,
+    cells: usize,
+    f: impl Fn(usize, usize, &mut [f32]) + Sync,
+) {
+    let block = channel_block(channels);
+    codes[..channels * cells]
+        .par_chunks_mut((block * cells).max(1))
+        .enumerate()
+        .for_each(|(bi, planes)| f(bi * block, planes.len() / cells.max(1), planes));
+}
+
 /// Merges one frame into `[C, cells]` codes with their counts: per hit cell the frame mean of the pixels'
 /// codes (`add_pixel(p, c0, sum)` adds channels `c0 .. c0 + sum.len()` of pixel `p`'s code to `sum`), then
 /// the count-weighted running mean `w ← (w_frame·n + w·N)/(N + n)`. Blocks of channels run in parallel; each
@@ -38,31 +53,26 @@ pub(super) fn merge_frame(
     // Each hit cell's frame sum, cell-major; then the planar codes updated plane by plane (cells in order
     // within a plane), not cell by cell across all planes (a page apart each: a TLB miss per channel).
     let groups: Vec<&[(usize, usize)]> = hits.chunk_by(|a, b| a.0 == b.0).collect();
-    let block = channel_block(channels);
     let counts_now: &[u32] = counts;
-    codes[..channels * cells]
-        .par_chunks_mut((block * cells).max(1))
-        .enumerate()
-        .for_each(|(bi, planes)| {
-            let (c0, bc) = (bi * block, planes.len() / cells);
-            let mut sums = vec![0f32; groups.len() * bc];
-            for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(bc)) {
-                for &(_, p) in group.iter() {
-                    add_pixel(p, c0, sum);
-                }
+    par_channel_blocks(codes, channels, cells, |c0, bc, planes| {
+        let mut sums = vec![0f32; groups.len() * bc];
+        for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(bc)) {
+            for &(_, p) in group.iter() {
+                add_pixel(p, c0, sum);
             }
-            for (j, plane) in planes.chunks_exact_mut(cells).enumerate() {
-                for (g, group) in groups.iter().enumerate() {
-                    let cell = group[0].0;
-                    let nf = group.len() as f32;
-                    let old = counts_now[cell];
-                    let (of, tf) = (old as f32, old as f32 + nf);
-                    let frame_mean = sums[g * bc + j] / nf;
-                    let w = &mut plane[cell];
-                    *w = (frame_mean * nf + *w * of) / tf;
-                }
+        }
+        for (j, plane) in planes.chunks_exact_mut(cells).enumerate() {
+            for (g, group) in groups.iter().enumerate() {
+                let cell = group[0].0;
+                let nf = group.len() as f32;
+                let old = counts_now[cell];
+                let (of, tf) = (old as f32, old as f32 + nf);
+                let frame_mean = sums[g * bc + j] / nf;
+                let w = &mut plane[cell];
+                *w = (frame_mean * nf + *w * of) / tf;
             }
-        });
+        }
+    });
     for group in &groups {
         counts[group[0].0] += group.len() as u32;
     }
@@ -110,33 +120,28 @@ pub(super) fn merge_frame_weighted<'a>(
             (old, old + added)
         })
         .collect();
-    let block = channel_block(channels);
-    vl.data[..channels * cells]
-        .par_chunks_mut((block * cells).max(1))
-        .enumerate()
-        .for_each(|(bi, planes)| {
-            let (c0, bc) = (bi * block, planes.len() / cells);
-            let mut sums = vec![0f32; groups.len() * bc];
-            for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(bc)) {
-                // Pixel by pixel (each pixel's code is contiguous); per channel the same sum in the same order.
-                for &(_, p) in group.iter() {
-                    let wp = weights[p];
-                    for (m, v) in sum.iter_mut().zip(&pixel_code(p)[c0..c0 + bc]) {
-                        *m += wp * v;
-                    }
+    par_channel_blocks(&mut vl.data, channels, cells, |c0, bc, planes| {
+        let mut sums = vec![0f32; groups.len() * bc];
+        for (group, sum) in groups.iter().zip(sums.chunks_exact_mut(bc)) {
+            // Pixel by pixel (each pixel's code is contiguous); per channel the same sum in the same order.
+            for &(_, p) in group.iter() {
+                let wp = weights[p];
+                for (m, v) in sum.iter_mut().zip(&pixel_code(p)[c0..c0 + bc]) {
+                    *m += wp * v;
                 }
             }
-            for (j, plane) in planes.chunks_exact_mut(cells).enumerate() {
-                for (g, group) in groups.iter().enumerate() {
-                    let (old, total) = totals[g];
-                    if total <= 0.0 {
-                        continue;
-                    }
-                    let code = &mut plane[group[0].0];
-                    *code = (*code * old + sums[g * bc + j]) / total;
+        }
+        for (j, plane) in planes.chunks_exact_mut(cells).enumerate() {
+            for (g, group) in groups.iter().enumerate() {
+                let (old, total) = totals[g];
+                if total <= 0.0 {
+                    continue;
                 }
+                let code = &mut plane[group[0].0];
+                *code = (*code * old + sums[g * bc + j]) / total;
             }
-        });
+        }
+    });
     for (g, group) in groups.iter().enumerate() {
         let cell = group[0].0;
         vl.count[cell] += group.len() as u32;

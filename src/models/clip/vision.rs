@@ -112,32 +112,11 @@ fn bias_act(y: &mut [f32], bias: &[f32], act: Option<Activation>) {
     });
 }
 
-/// Row-major `c[m × n] (+)= a[m × k] · B`, `B` read at `b` with row stride `b_rs` (columns contiguous), on every
-/// thread of the pool.
+/// `c (+)= a · B` over the pool's threads, `B` with row stride `b_rs` and contiguous columns.
 #[allow(clippy::too_many_arguments)]
-fn gemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f32],
-    b: &[f32],
-    b_rs: usize,
-    c: &mut [f32],
-    accumulate: bool,
-) {
-    crate::kernels::sgemm(
-        m,
-        n,
-        k,
-        a,
-        k,
-        b,
-        b_rs,
-        1,
-        c,
-        accumulate,
-        rayon::current_num_threads(),
-    )
+fn gemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_rs: usize, c: &mut [f32], acc: bool) {
+    let threads = rayon::current_num_threads();
+    crate::kernels::sgemm_rows(m, n, k, a, b, b_rs, 1, c, acc, threads)
 }
 
 /// Self-attention of every image and head: `softmax(q kᵀ / √d) v` from the `[rows, 3·width]` query-key-value

@@ -26,7 +26,7 @@ pub(super) fn sgemm(
     c: &mut [f32],
     accumulate: bool,
 ) {
-    crate::kernels::sgemm(m, n, k, a, k, b, b_rs, b_cs, c, accumulate, 1)
+    crate::kernels::sgemm_rows(m, n, k, a, b, b_rs, b_cs, c, accumulate, 1)
 }
 
 /// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.
