@@ -3,6 +3,8 @@
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
+use crate::kernels::sgemm_rows;
+
 #[allow(unused_imports)]
 use super::*;
 use crate::models::rnr::layers::{LRELU_GAIN, LRELU_SLOPE};
@@ -12,22 +14,6 @@ use crate::models::rnr::RnrConfig;
 pub(super) const MOD_EPS: f32 = 1e-8;
 /// Samples per work unit of the fused MLP (a multiple of the samples per ray keeps rays whole).
 pub(super) const RAYS_PER_CHUNK: usize = 8;
-
-/// Row-major `c (+)= a · B` for the decoder's single-threaded chunks (`a` rows contiguous).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn sgemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f32],
-    b: &[f32],
-    b_rs: usize,
-    b_cs: usize,
-    c: &mut [f32],
-    accumulate: bool,
-) {
-    crate::kernels::sgemm_rows(m, n, k, a, b, b_rs, b_cs, c, accumulate, 1)
-}
 
 /// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.
 #[derive(Debug, Clone)]
@@ -109,7 +95,7 @@ impl ModLinear {
         let (ic, oc) = (self.in_ch, self.out_ch);
         let gamma = &mut gamma[..n * ic];
         // gamma = z · mod_weightᵀ
-        sgemm(n, ic, z_dim, z, &self.mod_weight, 1, z_dim, gamma, false);
+        sgemm_rows(n, ic, z_dim, z, &self.mod_weight, 1, z_dim, gamma, false, 1);
         let input = &input[..n * ic];
         let row_scale = &mut row_scale[..n];
         for ((x, g), d) in input
@@ -125,7 +111,7 @@ impl ModLinear {
             }
         }
         let out = &mut out[..n * oc];
-        sgemm(n, oc, ic, gamma, &self.weight, 1, ic, out, false);
+        sgemm_rows(n, oc, ic, gamma, &self.weight, 1, ic, out, false, 1);
         let (slope, gain) = (LRELU_SLOPE as f32, LRELU_GAIN as f32);
         for (row, &d) in out.chunks_exact_mut(oc).zip(row_scale.iter()) {
             if self.activate {

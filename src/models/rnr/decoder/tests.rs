@@ -8,7 +8,7 @@ fn sgemm_matches_naive() {
     let a: Vec<f32> = (0..m * k).map(|v| v as f32 * 0.5 - 3.0).collect();
     let w: Vec<f32> = (0..n * k).map(|v| (v as f32).sin()).collect(); // [n, k]
     let mut c = vec![1f32; m * n];
-    sgemm(m, n, k, &a, &w, 1, k, &mut c, true);
+    crate::kernels::sgemm_rows(m, n, k, &a, &w, 1, k, &mut c, true, 1);
     for i in 0..m {
         for j in 0..n {
             let want: f32 = 1.0 + (0..k).map(|q| a[i * k + q] * w[j * k + q]).sum::<f32>();
