@@ -21,12 +21,18 @@ fn pool() -> std::sync::MutexGuard<'static, Vec<Vec<f32>>> {
 pub(crate) fn take(len: usize) -> Vec<f32> {
     let reused = {
         let mut pool = pool();
-        // The smallest buffer that fits.
+        // The shortest buffer already that long (nothing to fill), else the smallest that fits.
         let best = pool
             .iter()
             .enumerate()
-            .filter(|(_, b)| b.capacity() >= len)
-            .min_by_key(|(_, b)| b.capacity())
+            .filter(|(_, b)| b.len() >= len)
+            .min_by_key(|(_, b)| b.len())
+            .or_else(|| {
+                pool.iter()
+                    .enumerate()
+                    .filter(|(_, b)| b.capacity() >= len)
+                    .min_by_key(|(_, b)| b.capacity())
+            })
             .map(|(i, _)| i);
         best.map(|i| pool.swap_remove(i))
     };
@@ -41,13 +47,6 @@ pub(crate) fn take(len: usize) -> Vec<f32> {
         }
         None => vec![0f32; len],
     }
-}
-
-/// A buffer of `len` zeros.
-pub(crate) fn take_zeroed(len: usize) -> Vec<f32> {
-    let mut b = take(len);
-    b.fill(0.0);
-    b
 }
 
 /// Hands `buffer` back for reuse (dropped when the pool is full; tiny buffers are not worth keeping).
@@ -67,16 +66,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn taken_buffers_have_the_asked_length_and_zeroed_ones_are_zero() {
+    fn taken_buffers_have_the_asked_length() {
         let mut a = take(1 << 15);
         a.fill(7.0);
         recycle(a);
         let b = take(1 << 14);
         assert_eq!(b.len(), 1 << 14);
         recycle(b);
-        let z = take_zeroed(1 << 16);
+        let z = take(1 << 16);
         assert_eq!(z.len(), 1 << 16);
-        assert!(z.iter().all(|v| *v == 0.0));
         recycle(z);
     }
 }

@@ -20,15 +20,36 @@ pub(crate) fn sgemm(
     accumulate: bool,
     threads: usize,
 ) {
+    sgemm_strided(m, n, k, a, a_rs, b, b_rs, b_cs, c, n, accumulate, threads)
+}
+
+/// [`sgemm`] into a block of a wider matrix: `c` has row stride `c_rs ≥ n` (columns `n ..` of each row are
+/// left alone).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sgemm_strided(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    a_rs: usize,
+    b: &[f32],
+    b_rs: usize,
+    b_cs: usize,
+    c: &mut [f32],
+    c_rs: usize,
+    accumulate: bool,
+    threads: usize,
+) {
     if m == 0 || n == 0 || k == 0 {
         return;
     }
+    assert!(c_rs >= n, "sgemm: dst row stride below its width");
     assert!(a.len() > (m - 1) * a_rs + (k - 1), "sgemm: lhs too short");
     assert!(
         b.len() > (k - 1) * b_rs + (n - 1) * b_cs,
         "sgemm: rhs too short"
     );
-    assert!(c.len() >= m * n, "sgemm: dst too short");
+    assert!(c.len() >= (m - 1) * c_rs + n, "sgemm: dst too short");
     let parallelism = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {
@@ -42,7 +63,7 @@ pub(crate) fn sgemm(
             k,
             c.as_mut_ptr(),
             1,
-            n as isize,
+            c_rs as isize,
             accumulate,
             a.as_ptr(),
             1,
@@ -161,9 +182,11 @@ pub(crate) fn pad_planar(
         plane[(pad + h) * wp..].fill(0.0);
         for y in 0..h {
             let row = &mut plane[(y + pad) * wp..(y + pad + 1) * wp];
-            row[..pad].fill(0.0);
             row[pad..pad + w].copy_from_slice(&x[(ch * h + y) * w..(ch * h + y + 1) * w]);
-            row[pad + w..].fill(0.0);
+            // The few padding columns one by one (a `fill` here was a library memset call per row).
+            for i in (0..pad).chain(pad + w..wp) {
+                row[i] = 0.0;
+            }
         }
     }
     out[c * hp * wp..].fill(0.0);

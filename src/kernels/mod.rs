@@ -9,11 +9,13 @@ mod rows;
 mod simd;
 #[cfg(test)]
 mod tests;
+mod winograd;
 
 pub(crate) use conv::*;
 pub(crate) use matmul::*;
 pub(crate) use planar::*;
 pub(crate) use rows::*;
 pub(crate) use simd::*;
+pub(crate) use winograd::*;
 
 pub mod linear;

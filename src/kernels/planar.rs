@@ -21,7 +21,7 @@ pub(crate) fn blur_separable(
     let (full_h, full_w) = (hp + 1 - len, wp + 1 - len);
     let oh = full_h.div_ceil(step);
     let ow = full_w.div_ceil(step);
-    let mut out = buffers::take_zeroed(c * oh * ow);
+    let mut out = buffers::take(c * oh * ow);
     out.par_chunks_mut(oh * ow).enumerate().for_each_init(
         || {
             let half = wp.div_ceil(2) + 1;
@@ -39,9 +39,24 @@ pub(crate) fn blur_separable(
     (out, oh, ow)
 }
 
+/// `dst = k·src` (`first`) or `dst += k·src`: a tap of a blur pass (`0 + k·s` and `k·s` are the same number, so
+/// assigning the first tap gives the sums of a zeroed start).
+#[inline(always)]
+fn accumulate(dst: &mut [f32], src: &[f32], k: f32, first: bool) {
+    if first {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = k * s;
+        }
+    } else {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d += k * s;
+        }
+    }
+}
+
 multiversion! {
     /// One plane of [`blur_separable`]: the horizontal pass over zero-padded rows into `tmp` (`[hp, ow]`, its
-    /// padding rows zero), then the vertical pass into `dst` (`[oh, ow]`, zeros on entry). Every sum runs over
+    /// padding rows zeroed here), then the vertical pass into `dst` (`[oh, ow]`, overwritten). Every sum runs over
     /// the taps in order, as a dot product of the window would. For `step` 2 each padded row is first split
     /// into its even and odd samples (zeros past the row's end), so both passes read contiguous runs.
     #[allow(clippy::too_many_arguments)]
@@ -62,15 +77,15 @@ multiversion! {
         let wp = w + 2 * pad;
         let oh = dst.len() / ow.max(1);
         row.iter_mut().for_each(|v| *v = 0.0);
-        tmp.iter_mut().for_each(|v| *v = 0.0);
+        // Only the padding rows of `tmp` stay zero; the first tap of each pass assigns, the others add.
+        tmp[..pad * ow].iter_mut().for_each(|v| *v = 0.0);
+        tmp[(pad + h) * ow..].iter_mut().for_each(|v| *v = 0.0);
         for y in 0..h {
             row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
             let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
             if step == 1 {
                 for (t, kv) in k1.iter().enumerate() {
-                    for (d, s) in trow.iter_mut().zip(&row[t..t + ow]) {
-                        *d += kv * s;
-                    }
+                    accumulate(trow, &row[t..t + ow], *kv, t == 0);
                 }
             } else {
                 // row[2·ox + t]: the even samples for even t, the odd ones for odd t.
@@ -83,9 +98,7 @@ multiversion! {
                 }
                 for (t, kv) in k1.iter().enumerate() {
                     let from = if t % 2 == 0 { &even[t / 2..] } else { &odd[t / 2..] };
-                    for (d, s) in trow.iter_mut().zip(&from[..ow]) {
-                        *d += kv * s;
-                    }
+                    accumulate(trow, &from[..ow], *kv, t == 0);
                 }
             }
         }
@@ -93,9 +106,7 @@ multiversion! {
             let drow = &mut dst[oy * ow..(oy + 1) * ow];
             for (t, kv) in k1.iter().enumerate() {
                 let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
-                for (d, s) in drow.iter_mut().zip(srow) {
-                    *d += kv * s;
-                }
+                accumulate(drow, srow, *kv, t == 0);
             }
         }
     }
@@ -133,16 +144,81 @@ pub(crate) fn normalize_pixels(planar: &mut [f32], n: usize) {
     }
 }
 
-/// `leaky_relu(x + bias[c], 0.2) · √2` on planar `[C, N]`, in place.
-pub(crate) fn bias_leaky_relu(x: &mut [f32], bias: &[f32], n: usize) {
-    use rayon::prelude::*;
-    let gain = std::f32::consts::SQRT_2;
-    x.par_chunks_mut(n)
-        .zip(bias.par_iter())
-        .for_each(|(plane, b)| {
-            for v in plane.iter_mut() {
-                let y = *v + b;
-                *v = if y >= 0.0 { y * gain } else { y * 0.2 * gain };
-            }
-        });
+/// What a convolution applies to each output as it writes it (in cache, instead of a pass of its own over the
+/// planar output): nothing, a bias per channel, or the StyleGAN2 activation `leaky_relu(x + bias[c], 0.2)·√2`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Epilogue<'a> {
+    bias: Option<&'a [f32]>,
+    positive: f32,
+    negative: f32,
+    gain: f32,
+}
+
+impl<'a> Epilogue<'a> {
+    /// The raw convolution.
+    pub(crate) const IDENTITY: Epilogue<'static> = Epilogue {
+        bias: None,
+        positive: 1.0,
+        negative: 1.0,
+        gain: 1.0,
+    };
+
+    /// `leaky_relu(x + bias[c], 0.2) · √2` per output channel `c`.
+    pub(crate) fn bias_leaky_relu(bias: &'a [f32]) -> Self {
+        let gain = std::f32::consts::SQRT_2;
+        Epilogue {
+            bias: Some(bias),
+            positive: gain,
+            negative: 0.2,
+            gain,
+        }
+    }
+
+    /// Only `+ bias[c]`.
+    pub(crate) fn bias_only(bias: &'a [f32]) -> Self {
+        Epilogue {
+            bias: Some(bias),
+            ..Epilogue::IDENTITY
+        }
+    }
+
+    /// Whether this is [`Self::IDENTITY`].
+    pub(crate) fn is_identity(&self) -> bool {
+        self.bias.is_none() && self.positive == 1.0 && self.negative == 1.0 && self.gain == 1.0
+    }
+
+    /// The bias of output channel `c` (0 without one).
+    #[inline(always)]
+    pub(crate) fn bias(&self, c: usize) -> f32 {
+        self.bias.and_then(|b| b.get(c)).copied().unwrap_or(0.0)
+    }
+
+    /// The epilogue of one output `v` of a channel whose [`Self::bias`] is `bias` (branch-free, so loops over
+    /// it vectorise).
+    #[inline(always)]
+    pub(crate) fn apply(&self, v: f32, bias: f32) -> f32 {
+        let y = v + bias;
+        if y >= 0.0 {
+            y * self.positive
+        } else {
+            y * self.negative * self.gain
+        }
+    }
+
+    /// [`Self::apply`] over a run of one channel's outputs, in place.
+    #[inline(always)]
+    pub(crate) fn apply_run(&self, run: &mut [f32], bias: f32) {
+        for v in run.iter_mut() {
+            *v = self.apply(*v, bias);
+        }
+    }
+}
+
+multiversion! {
+    /// `x *= factor`, element by element.
+    pub(crate) fn scale_in_place(x: &mut [f32], factor: f32) {
+        for v in x.iter_mut() {
+            *v *= factor;
+        }
+    }
 }

@@ -83,19 +83,62 @@ fn shifted_gemm_conv_matches_reference() {
 
 #[test]
 fn winograd_matches_reference() {
-    let (c, o, h, w) = (20, 7, 10, 6);
-    let x: Vec<f32> = (0..c * h * w)
-        .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
-        .collect();
-    let wt: Vec<f32> = (0..o * c * 9)
-        .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
-        .collect();
-    let (want, _, _) = conv_ref(&x, c, h, w, &wt, o, 3, 1, 1);
-    for threads in [1, 2] {
-        let got = WinogradKernel::new(&wt, o, c).forward(&x, h, w, threads);
-        for (a, b) in got.iter().zip(&want) {
-            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+    // 4 × 4 tiles (both sizes multiples of 4, with and without a partial vector of 8 tiles), 2 × 2 tiles
+    // (only even), on 1 and 2 threads.
+    for (c, o, h, w) in [(20, 7, 12, 8), (9, 5, 8, 40), (20, 7, 10, 6), (3, 4, 4, 12)] {
+        let x: Vec<f32> = (0..c * h * w)
+            .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+            .collect();
+        let wt: Vec<f32> = (0..o * c * 9)
+            .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+            .collect();
+        let (want, _, _) = conv_ref(&x, c, h, w, &wt, o, 3, 1, 1);
+        assert_eq!(
+            WinogradKernel::uses_4x4_tiles(h, w),
+            h % 4 == 0 && w % 4 == 0
+        );
+        for threads in [1, 2] {
+            let got = WinogradKernel::new(&wt, o, c).forward(&x, h, w, threads, Epilogue::IDENTITY);
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a - b).abs() < 1e-4, "{h}x{w}: {a} vs {b}");
+            }
         }
+    }
+}
+
+#[test]
+fn epilogues_apply_the_bias_and_activation_by_hand() {
+    let bias = [0.5f32, -1.0];
+    let act = Epilogue::bias_leaky_relu(&bias);
+    let g = std::f32::consts::SQRT_2;
+    // leaky_relu(x + b, 0.2)·√2: 1 + 0.5 → 1.5·√2; 0.25 − 1 → −0.75·0.2·√2
+    assert_eq!(act.apply(1.0, act.bias(0)), 1.5 * g);
+    assert_eq!(act.apply(0.25, act.bias(1)), -0.75 * 0.2 * g);
+    assert_eq!(act.bias(5), 0.0);
+    let only = Epilogue::bias_only(&bias);
+    assert_eq!(only.apply(-3.0, only.bias(0)), -2.5);
+    assert!(Epilogue::IDENTITY.is_identity() && !only.is_identity());
+    assert_eq!(Epilogue::IDENTITY.apply(-3.0, 0.0), -3.0);
+    // A convolution with the activation fused gives the numbers of the raw one with it applied after.
+    let (c, o, h, w) = (6, 2, 8, 8);
+    let x: Vec<f32> = (0..c * h * w).map(|i| (i as f32 * 0.37).sin()).collect();
+    let wt: Vec<f32> = (0..o * c * 9).map(|i| (i as f32 * 0.11).cos()).collect();
+    let wino = WinogradKernel::new(&wt, o, c);
+    let fused = wino.forward(&x, h, w, 1, act);
+    let mut after = wino.forward(&x, h, w, 1, Epilogue::IDENTITY);
+    for (ch, plane) in after.chunks_exact_mut(h * w).enumerate() {
+        act.apply_run(plane, act.bias(ch));
+    }
+    assert_eq!(fused, after);
+    let conv = ConvKernel::new(&wt, o, c, 3);
+    for (stride, pad) in [(1, 1), (2, 0)] {
+        let (fused, _, _) = conv.forward_with(&x, h, w, stride, pad, 1, act);
+        let (mut after, oh, ow) = conv.forward(&x, h, w, stride, pad, 1);
+        for (ch, plane) in after.chunks_exact_mut(oh * ow).enumerate() {
+            act.apply_run(plane, act.bias(ch));
+        }
+        assert_eq!(fused, after, "stride {stride}");
     }
 }
 
@@ -234,7 +277,7 @@ fn every_level_gives_the_portable_numbers() {
     let run = || {
         let (b1, _, _) = blur_separable(&x, c, h, w, &blur, 2, 1);
         let (b2, _, _) = blur_separable(&x, c, h, w, &blur, 1, 2);
-        let wino = WinogradKernel::new(&wt, 5, c).forward(&x, h, w, 1);
+        let wino = WinogradKernel::new(&wt, 5, c).forward(&x, h, w, 1, Epilogue::IDENTITY);
         (b1, b2, wino)
     };
     let baseline = with_simd(Simd::Baseline, run);

@@ -9,7 +9,9 @@
 //! out  = conv1x1((main + skip) / √2) + b                          conv_out
 //! ```
 //! with `lrelu(x) = leaky_relu(x, 0.2)·√2` and `blur` the `[1,3,3,1]⊗[1,3,3,1]/64` FIR. The convolutions run as
-//! SIMD GEMMs on planar buffers ([`crate::kernels`]); frames of a batch run in parallel.
+//! SIMD GEMMs on planar buffers ([`crate::kernels`]: conv1 by Winograd F(4×4, 3×3), conv2 as shifted GEMMs
+//! over the polyphase components); each activation is applied as its convolution writes its output, and the
+//! skip GEMM adds straight into the main path. Frames of a batch run in parallel.
 //! [`RnrEncoder::forward`] returns the raw output; [`RnrEncoder::encode`] L2-normalises every pixel latent over
 //! channels as `embed_obs` does.
 
@@ -20,14 +22,18 @@ use rayon::prelude::*;
 use super::RnrConfig;
 use crate::core::profile::stage;
 use crate::kernels::{
-    bias_leaky_relu, blur_separable, buffers, normalize_pixels, separable_factor, ConvKernel,
-    WinogradKernel,
+    blur_separable, buffers, normalize_pixels, scale_in_place, separable_factor, ConvKernel,
+    Epilogue, WinogradKernel,
 };
 
 /// Extra output rows computed on each inner side of a band of [`RnrEncoder::forward_frame_pieces`]: zero
-/// padding at a cut makes exactly the band's 2 outermost output rows wrong (conv_in and conv1 spoil 2 input
-/// rows, the 4-tap blur 4 rows of its output, the stride-2 conv2 2 output rows); the unit test fails with 1.
-const PIECE_HALO_ROWS: usize = 2;
+/// padding at a cut makes exactly the band's 3 outermost output rows differ from the whole frame's. conv_in
+/// spoils 1 input row at the cut and conv1 2 more; conv1's F(4×4, 3×3) Winograd tiles mix all 6 rows of a
+/// patch into each of their 4 output rows (exactly in exact arithmetic, not in rounding), so the whole tile at
+/// the cut differs; the 4-tap blur and the stride-2 conv2 leave 3 output rows spoiled. The halo is 4, the next
+/// even number, so that bands start on a multiple of 4 input rows and the tiles line up with the whole
+/// frame's; the unit test fails with 2.
+const PIECE_HALO_ROWS: usize = 4;
 /// Bands thinner than this many output rows cost more in halo than the hand-offs they save.
 const PIECE_MIN_OUTPUT_ROWS: usize = 16;
 
@@ -61,6 +67,13 @@ impl EqConv {
     }
 }
 
+impl EqConv {
+    /// The StyleGAN2 activation `leaky_relu(x + bias, 0.2)·√2` of this conv's output.
+    fn activation(&self) -> Epilogue<'_> {
+        Epilogue::bias_leaky_relu(self.bias.as_deref().unwrap_or_default())
+    }
+}
+
 fn load_blur(vb: VarBuilder) -> candle_core::Result<Vec<f32>> {
     let k = vb.get((4, 4), "kernel")?.flatten_all()?.to_vec1::<f32>()?;
     separable_factor(&k, 4).ok_or_else(|| {
@@ -73,7 +86,8 @@ fn load_blur(vb: VarBuilder) -> candle_core::Result<Vec<f32>> {
 pub struct RnrEncoder {
     conv_in: EqConv,
     conv1: EqConv,
-    /// `conv1` (3 × 3, 64 → 64, the encoder's heaviest layer) by Winograd F(2×2, 3×3).
+    /// `conv1` (3 × 3, 64 → 64, the encoder's heaviest layer) by Winograd: F(4×4, 3×3) on sizes that are
+    /// multiples of 4, else F(2×2, 3×3).
     conv1_winograd: WinogradKernel,
     conv2_blur: Vec<f32>,
     conv2: EqConv,
@@ -95,12 +109,18 @@ impl RnrEncoder {
             cfg.latent_dim,
         );
         let block = vb.pp("layers.0");
-        let conv1_scaled = (block.pp("conv1.0").get((c_mid, c_mid, 3, 3), "weight")?
-            * (1.0 / ((c_mid * 9) as f64).sqrt()))?
-        .flatten_all()?
-        .to_vec1::<f32>()?;
+        let scaled =
+            |vb: VarBuilder, out_ch: usize, in_ch: usize| -> candle_core::Result<Vec<f32>> {
+                (vb.get((out_ch, in_ch, 3, 3), "weight")? * (1.0 / ((in_ch * 9) as f64).sqrt()))?
+                    .flatten_all()?
+                    .to_vec1::<f32>()
+            };
         Ok(RnrEncoder {
-            conv1_winograd: WinogradKernel::new(&conv1_scaled, c_mid, c_mid),
+            conv1_winograd: WinogradKernel::new(
+                &scaled(block.pp("conv1.0"), c_mid, c_mid)?,
+                c_mid,
+                c_mid,
+            ),
             conv_in: EqConv::load(
                 vb.pp("conv_in.0"),
                 Some((vb.pp("conv_in.1"), "bias")),
@@ -151,73 +171,71 @@ impl RnrEncoder {
         w: usize,
         threads: usize,
     ) -> (Vec<f32>, usize, usize) {
-        let (mut h0, hh, hw) = stage("encoder: conv_in 3x3 4->64", || {
-            self.conv_in.kernel.forward(x, h, w, 1, 1, threads)
+        let (h0, hh, hw) = stage("encoder: conv_in 3x3 4->64", || {
+            self.conv_in
+                .kernel
+                .forward_with(x, h, w, 1, 1, threads, self.conv_in.activation())
         });
-        bias_leaky_relu(
-            &mut h0,
-            self.conv_in.bias.as_deref().unwrap_or_default(),
-            hh * hw,
-        );
         let c_mid = self.conv1.kernel.in_ch;
         // main path
-        let mut a = stage("encoder: conv1 3x3 64->64 (Winograd)", || {
+        let a = stage("encoder: conv1 3x3 64->64 (Winograd)", || {
             if hh % 2 == 0 && hw % 2 == 0 {
-                self.conv1_winograd.forward(&h0, hh, hw, threads)
+                self.conv1_winograd
+                    .forward(&h0, hh, hw, threads, self.conv1.activation())
             } else {
-                self.conv1.kernel.forward(&h0, hh, hw, 1, 1, threads).0
+                let (y, _, _) = self.conv1.kernel.forward_with(
+                    &h0,
+                    hh,
+                    hw,
+                    1,
+                    1,
+                    threads,
+                    self.conv1.activation(),
+                );
+                y
             }
         });
-        bias_leaky_relu(
-            &mut a,
-            self.conv1.bias.as_deref().unwrap_or_default(),
-            hh * hw,
-        );
         let (ab, bh, bw) = stage("encoder: blurs", || {
             blur_separable(&a, c_mid, hh, hw, &self.conv2_blur, 2, 1)
         });
         buffers::recycle(a);
         let (mut main, oh, ow) = stage("encoder: conv2 3x3/2 64->128", || {
-            self.conv2.kernel.forward(&ab, bh, bw, 2, 0, threads)
+            self.conv2
+                .kernel
+                .forward_with(&ab, bh, bw, 2, 0, threads, self.conv2.activation())
         });
         buffers::recycle(ab);
-        bias_leaky_relu(
-            &mut main,
-            self.conv2.bias.as_deref().unwrap_or_default(),
-            oh * ow,
-        );
-        // skip path: blur then every other pixel, then 1×1
+        // skip path: blur then every other pixel, then 1×1, added to the main path by its GEMM
         let (sb, sh, sw) = stage("encoder: blurs", || {
             blur_separable(&h0, c_mid, hh, hw, &self.skip_blur, 1, 2)
         });
         debug_assert_eq!((sh, sw), (oh, ow));
-        let (skip, _, _) = stage("encoder: skip + conv_out 1x1", || {
-            self.skip.kernel.forward(&sb, sh, sw, 1, 0, threads)
+        stage("encoder: skip + conv_out 1x1", || {
+            self.skip
+                .kernel
+                .pointwise_into(&sb, oh * ow, &mut main, true, threads);
+            scale_in_place(&mut main, std::f32::consts::FRAC_1_SQRT_2);
         });
         buffers::recycle(sb);
         buffers::recycle(h0);
-        let inv_sqrt2 = std::f32::consts::FRAC_1_SQRT_2;
-        main.par_iter_mut()
-            .zip(skip.par_iter())
-            .for_each(|(m, s)| *m = (*m + s) * inv_sqrt2);
-        buffers::recycle(skip);
-        let (mut out, _, _) = stage("encoder: skip + conv_out 1x1", || {
-            self.conv_out.kernel.forward(&main, oh, ow, 1, 0, threads)
+        let conv_out_bias = match &self.conv_out.bias {
+            Some(b) => Epilogue::bias_only(b),
+            None => Epilogue::IDENTITY,
+        };
+        let (out, _, _) = stage("encoder: skip + conv_out 1x1", || {
+            self.conv_out
+                .kernel
+                .forward_with(&main, oh, ow, 1, 0, threads, conv_out_bias)
         });
         buffers::recycle(main);
-        if let Some(b) = &self.conv_out.bias {
-            out.par_chunks_mut(oh * ow)
-                .zip(b.par_iter())
-                .for_each(|(p, b)| p.iter_mut().for_each(|v| *v += b));
-        }
         (out, oh, ow)
     }
 
     /// One frame cut into `pieces` bands of rows, each run on its own thread from input to output (one
     /// hand-off per frame instead of one per layer, and the element-wise passes in parallel too). Each band is
     /// computed with [`PIECE_HALO_ROWS`] extra output rows on each inner side, which hold the wrong values
-    /// that zero padding at a cut leaves in the band's edges, and starts on an even input row so the Winograd
-    /// tiles and the stride-2 phases line up with the whole frame's: the output is identical to
+    /// that zero padding at a cut leaves in the band's edges, and starts on a multiple of 4 input rows so the
+    /// Winograd tiles and the stride-2 phases line up with the whole frame's: the output is identical to
     /// [`Self::forward_frame`]'s, bit for bit. Falls back to the layer-parallel frame when the bands would
     /// be too thin to pay for their halos.
     pub(crate) fn forward_frame_pieces(
@@ -360,7 +378,7 @@ mod tests {
     use crate::models::rnr::{RnrConfig, RnrVariant};
 
     /// The large encoder with deterministic pseudo-random weights (the published layer names and shapes).
-    fn encoder() -> RnrEncoder {
+    pub(super) fn encoder() -> RnrEncoder {
         let mut seed = 12345u64;
         let mut next = move || {
             seed = seed
@@ -418,5 +436,31 @@ mod tests {
                 assert_eq!(first_diff, None, "{h}x{w} in {pieces} bands");
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    /// Per-layer thread time of one 128² frame on one thread (`cargo test --release --lib encoder_layer_times
+    /// -- --ignored --nocapture`); for tuning the kernels, not a check.
+    #[test]
+    #[ignore]
+    fn encoder_layer_times() {
+        let enc = super::tests::encoder();
+        let (h, w) = (128usize, 128usize);
+        let x: Vec<f32> = (0..4 * h * w)
+            .map(|i| (i * 7919 % 1013) as f32 / 1013.0)
+            .collect();
+        for _ in 0..5 {
+            let _ = enc.forward_frame(&x, h, w, 1);
+        }
+        let frames = 100;
+        let (_, profile) = crate::core::profile::record(|| {
+            for _ in 0..frames {
+                let (o, _, _) = enc.forward_frame(&x, h, w, 1);
+                crate::kernels::buffers::recycle(o);
+            }
+        });
+        println!("{}", profile.table(Some((frames, "frame"))));
     }
 }
