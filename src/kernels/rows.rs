@@ -118,3 +118,48 @@ mod tests {
         );
     }
 }
+
+/// Above this magnitude [`sin_cos_into`] hands an argument to the standard library: Cody–Waite reduction by
+/// π/4 in three parts keeps f32 accuracy up to here (Cephes' `sinf`).
+const SIN_COS_REDUCTION_LIMIT: f32 = 8192.0;
+
+super::multiversion! {
+    /// `sin[i], cos[i] = sin(x[i]), cos(x[i])` for whole rows at once: Cephes' single-precision algorithm (octant
+    /// by `x·4/π`, a three-part Cody–Waite reduction, degree-7 and degree-8 polynomials), written branch-free
+    /// so that the loop vectorises; within ~2 ulp of the standard library's, which takes arguments beyond
+    /// ±8192 (and non-finite ones) instead.
+    pub(crate) fn sin_cos_into(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
+        const FOUR_OVER_PI: f32 = 1.273_239_5;
+        const DP1: f32 = 0.785_156_25;
+        const DP2: f32 = 2.418_756_5e-4;
+        const DP3: f32 = 3.774_895e-8;
+        assert!(sin.len() == x.len() && cos.len() == x.len(), "sin_cos_into: lengths differ");
+        let mut far = false;
+        for ((&v, s_out), c_out) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
+            let a = v.abs();
+            far |= !(a <= SIN_COS_REDUCTION_LIMIT);
+            let a = a.min(SIN_COS_REDUCTION_LIMIT);
+            // the even octant j next above a·4/π, and z = a − j·π/4 in [−π/4, π/4]
+            let mut j = (a * FOUR_OVER_PI) as i32;
+            j += j & 1;
+            let y = j as f32;
+            let z = ((a - y * DP1) - y * DP2) - y * DP3;
+            let zz = z * z;
+            let ps = ((-1.951_529_6e-4 * zz + 8.332_161e-3) * zz - 1.666_665_5e-1) * zz * z + z;
+            let pc = ((2.443_315_7e-5 * zz - 1.388_731_6e-3) * zz + 4.166_664_6e-2) * zz * zz - 0.5 * zz + 1.0;
+            let swap = j & 2 != 0;
+            let (s, c) = if swap { (pc, ps) } else { (ps, pc) };
+            let s_neg = (j & 4 != 0) != (v < 0.0);
+            let c_neg = (j + 2) & 4 != 0;
+            *s_out = if s_neg { -s } else { s };
+            *c_out = if c_neg { -c } else { c };
+        }
+        if far {
+            for ((&v, s_out), c_out) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
+                if !(v.abs() <= SIN_COS_REDUCTION_LIMIT) {
+                    (*s_out, *c_out) = v.sin_cos();
+                }
+            }
+        }
+    }
+}

@@ -305,3 +305,44 @@ fn every_level_gives_the_portable_numbers() {
         }
     }
 }
+
+#[test]
+fn row_sines_and_cosines_match_the_standard_library() {
+    // Both signs, every octant, near multiples of π/4, the positional encoding's range (up to 2⁹ × a few
+    // metres), beyond the reduction's limit, and non-finite arguments.
+    let mut x: Vec<f32> = (-4000..4000).map(|i| i as f32 * 0.0137).collect();
+    x.extend((0..64).map(|k| k as f32 * std::f32::consts::FRAC_PI_4));
+    x.extend([
+        0.0,
+        -0.0,
+        1e-30,
+        3000.7,
+        -8191.9,
+        8192.5,
+        -1.0e5,
+        3.0e7,
+        f32::NAN,
+        f32::INFINITY,
+    ]);
+    let (mut s, mut c) = (vec![0f32; x.len()], vec![0f32; x.len()]);
+    sin_cos_into(&x, &mut s, &mut c);
+    for (i, &v) in x.iter().enumerate() {
+        let (ws, wc) = v.sin_cos();
+        if !v.is_finite() {
+            assert!(s[i].is_nan() && c[i].is_nan(), "{v}");
+            continue;
+        }
+        assert!(
+            (s[i] - ws).abs() <= 4e-7 * (1.0 + v.abs() / 1000.0),
+            "sin {v}: {} vs {ws}",
+            s[i]
+        );
+        assert!(
+            (c[i] - wc).abs() <= 4e-7 * (1.0 + v.abs() / 1000.0),
+            "cos {v}: {} vs {wc}",
+            c[i]
+        );
+    }
+    // Beyond ±8192 the standard library's own numbers.
+    assert_eq!(s[x.len() - 3], 3.0e7f32.sin());
+}

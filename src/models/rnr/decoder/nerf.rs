@@ -153,6 +153,38 @@ pub(super) fn positional_encoding(x: &[f32; 3], freqs: &[f32], out: &mut [f32]) 
     }
 }
 
+/// [`positional_encoding`] of every point of `xs` into rows of `3 + 6·freqs` (`out`), the sines and cosines of
+/// all points at once ([`crate::kernels::sin_cos_into`]); `args`, `sins` and `coss` are scratch.
+pub(super) fn positional_encoding_rows(
+    xs: &[[f32; 3]],
+    freqs: &[f32],
+    out: &mut [f32],
+    args: &mut Vec<f32>,
+    sins: &mut Vec<f32>,
+    coss: &mut Vec<f32>,
+) {
+    let per = 3 * freqs.len();
+    let width = 3 + 2 * per;
+    args.clear();
+    for x in xs {
+        for f in freqs {
+            args.extend(x.iter().map(|v| v * f));
+        }
+    }
+    sins.resize(args.len(), 0.0);
+    coss.resize(args.len(), 0.0);
+    crate::kernels::sin_cos_into(args, sins, coss);
+    for (i, x) in xs.iter().enumerate() {
+        let row = &mut out[i * width..(i + 1) * width];
+        row[..3].copy_from_slice(x);
+        for k in 0..freqs.len() {
+            let (from, base) = (i * per + 3 * k, 3 + 6 * k);
+            row[base..base + 3].copy_from_slice(&sins[from..from + 3]);
+            row[base + 3..base + 6].copy_from_slice(&coss[from..from + 3]);
+        }
+    }
+}
+
 /// Scratch buffers of one chunk of samples.
 pub(super) struct MlpScratch {
     pe_coord: Vec<f32>,
@@ -161,6 +193,10 @@ pub(super) struct MlpScratch {
     b: Vec<f32>,
     gamma: Vec<f32>,
     row_scale: Vec<f32>,
+    /// The positional encoding's arguments, sines and cosines.
+    trig_args: Vec<f32>,
+    trig_sin: Vec<f32>,
+    trig_cos: Vec<f32>,
 }
 
 /// The modulated NeRF MLP (`generator.local_generator.*`).
@@ -240,6 +276,9 @@ impl NerfMlp {
             b: vec![0.0; n * widest],
             gamma: vec![0.0; n * widest],
             row_scale: vec![0.0; n],
+            trig_args: Vec::new(),
+            trig_sin: Vec::new(),
+            trig_cos: Vec::new(),
         }
     }
 
@@ -258,12 +297,15 @@ impl NerfMlp {
     ) {
         let pe_c = 3 + 6 * self.coord_freqs.len();
         let pe_d = 3 + 6 * self.dir_freqs.len();
+        positional_encoding_rows(
+            &coords[..n],
+            &self.coord_freqs,
+            &mut s.pe_coord[..n * pe_c],
+            &mut s.trig_args,
+            &mut s.trig_sin,
+            &mut s.trig_cos,
+        );
         for i in 0..n {
-            positional_encoding(
-                &coords[i],
-                &self.coord_freqs,
-                &mut s.pe_coord[i * pe_c..(i + 1) * pe_c],
-            );
             // The samples of a ray share its direction: encode it once.
             if i > 0 && dirs[i] == dirs[i - 1] {
                 s.pe_dir.copy_within((i - 1) * pe_d..i * pe_d, i * pe_d);

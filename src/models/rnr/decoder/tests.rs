@@ -40,3 +40,36 @@ fn local_coordinates_and_lookup_follow_gsn() {
     sample_latent(&grid, -0.75, 1.0, &mut out);
     assert!((out[0] - 1.5).abs() < 1e-6);
 }
+
+#[test]
+fn row_positional_encoding_matches_the_per_point_one() {
+    let freqs: Vec<f32> = (0..10).map(|k| (1u32 << k) as f32).collect();
+    let xs: Vec<[f32; 3]> = (0..37)
+        .map(|i| {
+            let t = i as f32;
+            [
+                (t * 0.37).sin() * 3.0,
+                t * 0.05 - 1.0,
+                (t * 0.11).cos() * 2.5,
+            ]
+        })
+        .collect();
+    let width = 3 + 6 * freqs.len();
+    let mut rows = vec![0f32; xs.len() * width];
+    let (mut a, mut s, mut c) = (Vec::new(), Vec::new(), Vec::new());
+    super::nerf::positional_encoding_rows(&xs, &freqs, &mut rows, &mut a, &mut s, &mut c);
+    let mut one = vec![0f32; width];
+    for (i, x) in xs.iter().enumerate() {
+        super::nerf::positional_encoding(x, &freqs, &mut one);
+        for (j, (got, want)) in rows[i * width..(i + 1) * width]
+            .iter()
+            .zip(&one)
+            .enumerate()
+        {
+            assert!(
+                (got - want).abs() <= 1e-6,
+                "point {i}, entry {j}: {got} vs {want}"
+            );
+        }
+    }
+}
