@@ -44,23 +44,6 @@ impl ConvKernel {
         }
     }
 
-    /// Convolves a planar input `[in, h, w]` with zero padding `pad` and stride 1 or 2; returns
-    /// `([out, oh, ow], oh, ow)`. Small `in` goes through im2col (one GEMM of depth `k·k·in`); large `in`
-    /// through one accumulated GEMM per tap over a shifted, strided view of the padded input (no copies;
-    /// stride 2 via the four polyphase components), computing a "wide" output with a few spare columns.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward(
-        &self,
-        x: &[f32],
-        h: usize,
-        w: usize,
-        stride: usize,
-        pad: usize,
-        threads: usize,
-    ) -> (Vec<f32>, usize, usize) {
-        self.forward_with(x, h, w, stride, pad, threads, Epilogue::IDENTITY)
-    }
-
     /// A 1 × 1, stride-1 convolution of planar `[in, n]` into `out` (`[out, n]`): one GEMM straight on the
     /// input, which adds to `out` when `accumulate` (a residual sum computed by the GEMM itself).
     pub fn pointwise_into(
@@ -88,9 +71,13 @@ impl ConvKernel {
         );
     }
 
-    /// [`Self::forward`], with `epilogue` applied to every output as it is written.
+    /// Convolves a planar input `[in, h, w]` with zero padding `pad` and stride 1 or 2, applying `epilogue` to
+    /// every output as it is written; returns `([out, oh, ow], oh, ow)`. 1 × 1 kernels at stride 1 without
+    /// padding are one GEMM on the input; small `in` goes through im2col (one GEMM of depth `k·k·in`); large
+    /// `in` through one accumulated GEMM per tap over a shifted, strided view of the padded input (no copies;
+    /// stride 2 via the four polyphase components), computing a "wide" output with a few spare columns.
     #[allow(clippy::too_many_arguments)]
-    pub fn forward_with(
+    pub fn forward(
         &self,
         x: &[f32],
         h: usize,

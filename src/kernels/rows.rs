@@ -137,7 +137,9 @@ super::multiversion! {
         let mut far = false;
         for ((&v, s_out), c_out) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
             let a = v.abs();
-            far |= !(a <= SIN_COS_REDUCTION_LIMIT);
+            // NaN compares false: handed on too.
+            let near = a <= SIN_COS_REDUCTION_LIMIT;
+            far |= !near;
             let a = a.min(SIN_COS_REDUCTION_LIMIT);
             // the even octant j next above a·4/π, and z = a − j·π/4 in [−π/4, π/4]
             let mut j = (a * FOUR_OVER_PI) as i32;
@@ -156,7 +158,8 @@ super::multiversion! {
         }
         if far {
             for ((&v, s_out), c_out) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
-                if !(v.abs() <= SIN_COS_REDUCTION_LIMIT) {
+                let near = v.abs() <= SIN_COS_REDUCTION_LIMIT;
+                if !near {
                     (*s_out, *c_out) = v.sin_cos();
                 }
             }

@@ -73,7 +73,8 @@ fn shifted_gemm_conv_matches_reference() {
             .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
             .collect();
         let (want, oh, ow) = conv_ref(&x, c, h, w, &wt, o, k, stride, pad);
-        let (got, gh, gw) = ConvKernel::new(&wt, o, c, k).forward(&x, h, w, stride, pad, 1);
+        let (got, gh, gw) =
+            ConvKernel::new(&wt, o, c, k).forward(&x, h, w, stride, pad, 1, Epilogue::IDENTITY);
         assert_eq!((gh, gw), (oh, ow));
         for (a, b) in got.iter().zip(&want) {
             assert!((a - b).abs() < 1e-4, "c={c} stride={stride}: {a} vs {b}");
@@ -133,8 +134,8 @@ fn epilogues_apply_the_bias_and_activation_by_hand() {
     assert_eq!(fused, after);
     let conv = ConvKernel::new(&wt, o, c, 3);
     for (stride, pad) in [(1, 1), (2, 0)] {
-        let (fused, _, _) = conv.forward_with(&x, h, w, stride, pad, 1, act);
-        let (mut after, oh, ow) = conv.forward(&x, h, w, stride, pad, 1);
+        let (fused, _, _) = conv.forward(&x, h, w, stride, pad, 1, act);
+        let (mut after, oh, ow) = conv.forward(&x, h, w, stride, pad, 1, Epilogue::IDENTITY);
         for (ch, plane) in after.chunks_exact_mut(oh * ow).enumerate() {
             act.apply_run(plane, act.bias(ch));
         }

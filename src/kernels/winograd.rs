@@ -218,10 +218,7 @@ impl Tiles<'_> {
             WINOGRAD_SCRATCH.with(|scratch| {
                 let mut scratch = scratch.borrow_mut();
                 let (v, mm) = scratch.split(points * ci * nt, points * co * nt);
-                match self.scheme {
-                    Scheme::F2 => input_transform_f2(x, ci, ih, iw, ty0, rows, tw, v),
-                    Scheme::F4 => input_transform_f4(x, ci, ih, iw, ty0, rows, tw, v),
-                }
+                input_transform(self.scheme, x, ci, ih, iw, ty0, rows, tw, v);
                 // M[ξ] = U[ξ] · V[ξ]
                 for xi in 0..points {
                     sgemm_rows(
@@ -240,14 +237,19 @@ impl Tiles<'_> {
                 // SAFETY: block `blk` writes only output rows m·ty0 .. m·(ty0 + rows) of every plane, which no
                 // other block touches, and `out` outlives the parallel loop.
                 let out = unsafe { dst.slice() };
-                match self.scheme {
-                    Scheme::F2 => {
-                        output_transform_f2(mm, co, nt, oh, ow, ty0, rows, tw, epilogue, out)
-                    }
-                    Scheme::F4 => {
-                        output_transform_f4(mm, co, nt, oh, ow, ty0, rows, tw, epilogue, out)
-                    }
-                }
+                output_transform_of(
+                    self.scheme,
+                    mm,
+                    co,
+                    nt,
+                    oh,
+                    ow,
+                    ty0,
+                    rows,
+                    tw,
+                    epilogue,
+                    out,
+                );
             });
         };
         if threads > 1 {
@@ -339,50 +341,49 @@ fn split_phases<const P: usize>(row: &[f32], phases: &mut [f32], len: usize) {
     }
 }
 
-multiversion! {
-    /// F(2×2, 3×3): `V[ξ][c][tile] = Bᵀ d B` for the tiles of tile rows `ty0 .. ty0 + rows` (tile `r·tw + tx`)
-    /// of the padded planar input `xp` (`[ci, hp, wp]`). Each input row is split into its even and odd columns,
-    /// so that every tile's 4 × 4 patch is read from contiguous runs across the row's tiles.
-    #[allow(clippy::too_many_arguments)]
-    fn input_transform_f2(
-        xp: &[f32],
-        ci: usize,
-        hp: usize,
-        wp: usize,
-        ty0: usize,
-        rows: usize,
-        tw: usize,
-        v: &mut [f32],
-    ) {
-        let nt = rows * tw;
-        let len = tw + 1;
-        let mut eo = vec![0f32; 8 * len];
-        for c in 0..ci {
-            let plane = &xp[c * hp * wp..(c + 1) * hp * wp];
-            for r in 0..rows {
-                let y0 = 2 * (ty0 + r);
-                // even[i][k] = row_i[2k], odd[i][k] = row_i[2k + 1] for the 4 input rows of the tile row
-                for i in 0..4 {
-                    let row = &plane[(y0 + i) * wp..(y0 + i + 1) * wp];
-                    split_phases::<2>(row, &mut eo[2 * i * len..(2 * i + 2) * len], len);
-                }
-                let lane = |i: usize, phase: usize, shift: usize| -> &[f32] {
-                    let base = (2 * i + phase) * len + shift;
-                    &eo[base..base + tw]
-                };
-                // d[i][j] over the tiles of the row: j = 0, 1, 2, 3 → even[k], odd[k], even[k + 1], odd[k + 1]
-                let d: [[&[f32]; 4]; 4] =
-                    [0, 1, 2, 3].map(|i| [lane(i, 0, 0), lane(i, 1, 0), lane(i, 0, 1), lane(i, 1, 1)]);
-                let base = r * tw;
-                let mut tx = 0;
-                while tx + LANES <= tw {
-                    input_tiles_f2::<LANES>(&d, tx, v, ci, c, nt, base);
-                    tx += LANES;
-                }
-                while tx < tw {
-                    input_tiles_f2::<1>(&d, tx, v, ci, c, nt, base);
-                    tx += 1;
-                }
+/// F(2×2, 3×3): `V[ξ][c][tile] = Bᵀ d B` for the tiles of tile rows `ty0 .. ty0 + rows` (tile `r·tw + tx`)
+/// of the padded planar input `xp` (`[ci, hp, wp]`). Each input row is split into its even and odd columns,
+/// so that every tile's 4 × 4 patch is read from contiguous runs across the row's tiles.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn input_transform_f2(
+    xp: &[f32],
+    ci: usize,
+    hp: usize,
+    wp: usize,
+    ty0: usize,
+    rows: usize,
+    tw: usize,
+    v: &mut [f32],
+) {
+    let nt = rows * tw;
+    let len = tw + 1;
+    let mut eo = vec![0f32; 8 * len];
+    for c in 0..ci {
+        let plane = &xp[c * hp * wp..(c + 1) * hp * wp];
+        for r in 0..rows {
+            let y0 = 2 * (ty0 + r);
+            // even[i][k] = row_i[2k], odd[i][k] = row_i[2k + 1] for the 4 input rows of the tile row
+            for i in 0..4 {
+                let row = &plane[(y0 + i) * wp..(y0 + i + 1) * wp];
+                split_phases::<2>(row, &mut eo[2 * i * len..(2 * i + 2) * len], len);
+            }
+            let lane = |i: usize, phase: usize, shift: usize| -> &[f32] {
+                let base = (2 * i + phase) * len + shift;
+                &eo[base..base + tw]
+            };
+            // d[i][j] over the tiles of the row: j = 0, 1, 2, 3 → even[k], odd[k], even[k + 1], odd[k + 1]
+            let d: [[&[f32]; 4]; 4] =
+                [0, 1, 2, 3].map(|i| [lane(i, 0, 0), lane(i, 1, 0), lane(i, 0, 1), lane(i, 1, 1)]);
+            let base = r * tw;
+            let mut tx = 0;
+            while tx + LANES <= tw {
+                input_tiles_f2::<LANES>(&d, tx, v, ci, c, nt, base);
+                tx += LANES;
+            }
+            while tx < tw {
+                input_tiles_f2::<1>(&d, tx, v, ci, c, nt, base);
+                tx += 1;
             }
         }
     }
@@ -567,9 +568,11 @@ fn input_transform_4_phases<const A: usize>(
 }
 
 multiversion! {
-    /// F(4×4, 3×3)'s input transform ([`input_transform_4_phases`] of 6 × 6 patches).
+    /// The input transform of `scheme` for tile rows `ty0 .. ty0 + rows` (one dispatch to the SIMD level for
+    /// both schemes).
     #[allow(clippy::too_many_arguments)]
-    fn input_transform_f4(
+    fn input_transform(
+        scheme: Scheme,
         xp: &[f32],
         ci: usize,
         hp: usize,
@@ -579,7 +582,12 @@ multiversion! {
         tw: usize,
         v: &mut [f32],
     ) {
-        input_transform_4_phases::<6>(xp, ci, hp, wp, ty0, rows, tw, v, bt4::<LANES>, bt4::<1>)
+        match scheme {
+            Scheme::F2 => input_transform_f2(xp, ci, hp, wp, ty0, rows, tw, v),
+            Scheme::F4 => {
+                input_transform_4_phases::<6>(xp, ci, hp, wp, ty0, rows, tw, v, bt4::<LANES>, bt4::<1>)
+            }
+        }
     }
 }
 
@@ -673,9 +681,10 @@ fn output_transform<const A: usize, const M: usize>(
 }
 
 multiversion! {
-    /// F(2×2, 3×3)'s output transform ([`output_transform`]).
+    /// The output transform of `scheme` ([`output_transform`]; one dispatch to the SIMD level for both).
     #[allow(clippy::too_many_arguments)]
-    fn output_transform_f2(
+    fn output_transform_of(
+        scheme: Scheme,
         m: &[f32],
         co: usize,
         nt: usize,
@@ -687,26 +696,14 @@ multiversion! {
         epilogue: Epilogue<'_>,
         out: &mut [f32],
     ) {
-        output_transform::<4, 2>(m, co, nt, h, w, ty0, rows, tw, epilogue, out, at2::<LANES>, at2::<1>)
-    }
-}
-
-multiversion! {
-    /// F(4×4, 3×3)'s output transform ([`output_transform`]).
-    #[allow(clippy::too_many_arguments)]
-    fn output_transform_f4(
-        m: &[f32],
-        co: usize,
-        nt: usize,
-        h: usize,
-        w: usize,
-        ty0: usize,
-        rows: usize,
-        tw: usize,
-        epilogue: Epilogue<'_>,
-        out: &mut [f32],
-    ) {
-        output_transform::<6, 4>(m, co, nt, h, w, ty0, rows, tw, epilogue, out, at4::<LANES>, at4::<1>)
+        match scheme {
+            Scheme::F2 => {
+                output_transform::<4, 2>(m, co, nt, h, w, ty0, rows, tw, epilogue, out, at2::<LANES>, at2::<1>)
+            }
+            Scheme::F4 => {
+                output_transform::<6, 4>(m, co, nt, h, w, ty0, rows, tw, epilogue, out, at4::<LANES>, at4::<1>)
+            }
+        }
     }
 }
 

@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 #[allow(unused_imports)]
 use super::*;
-use crate::kernels::{bias_rows, rows_matmul, ConvKernel, PARALLEL_MIN_MACS};
+use crate::kernels::{bias_rows, rows_matmul, ConvKernel, Epilogue, PARALLEL_MIN_MACS};
 
 /// Largest depthwise kernel supported, in taps (7 × 7; EfficientNet-Lite uses 3 × 3 and 5 × 5).
 pub(super) const MAX_DEPTHWISE_TAPS: usize = 49;
@@ -212,7 +212,7 @@ impl FoldedConv {
             .kernel
             .as_ref()
             .expect("dense convolutions keep a kernel");
-        let (planar, yh, yw) = kernel.forward(&xp, hp, wp, s, 0, threads);
+        let (planar, yh, yw) = kernel.forward(&xp, hp, wp, s, 0, threads, Epilogue::IDENTITY);
         debug_assert_eq!((yh, yw), (oh, ow));
         // Planar → interleaved, with the bias.
         let n = oh * ow;

@@ -7,7 +7,7 @@ use candle_core::Tensor;
 use candle_nn::Linear;
 
 use super::{BackboneHeads, BackboneMaps, HouseholdImageTower, HouseholdVlConfig, ScratchParts};
-use crate::kernels::ConvKernel;
+use crate::kernels::{ConvKernel, Epilogue};
 use crate::models::efficientnet_lite::EfficientNetLite;
 
 /// The image tower on the project's SIMD convolution kernels, for inference: the same function as
@@ -102,7 +102,7 @@ impl FastScratch {
         }
         let (mut h, mut w) = (size, size);
         for (kernel, bias, stride) in &self.convs {
-            let (mut y, oh, ow) = kernel.forward(&x, h, w, *stride, 1, threads);
+            let (mut y, oh, ow) = kernel.forward(&x, h, w, *stride, 1, threads, Epilogue::IDENTITY);
             for (p, b) in y.chunks_mut(oh * ow).zip(bias) {
                 p.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
             }

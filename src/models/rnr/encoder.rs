@@ -174,7 +174,7 @@ impl RnrEncoder {
         let (h0, hh, hw) = stage("encoder: conv_in 3x3 4->64", || {
             self.conv_in
                 .kernel
-                .forward_with(x, h, w, 1, 1, threads, self.conv_in.activation())
+                .forward(x, h, w, 1, 1, threads, self.conv_in.activation())
         });
         let c_mid = self.conv1.kernel.in_ch;
         // main path
@@ -183,15 +183,10 @@ impl RnrEncoder {
                 self.conv1_winograd
                     .forward(&h0, hh, hw, threads, self.conv1.activation())
             } else {
-                let (y, _, _) = self.conv1.kernel.forward_with(
-                    &h0,
-                    hh,
-                    hw,
-                    1,
-                    1,
-                    threads,
-                    self.conv1.activation(),
-                );
+                let (y, _, _) =
+                    self.conv1
+                        .kernel
+                        .forward(&h0, hh, hw, 1, 1, threads, self.conv1.activation());
                 y
             }
         });
@@ -202,7 +197,7 @@ impl RnrEncoder {
         let (mut main, oh, ow) = stage("encoder: conv2 3x3/2 64->128", || {
             self.conv2
                 .kernel
-                .forward_with(&ab, bh, bw, 2, 0, threads, self.conv2.activation())
+                .forward(&ab, bh, bw, 2, 0, threads, self.conv2.activation())
         });
         buffers::recycle(ab);
         // skip path: blur then every other pixel, then 1×1, added to the main path by its GEMM
@@ -225,7 +220,7 @@ impl RnrEncoder {
         let (out, _, _) = stage("encoder: skip + conv_out 1x1", || {
             self.conv_out
                 .kernel
-                .forward_with(&main, oh, ow, 1, 0, threads, conv_out_bias)
+                .forward(&main, oh, ow, 1, 0, threads, conv_out_bias)
         });
         buffers::recycle(main);
         (out, oh, ow)
