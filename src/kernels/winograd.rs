@@ -134,50 +134,40 @@ impl WinogradKernel {
             h.is_multiple_of(2) && w.is_multiple_of(2),
             "Winograd convolution needs even sizes"
         );
+        let scheme = if Self::uses_4x4_tiles(h, w) {
+            Scheme::F4
+        } else {
+            Scheme::F2
+        };
+        self.forward_scheme(x, h, w, threads, epilogue, scheme)
+    }
+
+    /// [`Self::forward`] by the given algorithm.
+    fn forward_scheme(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        threads: usize,
+        epilogue: Epilogue<'_>,
+        scheme: Scheme,
+    ) -> Vec<f32> {
         let wp = w + 2;
         let xp = pad_planar(x, self.in_ch, h, w, 1, wp, 0);
-        let (scheme, u) = if Self::uses_4x4_tiles(h, w) {
-            (Scheme::F4, &self.u4)
-        } else {
-            (Scheme::F2, &self.u2)
-        };
         let tiles = Tiles {
             scheme,
             in_ch: self.in_ch,
             out_ch: self.out_ch,
-            u,
+            u: match scheme {
+                Scheme::F2 => &self.u2,
+                Scheme::F4 => &self.u4,
+            },
             in_h: h + 2,
             in_w: wp,
             out_h: h,
             out_w: w,
         };
         let out = tiles.run(&xp, threads, epilogue);
-        buffers::recycle(xp);
-        out
-    }
-}
-
-#[cfg(test)]
-impl WinogradKernel {
-    /// [`Self::forward`] with `m × m` tiles chosen (2 or 4), for timing the two against each other.
-    fn forward_scheme(&self, x: &[f32], h: usize, w: usize, m: usize) -> Vec<f32> {
-        let xp = pad_planar(x, self.in_ch, h, w, 1, w + 2, 0);
-        let (scheme, u) = if m == 4 {
-            (Scheme::F4, &self.u4)
-        } else {
-            (Scheme::F2, &self.u2)
-        };
-        let tiles = Tiles {
-            scheme,
-            in_ch: self.in_ch,
-            out_ch: self.out_ch,
-            u,
-            in_h: h + 2,
-            in_w: w + 2,
-            out_h: h,
-            out_w: w,
-        };
-        let out = tiles.run(&xp, 1, Epilogue::IDENTITY);
         buffers::recycle(xp);
         out
     }
@@ -727,7 +717,8 @@ mod timing {
             for (slot, m) in [(0, 2), (1, 4)] {
                 let t = std::time::Instant::now();
                 for _ in 0..5 {
-                    buffers::recycle(k.forward_scheme(&x, h, w, m));
+                    let scheme = if m == 4 { Scheme::F4 } else { Scheme::F2 };
+                    buffers::recycle(k.forward_scheme(&x, h, w, 1, Epilogue::IDENTITY, scheme));
                 }
                 best[slot] = best[slot].min(t.elapsed().as_secs_f64() / 5.0 * 1e3);
             }
