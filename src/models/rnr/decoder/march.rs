@@ -42,30 +42,106 @@ pub(super) fn softplus(x: f32) -> f32 {
     }
 }
 
-/// `grid_sample(bilinear, align_corners=False, zeros)` of the latent grid at normalised point `(xn, zn)`
-/// (grid x ← z/half → column, grid y ← x/half → row), accumulated into `out`.
+/// `grid_sample(bilinear, align_corners=False, zeros)`'s taps on the latent grid at normalised point `(xn, zn)`
+/// (grid x ← z/half → column, grid y ← x/half → row): per tap, the cell (`row · size + column`; `None` off the
+/// map, where zero padding makes it contribute nothing) and its weight.
 #[inline]
-pub(super) fn sample_latent(grid: &CellLatents, xn: f32, zn: f32, out: &mut [f32]) {
-    out.iter_mut().for_each(|v| *v = 0.0);
+pub(super) fn latent_taps(grid: &CellLatents, xn: f32, zn: f32) -> [(Option<usize>, f32); TAPS] {
     let s = grid.size_cells as f32;
     let ix = ((zn + 1.0) * s - 1.0) / 2.0;
     let iy = ((xn + 1.0) * s - 1.0) / 2.0;
     let ix0 = ix.floor();
     let iy0 = iy.floor();
     let (ix1, iy1) = (ix0 + 1.0, iy0 + 1.0);
-    let taps = [
+    [
         (ix0, iy0, (ix1 - ix) * (iy1 - iy)),
         (ix1, iy0, (ix - ix0) * (iy1 - iy)),
         (ix0, iy1, (ix1 - ix) * (iy - iy0)),
         (ix1, iy1, (ix - ix0) * (iy - iy0)),
-    ];
+    ]
+    .map(|(tx, ty, w)| {
+        let inside = tx >= 0.0 && ty >= 0.0 && tx < s && ty < s;
+        (
+            inside.then(|| ty as usize * grid.size_cells + tx as usize),
+            w,
+        )
+    })
+}
+
+/// The latent at normalised point `(xn, zn)` ([`latent_taps`] blended), into `out`.
+#[cfg(test)]
+pub(super) fn sample_latent(grid: &CellLatents, xn: f32, zn: f32, out: &mut [f32]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
     let c = grid.channels;
-    for (tx, ty, w) in taps {
-        if tx >= 0.0 && ty >= 0.0 && tx < s && ty < s {
-            let cell = (ty as usize * grid.size_cells + tx as usize) * c;
-            for (o, v) in out.iter_mut().zip(&grid.data[cell..cell + c]) {
+    for (cell, w) in latent_taps(grid, xn, zn) {
+        if let Some(cell) = cell {
+            for (o, v) in out.iter_mut().zip(&grid.data[cell * c..(cell + 1) * c]) {
                 *o += v * w;
             }
+        }
+    }
+}
+
+/// The distinct map cells a batch of samples reads, gathered into a small table of latents (row 0 the zero
+/// latent that off-map taps point to), and each sample's taps into it.
+#[derive(Default)]
+struct CellTable {
+    /// Per map cell (`size_cells²`), its row in `latents`, 0 when not in the table (all 0 between batches).
+    row_of_cell: Vec<u32>,
+    /// The map cells in the table, in row order from row 1.
+    cells: Vec<usize>,
+    /// `[(1 + cells) × channels]`.
+    latents: Vec<f32>,
+    index: Vec<[u32; TAPS]>,
+    weight: Vec<[f32; TAPS]>,
+}
+
+impl CellTable {
+    fn begin(&mut self, grid: &CellLatents) {
+        let cells = grid.size_cells * grid.size_cells;
+        if self.row_of_cell.len() != cells {
+            self.row_of_cell = vec![0; cells];
+        }
+        self.cells.clear();
+        self.latents.clear();
+        self.latents.resize(grid.channels, 0.0);
+        self.index.clear();
+        self.weight.clear();
+    }
+
+    /// Adds a sample at normalised point `(xn, zn)`.
+    fn push(&mut self, grid: &CellLatents, xn: f32, zn: f32) {
+        let taps = latent_taps(grid, xn, zn);
+        let mut index = [0u32; TAPS];
+        let mut weight = [0f32; TAPS];
+        for (t, (cell, w)) in taps.into_iter().enumerate() {
+            let Some(cell) = cell else { continue };
+            let mut row = self.row_of_cell[cell];
+            if row == 0 {
+                self.cells.push(cell);
+                row = self.cells.len() as u32;
+                self.row_of_cell[cell] = row;
+                let c = grid.channels;
+                self.latents
+                    .extend_from_slice(&grid.data[cell * c..(cell + 1) * c]);
+            }
+            index[t] = row;
+            weight[t] = w;
+        }
+        self.index.push(index);
+        self.weight.push(weight);
+    }
+
+    /// The batch's latents; clears the cell lookup for the next batch.
+    fn finish(&mut self) -> BlendedLatents<'_> {
+        for &cell in &self.cells {
+            self.row_of_cell[cell] = 0;
+        }
+        BlendedLatents {
+            cells: &self.latents,
+            n_cells: self.cells.len() + 1,
+            index: &self.index,
+            weight: &self.weight,
         }
     }
 }
@@ -115,7 +191,6 @@ pub(crate) fn march_rays(
 ) -> (MarchOutput, usize) {
     let spr = cfg.samples_per_ray;
     let ch = mlp.feature_dim();
-    let zd = mlp.z_dim;
     // torch.linspace(0, 1, n) then near·(1 − t) + far·t
     let (near, far) = (cfg.near_m as f32, cfg.far_m as f32);
     let t_vals: Vec<f32> = (0..spr)
@@ -151,7 +226,7 @@ pub(crate) fn march_rays(
         .for_each_init(
             || ChunkBuffers {
                 scratch: mlp.scratch(RAYS_PER_CHUNK * spr),
-                z: vec![0f32; RAYS_PER_CHUNK * spr * zd],
+                table: CellTable::default(),
                 feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
                 alpha: vec![0f32; RAYS_PER_CHUNK * spr],
                 coords: Vec::with_capacity(RAYS_PER_CHUNK * spr),
@@ -188,7 +263,7 @@ pub(crate) fn march_rays(
 /// Per-thread buffers of [`march_rays`].
 struct ChunkBuffers {
     scratch: MlpScratch,
-    z: Vec<f32>,
+    table: CellTable,
     feat: Vec<f32>,
     alpha: Vec<f32>,
     coords: Vec<[f32; 3]>,
@@ -228,7 +303,7 @@ impl Marcher<'_> {
         self.evaluate(
             chunk_rays,
             samples,
-            &mut buf.z,
+            &mut buf.table,
             &mut buf.coords,
             &mut buf.dirs,
             &mut buf.scratch,
@@ -244,19 +319,19 @@ impl Marcher<'_> {
         &self,
         chunk_rays: &[Ray],
         samples: &[(usize, usize)],
-        buf_z: &mut [f32],
+        table: &mut CellTable,
         coords: &mut Vec<[f32; 3]>,
         dirs: &mut Vec<[f32; 3]>,
         scratch: &mut MlpScratch,
         feat: &mut [f32],
         alpha: &mut [f32],
     ) {
-        let zd = self.mlp.z_dim;
         let ch = self.mlp.feature_dim();
         let n = samples.len();
+        table.begin(self.grid);
         coords.clear();
         dirs.clear();
-        for (k, &(ri, si)) in samples.iter().enumerate() {
+        for &(ri, si) in samples {
             let ray = &chunk_rays[ri];
             let d = ray.direction;
             let norm = norm3(d);
@@ -268,7 +343,7 @@ impl Marcher<'_> {
             ];
             let xn = p[0] / self.grid.half_extent_m;
             let zn = p[2] / self.grid.half_extent_m;
-            sample_latent(self.grid, xn, zn, &mut buf_z[k * zd..(k + 1) * zd]);
+            table.push(self.grid, xn, zn);
             coords.push([
                 local_coordinate(xn, self.cells),
                 p[1] / self.y_scale,
@@ -276,9 +351,10 @@ impl Marcher<'_> {
             ]);
             dirs.push([d[0] / norm, d[1] / norm, d[2] / norm]);
         }
+        let latents = table.finish();
         self.mlp.forward_into(
             n,
-            &buf_z[..n * zd],
+            &latents,
             coords,
             dirs,
             scratch,

@@ -74,36 +74,61 @@ impl ModLinear {
         })
     }
 
-    /// `out[n×out] = layer(input[n×in], z[n×z_dim])`; `gamma` is scratch of `n×in` (left holding the
-    /// modulated input), `row_scale` of `n`.
+    /// `out[n×out] = layer(input[n×in], z)` for the `n` samples of `latents`; `s` is scratch (its `gamma` left
+    /// holding the modulated input).
     ///
     /// The layer is `((x ⊙ γ) · d) W + b`, `γ = z W_modᵀ + b_mod`, `d = 1/√(Σ(x ⊙ γ)² + ε)` per row when
-    /// demodulating: `d` is a per-row scalar, so it is applied to the GEMM's output in the bias pass instead
-    /// of to its input, and `b_mod` is added in the modulation pass instead of pre-filling `γ` (one pass over
-    /// the rows fewer each).
-    #[allow(clippy::too_many_arguments)]
+    /// demodulating. A sample's latent `z` is a bilinear blend `Σₜ wₜ z_cₜ` of a few map cells' latents, so
+    /// `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`: the modulation GEMM runs on the batch's distinct cells (a few hundred
+    /// for 512 samples along 8 neighbouring rays) and each sample blends their rows, in the same pass that
+    /// multiplies by `x`, adds `b_mod` and sums the squares. `d` is a per-row scalar, so it is applied to the
+    /// GEMM's output in the bias pass instead of to its input.
     fn forward(
         &self,
         n: usize,
-        z: &[f32],
-        z_dim: usize,
+        latents: &BlendedLatents<'_>,
         input: &[f32],
-        gamma: &mut [f32],
-        row_scale: &mut [f32],
+        s: &mut LayerScratch,
         out: &mut [f32],
     ) {
         let (ic, oc) = (self.in_ch, self.out_ch);
-        let gamma = &mut gamma[..n * ic];
-        // gamma = z · mod_weightᵀ
-        sgemm_rows(n, ic, z_dim, z, &self.mod_weight, 1, z_dim, gamma, false, 1);
+        let z_dim = self.mod_weight.len() / ic;
+        let cells = latents.n_cells;
+        if s.cell_gamma.len() < cells * ic {
+            s.cell_gamma.resize(cells * ic, 0.0);
+        }
+        if s.gamma.len() < n * ic {
+            s.gamma.resize(n * ic, 0.0);
+        }
+        if s.row_scale.len() < n {
+            s.row_scale.resize(n, 0.0);
+        }
+        let cell_gamma = &mut s.cell_gamma[..cells * ic];
+        // the cells' z · mod_weightᵀ
+        sgemm_rows(
+            cells,
+            ic,
+            z_dim,
+            &latents.cells[..cells * z_dim],
+            &self.mod_weight,
+            1,
+            z_dim,
+            cell_gamma,
+            false,
+            1,
+        );
+        let gamma = &mut s.gamma[..n * ic];
         let input = &input[..n * ic];
-        let row_scale = &mut row_scale[..n];
-        for ((x, g), d) in input
+        let row_scale = &mut s.row_scale[..n];
+        for (i, ((x, g), d)) in input
             .chunks_exact(ic)
             .zip(gamma.chunks_exact_mut(ic))
             .zip(row_scale.iter_mut())
+            .enumerate()
         {
-            *d = modulate_row(x, g, &self.mod_bias);
+            let rows =
+                latents.index[i].map(|c| &cell_gamma[c as usize * ic..(c as usize + 1) * ic]);
+            *d = modulate_row(x, g, &self.mod_bias, &rows, &latents.weight[i]);
             if self.demodulate {
                 *d = 1.0 / (*d + MOD_EPS).sqrt();
             } else {
@@ -132,12 +157,52 @@ impl ModLinear {
     }
 }
 
-/// `g = x ⊙ (g + b)` in place (the modulated input row); returns its `Σ g²`.
-fn modulate_row(x: &[f32], g: &mut [f32], b: &[f32]) -> f32 {
-    for ((gv, xv), bv) in g.iter_mut().zip(x).zip(b) {
-        *gv = xv * (*gv + bv);
+/// `g = x ⊙ (b + Σₜ wₜ rowsₜ)` (the modulated input row, its modulation blended from the cells' rows); returns
+/// its `Σ g²`.
+#[inline]
+fn modulate_row(
+    x: &[f32],
+    g: &mut [f32],
+    b: &[f32],
+    rows: &[&[f32]; TAPS],
+    w: &[f32; TAPS],
+) -> f32 {
+    let n = g.len();
+    let (x, b) = (&x[..n], &b[..n]);
+    let [r0, r1, r2, r3] = rows.map(|r| &r[..n]);
+    for j in 0..n {
+        let m = w[3].mul_add(
+            r3[j],
+            w[2].mul_add(r2[j], w[1].mul_add(r1[j], w[0].mul_add(r0[j], b[j]))),
+        );
+        g[j] = x[j] * m;
     }
     crate::kernels::sum_squares(g)
+}
+
+/// Bilinear taps of a sample's latent.
+pub(super) const TAPS: usize = 4;
+
+/// The latents of a batch of samples as blends of a few cells' latents: sample `i`'s latent is
+/// `Σₜ weight[i][t] · cells[index[i][t]]` (grid_sample's bilinear taps; a tap off the map has weight 0).
+pub(super) struct BlendedLatents<'a> {
+    /// `[n_cells × z_dim]`, row-major.
+    pub cells: &'a [f32],
+    pub n_cells: usize,
+    /// Per sample, the rows of `cells` it blends…
+    pub index: &'a [[u32; TAPS]],
+    /// …and their weights.
+    pub weight: &'a [[f32; TAPS]],
+}
+
+/// Scratch of one modulated layer.
+#[derive(Default)]
+pub(super) struct LayerScratch {
+    /// The cells' modulations `[n_cells × in]`.
+    cell_gamma: Vec<f32>,
+    /// The modulated input `[n × in]`.
+    gamma: Vec<f32>,
+    row_scale: Vec<f32>,
 }
 
 /// NeRF positional encoding `[x, sin(f₀x), cos(f₀x), sin(f₁x), cos(f₁x), …]` (frequencies `2^k`, no π).
@@ -191,8 +256,7 @@ pub(super) struct MlpScratch {
     pe_dir: Vec<f32>,
     a: Vec<f32>,
     b: Vec<f32>,
-    gamma: Vec<f32>,
-    row_scale: Vec<f32>,
+    layer: LayerScratch,
     /// The positional encoding's arguments, sines and cosines.
     trig_args: Vec<f32>,
     trig_sin: Vec<f32>,
@@ -274,8 +338,7 @@ impl NerfMlp {
             pe_dir: vec![0.0; n * pe_d],
             a: vec![0.0; n * widest],
             b: vec![0.0; n * widest],
-            gamma: vec![0.0; n * widest],
-            row_scale: vec![0.0; n],
+            layer: LayerScratch::default(),
             trig_args: Vec::new(),
             trig_sin: Vec::new(),
             trig_cos: Vec::new(),
@@ -283,12 +346,13 @@ impl NerfMlp {
     }
 
     #[allow(clippy::too_many_arguments)]
-    /// Runs `n` samples: latents `z [n×32]`, MLP-space coordinates `[n×3]` (local x, global y, local z) and
-    /// unit view directions `[n×3]`; writes features `[n×128]` and raw density logits `[n]`.
+    /// Runs `n` samples: their latents (blends of cells' latents, `z_dim` each), MLP-space coordinates `[n×3]`
+    /// (local x, global y, local z) and unit view directions `[n×3]`; writes features `[n×128]` and raw density
+    /// logits `[n]`.
     pub(super) fn forward_into(
         &self,
         n: usize,
-        z: &[f32],
+        z: &BlendedLatents<'_>,
         coords: &[[f32; 3]],
         dirs: &[[f32; 3]],
         s: &mut MlpScratch,
@@ -318,7 +382,6 @@ impl NerfMlp {
             }
         }
         let ch = self.channels;
-        let zd = self.z_dim;
         // `s.a` holds the current layer input, `s.b` its output.
         s.a[..n * pe_c].copy_from_slice(&s.pe_coord[..n * pe_c]);
         for (li, layer) in self.layers.iter().enumerate() {
@@ -333,30 +396,20 @@ impl NerfMlp {
                         .copy_from_slice(&s.pe_coord[i * pe_c..(i + 1) * pe_c]);
                 }
             }
-            layer.forward(n, z, zd, &s.a, &mut s.gamma, &mut s.row_scale, &mut s.b);
+            layer.forward(n, z, &s.a, &mut s.layer, &mut s.b);
             std::mem::swap(&mut s.a, &mut s.b);
         }
-        self.fc_alpha.forward(
-            n,
-            z,
-            zd,
-            &s.a,
-            &mut s.gamma,
-            &mut s.row_scale,
-            &mut alpha[..n],
-        );
-        self.fc_feat
-            .forward(n, z, zd, &s.a, &mut s.gamma, &mut s.row_scale, &mut s.b);
+        self.fc_alpha
+            .forward(n, z, &s.a, &mut s.layer, &mut alpha[..n]);
+        self.fc_feat.forward(n, z, &s.a, &mut s.layer, &mut s.b);
         // input = cat[h, PE(dirs)]
         let w = ch + pe_d;
         for i in 0..n {
             s.a[i * w..i * w + ch].copy_from_slice(&s.b[i * ch..(i + 1) * ch]);
             s.a[i * w + ch..(i + 1) * w].copy_from_slice(&s.pe_dir[i * pe_d..(i + 1) * pe_d]);
         }
-        self.fc_viewdir
-            .forward(n, z, zd, &s.a, &mut s.gamma, &mut s.row_scale, &mut s.b);
-        self.fc_out
-            .forward(n, z, zd, &s.b, &mut s.gamma, &mut s.row_scale, feat);
+        self.fc_viewdir.forward(n, z, &s.a, &mut s.layer, &mut s.b);
+        self.fc_out.forward(n, z, &s.b, &mut s.layer, feat);
     }
 
     /// Runs the MLP on arbitrary samples (a direct probe, parallel over chunks). Returns features `[n×128]`
@@ -379,9 +432,18 @@ impl NerfMlp {
                 let m = a.len();
                 let start = ci * chunk;
                 let mut s = self.scratch(m);
+                // each sample's latent is its own cell
+                let index: Vec<[u32; TAPS]> = (0..m as u32).map(|i| [i, 0, 0, 0]).collect();
+                let weight = vec![[1.0, 0.0, 0.0, 0.0]; m];
+                let latents = BlendedLatents {
+                    cells: &z[start * self.z_dim..(start + m) * self.z_dim],
+                    n_cells: m,
+                    index: &index,
+                    weight: &weight,
+                };
                 self.forward_into(
                     m,
-                    &z[start * self.z_dim..(start + m) * self.z_dim],
+                    &latents,
                     &coords[start..start + m],
                     &dirs[start..start + m],
                     &mut s,
