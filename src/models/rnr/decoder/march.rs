@@ -207,6 +207,13 @@ pub(crate) fn march_rays(
     let y_scale = cfg.trained_half_extent_m as f32;
     let cells = grid.size_cells as f32;
     let n_rays = rays.len();
+    // Rays with the same bearing (horizontal direction) pass over the same map cells: all of an image column's
+    // when the camera is level. Batched in bearing order, 8 rays read ~90 distinct cells (one ray's worth)
+    // instead of the ~210 of 8 side by side in an image row, and each layer's modulation GEMM runs on those
+    // cells only (`ModLinear`). Ties keep the given order; results are put back in it at the end.
+    let order = bearing_order(rays);
+    let rays: Vec<Ray> = order.iter().map(|&i| rays[i]).collect();
+    let rays = &rays[..];
     let mut features = vec![0f32; n_rays * ch];
     let mut depth_m = vec![0f32; n_rays];
     let mut opacity = vec![0f32; n_rays];
@@ -250,14 +257,28 @@ pub(crate) fn march_rays(
                 evaluated.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
             },
         );
-    (
-        MarchOutput {
-            features,
-            depth_m,
-            opacity,
-        },
-        evaluated.into_inner(),
-    )
+    let mut out = MarchOutput {
+        features: vec![0f32; n_rays * ch],
+        depth_m: vec![0f32; n_rays],
+        opacity: vec![0f32; n_rays],
+    };
+    for (k, &i) in order.iter().enumerate() {
+        out.features[i * ch..(i + 1) * ch].copy_from_slice(&features[k * ch..(k + 1) * ch]);
+        out.depth_m[i] = depth_m[k];
+        out.opacity[i] = opacity[k];
+    }
+    (out, evaluated.into_inner())
+}
+
+/// The rays' indices sorted by bearing (the angle of the direction's horizontal `x, z` part), stably.
+pub(super) fn bearing_order(rays: &[Ray]) -> Vec<usize> {
+    let bearing: Vec<f32> = rays
+        .iter()
+        .map(|r| r.direction[0].atan2(r.direction[2]))
+        .collect();
+    let mut order: Vec<usize> = (0..rays.len()).collect();
+    order.sort_by(|&a, &b| bearing[a].total_cmp(&bearing[b]));
+    order
 }
 
 /// Per-thread buffers of [`march_rays`].

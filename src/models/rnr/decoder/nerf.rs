@@ -79,8 +79,8 @@ impl ModLinear {
     ///
     /// The layer is `((x ⊙ γ) · d) W + b`, `γ = z W_modᵀ + b_mod`, `d = 1/√(Σ(x ⊙ γ)² + ε)` per row when
     /// demodulating. A sample's latent `z` is a bilinear blend `Σₜ wₜ z_cₜ` of a few map cells' latents, so
-    /// `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`: the modulation GEMM runs on the batch's distinct cells (a few hundred
-    /// for 512 samples along 8 neighbouring rays) and each sample blends their rows, in the same pass that
+    /// `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`: the modulation GEMM runs on the batch's distinct cells (~90 for
+    /// 512 samples along 8 rays of one bearing, [`march_rays`](super::march)) and each sample blends their rows, in the same pass that
     /// multiplies by `x`, adds `b_mod` and sums the squares. `d` is a per-row scalar, so it is applied to the
     /// GEMM's output in the bias pass instead of to its input.
     fn forward(

@@ -73,3 +73,22 @@ fn row_positional_encoding_matches_the_per_point_one() {
         }
     }
 }
+
+#[test]
+fn rays_are_batched_by_bearing_with_columns_kept_in_order() {
+    // a level camera's 3 × 4 image, rays row by row: each column shares a bearing
+    let rays: Vec<Ray> = (0..3)
+        .flat_map(|row| {
+            (0..4).map(move |col| Ray {
+                origin: [0.0, 1.0, 0.0],
+                direction: [col as f32 * 0.5 - 0.75, 0.5 - row as f32 * 0.5, -1.0],
+            })
+        })
+        .collect();
+    // bearings atan2(x, −1): −2.90 (column 1), −2.50 (0), 2.50 (3), 2.90 (2) — wrapping at ±π straight
+    // ahead — and each column whole, top to bottom
+    assert_eq!(
+        super::march::bearing_order(&rays),
+        vec![1, 5, 9, 0, 4, 8, 3, 7, 11, 2, 6, 10]
+    );
+}
