@@ -1,5 +1,7 @@
 //! Ray marching through the latent grid: sampling latents, densities and colours along each ray.
 
+use std::collections::HashMap;
+
 use rayon::prelude::*;
 
 #[allow(unused_imports)]
@@ -82,8 +84,8 @@ pub(super) fn sample_latent(grid: &CellLatents, xn: f32, zn: f32, out: &mut [f32
     }
 }
 
-/// The distinct map cells a batch of samples reads, gathered into a small table of latents (row 0 the zero
-/// latent that off-map taps point to), and each sample's taps into it.
+/// The distinct positions a batch of samples sits at and the distinct map cells they read, gathered into
+/// small tables of latents ([`BlendedLatents`]; cell row 0 is the zero latent that off-map taps point to).
 #[derive(Default)]
 struct CellTable {
     /// Per map cell (`size_cells²`), its row in `latents`, 0 when not in the table (all 0 between batches).
@@ -92,8 +94,13 @@ struct CellTable {
     cells: Vec<usize>,
     /// `[(1 + cells) × channels]`.
     latents: Vec<f32>,
+    /// Per normalised point `(xn, zn)` (their bits), its position.
+    position_of_point: HashMap<(u32, u32), u32>,
     index: Vec<[u32; TAPS]>,
     weight: Vec<[f32; TAPS]>,
+    /// `[positions × channels]`.
+    blended: Vec<f32>,
+    position: Vec<u32>,
 }
 
 impl CellTable {
@@ -105,28 +112,44 @@ impl CellTable {
         self.cells.clear();
         self.latents.clear();
         self.latents.resize(grid.channels, 0.0);
+        self.position_of_point.clear();
         self.index.clear();
         self.weight.clear();
+        self.blended.clear();
+        self.position.clear();
     }
 
     /// Adds a sample at normalised point `(xn, zn)`.
     fn push(&mut self, grid: &CellLatents, xn: f32, zn: f32) {
-        let taps = latent_taps(grid, xn, zn);
+        let next = self.index.len() as u32;
+        let p = *self
+            .position_of_point
+            .entry((xn.to_bits(), zn.to_bits()))
+            .or_insert(next);
+        self.position.push(p);
+        if p != next {
+            return;
+        }
+        let c = grid.channels;
         let mut index = [0u32; TAPS];
         let mut weight = [0f32; TAPS];
-        for (t, (cell, w)) in taps.into_iter().enumerate() {
+        let start = self.blended.len();
+        self.blended.resize(start + c, 0.0);
+        for (t, (cell, w)) in latent_taps(grid, xn, zn).into_iter().enumerate() {
             let Some(cell) = cell else { continue };
+            let latent = &grid.data[cell * c..(cell + 1) * c];
             let mut row = self.row_of_cell[cell];
             if row == 0 {
                 self.cells.push(cell);
                 row = self.cells.len() as u32;
                 self.row_of_cell[cell] = row;
-                let c = grid.channels;
-                self.latents
-                    .extend_from_slice(&grid.data[cell * c..(cell + 1) * c]);
+                self.latents.extend_from_slice(latent);
             }
             index[t] = row;
             weight[t] = w;
+            for (o, v) in self.blended[start..].iter_mut().zip(latent) {
+                *o += v * w;
+            }
         }
         self.index.push(index);
         self.weight.push(weight);
@@ -142,6 +165,8 @@ impl CellTable {
             n_cells: self.cells.len() + 1,
             index: &self.index,
             weight: &self.weight,
+            blended: &self.blended,
+            position: &self.position,
         }
     }
 }

@@ -78,11 +78,12 @@ impl ModLinear {
     /// holding the modulated input).
     ///
     /// The layer is `((x ⊙ γ) · d) W + b`, `γ = z W_modᵀ + b_mod`, `d = 1/√(Σ(x ⊙ γ)² + ε)` per row when
-    /// demodulating. A sample's latent `z` is a bilinear blend `Σₜ wₜ z_cₜ` of a few map cells' latents, so
-    /// `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`: the modulation GEMM runs on the batch's distinct cells (~90 for
-    /// 512 samples along 8 rays of one bearing, [`march_rays`](super::march)) and each sample blends their rows, in the same pass that
-    /// multiplies by `x`, adds `b_mod` and sums the squares. `d` is a per-row scalar, so it is applied to the
-    /// GEMM's output in the bias pass instead of to its input.
+    /// demodulating. Samples at one position share `z W_modᵀ`, computed once per position: by the modulation
+    /// GEMM on the positions' latents, or — when the batch has more positions than cells — on the cells'
+    /// latents and blended per position (a latent is a bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so
+    /// `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). 8 rays of one bearing ([`march_rays`](super::march)) put their 512
+    /// samples at 64 positions on ~90 cells. `d` is a per-row scalar, so it is applied to the GEMM's output in
+    /// the bias pass instead of to its input.
     fn forward(
         &self,
         n: usize,
@@ -93,42 +94,62 @@ impl ModLinear {
     ) {
         let (ic, oc) = (self.in_ch, self.out_ch);
         let z_dim = self.mod_weight.len() / ic;
-        let cells = latents.n_cells;
-        if s.cell_gamma.len() < cells * ic {
-            s.cell_gamma.resize(cells * ic, 0.0);
+        let (cells, positions) = (latents.n_cells, latents.index.len());
+        grow(&mut s.position_gamma, positions * ic);
+        grow(&mut s.gamma, n * ic);
+        grow(&mut s.row_scale, n);
+        let position_gamma = &mut s.position_gamma[..positions * ic];
+        if positions <= cells {
+            // the positions' z · mod_weightᵀ
+            let z = &latents.blended[..positions * z_dim];
+            sgemm_rows(
+                positions,
+                ic,
+                z_dim,
+                z,
+                &self.mod_weight,
+                1,
+                z_dim,
+                position_gamma,
+                false,
+                1,
+            );
+        } else {
+            grow(&mut s.cell_gamma, cells * ic);
+            let cell_gamma = &mut s.cell_gamma[..cells * ic];
+            let z = &latents.cells[..cells * z_dim];
+            sgemm_rows(
+                cells,
+                ic,
+                z_dim,
+                z,
+                &self.mod_weight,
+                1,
+                z_dim,
+                cell_gamma,
+                false,
+                1,
+            );
+            for ((row, index), w) in position_gamma
+                .chunks_exact_mut(ic)
+                .zip(latents.index)
+                .zip(latents.weight)
+            {
+                let taps = index.map(|c| &cell_gamma[c as usize * ic..(c as usize + 1) * ic]);
+                blend_rows(row, &taps, w);
+            }
         }
-        if s.gamma.len() < n * ic {
-            s.gamma.resize(n * ic, 0.0);
-        }
-        if s.row_scale.len() < n {
-            s.row_scale.resize(n, 0.0);
-        }
-        let cell_gamma = &mut s.cell_gamma[..cells * ic];
-        // the cells' z · mod_weightᵀ
-        sgemm_rows(
-            cells,
-            ic,
-            z_dim,
-            &latents.cells[..cells * z_dim],
-            &self.mod_weight,
-            1,
-            z_dim,
-            cell_gamma,
-            false,
-            1,
-        );
         let gamma = &mut s.gamma[..n * ic];
         let input = &input[..n * ic];
         let row_scale = &mut s.row_scale[..n];
-        for (i, ((x, g), d)) in input
+        for (((x, g), d), &p) in input
             .chunks_exact(ic)
             .zip(gamma.chunks_exact_mut(ic))
             .zip(row_scale.iter_mut())
-            .enumerate()
+            .zip(latents.position)
         {
-            let rows =
-                latents.index[i].map(|c| &cell_gamma[c as usize * ic..(c as usize + 1) * ic]);
-            *d = modulate_row(x, g, &self.mod_bias, &rows, &latents.weight[i]);
+            let p = p as usize;
+            *d = modulate_row(x, g, &position_gamma[p * ic..(p + 1) * ic], &self.mod_bias);
             if self.demodulate {
                 *d = 1.0 / (*d + MOD_EPS).sqrt();
             } else {
@@ -157,25 +178,31 @@ impl ModLinear {
     }
 }
 
-/// `g = x ⊙ (b + Σₜ wₜ rowsₜ)` (the modulated input row, its modulation blended from the cells' rows); returns
-/// its `Σ g²`.
+/// Lengthens `v` to at least `len` (zeros), never shortens it.
+fn grow(v: &mut Vec<f32>, len: usize) {
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+}
+
+/// `out = Σₜ wₜ rowsₜ`.
 #[inline]
-fn modulate_row(
-    x: &[f32],
-    g: &mut [f32],
-    b: &[f32],
-    rows: &[&[f32]; TAPS],
-    w: &[f32; TAPS],
-) -> f32 {
-    let n = g.len();
-    let (x, b) = (&x[..n], &b[..n]);
+fn blend_rows(out: &mut [f32], rows: &[&[f32]; TAPS], w: &[f32; TAPS]) {
+    let n = out.len();
     let [r0, r1, r2, r3] = rows.map(|r| &r[..n]);
-    for j in 0..n {
-        let m = w[3].mul_add(
+    for (j, o) in out.iter_mut().enumerate() {
+        *o = w[3].mul_add(
             r3[j],
-            w[2].mul_add(r2[j], w[1].mul_add(r1[j], w[0].mul_add(r0[j], b[j]))),
+            w[2].mul_add(r2[j], w[1].mul_add(r1[j], w[0] * r0[j])),
         );
-        g[j] = x[j] * m;
+    }
+}
+
+/// `g = x ⊙ (g + b)` written from `gamma` (the modulated input row); returns its `Σ g²`.
+#[inline]
+fn modulate_row(x: &[f32], g: &mut [f32], gamma: &[f32], b: &[f32]) -> f32 {
+    for (((gv, xv), gm), bv) in g.iter_mut().zip(x).zip(gamma).zip(b) {
+        *gv = xv * (gm + bv);
     }
     crate::kernels::sum_squares(g)
 }
@@ -183,23 +210,30 @@ fn modulate_row(
 /// Bilinear taps of a sample's latent.
 pub(super) const TAPS: usize = 4;
 
-/// The latents of a batch of samples as blends of a few cells' latents: sample `i`'s latent is
-/// `Σₜ weight[i][t] · cells[index[i][t]]` (grid_sample's bilinear taps; a tap off the map has weight 0).
+/// The latents of a batch of samples: the distinct positions they sit at, each a blend of a few cells'
+/// latents — position `p`'s latent is `Σₜ weight[p][t] · cells[index[p][t]]` (grid_sample's bilinear taps; a
+/// tap off the map has weight 0), also given blended (`blended[p]`) — and each sample's position.
 pub(super) struct BlendedLatents<'a> {
     /// `[n_cells × z_dim]`, row-major.
     pub cells: &'a [f32],
     pub n_cells: usize,
-    /// Per sample, the rows of `cells` it blends…
+    /// Per position, the rows of `cells` it blends…
     pub index: &'a [[u32; TAPS]],
-    /// …and their weights.
+    /// …their weights…
     pub weight: &'a [[f32; TAPS]],
+    /// …and the blend, `[positions × z_dim]`.
+    pub blended: &'a [f32],
+    /// Per sample, its position.
+    pub position: &'a [u32],
 }
 
 /// Scratch of one modulated layer.
 #[derive(Default)]
 pub(super) struct LayerScratch {
-    /// The cells' modulations `[n_cells × in]`.
+    /// The cells' `z W_modᵀ`, `[n_cells × in]`.
     cell_gamma: Vec<f32>,
+    /// The positions' `z W_modᵀ`, `[positions × in]`.
+    position_gamma: Vec<f32>,
     /// The modulated input `[n × in]`.
     gamma: Vec<f32>,
     row_scale: Vec<f32>,
@@ -435,11 +469,15 @@ impl NerfMlp {
                 // each sample's latent is its own cell
                 let index: Vec<[u32; TAPS]> = (0..m as u32).map(|i| [i, 0, 0, 0]).collect();
                 let weight = vec![[1.0, 0.0, 0.0, 0.0]; m];
+                let position: Vec<u32> = (0..m as u32).collect();
+                let z = &z[start * self.z_dim..(start + m) * self.z_dim];
                 let latents = BlendedLatents {
-                    cells: &z[start * self.z_dim..(start + m) * self.z_dim],
+                    cells: z,
                     n_cells: m,
                     index: &index,
                     weight: &weight,
+                    blended: z,
+                    position: &position,
                 };
                 self.forward_into(
                     m,
@@ -452,5 +490,79 @@ impl NerfMlp {
                 );
             });
         (feat, alpha)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pseudo-random value in [-1, 1) from `i`.
+    fn noise(i: usize) -> f32 {
+        ((i as f32 * 12.9898).sin() * 43_758.547).fract()
+    }
+
+    /// The two ways to a position's modulation — the GEMM on the positions' blended latents, or on the cells'
+    /// latents then blended — give the same layer output.
+    #[test]
+    fn modulation_by_cells_matches_modulation_by_positions() {
+        let (ic, oc, z_dim, n_cells, positions, n) = (20, 12, 8, 5, 9, 14);
+        let layer = ModLinear {
+            in_ch: ic,
+            out_ch: oc,
+            weight: (0..oc * ic).map(|i| noise(i) * 0.3).collect(),
+            mod_weight: (0..ic * z_dim).map(|i| noise(i + 1000) * 0.4).collect(),
+            mod_bias: (0..ic).map(|i| 1.0 + noise(i + 2000) * 0.1).collect(),
+            bias: (0..oc).map(|i| noise(i + 3000) * 0.2).collect(),
+            demodulate: true,
+            activate: true,
+        };
+        let cells: Vec<f32> = (0..n_cells * z_dim).map(|i| noise(i + 4000)).collect();
+        let index: Vec<[u32; TAPS]> = (0..positions)
+            .map(|p| std::array::from_fn(|t| ((p * 3 + t * 2) % n_cells) as u32))
+            .collect();
+        let weight: Vec<[f32; TAPS]> = (0..positions)
+            .map(|p| std::array::from_fn(|t| 0.5 + 0.5 * noise(p * TAPS + t + 5000)))
+            .collect();
+        let mut blended = vec![0f32; positions * z_dim];
+        for p in 0..positions {
+            for t in 0..TAPS {
+                let c = index[p][t] as usize;
+                for k in 0..z_dim {
+                    blended[p * z_dim + k] += weight[p][t] * cells[c * z_dim + k];
+                }
+            }
+        }
+        let position: Vec<u32> = (0..n).map(|i| ((i * 5) % positions) as u32).collect();
+        let input: Vec<f32> = (0..n * ic).map(|i| noise(i + 6000)).collect();
+        let by_cells = BlendedLatents {
+            cells: &cells,
+            n_cells,
+            index: &index,
+            weight: &weight,
+            blended: &blended,
+            position: &position,
+        };
+        assert!(positions > n_cells, "this batch takes the cells' path");
+        // the same latents as positions of their own (one tap each)
+        let own: Vec<[u32; TAPS]> = (0..positions as u32).map(|p| [p, 0, 0, 0]).collect();
+        let one = vec![[1.0, 0.0, 0.0, 0.0]; positions];
+        let by_positions = BlendedLatents {
+            cells: &blended,
+            n_cells: positions,
+            index: &own,
+            weight: &one,
+            blended: &blended,
+            position: &position,
+        };
+        let run = |latents: &BlendedLatents<'_>| {
+            let mut out = vec![0f32; n * oc];
+            layer.forward(n, latents, &input, &mut LayerScratch::default(), &mut out);
+            out
+        };
+        let (a, b) = (run(&by_cells), run(&by_positions));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-5 * (1.0 + y.abs()), "{x} vs {y}");
+        }
     }
 }
