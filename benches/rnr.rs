@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the RNR-Map hot paths (release build):
 //! * `encode_splat_128`: encode one 128 × 128 RGB-D frame with the large model and splat it into the grid;
-//! * `render_64_large`: one 64 × 64 render with the large model from a fused map.
+//! * `render_64_large`: one 64 × 64 render with the large model from a fused map; `pitched_64_large` the same
+//!   view pitched 20° down (whose rays do not share sample positions column by column).
 //!
 //! Needs `../shared` (or `$LERNR_SHARED`) for the RNR-Map weights and fixture frames.
 //! Run: `RAYON_NUM_THREADS=2 cargo bench --bench rnr`.
@@ -74,6 +75,13 @@ fn benches(c: &mut Criterion) {
     group.sample_size(10);
     group.bench_function("render_64_large", |b| {
         b.iter(|| render_view(&model, &map, &frames[1].1, 64).unwrap())
+    });
+    // the same view pitched 20° down: its rays no longer share their sample positions column by column
+    let pitch =
+        nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::x_axis(), -20f64.to_radians());
+    let pitched = frames[1].1 * pitch.to_homogeneous();
+    group.bench_function("pitched_64_large", |b| {
+        b.iter(|| render_view(&model, &map, &pitched, 64).unwrap())
     });
     group.finish();
 }

@@ -78,10 +78,10 @@ impl ModLinear {
     /// holding the modulated input).
     ///
     /// The layer is `((x ⊙ γ) · d) W + b`, `γ = z W_modᵀ + b_mod`, `d = 1/√(Σ(x ⊙ γ)² + ε)` per row when
-    /// demodulating. Samples at one position share `z W_modᵀ`, computed once per position: by the modulation
-    /// GEMM on the positions' latents, or — when the batch has more positions than cells — on the cells'
-    /// latents and blended per position (a latent is a bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so
-    /// `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). 8 rays of one bearing ([`march_rays`](super::march)) put their 512
+    /// demodulating. Samples at one position share `z W_modᵀ`, computed once per position by the modulation
+    /// GEMM on the positions' latents; when the batch has more positions than cells, the GEMM runs on the
+    /// cells' latents instead and each sample blends its cells' rows as it modulates its input (a latent is a
+    /// bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). 8 rays of one bearing ([`march_rays`](super::march)) put their 512
     /// samples at 64 positions on ~90 cells. `d` is a per-row scalar, so it is applied to the GEMM's output in
     /// the bias pass instead of to its input.
     fn forward(
@@ -95,50 +95,30 @@ impl ModLinear {
         let (ic, oc) = (self.in_ch, self.out_ch);
         let z_dim = self.mod_weight.len() / ic;
         let (cells, positions) = (latents.n_cells, latents.index.len());
-        grow(&mut s.position_gamma, positions * ic);
         grow(&mut s.gamma, n * ic);
         grow(&mut s.row_scale, n);
-        let position_gamma = &mut s.position_gamma[..positions * ic];
-        if positions <= cells {
-            // the positions' z · mod_weightᵀ
-            let z = &latents.blended[..positions * z_dim];
-            sgemm_rows(
-                positions,
-                ic,
-                z_dim,
-                z,
-                &self.mod_weight,
-                1,
-                z_dim,
-                position_gamma,
-                false,
-                1,
-            );
+        // the positions' or the cells' z · mod_weightᵀ
+        let by_cells = positions > cells;
+        let (rows, z) = if by_cells {
+            (cells, &latents.cells[..cells * z_dim])
         } else {
-            grow(&mut s.cell_gamma, cells * ic);
-            let cell_gamma = &mut s.cell_gamma[..cells * ic];
-            let z = &latents.cells[..cells * z_dim];
-            sgemm_rows(
-                cells,
-                ic,
-                z_dim,
-                z,
-                &self.mod_weight,
-                1,
-                z_dim,
-                cell_gamma,
-                false,
-                1,
-            );
-            for ((row, index), w) in position_gamma
-                .chunks_exact_mut(ic)
-                .zip(latents.index)
-                .zip(latents.weight)
-            {
-                let taps = index.map(|c| &cell_gamma[c as usize * ic..(c as usize + 1) * ic]);
-                blend_rows(row, &taps, w);
-            }
-        }
+            (positions, &latents.blended[..positions * z_dim])
+        };
+        grow(&mut s.table_gamma, rows * ic);
+        let table = &mut s.table_gamma[..rows * ic];
+        sgemm_rows(
+            rows,
+            ic,
+            z_dim,
+            z,
+            &self.mod_weight,
+            1,
+            z_dim,
+            table,
+            false,
+            1,
+        );
+        let row = |r: u32| &table[r as usize * ic..(r as usize + 1) * ic];
         let gamma = &mut s.gamma[..n * ic];
         let input = &input[..n * ic];
         let row_scale = &mut s.row_scale[..n];
@@ -149,7 +129,12 @@ impl ModLinear {
             .zip(latents.position)
         {
             let p = p as usize;
-            *d = modulate_row(x, g, &position_gamma[p * ic..(p + 1) * ic], &self.mod_bias);
+            *d = if by_cells {
+                let taps = latents.index[p].map(row);
+                modulate_row_blended(x, g, &taps, &latents.weight[p], &self.mod_bias)
+            } else {
+                modulate_row(x, g, row(p as u32), &self.mod_bias)
+            };
             if self.demodulate {
                 *d = 1.0 / (*d + MOD_EPS).sqrt();
             } else {
@@ -185,17 +170,27 @@ fn grow(v: &mut Vec<f32>, len: usize) {
     }
 }
 
-/// `out = Σₜ wₜ rowsₜ`.
+/// `g = x ⊙ (b + Σₜ wₜ rowsₜ)` (the modulated input row, its `z W_modᵀ` blended from its cells'); returns its
+/// `Σ g²`.
 #[inline]
-fn blend_rows(out: &mut [f32], rows: &[&[f32]; TAPS], w: &[f32; TAPS]) {
-    let n = out.len();
+fn modulate_row_blended(
+    x: &[f32],
+    g: &mut [f32],
+    rows: &[&[f32]; TAPS],
+    w: &[f32; TAPS],
+    b: &[f32],
+) -> f32 {
+    let n = g.len();
+    let (x, b) = (&x[..n], &b[..n]);
     let [r0, r1, r2, r3] = rows.map(|r| &r[..n]);
-    for (j, o) in out.iter_mut().enumerate() {
-        *o = w[3].mul_add(
+    for j in 0..n {
+        let m = w[3].mul_add(
             r3[j],
-            w[2].mul_add(r2[j], w[1].mul_add(r1[j], w[0] * r0[j])),
+            w[2].mul_add(r2[j], w[1].mul_add(r1[j], w[0].mul_add(r0[j], b[j]))),
         );
+        g[j] = x[j] * m;
     }
+    crate::kernels::sum_squares(g)
 }
 
 /// `g = x ⊙ (g + b)` written from `gamma` (the modulated input row); returns its `Σ g²`.
@@ -230,10 +225,8 @@ pub(super) struct BlendedLatents<'a> {
 /// Scratch of one modulated layer.
 #[derive(Default)]
 pub(super) struct LayerScratch {
-    /// The cells' `z W_modᵀ`, `[n_cells × in]`.
-    cell_gamma: Vec<f32>,
-    /// The positions' `z W_modᵀ`, `[positions × in]`.
-    position_gamma: Vec<f32>,
+    /// The positions' or the cells' `z W_modᵀ`, `[rows × in]`.
+    table_gamma: Vec<f32>,
     /// The modulated input `[n × in]`.
     gamma: Vec<f32>,
     row_scale: Vec<f32>,
