@@ -87,7 +87,7 @@ pub(super) fn sample_latent(grid: &CellLatents, xn: f32, zn: f32, out: &mut [f32
 /// The distinct positions a batch of samples sits at and the distinct map cells they read, gathered into
 /// small tables of latents ([`BlendedLatents`]; cell row 0 is the zero latent that off-map taps point to).
 #[derive(Default)]
-struct CellTable {
+struct BatchLatents {
     /// Per map cell (`size_cells²`), its row in `latents`, 0 when not in the table (all 0 between batches).
     row_of_cell: Vec<u32>,
     /// The map cells in the table, in row order from row 1.
@@ -103,7 +103,7 @@ struct CellTable {
     position: Vec<u32>,
 }
 
-impl CellTable {
+impl BatchLatents {
     fn begin(&mut self, grid: &CellLatents) {
         let cells = grid.size_cells * grid.size_cells;
         if self.row_of_cell.len() != cells {
@@ -258,7 +258,7 @@ pub(crate) fn march_rays(
         .for_each_init(
             || ChunkBuffers {
                 scratch: mlp.scratch(RAYS_PER_CHUNK * spr),
-                table: CellTable::default(),
+                table: BatchLatents::default(),
                 feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
                 alpha: vec![0f32; RAYS_PER_CHUNK * spr],
                 coords: Vec::with_capacity(RAYS_PER_CHUNK * spr),
@@ -309,7 +309,7 @@ pub(super) fn bearing_order(rays: &[Ray]) -> Vec<usize> {
 /// Per-thread buffers of [`march_rays`].
 struct ChunkBuffers {
     scratch: MlpScratch,
-    table: CellTable,
+    table: BatchLatents,
     feat: Vec<f32>,
     alpha: Vec<f32>,
     coords: Vec<[f32; 3]>,
@@ -365,7 +365,7 @@ impl Marcher<'_> {
         &self,
         chunk_rays: &[Ray],
         samples: &[(usize, usize)],
-        table: &mut CellTable,
+        table: &mut BatchLatents,
         coords: &mut Vec<[f32; 3]>,
         dirs: &mut Vec<[f32; 3]>,
         scratch: &mut MlpScratch,

@@ -81,9 +81,9 @@ impl ModLinear {
     /// demodulating. Samples at one position share `z W_modᵀ`, computed once per position by the modulation
     /// GEMM on the positions' latents; when the batch has more positions than cells, the GEMM runs on the
     /// cells' latents instead and each sample blends its cells' rows as it modulates its input (a latent is a
-    /// bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). 8 rays of one bearing ([`march_rays`](super::march)) put their 512
-    /// samples at 64 positions on ~90 cells. `d` is a per-row scalar, so it is applied to the GEMM's output in
-    /// the bias pass instead of to its input.
+    /// bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). The 8 rays of one bearing
+    /// that [`march_rays`](super::march) batches put their 512 samples at 64 positions on ~90 cells. `d` is a
+    /// per-row scalar, so it is applied to the GEMM's output in the bias pass instead of to its input.
     fn forward(
         &self,
         n: usize,
@@ -193,7 +193,7 @@ fn modulate_row_blended(
     crate::kernels::sum_squares(g)
 }
 
-/// `g = x ⊙ (g + b)` written from `gamma` (the modulated input row); returns its `Σ g²`.
+/// `g = x ⊙ (gamma + b)` (the modulated input row, its `z W_modᵀ` given); returns its `Σ g²`.
 #[inline]
 fn modulate_row(x: &[f32], g: &mut [f32], gamma: &[f32], b: &[f32]) -> f32 {
     for (((gv, xv), gm), bv) in g.iter_mut().zip(x).zip(gamma).zip(b) {
