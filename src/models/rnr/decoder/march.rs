@@ -233,9 +233,10 @@ pub(crate) fn march_rays(
     let cells = grid.size_cells as f32;
     let n_rays = rays.len();
     // Rays with the same bearing (horizontal direction) pass over the same map cells: all of an image column's
-    // when the camera is level. Batched in bearing order, 8 rays read ~90 distinct cells (one ray's worth)
-    // instead of the ~210 of 8 side by side in an image row, and each layer's modulation GEMM runs on those
-    // cells only (`ModLinear`). Ties keep the given order; results are put back in it at the end.
+    // when the camera is level, at the same sample positions. Batched in bearing order, 8 rays put their 512
+    // samples at 64 positions on ~90 distinct cells (one ray's worth) instead of the ~210 cells of 8 side by side
+    // in an image row, and each layer's modulation GEMM runs once per position (or cell: `ModLinear::forward`).
+    // Ties keep the given order; results are put back in it at the end.
     let order = bearing_order(rays);
     let rays: Vec<Ray> = order.iter().map(|&i| rays[i]).collect();
     let rays = &rays[..];
@@ -258,7 +259,7 @@ pub(crate) fn march_rays(
         .for_each_init(
             || ChunkBuffers {
                 scratch: mlp.scratch(RAYS_PER_CHUNK * spr),
-                table: BatchLatents::default(),
+                latents: BatchLatents::default(),
                 feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
                 alpha: vec![0f32; RAYS_PER_CHUNK * spr],
                 coords: Vec::with_capacity(RAYS_PER_CHUNK * spr),
@@ -309,7 +310,7 @@ pub(super) fn bearing_order(rays: &[Ray]) -> Vec<usize> {
 /// Per-thread buffers of [`march_rays`].
 struct ChunkBuffers {
     scratch: MlpScratch,
-    table: BatchLatents,
+    latents: BatchLatents,
     feat: Vec<f32>,
     alpha: Vec<f32>,
     coords: Vec<[f32; 3]>,
@@ -349,7 +350,7 @@ impl Marcher<'_> {
         self.evaluate(
             chunk_rays,
             samples,
-            &mut buf.table,
+            &mut buf.latents,
             &mut buf.coords,
             &mut buf.dirs,
             &mut buf.scratch,
@@ -365,7 +366,7 @@ impl Marcher<'_> {
         &self,
         chunk_rays: &[Ray],
         samples: &[(usize, usize)],
-        table: &mut BatchLatents,
+        latents: &mut BatchLatents,
         coords: &mut Vec<[f32; 3]>,
         dirs: &mut Vec<[f32; 3]>,
         scratch: &mut MlpScratch,
@@ -374,7 +375,7 @@ impl Marcher<'_> {
     ) {
         let ch = self.mlp.feature_dim();
         let n = samples.len();
-        table.begin(self.grid);
+        latents.begin(self.grid);
         coords.clear();
         dirs.clear();
         for &(ri, si) in samples {
@@ -389,7 +390,7 @@ impl Marcher<'_> {
             ];
             let xn = p[0] / self.grid.half_extent_m;
             let zn = p[2] / self.grid.half_extent_m;
-            table.push(self.grid, xn, zn);
+            latents.push(self.grid, xn, zn);
             coords.push([
                 local_coordinate(xn, self.cells),
                 p[1] / self.y_scale,
@@ -397,7 +398,7 @@ impl Marcher<'_> {
             ]);
             dirs.push([d[0] / norm, d[1] / norm, d[2] / norm]);
         }
-        let latents = table.finish();
+        let latents = latents.finish();
         self.mlp.forward_into(
             n,
             &latents,
