@@ -22,24 +22,65 @@ fn top5(logits: &[f32]) -> Vec<(usize, f32)> {
 #[test]
 fn imagenet_classes_of_real_photographs() {
     let shared = std::env::var("LERNR_SHARED").unwrap_or_else(|_| "../shared".into());
-    let net = EfficientNetLite::load(
-        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_EFFICIENTNET_DIR),
-    )
-    .expect("EfficientNet-Lite0 weights (scripts/fetch-efficientnet.sh)");
-    // ImageNet-1k indices: 504 coffee mug, 967 espresso, 968 cup; 281 tabby, 282 tiger cat, 285 Egyptian cat.
-    for (file, wanted) in [
-        ("coffee.png", &[504usize, 967, 968][..]),
-        ("chelsea.png", &[281, 282, 285][..]),
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    // Lite0 (the household model's backbone) and Lite2 (the larger variant; both fetched by .ci/run), each
+    // at its own training resolution.
+    for (name, dir, side) in [
+        (
+            "efficientnet-lite0",
+            root.join(DEFAULT_EFFICIENTNET_DIR),
+            224usize,
+        ),
+        (
+            "efficientnet-lite2",
+            root.join("models/efficientnet-lite2"),
+            260,
+        ),
     ] {
-        let path = PathBuf::from(&shared).join("fixtures/images").join(file);
-        let im = image::open(&path).unwrap().to_rgb8();
-        let im = image::imageops::resize(&im, 224, 224, image::imageops::FilterType::Triangle);
-        let rgb = lernr::core::image::image_to_rgb(&im);
-        let logits = net.classify(&rgb, 224, 224).unwrap();
-        let best = top5(&logits);
-        println!("{file}: {best:?}");
-        assert!(wanted.contains(&best[0].0), "{file}: top-5 {best:?}");
+        let net = EfficientNetLite::load_named(&dir, name).unwrap_or_else(|e| {
+            panic!("{name} weights (scripts/fetch-efficientnet.sh --variant …): {e}")
+        });
+        // ImageNet-1k indices: 504 coffee mug, 967 espresso, 968 cup; 281 tabby, 282 tiger cat, 285
+        // Egyptian cat.
+        for (file, wanted) in [
+            ("coffee.png", &[504usize, 967, 968][..]),
+            ("chelsea.png", &[281, 282, 285][..]),
+        ] {
+            let path = PathBuf::from(&shared).join("fixtures/images").join(file);
+            let im = image::open(&path).unwrap().to_rgb8();
+            let im = image::imageops::resize(
+                &im,
+                side as u32,
+                side as u32,
+                image::imageops::FilterType::Triangle,
+            );
+            let rgb = lernr::core::image::image_to_rgb(&im);
+            let logits = net.classify(&rgb, side, side).unwrap();
+            let best = top5(&logits);
+            println!("{name} {file}: {best:?}");
+            assert!(wanted.contains(&best[0].0), "{name} {file}: top-5 {best:?}");
+        }
     }
+}
+
+#[test]
+fn a_variant_refuses_another_variants_weights() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let Err(err) =
+        EfficientNetLite::load_named(&root.join(DEFAULT_EFFICIENTNET_DIR), "efficientnet-lite2")
+    else {
+        panic!("Lite0's weights are not Lite2's");
+    };
+    assert!(
+        err.to_string().contains("not efficientnet-lite2 weights"),
+        "{err}"
+    );
+    let Err(err) =
+        EfficientNetLite::load_named(&root.join(DEFAULT_EFFICIENTNET_DIR), "efficientnet-b7")
+    else {
+        panic!("an unknown variant");
+    };
+    assert!(err.to_string().contains("unknown backbone"), "{err}");
 }
 
 /// The v3 tower's two forward passes agree: candle's (`forward_rgb_t`, which training's evaluation and

@@ -10,6 +10,39 @@ fn lite0_has_the_published_layout() {
     assert_eq!(cfg.channels_after(10), 112);
     assert_eq!(cfg.stride_after(15), 32);
     assert_eq!(cfg.channels_after(15), 320);
+    assert_eq!(cfg.last_stride16_block(), 10);
+}
+
+#[test]
+fn lite1_and_lite2_scale_lite0_as_tensorflow_does() {
+    // Block widths of the published checkpoints (`_blocks.N._project_conv.weight` of the PyPI wheels).
+    let widths =
+        |c: &EfficientNetLiteConfig| c.blocks.iter().map(|b| b.out_channels).collect::<Vec<_>>();
+    let lite1 = EfficientNetLiteConfig::lite1();
+    assert_eq!(
+        widths(&lite1),
+        [
+            16, 24, 24, 24, 40, 40, 40, 80, 80, 80, 80, 112, 112, 112, 112, 192, 192, 192, 192,
+            192, 320
+        ]
+    );
+    let lite2 = EfficientNetLiteConfig::lite2();
+    assert_eq!(
+        widths(&lite2),
+        [
+            16, 24, 24, 24, 48, 48, 48, 88, 88, 88, 88, 120, 120, 120, 120, 208, 208, 208, 208,
+            208, 352
+        ]
+    );
+    for cfg in [&lite1, &lite2] {
+        assert_eq!(cfg.last_stride16_block(), 14);
+        assert_eq!(cfg.stride_after(20), 32);
+        assert_eq!((cfg.stem_channels, cfg.head_channels), (32, 1280));
+    }
+    for name in EFFICIENTNET_LITE_NAMES {
+        assert!(EfficientNetLiteConfig::by_name(name).is_some());
+    }
+    assert!(EfficientNetLiteConfig::by_name("efficientnet-b0").is_none());
 }
 
 #[test]

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::models::efficientnet_lite::EfficientNetLiteConfig;
+
 #[allow(unused_imports)]
 use super::*;
 
@@ -51,7 +53,8 @@ pub struct HouseholdVlConfig {
 /// Which frozen backbone feeds the heads, and the file it was trained on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BackboneConfig {
-    /// `"efficientnet-lite0"` (the only one so far).
+    /// `"efficientnet-lite0"`, `"efficientnet-lite1"` or `"efficientnet-lite2"`
+    /// (`crate::models::efficientnet_lite::EFFICIENTNET_LITE_NAMES`).
     pub name: String,
     /// The block whose output (stride 16: one vector per patch) joins the head features.
     pub tap_block: usize,
@@ -92,10 +95,26 @@ impl HouseholdVlConfig {
     /// plus the 1280-channel head convolution at stride 32 repeated over its 2 × 2 patches), 128 px in, 8 × 8
     /// patches. `sha256`: of the backbone weights the heads are trained on.
     pub fn efficientnet_lite0(head_hidden: usize, sha256: Option<String>) -> Self {
+        Self::efficientnet_lite(
+            &EfficientNetLiteConfig::lite0(),
+            "efficientnet-lite0",
+            head_hidden,
+            sha256,
+        )
+    }
+
+    /// The same heads on another EfficientNet-Lite variant `lite` named `name`: the tap is its last block at
+    /// stride 16 (Lite1 / Lite2: block 14, 112 / 120 channels).
+    pub fn efficientnet_lite(
+        lite: &EfficientNetLiteConfig,
+        name: &str,
+        head_hidden: usize,
+        sha256: Option<String>,
+    ) -> Self {
         Self {
             backbone: Some(BackboneConfig {
-                name: "efficientnet-lite0".into(),
-                tap_block: 10,
+                name: name.into(),
+                tap_block: lite.last_stride16_block(),
                 head_hidden,
                 sha256,
                 tuned_from_block: None,
@@ -114,9 +133,12 @@ impl HouseholdVlConfig {
 
     /// Width of the per-patch backbone features the heads read (tap channels + head channels).
     pub fn backbone_feature_dim(&self) -> usize {
-        let lite = crate::models::efficientnet_lite::EfficientNetLiteConfig::lite0();
         match &self.backbone {
-            Some(b) => lite.channels_after(b.tap_block) + lite.head_channels,
+            Some(b) => {
+                let lite = EfficientNetLiteConfig::by_name(&b.name)
+                    .unwrap_or_else(EfficientNetLiteConfig::lite0);
+                lite.channels_after(b.tap_block) + lite.head_channels
+            }
             None => 0,
         }
     }

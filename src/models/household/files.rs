@@ -7,7 +7,9 @@ use candle_nn::VarBuilder;
 #[allow(unused_imports)]
 use super::*;
 use crate::core::error::{Error, Result};
-use crate::models::efficientnet_lite::EfficientNetLite;
+use crate::models::efficientnet_lite::{
+    EfficientNetLite, EfficientNetLiteConfig, EFFICIENTNET_LITE_NAMES,
+};
 
 impl HouseholdVlConfig {
     /// SHA-256 (hex) of the config as canonical JSON (serde's field order, no whitespace): two configs that
@@ -37,10 +39,13 @@ impl HouseholdVlConfig {
     /// channel widths), so that a bad config file reads as one and not as a failed tensor operation.
     pub(crate) fn validate(&self) -> Result<()> {
         match &self.backbone {
-            Some(b) if b.name != "efficientnet-lite0" => Err(Error::Config(format!(
-                "household VL config: unknown backbone {:?} (known: efficientnet-lite0)",
-                b.name
-            ))),
+            Some(b) if EfficientNetLiteConfig::by_name(&b.name).is_none() => {
+                Err(Error::Config(format!(
+                    "household VL config: unknown backbone {:?} (known: {})",
+                    b.name,
+                    EFFICIENTNET_LITE_NAMES.join(", ")
+                )))
+            }
             Some(_) => Ok(()),
             None if self.channels.len() != self.strides.len() || self.channels.is_empty() => {
                 Err(Error::Config(format!(
@@ -69,23 +74,23 @@ pub fn query_prompt(text: &str) -> String {
     }
 }
 
-/// Where a backbone tower in `household_dir` finds its backbone: `$LERNR_EFFICIENTNET`, else the
-/// `efficientnet-lite0` folder beside `household_dir` (`models/efficientnet-lite0`, where
-/// `scripts/fetch-efficientnet.sh` puts it).
-pub fn backbone_dir(household_dir: &Path) -> PathBuf {
+/// Where a backbone tower in `household_dir` finds its backbone `name` (`"efficientnet-lite0"`, …):
+/// `$LERNR_EFFICIENTNET`, else the folder of that name beside `household_dir` (`models/efficientnet-lite0`,
+/// where `scripts/fetch-efficientnet.sh [--variant …]` puts it).
+pub fn backbone_dir(household_dir: &Path, name: &str) -> PathBuf {
     match std::env::var_os("LERNR_EFFICIENTNET") {
         Some(dir) => PathBuf::from(dir),
         None => household_dir
             .parent()
             .unwrap_or_else(|| Path::new("."))
-            .join("efficientnet-lite0"),
+            .join(name),
     }
 }
 
 /// Loads the backbone a config names and checks it is the file the heads were trained on.
 pub fn load_backbone(household_dir: &Path, backbone: &BackboneConfig) -> Result<EfficientNetLite> {
-    let dir = backbone_dir(household_dir);
-    let net = EfficientNetLite::load(&dir)?;
+    let dir = backbone_dir(household_dir, &backbone.name);
+    let net = EfficientNetLite::load_named(&dir, &backbone.name)?;
     if let Some(want) = &backbone.sha256 {
         let got = crate::core::fsutil::sha256_file(&net.weights)?;
         if &got != want {
@@ -93,7 +98,8 @@ pub fn load_backbone(household_dir: &Path, backbone: &BackboneConfig) -> Result<
                 path: net.weights.clone(),
                 msg: format!(
                     "sha256 {got}, but the household model's heads were trained on {want}: fetch the \
-                     backbone with scripts/fetch-efficientnet.sh"
+                     backbone with scripts/fetch-efficientnet.sh --variant {}",
+                    backbone.name.trim_start_matches("efficientnet-")
                 ),
             });
         }

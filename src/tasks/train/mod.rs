@@ -53,7 +53,8 @@ pub struct TrainRecipe {
     pub model_share: f64,
     /// New training apartments for every epoch after the first.
     pub fresh_scenes: bool,
-    /// The frozen pretrained backbone the heads read (`efficientnet-lite0`), or none (the from-scratch CNN).
+    /// The pretrained backbone the heads read (`efficientnet-lite0`, `-lite1`, `-lite2`), or none (the
+    /// from-scratch CNN).
     pub backbone: Option<String>,
     /// With a backbone: hidden width of the heads' MLP (0: linear heads).
     pub head_hidden: usize,
@@ -154,10 +155,16 @@ impl TrainRecipe {
         evaluate_only: bool,
         weights_dir: &Path,
     ) -> crate::Result<(HouseholdVlConfig, Option<Arc<EfficientNetLite>>)> {
-        if let (None, Some(_)) = (model_config, &self.backbone) {
-            let net = EfficientNetLite::load(&crate::models::household::backbone_dir(weights_dir))?;
+        if let (None, Some(name)) = (model_config, &self.backbone) {
+            let dir = crate::models::household::backbone_dir(weights_dir, name);
+            let net = EfficientNetLite::load_named(&dir, name)?;
             let sha = crate::core::fsutil::sha256_file(&net.weights)?;
-            let mut model = HouseholdVlConfig::efficientnet_lite0(self.head_hidden, Some(sha));
+            let mut model = HouseholdVlConfig::efficientnet_lite(
+                &net.config,
+                name,
+                self.head_hidden,
+                Some(sha),
+            );
             if let (Some(b), Some(from)) = (model.backbone.as_mut(), self.tune_from) {
                 EfficientNetLite::check_tunable(&net.config, from)?;
                 b.tuned_from_block = Some(from);
