@@ -95,14 +95,18 @@ pub(super) struct TrainVlArgs {
     /// `-lite1`, `-lite2` are larger; fetched by scripts/fetch-efficientnet.sh [--variant lite1|lite2], read
     /// from the folder of that name beside --output's folder or $LERNR_EFFICIENTNET): the backbone's features
     /// are computed once per augmented copy, then `--epochs` passes over the labelled patches train the heads.
-    #[arg(long, value_parser = lernr::models::efficientnet_lite::EFFICIENTNET_LITE_NAMES, conflicts_with = "model_config")]
+    #[arg(
+        long,
+        value_parser = lernr::models::efficientnet_lite::EFFICIENTNET_LITE_NAMES,
+        conflicts_with = "model_config"
+    )]
     backbone: Option<String>,
     /// With --backbone: hidden width of the heads' MLP (0: linear heads).
     #[arg(long, default_value_t = TrainRecipe::default().head_hidden, requires = "backbone")]
     head_hidden: usize,
     /// With --backbone: fine-tune the backbone's blocks from this one on (stride-1 blocks after the tap:
-    /// 12–15 for EfficientNet-Lite0, 16–20 for Lite1 / Lite2) and its head convolution together with the heads; their weights are
-    /// saved with the heads.
+    /// 12–15 for EfficientNet-Lite0, 16–20 for Lite1 / Lite2) and its head convolution together with the
+    /// heads; their weights are saved with the heads.
     #[arg(long, requires = "backbone")]
     tune_from: Option<usize>,
     /// Learning rate of the fine-tuned backbone blocks (--tune-from).
