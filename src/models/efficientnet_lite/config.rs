@@ -68,6 +68,16 @@ impl EfficientNetLiteConfig {
         }
     }
 
+    /// [`Self::by_name`], or an error that names the known variants.
+    pub fn named(name: &str) -> crate::core::error::Result<Self> {
+        Self::by_name(name).ok_or_else(|| {
+            crate::core::error::Error::Config(format!(
+                "unknown backbone {name:?} (known: {})",
+                EFFICIENTNET_LITE_NAMES.join(", ")
+            ))
+        })
+    }
+
     /// Lite0's seven stages scaled as TensorFlow's `efficientnet_lite_builder` scales them: every stage's
     /// width × `width` rounded to a multiple of 8 (never more than 10 % down), the repeats of the inner five
     /// stages × `depth` rounded up; the stem (32), the first and last stages' repeats and the head (1280) fixed

@@ -173,12 +173,7 @@ impl EfficientNetLite {
     /// Loads `dir/model.safetensors` as the variant `name` names (`EFFICIENTNET_LITE_NAMES`).
     pub fn load_named(dir: &Path, name: &str) -> Result<Self> {
         let weights = dir.join("model.safetensors");
-        let Some(config) = EfficientNetLiteConfig::by_name(name) else {
-            return Err(Error::Config(format!(
-                "unknown backbone {name:?} (known: {})",
-                EFFICIENTNET_LITE_NAMES.join(", ")
-            )));
-        };
+        let config = EfficientNetLiteConfig::named(name)?;
         let variant = name.trim_start_matches("efficientnet-");
         if !weights.is_file() {
             return Err(Error::Weights {

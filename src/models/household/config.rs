@@ -95,23 +95,19 @@ impl HouseholdVlConfig {
     /// plus the 1280-channel head convolution at stride 32 repeated over its 2 × 2 patches), 128 px in, 8 × 8
     /// patches. `sha256`: of the backbone weights the heads are trained on.
     pub fn efficientnet_lite0(head_hidden: usize, sha256: Option<String>) -> Self {
-        Self::efficientnet_lite(
-            &EfficientNetLiteConfig::lite0(),
-            "efficientnet-lite0",
-            head_hidden,
-            sha256,
-        )
+        Self::efficientnet_lite("efficientnet-lite0", head_hidden, sha256)
+            .expect("EfficientNet-Lite0 is a known backbone")
     }
 
-    /// The same heads on another EfficientNet-Lite variant `lite` named `name`: the tap is its last block at
-    /// stride 16 (Lite1 / Lite2: block 14, 112 / 120 channels).
+    /// The same heads on the EfficientNet-Lite variant `name` (`EFFICIENTNET_LITE_NAMES`): the tap is its last
+    /// block at stride 16 (Lite1 / Lite2: block 14, 112 / 120 channels).
     pub fn efficientnet_lite(
-        lite: &EfficientNetLiteConfig,
         name: &str,
         head_hidden: usize,
         sha256: Option<String>,
-    ) -> Self {
-        Self {
+    ) -> crate::core::error::Result<Self> {
+        let lite = EfficientNetLiteConfig::named(name)?;
+        Ok(Self {
             backbone: Some(BackboneConfig {
                 name: name.into(),
                 tap_block: lite.last_stride16_block(),
@@ -120,7 +116,7 @@ impl HouseholdVlConfig {
                 tuned_from_block: None,
             }),
             ..Self::default()
-        }
+        })
     }
 
     /// Patches per side.

@@ -7,9 +7,7 @@ use candle_nn::VarBuilder;
 #[allow(unused_imports)]
 use super::*;
 use crate::core::error::{Error, Result};
-use crate::models::efficientnet_lite::{
-    EfficientNetLite, EfficientNetLiteConfig, EFFICIENTNET_LITE_NAMES,
-};
+use crate::models::efficientnet_lite::{EfficientNetLite, EfficientNetLiteConfig};
 
 impl HouseholdVlConfig {
     /// SHA-256 (hex) of the config as canonical JSON (serde's field order, no whitespace): two configs that
@@ -39,14 +37,7 @@ impl HouseholdVlConfig {
     /// channel widths), so that a bad config file reads as one and not as a failed tensor operation.
     pub(crate) fn validate(&self) -> Result<()> {
         match &self.backbone {
-            Some(b) if EfficientNetLiteConfig::by_name(&b.name).is_none() => {
-                Err(Error::Config(format!(
-                    "household VL config: unknown backbone {:?} (known: {})",
-                    b.name,
-                    EFFICIENTNET_LITE_NAMES.join(", ")
-                )))
-            }
-            Some(_) => Ok(()),
+            Some(b) => EfficientNetLiteConfig::named(&b.name).map(|_| ()),
             None if self.channels.len() != self.strides.len() || self.channels.is_empty() => {
                 Err(Error::Config(format!(
                     "household VL config: channels ({}) and strides ({}) must have the same, non-zero length",

@@ -283,10 +283,8 @@ impl HouseholdImageTower {
     /// backbone itself comes through [`Self::with_backbone`]).
     pub fn new(vb: VarBuilder, config: &HouseholdVlConfig) -> candle_core::Result<Self> {
         if let Some(b) = &config.backbone {
-            if crate::models::efficientnet_lite::EfficientNetLiteConfig::by_name(&b.name).is_none()
-            {
-                candle_core::bail!("household VL config: unknown backbone {:?}", b.name);
-            }
+            crate::models::efficientnet_lite::EfficientNetLiteConfig::named(&b.name)
+                .map_err(|e| candle_core::Error::Msg(format!("household VL config: {e}")))?;
             return Ok(Self {
                 config: config.clone(),
                 scratch: None,

@@ -159,12 +159,8 @@ impl TrainRecipe {
             let dir = crate::models::household::backbone_dir(weights_dir, name);
             let net = EfficientNetLite::load_named(&dir, name)?;
             let sha = crate::core::fsutil::sha256_file(&net.weights)?;
-            let mut model = HouseholdVlConfig::efficientnet_lite(
-                &net.config,
-                name,
-                self.head_hidden,
-                Some(sha),
-            );
+            let mut model =
+                HouseholdVlConfig::efficientnet_lite(name, self.head_hidden, Some(sha))?;
             if let (Some(b), Some(from)) = (model.backbone.as_mut(), self.tune_from) {
                 EfficientNetLite::check_tunable(&net.config, from)?;
                 b.tuned_from_block = Some(from);
