@@ -205,10 +205,11 @@ impl Tiles<'_> {
             let ty0 = blk * tile_rows;
             let rows = tile_rows.min(th - ty0);
             let nt = rows * tw;
+            let (vs, ms) = (point_stride(ci * nt), point_stride(co * nt));
             WINOGRAD_SCRATCH.with(|scratch| {
                 let mut scratch = scratch.borrow_mut();
-                let (v, mm) = scratch.split(points * ci * nt, points * co * nt);
-                input_transform(self.scheme, x, ci, ih, iw, ty0, rows, tw, v);
+                let (v, mm) = scratch.split(points * vs, points * ms);
+                input_transform(self.scheme, x, ci, ih, iw, ty0, rows, tw, v, vs);
                 // M[ξ] = U[ξ] · V[ξ]
                 for xi in 0..points {
                     sgemm_rows(
@@ -216,10 +217,10 @@ impl Tiles<'_> {
                         nt,
                         ci,
                         &self.u[xi * co * ci..(xi + 1) * co * ci],
-                        &v[xi * ci * nt..(xi + 1) * ci * nt],
+                        &v[xi * vs..xi * vs + ci * nt],
                         nt,
                         1,
-                        &mut mm[xi * co * nt..(xi + 1) * co * nt],
+                        &mut mm[xi * ms..xi * ms + co * nt],
                         false,
                         1,
                     );
@@ -232,6 +233,7 @@ impl Tiles<'_> {
                     mm,
                     co,
                     nt,
+                    ms,
                     oh,
                     ow,
                     ty0,
@@ -249,6 +251,17 @@ impl Tiles<'_> {
         }
         out
     }
+}
+
+/// The distance (f32s) between two transform points' matrices of `len` values in a block's scratch: `len`
+/// rounded up to an odd number of 64-byte cache lines. The transforms touch all 16 or 36 points' matrices in
+/// turn; matrices a multiple of 4 KiB apart (conv1: 64 channels × 32 tiles = 8 KiB) fall in one L1 set and
+/// evict one another, and alias in the store buffer's 4 KiB check. An odd number of lines apart, any 64 of them
+/// fall in distinct sets.
+fn point_stride(len: usize) -> usize {
+    const LINE: usize = 16;
+    let lines = len.div_ceil(LINE);
+    (lines | 1) * LINE
 }
 
 /// The output buffer of [`WinogradKernel::forward`], shared by blocks that write disjoint rows.
@@ -345,6 +358,7 @@ fn input_transform_f2(
     rows: usize,
     tw: usize,
     v: &mut [f32],
+    vs: usize,
 ) {
     let nt = rows * tw;
     let len = tw + 1;
@@ -368,11 +382,11 @@ fn input_transform_f2(
             let base = r * tw;
             let mut tx = 0;
             while tx + LANES <= tw {
-                input_tiles_f2::<LANES>(&d, tx, v, ci, c, nt, base);
+                input_tiles_f2::<LANES>(&d, tx, v, vs, c, nt, base);
                 tx += LANES;
             }
             while tx < tw {
-                input_tiles_f2::<1>(&d, tx, v, ci, c, nt, base);
+                input_tiles_f2::<1>(&d, tx, v, vs, c, nt, base);
                 tx += 1;
             }
         }
@@ -470,7 +484,7 @@ fn input_tiles<const A: usize, const L: usize>(
     bt: fn([Lanes<L>; A]) -> [Lanes<L>; A],
     tx: usize,
     v: &mut [f32],
-    ci: usize,
+    vs: usize,
     c: usize,
     nt: usize,
     base: usize,
@@ -489,7 +503,7 @@ fn input_tiles<const A: usize, const L: usize>(
     // then t B (over columns, row by row)
     for (i, trow) in t.into_iter().enumerate() {
         for (j, value) in bt(trow).into_iter().enumerate() {
-            let at = ((i * A + j) * ci + c) * nt + base + tx;
+            let at = (i * A + j) * vs + c * nt + base + tx;
             v[at..at + L].copy_from_slice(&value.0);
         }
     }
@@ -501,12 +515,12 @@ fn input_tiles_f2<const L: usize>(
     d: &[[&[f32]; 4]; 4],
     tx: usize,
     v: &mut [f32],
-    ci: usize,
+    vs: usize,
     c: usize,
     nt: usize,
     base: usize,
 ) {
-    input_tiles::<4, L>(d, bt2::<L>, tx, v, ci, c, nt, base)
+    input_tiles::<4, L>(d, bt2::<L>, tx, v, vs, c, nt, base)
 }
 
 /// The input transform of tiles that start every 4 input columns (F(4×4, 3×3)'s 6 × 6 patches):
@@ -524,6 +538,7 @@ fn input_transform_4_phases<const A: usize>(
     rows: usize,
     tw: usize,
     v: &mut [f32],
+    vs: usize,
     bt_lanes: fn([Lanes<LANES>; A]) -> [Lanes<LANES>; A],
     bt_one: fn([Lanes<1>; A]) -> [Lanes<1>; A],
 ) {
@@ -546,11 +561,11 @@ fn input_transform_4_phases<const A: usize>(
             let base = r * tw;
             let mut tx = 0;
             while tx + LANES <= tw {
-                input_tiles::<A, LANES>(&d, bt_lanes, tx, v, ci, c, nt, base);
+                input_tiles::<A, LANES>(&d, bt_lanes, tx, v, vs, c, nt, base);
                 tx += LANES;
             }
             while tx < tw {
-                input_tiles::<A, 1>(&d, bt_one, tx, v, ci, c, nt, base);
+                input_tiles::<A, 1>(&d, bt_one, tx, v, vs, c, nt, base);
                 tx += 1;
             }
         }
@@ -571,11 +586,12 @@ multiversion! {
         rows: usize,
         tw: usize,
         v: &mut [f32],
+        vs: usize,
     ) {
         match scheme {
-            Scheme::F2 => input_transform_f2(xp, ci, hp, wp, ty0, rows, tw, v),
+            Scheme::F2 => input_transform_f2(xp, ci, hp, wp, ty0, rows, tw, v, vs),
             Scheme::F4 => {
-                input_transform_4_phases::<6>(xp, ci, hp, wp, ty0, rows, tw, v, bt4::<LANES>, bt4::<1>)
+                input_transform_4_phases::<6>(xp, ci, hp, wp, ty0, rows, tw, v, vs, bt4::<LANES>, bt4::<1>)
             }
         }
     }
@@ -626,6 +642,7 @@ fn output_transform<const A: usize, const M: usize>(
     m: &[f32],
     co: usize,
     nt: usize,
+    ms: usize,
     h: usize,
     w: usize,
     ty0: usize,
@@ -640,7 +657,7 @@ fn output_transform<const A: usize, const M: usize>(
     for o in 0..co {
         let mut mv: [&[f32]; 36] = [&[]; 36];
         for (xi, slot) in mv.iter_mut().enumerate().take(points) {
-            *slot = &m[(xi * co + o) * nt..(xi * co + o + 1) * nt];
+            *slot = &m[xi * ms + o * nt..xi * ms + (o + 1) * nt];
         }
         let bias = epilogue.bias(o);
         for r in 0..rows {
@@ -678,6 +695,7 @@ multiversion! {
         m: &[f32],
         co: usize,
         nt: usize,
+        ms: usize,
         h: usize,
         w: usize,
         ty0: usize,
@@ -688,11 +706,33 @@ multiversion! {
     ) {
         match scheme {
             Scheme::F2 => {
-                output_transform::<4, 2>(m, co, nt, h, w, ty0, rows, tw, epilogue, out, at2::<LANES>, at2::<1>)
+                output_transform::<4, 2>(m, co, nt, ms, h, w, ty0, rows, tw, epilogue, out, at2::<LANES>, at2::<1>)
             }
             Scheme::F4 => {
-                output_transform::<6, 4>(m, co, nt, h, w, ty0, rows, tw, epilogue, out, at4::<LANES>, at4::<1>)
+                output_transform::<6, 4>(m, co, nt, ms, h, w, ty0, rows, tw, epilogue, out, at4::<LANES>, at4::<1>)
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::point_stride;
+
+    #[test]
+    fn transform_points_lie_an_odd_number_of_cache_lines_apart() {
+        // conv1's block: 64 channels × 32 tiles = 2,048 values (8 KiB, 128 lines) → 129 lines.
+        assert_eq!(point_stride(64 * 32), 129 * 16);
+        // 100 values need 7 lines, already odd; 1 value one line.
+        assert_eq!(point_stride(100), 7 * 16);
+        assert_eq!(point_stride(1), 16);
+        for len in 1..5000 {
+            let s = point_stride(len);
+            assert!(s >= len && s % 16 == 0 && (s / 16) % 2 == 1, "{len} -> {s}");
+            // so 36 points' matrices start in 36 different L1 sets (64 sets of 64-byte lines)
+            let sets: std::collections::HashSet<usize> =
+                (0..36).map(|p| (p * s / 16) % 64).collect();
+            assert_eq!(sets.len(), 36);
         }
     }
 }
