@@ -201,7 +201,7 @@ impl FastLinear {
 pub(crate) fn activate(y: f32, act: Option<Activation>) -> f32 {
     match act {
         None => y,
-        Some(Activation::QuickGelu) => y / (1.0 + (-1.702 * y).exp()),
+        Some(Activation::QuickGelu) => y / (1.0 + super::exp_f32(-1.702 * y)),
         Some(Activation::Gelu) => 0.5 * y * (1.0 + erf(y * std::f32::consts::FRAC_1_SQRT_2)),
     }
 }

@@ -62,20 +62,61 @@ pub(crate) fn layer_norm_rows(
         });
 }
 
-/// `row = softmax(scale · row)` in place (max subtracted first).
-pub(crate) fn softmax_scaled(row: &mut [f32], scale: f32) {
-    let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-    let mut sum = 0f32;
-    for v in row.iter_mut() {
-        *v = ((*v - max) * scale).exp();
-        sum += *v;
+/// `eˣ` in plain f32 arithmetic that LLVM vectorises (no call to the math library, no branch): Cody–Waite
+/// reduction by `ln 2` (the nearest integer found by adding and subtracting 1.5·2²³), Cephes' degree-6
+/// polynomial of `expf` on the remainder, and the power of two built in the exponent bits. Relative error below
+/// 3·10⁻⁷ (a unit test holds it to `f64::exp`); inputs are clamped to [−87.3, 88.3], so it gives ~1.2·10⁻³⁸
+/// instead of 0 below and 2·10³⁸ instead of infinity above; NaN stays NaN.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // Cephes' coefficients, as published
+pub(crate) fn exp_f32(x: f32) -> f32 {
+    const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³: adding it rounds to an integer (to even)
+    let x = x.clamp(-87.3, 88.3);
+    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let r = x - n * 0.693_359_375 - n * -2.121_944_4e-4;
+    let p = ((((1.987_569_15e-4 * r + 1.398_199_95e-3) * r + 8.333_451_9e-3) * r
+        + 4.166_579_59e-2)
+        * r
+        + 1.666_666_55e-1)
+        * r
+        + 5.000_000_12e-1;
+    let y = p * (r * r) + r + 1.0;
+    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+super::multiversion! {
+    /// `row = softmax(scale · row)` in place (max subtracted first; [`exp_f32`], the sum in 8 lanes).
+    pub(crate) fn softmax_scaled(row: &mut [f32], scale: f32) {
+        let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        for v in row.iter_mut() {
+            *v = exp_f32((*v - max) * scale);
+        }
+        let inv = 1.0 / sum_lanes(row);
+        row.iter_mut().for_each(|v| *v *= inv);
     }
-    let inv = 1.0 / sum;
-    row.iter_mut().for_each(|v| *v *= inv);
 }
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn exp_f32_holds_to_f64s_exponential() {
+        let mut worst = 0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
+            let want = (x as f64).exp();
+            let rel = ((super::exp_f32(x) as f64 - want) / want).abs();
+            worst = worst.max(rel);
+        }
+        assert!(worst < 3e-7, "worst relative error {worst:e}");
+        assert_eq!(super::exp_f32(0.0), 1.0);
+        assert!((super::exp_f32(1.0) - std::f32::consts::E).abs() <= f32::EPSILON * 3.0);
+        // Clamped, not infinite or zero; NaN passes through.
+        assert!(super::exp_f32(1000.0).is_finite() && super::exp_f32(1000.0) > 1e38);
+        let tiny = super::exp_f32(-1000.0);
+        assert!(tiny > 0.0 && tiny < 2e-38);
+        assert!(super::exp_f32(f32::NAN).is_nan());
+    }
+
     #[test]
     fn sum_squares_matches_a_sequential_sum() {
         for n in [0usize, 1, 7, 8, 9, 128, 151] {

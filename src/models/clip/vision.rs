@@ -103,13 +103,23 @@ struct Scratch {
 fn bias_act(y: &mut [f32], bias: &[f32], act: Option<Activation>) {
     let n = bias.len();
     let rows_per_task = (32_768 / n).max(1);
-    y.par_chunks_mut(rows_per_task * n).for_each(|rows| {
-        for row in rows.chunks_exact_mut(n) {
-            for (v, b) in row.iter_mut().zip(bias) {
-                *v = activate(*v + b, act);
+    y.par_chunks_mut(rows_per_task * n)
+        .for_each(|rows| bias_act_rows(rows, bias, act));
+}
+
+crate::kernels::multiversion! {
+    /// [`bias_act`] on whole rows, vectorised ([`activate`]'s exponential is [`crate::kernels::exp_f32`]).
+    fn bias_act_rows(rows: &mut [f32], bias: &[f32], act: Option<Activation>) {
+        for row in rows.chunks_exact_mut(bias.len()) {
+            match act {
+                None => row.iter_mut().zip(bias).for_each(|(v, b)| *v += b),
+                Some(a) => row
+                    .iter_mut()
+                    .zip(bias)
+                    .for_each(|(v, b)| *v = activate(*v + b, Some(a))),
             }
         }
-    });
+    }
 }
 
 /// `c (+)= a · B` over the pool's threads, `B` with row stride `b_rs` and contiguous columns.
