@@ -272,7 +272,8 @@ impl EncoderLayer {
 /// The ViT image tower.
 #[derive(Debug, Clone)]
 struct VisionTower {
-    patch_weight: Tensor,
+    /// The patch embedding `[3·patch², width]` (in-major: row `c·patch² + y·patch + x`, as the GEMM reads it).
+    patch_weight: Vec<f32>,
     class_embedding: Tensor,
     /// `[grid², width]` patch position embeddings and `[width]` the class one.
     patch_positions: Tensor,
@@ -293,10 +294,16 @@ impl VisionTower {
         let emb = vb.pp("embeddings");
         let pos = emb.get((grid * grid + 1, w), "position_embedding.weight")?;
         Ok(VisionTower {
-            patch_weight: emb.get(
-                (w, 3, cfg.patch_size, cfg.patch_size),
-                "patch_embedding.weight",
-            )?,
+            patch_weight: emb
+                .get(
+                    (w, 3, cfg.patch_size, cfg.patch_size),
+                    "patch_embedding.weight",
+                )?
+                .flatten_from(1)?
+                .t()?
+                .contiguous()?
+                .flatten_all()?
+                .to_vec1::<f32>()?,
             class_embedding: emb.get(w, "class_embedding")?,
             class_position: pos.get(0)?,
             patch_positions: pos.narrow(0, 1, grid * grid)?,
@@ -322,10 +329,44 @@ impl VisionTower {
 
     /// Token embeddings `[B, 1 + gh·gw, width]` after `pre_layrnorm`, for pixel values `[B, 3, H, W]`.
     fn embed(&self, pixels: &Tensor) -> candle_core::Result<(Tensor, usize, usize)> {
-        let (b, _, h, w) = pixels.dims4()?;
-        let (gh, gw) = (h / self.patch, w / self.patch);
-        let patches = pixels.conv2d(&self.patch_weight, 0, self.patch, 1, 1)?; // [B, width, gh, gw]
-        let patches = patches.flatten_from(2)?.transpose(1, 2)?; // [B, gh·gw, width]
+        let (b, channels, h, w) = pixels.dims4()?;
+        if channels != 3 {
+            candle_core::bail!(
+                "CLIP image tower expects [B, 3, H, W] pixels, got {channels} channels"
+            );
+        }
+        let (p, width) = (self.patch, self.width);
+        let (gh, gw) = (h / p, w / p);
+        // The stride-`patch` convolution as one GEMM: each patch's 3·patch² pixels as a row (channel, row,
+        // column: the weight's order), against the in-major weight.
+        let px = pixels.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let depth = 3 * p * p;
+        let mut rows = vec![0f32; b * gh * gw * depth];
+        for (i, row) in rows.chunks_exact_mut(depth).enumerate() {
+            let (img, cell) = (i / (gh * gw), i % (gh * gw));
+            let (py, pxl) = (cell / gw * p, cell % gw * p);
+            for (c, chan) in row.chunks_exact_mut(p * p).enumerate() {
+                let plane = &px[(img * 3 + c) * h * w..(img * 3 + c + 1) * h * w];
+                for (y, run) in chan.chunks_exact_mut(p).enumerate() {
+                    let at = (py + y) * w + pxl;
+                    run.copy_from_slice(&plane[at..at + p]);
+                }
+            }
+        }
+        let mut embedded = vec![0f32; b * gh * gw * width];
+        crate::kernels::sgemm_rows(
+            b * gh * gw,
+            width,
+            depth,
+            &rows,
+            &self.patch_weight,
+            width,
+            1,
+            &mut embedded,
+            false,
+            rayon::current_num_threads(),
+        );
+        let patches = Tensor::from_vec(embedded, (b, gh * gw, width), pixels.device())?;
         let pos = if (gh, gw) == (self.grid, self.grid) {
             self.patch_positions.clone()
         } else {
