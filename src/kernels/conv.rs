@@ -109,10 +109,14 @@ impl ConvKernel {
                 let (ky, kx) = (t / k, t % k);
                 for c in 0..self.in_ch {
                     let row = &mut col[(t * self.in_ch + c) * n..(t * self.in_ch + c + 1) * n];
-                    for y in 0..oh {
+                    for (y, run) in row.chunks_exact_mut(ow).enumerate() {
                         let src = (c * hp + stride * y + ky) * wp + kx;
-                        for xx in 0..ow {
-                            row[y * ow + xx] = xp[src + stride * xx];
+                        if stride == 1 {
+                            run.copy_from_slice(&xp[src..src + ow]);
+                        } else {
+                            for (xx, v) in run.iter_mut().enumerate() {
+                                *v = xp[src + stride * xx];
+                            }
                         }
                     }
                 }

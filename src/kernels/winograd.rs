@@ -728,7 +728,10 @@ mod tests {
         assert_eq!(point_stride(1), 16);
         for len in 1..5000 {
             let s = point_stride(len);
-            assert!(s >= len && s.is_multiple_of(16) && !(s / 16).is_multiple_of(2), "{len} -> {s}");
+            assert!(
+                s >= len && s.is_multiple_of(16) && !(s / 16).is_multiple_of(2),
+                "{len} -> {s}"
+            );
             // so 36 points' matrices start in 36 different L1 sets (64 sets of 64-byte lines)
             let sets: std::collections::HashSet<usize> =
                 (0..36).map(|p| (p * s / 16) % 64).collect();
