@@ -341,7 +341,8 @@ impl VisionTower {
         // column: the weight's order), against the in-major weight.
         let px = pixels.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         let depth = 3 * p * p;
-        let mut rows = vec![0f32; b * gh * gw * depth];
+        // Every value of both buffers is written below, so recycled ones serve (`kernels::buffers`).
+        let mut rows = crate::kernels::buffers::take(b * gh * gw * depth);
         for (i, row) in rows.chunks_exact_mut(depth).enumerate() {
             let (img, cell) = (i / (gh * gw), i % (gh * gw));
             let (py, pxl) = (cell / gw * p, cell % gw * p);
@@ -353,7 +354,7 @@ impl VisionTower {
                 }
             }
         }
-        let mut embedded = vec![0f32; b * gh * gw * width];
+        let mut embedded = crate::kernels::buffers::take(b * gh * gw * width);
         crate::kernels::sgemm_rows(
             b * gh * gw,
             width,
@@ -366,6 +367,7 @@ impl VisionTower {
             false,
             rayon::current_num_threads(),
         );
+        crate::kernels::buffers::recycle(rows);
         let patches = Tensor::from_vec(embedded, (b, gh * gw, width), pixels.device())?;
         let pos = if (gh, gw) == (self.grid, self.grid) {
             self.patch_positions.clone()
