@@ -112,7 +112,7 @@ crate::kernels::multiversion! {
     fn bias_act_rows(rows: &mut [f32], bias: &[f32], act: Option<Activation>) {
         for row in rows.chunks_exact_mut(bias.len()) {
             match act {
-                None => row.iter_mut().zip(bias).for_each(|(v, b)| *v += b),
+                None => add_rows(row, bias),
                 Some(a) => row
                     .iter_mut()
                     .zip(bias)
@@ -196,7 +196,9 @@ fn attention(
         });
 }
 
-/// Adds `bias` to every `bias.len()`-wide row of `x` (the start of a residual GEMM).
+/// Adds `bias` to every `bias.len()`-wide row of `x` (the start of a residual GEMM; inlined, so that inside
+/// [`bias_act_rows`] it is compiled for that function's SIMD level).
+#[inline(always)]
 fn add_rows(x: &mut [f32], bias: &[f32]) {
     for row in x.chunks_exact_mut(bias.len()) {
         row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
