@@ -318,12 +318,12 @@ impl VisionTower {
         })
     }
 
-    /// The transformer blocks on token embeddings `[B, T, width]` (MaskCLIP's value path in the last block
-    /// with `value_path_last`).
-    fn blocks(&self, x: &Tensor, value_path_last: bool) -> candle_core::Result<Tensor> {
+    /// The transformer blocks on token embeddings `[B, T, width]`, the last one as `last` says (with
+    /// [`vision::LastBlock::ClassToken`] only each image's first token of the result is the blocks' output).
+    fn blocks(&self, x: &Tensor, last: vision::LastBlock) -> candle_core::Result<Tensor> {
         let (b, t, w) = x.dims3()?;
         let mut rows = x.flatten_all()?.to_vec1::<f32>()?;
-        vision::run_blocks(&self.layers, &mut rows, b, t, value_path_last);
+        vision::run_blocks(&self.layers, &mut rows, b, t, last);
         Tensor::from_vec(rows, (b, t, w), x.device())
     }
 
@@ -498,7 +498,7 @@ impl ClipModel {
     /// Projected (not normalised) image embeddings `[B, projection_dim]` of pixel values `[B, 3, H, W]`.
     pub fn embed_pixels(&self, pixels: &Tensor) -> candle_core::Result<Tensor> {
         let (x, _, _) = self.vision.embed(pixels)?;
-        let x = self.vision.blocks(&x, false)?;
+        let x = self.vision.blocks(&x, vision::LastBlock::ClassToken)?;
         let cls = self
             .vision
             .post_ln
@@ -513,7 +513,7 @@ impl ClipModel {
         if self.vision.layers.is_empty() {
             candle_core::bail!("MaskCLIP needs at least one vision block");
         }
-        let v = self.vision.blocks(&x, true)?;
+        let v = self.vision.blocks(&x, vision::LastBlock::ValuePath)?;
         let v = self.vision.post_ln.forward(&v)?;
         let patches = v.narrow(1, 1, gh * gw)?;
         let feats = self.visual_projection.forward(&patches)?;

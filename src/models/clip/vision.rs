@@ -205,14 +205,28 @@ fn add_rows(x: &mut [f32], bias: &[f32]) {
     }
 }
 
-/// Runs `blocks` on the token rows `x` (`[batch · tokens, width]`, in place). With `value_path_last`, the last
-/// block is MaskCLIP's: its value path replaces attention (`x + out_proj(v_proj(ln_1(x)))`), MLP kept.
+/// What the last of [`run_blocks`]' blocks computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum LastBlock {
+    /// Every token's output, as the earlier blocks (what [`LastBlock::ClassToken`] is tested against).
+    #[cfg_attr(not(test), allow(dead_code))]
+    AllTokens,
+    /// Each image's class token only (its first row): the image embedding reads nothing else, so the last
+    /// block's queries, attention, output projection and MLP run on those rows alone (every token's keys and
+    /// values are still computed). The same numbers as running the block on every row, to rounding; the other
+    /// rows of `x` are left holding the block's input.
+    ClassToken,
+    /// MaskCLIP's value path in place of attention (`x + out_proj(v_proj(ln_1(x)))`), MLP kept, on every row.
+    ValuePath,
+}
+
+/// Runs `blocks` on the token rows `x` (`[batch · tokens, width]`, in place), the last one as `last` says.
 pub(super) fn run_blocks(
     blocks: &[VisionBlock],
     x: &mut [f32],
     batch: usize,
     tokens: usize,
-    value_path_last: bool,
+    last: LastBlock,
 ) {
     let Some(first) = blocks.first() else {
         return;
@@ -229,8 +243,13 @@ pub(super) fn run_blocks(
     };
     for (bi, blk) in blocks.iter().enumerate() {
         let _stage = crate::core::profile::StageGuard::new("CLIP image block");
+        let is_last = bi + 1 == blocks.len();
+        if is_last && last == LastBlock::ClassToken {
+            class_token_block(blk, x, batch, tokens, &mut s);
+            break;
+        }
         crate::kernels::layer_norm_rows(x, w, &blk.ln1.0, &blk.ln1.1, blk.eps, &mut s.normed);
-        if value_path_last && bi + 1 == blocks.len() {
+        if is_last && last == LastBlock::ValuePath {
             // v = v_proj(ln_1(x)): the value columns of the stacked weights.
             gemm(
                 rows,
@@ -286,5 +305,182 @@ pub(super) fn run_blocks(
     }
     for b in [s.normed, s.qkv, s.heads, s.attended, s.hidden] {
         buffers::recycle(b);
+    }
+}
+
+/// The block `blk` for each image's class token (row `b · tokens` of `x`, written back in place): layer norm and
+/// keys and values for every token (the class token attends to all of them), then the query, attention, output
+/// projection and MLP for the `batch` class rows alone. Skips ~80 % of the block's multiply-adds.
+fn class_token_block(
+    blk: &VisionBlock,
+    x: &mut [f32],
+    batch: usize,
+    tokens: usize,
+    s: &mut Scratch,
+) {
+    let (w, hid, heads) = (blk.width, blk.hidden, blk.heads);
+    let (rows, d) = (batch * tokens, w / heads);
+    crate::kernels::layer_norm_rows(x, w, &blk.ln1.0, &blk.ln1.1, blk.eps, &mut s.normed);
+    // Keys and values of every token, `[rows, 2·width]`: the stacked weights' last two column blocks.
+    let kv = &mut s.qkv[..rows * 2 * w];
+    gemm(
+        rows,
+        2 * w,
+        w,
+        &s.normed,
+        &blk.qkv_weight[w..],
+        3 * w,
+        kv,
+        false,
+    );
+    bias_act(kv, &blk.qkv_bias[w..], None);
+    let kv = &s.qkv[..rows * 2 * w];
+    let class_rows = |from: &[f32]| -> Vec<f32> {
+        let mut out = buffers::take(batch * w);
+        for (b, row) in out.chunks_exact_mut(w).enumerate() {
+            row.copy_from_slice(&from[b * tokens * w..][..w]);
+        }
+        out
+    };
+    let mut class = class_rows(x);
+    let normed = class_rows(&s.normed);
+    let mut query = buffers::take(batch * w);
+    gemm(
+        batch,
+        w,
+        w,
+        &normed,
+        &blk.qkv_weight,
+        3 * w,
+        &mut query,
+        false,
+    );
+    bias_act(&mut query, &blk.qkv_bias[..w], None);
+    // softmax(q kᵀ / √d) v of each image's class query and head, over that image's tokens.
+    let scale = 1.0 / (d as f32).sqrt();
+    let mut attended = buffers::take(batch * w);
+    attended
+        .par_chunks_mut(w)
+        .zip(query.par_chunks(w))
+        .enumerate()
+        .for_each_init(
+            || vec![0f32; tokens],
+            |scores, (b, (out, q))| {
+                let image = &kv[b * tokens * 2 * w..];
+                for head in 0..heads {
+                    let hd = head * d;
+                    crate::kernels::sgemm(
+                        1,
+                        tokens,
+                        d,
+                        &q[hd..],
+                        d,
+                        &image[hd..],
+                        1,
+                        2 * w,
+                        scores,
+                        false,
+                        1,
+                    );
+                    crate::kernels::softmax_scaled(scores, scale);
+                    crate::kernels::sgemm(
+                        1,
+                        d,
+                        tokens,
+                        scores,
+                        tokens,
+                        &image[w + hd..],
+                        2 * w,
+                        1,
+                        &mut out[hd..hd + d],
+                        false,
+                        1,
+                    );
+                }
+            },
+        );
+    // class += out_proj(attended); class += fc2(act(fc1(ln_2(class))))
+    add_rows(&mut class, &blk.out_bias);
+    gemm(batch, w, w, &attended, &blk.out_weight, w, &mut class, true);
+    let mut normed = normed;
+    crate::kernels::layer_norm_rows(&class, w, &blk.ln2.0, &blk.ln2.1, blk.eps, &mut normed);
+    let hidden = &mut s.hidden[..batch * hid];
+    gemm(batch, hid, w, &normed, &blk.fc1_weight, hid, hidden, false);
+    bias_act(hidden, &blk.fc1_bias, Some(blk.act));
+    add_rows(&mut class, &blk.fc2_bias);
+    gemm(batch, w, hid, hidden, &blk.fc2_weight, w, &mut class, true);
+    for (b, row) in class.chunks_exact(w).enumerate() {
+        x[b * tokens * w..][..w].copy_from_slice(row);
+    }
+    for buffer in [class, normed, query, attended] {
+        buffers::recycle(buffer);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Random-weight blocks of `width` 64 (4 heads), hidden 128, from a fixed seed.
+    fn blocks(count: usize) -> Vec<VisionBlock> {
+        let mut state = 0x2545_f491_u64;
+        let mut rand = |len: usize, scale: f32| -> Vec<f32> {
+            (0..len)
+                .map(|_| {
+                    state = state
+                        .wrapping_mul(6_364_136_223_846_793_005)
+                        .wrapping_add(1);
+                    ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * scale
+                })
+                .collect()
+        };
+        let (w, h) = (64, 128);
+        (0..count)
+            .map(|_| VisionBlock {
+                ln1: (rand(w, 0.5).iter().map(|v| 1.0 + v).collect(), rand(w, 0.2)),
+                qkv_weight: rand(w * 3 * w, 0.4),
+                qkv_bias: rand(3 * w, 0.2),
+                out_weight: rand(w * w, 0.4),
+                out_bias: rand(w, 0.2),
+                ln2: (rand(w, 0.5).iter().map(|v| 1.0 + v).collect(), rand(w, 0.2)),
+                fc1_weight: rand(w * h, 0.4),
+                fc1_bias: rand(h, 0.2),
+                fc2_weight: rand(h * w, 0.3),
+                fc2_bias: rand(w, 0.2),
+                width: w,
+                hidden: h,
+                heads: 4,
+                eps: 1e-5,
+                act: Activation::QuickGelu,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn class_token_last_block_matches_the_full_block() {
+        let (batch, tokens, w) = (3, 10, 64);
+        let blocks = blocks(2);
+        let input: Vec<f32> = (0..batch * tokens * w)
+            .map(|i| ((i * 2_654_435_761) % 1_000) as f32 / 500.0 - 1.0)
+            .collect();
+        let mut full = input.clone();
+        run_blocks(&blocks, &mut full, batch, tokens, LastBlock::AllTokens);
+        let mut class = input.clone();
+        run_blocks(&blocks, &mut class, batch, tokens, LastBlock::ClassToken);
+        for b in 0..batch {
+            let row = |x: &[f32]| x[b * tokens * w..][..w].to_vec();
+            let (want, got) = (row(&full), row(&class));
+            let worst = want
+                .iter()
+                .zip(&got)
+                .map(|(a, c)| (a - c).abs())
+                .fold(0f32, f32::max);
+            let size = want.iter().fold(1f32, |m, v| m.max(v.abs()));
+            assert!(
+                worst < 1e-5 * size,
+                "image {b}: class row off by {worst} (size {size})"
+            );
+            assert_ne!(row(&input), got, "image {b}: class row not computed");
+        }
     }
 }
