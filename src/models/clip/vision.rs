@@ -1,7 +1,9 @@
 //! The image tower's transformer blocks on flat f32 rows: one pass of whole-batch GEMMs per projection (query, key
 //! and value as one `[width, 3·width]` product), attention per image and head read in place from that product
 //! (no head split or transpose copies), the biases and activation in one pass after each GEMM, and the residual
-//! sums accumulated by the GEMMs themselves. The text tower keeps the candle blocks of [`super::EncoderLayer`].
+//! sums accumulated by the GEMMs themselves; for an image embedding the last block computes keys and values for
+//! every token and the rest for the class tokens alone ([`LastBlock::ClassToken`]). The text tower keeps the candle
+//! blocks of [`super::EncoderLayer`].
 //!
 //! The numbers are the candle blocks' to rounding: the attention scale multiplies `q·k` instead of `q`, and sums
 //! run in SIMD lanes (the parity tests hold both to OpenAI's CLIP at 1e-4).
