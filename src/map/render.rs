@@ -35,7 +35,7 @@ pub struct RenderedView {
     /// `[rays_res, rays_res]` accumulated opacity.
     pub opacity: Vec<f32>,
     pub rays_res: usize,
-    /// Samples that went through the radiance MLP (`rays_res² × 64` for [`Sampling::Exact`]).
+    /// Samples that went through the radiance MLP (at most `rays_res² × 64`; [`Sampling::Exact`] stops a ray once it is opaque).
     pub samples_evaluated: usize,
 }
 

@@ -183,7 +183,8 @@ pub(super) fn local_coordinate(normalised: f32, cells: f32) -> f32 {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Sampling {
-    /// RNR-Map's own: every one of `samples_per_ray` uniform samples on `[near, far]` (the parity renders).
+    /// RNR-Map's own: the `samples_per_ray` uniform samples on `[near, far]` (the parity renders), each ray up to
+    /// where its transmittance falls below 10⁻⁶ (what lies behind could change its result by at most that much).
     #[default]
     Exact,
     /// Coarse to fine on the same samples: every `stride`-th sample first, which says where each ray's weight
@@ -199,6 +200,12 @@ pub enum Sampling {
 /// The coarse-to-fine sampling `lernr go` and the viewer use for their previews, when asked to be fast.
 pub const FAST_SAMPLING: Sampling = Sampling::CoarseToFine { stride: 4 };
 
+/// Samples of a ray the exact render evaluates at a time, from the camera out.
+const EXACT_SEGMENT: usize = 16;
+/// Transmittance below which the exact render stops a ray (after a whole segment): the samples behind it could
+/// add at most this much weight, so features, opacity and depth change by at most this fraction of the largest
+/// feature, of 1 and of the far plane (early ray termination; about 40 % of a room view's samples lie behind it).
+const EXACT_TERMINATION_TRANSMITTANCE: f32 = 1e-6;
 /// Weight of a coarse sample that opens the fine window.
 const WINDOW_OPEN_WEIGHT: f32 = 2e-4;
 /// Transmittance below which the ray counts as opaque.
@@ -410,7 +417,9 @@ impl Marcher<'_> {
         );
     }
 
-    /// Every sample of every ray, composited as RNR-Map does. Returns the samples evaluated.
+    /// Every sample of every ray, composited as RNR-Map does, in segments of [`EXACT_SEGMENT`] samples from the
+    /// camera out: a ray whose transmittance is below [`EXACT_TERMINATION_TRANSMITTANCE`] after a segment is done
+    /// (its remaining samples could add at most that much weight). Returns the samples evaluated.
     fn exact(
         &self,
         chunk_rays: &[Ray],
@@ -421,37 +430,54 @@ impl Marcher<'_> {
     ) -> usize {
         let spr = self.t_vals.len();
         let ch = self.mlp.feature_dim();
-        let samples: Vec<(usize, usize)> = (0..chunk_rays.len())
-            .flat_map(|ri| (0..spr).map(move |si| (ri, si)))
-            .collect();
-        self.evaluate_into(chunk_rays, &samples, buf, false);
-        for (ri, ray) in chunk_rays.iter().enumerate() {
-            let dnorm = norm3(ray.direction);
-            let mut transmittance = 1f32;
-            let (mut depth, mut acc) = (0f32, 0f32);
-            let f_ray = &mut f_out[ri * ch..(ri + 1) * ch];
-            f_ray.iter_mut().for_each(|v| *v = 0.0);
-            for si in 0..spr {
-                let dist = if si + 1 < spr {
-                    self.t_vals[si + 1] - self.t_vals[si]
-                } else {
-                    1e10
-                } * dnorm;
-                let sigma = softplus(buf.alpha[ri * spr + si]);
-                let a = 1.0 - (-sigma * dist).exp();
-                let w = a * transmittance;
-                transmittance *= 1.0 - a + 1e-10;
-                let k = ri * spr + si;
-                for (o, v) in f_ray.iter_mut().zip(&buf.feat[k * ch..(k + 1) * ch]) {
-                    *o += w * v;
+        let n_rays = chunk_rays.len();
+        // (transmittance, depth, opacity) of each ray so far.
+        let mut state = vec![(1f32, 0f32, 0f32); n_rays];
+        f_out[..n_rays * ch].iter_mut().for_each(|v| *v = 0.0);
+        let mut samples = Vec::with_capacity(n_rays * EXACT_SEGMENT.min(spr));
+        let mut evaluated = 0;
+        for start in (0..spr).step_by(EXACT_SEGMENT) {
+            let end = (start + EXACT_SEGMENT).min(spr);
+            samples.clear();
+            for (ri, &(transmittance, _, _)) in state.iter().enumerate() {
+                if transmittance >= EXACT_TERMINATION_TRANSMITTANCE {
+                    samples.extend((start..end).map(|si| (ri, si)));
                 }
-                depth += w * self.t_vals[si];
-                acc += w;
             }
+            if samples.is_empty() {
+                break;
+            }
+            self.evaluate_into(chunk_rays, &samples, buf, false);
+            evaluated += samples.len();
+            let seg = end - start;
+            for (j, ray_samples) in samples.chunks_exact(seg).enumerate() {
+                let ri = ray_samples[0].0;
+                let dnorm = norm3(chunk_rays[ri].direction);
+                let (transmittance, depth, acc) = &mut state[ri];
+                let f_ray = &mut f_out[ri * ch..(ri + 1) * ch];
+                for (&(_, si), k) in ray_samples.iter().zip(j * seg..) {
+                    let dist = if si + 1 < spr {
+                        self.t_vals[si + 1] - self.t_vals[si]
+                    } else {
+                        1e10
+                    } * dnorm;
+                    let sigma = softplus(buf.alpha[k]);
+                    let a = 1.0 - (-sigma * dist).exp();
+                    let w = a * *transmittance;
+                    *transmittance *= 1.0 - a + 1e-10;
+                    for (o, v) in f_ray.iter_mut().zip(&buf.feat[k * ch..(k + 1) * ch]) {
+                        *o += w * v;
+                    }
+                    *depth += w * self.t_vals[si];
+                    *acc += w;
+                }
+            }
+        }
+        for (ri, &(_, depth, acc)) in state.iter().enumerate() {
             d_out[ri] = depth;
             o_out[ri] = acc;
         }
-        samples.len()
+        evaluated
     }
 
     /// [`Sampling::CoarseToFine`]. Returns the samples evaluated.
