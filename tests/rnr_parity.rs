@@ -283,7 +283,8 @@ fn fast_renders_stay_close_to_the_exact_render() {
         );
         let all_samples = cfg.nerf_res * cfg.nerf_res * cfg.samples_per_ray;
         assert!(every.samples_evaluated <= all_samples);
-        assert!(exact.samples_evaluated <= all_samples);
+        // The fixture room's walls make rays opaque: the exact render stops them (early termination).
+        assert!(exact.samples_evaluated < all_samples);
         let fast = render_view_mode(&c.model, &map, &pose, cfg.nerf_res, RenderMode::Fast).unwrap();
         assert_eq!(
             (fast.rgb.len(), fast.depth_m.len()),

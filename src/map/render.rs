@@ -35,7 +35,8 @@ pub struct RenderedView {
     /// `[rays_res, rays_res]` accumulated opacity.
     pub opacity: Vec<f32>,
     pub rays_res: usize,
-    /// Samples that went through the radiance MLP (at most `rays_res² × 64`; [`Sampling::Exact`] stops a ray once it is opaque).
+    /// Samples that went through the radiance MLP (at most `rays_res² × 64`; [`Sampling::Exact`] stops a ray once
+    /// it is opaque).
     pub samples_evaluated: usize,
 }
 

@@ -240,9 +240,10 @@ pub(crate) fn march_rays(
     let cells = grid.size_cells as f32;
     let n_rays = rays.len();
     // Rays with the same bearing (horizontal direction) pass over the same map cells: all of an image column's
-    // when the camera is level, at the same sample positions. Batched in bearing order, 8 rays put their 512
-    // samples at 64 positions on ~90 distinct cells (one ray's worth) instead of the ~210 cells of 8 side by side
-    // in an image row, and each layer's modulation GEMM runs once per position (or cell: `ModLinear::forward`).
+    // when the camera is level, at the same sample positions. Batched in bearing order, 8 rays put their samples
+    // (an exact render's segment: 8 × 16 at 16 positions) on one ray's cells (~90 for all 64 samples) instead of
+    // the ~210 cells of 8 side by side in an image row, and each layer's modulation GEMM runs once per position
+    // (or cell: `ModLinear::forward`).
     // Ties keep the given order; results are put back in it at the end.
     let order = bearing_order(rays);
     let rays: Vec<Ray> = order.iter().map(|&i| rays[i]).collect();
@@ -417,9 +418,9 @@ impl Marcher<'_> {
         );
     }
 
-    /// Every sample of every ray, composited as RNR-Map does, in segments of [`EXACT_SEGMENT`] samples from the
-    /// camera out: a ray whose transmittance is below [`EXACT_TERMINATION_TRANSMITTANCE`] after a segment is done
-    /// (its remaining samples could add at most that much weight). Returns the samples evaluated.
+    /// RNR-Map's samples of every ray, composited as RNR-Map does, in segments of [`EXACT_SEGMENT`] samples from
+    /// the camera out: a ray whose transmittance is below [`EXACT_TERMINATION_TRANSMITTANCE`] after a segment takes
+    /// no more (they could add at most that much weight). Returns the samples evaluated.
     fn exact(
         &self,
         chunk_rays: &[Ray],

@@ -82,8 +82,9 @@ impl ModLinear {
     /// GEMM on the positions' latents; when the batch has more positions than cells, the GEMM runs on the
     /// cells' latents instead and each sample blends its cells' rows as it modulates its input (a latent is a
     /// bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). The 8 rays of one bearing
-    /// that [`march_rays`](super::march) batches put their 512 samples at 64 positions on ~90 cells. `d` is a
-    /// per-row scalar, so it is applied to the GEMM's output in the bias pass instead of to its input.
+    /// that [`march_rays`](super::march) batches share their sample positions (an exact render's segment: 128
+    /// samples at 16 positions). `d` is a per-row scalar, so it is applied to the GEMM's output in the bias pass
+    /// instead of to its input.
     fn forward(
         &self,
         n: usize,
