@@ -153,35 +153,16 @@ fn attention(
             |scores, (task, out)| {
                 let (b, head) = (task / heads, task % heads);
                 let base = b * tokens * stride + head * d;
-                // scores = q · kᵀ: k's rows read as columns (row stride 1, column stride 3·width).
-                crate::kernels::sgemm(
-                    tokens,
-                    tokens,
-                    d,
+                let keys_values = (&qkv[base + width..], &qkv[base + 2 * width..], stride);
+                head_attention(
                     &qkv[base..],
                     stride,
-                    &qkv[base + width..],
-                    1,
-                    stride,
-                    scores,
-                    false,
-                    1,
-                );
-                for row in scores.chunks_exact_mut(tokens) {
-                    crate::kernels::softmax_scaled(row, scale);
-                }
-                crate::kernels::sgemm(
                     tokens,
+                    keys_values,
                     d,
-                    tokens,
+                    scale,
                     scores,
-                    tokens,
-                    &qkv[base + 2 * width..],
-                    stride,
-                    1,
                     out,
-                    false,
-                    1,
                 );
             },
         );
@@ -196,6 +177,33 @@ fn attention(
                 }
             }
         });
+}
+
+/// One head's `softmax(q kᵀ · scale) v` for `queries` rows of `q` (row stride `q_rs`, `d` wide) over the tokens
+/// of `keys_values` (keys, values, their common row stride; `scores.len() / queries` tokens), into `out`
+/// (`[queries, d]`). `scores` is `[queries, tokens]` scratch.
+#[allow(clippy::too_many_arguments)]
+fn head_attention(
+    q: &[f32],
+    q_rs: usize,
+    queries: usize,
+    (keys, values, kv_rs): (&[f32], &[f32], usize),
+    d: usize,
+    scale: f32,
+    scores: &mut [f32],
+    out: &mut [f32],
+) {
+    let tokens = scores.len() / queries;
+    // scores = q · kᵀ: k's rows read as columns (row stride 1, column stride kv_rs).
+    crate::kernels::sgemm(
+        queries, tokens, d, q, q_rs, keys, 1, kv_rs, scores, false, 1,
+    );
+    for row in scores.chunks_exact_mut(tokens) {
+        crate::kernels::softmax_scaled(row, scale);
+    }
+    crate::kernels::sgemm(
+        queries, d, tokens, scores, tokens, values, kv_rs, 1, out, false, 1,
+    );
 }
 
 /// Adds `bias` to every `bias.len()`-wide row of `x` (the start of a residual GEMM; inlined, so that inside
@@ -345,7 +353,7 @@ fn class_token_block(
         out
     };
     let mut class = class_rows(x);
-    let normed = class_rows(&s.normed);
+    let mut normed = class_rows(&s.normed);
     let mut query = buffers::take(batch * w);
     gemm(
         batch,
@@ -371,40 +379,15 @@ fn class_token_block(
                 let image = &kv[b * tokens * 2 * w..];
                 for head in 0..heads {
                     let hd = head * d;
-                    crate::kernels::sgemm(
-                        1,
-                        tokens,
-                        d,
-                        &q[hd..],
-                        d,
-                        &image[hd..],
-                        1,
-                        2 * w,
-                        scores,
-                        false,
-                        1,
-                    );
-                    crate::kernels::softmax_scaled(scores, scale);
-                    crate::kernels::sgemm(
-                        1,
-                        d,
-                        tokens,
-                        scores,
-                        tokens,
-                        &image[w + hd..],
-                        2 * w,
-                        1,
-                        &mut out[hd..hd + d],
-                        false,
-                        1,
-                    );
+                    let keys_values = (&image[hd..], &image[w + hd..], 2 * w);
+                    let out = &mut out[hd..hd + d];
+                    head_attention(&q[hd..], d, 1, keys_values, d, scale, scores, out);
                 }
             },
         );
     // class += out_proj(attended); class += fc2(act(fc1(ln_2(class))))
     add_rows(&mut class, &blk.out_bias);
     gemm(batch, w, w, &attended, &blk.out_weight, w, &mut class, true);
-    let mut normed = normed;
     crate::kernels::layer_norm_rows(&class, w, &blk.ln2.0, &blk.ln2.1, blk.eps, &mut normed);
     let hidden = &mut s.hidden[..batch * hid];
     gemm(batch, hid, w, &normed, &blk.fc1_weight, hid, hidden, false);
