@@ -54,6 +54,30 @@ fn accumulate(dst: &mut [f32], src: &[f32], k: f32, first: bool) {
     }
 }
 
+/// `dst = Σ_t k[t]·src[t]` over four taps in one pass over `dst`, summed in tap order: the same roundings as
+/// four [`accumulate`] passes (`((k₀s₀ + k₁s₁) + k₂s₂) + k₃s₃`, no fused multiply-add), a quarter of the loads
+/// and stores of `dst`.
+#[inline(always)]
+fn four_taps(dst: &mut [f32], src: [&[f32]; 4], k: [f32; 4]) {
+    let n = dst.len();
+    let (s0, s1, s2, s3) = (&src[0][..n], &src[1][..n], &src[2][..n], &src[3][..n]);
+    for ((((d, a), b), c), e) in dst.iter_mut().zip(s0).zip(s1).zip(s2).zip(s3) {
+        *d = k[0] * a + k[1] * b + k[2] * c + k[3] * e;
+    }
+}
+
+/// `dst = Σ_t k[t]·src(t)` over the taps in order: one pass for four taps, else one [`accumulate`] pass a tap.
+#[inline(always)]
+fn taps<'a>(dst: &mut [f32], k: &[f32], src: impl Fn(usize) -> &'a [f32]) {
+    if let [k0, k1, k2, k3] = *k {
+        four_taps(dst, [src(0), src(1), src(2), src(3)], [k0, k1, k2, k3]);
+    } else {
+        for (t, kv) in k.iter().enumerate() {
+            accumulate(dst, src(t), *kv, t == 0);
+        }
+    }
+}
+
 multiversion! {
     /// One plane of [`blur_separable`]: the horizontal pass over zero-padded rows into `tmp` (`[hp, ow]`, its
     /// padding rows zeroed here), then the vertical pass into `dst` (`[oh, ow]`, overwritten). Every sum runs over
@@ -84,9 +108,8 @@ multiversion! {
             row[pad..pad + w].copy_from_slice(&src[y * w..(y + 1) * w]);
             let trow = &mut tmp[(y + pad) * ow..(y + pad + 1) * ow];
             if step == 1 {
-                for (t, kv) in k1.iter().enumerate() {
-                    accumulate(trow, &row[t..t + ow], *kv, t == 0);
-                }
+                let row = &*row;
+                taps(trow, k1, |t| &row[t..t + ow]);
             } else {
                 // row[2·ox + t]: the even samples for even t, the odd ones for odd t.
                 for (k, pair) in row[..2 * (wp / 2)].chunks_exact(2).enumerate() {
@@ -96,18 +119,17 @@ multiversion! {
                 if wp % 2 == 1 {
                     even[wp / 2] = row[wp - 1];
                 }
-                for (t, kv) in k1.iter().enumerate() {
+                let (even, odd) = (&*even, &*odd);
+                taps(trow, k1, |t| {
                     let from = if t % 2 == 0 { &even[t / 2..] } else { &odd[t / 2..] };
-                    accumulate(trow, &from[..ow], *kv, t == 0);
-                }
+                    &from[..ow]
+                });
             }
         }
+        let tmp = &*tmp;
         for oy in 0..oh {
             let drow = &mut dst[oy * ow..(oy + 1) * ow];
-            for (t, kv) in k1.iter().enumerate() {
-                let srow = &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow];
-                accumulate(drow, srow, *kv, t == 0);
-            }
+            taps(drow, k1, |t| &tmp[(oy * step + t) * ow..(oy * step + t + 1) * ow]);
         }
     }
 }
