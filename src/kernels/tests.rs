@@ -165,6 +165,74 @@ fn separable_blur_matches_2d() {
     }
 }
 
+/// The separable blur summed tap by tap over zero-padded rows, then over rows, in tap order: the sums
+/// [`blur_separable`] must reproduce bit for bit, whichever way it groups its loads.
+fn blur_tap_by_tap(x: &[f32], h: usize, w: usize, k: &[f32], pad: usize, step: usize) -> Vec<f32> {
+    let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+    let (oh, ow) = (
+        (hp + 1 - k.len()).div_ceil(step),
+        (wp + 1 - k.len()).div_ceil(step),
+    );
+    let at = |y: usize, xx: usize| {
+        let (y, xx) = (y as isize - pad as isize, xx as isize - pad as isize);
+        let inside = (0..h as isize).contains(&y) && (0..w as isize).contains(&xx);
+        if inside {
+            x[y as usize * w + xx as usize]
+        } else {
+            0.0
+        }
+    };
+    let mut rows = vec![0f32; hp * ow];
+    for y in 0..hp {
+        for ox in 0..ow {
+            let mut sum = k[0] * at(y, ox * step);
+            for (t, kv) in k.iter().enumerate().skip(1) {
+                sum += kv * at(y, ox * step + t);
+            }
+            rows[y * ow + ox] = sum;
+        }
+    }
+    let mut out = vec![0f32; oh * ow];
+    for oy in 0..oh {
+        for ox in 0..ow {
+            let mut sum = k[0] * rows[oy * step * ow + ox];
+            for (t, kv) in k.iter().enumerate().skip(1) {
+                sum += kv * rows[(oy * step + t) * ow + ox];
+            }
+            out[oy * ow + ox] = sum;
+        }
+    }
+    out
+}
+
+#[test]
+fn separable_blur_is_bit_exact_against_a_tap_by_tap_sum() {
+    let (c, h, w) = (3, 9, 37);
+    let x: Vec<f32> = (0..c * h * w)
+        .map(|i| (i as f32 * 0.37).sin() * 3.0)
+        .collect();
+    // Four taps take the one-pass path, five the tap-by-tap one; odd and even widths, both steps.
+    for k in [
+        vec![0.125f32, 0.375, 0.375, 0.125],
+        vec![0.1, 0.2, 0.4, 0.2, 0.1],
+    ] {
+        for (pad, step) in [(2, 1), (1, 2), (2, 2), (0, 1)] {
+            let (got, oh, ow) = blur_separable(&x, c, h, w, &k, pad, step);
+            for ch in 0..c {
+                let want = blur_tap_by_tap(&x[ch * h * w..(ch + 1) * h * w], h, w, &k, pad, step);
+                let plane = &got[ch * oh * ow..(ch + 1) * oh * ow];
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(plane),
+                    bits(&want),
+                    "{} taps, pad {pad}, step {step}",
+                    k.len()
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn few_rows_matmul_matches_a_plain_sum() {
     // A partial panel, row groups of 4 plus a remainder, several panels.
