@@ -200,8 +200,10 @@ pub enum Sampling {
 /// The coarse-to-fine sampling `lernr go` and the viewer use for their previews, when asked to be fast.
 pub const FAST_SAMPLING: Sampling = Sampling::CoarseToFine { stride: 4 };
 
-/// Samples of a ray the exact render evaluates at a time, from the camera out.
-const EXACT_SEGMENT: usize = 16;
+/// Samples of a ray the exact render evaluates at a time, from the camera out (with [`RAYS_PER_CHUNK`] rays a
+/// chunk, GEMMs of 256 rows; against 16 samples × 8 rays, opaque rays stop sooner and each position's modulation
+/// serves 4× the samples: the benchmark's render ~20 % faster, docs/performance.md).
+const EXACT_SEGMENT: usize = 8;
 /// Transmittance below which the exact render stops a ray (after a whole segment): the samples behind it could
 /// add at most this much weight, so features, opacity and depth change by at most this fraction of the largest
 /// feature, of 1 and of the far plane (early ray termination; about 40 % of a room view's samples lie behind it).
@@ -240,10 +242,10 @@ pub(crate) fn march_rays(
     let cells = grid.size_cells as f32;
     let n_rays = rays.len();
     // Rays with the same bearing (horizontal direction) pass over the same map cells: all of an image column's
-    // when the camera is level, at the same sample positions. Batched in bearing order, 8 rays put their samples
-    // (an exact render's segment: 8 × 16 at 16 positions) on one ray's cells (~90 for all 64 samples) instead of
-    // the ~210 cells of 8 side by side in an image row, and each layer's modulation GEMM runs once per position
-    // (or cell: `ModLinear::forward`).
+    // when the camera is level, at the same sample positions. Batched in bearing order, a chunk's rays
+    // (`RAYS_PER_CHUNK`) put their samples (an exact render's segment: 32 × 8 at 8 positions) on one ray's cells
+    // (~90 for all 64 samples) instead of the ~210 cells of 8 side by side in an image row, and each layer's
+    // modulation GEMM runs once per position (or cell: `ModLinear::forward`).
     // Ties keep the given order; results are put back in it at the end.
     let order = bearing_order(rays);
     let rays: Vec<Ray> = order.iter().map(|&i| rays[i]).collect();

@@ -12,8 +12,9 @@ use crate::models::rnr::RnrConfig;
 
 /// Demodulation / input-normalisation epsilon of `ModulationLinear`.
 pub(super) const MOD_EPS: f32 = 1e-8;
-/// Samples per work unit of the fused MLP (a multiple of the samples per ray keeps rays whole).
-pub(super) const RAYS_PER_CHUNK: usize = 8;
+/// Rays per work unit of the fused MLP: a chunk of rays of one bearing (half an image column of a 64² render)
+/// whose samples share their positions (the exact render's segment length: [`super::march`]).
+pub(super) const RAYS_PER_CHUNK: usize = 32;
 
 /// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.
 #[derive(Debug, Clone)]
@@ -81,9 +82,9 @@ impl ModLinear {
     /// demodulating. Samples at one position share `z W_modᵀ`, computed once per position by the modulation
     /// GEMM on the positions' latents; when the batch has more positions than cells, the GEMM runs on the
     /// cells' latents instead and each sample blends its cells' rows as it modulates its input (a latent is a
-    /// bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). The 8 rays of one bearing
-    /// that [`march_rays`](super::march) batches share their sample positions (an exact render's segment: 128
-    /// samples at 16 positions). `d` is a per-row scalar, so it is applied to the GEMM's output in the bias pass
+    /// bilinear blend `Σₜ wₜ z_cₜ` of 4 cells', so `z W_modᵀ = Σₜ wₜ (z_cₜ W_modᵀ)`). The [`RAYS_PER_CHUNK`] rays of one
+    /// bearing that [`march_rays`](super::march) batches share their sample positions (an exact render's
+    /// segment: 256 samples at 8 positions). `d` is a per-row scalar, so it is applied to the GEMM's output in the bias pass
     /// instead of to its input.
     fn forward(
         &self,
