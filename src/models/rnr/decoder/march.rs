@@ -261,6 +261,12 @@ pub(crate) fn march_rays(
         y_scale,
         cells,
     };
+    // The most samples one MLP call of a chunk takes: a segment of each ray (exact), or every sample of each ray
+    // (coarse to fine, whose fine pass also needs buffers of its own).
+    let (rows, fine_rows) = match sampling {
+        Sampling::Exact => (RAYS_PER_CHUNK * EXACT_SEGMENT.min(spr), 0),
+        Sampling::CoarseToFine { .. } => (RAYS_PER_CHUNK * spr, RAYS_PER_CHUNK * spr),
+    };
     features
         .par_chunks_mut(RAYS_PER_CHUNK * ch)
         .zip(depth_m.par_chunks_mut(RAYS_PER_CHUNK))
@@ -268,14 +274,14 @@ pub(crate) fn march_rays(
         .enumerate()
         .for_each_init(
             || ChunkBuffers {
-                scratch: mlp.scratch(RAYS_PER_CHUNK * spr),
+                scratch: mlp.scratch(rows),
                 latents: BatchLatents::default(),
-                feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
-                alpha: vec![0f32; RAYS_PER_CHUNK * spr],
-                coords: Vec::with_capacity(RAYS_PER_CHUNK * spr),
-                dirs: Vec::with_capacity(RAYS_PER_CHUNK * spr),
-                fine_feat: vec![0f32; RAYS_PER_CHUNK * spr * ch],
-                fine_alpha: vec![0f32; RAYS_PER_CHUNK * spr],
+                feat: vec![0f32; rows * ch],
+                alpha: vec![0f32; rows],
+                coords: Vec::with_capacity(rows),
+                dirs: Vec::with_capacity(rows),
+                fine_feat: vec![0f32; fine_rows * ch],
+                fine_alpha: vec![0f32; fine_rows],
             },
             |buf, (ci, ((f_out, d_out), o_out))| {
                 let chunk_rays = &rays[ci * RAYS_PER_CHUNK..ci * RAYS_PER_CHUNK + d_out.len()];

@@ -12,8 +12,8 @@ use crate::models::rnr::RnrConfig;
 
 /// Demodulation / input-normalisation epsilon of `ModulationLinear`.
 pub(super) const MOD_EPS: f32 = 1e-8;
-/// Rays per work unit of the fused MLP: a chunk of rays of one bearing (half an image column of a 64² render)
-/// whose samples share their positions (the exact render's segment length: [`super::march`]).
+/// Rays per work unit of the fused MLP: in bearing order, half an image column of a 64² render, whose samples
+/// share their positions (the exact render takes them a segment at a time: [`super::march`]).
 pub(super) const RAYS_PER_CHUNK: usize = 32;
 
 /// One `ModulationLinear` layer, weights pre-scaled (and pre-demodulated) at load.
