@@ -18,6 +18,9 @@ threads=${BENCH_THREADS:-2}
 rounds=${BENCH_ROUNDS:-3}
 measure_s=${BENCH_MEASURE_S:-6}
 warm_s=2
+for v in "$threads" "$rounds" "$measure_s"; do
+  case $v in ''|*[!0-9]*|0) echo "BENCH_THREADS, BENCH_ROUNDS and BENCH_MEASURE_S must be positive integers (got '$v')" >&2; exit 2 ;; esac
+done
 mkdir -p "$ref"
 rnr_git=${RNR_GIT_DIR:-$ref/RNR-Map.git}
 if [ ! -d "$rnr_git" ]; then
@@ -64,9 +67,10 @@ for round in $(seq 1 "$rounds"); do
   echo "$enc_pt $enc_lernr $render_pt $render_lernr $img_pt $img_lernr $txt_pt $txt_lernr" >> "$log/rounds.txt"
 done
 
-python3 - "$log/rounds.txt" <<'PY'
+python3 - "$log/rounds.txt" "$threads" <<'PY'
 import sys, subprocess
 rounds = [[float(x) for x in line.split()] for line in open(sys.argv[1]) if line.strip()]
+threads = sys.argv[2]
 cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
 model = next((l.split(":", 1)[1].strip() for l in cpu.splitlines() if l.startswith("Model name")), "?")
 family = next((l.split(":", 1)[1].strip() for l in cpu.splitlines() if l.startswith("CPU family")), "?")
@@ -75,7 +79,7 @@ simd = " ".join(f for f in ("avx2", "fma", "avx512f", "avx512bw", "avx512vl") if
 def median(v):
     v = sorted(v)
     return v[len(v) // 2] if len(v) % 2 else (v[len(v) // 2 - 1] + v[len(v) // 2]) / 2
-print(f"CPU: {model}, family {family} ({simd}); 2 threads each; {len(rounds)} round(s), each pair back to back")
+print(f"CPU: {model}, family {family} ({simd}); {threads} threads each; {len(rounds)} round(s), each pair back to back")
 print("| work | PyTorch | lernr | PyTorch / lernr, each round | median ratio |")
 print("|---|---:|---:|---|---:|")
 names = [("RNR encode + splat, one 128² frame", 1), ("RNR render 64² (large, exact)", 1),
