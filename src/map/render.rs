@@ -7,7 +7,7 @@ use crate::core::geometry::pose::{validate_rigid, Pose};
 use crate::core::geometry::Intrinsics;
 use crate::core::profile::stage;
 use crate::map::LatentMap;
-use crate::models::rnr::decoder::{march_rays, CellLatents, Ray};
+use crate::models::rnr::decoder::{march_rays, CellLatents, Ray, SurfaceHint};
 pub use crate::models::rnr::decoder::{Sampling, FAST_SAMPLING};
 
 /// How a view is rendered.
@@ -106,6 +106,9 @@ pub fn render_view_mode(
 
 /// [`render_view`] with the samples along each ray placed by `sampling` ([`FAST_SAMPLING`]: about a third of
 /// the exact render's samples; its quality is in `docs/performance.md#fast-previews`).
+/// Coarse to fine, each ray's fine samples start no later than one coarse step before it enters a cell where the
+/// map saw depth points between floor level and robot height (walls, furniture), so that a surface thinner than
+/// the coarse step there is not stepped over.
 pub fn render_view_with(
     model: &RnrModel,
     map: &LatentMap,
@@ -144,20 +147,36 @@ pub fn render_view_with(
         data: &cells,
         half_extent_m: map.grid.half_extent_m() as f32,
     };
-    render_rays_grid(model, &grid, camera_to_map, rays_res, sampling)
+    // Coarse to fine: a surface may lie in any cell with depth points between floor level and robot height
+    // (walls, furniture), at any height; the fine samples start one coarse step before a ray enters one.
+    let (spec, obstacles) = (map.grid, &map.heights.obstacle_count);
+    let surface_at = |p: &[f32; 3]| {
+        spec.cell_of(p[0], p[2])
+            .is_some_and(|(r, q)| obstacles[r * spec.size_cells + q] > 0)
+    };
+    render_rays_grid(
+        model,
+        &grid,
+        camera_to_map,
+        rays_res,
+        sampling,
+        Some(&surface_at),
+    )
 }
 
-/// Renders from a cell-major latent grid (see [`render_view`]).
+/// Renders from a cell-major latent grid (see [`render_view`]); `hint` guides coarse-to-fine sampling
+/// ([`SurfaceHint`]).
 pub(crate) fn render_rays_grid(
     model: &RnrModel,
     grid: &CellLatents,
     camera_to_map: &Pose,
     rays_res: usize,
     sampling: Sampling,
+    hint: Option<SurfaceHint<'_>>,
 ) -> Result<RenderedView> {
     let rays = camera_rays(camera_to_map, rays_res);
     let (out, samples_evaluated) = stage("render: march rays (radiance MLP)", || {
-        march_rays(&model.mlp, &model.config, grid, &rays, sampling)
+        march_rays(&model.mlp, &model.config, grid, &rays, sampling, hint)
     });
     let ch = model.mlp.feature_dim();
     // [R·R, C] → [C, R, R]

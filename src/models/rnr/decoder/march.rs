@@ -193,7 +193,9 @@ pub enum Sampling {
     /// stand for the fine ones (their density over the whole coarse step); behind it the ray is opaque and
     /// the rest is dropped. Samples in the window are exact, so a ray whose surface the coarse pass sees is
     /// rendered as the exact render does; what it can miss is a surface thinner than the coarse step, in front
-    /// of the first one it sees.
+    /// of the first one it sees — unless a surface hint flags it (`lernr::map::render::render_view_with` passes
+    /// the map's depth statistics: the window then opens at least one coarse step before the first map cell with
+    /// depth points between floor level and robot height).
     CoarseToFine { stride: usize },
 }
 
@@ -213,15 +215,22 @@ const WINDOW_OPEN_WEIGHT: f32 = 2e-4;
 /// Transmittance below which the ray counts as opaque.
 const OPAQUE_TRANSMITTANCE: f32 = 1e-4;
 
+/// Where a surface may lie, from outside the network (a map's depth points): `true` at a point (`x, y, z`, the
+/// rays' frame) where one may. [`Sampling::CoarseToFine`] opens a ray's fine window no later than one coarse
+/// step before the first of its samples this is true at, so a surface thinner than the coarse step is rendered
+/// exactly there; [`Sampling::Exact`] ignores it.
+pub(crate) type SurfaceHint<'a> = &'a (dyn Fn(&[f32; 3]) -> bool + Sync);
+
 /// Volume-renders `rays` through the latent grid with RNR-Map's sampling (`samples_per_ray` uniform samples
-/// on `[near, far]`, deterministic) or a coarse-to-fine subset of them ([`Sampling`]), in parallel over chunks
-/// of rays. Returns the results and how many samples went through the MLP.
+/// on `[near, far]`, deterministic) or a coarse-to-fine subset of them ([`Sampling`], guided by `hint` where
+/// given), in parallel over chunks of rays. Returns the results and how many samples went through the MLP.
 pub(crate) fn march_rays(
     mlp: &NerfMlp,
     cfg: &RnrConfig,
     grid: &CellLatents,
     rays: &[Ray],
     sampling: Sampling,
+    hint: Option<SurfaceHint<'_>>,
 ) -> (MarchOutput, usize) {
     let spr = cfg.samples_per_ray;
     let ch = mlp.feature_dim();
@@ -260,6 +269,7 @@ pub(crate) fn march_rays(
         t_vals: &t_vals,
         y_scale,
         cells,
+        hint,
     };
     // The most samples one MLP call of a chunk takes: a segment of each ray (exact), or every sample of each ray
     // (coarse to fine, whose fine pass also needs buffers of its own).
@@ -342,6 +352,7 @@ struct Marcher<'a> {
     t_vals: &'a [f32],
     y_scale: f32,
     cells: f32,
+    hint: Option<SurfaceHint<'a>>,
 }
 
 fn norm3(d: [f32; 3]) -> f32 {
@@ -532,6 +543,13 @@ impl Marcher<'_> {
                     break;
                 }
             }
+            let hinted = self
+                .hint
+                .and_then(|surface_at| hinted_window_start(self.t_vals, ray, stride, surface_at));
+            let open = match (open, hinted) {
+                (Some(a), Some(b)) => Some(a.min(b)),
+                (a, b) => a.or(b),
+            };
             windows.push(match open {
                 Some(lo) => (lo, close.unwrap_or(spr - 1)),
                 // Nothing along the ray: the coarse samples stand for all of it.
@@ -607,6 +625,26 @@ impl Marcher<'_> {
         }
         coarse.len() + fine.len()
     }
+}
+
+/// Where [`SurfaceHint`] opens a ray's fine window: the coarse sample (a multiple of `stride`, so that no coarse
+/// span in front of the window reaches into it) at least one coarse step before the first sample (of `t_vals`,
+/// at `origin + t · direction`) that `surface_at` is true at; `None` if it is true at none.
+pub(super) fn hinted_window_start(
+    t_vals: &[f32],
+    ray: &Ray,
+    stride: usize,
+    surface_at: SurfaceHint<'_>,
+) -> Option<usize> {
+    let stride = stride.max(1);
+    (0..t_vals.len())
+        .find(|&si| {
+            let t = t_vals[si];
+            surface_at(&std::array::from_fn(|i| {
+                ray.origin[i] + t * ray.direction[i]
+            }))
+        })
+        .map(|si| si.saturating_sub(stride) / stride * stride)
 }
 
 /// The length along the ray that coarse sample `k` stands for: up to the next coarse sample (the last one:

@@ -92,3 +92,42 @@ fn rays_are_batched_by_bearing_with_columns_kept_in_order() {
         vec![1, 5, 9, 0, 4, 8, 3, 7, 11, 2, 6, 10]
     );
 }
+
+#[test]
+fn a_surface_hint_opens_the_window_one_coarse_step_before_it_on_a_coarse_sample() {
+    // samples every 0.5 m from 0 along +z; a wall cell over z in [2.5, 3.0)
+    let t_vals: Vec<f32> = (0..16).map(|i| i as f32 * 0.5).collect();
+    let ray = Ray {
+        origin: [0.0, 1.0, 0.0],
+        direction: [0.0, 0.0, 1.0],
+    };
+    let wall = |p: &[f32; 3]| (2.5..3.0).contains(&p[2]);
+    // first flagged sample: 5 (2.5 m); one stride-4 step before it is sample 1, aligned down to coarse sample 0
+    assert_eq!(hinted_window_start(&t_vals, &ray, 4, &wall), Some(0));
+    let far_wall = |p: &[f32; 3]| p[2] >= 5.4;
+    // first flagged: 11 (5.5 m) → 7 → coarse sample 4
+    assert_eq!(hinted_window_start(&t_vals, &ray, 4, &far_wall), Some(4));
+    // stride 2: 11 → 9 → coarse sample 8; stride 1: the sample before it
+    assert_eq!(hinted_window_start(&t_vals, &ray, 2, &far_wall), Some(8));
+    assert_eq!(hinted_window_start(&t_vals, &ray, 1, &far_wall), Some(10));
+    // a hint at the first sample, and none at all
+    assert_eq!(
+        hinted_window_start(&t_vals, &ray, 4, &|_: &[f32; 3]| true),
+        Some(0)
+    );
+    assert_eq!(
+        hinted_window_start(&t_vals, &ray, 4, &|_: &[f32; 3]| false),
+        None
+    );
+    // positions follow origin + t · direction (a ray along −x from x = 3)
+    let back = Ray {
+        origin: [3.0, 0.0, 0.0],
+        direction: [-1.0, 0.0, 0.0],
+    };
+    let near_origin = |p: &[f32; 3]| p[0] < 0.25;
+    // x = 3 − t < 0.25 first at t = 3.0 (sample 6); one stride-2 step before it: sample 4
+    assert_eq!(
+        hinted_window_start(&t_vals, &back, 2, &near_origin),
+        Some(4)
+    );
+}
