@@ -256,9 +256,9 @@ fn small_render_matches_pytorch() {
     }
 }
 
-/// The fast preview and the coarse-to-fine sampling against the exact render of the fixture map: with a coarse
-/// stride of 1 every sample is taken (only what lies behind an opaque ray is dropped), and the fast preview
-/// stays a faithful picture of the exact one.
+/// The fast preview (half-resolution exact rays) and the coarse-to-fine sampling against the exact render of
+/// the fixture map: with a coarse stride of 1 every sample is taken (only what lies behind an opaque ray is
+/// dropped), and the fast preview stays a faithful picture of the exact one.
 #[test]
 fn fast_renders_stay_close_to_the_exact_render() {
     use lernr::map::render::{render_view_mode, render_view_with, RenderMode, Sampling};
@@ -300,7 +300,7 @@ fn fast_renders_stay_close_to_the_exact_render() {
             / exact.rgb.len() as f64;
         let psnr = -10.0 * mse.max(1e-12).log10();
         eprintln!("{which}: fast preview {psnr:.1} dB PSNR against the exact render");
-        // The fixture room is a fine checkerboard, the hardest case for half-resolution rays (27.9 / 22.3 dB
+        // The fixture room is a fine checkerboard, the hardest case for half-resolution rays (27.9 / 22.9 dB
         // when written; simulated apartments: ~35 dB, docs/performance.md#fast-previews).
         assert!(psnr >= 20.0, "{which}: fast preview only {psnr:.1} dB");
     }

@@ -84,9 +84,8 @@ pub(super) struct OrientationArgs {
     /// height), without predicting on the map how much of the view the object fills.
     #[arg(long)]
     no_view_planning: bool,
-    /// Render fast previews: half the rays per side, each sampled coarse to fine where the map saw walls and
-    /// furniture, upsampled (~4x faster than the exact render, ~35-38 dB PSNR against it:
-    /// docs/performance.md#fast-previews).
+    /// Render fast previews: half the rays per side, upsampled (~4x faster than the exact render, ~35-38 dB
+    /// PSNR against it: docs/performance.md#fast-previews).
     #[arg(long)]
     fast_render: bool,
 }

@@ -17,9 +17,10 @@ pub enum RenderMode {
     /// RNR-Map's render: every ray, every sample (`render_view`).
     #[default]
     Exact,
-    /// A preview: every other ray in each direction, each sampled coarse to fine ([`FAST_SAMPLING`]), and
-    /// the RGB, depth and opacity bilinearly upsampled to the asked resolution (~1/8 of the exact render's
-    /// MLP samples). Its quality against the exact render is in `docs/performance.md#fast-previews`.
+    /// A preview: every other ray in each direction, each sampled as the exact render samples it, and the RGB,
+    /// depth and opacity bilinearly upsampled to the asked resolution (a quarter of the exact render's rays and
+    /// MLP samples; below 4 rays a side, the exact render). Its quality against the exact render is in
+    /// `docs/performance.md#fast-previews`: what it loses is what half-resolution rays miss.
     Fast,
 }
 use crate::models::RnrModel;
@@ -82,12 +83,12 @@ pub fn render_view_mode(
 ) -> Result<RenderedView> {
     match mode {
         RenderMode::Exact => render_view(model, map, camera_to_map, rays_res),
-        RenderMode::Fast if rays_res < 4 => {
-            render_view_with(model, map, camera_to_map, rays_res, FAST_SAMPLING)
-        }
+        RenderMode::Fast if rays_res < 4 => render_view(model, map, camera_to_map, rays_res),
         RenderMode::Fast => {
+            // Exact sampling per ray: since it stops opaque rays it takes no more samples a ray than coarse
+            // to fine ([`FAST_SAMPLING`]) and misses no thin surface (docs/performance.md#fast-previews).
             let half = rays_res.div_ceil(2);
-            let v = render_view_with(model, map, camera_to_map, half, FAST_SAMPLING)?;
+            let v = render_view(model, map, camera_to_map, half)?;
             let rgb_res = v.rgb_res * rays_res / half;
             let up = |data: &[f32], c: usize, from: usize, to: usize| {
                 crate::core::image::resize_bilinear(data, c, from, from, to, to)
@@ -104,8 +105,8 @@ pub fn render_view_mode(
     }
 }
 
-/// [`render_view`] with the samples along each ray placed by `sampling` ([`FAST_SAMPLING`]: about a third of
-/// the exact render's samples; its quality is in `docs/performance.md#fast-previews`).
+/// [`render_view`] with the samples along each ray placed by `sampling` ([`FAST_SAMPLING`]: about as many
+/// samples as the exact render, which stops opaque rays; its quality is in `docs/performance.md#fast-previews`).
 /// Coarse to fine, each ray's fine samples start no later than one coarse step before it enters a cell where the
 /// map saw depth points between floor level and robot height (walls, furniture), so that a surface thinner than
 /// the coarse step there is not stepped over.

@@ -199,7 +199,9 @@ pub enum Sampling {
     CoarseToFine { stride: usize },
 }
 
-/// The coarse-to-fine sampling `lernr go` and the viewer use for their previews, when asked to be fast.
+/// Coarse-to-fine sampling with a coarse stride of 4 (what `lernr go --fast-render` used per ray before its
+/// previews switched to exact sampling at half resolution, which takes fewer samples a ray since the exact render
+/// stops opaque rays).
 pub const FAST_SAMPLING: Sampling = Sampling::CoarseToFine { stride: 4 };
 
 /// Samples of a ray the exact render evaluates at a time, from the camera out (with [`RAYS_PER_CHUNK`] rays a
