@@ -195,7 +195,9 @@ pub enum Sampling {
     /// rendered as the exact render does; what it can miss is a surface thinner than the coarse step, in front
     /// of the first one it sees — unless a surface hint flags it (`lernr::map::render::render_view_with` passes
     /// the map's depth statistics: the window then opens at least one coarse step before the first map cell with
-    /// depth points between floor level and robot height).
+    /// depth points between floor level and robot height). Since [`Sampling::Exact`] stops opaque rays it is
+    /// no longer cheaper: on the seed-11 map (docs/performance.md#fast-previews) stride 4 took 152,745 samples a
+    /// 64² view against the exact render's 137,715. Kept for comparison (`examples/render_quality` STRIDE).
     CoarseToFine { stride: usize },
 }
 
