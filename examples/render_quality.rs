@@ -7,7 +7,7 @@
 //! VIEWS (default 24) views at the map's own frame poses, evenly over the walk, each also turned 90° left
 //! (so that half the views look where the walk did not); STRIDE (default 4) is the coarse stride
 //! ([`lernr::map::render::Sampling::CoarseToFine`]); 0 compares [`lernr::map::render::RenderMode::Fast`], the
-//! preview `lernr go --fast-render` makes (half the rays per side, stride 4, upsampled). The RNR weights are those the map records (or
+//! preview `lernr go --fast-render` makes (half the rays per side, each sampled exactly, upsampled). The RNR weights are those the map records (or
 //! `$LERNR_RNR_WEIGHTS`). With OUT_DIR, also `OUT_DIR/views.csv` (each view's frame, turn, PSNR, largest error and
 //! depth error) and `OUT_DIR/worst.png`: the worst view exact | fast | |difference| × 4, scaled up 4×.
 
@@ -20,7 +20,7 @@ use lernr::{Pose, RnrModel};
 fn main() -> lernr::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let Some(map_path) = args.first() else {
-        eprintln!("usage: render_quality MAP [VIEWS] [STRIDE]");
+        eprintln!("usage: render_quality MAP [VIEWS] [STRIDE] [OUT_DIR]");
         std::process::exit(2);
     };
     let views: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(24);
@@ -51,7 +51,7 @@ fn main() -> lernr::Result<()> {
     let mut rows = vec![
         "view,frame,turned_90_left,psnr_db,max_channel_error,depth_mean_abs_error_m".to_string(),
     ];
-    let mut worst: Option<(f64, Vec<f32>, Vec<f32>)> = None;
+    let mut worst: Option<(f64, Vec<f32>, Vec<f32>, usize)> = None;
     for (i, pose) in poses.iter().enumerate() {
         let t = Instant::now();
         let a = render_view_with(&model, &map, pose, 64, Sampling::Exact)?;
@@ -95,11 +95,11 @@ fn main() -> lernr::Result<()> {
             i % 2 == 1,
             view_depth / a.depth_m.len() as f64
         ));
-        if worst.as_ref().is_none_or(|(p, _, _)| psnr < *p) {
-            worst = Some((psnr, a.rgb, b.rgb));
+        if worst.as_ref().is_none_or(|(p, _, _, _)| psnr < *p) {
+            worst = Some((psnr, a.rgb, b.rgb, a.rgb_res));
         }
     }
-    if let (Some(dir), Some((_, exact, fast))) = (&out_dir, &worst) {
+    if let (Some(dir), Some((_, exact, fast, side))) = (&out_dir, &worst) {
         let io = |path: &std::path::Path| {
             let path = path.to_path_buf();
             move |source| lernr::Error::Io { path, source }
@@ -107,8 +107,8 @@ fn main() -> lernr::Result<()> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let csv = dir.join("views.csv");
         std::fs::write(&csv, rows.join("\n") + "\n").map_err(io(&csv))?;
-        // exact | fast | |exact - fast| × 4, each 64 × 64, then 4× nearest-neighbour.
-        let (side, scale) = (64usize, 4usize);
+        // exact | fast | |exact - fast| × 4, each at the RGB's resolution, then 4× nearest-neighbour.
+        let (side, scale) = (*side, 4usize);
         let (w, h) = (3 * side * scale, side * scale);
         let plane = side * side;
         let mut strip = vec![0f32; 3 * w * h];
@@ -139,7 +139,7 @@ fn main() -> lernr::Result<()> {
     let mean_psnr = psnrs.iter().filter(|p| p.is_finite()).sum::<f64>()
         / psnrs.iter().filter(|p| p.is_finite()).count().max(1) as f64;
     let what = if stride == 0 {
-        "the fast preview (32 x 32 rays, coarse stride 4, upsampled)".to_string()
+        "the fast preview (32 x 32 exact rays, upsampled)".to_string()
     } else {
         format!("coarse stride {stride}")
     };

@@ -85,8 +85,8 @@ pub fn render_view_mode(
         RenderMode::Exact => render_view(model, map, camera_to_map, rays_res),
         RenderMode::Fast if rays_res < 4 => render_view(model, map, camera_to_map, rays_res),
         RenderMode::Fast => {
-            // Exact sampling per ray: since it stops opaque rays it takes no more samples a ray than coarse
-            // to fine ([`FAST_SAMPLING`]) and misses no thin surface (docs/performance.md#fast-previews).
+            // Exact sampling per ray: since it stops opaque rays it takes fewer samples a view on average than
+            // coarse to fine ([`FAST_SAMPLING`]) and misses no thin surface (docs/performance.md#fast-previews).
             let half = rays_res.div_ceil(2);
             let v = render_view(model, map, camera_to_map, half)?;
             let rgb_res = v.rgb_res * rays_res / half;
