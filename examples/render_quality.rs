@@ -127,11 +127,6 @@ fn main() -> lernr::Result<()> {
             }
         }
         lernr::core::image::save_rgb_png(&dir.join("worst.png"), &strip, h, w)?;
-        println!(
-            "  per view: {}; worst view: {}",
-            dir.join("views.csv").display(),
-            dir.join("worst.png").display()
-        );
     }
     let k = poses.len() as f64;
     let mut sorted = psnrs.clone();
@@ -170,5 +165,12 @@ fn main() -> lernr::Result<()> {
         depth_err / (k * 64.0 * 64.0)
     );
     println!("  CPU: {}", lernr::core::cpu::describe());
+    if let (Some(dir), Some(_)) = (&out_dir, &worst) {
+        println!(
+            "  per view: {}; worst view: {}",
+            dir.join("views.csv").display(),
+            dir.join("worst.png").display()
+        );
+    }
     Ok(())
 }
